@@ -1,0 +1,1 @@
+"""Scripted experts, keyframe discovery and demo datasets."""

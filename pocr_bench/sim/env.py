@@ -1,0 +1,458 @@
+"""The keyframe environment: one gymnasium env for every task file and every backend.
+
+An action is the next keyframe — end-effector position, quaternion (xyzw) and gripper open
+flag. ``step`` moves there along a ramped Cartesian path (IK at every control tick), lets the
+arm settle, then opens or closes the gripper, all within a fixed step budget.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+
+from ..assets import AssetModel, build_asset
+from ..assets.model import centre_of
+from ..errors import UsageError
+from ..success import evaluate, region_contains
+from ..taskspec import TaskSpec, load_task
+from .base import ARM_JOINTS, ROBOT_DOF, Backend
+from .camera import Camera
+from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp
+
+BACKENDS = ("pybullet", "sapien")
+
+RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
+IK_EVERY = 2              # sim steps between IK solves (120 Hz at 240 Hz physics)
+LINEAR_SPEED = 0.3        # m/s along the ramp
+ANGULAR_SPEED = 1.2       # rad/s along the ramp
+MIN_MOVE_S, MAX_MOVE_S = 0.4, 4.0
+SETTLE_S = (0.1, 0.8)     # hold the target at least / at most this long
+GRIPPER_S = (0.15, 0.6)
+WORKSPACE_LOW = np.array([-0.3, -0.75, -0.05])
+WORKSPACE_HIGH = np.array([1.05, 0.75, 1.2])
+ACTION_LOW = np.array([-1, -1, -0.2, -1, -1, -1, -1, 0], dtype=np.float32)
+ACTION_HIGH = np.array([1.2, 1, 1.2, 1, 1, 1, 1, 1], dtype=np.float32)
+
+
+@dataclass
+class DenseTrajectory:
+    """States at RECORD_HZ while recording, plus the commanded keyframes' frame indices."""
+
+    states: list[np.ndarray] = field(default_factory=list)
+    commanded_keyframes: list[int] = field(default_factory=list)
+    gripper_changes: list[int] = field(default_factory=list)
+
+
+def _min_jerk(s: float) -> float:
+    return s * s * s * (10 - 15 * s + 6 * s * s)
+
+
+class KeyframeEnv(gym.Env):
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, task: str | TaskSpec, backend: str = "pybullet", image_size: int = 128, camera: Camera | None = None):
+        if backend not in BACKENDS:
+            raise UsageError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
+        if not isinstance(image_size, int) or not 16 <= image_size <= 1024:
+            raise UsageError(f"image size {image_size!r} is out of range: use an integer in 16..1024 (e.g. 128)")
+        self.task = load_task(task)
+        self.backend_name = backend
+        self.models: dict[str, AssetModel] = {o.name: build_asset(o.asset, o.color, o.params) for o in self.task.objects}
+        self._centres = {name: centre_of(model) for name, model in self.models.items()}
+        self.camera = (camera or Camera())
+        if self.camera.image_size != image_size:
+            self.camera = Camera(image_size, self.camera.eye, self.camera.target, self.camera.up, self.camera.fov_deg, self.camera.near, self.camera.far)
+        pouring = self.task.pouring
+        drops = pouring.drops if pouring else 0
+        colors = {o.name: o.color for o in self.task.objects}
+        if backend == "pybullet":
+            from .pybullet_backend import PyBulletBackend
+
+            self.backend: Backend = PyBulletBackend(self.models, colors, self.camera, drops, pouring.drop_radius if pouring else 0.006)
+        else:
+            from .sapien_backend import SapienBackend  # noqa: F401  (provided by the SAPIEN backend)
+
+            self.backend = SapienBackend(self.models, colors, self.camera, drops)
+        self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {self.backend.robot_id: "robot"}
+        self.record_every = self.backend.sim_hz // RECORD_HZ
+        size = image_size
+        self.observation_space = gym.spaces.Dict(
+            {
+                "rgb": gym.spaces.Box(0, 255, (size, size, 3), np.uint8),
+                "seg": gym.spaces.Box(0, len(self.objects), (size, size), np.int32),
+                "proprio": gym.spaces.Box(-np.inf, np.inf, (8,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
+        self._layout = self._state_layout()
+        self._recording: DenseTrajectory | None = None
+        self._reset_bookkeeping()
+
+    # ------------------------------------------------------------------------------ episode
+    def _reset_bookkeeping(self):
+        self.sim_steps = 0
+        self.keyframes_done = 0
+        self.gripper_open = True
+        self.drops_spawned = 0
+        self.last_drop_time = -1e9
+        self.failure: str | None = None
+        self._start = {name: np.zeros(3) for name in self.task.object_names}
+        self._colors = {o.name: np.array(o.color) for o in self.task.objects}
+        self._target_pos, self._target_quat = self.backend.ee_pose()
+        self._arm_target = self.backend.get_robot_state()[0][:ARM_JOINTS]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.backend.restore_pristine()
+        self._reset_bookkeeping()
+        self._sample_episode(self.np_random)
+        for _ in range(int(0.1 * self.backend.sim_hz)):
+            self._tick()
+        self._start = {name: self.object_position(name) for name in self.task.object_names}
+        self.sim_steps = 0
+        if self._recording is not None:
+            self._recording = DenseTrajectory()
+            self._record()
+        return self.observe(), self._info()
+
+    def _sample_episode(self, rng: np.random.Generator):
+        for palette in self.task.color_palettes:
+            color = np.array(palette.colors[rng.integers(len(palette.colors))])
+            self._colors[palette.object] = color
+            self.backend.set_object_color(palette.object, color)
+        for _ in range(100):
+            placement = self._sample_placement(rng)
+            if placement is not None:
+                break
+        else:
+            raise RuntimeError(f"{self.task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance")
+        for spec in self.task.objects:
+            x, y, yaw = placement[spec.name]
+            self.backend.set_object_pose(spec.name, (x, y, 0.001), quat_from_rpy((0.0, 0.0, yaw)))
+            self.backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
+            model = self.models[spec.name]
+            if model.joint_names:
+                q = [rng.uniform(*spec.joints.get(j, (0.0, 0.0))) for j in model.joint_names]
+                self.backend.set_joint_state(spec.name, q, np.zeros(len(q)))
+
+    def _sample_placement(self, rng):
+        placed: dict[str, tuple[float, float, float]] = {}
+        for spec in self.task.objects:
+            radius = self.models[spec.name].footprint_radius
+            for _ in range(200):
+                x, y = rng.uniform(*spec.spawn.x), rng.uniform(*spec.spawn.y)
+                yaw = math.radians(rng.uniform(*spec.spawn.yaw_deg))
+                if self._clear(placed, spec.name, x, y, radius):
+                    placed[spec.name] = (x, y, yaw)
+                    break
+            else:
+                return None
+        for group in self.task.shuffle_groups:
+            order = rng.permutation(len(group))
+            spots = [placed[name][:2] for name in group]
+            for name, k in zip(group, order):
+                placed[name] = (*spots[k], placed[name][2])
+            for name in group:
+                others = {n: p for n, p in placed.items() if n != name}
+                if not self._clear(others, name, *placed[name][:2], self.models[name].footprint_radius):
+                    return None
+        return placed
+
+    def _clear(self, placed, name, x, y, radius) -> bool:
+        for other, (ox, oy, _) in placed.items():
+            if other == name:
+                continue
+            gap = math.hypot(x - ox, y - oy) - radius - self.models[other].footprint_radius
+            if gap < self.task.min_clearance:
+                return False
+        return True
+
+    # ------------------------------------------------------------------------------ stepping
+    def step(self, action):
+        info = self.execute(action)
+        terminated = info["success"] or info["failure"] is not None
+        truncated = not terminated and self.keyframes_done >= self.task.max_keyframes
+        return self.observe(), float(info["success"]), terminated, truncated, info
+
+    def execute(self, action) -> dict:
+        """Run one keyframe without rendering (collection renders afterwards, from states)."""
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (8,) or not np.all(np.isfinite(action)):
+            raise ValueError(f"an action is 8 finite numbers (xyz, quaternion xyzw, gripper_open), got {action!r}")
+        goal_pos = np.clip(action[:3], ACTION_LOW[:3], ACTION_HIGH[:3])
+        norm = np.linalg.norm(action[3:7])
+        goal_quat = action[3:7] / norm if norm > 1e-6 else self._target_quat
+        want_open = bool(action[7] >= 0.5)
+        start_pos, start_quat = self._target_pos, self._target_quat
+        duration = max(np.linalg.norm(goal_pos - start_pos) / LINEAR_SPEED, angle_between(start_quat, goal_quat) / ANGULAR_SPEED)
+        steps = int(np.clip(duration, MIN_MOVE_S, MAX_MOVE_S) * self.backend.sim_hz)
+        for k in range(1, steps + 1):
+            if self.failure:
+                break
+            if k % IK_EVERY == 0 or k == steps:
+                s = _min_jerk(k / steps)
+                self._command_pose(start_pos + s * (goal_pos - start_pos), slerp(start_quat, goal_quat, s))
+            self._tick()
+        self._target_pos, self._target_quat = goal_pos, goal_quat
+        self._hold(SETTLE_S, lambda: np.abs(self.backend.get_robot_state()[1][:ARM_JOINTS]).max() < 0.02)
+        self._mark_commanded()
+        if want_open != self.gripper_open and not self.failure:
+            self.gripper_open = want_open
+            self.backend.command_gripper(want_open)
+            self._mark_gripper_change()
+            self._hold(GRIPPER_S, lambda: np.abs(self.backend.get_robot_state()[1][ARM_JOINTS:]).max() < 0.005)
+        self.keyframes_done += 1
+        return self._info(goal_pos, goal_quat)
+
+    def _command_pose(self, pos, quat):
+        self._arm_target = self.backend.inverse_kinematics(pos, quat)
+        self.backend.command_arm(self._arm_target)
+
+    def _hold(self, bounds, done):
+        low, high = (int(b * self.backend.sim_hz) for b in bounds)
+        for k in range(high):
+            if self.failure or (k >= low and done()):
+                return
+            self._tick()
+
+    def _tick(self):
+        self.backend.step_physics()
+        self.sim_steps += 1
+        if self.task.pouring is not None and self.sim_steps % 4 == 0:
+            self._pour()
+        if self.sim_steps % self.record_every == 0:
+            self._check_physics()
+            if self._recording is not None:
+                self._record()
+
+    def _check_physics(self):
+        q, qd = self.backend.get_robot_state()
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            self.failure = "physics: non-finite robot state"
+            return
+        for name in self.task.object_names:
+            pos = self.object_position(name)
+            if not np.all(np.isfinite(pos)):
+                self.failure = f"physics: non-finite pose of {name}"
+                return
+            if np.any(pos < WORKSPACE_LOW) or np.any(pos > WORKSPACE_HIGH):
+                self.failure = f"object left the workspace: {name}"
+                return
+
+    # ------------------------------------------------------------------------------ pouring
+    def _spout(self) -> tuple[np.ndarray, float]:
+        pouring = self.task.pouring
+        pos, quat = self.backend.get_object_pose(pouring.source)
+        link, point = self.models[pouring.source].points[pouring.spout]
+        tip = compose(*self.backend.get_link_pose(pouring.source, link), point, (0, 0, 0, 1))[0]
+        tilt = math.degrees(math.acos(np.clip(rotate(quat, (0, 0, 1))[2], -1, 1)))
+        return tip, tilt
+
+    def _pour(self):
+        pouring = self.task.pouring
+        now = self.sim_steps / self.backend.sim_hz
+        if self.drops_spawned >= pouring.drops or now - self.last_drop_time < pouring.interval_s:
+            return
+        tip, tilt = self._spout()
+        if tilt < pouring.min_tilt_deg or not self._over_region(tip, pouring.target):
+            return
+        self.backend.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
+        self.drops_spawned += 1
+        self.last_drop_time = now
+
+    def _over_region(self, point, region_ref: str) -> bool:
+        """Whether the point lies above the region's footprint (anywhere over it)."""
+        low, high, pose = self._region(region_ref)
+        raised = np.array(high, dtype=float)
+        raised[2] = 10.0
+        return region_contains(pose, np.array(low), raised, point)
+
+    def _region(self, region_ref: str):
+        name, region_name = region_ref.split("/")
+        region = self.models[name].regions[region_name]
+        return region.low, region.high, self.backend.get_link_pose(name, region.link)
+
+    def in_region(self, point, region_ref: str) -> bool:
+        low, high, pose = self._region(region_ref)
+        return region_contains(pose, np.array(low), np.array(high), point)
+
+    def drops_in(self, region_ref: str) -> int:
+        positions = self.backend.get_drop_positions()[: self.drops_spawned]
+        return sum(self.in_region(p, region_ref) for p in positions)
+
+    # ------------------------------------------------------------------------------ queries
+    def object_position(self, name: str) -> np.ndarray:
+        return self.backend.get_object_pose(name)[0]
+
+    def object_centre(self, name: str) -> np.ndarray:
+        pos, quat = self.backend.get_object_pose(name)
+        return pos + rotate(quat, self._centres[name])
+
+    def start_position(self, name: str) -> np.ndarray:
+        return self._start[name]
+
+    def joint_position(self, name: str, joint: str) -> float:
+        index = self.models[name].joint_names.index(joint)
+        return float(self.backend.get_joint_state(name)[0][index])
+
+    def get_object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        self._known(name)
+        return self.backend.get_object_pose(name)
+
+    def set_object_pose(self, name: str, xyz, quat_xyzw) -> None:
+        self._known(name)
+        self.backend.set_object_pose(name, xyz, quat_xyzw)
+        self.backend.set_object_velocity(name, (0, 0, 0), (0, 0, 0))
+
+    def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
+        if frame == "world":
+            return np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
+        name, _, link = frame.partition("/")
+        return self.backend.get_link_pose(name, link or "base")
+
+    def _known(self, name: str):
+        if name not in self.models:
+            raise KeyError(f"unknown object {name!r}; objects: {', '.join(self.models)}")
+
+    def evaluate_success(self) -> dict[str, bool]:
+        return evaluate(self)
+
+    def _info(self, goal_pos=None, goal_quat=None) -> dict:
+        conditions = self.evaluate_success()
+        info = {
+            "objects": dict(self.objects),
+            "success": bool(all(conditions.values())) and self.failure is None,
+            "conditions": conditions,
+            "failure": self.failure,
+            "keyframes": self.keyframes_done,
+            "sim_steps": self.sim_steps,
+        }
+        if goal_pos is not None:
+            pos, quat = self.backend.ee_pose()
+            info["position_error_m"] = float(np.linalg.norm(pos - goal_pos))
+            info["rotation_error_rad"] = angle_between(quat, goal_quat)
+        if self.task.pouring is not None:
+            info["drops_spawned"] = self.drops_spawned
+        return info
+
+    # ------------------------------------------------------------------------------ observing
+    def proprio(self) -> np.ndarray:
+        pos, quat = self.backend.ee_pose()
+        q = self.backend.get_robot_state()[0]
+        return np.concatenate([pos, canonical(quat), [q[ARM_JOINTS] + q[ARM_JOINTS + 1]]]).astype(np.float32)
+
+    def observe(self) -> dict[str, np.ndarray]:
+        rgb, seg = self.backend.render()
+        return {"rgb": rgb, "seg": seg, "proprio": self.proprio()}
+
+    def render(self):
+        return self.backend.render()[0]
+
+    # ------------------------------------------------------------------------------ state
+    def _state_layout(self) -> dict[str, slice]:
+        """Named slices of the flat float64 state vector."""
+        layout, offset = {}, 0
+
+        def add(key, size):
+            nonlocal offset
+            layout[key] = slice(offset, offset + size)
+            offset += size
+
+        add("scalars", 5)  # sim_steps, gripper_open, keyframes_done, drops_spawned, last_drop_time
+        add("robot_q", ROBOT_DOF)
+        add("robot_qd", ROBOT_DOF)
+        add("arm_target", ARM_JOINTS)
+        add("target_pose", 7)
+        for name in self.task.object_names:
+            joints = len(self.models[name].joint_names)
+            add(f"{name}/pose", 7)
+            add(f"{name}/velocity", 6)
+            add(f"{name}/joint_q", joints)
+            add(f"{name}/joint_qd", joints)
+            add(f"{name}/start", 3)
+            add(f"{name}/rgba", 4)
+        drops = self.task.pouring.drops if self.task.pouring else 0
+        add("drops", drops * 6)
+        layout["size"] = slice(0, offset)
+        return layout
+
+    @property
+    def state_size(self) -> int:
+        return self._layout["size"].stop
+
+    def state_slice(self, key: str) -> slice:
+        return self._layout[key]
+
+    def get_state(self) -> np.ndarray:
+        state = np.zeros(self.state_size)
+        L = self._layout
+        state[L["scalars"]] = [self.sim_steps, self.gripper_open, self.keyframes_done, self.drops_spawned, self.last_drop_time]
+        state[L["robot_q"]], state[L["robot_qd"]] = self.backend.get_robot_state()
+        state[L["arm_target"]] = self._arm_target
+        state[L["target_pose"]] = np.r_[self._target_pos, self._target_quat]
+        for name in self.task.object_names:
+            pos, quat = self.backend.get_object_pose(name)
+            state[L[f"{name}/pose"]] = np.r_[pos, quat]
+            state[L[f"{name}/velocity"]] = np.r_[self.backend.get_object_velocity(name)]
+            state[L[f"{name}/joint_q"]], state[L[f"{name}/joint_qd"]] = self.backend.get_joint_state(name)
+            state[L[f"{name}/start"]] = self._start[name]
+            state[L[f"{name}/rgba"]] = self._colors[name]
+        if self.task.pouring:
+            state[L["drops"]] = np.hstack([self.backend.get_drop_positions(), self.backend.get_drop_velocities()]).ravel()
+        return state
+
+    def reset_to(self, state) -> dict[str, np.ndarray]:
+        """Put the simulation in a state from :meth:`get_state`; returns the observation there."""
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (self.state_size,):
+            raise ValueError(f"state has shape {state.shape}, this task's states have ({self.state_size},)")
+        L = self._layout
+        steps, gripper_open, keyframes, drops, last_drop = state[L["scalars"]]
+        self.sim_steps, self.gripper_open, self.keyframes_done = int(steps), bool(gripper_open), int(keyframes)
+        self.drops_spawned, self.last_drop_time, self.failure = int(drops), float(last_drop), None
+        self.backend.set_robot_state(state[L["robot_q"]], state[L["robot_qd"]])
+        self._arm_target = state[L["arm_target"]].copy()
+        self.backend.command_arm(self._arm_target)
+        self.backend.command_gripper(self.gripper_open)
+        self._target_pos, self._target_quat = state[L["target_pose"]][:3].copy(), state[L["target_pose"]][3:].copy()
+        for name in self.task.object_names:
+            pose = state[L[f"{name}/pose"]]
+            self.backend.set_object_pose(name, pose[:3], pose[3:])
+            velocity = state[L[f"{name}/velocity"]]
+            self.backend.set_object_velocity(name, velocity[:3], velocity[3:])
+            if self.models[name].joint_names:
+                self.backend.set_joint_state(name, state[L[f"{name}/joint_q"]], state[L[f"{name}/joint_qd"]])
+            self._start[name] = state[L[f"{name}/start"]].copy()
+            self._colors[name] = state[L[f"{name}/rgba"]].copy()
+            self.backend.set_object_color(name, self._colors[name])
+        if self.task.pouring:
+            for i, row in enumerate(state[L["drops"]].reshape(-1, 6)):
+                self.backend.set_drop(i, row[:3], row[3:])
+        return self.observe()
+
+    # ------------------------------------------------------------------------------ recording
+    def start_recording(self) -> None:
+        """Record the dense trajectory from the next reset (or from now)."""
+        self._recording = DenseTrajectory()
+        self._record()
+
+    def stop_recording(self) -> DenseTrajectory:
+        recording, self._recording = self._recording, None
+        return recording
+
+    def _record(self):
+        self._recording.states.append(self.get_state())
+
+    def _mark_commanded(self):
+        if self._recording is not None:
+            self._recording.commanded_keyframes.append(len(self._recording.states) - 1)
+
+    def _mark_gripper_change(self):
+        if self._recording is not None:
+            self._recording.gripper_changes.append(len(self._recording.states))
+
+    def close(self):
+        self.backend.close()

@@ -1,0 +1,227 @@
+"""PyBullet backend: headless (DIRECT) physics and the tiny CPU renderer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as pb
+import pybullet_data
+
+from ..assets import AssetModel, write_urdf
+from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
+from .camera import Camera
+
+FINGERS = (9, 10)
+GRASP_LINK = 11
+FINGER_FORCE = 40.0
+ARM_FORCES = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]) * 2.0
+PARK = np.array([6.0, 0.0, -0.74])
+
+
+class PyBulletBackend(Backend):
+    sim_hz = 240
+
+    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
+        self.client = pb.connect(pb.DIRECT)
+        self.camera = camera
+        c = self.client
+        pb.setTimeStep(1.0 / self.sim_hz, physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=80, physicsClientId=c)
+        data = pybullet_data.getDataPath()
+        self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, -0.75], physicsClientId=c)
+        table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], physicsClientId=c)
+        table_visual = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], rgbaColor=[0.72, 0.6, 0.45, 1], physicsClientId=c)
+        self.table = pb.createMultiBody(0, table_shape, table_visual, [0.45, 0, -0.025], physicsClientId=c)
+        self.robot = pb.loadURDF(f"{data}/franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c)
+        for link in FINGERS:
+            pb.changeDynamics(self.robot, link, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=c)
+        info = [pb.getJointInfo(self.robot, j, physicsClientId=c) for j in range(ARM_JOINTS)]
+        self._lower = [i[8] for i in info]
+        self._upper = [i[9] for i in info]
+        self._ranges = [u - l for l, u in zip(self._lower, self._upper)]
+
+        self.names = list(models)
+        self.bodies: dict[str, int] = {}
+        self.joint_links: dict[str, list[int]] = {}
+        self.link_index: dict[str, dict[str, int]] = {}
+        self.primary_shapes: dict[str, list[tuple[int, int]]] = {}
+        self._inertial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for i, (name, model) in enumerate(models.items()):
+            # Parked apart in free space until an episode places them: no contacts to carry over.
+            body = pb.loadURDF(str(write_urdf(model, model.kind)), [10.0 + i, 0, 2.0], useFixedBase=model.fixed_base, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            self.bodies[name] = body
+            # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
+            dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
+            self._inertial[name] = (np.array(dynamics[3]), np.array(dynamics[4]))
+            links = {"base": -1}
+            for j in range(pb.getNumJoints(body, physicsClientId=c)):
+                j_info = pb.getJointInfo(body, j, physicsClientId=c)
+                links[j_info[12].decode()] = j
+                # URDF joints come with a velocity motor that holds them; hinges must swing freely.
+                pb.setJointMotorControl2(body, j, pb.VELOCITY_CONTROL, force=0, physicsClientId=c)
+            self.link_index[name] = links
+            self.joint_links[name] = [links[n] for n in model.joint_names]
+            for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
+                pb.changeDynamics(body, link, lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+            self.primary_shapes[name] = self._primary_shapes(body, model)
+            self.set_object_color(name, colors[name])
+
+        self.drop_bodies = []
+        if drops:
+            shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=drop_radius, physicsClientId=c)
+            visual = pb.createVisualShape(pb.GEOM_SPHERE, radius=drop_radius, rgbaColor=[0.2, 0.45, 0.95, 1], physicsClientId=c)
+            for i in range(drops):
+                self.drop_bodies.append(pb.createMultiBody(0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c))
+
+        # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
+        self.robot_id = len(self.names) + 1
+        max_body = pb.getNumBodies(physicsClientId=c) + 1
+        self._seg_lut = np.zeros(max_body + 1, dtype=np.int32)
+        for i, name in enumerate(self.names):
+            self._seg_lut[self.bodies[name] + 1] = i + 1
+        self._seg_lut[self.robot + 1] = self.robot_id
+        self._view = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
+        self._proj = pb.computeProjectionMatrixFOV(camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c)
+        self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
+        self.command_arm(HOME_ARM)
+        self.command_gripper(True)
+        self._pristine = pb.saveState(physicsClientId=c)
+
+    def _primary_shapes(self, body: int, model: AssetModel) -> list[tuple[int, int]]:
+        """(link index, shape index) of visuals that take the object's colour."""
+        shapes = []
+        counters: dict[int, int] = {}
+        links = self.link_index_of(body)
+        for data in pb.getVisualShapeData(body, physicsClientId=self.client):
+            link = data[1]
+            index = counters.get(link, 0)
+            counters[link] = index + 1
+            link_model = model.link(links[link])
+            if index < len(link_model.visuals) and link_model.visuals[index].primary:
+                shapes.append((link, index))
+        return shapes
+
+    def link_index_of(self, body: int) -> dict[int, str]:
+        names = {-1: "base"}
+        for j in range(pb.getNumJoints(body, physicsClientId=self.client)):
+            names[j] = pb.getJointInfo(body, j, physicsClientId=self.client)[12].decode()
+        return names
+
+    # ------------------------------------------------------------------------------- scene
+    def restore_pristine(self) -> None:
+        pb.restoreState(self._pristine, physicsClientId=self.client)
+
+    def step_physics(self) -> None:
+        pb.stepSimulation(physicsClientId=self.client)
+
+    def get_object_pose(self, name):
+        com_pos, com_quat = pb.getBasePositionAndOrientation(self.bodies[name], physicsClientId=self.client)
+        inv_pos, inv_quat = pb.invertTransform(*self._inertial[name])
+        pos, quat = pb.multiplyTransforms(com_pos, com_quat, inv_pos, inv_quat)
+        return np.array(pos), np.array(quat)
+
+    def set_object_pose(self, name, pos, quat):
+        com_pos, com_quat = pb.multiplyTransforms(list(pos), list(quat), *self._inertial[name])
+        pb.resetBasePositionAndOrientation(self.bodies[name], com_pos, com_quat, physicsClientId=self.client)
+
+    def get_object_velocity(self, name):
+        lin, ang = pb.getBaseVelocity(self.bodies[name], physicsClientId=self.client)
+        return np.array(lin), np.array(ang)
+
+    def set_object_velocity(self, name, linear, angular):
+        pb.resetBaseVelocity(self.bodies[name], list(linear), list(angular), physicsClientId=self.client)
+
+    def get_link_pose(self, name, link):
+        index = self.link_index[name][link]
+        if index == -1:
+            return self.get_object_pose(name)
+        state = pb.getLinkState(self.bodies[name], index, computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(state[4]), np.array(state[5])
+
+    def get_joint_state(self, name):
+        links = self.joint_links[name]
+        if not links:
+            return np.zeros(0), np.zeros(0)
+        states = pb.getJointStates(self.bodies[name], links, physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def set_joint_state(self, name, positions, velocities):
+        for link, q, qd in zip(self.joint_links[name], positions, velocities):
+            pb.resetJointState(self.bodies[name], link, float(q), float(qd), physicsClientId=self.client)
+
+    def set_object_color(self, name, rgba):
+        for link, shape in self.primary_shapes[name]:
+            pb.changeVisualShape(self.bodies[name], link, shapeIndex=shape, rgbaColor=list(rgba), physicsClientId=self.client)
+
+    # ------------------------------------------------------------------------------- robot
+    def get_robot_state(self):
+        states = pb.getJointStates(self.robot, list(range(ARM_JOINTS)) + list(FINGERS), physicsClientId=self.client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def set_robot_state(self, positions, velocities):
+        for j, q, qd in zip(list(range(ARM_JOINTS)) + list(FINGERS), positions, velocities):
+            pb.resetJointState(self.robot, j, float(q), float(qd), physicsClientId=self.client)
+
+    def ee_pose(self):
+        state = pb.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        return np.array(state[4]), np.array(state[5])
+
+    def inverse_kinematics(self, pos, quat):
+        solution = pb.calculateInverseKinematics(
+            self.robot, GRASP_LINK, list(pos), list(quat),
+            lowerLimits=self._lower, upperLimits=self._upper, jointRanges=self._ranges, restPoses=list(HOME_ARM),
+            maxNumIterations=20, residualThreshold=1e-4, physicsClientId=self.client,
+        )
+        return np.array(solution[:ARM_JOINTS])
+
+    def command_arm(self, arm_targets):
+        pb.setJointMotorControlArray(
+            self.robot, list(range(ARM_JOINTS)), pb.POSITION_CONTROL, targetPositions=list(arm_targets),
+            forces=list(ARM_FORCES), positionGains=[0.3] * ARM_JOINTS, physicsClientId=self.client,
+        )
+
+    def command_gripper(self, open_: bool):
+        target = FINGER_OPEN if open_ else 0.0
+        pb.setJointMotorControlArray(
+            self.robot, list(FINGERS), pb.POSITION_CONTROL, targetPositions=[target, target],
+            forces=[FINGER_FORCE, FINGER_FORCE], physicsClientId=self.client,
+        )
+
+    def finger_contacts(self, name):
+        body = self.bodies[name]
+        touching = []
+        for finger in FINGERS:
+            points = pb.getContactPoints(self.robot, body, linkIndexA=finger, physicsClientId=self.client)
+            touching.append(any(p[9] > 1e-3 for p in points))
+        return touching[0], touching[1]
+
+    # ------------------------------------------------------------------------------- drops
+    def get_drop_positions(self):
+        return np.array([pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.drop_bodies]).reshape(-1, 3)
+
+    def get_drop_velocities(self):
+        return np.array([pb.getBaseVelocity(b, physicsClientId=self.client)[0] for b in self.drop_bodies]).reshape(-1, 3)
+
+    def set_drop(self, index, pos, velocity):
+        body = self.drop_bodies[index]
+        pb.resetBasePositionAndOrientation(body, list(pos), [0, 0, 0, 1], physicsClientId=self.client)
+        pb.resetBaseVelocity(body, list(velocity), [0, 0, 0], physicsClientId=self.client)
+
+    def parked_drop_position(self, index: int) -> np.ndarray:
+        return PARK + np.array([0.05 * index, 0.0, 0.006])
+
+    # ------------------------------------------------------------------------------- camera
+    def render(self):
+        size = self.camera.image_size
+        _, _, rgba, _, seg = pb.getCameraImage(
+            size, size, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
+            physicsClientId=self.client,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy()
+        seg = np.asarray(seg, dtype=np.int32).reshape(size, size)
+        return rgb, self._seg_lut[np.clip(seg, -1, len(self._seg_lut) - 2) + 1]
+
+    def close(self):
+        if self.client is not None and pb.isConnected(self.client):
+            pb.disconnect(self.client)
+        self.client = None

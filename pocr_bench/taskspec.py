@@ -1,0 +1,437 @@
+"""Task files: schema, loading, inheritance (``extends``) and validation.
+
+A task file is data: objects, spawn regions, variations, success conditions drawn from a small
+vocabulary, and expert waypoints relative to object or link frames. Every problem is reported as
+one :class:`TaskFileError` naming the file and the field. This module imports no simulator and
+no torch, so ``pocr-bench tasks`` stays fast.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import UsageError
+
+Range = tuple[float, float]
+
+CONDITIONS: dict[str, dict[str, type]] = {
+    # name: {argument: type}; every argument is required.
+    "grasped": {"object": str},
+    "nothing_grasped": {},
+    "lifted": {"object": str, "height": float},
+    "inside": {"object": str, "region": str},
+    "joint_at": {"object": str, "joint": str, "target_deg": float, "tolerance_deg": float},
+    "poured": {"region": str, "at_least": int},
+}
+
+
+class TaskFileError(UsageError):
+    def __init__(self, path: Path | str, field_name: str, problem: str):
+        super().__init__(f"{path}: {field_name}: {problem}")
+        self.path, self.field, self.problem = str(path), field_name, problem
+
+
+@dataclass(frozen=True)
+class Spawn:
+    x: Range
+    y: Range
+    yaw_deg: Range = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    name: str
+    asset: str
+    color: tuple[float, float, float, float]
+    spawn: Spawn
+    params: dict[str, Any] = field(default_factory=dict)
+    joints: dict[str, Range] = field(default_factory=dict)
+    friction: float = 1.0
+
+
+@dataclass(frozen=True)
+class Condition:
+    kind: str
+    args: dict[str, Any]
+
+    def describe(self) -> str:
+        inner = ", ".join(f"{k}={v}" for k, v in self.args.items())
+        return f"{self.kind}({inner})"
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    name: str
+    frame: str
+    xyz: tuple[float, float, float]
+    rpy_deg: tuple[float, float, float]
+    gripper_open: bool
+    rotation_frame: str
+    yaw_symmetric: bool = False
+
+
+@dataclass(frozen=True)
+class Pouring:
+    source: str
+    spout: str
+    target: str
+    min_tilt_deg: float = 35.0
+    drops: int = 8
+    interval_s: float = 0.12
+    drop_radius: float = 0.006
+
+
+@dataclass(frozen=True)
+class ColorPalette:
+    object: str
+    colors: tuple[tuple[float, float, float, float], ...]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    path: Path
+    description: str
+    randomization: str
+    success_text: str
+    max_keyframes: int
+    min_clearance: float
+    objects: tuple[ObjectSpec, ...]
+    success: tuple[Condition, ...]
+    expert: tuple[Waypoint, ...]
+    color_palettes: tuple[ColorPalette, ...] = ()
+    shuffle_groups: tuple[tuple[str, ...], ...] = ()
+    pouring: Pouring | None = None
+    extends: str | None = None
+
+    def object(self, name: str) -> ObjectSpec:
+        for spec in self.objects:
+            if spec.name == name:
+                return spec
+        raise KeyError(name)
+
+    @property
+    def object_names(self) -> list[str]:
+        return [o.name for o in self.objects]
+
+
+# ----------------------------------------------------------------------------- lookup
+
+
+def tasks_dir() -> Path:
+    env = os.environ.get("POCR_TASKS_DIR")
+    return Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+
+
+def task_names() -> list[str]:
+    return sorted(p.stem for p in tasks_dir().glob("*.toml"))
+
+
+def resolve_task_path(task: str | os.PathLike) -> Path:
+    """A task name from ``tasks/`` or a path to a ``.toml`` file."""
+    text = str(task)
+    if text.endswith(".toml") or os.sep in text:
+        path = Path(text)
+        if not path.is_file():
+            raise UsageError(f"task file {path} does not exist: pass an existing .toml file or a name from {tasks_dir()}")
+        return path
+    path = tasks_dir() / f"{text}.toml"
+    if not path.is_file():
+        raise UsageError(f"unknown task {text!r}: choose one of {', '.join(task_names())} or pass a path to a .toml file")
+    return path
+
+
+def load_task(task: str | os.PathLike | TaskSpec) -> TaskSpec:
+    if isinstance(task, TaskSpec):
+        return task
+    path = resolve_task_path(task)
+    return _validate(path, _load_raw(path, chain=()))
+
+
+# ----------------------------------------------------------------------------- raw TOML + extends
+
+
+def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
+    if path.resolve() in chain:
+        raise TaskFileError(path, "extends", "circular inheritance")
+    try:
+        with open(path, "rb") as f:
+            raw = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise TaskFileError(path, "syntax", str(e)) from None
+    base_name = raw.get("extends")
+    if base_name is None:
+        return raw
+    if not isinstance(base_name, str):
+        raise TaskFileError(path, "extends", "expected the name of a task file")
+    base_path = path.parent / f"{base_name}.toml" if not base_name.endswith(".toml") else path.parent / base_name
+    if not base_path.is_file():
+        raise TaskFileError(path, "extends", f"base task {base_name!r} not found beside the file")
+    base = _load_raw(base_path, chain + (path.resolve(),))
+    return _merge(base, raw)
+
+
+def _merge(base: dict, child: dict) -> dict:
+    """The child overrides scalars and tables; objects (by name) and variations are added to the base's."""
+    merged = {k: v for k, v in base.items() if k != "extends"}
+    for key, value in child.items():
+        if key == "objects" and isinstance(value, list):
+            names = {o.get("name") for o in value if isinstance(o, dict)}
+            merged["objects"] = [o for o in base.get("objects", []) if o.get("name") not in names] + value
+        elif key == "variations" and isinstance(value, list):
+            merged["variations"] = list(base.get("variations", [])) + value
+        else:
+            merged[key] = value
+    return merged
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+class _Reader:
+    """Typed access to a TOML table that reports the dotted field name on any problem."""
+
+    def __init__(self, path: Path, table: Any, where: str):
+        self.path, self.where = path, where
+        if not isinstance(table, dict):
+            self.fail("", "expected a table")
+        self.table = table
+        self.used: set[str] = set()
+
+    def field(self, key: str) -> str:
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key: str, problem: str):
+        raise TaskFileError(self.path, self.field(key) if key else self.where or "(top level)", problem)
+
+    def get(self, key: str, kind: type, default: Any = ...) -> Any:
+        self.used.add(key)
+        if key not in self.table:
+            if default is ...:
+                self.fail(key, "missing required field")
+            return default
+        value = self.table[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            self.fail(key, f"expected {kind.__name__}, got {type(value).__name__} {value!r}")
+        return value
+
+    def numbers(self, key: str, length: int, default: Any = ...) -> tuple[float, ...]:
+        value = self.get(key, list, default)
+        if value is default and default is not ...:
+            return default
+        if len(value) != length or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            self.fail(key, f"expected a list of {length} numbers, got {value!r}")
+        return tuple(float(v) for v in value)
+
+    def range(self, key: str, default: Any = ...) -> Range:
+        self.used.add(key)
+        if key not in self.table:
+            if default is ...:
+                self.fail(key, "missing required field")
+            return default
+        value = self.table[key]
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return (float(value), float(value))
+        low, high = self.numbers(key, 2)
+        if low > high:
+            self.fail(key, f"range minimum {low} exceeds maximum {high}")
+        return (low, high)
+
+    def done(self):
+        unknown = sorted(set(self.table) - self.used)
+        if unknown:
+            self.fail(unknown[0], "unknown field")
+
+
+def _color(reader: _Reader, key: str, default=...) -> tuple[float, float, float, float]:
+    value = reader.get(key, list, default)
+    if value is default and default is not ...:
+        return default
+    if len(value) not in (3, 4) or not all(isinstance(v, (int, float)) and 0 <= v <= 1 for v in value):
+        reader.fail(key, f"expected an RGB(A) colour of numbers in [0, 1], got {value!r}")
+    return tuple(float(v) for v in value) + ((1.0,) if len(value) == 3 else ())
+
+
+def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
+    from .assets import GENERATORS, parameters_of
+
+    specs, seen = [], set()
+    for i, table in enumerate(raw):
+        r = _Reader(path, table, f"objects[{i}]")
+        name = r.get("name", str)
+        if name in seen or name in ("robot", "world"):
+            r.fail("name", f"object name {name!r} is reserved or used twice")
+        seen.add(name)
+        asset = r.get("asset", str)
+        if asset not in GENERATORS:
+            r.fail("asset", f"unknown asset {asset!r}; known: {', '.join(sorted(GENERATORS))}")
+        params = r.get("params", dict, {})
+        allowed = parameters_of(asset)
+        for key, value in params.items():
+            if key not in allowed:
+                r.fail(f"params.{key}", f"unknown parameter of asset {asset!r}; known: {', '.join(allowed)}")
+            expected = allowed[key]
+            if isinstance(expected, tuple):
+                if not (isinstance(value, list) and len(value) == len(expected) and all(isinstance(v, (int, float)) for v in value)):
+                    r.fail(f"params.{key}", f"expected a list of {len(expected)} numbers")
+                params[key] = tuple(float(v) for v in value)
+            elif not isinstance(value, (int, float)) or isinstance(value, bool):
+                r.fail(f"params.{key}", f"expected a number, got {value!r}")
+        spawn_reader = _Reader(path, r.get("spawn", dict), f"objects[{i}].spawn")
+        spawn = Spawn(spawn_reader.range("x"), spawn_reader.range("y"), spawn_reader.range("yaw_deg", (0.0, 0.0)))
+        spawn_reader.done()
+        joints_reader = _Reader(path, r.get("joints", dict, {}), f"objects[{i}].joints")
+        joints = {key: joints_reader.range(key) for key in list(joints_reader.table)}
+        joints_reader.done()
+        spec = ObjectSpec(name, asset, _color(r, "color", (0.6, 0.6, 0.6, 1.0)), spawn, params, joints, r.get("friction", float, 1.0))
+        r.done()
+        model = _model_of(spec)
+        for joint in joints:
+            if joint not in model.joint_names:
+                joints_reader.fail(joint, f"asset {asset!r} has no joint {joint!r}; joints: {model.joint_names or 'none'}")
+        specs.append(spec)
+    return tuple(specs)
+
+
+def _model_of(spec: ObjectSpec):
+    from .assets import build_asset
+
+    return build_asset(spec.asset, spec.color, spec.params)
+
+
+def _check_reference(reader: _Reader, key: str, reference: str, objects: dict[str, ObjectSpec], kind: str):
+    """``kind`` is 'object', 'frame' (object or object/link), 'region' or 'point'."""
+    if kind == "frame" and reference == "world":
+        return
+    name, _, sub = reference.partition("/")
+    if name not in objects:
+        reader.fail(key, f"refers to unknown object {name!r}; objects: {', '.join(objects)}")
+    if kind == "object":
+        if sub:
+            reader.fail(key, f"expected an object name, got {reference!r}")
+        return
+    model = _model_of(objects[name])
+    names = {"frame": model.link_names, "region": list(model.regions), "point": list(model.points)}[kind]
+    if kind == "frame" and not sub:
+        return
+    if sub not in names:
+        reader.fail(key, f"{objects[name].asset!r} has no {kind} {sub!r}; it has: {', '.join(names) or 'none'}")
+
+
+def _validate(path: Path, raw: dict) -> TaskSpec:
+    r = _Reader(path, raw, "")
+    r.get("extends", str, None)
+    name = r.get("name", str)
+    description = r.get("description", str)
+    randomization = r.get("randomization", str)
+    success_text = r.get("success_text", str)
+    max_keyframes = r.get("max_keyframes", int, 12)
+    min_clearance = r.get("min_clearance", float, 0.02)
+    objects = _objects(path, r.get("objects", list))
+    by_name = {o.name: o for o in objects}
+    if not objects:
+        r.fail("objects", "a task needs at least one object")
+
+    palettes, shuffles = [], []
+    for i, table in enumerate(r.get("variations", list, [])):
+        v = _Reader(path, table, f"variations[{i}]")
+        if len(table) != 1:
+            v.fail("", "each variation is a table with exactly one of: color_palette, shuffle_positions")
+        if "color_palette" in table:
+            p = _Reader(path, v.get("color_palette", dict), f"variations[{i}].color_palette")
+            target = p.get("object", str)
+            _check_reference(p, "object", target, by_name, "object")
+            colors = p.get("colors", list)
+            if not colors:
+                p.fail("colors", "needs at least one colour")
+            parsed = tuple(_color(_Reader(path, {"c": c}, f"variations[{i}].color_palette.colors[{k}]"), "c") for k, c in enumerate(colors))
+            p.done()
+            palettes.append(ColorPalette(target, parsed))
+        elif "shuffle_positions" in table:
+            p = _Reader(path, v.get("shuffle_positions", dict), f"variations[{i}].shuffle_positions")
+            group = p.get("objects", list)
+            for k, o in enumerate(group):
+                _check_reference(p, f"objects[{k}]", str(o), by_name, "object")
+            p.done()
+            shuffles.append(tuple(group))
+        else:
+            v.fail(next(iter(table)), "unknown variation; expected color_palette or shuffle_positions")
+
+    conditions = []
+    for i, table in enumerate(r.get("success", list)):
+        c = _Reader(path, table, f"success[{i}]")
+        if len(table) != 1 or next(iter(table)) not in CONDITIONS:
+            c.fail(next(iter(table), ""), f"each condition is one of: {', '.join(CONDITIONS)}")
+        kind = next(iter(table))
+        a = _Reader(path, c.get(kind, dict), f"success[{i}].{kind}")
+        args = {key: a.get(key, typ) for key, typ in CONDITIONS[kind].items()}
+        a.done()
+        if "object" in args:
+            _check_reference(a, "object", args["object"], by_name, "object")
+        if "region" in args:
+            _check_reference(a, "region", args["region"], by_name, "region")
+        if "joint" in args:
+            _check_reference(a, "joint", f"{args['object']}/{args['joint']}", by_name, "frame")
+        conditions.append(Condition(kind, args))
+    if not conditions:
+        r.fail("success", "a task needs at least one success condition")
+
+    waypoints = []
+    for i, table in enumerate(r.get("expert", list)):
+        w = _Reader(path, table, f"expert[{i}]")
+        frame = w.get("frame", str)
+        _check_reference(w, "frame", frame, by_name, "frame")
+        rotation_frame = w.get("rotation_frame", str, frame)
+        _check_reference(w, "rotation_frame", rotation_frame, by_name, "frame")
+        gripper = w.get("gripper", str)
+        if gripper not in ("open", "closed"):
+            w.fail("gripper", f"expected 'open' or 'closed', got {gripper!r}")
+        waypoints.append(
+            Waypoint(
+                w.get("name", str, f"waypoint_{i}"),
+                frame,
+                w.numbers("xyz", 3),
+                w.numbers("rpy_deg", 3, (180.0, 0.0, 0.0)),
+                gripper == "open",
+                rotation_frame,
+                w.get("yaw_symmetric", bool, False),
+            )
+        )
+        w.done()
+    if not waypoints:
+        r.fail("expert", "a task needs expert waypoints")
+    if len(waypoints) > max_keyframes:
+        r.fail("max_keyframes", f"{max_keyframes} is fewer than the expert's {len(waypoints)} waypoints")
+
+    pouring = None
+    if "pouring" in raw:
+        p = _Reader(path, r.get("pouring", dict), "pouring")
+        source = p.get("source", str)
+        _check_reference(p, "source", source, by_name, "object")
+        spout = p.get("spout", str)
+        _check_reference(p, "spout", f"{source}/{spout}", by_name, "point")
+        target = p.get("target", str)
+        _check_reference(p, "target", target, by_name, "region")
+        pouring = Pouring(
+            source, spout, target,
+            p.get("min_tilt_deg", float, 35.0), p.get("drops", int, 8), p.get("interval_s", float, 0.12), p.get("drop_radius", float, 0.006),
+        )
+        p.done()
+    if any(c.kind == "poured" for c in conditions) and pouring is None:
+        r.fail("pouring", "a 'poured' condition needs a [pouring] table")
+    r.done()
+    return TaskSpec(
+        name, path, description, randomization, success_text, max_keyframes, min_clearance, objects,
+        tuple(conditions), tuple(waypoints), tuple(palettes), tuple(shuffles), pouring, raw.get("extends"),
+    )
+
+
+def deg(values) -> tuple[float, ...]:
+    return tuple(math.radians(v) for v in values)
