@@ -200,7 +200,7 @@ def wine_rack(color: RGBA, slot_width: float = 0.085, slot_height: float = 0.06,
         "wine_rack",
         [Link("base", 0.0, [Visual(_merge([m for m, _ in parts]), color)], [c for _, c in parts])],
         footprint_radius=math.hypot(*plate_size[:2]) / 2,
-        regions={"slot": Region("base", (-half, -half, plate - 0.005), (half, half, plate + slot_height))},
+        regions={"slot": Region("base", (-half, -half, plate - 0.005), (half, half, plate + 0.12))},
         fixed_base=True,
     )
 

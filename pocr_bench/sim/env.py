@@ -31,6 +31,8 @@ ANGULAR_SPEED = 1.2       # rad/s along the ramp
 MIN_MOVE_S, MAX_MOVE_S = 0.4, 4.0
 SETTLE_S = (0.1, 0.8)     # hold the target at least / at most this long
 GRIPPER_S = (0.15, 0.6)
+MIN_VISIBLE_FRACTION = 0.001  # an object hidden behind another at reset is re-placed
+VISIBILITY_TRIES = 20
 WORKSPACE_LOW = np.array([-0.3, -0.75, -0.05])
 WORKSPACE_HIGH = np.array([1.05, 0.75, 1.2])
 ACTION_LOW = np.array([-1, -1, -0.2, -1, -1, -1, -1, 0], dtype=np.float32)
@@ -42,6 +44,7 @@ class DenseTrajectory:
     """States at RECORD_HZ while recording, plus the commanded keyframes' frame indices."""
 
     states: list[np.ndarray] = field(default_factory=list)
+    ee_poses: list[np.ndarray] = field(default_factory=list)
     commanded_keyframes: list[int] = field(default_factory=list)
     gripper_changes: list[int] = field(default_factory=list)
 
@@ -107,16 +110,26 @@ class KeyframeEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.backend.restore_pristine()
-        self._reset_bookkeeping()
-        self._sample_episode(self.np_random)
-        for _ in range(int(0.1 * self.backend.sim_hz)):
-            self._tick()
+        for _ in range(VISIBILITY_TRIES):
+            self._reset_bookkeeping()
+            self._sample_episode(self.np_random)
+            for _ in range(int(0.1 * self.backend.sim_hz)):
+                self._tick()
+            if self._all_visible():
+                break
+            self.backend.restore_pristine()
+        else:
+            raise RuntimeError(f"{self.task.path}: no placement in {VISIBILITY_TRIES} tries showed every object to the camera")
         self._start = {name: self.object_position(name) for name in self.task.object_names}
         self.sim_steps = 0
-        if self._recording is not None:
-            self._recording = DenseTrajectory()
-            self._record()
+        self._recording = None
         return self.observe(), self._info()
+
+    def _all_visible(self) -> bool:
+        """Whether every task object covers at least MIN_VISIBLE_FRACTION of the image."""
+        seg = self.backend.render()[1]
+        counts = np.bincount(seg.ravel(), minlength=len(self.objects) + 1)
+        return bool(np.all(counts[1 : len(self.task.objects) + 1] >= MIN_VISIBLE_FRACTION * seg.size))
 
     def _sample_episode(self, rng: np.random.Generator):
         for palette in self.task.color_palettes:
@@ -203,7 +216,7 @@ class KeyframeEnv(gym.Env):
             self.gripper_open = want_open
             self.backend.command_gripper(want_open)
             self._mark_gripper_change()
-            self._hold(GRIPPER_S, lambda: np.abs(self.backend.get_robot_state()[1][ARM_JOINTS:]).max() < 0.005)
+            self._hold(GRIPPER_S, lambda: np.abs(self.backend.get_robot_state()[1][ARM_JOINTS:]).max() < 0.01)
         self.keyframes_done += 1
         return self._info(goal_pos, goal_quat)
 
@@ -435,7 +448,7 @@ class KeyframeEnv(gym.Env):
 
     # ------------------------------------------------------------------------------ recording
     def start_recording(self) -> None:
-        """Record the dense trajectory from the next reset (or from now)."""
+        """Record the dense trajectory from now until :meth:`stop_recording` (a reset stops it)."""
         self._recording = DenseTrajectory()
         self._record()
 
@@ -445,6 +458,8 @@ class KeyframeEnv(gym.Env):
 
     def _record(self):
         self._recording.states.append(self.get_state())
+        pos, quat = self.backend.ee_pose()
+        self._recording.ee_poses.append(np.r_[pos, canonical(quat)])
 
     def _mark_commanded(self):
         if self._recording is not None:

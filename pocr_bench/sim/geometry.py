@@ -1,27 +1,49 @@
-"""Small rigid-body helpers on numpy arrays; quaternions are xyzw throughout."""
+"""Small rigid-body helpers on numpy arrays; quaternions are xyzw throughout.
+
+The per-tick ones (multiply, rotate, slerp, angle) are plain numpy: they run hundreds of times
+per keyframe, where scipy's Rotation objects cost more than the physics step.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
+from scipy.spatial.transform import Rotation
 
 
 def quat_from_rpy(rpy) -> np.ndarray:
     return Rotation.from_euler("xyz", rpy).as_quat()
 
 
+def quat_multiply(a, b) -> np.ndarray:
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ])
+
+
+def quat_conjugate(q) -> np.ndarray:
+    return np.array([-q[0], -q[1], -q[2], q[3]])
+
+
 def rotate(quat, vector) -> np.ndarray:
-    return Rotation.from_quat(quat).apply(vector)
+    q = np.asarray(quat, dtype=np.float64)
+    u, w = q[:3], q[3]
+    v = np.asarray(vector, dtype=np.float64)
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
 
 
 def compose(pos_a, quat_a, pos_b, quat_b) -> tuple[np.ndarray, np.ndarray]:
     """Pose a ∘ b: b expressed in a's frame, returned in the world."""
-    ra = Rotation.from_quat(quat_a)
-    return np.asarray(pos_a) + ra.apply(pos_b), (ra * Rotation.from_quat(quat_b)).as_quat()
+    return np.asarray(pos_a, dtype=np.float64) + rotate(quat_a, pos_b), quat_multiply(quat_a, quat_b)
 
 
 def to_local(pos, quat, point) -> np.ndarray:
-    return Rotation.from_quat(quat).inv().apply(np.asarray(point) - np.asarray(pos))
+    return rotate(quat_conjugate(quat), np.asarray(point) - np.asarray(pos))
 
 
 def canonical(quat) -> np.ndarray:
@@ -32,12 +54,17 @@ def canonical(quat) -> np.ndarray:
 
 
 def angle_between(quat_a, quat_b) -> float:
-    return float((Rotation.from_quat(quat_a).inv() * Rotation.from_quat(quat_b)).magnitude())
+    dot = abs(float(np.dot(quat_a, quat_b))) / (np.linalg.norm(quat_a) * np.linalg.norm(quat_b))
+    return 2.0 * float(np.arccos(min(1.0, dot)))
 
 
 def slerp(quat_a, quat_b, fraction: float) -> np.ndarray:
-    return Slerp([0.0, 1.0], Rotation.from_quat([quat_a, quat_b]))(fraction).as_quat()
-
-
-def yaw_of(quat) -> float:
-    return float(Rotation.from_quat(quat).as_euler("zyx")[0])
+    a, b = np.asarray(quat_a, dtype=np.float64), np.asarray(quat_b, dtype=np.float64)
+    dot = float(np.dot(a, b))
+    if dot < 0.0:  # take the short way round
+        b, dot = -b, -dot
+    if dot > 0.9995:
+        q = a + fraction * (b - a)
+        return q / np.linalg.norm(q)
+    theta = np.arccos(dot)
+    return (np.sin((1 - fraction) * theta) * a + np.sin(fraction * theta) * b) / np.sin(theta)

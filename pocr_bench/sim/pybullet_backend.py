@@ -41,6 +41,7 @@ class PyBulletBackend(Backend):
         self._ranges = [u - l for l, u in zip(self._lower, self._upper)]
 
         self.names = list(models)
+        self._build_colors = dict(colors)
         self.bodies: dict[str, int] = {}
         self.joint_links: dict[str, list[int]] = {}
         self.link_index: dict[str, dict[str, int]] = {}
@@ -48,7 +49,7 @@ class PyBulletBackend(Backend):
         self._inertial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for i, (name, model) in enumerate(models.items()):
             # Parked apart in free space until an episode places them: no contacts to carry over.
-            body = pb.loadURDF(str(write_urdf(model, model.kind)), [10.0 + i, 0, 2.0], useFixedBase=model.fixed_base, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            body = pb.loadURDF(str(write_urdf(model, model.kind)), self._parking(i), useFixedBase=model.fixed_base, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
             self.bodies[name] = body
             # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
             dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
@@ -87,6 +88,10 @@ class PyBulletBackend(Backend):
         self.command_gripper(True)
         self._pristine = pb.saveState(physicsClientId=c)
 
+    @staticmethod
+    def _parking(index: int) -> list[float]:
+        return [10.0 + index, 0.0, 2.0]
+
     def _primary_shapes(self, body: int, model: AssetModel) -> list[tuple[int, int]]:
         """(link index, shape index) of visuals that take the object's colour."""
         shapes = []
@@ -109,7 +114,19 @@ class PyBulletBackend(Backend):
 
     # ------------------------------------------------------------------------------- scene
     def restore_pristine(self) -> None:
+        # Contact manifolds outlive restoreState and carry warm-start impulses into the next
+        # episode; parking every body apart and running collision detection discards them.
+        for i, name in enumerate(self.names):
+            self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
+        for i in range(len(self.drop_bodies)):
+            self.set_drop(i, [10.0 + i, 1.0, 2.0], (0, 0, 0))
+        pb.performCollisionDetection(physicsClientId=self.client)
+        # Saved states hold positions, velocities and contacts, not motor targets or colours.
         pb.restoreState(self._pristine, physicsClientId=self.client)
+        self.command_arm(HOME_ARM)
+        self.command_gripper(True)
+        for name, rgba in self._build_colors.items():
+            self.set_object_color(name, rgba)
 
     def step_physics(self) -> None:
         pb.stepSimulation(physicsClientId=self.client)

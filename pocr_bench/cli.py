@@ -1,0 +1,116 @@
+"""The ``pocr-bench`` command line: parse, call the library, report one line on bad input."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .errors import UsageError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line and exit status 2, as for every other bad input
+        raise UsageError(f"{message} (see `{self.prog} --help`)")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _image_size(text: str) -> int:
+    value = _positive_int(text)
+    if not 16 <= value <= 1024:
+        raise argparse.ArgumentTypeError(f"image size must be in 16..1024, got {value}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="pocr-bench", description="Pre-trained object-centric representations for robot manipulation, benchmarked.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    tasks = commands.add_parser("tasks", help="list every task with its objects, randomization and success condition")
+    tasks.add_argument("--json", action="store_true", help="print the list as JSON")
+
+    collect = commands.add_parser("collect", help="collect scripted-expert demos for one task into an HDF5 file")
+    collect.add_argument("--task", required=True, help="a task name from tasks/ or a path to a .toml task file")
+    collect.add_argument("--num-demos", type=_positive_int, default=10, help="successful demos to store (default 10)")
+    collect.add_argument("--seed", type=_nonnegative_int, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
+    collect.add_argument("--out", default="data/demos", help="output folder; the file is <task>.h5 (default data/demos)")
+    collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
+    collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
+    collect.add_argument("--report-json", help="also write the collection report to this JSON file")
+    collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def _cmd_tasks(args) -> int:
+    from .taskspec import load_task, task_names
+
+    specs = [load_task(name) for name in task_names()]
+    if args.json:
+        print(json.dumps([{"name": s.name, "description": s.description, "objects": s.object_names, "randomization": s.randomization, "success": s.success_text} for s in specs], indent=2))
+        return 0
+    for spec in specs:
+        print(f"{spec.name}" + (f"  (extends {spec.extends})" if spec.extends else ""))
+        print(f"  {spec.description}")
+        print(f"  objects:        {', '.join(f'{o.name} ({o.asset})' for o in spec.objects)}")
+        print(f"  randomization:  {spec.randomization}")
+        print(f"  success:        {spec.success_text}")
+        print(f"  checked as:     {' and '.join(c.describe() for c in spec.success)}")
+        print()
+    return 0
+
+
+def _cmd_collect(args) -> int:
+    from .demos.dataset import collect, report_dict, write_json_atomic
+    from .taskspec import load_task
+
+    load_task(args.task)  # validate the task file before any simulator starts
+    report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress)
+    print(
+        f"{report.task}: expert success {report.successes}/{report.attempts} = {report.expert_success_rate:.1%}; "
+        f"{report.demos} demos, {report.frames} stored frames, {report.mean_keyframes:.1f} keyframes per demo, "
+        f"{report.seconds:.1f} s ({report.demos_per_minute:.1f} demos/min) -> {report.path}"
+    )
+    if args.report_json:
+        write_json_atomic(args.report_json, report_dict(report))
+    return 0
+
+
+COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect}
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return COMMANDS[args.command](args)
+    except UsageError as error:
+        print(f"pocr-bench: error: {error}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into a pager or head that closed early
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print("pocr-bench: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

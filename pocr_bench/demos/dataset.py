@@ -1,0 +1,200 @@
+"""Demo collection into HDF5 files in robomimic's layout.
+
+``data`` carries the task, backend, image size, package versions and the id → object name map;
+each ``data/demo_<i>`` holds, for every stored frame (every keyframe and every 10th dense frame
+before the last keyframe): ``obs/rgb``, ``obs/seg``, ``obs/proprio``, ``actions`` (the next
+keyframe: end-effector pose + gripper open), ``states`` (for ``env.reset_to``), and the dense
+low-dimensional trajectory under ``dense/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UsageError
+from .keyframes import discover_keyframes, next_keyframe_targets
+
+AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
+SEED_STRIDE = 100_000  # attempt j of collection seed S resets with seed S * SEED_STRIDE + j
+
+
+@dataclass
+class Episode:
+    seed: int
+    success: bool
+    dense_states: np.ndarray
+    ee_poses: np.ndarray
+    commanded_keyframes: list[int]
+    gripper_changes: list[int]
+    info: dict
+
+
+@dataclass
+class CollectReport:
+    task: str
+    backend: str
+    attempts: int
+    successes: int
+    demos: int
+    expert_success_rate: float
+    seconds: float
+    frames: int
+    dense_frames: int
+    mean_keyframes: float
+    demos_per_minute: float
+    failures: list[dict]
+    path: str
+
+
+def episode_seed(seed: int, attempt: int) -> int:
+    return seed * SEED_STRIDE + attempt
+
+
+def run_expert_episode(env, seed: int) -> Episode:
+    """Reset with the seed, execute the expert's keyframes while recording the dense trajectory."""
+    from .expert import expert_actions
+
+    env.reset(seed=seed)
+    env.start_recording()
+    info: dict = {"success": False, "failure": None}
+    for action in expert_actions(env):
+        info = env.execute(action)
+        if info["success"] or info["failure"]:
+            break
+    recording = env.stop_recording()
+    return Episode(seed, bool(info["success"]), np.array(recording.states), np.array(recording.ee_poses), recording.commanded_keyframes, recording.gripper_changes, info)
+
+
+def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
+    """Everything stored for one successful episode; observations are rendered from the states."""
+    dense = episode.dense_states
+    gripper = dense[:, env.state_slice("scalars")][:, 1]
+    qd = dense[:, env.state_slice("robot_qd")]
+    keyframes = discover_keyframes(qd[:, :7], gripper)
+    stored = sorted(set(range(0, keyframes[-1], AUGMENT_EVERY)) | set(keyframes[:-1]))
+    targets = next_keyframe_targets(np.array(stored), keyframes)
+    actions = np.hstack([episode.ee_poses[targets], gripper[targets, None]]).astype(np.float32)
+    rgb, seg, proprio = [], [], []
+    for frame in stored:
+        obs = env.reset_to(dense[frame])
+        rgb.append(obs["rgb"])
+        seg.append(obs["seg"])
+        proprio.append(obs["proprio"])
+    object_poses = np.stack([dense[:, env.state_slice(f"{name}/pose")] for name in env.task.object_names], axis=1)
+    return {
+        "obs/rgb": np.array(rgb, dtype=np.uint8),
+        "obs/seg": np.array(seg, dtype=np.int32),
+        "obs/proprio": np.array(proprio, dtype=np.float32),
+        "actions": actions,
+        "states": dense[stored],
+        "frame_index": np.array(stored, dtype=np.int64),
+        "is_keyframe": np.isin(stored, keyframes),
+        "keyframes": np.array(keyframes, dtype=np.int64),
+        "commanded_keyframes": np.array(episode.commanded_keyframes, dtype=np.int64),
+        "dense/states": dense,
+        "dense/joint_positions": dense[:, env.state_slice("robot_q")],
+        "dense/joint_velocities": qd,
+        "dense/ee_pose": episode.ee_poses,
+        "dense/gripper_open": gripper.astype(np.float32),
+        "dense/sim_time": dense[:, env.state_slice("scalars")][:, 0] / env.backend.sim_hz,
+        "dense/object_poses": object_poses,
+    }
+
+
+def package_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for package in ("pocr-bench", "pybullet", "numpy", "h5py", "gymnasium", "trimesh", "sapien", "mani-skill"):
+        try:
+            versions[package] = version(package)
+        except PackageNotFoundError:
+            continue
+    return versions
+
+
+def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, image_size: int = 128, backend: str = "pybullet", max_attempts: int | None = None, progress: bool = True) -> CollectReport:
+    import h5py
+    from tqdm import tqdm
+
+    from ..sim.env import KeyframeEnv
+
+    if num_demos < 1:
+        raise UsageError(f"--num-demos must be at least 1, got {num_demos}")
+    env = KeyframeEnv(task, backend=backend, image_size=image_size)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{env.task.name}.h5"
+    staging = out_dir / f".{env.task.name}.h5.tmp-{os.getpid()}"
+    max_attempts = max_attempts or max(10, 3 * num_demos)
+    start = time.perf_counter()
+    attempts = successes = frames = dense_frames = 0
+    keyframe_counts, failures = [], []
+    bar = tqdm(total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False)
+    try:
+        with h5py.File(staging, "w") as f:
+            data = f.create_group("data")
+            while successes < num_demos:
+                if attempts >= max_attempts:
+                    raise RuntimeError(f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; {num_demos} demos were asked for")
+                episode = run_expert_episode(env, episode_seed(seed, attempts))
+                attempts += 1
+                if not episode.success:
+                    failures.append({"seed": episode.seed, "failure": episode.info.get("failure"), "conditions": episode.info.get("conditions")})
+                    bar.set_postfix(attempts=attempts, failed=len(failures))
+                    continue
+                arrays = episode_arrays(env, episode)
+                group = data.create_group(f"demo_{successes}")
+                for key, value in arrays.items():
+                    compression = "gzip" if key in ("obs/rgb", "obs/seg") else None
+                    group.create_dataset(key, data=value, compression=compression, track_times=False)
+                group.attrs.update({"seed": episode.seed, "attempt": attempts - 1, "num_samples": len(arrays["actions"])})
+                successes += 1
+                frames += len(arrays["actions"])
+                dense_frames += len(episode.dense_states)
+                keyframe_counts.append(len(arrays["keyframes"]))
+                bar.update(1)
+            data.attrs.update(
+                {
+                    "total": frames,
+                    "task": env.task.name,
+                    "backend": backend,
+                    "image_size": image_size,
+                    "seed": seed,
+                    "attempts": attempts,
+                    "record_hz": 20,
+                    "versions": json.dumps(package_versions()),
+                    "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
+                    "state_layout": json.dumps({k: [s.start, s.stop] for k, s in env._layout.items()}),
+                    "env_args": json.dumps({"env_name": env.task.name, "type": "pocr_bench", "env_kwargs": {"backend": backend, "image_size": image_size}}),
+                }
+            )
+        os.replace(staging, path)
+    finally:
+        bar.close()
+        env.close()
+        if staging.exists():
+            staging.unlink()
+    seconds = time.perf_counter() - start
+    return CollectReport(
+        env.task.name, backend, attempts, successes, successes, successes / attempts, round(seconds, 3), frames, dense_frames,
+        float(np.mean(keyframe_counts)), round(60 * successes / seconds, 2), failures, str(path),
+    )
+
+
+def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    staging.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+    os.replace(staging, path)
+
+
+def report_dict(report: CollectReport) -> dict:
+    return asdict(report)

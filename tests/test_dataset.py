@@ -1,0 +1,93 @@
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from pocr_bench.demos import dataset
+from pocr_bench.demos.dataset import collect
+
+REPORT_KEYS = {"task", "backend", "attempts", "successes", "demos", "expert_success_rate", "seconds", "frames"}
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos")
+    report = collect("pick_up_cup", num_demos=2, seed=7, out_dir=out, image_size=48, progress=False)
+    return out, report
+
+
+def test_layout_and_attributes(collected):
+    out, report = collected
+    with h5py.File(out / "pick_up_cup.h5") as f:
+        data = f["data"]
+        assert data.attrs["task"] == "pick_up_cup" and data.attrs["backend"] == "pybullet"
+        assert json.loads(data.attrs["objects"]) == {"1": "target_cup", "2": "distractor_cup", "3": "robot"}
+        assert "pybullet" in json.loads(data.attrs["versions"])
+        assert sorted(data) == ["demo_0", "demo_1"]
+        demo = data["demo_0"]
+        n = demo.attrs["num_samples"]
+        assert demo["obs/rgb"].shape == (n, 48, 48, 3) and demo["obs/rgb"].dtype == np.uint8
+        assert demo["obs/seg"].shape == (n, 48, 48) and demo["obs/seg"].dtype == np.int32
+        assert demo["obs/proprio"].shape == (n, 8)
+        assert demo["actions"].shape == (n, 8) and demo["states"].shape[0] == n
+        frames = demo["frame_index"][()]
+        keyframes = demo["keyframes"][()]
+        # every 10th dense frame and every keyframe before the last are stored
+        assert set(range(0, keyframes[-1], 10)) | set(keyframes[:-1]) == set(frames)
+        # the action of a stored frame is the pose + gripper at the next keyframe
+        ee, gripper = demo["dense/ee_pose"][()], demo["dense/gripper_open"][()]
+        nxt = keyframes[np.searchsorted(keyframes, frames, side="right")]
+        np.testing.assert_allclose(demo["actions"][()], np.hstack([ee[nxt], gripper[nxt, None]]), atol=1e-6)
+        assert set(np.unique(demo["actions"][:, 7])) <= {0.0, 1.0}
+        assert demo["dense/states"].shape[0] == len(ee) > keyframes[-1]
+        assert "seed" in demo.attrs
+    assert report.demos == 2 and report.successes == 2 and report.attempts >= 2
+
+
+def test_same_arguments_same_arrays(collected, tmp_path):
+    out, _ = collected
+    collect("pick_up_cup", num_demos=2, seed=7, out_dir=tmp_path, image_size=48, progress=False)
+    with h5py.File(out / "pick_up_cup.h5") as a, h5py.File(tmp_path / "pick_up_cup.h5") as b:
+        def items(f):
+            found = {}
+            f.visititems(lambda name, obj: found.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+            return found
+
+        first, second = items(a), items(b)
+        assert first.keys() == second.keys()
+        for key in first:
+            np.testing.assert_array_equal(first[key], second[key], err_msg=key)
+
+
+def test_an_interrupted_collection_leaves_no_file(tmp_path, monkeypatch):
+    real = dataset.run_expert_episode
+    calls = {"n": 0}
+
+    def dying(env, seed):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(env, seed)
+
+    monkeypatch.setattr(dataset, "run_expert_episode", dying)
+    with pytest.raises(KeyboardInterrupt):
+        collect("close_box", num_demos=3, seed=0, out_dir=tmp_path, image_size=32, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_collect_writes_report(tmp_path):
+    report_path = tmp_path / "report.json"
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "1", "--seed", "3",
+         "--out", str(tmp_path / "demos"), "--image-size", "32", "--report-json", str(report_path), "--no-progress"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "expert success" in result.stdout
+    report = json.loads(report_path.read_text())
+    assert REPORT_KEYS <= set(report)
+    assert report["demos"] == 1 and 0 < report["expert_success_rate"] <= 1
+    assert (tmp_path / "demos" / "close_box.h5").is_file()

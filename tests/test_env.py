@@ -1,0 +1,217 @@
+"""The environment contract, checked on every task file."""
+
+import math
+
+import numpy as np
+import pytest
+
+import pocr_bench
+from pocr_bench.sim.geometry import quat_from_rpy
+
+from .conftest import TASKS
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_observation_contract(env_factory, task):
+    env = env_factory(task)
+    obs, info = env.reset(seed=0)
+    assert obs["rgb"].shape == (64, 64, 3) and obs["rgb"].dtype == np.uint8
+    assert obs["seg"].shape == (64, 64) and obs["seg"].dtype == np.int32
+    assert obs["proprio"].shape == (8,) and obs["proprio"].dtype == np.float32
+    assert set(info["objects"].values()) == set(env.task.object_names) | {"robot"}
+    assert env.observation_space.contains(obs)
+    assert not info["success"]
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_seeded_reset_repeats_exactly(env_factory, task):
+    env = env_factory(task)
+    first, _ = env.reset(seed=3)
+    state = env.get_state()
+    env.reset(seed=4)
+    env.step(pocr_bench.expert_actions(env)[0])  # something in between must not leak
+    again, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(first["rgb"], again["rgb"])
+    np.testing.assert_array_equal(first["seg"], again["seg"])
+    np.testing.assert_array_equal(state, env.get_state())
+    other, _ = env.reset(seed=5)
+    assert not np.array_equal(state, env.get_state())
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_same_keyframe_outcome(env_factory, task):
+    env = env_factory(task)
+    results = []
+    for _ in range(2):
+        env.reset(seed=11)
+        env.step(pocr_bench.expert_actions(env)[0])
+        results.append(env.get_state())
+    np.testing.assert_array_equal(results[0], results[1])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_state_round_trip(env_factory, task):
+    env = env_factory(task)
+    env.reset(seed=1)
+    env.step(pocr_bench.expert_actions(env)[0])
+    state = env.get_state()
+    obs = env.observe()
+    env.reset(seed=2)
+    restored = env.reset_to(state)
+    # PyBullet keeps base poses in single precision: a pose read back differs by < 1e-7.
+    np.testing.assert_allclose(env.get_state(), state, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(restored["rgb"], obs["rgb"])
+    np.testing.assert_array_equal(restored["seg"], obs["seg"])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_object_visible_at_reset(env_factory, task):
+    env = env_factory(task, image_size=128)
+    for seed in range(5):
+        obs, info = env.reset(seed=seed)
+        for object_id, name in info["objects"].items():
+            pixels = int((obs["seg"] == object_id).sum())
+            assert pixels >= 15, f"{name} shows {pixels} pixels at seed {seed}"
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_expert_succeeds_on_a_few_seeds(env_factory, task):
+    env = env_factory(task)
+    for seed in range(3):
+        env.reset(seed=seed)
+        for action in pocr_bench.expert_actions(env):
+            obs, reward, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        assert info["success"], f"seed {seed}: {info['conditions']} {info['failure']}"
+        assert terminated and reward == 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", TASKS)
+def test_holding_still_or_random_keyframes_do_not_succeed(env_factory, task):
+    env = env_factory(task)
+    rng = np.random.default_rng(0)
+    successes = 0
+    for episode in range(20):
+        obs, _ = env.reset(seed=1000 + episode)
+        hold = np.r_[obs["proprio"][:7], 1.0]
+        for k in range(env.task.max_keyframes):
+            if episode % 2 == 0:
+                action = hold
+            else:
+                rpy = (math.pi + rng.normal(0, 0.3), rng.normal(0, 0.3), rng.uniform(-math.pi, math.pi))
+                action = np.r_[rng.uniform((0.3, -0.3, 0.02), (0.7, 0.3, 0.4)), quat_from_rpy(rpy), rng.integers(2)]
+            _, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        successes += info["success"]
+    assert successes <= 1  # ≤ 5 % of 20
+
+
+def test_physics_blow_up_ends_the_episode_without_success(env_factory):
+    env = env_factory("pick_up_cup")
+    obs, _ = env.reset(seed=0)
+    env.set_object_pose("target_cup", (3.0, 0.0, 0.2), (0, 0, 0, 1))
+    _, _, terminated, _, info = env.step(np.r_[obs["proprio"][:7], 1.0])
+    assert terminated and not info["success"]
+    assert info["failure"] and "target_cup" in info["failure"]
+
+
+def test_malformed_action_is_rejected(env_factory):
+    env = env_factory("close_box")
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step(np.zeros(5))
+    with pytest.raises(ValueError):
+        env.step(np.full(8, np.nan))
+
+
+# ---------------------------------------------------------------------------------------------
+# Each success condition, set up directly with poses, so none can be trivially true.
+
+
+def _success(env):
+    return env._info()["success"]
+
+
+def _place(env, name, xyz, yaw=0.0):
+    env.set_object_pose(name, xyz, quat_from_rpy((0, 0, yaw)))
+
+
+def _frame_point(env, name, local):
+    from pocr_bench.sim.geometry import compose
+
+    pos, quat = env.get_object_pose(name)
+    return compose(pos, quat, local, (0, 0, 0, 1))[0]
+
+
+@pytest.mark.parametrize("task", ["pick_up_cup", "pick_up_cup_novel_distractors"])
+def test_cup_lifted_by_hand_but_not_grasped_fails(env_factory, task):
+    env = env_factory(task)
+    env.reset(seed=0)
+    pos, quat = env.get_object_pose("target_cup")
+    env.set_object_pose("target_cup", pos + (0, 0, 0.1), quat)
+    conditions = env.evaluate_success()
+    assert conditions["lifted(object=target_cup, height=0.05)"]
+    assert not conditions["grasped(object=target_cup)"]
+    assert not _success(env)
+
+
+def test_rubbish_beside_the_bin_fails_inside_succeeds(env_factory):
+    env = env_factory("put_rubbish_in_bin")
+    env.reset(seed=0)
+    _place(env, "rubbish", _frame_point(env, "bin", (0.0, 0.2, 0.0)))
+    assert not _success(env)
+    _place(env, "rubbish", _frame_point(env, "bin", (0.0, 0.0, 0.2)))  # above the bin, not in it
+    assert not _success(env)
+    _place(env, "rubbish", _frame_point(env, "bin", (0.03, -0.02, 0.01)))
+    assert _success(env)
+
+
+def test_bottle_in_the_slot_succeeds_elsewhere_fails(env_factory):
+    env = env_factory("stack_wine")
+    env.reset(seed=0)
+    assert not _success(env)
+    _place(env, "wine_bottle", _frame_point(env, "wine_rack", (0.0, 0.0, 0.079)))  # standing on the holder's walls
+    assert not _success(env)
+    _place(env, "wine_bottle", _frame_point(env, "wine_rack", (0.0, 0.0, 0.018)))
+    assert _success(env)
+
+
+def test_handset_on_the_base_succeeds_beside_fails(env_factory):
+    env = env_factory("phone_on_base")
+    env.reset(seed=0)
+    assert not _success(env)
+    _place(env, "phone", _frame_point(env, "phone_base", (0.0, 0.2, 0.0)))
+    assert not _success(env)
+    _place(env, "phone", _frame_point(env, "phone_base", (0.0, 0.0, 0.031)))
+    assert _success(env)
+
+
+def test_water_in_the_pot_succeeds_beside_fails(env_factory):
+    env = env_factory("water_plants")
+    env.reset(seed=0)
+    assert not _success(env)
+    env.drops_spawned = 5
+    for i in range(5):
+        env.backend.set_drop(i, _frame_point(env, "plant", (0.1 + 0.01 * i, 0.0, 0.01)), (0, 0, 0))
+    assert not _success(env)
+    for i in range(4):
+        env.backend.set_drop(i, _frame_point(env, "plant", (0.01 * i, 0.0, 0.05)), (0, 0, 0))
+    assert not _success(env)  # four drops are not enough
+    env.backend.set_drop(4, _frame_point(env, "plant", (0.0, 0.01, 0.05)), (0, 0, 0))
+    assert _success(env)
+
+
+@pytest.mark.parametrize("task,name", [("close_box", "box"), ("close_laptop_lid", "laptop")])
+def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name):
+    env = env_factory(task)
+    env.reset(seed=0)
+    assert not _success(env)
+    env.backend.set_joint_state(name, [math.radians(45)], [0.0])
+    assert not _success(env)
+    env.backend.set_joint_state(name, [math.radians(12)], [0.0])
+    assert not _success(env)
+    env.backend.set_joint_state(name, [math.radians(5)], [0.0])
+    assert _success(env)

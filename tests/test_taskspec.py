@@ -1,0 +1,116 @@
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pocr_bench.success import CONDITION_FUNCTIONS
+from pocr_bench.taskspec import CONDITIONS, TaskFileError, load_task, task_names, tasks_dir
+
+EXPECTED = {
+    "pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants",
+    "close_box", "close_laptop_lid", "pick_up_cup_novel_distractors",
+}
+
+
+def test_the_eight_tasks_exist_and_load():
+    assert set(task_names()) == EXPECTED
+    for name in EXPECTED:
+        spec = load_task(name)
+        assert spec.name == name
+        assert spec.description and spec.randomization and spec.success_text
+        assert spec.expert and spec.success
+
+
+def test_vocabulary_is_implemented_once():
+    assert set(CONDITIONS) == set(CONDITION_FUNCTIONS)
+
+
+def test_variant_extends_its_base():
+    base, variant = load_task("pick_up_cup"), load_task("pick_up_cup_novel_distractors")
+    assert variant.object_names == base.object_names + ["carrot", "banana"]
+    assert variant.success == base.success and variant.expert == base.expert
+    assert variant.color_palettes == base.color_palettes
+    text = (tasks_dir() / "pick_up_cup_novel_distractors.toml").read_text()
+    assert "[[expert]]" not in text and "[[success]]" not in text
+
+
+def test_distractor_palette_has_ten_non_red_colours():
+    (palette,) = load_task("pick_up_cup").color_palettes
+    assert len(palette.colors) >= 10
+    for r, g, b, _ in palette.colors:
+        assert not (r > 0.6 and g < 0.3 and b < 0.3), "a distractor colour looks red"
+
+
+def test_task_by_path(tmp_path):
+    path = tmp_path / "copy.toml"
+    path.write_text((tasks_dir() / "close_box.toml").read_text())
+    assert load_task(str(path)).name == "close_box"
+
+
+BASE = (Path(__file__).parent.parent / "tasks" / "close_box.toml").read_text()
+
+MALFORMED = [
+    ("syntax", BASE.replace('name = "close_box"', 'name = "close_box'), "syntax"),
+    ("unknown field", BASE + '\ncolour_scheme = "x"\n', "colour_scheme"),
+    ("wrong type", BASE.replace("max_keyframes = 7", 'max_keyframes = "seven"'), "max_keyframes"),
+    ("condition object", BASE.replace('joint_at = { object = "box"', 'joint_at = { object = "crate"'), "success[0].joint_at.object"),
+    ("waypoint frame", BASE.replace('frame = "box"\nxyz = [0.17, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.17, 0.0, 0.3]'), "expert[0].frame"),
+    ("bad range", BASE.replace("x = [0.48, 0.58]", "x = [0.58, 0.48]"), "objects[0].spawn.x"),
+    ("unknown asset", BASE.replace('asset = "hinged_box"', 'asset = "crate"'), "objects[0].asset"),
+    ("unknown joint", BASE.replace("joints = { lid = [1.80, 1.90] }", "joints = { door = 1.0 }"), "objects[0].joints.door"),
+]
+
+
+@pytest.mark.parametrize("case,text,field", MALFORMED, ids=[m[0] for m in MALFORMED])
+def test_malformed_task_names_file_and_field(tmp_path, case, text, field):
+    path = tmp_path / "broken.toml"
+    path.write_text(text)
+    with pytest.raises(TaskFileError) as error:
+        load_task(str(path))
+    assert str(path) in str(error.value)
+    assert field in str(error.value)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["collect", "--task", "no_such_task"], "unknown task 'no_such_task'"),
+        (["collect", "--task", "close_box", "--num-demos", "0"], "--num-demos"),
+        (["collect", "--task", "close_box", "--image-size", "9000"], "image size"),
+        (["collect", "--task", "close_box", "--backend", "mujoco"], "--backend"),
+        (["collect", "--task", "missing/file.toml"], "does not exist"),
+        (["fly"], "invalid choice"),
+    ],
+)
+def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
+    result = _cli(*args)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_malformed_task_file_on_the_cli(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text(MALFORMED[1][1])
+    result = _cli("collect", "--task", str(path), "--out", str(tmp_path / "out"))
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "colour_scheme" in result.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_tasks_command_lists_everything_without_torch():
+    code = (
+        "import sys; from pocr_bench.cli import main; rc = main(['tasks']);"
+        "assert rc == 0; assert 'torch' not in sys.modules and 'pybullet' not in sys.modules, 'heavy import'"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    for name in EXPECTED:
+        assert name in result.stdout
+    assert "randomization:" in result.stdout and "success:" in result.stdout
