@@ -58,7 +58,7 @@ MALFORMED = [
     ("waypoint frame", BASE.replace('frame = "box"\nxyz = [0.17, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.17, 0.0, 0.3]'), "expert[0].frame"),
     ("bad range", BASE.replace("x = [0.48, 0.58]", "x = [0.58, 0.48]"), "objects[0].spawn.x"),
     ("unknown asset", BASE.replace('asset = "hinged_box"', 'asset = "crate"'), "objects[0].asset"),
-    ("unknown joint", BASE.replace("joints = { lid = [1.80, 1.90] }", "joints = { door = 1.0 }"), "objects[0].joints.door"),
+    ("unknown joint", BASE.replace("joints = { lid = 1.95 }", "joints = { door = 1.0 }"), "objects[0].joints.door"),
 ]
 
 

@@ -92,8 +92,11 @@ class Backend(ABC):
 
     # Camera ------------------------------------------------------------------------------
     @abstractmethod
-    def render(self) -> tuple[np.ndarray, np.ndarray]:
-        """rgb uint8 (H, W, 3) and object-id segmentation int32 (H, W), 0 = background."""
+    def render(self, size: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """rgb uint8 (H, W, 3) and object-id segmentation int32 (H, W), 0 = background.
+
+        ``size`` overrides the camera's image size for this frame only.
+        """
 
     def close(self) -> None:
         pass

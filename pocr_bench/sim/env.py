@@ -33,6 +33,7 @@ SETTLE_S = (0.1, 0.8)     # hold the target at least / at most this long
 GRIPPER_S = (0.15, 0.6)
 MIN_VISIBLE_FRACTION = 0.001  # an object hidden behind another at reset is re-placed
 VISIBILITY_TRIES = 20
+VISIBILITY_IMAGE_SIZE = 128
 WORKSPACE_LOW = np.array([-0.3, -0.75, -0.05])
 WORKSPACE_HIGH = np.array([1.05, 0.75, 1.2])
 ACTION_LOW = np.array([-1, -1, -0.2, -1, -1, -1, -1, 0], dtype=np.float32)
@@ -126,8 +127,11 @@ class KeyframeEnv(gym.Env):
         return self.observe(), self._info()
 
     def _all_visible(self) -> bool:
-        """Whether every task object covers at least MIN_VISIBLE_FRACTION of the image."""
-        seg = self.backend.render()[1]
+        """Whether every task object covers at least MIN_VISIBLE_FRACTION of the image.
+
+        Checked at a fixed resolution, so an episode does not depend on the image size asked for.
+        """
+        seg = self.backend.render(VISIBILITY_IMAGE_SIZE)[1]
         counts = np.bincount(seg.ravel(), minlength=len(self.objects) + 1)
         return bool(np.all(counts[1 : len(self.task.objects) + 1] >= MIN_VISIBLE_FRACTION * seg.size))
 

@@ -49,7 +49,11 @@ class PyBulletBackend(Backend):
         self._inertial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for i, (name, model) in enumerate(models.items()):
             # Parked apart in free space until an episode places them: no contacts to carry over.
-            body = pb.loadURDF(str(write_urdf(model, model.kind)), self._parking(i), useFixedBase=model.fixed_base, flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            flags = pb.URDF_USE_INERTIA_FROM_FILE
+            if model.joint_names:
+                # A shut lid must rest on its box: PyBullet skips parent-child contacts by default.
+                flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT
+            body = pb.loadURDF(str(write_urdf(model, model.kind)), self._parking(i), useFixedBase=model.fixed_base, flags=flags, physicsClientId=c)
             self.bodies[name] = body
             # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
             dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
@@ -228,8 +232,8 @@ class PyBulletBackend(Backend):
         return PARK + np.array([0.05 * index, 0.0, 0.006])
 
     # ------------------------------------------------------------------------------- camera
-    def render(self):
-        size = self.camera.image_size
+    def render(self, size: int | None = None):
+        size = size or self.camera.image_size
         _, _, rgba, _, seg = pb.getCameraImage(
             size, size, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
             physicsClientId=self.client,
