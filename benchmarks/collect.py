@@ -2,10 +2,11 @@
 
     python benchmarks/collect.py [--task pick_up_cup] [--repeats 3] [--demos 5]
 
-For one expert episode the harness (keyframe execution with IK, recording, keyframe discovery,
-rendering the stored frames, HDF5 writing) is timed against a bare loop making the same number
-of ``stepSimulation`` and ``getCameraImage`` calls on the same scene. The ratio bare / harness
-is the share of the harness's time spent in unavoidable simulation and rendering (goal ≥ 0.7).
+For one expert episode the harness (reset with its visibility check, keyframe execution with
+IK, recording, keyframe discovery, rendering the stored frames, HDF5 writing) is timed against a
+bare loop of raw PyBullet calls over the same episode: the same joint trajectory, the same
+number of ``stepSimulation`` calls and the same frames rendered. The ratio bare / harness is the
+share of the harness's time that simulation and rendering need anyway (goal ≥ 0.7).
 """
 
 from __future__ import annotations
@@ -27,26 +28,37 @@ from pocr_bench.sim.env import KeyframeEnv  # noqa: E402
 from pocr_bench.taskspec import task_names  # noqa: E402
 
 
-def harness_episode(env: KeyframeEnv, seed: int, out: Path) -> tuple[float, int, int]:
+def harness_episode(env: KeyframeEnv, seed: int, out: Path) -> tuple[float, dict]:
     start = time.perf_counter()
     episode = run_expert_episode(env, seed)
-    steps = env.sim_steps + int(0.1 * env.backend.sim_hz)  # plus the settle at reset
     arrays = episode_arrays(env, episode)
     with h5py.File(out, "w") as f:
         for key, value in arrays.items():
-            f.create_dataset(key, data=value, compression="gzip" if key.startswith("obs/") else None)
-    renders = len(arrays["actions"]) + 1  # stored frames + the visibility check at reset
-    return time.perf_counter() - start, steps, renders
+            compressed = {"compression": "gzip", "compression_opts": 1} if key.startswith("obs/") else {}
+            f.create_dataset(key, data=value, **compressed)
+    return time.perf_counter() - start, arrays
 
 
-def bare_loop(env: KeyframeEnv, steps: int, renders: int) -> float:
-    backend = env.backend
+def bare_loop(env: KeyframeEnv, seed: int, arrays: dict) -> float:
+    """The same episode with raw PyBullet calls only: drive the joints along the recorded
+    trajectory (one motor command per recorded frame), step the same number of times, and
+    render the same frames, so the images have the same content as the harness's."""
+    env.reset(seed=seed)
+    backend, client = env.backend, env.backend.client
     size = env.camera.image_size
+    joints = list(range(7)) + [9, 10]
+    trajectory = arrays["dense/joint_positions"]
+    rendered = set(arrays["frame_index"].tolist())
+    settle = int(0.1 * backend.sim_hz)
     start = time.perf_counter()
-    for _ in range(steps):
-        pb.stepSimulation(physicsClientId=backend.client)
-    for _ in range(renders):
-        pb.getCameraImage(size, size, backend._view, backend._proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=backend.client)
+    for _ in range(settle):
+        pb.stepSimulation(physicsClientId=client)
+    for frame, q in enumerate(trajectory):
+        if frame in rendered:
+            pb.getCameraImage(size, size, backend._view, backend._proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=client)
+        pb.setJointMotorControlArray(backend.robot, joints, pb.POSITION_CONTROL, targetPositions=list(q), physicsClientId=client)
+        for _ in range(env.record_every):
+            pb.stepSimulation(physicsClientId=client)
     return time.perf_counter() - start
 
 
@@ -62,13 +74,13 @@ def main():
     ratios, harness_times, bare_times = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
-            harness, steps, renders = harness_episode(env, seed=r, out=Path(tmp) / f"{r}.h5")
-            env.reset(seed=r)
-            bare = bare_loop(env, steps, renders)
+            harness, arrays = harness_episode(env, seed=r, out=Path(tmp) / f"{r}.h5")
+            bare = bare_loop(env, r, arrays)
             ratios.append(bare / harness)
             harness_times.append(harness)
             bare_times.append(bare)
-    print(f"task {args.task}, image {args.image_size}², {steps} sim steps and {renders} renders per episode")
+    steps = len(arrays["dense/joint_positions"]) * env.record_every
+    print(f"task {args.task}, image {args.image_size}², about {steps} sim steps and {len(arrays['frame_index'])} renders per episode")
     print(f"bare PyBullet loop  : {statistics.median(bare_times) * 1000:7.1f} ms / episode")
     print(f"harness (collect)   : {statistics.median(harness_times) * 1000:7.1f} ms / episode")
     print(f"ratio bare/harness  : {statistics.median(ratios):.2f}  (goal >= 0.7)")

@@ -25,7 +25,7 @@ from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, 
 BACKENDS = ("pybullet", "sapien")
 
 RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
-IK_EVERY = 2              # sim steps between IK solves (120 Hz at 240 Hz physics)
+IK_EVERY = 4              # sim steps between IK solves (60 Hz at 240 Hz physics)
 LINEAR_SPEED = 0.3        # m/s along the ramp
 ANGULAR_SPEED = 1.2       # rad/s along the ramp
 MIN_MOVE_S, MAX_MOVE_S = 0.4, 4.0
@@ -116,7 +116,8 @@ class KeyframeEnv(gym.Env):
             self._sample_episode(self.np_random)
             for _ in range(int(0.1 * self.backend.sim_hz)):
                 self._tick()
-            if self._all_visible():
+            frame = self.backend.render(VISIBILITY_IMAGE_SIZE)
+            if self._all_visible(frame[1]):
                 break
             self.backend.restore_pristine()
         else:
@@ -124,14 +125,15 @@ class KeyframeEnv(gym.Env):
         self._start = {name: self.object_position(name) for name in self.task.object_names}
         self.sim_steps = 0
         self._recording = None
+        if self.camera.image_size == VISIBILITY_IMAGE_SIZE:  # the check's frame is this observation
+            return {"rgb": frame[0], "seg": frame[1], "proprio": self.proprio()}, self._info()
         return self.observe(), self._info()
 
-    def _all_visible(self) -> bool:
+    def _all_visible(self, seg: np.ndarray) -> bool:
         """Whether every task object covers at least MIN_VISIBLE_FRACTION of the image.
 
         Checked at a fixed resolution, so an episode does not depend on the image size asked for.
         """
-        seg = self.backend.render(VISIBILITY_IMAGE_SIZE)[1]
         counts = np.bincount(seg.ravel(), minlength=len(self.objects) + 1)
         return bool(np.all(counts[1 : len(self.task.objects) + 1] >= MIN_VISIBLE_FRACTION * seg.size))
 
