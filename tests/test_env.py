@@ -38,15 +38,29 @@ def test_seeded_reset_repeats_exactly(env_factory, task):
     assert not np.array_equal(state, env.get_state())
 
 
+def _expert_episode(env, seed):
+    env.reset(seed=seed)
+    for action in pocr_bench.expert_actions(env):
+        env.step(action)
+    return env.get_state()
+
+
 @pytest.mark.parametrize("task", TASKS)
-def test_same_seed_same_keyframe_outcome(env_factory, task):
+def test_same_seed_same_episode_whatever_ran_before(env_factory, task):
     env = env_factory(task)
-    results = []
-    for _ in range(2):
-        env.reset(seed=11)
-        env.step(pocr_bench.expert_actions(env)[0])
-        results.append(env.get_state())
-    np.testing.assert_array_equal(results[0], results[1])
+    first = _expert_episode(env, 11)
+    _expert_episode(env, 12)  # a different episode in between must leave no trace
+    again = _expert_episode(env, 11)
+    if env.task.pouring is None:
+        np.testing.assert_array_equal(first, again)
+        return
+    # Known limit: poured drops (2 g spheres bouncing in the pot) replay to within 0.1 mm, not
+    # bit for bit; everything else, and how many drops landed, must match exactly.
+    drops = env.state_slice("drops")
+    rest = np.ones(env.state_size, dtype=bool)
+    rest[drops] = False
+    np.testing.assert_array_equal(first[rest], again[rest])
+    np.testing.assert_allclose(first[drops], again[drops], rtol=0, atol=1e-4)
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -326,7 +326,7 @@ def hinged_box(color: RGBA, size: tuple = (0.16, 0.12, 0.08), wall: float = 0.00
 
 
 @generator("laptop")
-def laptop(color: RGBA, size: tuple = (0.2, 0.27, 0.016)):
+def laptop(color: RGBA, size: tuple = (0.16, 0.24, 0.014), max_open_deg: float = 120.0):
     """A laptop: a keyboard base and a screen hinged at the back edge."""
     sx, sy, sz = size
     base_mesh, base_collision = _box_part(size, (0, 0, sz / 2))
@@ -335,7 +335,10 @@ def laptop(color: RGBA, size: tuple = (0.2, 0.27, 0.016)):
     display = _placed(tm_box(extents=(sx * 0.85, sy * 0.9, 0.002)), (-sx / 2, 0, 0.0))
     base_visuals = [Visual(base_mesh, color), Visual(_merge([keyboard, touchpad]), (0.12, 0.12, 0.14, 1.0), primary=False)]
     screen = Visual(display, (0.1, 0.15, 0.3, 1.0), primary=False)
-    return _hinged("laptop", base_visuals, [base_collision], (sx, sy, 0.01), sz, color, lid_extra=(screen,), footprint=math.hypot(sx, sy) / 2 + 0.03)
+    return _hinged(
+        "laptop", base_visuals, [base_collision], (sx, sy, 0.008), sz, color, lid_extra=(screen,),
+        footprint=math.hypot(sx, sy) / 2 + 0.03, max_open=math.radians(max_open_deg),
+    )
 
 
 @generator("carrot")

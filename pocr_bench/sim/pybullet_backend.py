@@ -26,7 +26,8 @@ class PyBulletBackend(Backend):
         c = self.client
         pb.setTimeStep(1.0 / self.sim_hz, physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
-        pb.setPhysicsEngineParameter(numSolverIterations=80, physicsClientId=c)
+        # Sorted contact pairs: the solver order must not depend on what an earlier episode touched.
+        pb.setPhysicsEngineParameter(numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c)
         data = pybullet_data.getDataPath()
         self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, -0.75], physicsClientId=c)
         table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], physicsClientId=c)
@@ -68,6 +69,8 @@ class PyBulletBackend(Backend):
             self.joint_links[name] = [links[n] for n in model.joint_names]
             for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
                 pb.changeDynamics(body, link, lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+            # Sleep timers are not part of a saved state; bodies that never sleep replay exactly.
+            pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
             self.primary_shapes[name] = self._primary_shapes(body, model)
             self.set_object_color(name, colors[name])
 
@@ -76,7 +79,9 @@ class PyBulletBackend(Backend):
             shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=drop_radius, physicsClientId=c)
             visual = pb.createVisualShape(pb.GEOM_SPHERE, radius=drop_radius, rgbaColor=[0.2, 0.45, 0.95, 1], physicsClientId=c)
             for i in range(drops):
-                self.drop_bodies.append(pb.createMultiBody(0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c))
+                drop = pb.createMultiBody(0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c)
+                pb.changeDynamics(drop, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+                self.drop_bodies.append(drop)
 
         # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
         self.robot_id = len(self.names) + 1
@@ -87,10 +92,18 @@ class PyBulletBackend(Backend):
         self._seg_lut[self.robot + 1] = self.robot_id
         self._view = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
         self._proj = pb.computeProjectionMatrixFOV(camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c)
+        self._open_all_joints()
         self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
         self.command_arm(HOME_ARM)
         self.command_gripper(True)
         self._pristine = pb.saveState(physicsClientId=c)
+
+    def _open_all_joints(self):
+        """Swing every hinge to its upper limit, where no link of an object touches another."""
+        for name, links in self.joint_links.items():
+            for link in links:
+                upper = pb.getJointInfo(self.bodies[name], link, physicsClientId=self.client)[9]
+                pb.resetJointState(self.bodies[name], link, upper, 0.0, physicsClientId=self.client)
 
     @staticmethod
     def _parking(index: int) -> list[float]:
@@ -124,6 +137,7 @@ class PyBulletBackend(Backend):
             self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
         for i in range(len(self.drop_bodies)):
             self.set_drop(i, [10.0 + i, 1.0, 2.0], (0, 0, 0))
+        self._open_all_joints()
         pb.performCollisionDetection(physicsClientId=self.client)
         # Saved states hold positions, velocities and contacts, not motor targets or colours.
         pb.restoreState(self._pristine, physicsClientId=self.client)
