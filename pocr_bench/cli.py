@@ -57,7 +57,51 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
     collect.add_argument("--report-json", help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
+    segcheck.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
+    segcheck.add_argument("--where", required=True, choices=["gt", "felzenszwalb", "sam"], help="the mask proposer")
+    segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
+    segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
+    segcheck.add_argument("--report-json", help="also write the report to this JSON file")
+
+    weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
+    weights.add_argument("action", choices=["list", "download", "verify"])
+    weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
+    weights.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     return parser
+
+
+def _cmd_segcheck(args) -> int:
+    from .demos.dataset import write_json_atomic
+    from .segcheck import format_table, run_segcheck
+
+    report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
+    print(format_table([report]))
+    timing = ", ".join(f"{k} {v:.1f} ms" for k, v in report["ms_per_frame"].items())
+    print(f"per frame: {timing}")
+    if report["screening_fit_seconds"] is not None:
+        print(f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}")
+    if args.report_json:
+        write_json_atomic(args.report_json, report)
+    return 0
+
+
+def _cmd_weights(args) -> int:
+    from .what import weights
+
+    root = weights.weights_dir(args.weights_dir)
+    if args.action == "download":
+        if not args.name:
+            raise UsageError("`weights download` needs a model name (see `pocr-bench weights list`)")
+        print(f"{args.name}: saved to {weights.download(args.name, root)}")
+        return 0
+    rows = weights.status(root) if args.action == "list" else weights.verify(root)
+    print(f"weights folder: {root}")
+    for row in rows:
+        print(f"  {row['name']:14s} {'present' if row['present'] else 'missing':8s} {row['checksum']:26s} {row['path']}")
+        if not row["present"]:
+            print(f"  {'':14s} get it: {row['how']}")
+    return 0
 
 
 def _cmd_tasks(args) -> int:
@@ -94,7 +138,7 @@ def _cmd_collect(args) -> int:
     return 0
 
 
-COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect}
+COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,132 @@
+"""``pocr-bench segcheck``: a segmenter's masks against ground truth, on a demo dataset.
+
+Per frame: FG-ARI of the bound slots' label map against the simulator's segmentation. Per demo:
+slot-binding accuracy by the paper's procedure (the demo's first frame matches ground-truth
+objects to slots by IoU; every frame then checks each object is still in its slot).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UsageError
+from .where.metrics import binding_accuracy, fg_ari, labels_from_masks
+from .where.pipeline import WhereConfig, WherePipeline, make_segmenter
+
+REFERENCE_IMAGES = 50
+
+
+@dataclass
+class Demo:
+    name: str
+    rgb: np.ndarray
+    seg: np.ndarray
+
+
+def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise UsageError(f"demo file {path} does not exist: collect one with `pocr-bench collect --task T --out DIR`")
+    try:
+        with h5py.File(path, "r") as f:
+            data = f["data"]
+            attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in data.attrs.items()}
+            names = sorted(data, key=lambda n: int(n.split("_")[1]))[:max_demos]
+            demos = [Demo(n, data[n]["obs/rgb"][()], data[n]["obs/seg"][()]) for n in names]
+    except (OSError, KeyError) as e:
+        raise UsageError(f"{path} is not a pocr-bench demo file ({e}): collect one with `pocr-bench collect`") from None
+    if not demos:
+        raise UsageError(f"{path} holds no demos")
+    return attrs, demos
+
+
+def file_digest(path: str | Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Path, data_digest: str):
+    """The task's screening model, fitted once from the demos' initial frames and cached."""
+    from .where.screening import BackgroundModel, fit_background
+
+    path = cache_dir / "screening" / f"{task}-{data_digest[:16]}.npz"
+    if path.is_file():
+        try:
+            return BackgroundModel.load(path), path
+        except (OSError, ValueError, KeyError):
+            path.unlink()  # a damaged artifact is refitted
+    images = np.stack([d.rgb[0] for d in demos[:REFERENCE_IMAGES]])
+    model = fit_background(images, featurize)
+    model.save(path)
+    return model, path
+
+
+def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
+    from .assets import cache_dir
+    from .what.efficientnet import load_effnet
+
+    attrs, demos = read_demos(data, max_demos)
+    task = attrs["task"]
+    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+    robot_id = next(k for k, v in objects.items() if v == "robot")
+    config = WhereConfig(segmenter=where)
+    effnet = load_effnet()
+    featurize = lambda images: effnet.dense_features(images, stride=config.feature_stride).cpu().numpy()  # noqa: E731
+    background, background_path = (None, None)
+    if config.screens:
+        background, background_path = background_model_for(task, demos, featurize, cache_dir(), file_digest(data))
+    segmenter = make_segmenter(config, robot_id, weights_dir)
+    pipeline = WherePipeline(config, segmenter, featurize, background, demos[0].rgb[0], demos[0].seg[0])
+    counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
+
+    aris, seconds = [], {}
+    correct = counted = 0
+    start = time.perf_counter()
+    for demo in demos:
+        pipeline.new_episode()
+        slot_masks = []
+        for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
+            frame = pipeline(rgb, seg)
+            slot_masks.append(frame.binding.masks)
+            ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
+            aris.append(ari)
+            for key, value in frame.seconds.items():
+                seconds.setdefault(key, []).append(value)
+            if recorder is not None:
+                recorder(demo.name, index, rgb, seg, frame, ari)
+        _, c, n = binding_accuracy(list(demo.seg), slot_masks, counted_ids, min_pixels=config.min_area)
+        correct, counted = correct + c, counted + n
+    return {
+        "task": task,
+        "where": where,
+        "demos": len(demos),
+        "frames": len(aris),
+        "fg_ari_mean": float(np.mean(aris)),
+        "fg_ari_min": float(np.min(aris)),
+        "binding_accuracy": correct / counted if counted else 1.0,
+        "bindings_counted": counted,
+        "num_slots": config.num_slots,
+        "screening": config.screens,
+        "screening_fit_seconds": background.fit_seconds if background is not None else None,
+        "screening_artifact": str(background_path) if background_path else None,
+        "ms_per_frame": {k: 1000 * float(np.mean(v)) for k, v in seconds.items()},
+        "seconds": time.perf_counter() - start,
+    }
+
+
+def format_table(reports: list[dict]) -> str:
+    lines = [f"{'task':32s} {'where':13s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}"]
+    for r in reports:
+        lines.append(f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} {r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%")
+    return "\n".join(lines)

@@ -1,0 +1,42 @@
+"""A small CNN trained from scratch together with the policy (the no-pre-training baseline)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .resnet import Encoder, resize
+
+
+class ScratchCNN(Encoder):
+    """Four stride-2 convolutions with ReLU, global average pooling and a linear layer.
+
+    `forward` takes float NCHW images in 0..1 (resized to `image_size` when they differ) and keeps
+    gradients; `encode` takes uint8 (N, H, W, 3) images like every other encoder.
+    """
+
+    name = "scratch"
+    frozen = False
+
+    def __init__(self, output_dim: int = 256, image_size: int = 128):
+        super().__init__()
+        self.output_dim = int(output_dim)
+        self.image_size = int(image_size)
+        channels = (3, 32, 64, 128, 256)
+        layers = []
+        for i, (cin, cout) in enumerate(zip(channels[:-1], channels[1:])):
+            kernel = 5 if i == 0 else 3
+            layers += [nn.Conv2d(cin, cout, kernel, stride=2, padding=kernel // 2), nn.ReLU(inplace=True)]
+        self.features = nn.Sequential(*layers)
+        self.head = nn.Linear(channels[-1], self.output_dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = resize(images, self.image_size)
+        x = self.features(x).mean(dim=(2, 3))
+        return self.head(x)
+
+    def preprocess(self, x):
+        return x / 255.0
+
+    def embed(self, x):
+        return self(x)

@@ -1,0 +1,1 @@
+"""Where: mask proposals, foreground screening, NMS and slot binding."""

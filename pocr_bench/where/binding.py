@@ -1,0 +1,132 @@
+"""Slot binding: match each frame's masks to the reference frame's slots (POCR, Section III-A).
+
+Every candidate mask is described by ROI-pooling a dense feature map inside it; the cost of
+giving candidate j to slot i is the cosine distance between their descriptors. Hungarian
+matching (``scipy.optimize.linear_sum_assignment``) gives each slot at most one mask; slots
+without a match, or matched above ``max_cost``, are empty.
+
+An episode's first frame is matched to the reference slots on appearance alone (objects sit
+anywhere in a new episode). Later frames are matched to each slot as it was last seen in this
+episode, with a term on centroid distance as well: this keeps look-alike objects (two identical
+tomatoes, a dark handset and its dark base) in their slots, which appearance cannot, and brings
+an object back to its own slot after it was hidden for a while.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+
+def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
+    channels, h, w = feature_map.shape
+    if len(masks) == 0:
+        return np.zeros((0, channels), dtype=np.float32)
+    weights = np.stack([cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) for m in masks])
+    weights = weights.reshape(len(masks), -1)
+    empty = weights.sum(1) <= 1e-6
+    if empty.any():  # a mask smaller than a feature cell: take the cell under its centroid
+        for i in np.nonzero(empty)[0]:
+            ys, xs = np.nonzero(masks[i])
+            cy, cx = (int(ys.mean() * h / masks.shape[1]), int(xs.mean() * w / masks.shape[2])) if len(ys) else (0, 0)
+            weights[i, cy * w + cx] = 1.0
+    weights /= weights.sum(1, keepdims=True)
+    return weights @ feature_map.reshape(channels, -1).T
+
+
+def centroids(masks: np.ndarray) -> np.ndarray:
+    """Normalised (x, y) centroids of masks; (0.5, 0.5) for an empty mask."""
+    out = np.full((len(masks), 2), 0.5, dtype=np.float32)
+    for i, mask in enumerate(masks):
+        ys, xs = np.nonzero(mask)
+        if len(ys):
+            out[i] = (xs.mean() / mask.shape[1], ys.mean() / mask.shape[0])
+    return out
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-8)
+
+
+@dataclass
+class Binding:
+    masks: np.ndarray        # (k, H, W) bool, empty where the slot is unmatched
+    valid: np.ndarray        # (k,) bool
+    assignment: np.ndarray   # (k,) index into the candidates, -1 when unmatched
+    cost: np.ndarray         # (k, M) the cost matrix that was matched (inf for slots never bound)
+    features: np.ndarray     # (k, C) each slot's descriptor as last seen in the episode
+    centroids: np.ndarray    # (k, 2) each slot's centroid as last seen
+    seen: np.ndarray         # (k,) bool: the slot has been bound at some frame of the episode
+
+
+class SlotBinder:
+    def __init__(self, reference_features: np.ndarray, num_slots: int = 10, position_weight: float = 1.0, max_cost: float = np.inf):
+        if len(reference_features) > num_slots:
+            raise ValueError(f"{len(reference_features)} reference slots exceed num_slots={num_slots}")
+        reference = np.asarray(reference_features, dtype=np.float32)
+        self.reference = np.zeros((num_slots, reference.shape[1]), dtype=np.float32)
+        self.reference[: len(reference)] = _unit(reference)
+        self.has_reference = np.arange(num_slots) < len(reference)
+        self.num_slots = num_slots
+        self.position_weight = position_weight
+        self.max_cost = max_cost
+
+    def cost_matrix(self, features: np.ndarray, candidate_centroids: np.ndarray, previous: Binding | None = None) -> np.ndarray:
+        candidates = _unit(np.asarray(features, dtype=np.float32))
+        slots = self.reference.copy()
+        tracked = np.zeros(self.num_slots, dtype=bool)
+        if previous is not None:
+            tracked = previous.seen
+            slots[tracked] = _unit(previous.features[tracked])
+        cost = 1.0 - slots @ candidates.T
+        if previous is not None and self.position_weight:
+            distance = np.linalg.norm(previous.centroids[:, None] - candidate_centroids[None], axis=-1)
+            cost[tracked] += self.position_weight * distance[tracked]
+        cost[~(self.has_reference | tracked)] = np.inf
+        return cost
+
+    def bind(self, masks: np.ndarray, features: np.ndarray, previous: Binding | None = None) -> Binding:
+        shape = masks.shape[1:]
+        candidate_centroids = centroids(masks)
+        cost = self.cost_matrix(features, candidate_centroids, previous) if len(masks) else np.zeros((self.num_slots, 0), np.float32)
+        assignment = np.full(self.num_slots, -1)
+        usable = np.nonzero(np.isfinite(cost).any(1))[0]
+        if cost.size and len(usable):
+            rows, cols = linear_sum_assignment(cost[usable])
+            for r, c in zip(usable[rows], cols):
+                if cost[r, c] <= self.max_cost:
+                    assignment[r] = c
+        valid = assignment >= 0
+        slot_masks = np.zeros((self.num_slots,) + shape, dtype=bool)
+        slot_masks[valid] = masks[assignment[valid]]
+        # Each slot remembers its object as last seen, so an unmatched slot keeps its memory.
+        slot_features = previous.features.copy() if previous is not None else np.zeros_like(self.reference)
+        slot_centroids = previous.centroids.copy() if previous is not None else np.zeros((self.num_slots, 2), dtype=np.float32)
+        seen = previous.seen | valid if previous is not None else valid.copy()
+        slot_features[valid] = np.asarray(features, dtype=np.float32)[assignment[valid]]
+        slot_centroids[valid] = candidate_centroids[assignment[valid]]
+        return Binding(slot_masks, valid, assignment, cost, slot_features, slot_centroids, seen)
+
+
+def location_features(masks: np.ndarray, valid: np.ndarray, kind: str) -> np.ndarray:
+    """Per-slot location: 'bbox' (x1, y1, x2, y2 normalised), 'centroid' (x, y) or 'none'."""
+    count = len(masks)
+    if kind == "none":
+        return np.zeros((count, 0), dtype=np.float32)
+    if kind == "centroid":
+        out = centroids(masks)
+        out[~valid] = 0.0
+        return out
+    if kind != "bbox":
+        raise ValueError(f"unknown location {kind!r}: use bbox, centroid or none")
+    out = np.zeros((count, 4), dtype=np.float32)
+    h, w = masks.shape[1:]
+    for i in np.nonzero(valid)[0]:
+        ys, xs = np.nonzero(masks[i])
+        if len(ys):
+            out[i] = (xs.min() / w, ys.min() / h, (xs.max() + 1) / w, (ys.max() + 1) / h)
+    return out

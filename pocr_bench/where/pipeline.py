@@ -1,0 +1,122 @@
+"""The where pipeline: propose masks, screen out background, NMS, bind to k reference slots."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import UsageError
+from .binding import Binding, SlotBinder, roi_pool
+from .nms import greedy_nms
+from .screening import BackgroundModel, Featurizer
+
+SEGMENTERS = ("gt", "felzenszwalb", "sam")
+
+
+@dataclass(frozen=True)
+class WhereConfig:
+    segmenter: str = "gt"
+    num_slots: int = 10
+    # Screening is for segmenters that propose background regions; ground truth has none.
+    screening: bool | None = None
+    max_mask_overlap: float = 0.3
+    max_background_overlap: float = 0.5
+    min_area: int = 8
+    position_weight: float = 0.3
+    include_robot: bool = True
+    # EfficientNet-Lite0 feature map used for ROI pooling and screening: stride 8 (40 channels,
+    # 28x28) keeps a 20-pixel object apart from the gripper holding it; stride 16 blurs them.
+    feature_stride: int = 8
+
+    def __post_init__(self):
+        if self.segmenter not in SEGMENTERS:
+            raise UsageError(f"unknown segmenter {self.segmenter!r}: choose one of {', '.join(SEGMENTERS)}")
+        if self.num_slots < 1:
+            raise UsageError(f"num_slots must be at least 1, got {self.num_slots}")
+
+    @property
+    def screens(self) -> bool:
+        return self.segmenter != "gt" if self.screening is None else self.screening
+
+
+def make_segmenter(config: WhereConfig, robot_id: int | None = None, weights_dir=None):
+    if config.segmenter == "gt":
+        from .gt import GroundTruthSegmenter
+
+        return GroundTruthSegmenter(robot_id, config.include_robot)
+    if config.segmenter == "felzenszwalb":
+        from .weightfree import FelzenszwalbSegmenter
+
+        return FelzenszwalbSegmenter()
+    from .sam import SamConfig, SamSegmenter
+
+    return SamSegmenter(SamConfig(), weights_dir=weights_dir)
+
+
+@dataclass
+class FrameSlots:
+    """Everything the where pipeline decided for one frame (what the debugger shows)."""
+
+    binding: Binding
+    proposals: np.ndarray             # (M, H, W) all proposed masks
+    background: np.ndarray | None     # (H, W) screened-out pixels
+    screened_out: list[int]           # proposals dropped for lying on the background
+    suppressed: list[int]             # proposals dropped by NMS for overlapping a kept mask
+    kept: list[int]                   # proposals that reached binding, in binding order
+    seconds: dict = field(default_factory=dict)
+
+
+class WherePipeline:
+    def __init__(self, config: WhereConfig, segmenter, featurize: Featurizer, background: BackgroundModel | None, reference_rgb: np.ndarray, reference_seg: np.ndarray | None = None):
+        self.config, self.segmenter, self.featurize, self.background = config, segmenter, featurize, background
+        if config.screens and background is None:
+            raise ValueError("screening is on but no background model was given")
+        reference = self._candidates(reference_rgb, reference_seg)
+        self.reference_masks = reference["masks"][: config.num_slots]
+        self.binder = SlotBinder(reference["features"][: config.num_slots], config.num_slots, config.position_weight)
+        self.previous: Binding | None = None
+
+    def new_episode(self) -> None:
+        """Forget the previous frame: the next frame is bound to the reference slots afresh."""
+        self.previous = None
+
+    def _candidates(self, rgb: np.ndarray, seg: np.ndarray | None, features: np.ndarray | None = None) -> dict:
+        c = self.config
+        seconds = {}
+        start = time.perf_counter()
+        proposals = self.segmenter.propose(rgb, seg)
+        seconds["segment"] = time.perf_counter() - start
+        if features is None:
+            start = time.perf_counter()
+            features = self.featurize(rgb[None])[0]
+            seconds["features"] = time.perf_counter() - start
+        start = time.perf_counter()
+        background = self.background.background_masks(features[None], rgb.shape[:2])[0] if c.screens else None
+        kept = greedy_nms(proposals, background, c.max_mask_overlap, c.max_background_overlap if c.screens else 1.0, c.min_area)
+        seconds["screen_nms"] = time.perf_counter() - start
+        masks = proposals[kept]
+        start = time.perf_counter()
+        pooled = roi_pool(features, masks)
+        seconds["roi_pool"] = time.perf_counter() - start
+        return {"proposals": proposals, "background": background, "kept": kept, "masks": masks, "features": pooled, "seconds": seconds}
+
+    def __call__(self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None) -> FrameSlots:
+        """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
+        found = self._candidates(rgb, seg, features)
+        start = time.perf_counter()
+        binding = self.binder.bind(found["masks"], found["features"], self.previous)
+        self.previous = binding
+        found["seconds"]["binding"] = time.perf_counter() - start
+        proposals, background, kept = found["proposals"], found["background"], found["kept"]
+        screened, suppressed = [], []
+        if len(proposals):
+            flat = proposals.reshape(len(proposals), -1)
+            area = np.maximum(flat.sum(1), 1)
+            on_background = (flat & background.reshape(1, -1)).sum(1) / area if background is not None else np.zeros(len(proposals))
+            for i in range(len(proposals)):
+                if i in kept:
+                    continue
+                (screened if on_background[i] > self.config.max_background_overlap else suppressed).append(i)
+        return FrameSlots(binding, proposals, background, screened, suppressed, kept, found["seconds"])

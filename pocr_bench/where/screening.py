@@ -1,0 +1,102 @@
+"""Foreground screening, fitted once per task from reference images (after Amir et al. 2021).
+
+Dense descriptors of ~50 reference images (the initial frames of demos) are clustered with
+k-means, k chosen by an elbow rule on the inertia curve. Each location's saliency is how far its
+descriptor lies from the image's mean descriptor: background (table, floor, wall) fills most of
+every frame and so sits near the mean, objects stand out. A cluster is foreground when its mean
+saliency exceeds the image's in most of the images it appears in; the rest form the background
+model, a small per-task artifact (centroids + flags) saved as ``.npz``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import cv2
+import numpy as np
+
+Featurizer = Callable[[np.ndarray], np.ndarray]  # (N, H, W, 3) uint8 -> (N, C, h, w) float32
+
+
+def _descriptors(features: np.ndarray) -> np.ndarray:
+    """(N, C, h, w) -> (N, h*w, C) unit descriptors."""
+    n, c, h, w = features.shape
+    flat = features.reshape(n, c, h * w).transpose(0, 2, 1)
+    return flat / np.maximum(np.linalg.norm(flat, axis=2, keepdims=True), 1e-8)
+
+
+def _saliency(descriptors: np.ndarray) -> np.ndarray:
+    """(N, L, C) -> (N, L): cosine distance of each location from its image's mean descriptor."""
+    mean = descriptors.mean(1, keepdims=True)
+    mean /= np.maximum(np.linalg.norm(mean, axis=2, keepdims=True), 1e-8)
+    return 1.0 - (descriptors * mean).sum(2)
+
+
+def elbow(inertias: list[float], ks: list[int], gain: float = 0.15) -> int:
+    """The smallest k after which one more cluster lowers the inertia by less than ``gain`` of it."""
+    for i in range(len(ks) - 1):
+        if inertias[i] <= 0 or (inertias[i] - inertias[i + 1]) / inertias[i] < gain:
+            return ks[i]
+    return ks[-1]
+
+
+@dataclass
+class BackgroundModel:
+    centroids: np.ndarray      # (K, C) unit vectors
+    foreground: np.ndarray     # (K,) bool
+    fit_seconds: float = 0.0
+    inertias: dict = field(default_factory=dict)
+
+    def background_cells(self, features: np.ndarray) -> np.ndarray:
+        """(N, C, h, w) features -> (N, h, w) bool, True where the nearest cluster is background."""
+        n, _, h, w = features.shape
+        nearest = np.argmax(_descriptors(features) @ self.centroids.T, axis=2)
+        return ~self.foreground[nearest].reshape(n, h, w)
+
+    def background_masks(self, features: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        cells = self.background_cells(features).astype(np.float32)
+        return np.stack([cv2.resize(c, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5 for c in cells])
+
+    def save(self, path: str | os.PathLike) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
+        np.savez(staging, centroids=self.centroids, foreground=self.foreground, fit_seconds=self.fit_seconds, inertias=json.dumps(self.inertias))
+        os.replace(staging, path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "BackgroundModel":
+        with np.load(path) as data:
+            return cls(data["centroids"], data["foreground"].astype(bool), float(data["fit_seconds"]), json.loads(str(data["inertias"])))
+
+
+def fit_background(images: np.ndarray, featurize: Featurizer, ks=range(2, 9), seed: int = 0, vote: float = 0.5, max_descriptors: int = 40_000) -> BackgroundModel:
+    from sklearn.cluster import KMeans
+
+    start = time.perf_counter()
+    descriptors = _descriptors(featurize(np.asarray(images)))
+    saliency = _saliency(descriptors)
+    n, locations, channels = descriptors.shape
+    flat = descriptors.reshape(-1, channels)
+    rng = np.random.default_rng(seed)
+    sample = flat[rng.choice(len(flat), size=min(len(flat), max_descriptors), replace=False)]
+    ks = list(ks)
+    fits = [KMeans(n_clusters=k, n_init=3, random_state=seed).fit(sample) for k in ks]
+    inertias = [float(f.inertia_) for f in fits]
+    chosen = fits[ks.index(elbow(inertias, ks))]
+    centroids = chosen.cluster_centers_ / np.maximum(np.linalg.norm(chosen.cluster_centers_, axis=1, keepdims=True), 1e-8)
+    labels = np.argmax(descriptors @ centroids.T, axis=2)  # (N, L)
+    votes = np.zeros(len(centroids))
+    appearances = np.zeros(len(centroids))
+    for image in range(n):
+        image_mean = saliency[image].mean()
+        for cluster in np.unique(labels[image]):
+            appearances[cluster] += 1
+            votes[cluster] += saliency[image][labels[image] == cluster].mean() > image_mean
+    foreground = votes > vote * np.maximum(appearances, 1)
+    return BackgroundModel(centroids.astype(np.float32), foreground, time.perf_counter() - start, dict(zip(map(str, ks), inertias)))

@@ -1,0 +1,390 @@
+"""The "what" encoders and the weights manager, through the real loading path, without network."""
+
+import io
+import os
+import subprocess
+import sys
+import urllib.error
+
+import numpy as np
+import pytest
+import torch
+
+from pocr_bench.errors import UsageError
+from pocr_bench.what import ENCODERS, OUTPUT_DIMS, build_encoder
+from pocr_bench.what import weights as W
+from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
+from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD, clip_rn50_visual
+from pocr_bench.what.resnet import IMAGENET_MEAN, IMAGENET_STD
+from pocr_bench.what.scratch import ScratchCNN
+
+
+def _batch(n=2, h=64, w=80, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, size=(n, h, w, 3), dtype=np.uint8)
+
+
+def _random_resnet50():
+    from torchvision.models import resnet50
+
+    torch.manual_seed(0)
+    net = resnet50(weights=None)
+    # Non-trivial BatchNorm statistics, so a loader that dropped buffers would be caught.
+    for module in net.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):
+            module.running_mean.uniform_(-0.1, 0.1)
+            module.running_var.uniform_(0.5, 1.5)
+    return net
+
+
+def _save_official(name, weights_dir):
+    """A random model saved in the model's official checkpoint format; returns the expected
+    state dict of the encoder's network."""
+    path = W.checkpoint_path(name, weights_dir)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if name == "imagenet":
+        state = _random_resnet50().state_dict()
+        torch.save(state, path)
+        return {k: v for k, v in state.items() if not k.startswith("fc.")}
+    if name == "r3m":
+        net = _random_resnet50()
+        net.fc = torch.nn.Identity()
+        state = net.state_dict()
+        checkpoint = {f"module.convnet.{k}": v for k, v in state.items()}
+        checkpoint["module.lang_enc.weight"] = torch.randn(4, 4)
+        checkpoint["module.lang_rew.0.bias"] = torch.randn(4)
+        torch.save({"r3m": checkpoint}, path)
+        return state
+    if name == "liv":
+        torch.manual_seed(1)
+        state = clip_rn50_visual().state_dict()
+        checkpoint = {f"module.model.visual.{k}": v for k, v in state.items()}
+        checkpoint["module.model.token_embedding.weight"] = torch.randn(8, 4)
+        checkpoint["module.model.transformer.resblocks.0.ln_1.weight"] = torch.randn(4)
+        torch.save({"liv": checkpoint}, path)
+        return state
+    raise AssertionError(name)
+
+
+@pytest.fixture(scope="module")
+def official_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("weights")
+    expected = {name: _save_official(name, root) for name in ("imagenet", "r3m", "liv")}
+    return root, expected
+
+
+# ---------------------------------------------------------------- loading official formats
+
+@pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
+def test_official_checkpoint_loads_exactly(official_dir, name):
+    root, expected = official_dir
+    encoder = build_encoder(name, weights_dir=root, device="cpu")
+    loaded = encoder.net.state_dict()
+    assert set(loaded) == set(expected[name])
+    for key, value in expected[name].items():
+        assert torch.equal(loaded[key], value), key
+    assert encoder.name == name and encoder.output_dim == OUTPUT_DIMS[name]
+    out = encoder.encode(_batch())
+    assert out.shape == (2, OUTPUT_DIMS[name]) and out.dtype == torch.float32
+    assert torch.isfinite(out).all()
+    assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
+    encoder.train()  # a parent module switching to training must not unfreeze BatchNorm
+    assert not encoder.training
+
+
+def test_input_conventions(official_dir):
+    root, _ = official_dir
+    rng = np.random.default_rng(3)
+    square = torch.from_numpy(rng.integers(0, 256, (1, 224, 224, 3), dtype=np.uint8)).permute(0, 3, 1, 2).float()
+    imagenet_mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    imagenet_std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+
+    r3m = build_encoder("r3m", weights_dir=root, device="cpu")
+    # 224×224 input: only normalised, no resize or crop.
+    assert torch.allclose(r3m.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6)
+    # Other sizes: resize the shorter side to 256 and centre-crop 224.
+    wide = torch.zeros(1, 3, 64, 128)
+    wide[..., :, :32] = 255.0  # the left quarter is cropped away by a centre crop
+    assert r3m.preprocess(wide).shape == (1, 3, 224, 224)
+    assert torch.allclose(r3m.preprocess(wide), (0 - imagenet_mean) / imagenet_std * torch.ones(1, 3, 224, 224), atol=1e-5)
+
+    liv = build_encoder("liv", weights_dir=root, device="cpu")
+    clip = (square / 255 - torch.tensor(CLIP_MEAN).view(1, 3, 1, 1)) / torch.tensor(CLIP_STD).view(1, 3, 1, 1)
+    assert torch.allclose(liv.preprocess(square), clip, atol=1e-6)
+    assert liv.preprocess(wide).shape == (1, 3, 224, 224)
+
+    imagenet = build_encoder("imagenet", weights_dir=root, device="cpu")
+    assert torch.allclose(imagenet.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6)
+    # A plain resize keeps the whole (wide) image: the white left quarter survives.
+    assert imagenet.preprocess(wide)[0, :, :, :40].mean() > 1.5
+
+    effnet = load_effnet("cpu")
+    assert torch.allclose(effnet.preprocess(square), square / 255 * 2 - 1, atol=1e-6)
+
+
+# ---------------------------------------------------------------- errors
+
+def _one_line_naming(error, path, problem):
+    message = str(error.value)
+    assert "\n" not in message
+    assert str(path) in message
+    assert problem in message
+    assert "pocr-bench weights download" in message or "copy" in message
+    assert isinstance(error.value, UsageError)
+
+
+@pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
+def test_missing_file(tmp_path, name):
+    with pytest.raises(W.WeightsError) as error:
+        build_encoder(name, weights_dir=tmp_path, device="cpu")
+    _one_line_naming(error, W.checkpoint_path(name, tmp_path), "missing")
+    assert error.value.problem == "missing"
+
+
+@pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
+def test_corrupt_file(tmp_path, name):
+    path = W.checkpoint_path(name, tmp_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(np.random.default_rng(0).integers(0, 256, 4096, dtype=np.uint8).tobytes())
+    with pytest.raises(W.WeightsError) as error:
+        build_encoder(name, weights_dir=tmp_path, device="cpu")
+    _one_line_naming(error, path, "corrupt")
+
+
+def _resnet18_state():
+    from torchvision.models import resnet18
+
+    return resnet18(weights=None).state_dict()
+
+
+@pytest.mark.parametrize("name, checkpoint", [
+    ("imagenet", lambda: _resnet18_state()),
+    ("r3m", lambda: {"r3m": {f"module.convnet.{k}": v for k, v in _resnet18_state().items() if not k.startswith("fc.")}}),
+    ("r3m", lambda: _resnet18_state()),  # a plain state dict, not R3M's {"r3m": ...}
+    ("r3m", lambda: {"r3m": {"module.convnet.conv1.weight": torch.zeros(64, 3, 7, 7), "module.critic.w": torch.zeros(1)}}),
+    ("liv", lambda: {"liv": {f"module.model.visual.{k}": v for k, v in _resnet18_state().items()}}),
+    ("liv", lambda: {"liv": {"module.model.token_embedding.weight": torch.zeros(2, 2)}}),
+])
+def test_wrong_architecture(tmp_path, name, checkpoint):
+    path = W.checkpoint_path(name, tmp_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(checkpoint(), path)
+    with pytest.raises(W.WeightsError) as error:
+        build_encoder(name, weights_dir=tmp_path, device="cpu")
+    _one_line_naming(error, path, "wrong architecture")
+
+
+def test_wrong_shapes_are_wrong_architecture(tmp_path):
+    state = _random_resnet50().state_dict()
+    state["fc.weight"] = torch.zeros(10, 2048)
+    state["fc.bias"] = torch.zeros(10)
+    path = W.checkpoint_path("imagenet", tmp_path)
+    torch.save(state, path)
+    with pytest.raises(W.WeightsError, match="wrong architecture.*fc"):
+        build_encoder("imagenet", weights_dir=tmp_path, device="cpu")
+
+
+def test_unknown_encoder_lists_names():
+    with pytest.raises(UsageError) as error:
+        build_encoder("vip")
+    message = str(error.value)
+    assert "\n" not in message and all(name in message for name in ENCODERS)
+
+
+def test_none_encoder():
+    encoder = build_encoder("none", device="cpu")
+    out = encoder.encode(_batch(3))
+    assert encoder.output_dim == 0 and out.shape == (3, 0)
+
+
+# ---------------------------------------------------------------- weights manager
+
+def test_weights_dir_resolution(tmp_path, monkeypatch):
+    monkeypatch.delenv("POCR_WEIGHTS_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert W.weights_dir() == tmp_path / "xdg" / "pocr-bench" / "weights"
+    monkeypatch.setenv("POCR_WEIGHTS_DIR", str(tmp_path / "env"))
+    assert W.weights_dir() == tmp_path / "env"
+    assert W.weights_dir(tmp_path / "flag") == tmp_path / "flag"
+
+
+def test_registry_covers_official_files():
+    names = {f.relpath for entry in W.REGISTRY.values() for f in entry.files}
+    for expected in ("sam_vit_b_01ec64.pth", "sam_vit_l_0b3195.pth", "sam_vit_h_4b8939.pth",
+                     "resnet50-0676ba61.pth", "r3m_50/model.pt", "r3m_50/config.yaml",
+                     "liv/resnet50/model.pt", "liv/resnet50/config.yaml", "dinov2_vits14_pretrain.pth"):
+        assert expected in names
+
+
+def test_status_reports_presence_and_checksums(tmp_path):
+    rows = {row["name"]: row for row in W.status(tmp_path)}
+    assert set(rows) == set(W.REGISTRY)
+    for name, row in rows.items():
+        if name != "effnet":
+            assert not row["present"] and row["checksum"] == "missing"
+            assert str(tmp_path) in row["path"] and "pocr-bench weights download" in row["get"]
+    assert rows["effnet"]["present"] and rows["effnet"]["checksum"] == "sha256 prefix ok"
+
+    junk = np.random.default_rng(1).integers(0, 256, 1000, dtype=np.uint8).tobytes()
+    (tmp_path / "resnet50-0676ba61.pth").write_bytes(junk)
+    (tmp_path / "sam_vit_b_01ec64.pth").write_bytes(junk)
+    (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(junk)
+    (tmp_path / "r3m_50").mkdir()
+    (tmp_path / "r3m_50" / "model.pt").write_bytes(junk)
+    rows = {row["name"]: row for row in W.status(tmp_path)}
+    assert rows["imagenet"]["present"] and rows["imagenet"]["checksum"] == "sha256 prefix MISMATCH"
+    assert rows["sam_vit_b"]["present"] and rows["sam_vit_b"]["checksum"] == "md5 prefix MISMATCH"
+    assert rows["dinov2_vits14"]["present"] and rows["dinov2_vits14"]["checksum"] == "no published checksum"
+    assert rows["r3m"]["present"]  # config.yaml is published beside it but not needed to load
+
+
+def test_checksum_state_accepts_a_matching_prefix(tmp_path):
+    import hashlib
+
+    path = tmp_path / "file.pth"
+    path.write_bytes(b"some bytes")
+    digest = hashlib.sha256(b"some bytes").hexdigest()
+    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", digest[:8])) == "sha256 prefix ok"
+    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", "00000000")) == "sha256 prefix MISMATCH"
+
+
+def test_verify_flags_corrupt_files(tmp_path, official_dir):
+    root, _ = official_dir
+    results = {r["name"]: r for r in W.verify(root)}
+    assert results["liv"]["ok"] and results["liv"]["loads"] and results["r3m"]["ok"]
+    assert results["imagenet"]["hash"] == "sha256 prefix MISMATCH" and not results["imagenet"]["ok"]
+    assert results["effnet"]["ok"]
+    (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
+    bad = {r["name"]: r for r in W.verify(tmp_path)}["dinov2_vits14"]
+    assert bad["loads"] is False and not bad["ok"] and "corrupt" in bad["problem"]
+
+
+class _Response(io.BytesIO):
+    headers = {"Content-Type": "application/octet-stream"}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def test_download_failure_is_one_line(tmp_path, monkeypatch):
+    def refuse(request, timeout=None):
+        raise urllib.error.URLError("Name or service not known")
+
+    monkeypatch.setattr(W.urllib.request, "urlopen", refuse)
+    with pytest.raises(W.WeightsError) as error:
+        W.download("imagenet", tmp_path)
+    message = str(error.value)
+    assert "\n" not in message and "imagenet" in message and "download.pytorch.org" in message
+    assert str(tmp_path / "resnet50-0676ba61.pth") in message and "copy" in message
+    assert list(tmp_path.iterdir()) == []  # no temporary file left behind
+
+
+def test_download_checks_hash_then_renames(tmp_path, monkeypatch):
+    payload = io.BytesIO()
+    torch.save({"w": torch.arange(3.0)}, payload)
+    monkeypatch.setattr(W.urllib.request, "urlopen", lambda request, timeout=None: _Response(payload.getvalue()))
+
+    with pytest.raises(W.WeightsError, match="sha256 starts with .* expected 0676ba61"):
+        W.download("imagenet", tmp_path)
+    assert not (tmp_path / "resnet50-0676ba61.pth").exists() and list(tmp_path.iterdir()) == []
+
+    (path,) = W.download("dinov2_vits14", tmp_path)  # no published checksum: must still load
+    assert path == tmp_path / "dinov2_vits14_pretrain.pth"
+    assert torch.equal(torch.load(path, weights_only=True)["w"], torch.arange(3.0))
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
+def test_download_rejects_web_pages(tmp_path, monkeypatch):
+    class Page(_Response):
+        headers = {"Content-Type": "text/html; charset=utf-8"}
+
+    monkeypatch.setattr(W.urllib.request, "urlopen", lambda request, timeout=None: Page(b"<html>quota</html>"))
+    with pytest.raises(W.WeightsError, match="drive.google.com.*web page"):
+        W.download("liv", tmp_path)
+    assert not W.checkpoint_path("liv", tmp_path).exists()
+
+
+def test_import_is_light(tmp_path):
+    code = "import sys, pocr_bench.what, pocr_bench.what.weights as W; W.status(); print('torch' in sys.modules)"
+    env = {**os.environ, "POCR_WEIGHTS_DIR": str(tmp_path)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
+    assert out.stdout.strip() == "False"
+
+
+# ---------------------------------------------------------------- EfficientNet-Lite0 (real weights)
+
+def _golden_image():
+    h, w = 96, 128
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    image = np.stack([255 * x / (w - 1), 255 * y / (h - 1), 128 + 64 * np.sin(x / 9.0) * np.cos(y / 7.0)], -1)
+    image[30:60, 50:90] = (230, 20, 20)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+GOLDEN = {2: 0.5966762, 192: 0.2102835, 431: 0.06447819, 608: 0.09489281, 782: 1.146931,
+          897: 4.127119, 1138: 0.109378, 1277: 0.214952}
+GOLDEN_NORM = 13.8998561
+
+
+def test_effnet_golden_embedding():
+    encoder = build_encoder("effnet", device="cpu")
+    assert isinstance(encoder, EfficientNetLite0) and encoder is load_effnet("cpu")
+    embedding = encoder.encode(_golden_image()[None])[0].double()
+    assert embedding.shape == (1280,)
+    for index, value in GOLDEN.items():
+        assert embedding[index].item() == pytest.approx(value, rel=1e-4), index
+    assert embedding.norm().item() == pytest.approx(GOLDEN_NORM, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", ["effnet", "liv"])
+def test_encoding_is_invariant_to_batching(official_dir, name):
+    root, _ = official_dir
+    encoder = build_encoder(name, weights_dir=root, device="cpu")
+    images = _batch(6, 48, 56, seed=5)
+    whole = encoder.encode(images)
+    order = np.random.default_rng(0).permutation(6)
+    parts = torch.cat([encoder.encode(images[order[:2]]), encoder.encode(images[order[2:]])])
+    assert torch.allclose(parts, whole[order], atol=1e-4)
+
+
+def test_effnet_dense_features():
+    encoder = load_effnet("cpu")
+    images = _batch(2)
+    assert encoder.dense_features(images).shape == (2, 112, 14, 14)
+    assert encoder.dense_features(images, stride=8).shape == (2, 40, 28, 28)
+    head = encoder.dense_features(images, stride=32)
+    assert head.shape == (2, 1280, 7, 7)
+    assert torch.allclose(head.mean(dim=(2, 3)), encoder.encode(images), atol=1e-5)
+    with pytest.raises(ValueError):
+        encoder.dense_features(images, stride=4)
+
+
+def test_encode_accepts_tensors_and_empty_batches():
+    encoder = load_effnet("cpu")
+    images = _batch(2)
+    assert torch.allclose(encoder.encode(torch.from_numpy(images)), encoder.encode(images))
+    mixed = [images[0], images[1, :40, :50], images[1]]  # a list of images of different sizes
+    assert torch.allclose(encoder.encode(mixed)[[0, 2]], encoder.encode(images), atol=1e-4)
+    assert encoder.encode(np.zeros((0, 32, 32, 3), np.uint8)).shape == (0, 1280)
+    with pytest.raises(ValueError):
+        encoder.encode(np.zeros((2, 32, 32), np.uint8))
+
+
+# ---------------------------------------------------------------- from-scratch CNN
+
+def test_scratch_cnn_trains_and_encodes():
+    torch.manual_seed(0)
+    net = ScratchCNN(output_dim=32, image_size=64)
+    assert net.output_dim == 32
+    images = torch.rand(3, 3, 80, 96)
+    out = net(images)
+    assert out.shape == (3, 32)
+    out.sum().backward()
+    assert all(p.grad is not None for p in net.parameters())
+    net.train()
+    assert net.training  # trainable, unlike the frozen encoders
+    encoded = net.encode(_batch(2))
+    assert encoded.shape == (2, 32) and not encoded.requires_grad
+    assert torch.allclose(encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5)
