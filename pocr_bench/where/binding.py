@@ -15,37 +15,51 @@ an object back to its own slot after it was hidden for a while.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
-import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
+
+@lru_cache(maxsize=16)
+def _area_matrix(size_in: int, size_out: int) -> np.ndarray:
+    """(size_out, size_in) weights averaging input pixels over each output cell's span."""
+    edges = np.linspace(0, size_in, size_out + 1)
+    pixels = np.arange(size_in)
+    overlap = np.clip(np.minimum(edges[1:, None], pixels + 1) - np.maximum(edges[:-1, None], pixels), 0, None)
+    return (overlap / overlap.sum(1, keepdims=True)).astype(np.float32)
 
 
 def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
     channels, h, w = feature_map.shape
-    if len(masks) == 0:
+    count, height, width = masks.shape
+    if count == 0:
         return np.zeros((0, channels), dtype=np.float32)
-    weights = np.stack([cv2.resize(m.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) for m in masks])
-    weights = weights.reshape(len(masks), -1)
-    empty = weights.sum(1) <= 1e-6
-    if empty.any():  # a mask smaller than a feature cell: take the cell under its centroid
-        for i in np.nonzero(empty)[0]:
-            ys, xs = np.nonzero(masks[i])
-            cy, cx = (int(ys.mean() * h / masks.shape[1]), int(xs.mean() * w / masks.shape[2])) if len(ys) else (0, 0)
-            weights[i, cy * w + cx] = 1.0
+    # Area-downsample every mask to the feature grid with two small matrix products.
+    coverage = _area_matrix(height, h) @ (masks.astype(np.float32) @ _area_matrix(width, w).T)
+    weights = coverage.reshape(count, h * w)
+    for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
+        weights[i, (h // 2) * w + w // 2] = 1.0
     weights /= weights.sum(1, keepdims=True)
     return weights @ feature_map.reshape(channels, -1).T
 
 
+@lru_cache(maxsize=16)
+def _pixel_centres(height: int, width: int) -> np.ndarray:
+    """(H*W, 3): normalised x, y of every pixel centre, and 1 (for the area)."""
+    ys, xs = np.mgrid[:height, :width].astype(np.float32)
+    return np.stack([(xs.ravel() + 0.5) / width, (ys.ravel() + 0.5) / height, np.ones(height * width, np.float32)], axis=1)
+
+
 def centroids(masks: np.ndarray) -> np.ndarray:
     """Normalised (x, y) centroids of masks; (0.5, 0.5) for an empty mask."""
-    out = np.full((len(masks), 2), 0.5, dtype=np.float32)
-    for i, mask in enumerate(masks):
-        ys, xs = np.nonzero(mask)
-        if len(ys):
-            out[i] = (xs.mean() / mask.shape[1], ys.mean() / mask.shape[0])
-    return out
+    count, height, width = masks.shape
+    if count == 0:
+        return np.zeros((0, 2), dtype=np.float32)
+    moments = masks.reshape(count, -1).view(np.uint8).astype(np.float32) @ _pixel_centres(height, width)
+    area = moments[:, 2:]
+    return np.where(area > 0, moments[:, :2] / np.maximum(area, 1), 0.5).astype(np.float32)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:

@@ -15,22 +15,20 @@ def greedy_nms(masks: np.ndarray, background: np.ndarray | None = None, max_mask
     count = len(masks)
     if count == 0:
         return []
-    flat = masks.reshape(count, -1).astype(bool)
-    area = flat.sum(1)
+    # Masks packed 8 pixels to a byte: every overlap test is an AND and a popcount.
+    packed = np.packbits(masks.reshape(count, -1).astype(bool, copy=False), axis=1)
+    area = np.bitwise_count(packed).sum(1, dtype=np.int64)
     if background is None:
-        on_background = np.zeros(count)
+        on_background = np.zeros(count, dtype=np.int64)
     else:
-        on_background = (flat & background.reshape(1, -1)).sum(1)
-    foreground_area = area - on_background
-    covered = np.zeros(flat.shape[1], dtype=bool)
+        on_background = np.bitwise_count(packed & np.packbits(background.reshape(-1))).sum(1, dtype=np.int64)
+    covered = np.zeros(packed.shape[1], dtype=np.uint8)
     kept = []
-    for i in np.argsort(-foreground_area, kind="stable"):
-        if area[i] < min_area:
+    for i in np.argsort(-(area - on_background), kind="stable"):
+        if area[i] < min_area or on_background[i] > max_background_overlap * area[i]:
             continue
-        if on_background[i] > max_background_overlap * area[i]:
-            continue
-        if (flat[i] & covered).sum() > max_mask_overlap * area[i]:
+        if kept and np.bitwise_count(packed[i] & covered).sum() > max_mask_overlap * area[i]:
             continue
         kept.append(int(i))
-        covered |= flat[i]
+        covered |= packed[i]
     return kept

@@ -15,9 +15,13 @@ import numpy as np
 @dataclass(frozen=True)
 class FelzenszwalbConfig:
     scale: float = 60.0
-    sigma: float = 0.5
+    sigma: float = 0.6
     min_size: int = 12
-    merge_threshold: float = 18.0  # mean-colour distance (0..255 RGB) below which neighbours merge
+    # Mean-colour distance (0..255 RGB) below which neighbouring regions merge. A sweep over
+    # scale 30..120, threshold 15..100 and sigma 0.3..0.9 on four tasks: FG-ARI rises with the
+    # threshold up to ~65 as the robot's parts merge, but objects then merge into the gripper
+    # holding them and binding accuracy falls; 45 balances the two (see README).
+    merge_threshold: float = 45.0
     min_area: int = 6
 
 

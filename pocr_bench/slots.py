@@ -1,0 +1,158 @@
+"""Slots: where + what composed into per-frame object tensors, and their on-disk cache.
+
+For every frame of an episode the where pipeline binds masks to k slots; each bound slot's input
+to the what encoder is the frame multiplied by the slot's binary mask. All slots of all frames
+of a dataset are encoded in large batches. Results are cached under a key made of the dataset
+file's content hash and the full where/what configuration, written atomically, and verified by
+a checksum when read back (a damaged file is rebuilt).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .where.binding import location_features
+from .where.pipeline import WhereConfig
+
+LOCATIONS = ("bbox", "centroid", "none")
+CACHE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class SlotConfig:
+    where: WhereConfig = field(default_factory=WhereConfig)
+    what: str = "effnet"
+    location: str = "bbox"
+
+    def key(self) -> str:
+        text = json.dumps({"version": CACHE_VERSION, **asdict(self)}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str) -> dict[str, np.ndarray]:
+    """Bind and encode one episode's frames in order (binding tracks objects through time)."""
+    pipeline.new_episode()
+    bindings = [pipeline(frame, None if seg is None else seg[t]) for t, frame in enumerate(rgb)]
+    masks = np.stack([b.binding.masks for b in bindings])            # (T, k, H, W)
+    valid = np.stack([b.binding.valid for b in bindings])            # (T, k)
+    locations = np.stack([location_features(m, v, location) for m, v in zip(masks, valid)])
+    embeddings = np.zeros(valid.shape + (encoder.output_dim,), dtype=np.float32)
+    if encoder.output_dim and valid.any():
+        frames, slots = np.nonzero(valid)
+        inputs = rgb[frames] * masks[frames, slots][..., None].astype(rgb.dtype)
+        embeddings[frames, slots] = encoder.encode(inputs).numpy()
+    return {"embeddings": embeddings, "locations": locations.astype(np.float32), "valid": valid}
+
+
+def _checksum(arrays: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(arrays):
+        digest.update(key.encode())
+        digest.update(np.ascontiguousarray(arrays[key]).tobytes())
+    return digest.hexdigest()
+
+
+def save_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
+    np.savez(staging, __checksum__=np.array(_checksum(arrays)), **arrays)
+    os.replace(staging, path)
+
+
+def load_cache(path: Path) -> dict[str, np.ndarray] | None:
+    """The cached arrays, or None when the file is missing or fails its checksum."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files if k != "__checksum__"}
+            stored = str(data["__checksum__"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+    return arrays if stored == _checksum(arrays) else None
+
+
+class _CachedEncoding:
+    """Arrays computed once per (dataset content, configuration) and kept on disk."""
+
+    kind = "encoding"
+
+    def __init__(self, data_path: str | os.PathLike, config_key: str, cache_root: str | os.PathLike | None = None, weights_dir=None):
+        from .assets import cache_dir
+        from .segcheck import file_digest
+
+        self.data_path, self.weights_dir = Path(data_path), weights_dir
+        self.digest = file_digest(self.data_path)
+        root = Path(cache_root) if cache_root else cache_dir() / self.kind
+        self.path = root / f"{self.data_path.stem}-{self.digest[:16]}-{config_key}.npz"
+        self.rebuilt = False
+
+    def load(self) -> dict[str, np.ndarray]:
+        arrays = load_cache(self.path)
+        if arrays is None:
+            arrays = self._compute()
+            save_cache(self.path, arrays)
+            self.rebuilt = True
+        return arrays
+
+    def _compute(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+
+class FlatDataset(_CachedEncoding):
+    """A whole-image encoder's features for every stored frame (the flat baselines)."""
+
+    kind = "flat"
+
+    def __init__(self, data_path, what: str, cache_root=None, weights_dir=None):
+        self.what = what
+        super().__init__(data_path, hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16], cache_root, weights_dir)
+
+    def _compute(self) -> dict[str, np.ndarray]:
+        from .segcheck import read_demos
+        from .what import build_encoder
+
+        _, demos = read_demos(self.data_path)
+        encoder = build_encoder(self.what, self.weights_dir)
+        return {
+            "features": np.concatenate([encoder.encode(d.rgb).numpy() for d in demos]),
+            "episode": np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)]),
+        }
+
+
+class SlotDataset(_CachedEncoding):
+    """Slot tensors for every stored frame of a demo file, computed once and cached."""
+
+    kind = "slots"
+
+    def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None):
+        self.config = config
+        super().__init__(data_path, config.key(), cache_root, weights_dir)
+
+    def _compute(self) -> dict[str, np.ndarray]:
+        from .segcheck import background_model_for, read_demos
+        from .what import build_encoder
+        from .what.efficientnet import load_effnet
+        from .where.pipeline import WherePipeline, make_segmenter
+        from .assets import cache_dir
+
+        attrs, demos = read_demos(self.data_path)
+        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        robot_id = next(k for k, v in objects.items() if v == "robot")
+        where = self.config.where
+        effnet = load_effnet()
+        featurize = lambda images: effnet.dense_features(images, stride=where.feature_stride).cpu().numpy()  # noqa: E731
+        background = background_model_for(attrs["task"], demos, featurize, cache_dir(), self.digest)[0] if where.screens else None
+        pipeline = WherePipeline(where, make_segmenter(where, robot_id, self.weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
+        encoder = build_encoder(self.config.what, self.weights_dir)
+        parts = [encode_episode(pipeline, encoder, d.rgb, d.seg, self.config.location) for d in demos]
+        out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+        out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
+        return out
