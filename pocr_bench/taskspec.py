@@ -212,13 +212,19 @@ class _Reader:
     def fail(self, key: str, problem: str):
         raise TaskFileError(self.path, self.field(key) if key else self.where or "(top level)", problem)
 
-    def get(self, key: str, kind: type, default: Any = ...) -> Any:
+    def _raw(self, key: str, default: Any) -> tuple[bool, Any]:
+        """(found, value): the field's value, or the default when it may be left out."""
         self.used.add(key)
-        if key not in self.table:
-            if default is ...:
-                self.fail(key, "missing required field")
-            return default
-        value = self.table[key]
+        if key in self.table:
+            return True, self.table[key]
+        if default is ...:
+            self.fail(key, "missing required field")
+        return False, default
+
+    def get(self, key: str, kind: type, default: Any = ...) -> Any:
+        found, value = self._raw(key, default)
+        if not found:
+            return value
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
@@ -234,12 +240,9 @@ class _Reader:
         return tuple(float(v) for v in value)
 
     def range(self, key: str, default: Any = ...) -> Range:
-        self.used.add(key)
-        if key not in self.table:
-            if default is ...:
-                self.fail(key, "missing required field")
-            return default
-        value = self.table[key]
+        found, value = self._raw(key, default)
+        if not found:
+            return value
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             return (float(value), float(value))
         low, high = self.numbers(key, 2)

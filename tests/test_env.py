@@ -172,34 +172,23 @@ def test_cup_lifted_by_hand_but_not_grasped_fails(env_factory, task):
     assert not _success(env)
 
 
-def test_rubbish_beside_the_bin_fails_inside_succeeds(env_factory):
-    env = env_factory("put_rubbish_in_bin")
-    env.reset(seed=0)
-    _place(env, "rubbish", _frame_point(env, "bin", (0.0, 0.2, 0.0)))
-    assert not _success(env)
-    _place(env, "rubbish", _frame_point(env, "bin", (0.0, 0.0, 0.2)))  # above the bin, not in it
-    assert not _success(env)
-    _place(env, "rubbish", _frame_point(env, "bin", (0.03, -0.02, 0.01)))
-    assert _success(env)
+PLACEMENTS = [
+    # task, object, container, local points that must fail (beside it, above it, on its rim), one that succeeds
+    ("put_rubbish_in_bin", "rubbish", "bin", [(0.0, 0.2, 0.0), (0.0, 0.0, 0.2)], (0.03, -0.02, 0.01)),
+    ("stack_wine", "wine_bottle", "wine_rack", [(0.2, 0.0, 0.0), (0.0, 0.0, 0.079)], (0.0, 0.0, 0.018)),
+    ("phone_on_base", "phone", "phone_base", [(0.0, 0.2, 0.0), (0.0, 0.0, 0.12)], (0.0, 0.0, 0.031)),
+]
 
 
-def test_bottle_in_the_slot_succeeds_elsewhere_fails(env_factory):
-    env = env_factory("stack_wine")
+@pytest.mark.parametrize("task,name,container,failing,succeeding", PLACEMENTS, ids=[p[0] for p in PLACEMENTS])
+def test_object_placed_beside_fails_inside_succeeds(env_factory, task, name, container, failing, succeeding):
+    env = env_factory(task)
     env.reset(seed=0)
     assert not _success(env)
-    _place(env, "wine_bottle", _frame_point(env, "wine_rack", (0.0, 0.0, 0.079)))  # standing on the holder's walls
-    assert not _success(env)
-    _place(env, "wine_bottle", _frame_point(env, "wine_rack", (0.0, 0.0, 0.018)))
-    assert _success(env)
-
-
-def test_handset_on_the_base_succeeds_beside_fails(env_factory):
-    env = env_factory("phone_on_base")
-    env.reset(seed=0)
-    assert not _success(env)
-    _place(env, "phone", _frame_point(env, "phone_base", (0.0, 0.2, 0.0)))
-    assert not _success(env)
-    _place(env, "phone", _frame_point(env, "phone_base", (0.0, 0.0, 0.031)))
+    for local in failing:
+        _place(env, name, _frame_point(env, container, local))
+        assert not _success(env), local
+    _place(env, name, _frame_point(env, container, succeeding))
     assert _success(env)
 
 
