@@ -61,6 +61,17 @@ def build_parser() -> argparse.ArgumentParser:
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
     segcheck.add_argument("--report-json", help="also write the report to this JSON file")
 
+    run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
+    run.add_argument("--preset", choices=["smoke", "default", "paper"], default="default", help="sizes of the sweep (default: default)")
+    run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
+    run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
+    run.add_argument("--seeds", nargs="+", type=_nonnegative_int, help="override the preset's training seeds")
+    run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default 1)")
+    run.add_argument("--out", help="run folder with demos, caches and result rows (default runs/<preset>)")
+    run.add_argument("--report-dir", help="where the tables go (default <out>/reports)")
+    run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
     weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
@@ -80,6 +91,22 @@ def _cmd_segcheck(args) -> int:
         print(f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}")
     if args.report_json:
         write_json_atomic(args.report_json, report)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    import time
+    from pathlib import Path
+
+    from .report import write_reports
+    from .sweep import run_sweep
+
+    start = time.perf_counter()
+    out = Path(args.out or f"runs/{args.preset}")
+    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress)
+    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run")
+    print(paths["markdown"].read_text())
+    print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0
 
 
@@ -135,7 +162,7 @@ def _cmd_collect(args) -> int:
     return 0
 
 
-COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "weights": _cmd_weights}
+COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,6 +27,8 @@ class Demo:
     name: str
     rgb: np.ndarray
     seg: np.ndarray
+    proprio: np.ndarray
+    actions: np.ndarray
 
 
 def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
@@ -40,7 +42,7 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
             data = f["data"]
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in data.attrs.items()}
             names = sorted(data, key=lambda n: int(n.split("_")[1]))[:max_demos]
-            demos = [Demo(n, data[n]["obs/rgb"][()], data[n]["obs/seg"][()]) for n in names]
+            demos = [Demo(n, data[n]["obs/rgb"][()], data[n]["obs/seg"][()], data[n]["obs/proprio"][()], data[n]["actions"][()]) for n in names]
     except (OSError, KeyError) as e:
         raise UsageError(f"{path} is not a pocr-bench demo file ({e}): collect one with `pocr-bench collect`") from None
     if not demos:

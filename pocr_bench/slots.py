@@ -137,22 +137,55 @@ class SlotDataset(_CachedEncoding):
         super().__init__(data_path, config.key(), cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
-        from .segcheck import background_model_for, read_demos
-        from .what import build_encoder
-        from .what.efficientnet import load_effnet
-        from .where.pipeline import WherePipeline, make_segmenter
-        from .assets import cache_dir
+        from .segcheck import read_demos
 
-        attrs, demos = read_demos(self.data_path)
-        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
-        robot_id = next(k for k, v in objects.items() if v == "robot")
-        where = self.config.where
-        effnet = load_effnet()
-        featurize = lambda images: effnet.dense_features(images, stride=where.feature_stride).cpu().numpy()  # noqa: E731
-        background = background_model_for(attrs["task"], demos, featurize, cache_dir(), self.digest)[0] if where.screens else None
-        pipeline = WherePipeline(where, make_segmenter(where, robot_id, self.weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
-        encoder = build_encoder(self.config.what, self.weights_dir)
-        parts = [encode_episode(pipeline, encoder, d.rgb, d.seg, self.config.location) for d in demos]
+        _, demos = read_demos(self.data_path)
+        representation = SlotRepresentation.from_demos(self.data_path, self.config, self.weights_dir, self.digest)
+        parts = [representation.episode(d.rgb, d.seg) for d in demos]
         out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         return out
+
+
+class SlotRepresentation:
+    """The where + what pipeline of one task, fitted from its demos; also used online in rollouts."""
+
+    def __init__(self, pipeline, encoder, location: str):
+        self.pipeline, self.encoder, self.location = pipeline, encoder, location
+
+    @classmethod
+    def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None) -> "SlotRepresentation":
+        from .assets import cache_dir
+        from .segcheck import background_model_for, file_digest, read_demos
+        from .what import build_encoder
+        from .what.efficientnet import load_effnet
+        from .where.pipeline import WherePipeline, make_segmenter
+
+        attrs, demos = read_demos(data_path)
+        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        robot_id = next(k for k, v in objects.items() if v == "robot")
+        where = config.where
+        effnet = load_effnet()
+        featurize = lambda images: effnet.dense_features(images, stride=where.feature_stride).cpu().numpy()  # noqa: E731
+        background = None
+        if where.screens:
+            background = background_model_for(attrs["task"], demos, featurize, cache_dir(), digest or file_digest(data_path))[0]
+        pipeline = WherePipeline(where, make_segmenter(where, robot_id, weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
+        return cls(pipeline, build_encoder(config.what, weights_dir), config.location)
+
+    def episode(self, rgb: np.ndarray, seg: np.ndarray | None) -> dict[str, np.ndarray]:
+        return encode_episode(self.pipeline, self.encoder, rgb, seg, self.location)
+
+    def new_episode(self) -> None:
+        self.pipeline.new_episode()
+
+    def step(self, rgb: np.ndarray, seg: np.ndarray | None) -> dict[str, np.ndarray]:
+        """One frame of the current episode (binding continues from the previous frame)."""
+        frame = self.pipeline(rgb, seg)
+        binding = frame.binding
+        locations = location_features(binding.masks, binding.valid, self.location)
+        embeddings = np.zeros((len(binding.valid), self.encoder.output_dim), dtype=np.float32)
+        if self.encoder.output_dim and binding.valid.any():
+            inputs = rgb[None] * binding.masks[binding.valid][..., None].astype(rgb.dtype)
+            embeddings[binding.valid] = self.encoder.encode(inputs).numpy()
+        return {"embeddings": embeddings, "locations": locations.astype(np.float32), "valid": binding.valid, "frame": frame}

@@ -1,0 +1,95 @@
+"""One behaviour-cloning loop for every method: MSE on the next keyframe, as in the paper.
+
+Targets: position normalised to the workspace, rotation as the first two columns of its matrix
+(a continuous representation), and the gripper's open flag, all regressed with MSE. Frozen
+representations train from the cache; every ``eval_every`` steps the policy is rolled out on
+the fixed evaluation seeds and the success rate is added to the curve.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from .policies import build_policy
+
+WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
+WORKSPACE_HALF = np.array([0.35, 0.4, 0.3])
+
+
+def encode_actions(actions: np.ndarray) -> np.ndarray:
+    """(N, 8) keyframes (xyz, quat xyzw, gripper) -> (N, 10) regression targets."""
+    position = (actions[:, :3] - WORKSPACE_CENTRE) / WORKSPACE_HALF
+    matrix = Rotation.from_quat(actions[:, 3:7]).as_matrix()
+    rotation = matrix[:, :, :2].transpose(0, 2, 1).reshape(len(actions), 6)
+    return np.hstack([position, rotation, actions[:, 7:8]]).astype(np.float32)
+
+
+def decode_action(prediction: np.ndarray) -> np.ndarray:
+    """(10,) policy output -> (8,) keyframe action; the rotation is orthonormalised (Gram-Schmidt)."""
+    position = prediction[:3] * WORKSPACE_HALF + WORKSPACE_CENTRE
+    a, b = prediction[3:6], prediction[6:9]
+    x = a / max(np.linalg.norm(a), 1e-8)
+    b = b - x * np.dot(x, b)
+    y = b / max(np.linalg.norm(b), 1e-8)
+    quat = Rotation.from_matrix(np.stack([x, y, np.cross(x, y)], axis=1)).as_quat()
+    return np.concatenate([position, quat, [1.0 if prediction[9] >= 0.5 else 0.0]]).astype(np.float32)
+
+
+def slot_inputs(embeddings: np.ndarray, locations: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(..., k, D), (..., k, L), (..., k) -> (..., k, D + L + 1)."""
+    return np.concatenate([embeddings, locations, valid[..., None].astype(np.float32)], axis=-1)
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 2000
+    batch_size: int = 128
+    learning_rate: float = 5e-4
+    eval_every: int = 500
+    seed: int = 0
+
+
+@dataclass
+class TrainResult:
+    curve: list[tuple[int, float]] = field(default_factory=list)  # (step, success rate)
+    losses: list[float] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def max_success(self) -> float:
+        return max((s for _, s in self.curve), default=0.0)
+
+    @property
+    def final_success(self) -> float:
+        return self.curve[-1][1] if self.curve else 0.0
+
+
+def train(policy_kind: str, inputs: np.ndarray, proprio: np.ndarray, actions: np.ndarray, config: TrainConfig, evaluate=None) -> tuple[torch.nn.Module, TrainResult]:
+    """Fit a policy on (inputs, proprio) -> next keyframe; ``evaluate(policy) -> success rate``."""
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    policy = build_policy(policy_kind, inputs.shape[1:])
+    optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    x = torch.from_numpy(np.asarray(inputs, dtype=np.float32))
+    p = torch.from_numpy(np.asarray(proprio, dtype=np.float32))
+    y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64)))
+    result = TrainResult()
+    start = time.perf_counter()
+    for step in range(1, config.steps + 1):
+        policy.train()
+        batch = torch.from_numpy(rng.integers(0, len(x), size=min(config.batch_size, len(x))))
+        loss = torch.nn.functional.mse_loss(policy(x[batch], p[batch]), y[batch])
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        result.losses.append(loss.item())
+        if evaluate is not None and (step % config.eval_every == 0 or step == config.steps):
+            policy.eval()
+            result.curve.append((step, float(evaluate(policy))))
+    result.seconds = time.perf_counter() - start
+    return policy, result
