@@ -58,11 +58,12 @@ def file_digest(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Path, data_digest: str):
-    """The task's screening model, fitted once from the demos' initial frames and cached."""
+def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Path, key: str):
+    """The task's screening model, fitted once from the demos' initial frames and cached under
+    ``key`` (the descriptor's name and the demo file's digest)."""
     from .where.screening import BackgroundModel, fit_background
 
-    path = cache_dir / "screening" / f"{task}-{data_digest[:16]}.npz"
+    path = cache_dir / "screening" / f"{task}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
     if path.is_file():
         try:
             return BackgroundModel.load(path), path
@@ -76,18 +77,17 @@ def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Pat
 
 def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
     from .assets import cache_dir
-    from .what.efficientnet import load_effnet
+    from .where.features import dense_featurizer
 
     attrs, demos = read_demos(data, max_demos)
     task = attrs["task"]
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
     robot_id = next(k for k, v in objects.items() if v == "robot")
     config = WhereConfig(segmenter=where)
-    effnet = load_effnet()
-    featurize = lambda images: effnet.dense_features(images, stride=config.feature_stride).cpu().numpy()  # noqa: E731
+    descriptor, featurize = dense_featurizer(config.feature_stride, weights_dir)
     background, background_path = (None, None)
     if config.screens:
-        background, background_path = background_model_for(task, demos, featurize, cache_dir(), file_digest(data))
+        background, background_path = background_model_for(task, demos, featurize, cache_dir(), f"{descriptor}-{file_digest(data)}")
     segmenter = make_segmenter(config, robot_id, weights_dir)
     pipeline = WherePipeline(config, segmenter, featurize, background, demos[0].rgb[0], demos[0].seg[0])
     counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
@@ -119,6 +119,7 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
         "binding_accuracy": correct / counted if counted else 1.0,
         "bindings_counted": counted,
         "num_slots": config.num_slots,
+        "descriptor": descriptor,
         "screening": config.screens,
         "screening_fit_seconds": background.fit_seconds if background is not None else None,
         "screening_artifact": str(background_path) if background_path else None,

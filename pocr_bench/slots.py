@@ -133,8 +133,12 @@ class SlotDataset(_CachedEncoding):
     kind = "slots"
 
     def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None):
+        from .where.features import descriptor_name
+
         self.config = config
-        super().__init__(data_path, config.key(), cache_root, weights_dir)
+        # The descriptor depends on which checkpoints are present, so it is part of the key.
+        key = hashlib.sha256(f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()).hexdigest()[:16]
+        super().__init__(data_path, key, cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
         from .segcheck import read_demos
@@ -158,18 +162,17 @@ class SlotRepresentation:
         from .assets import cache_dir
         from .segcheck import background_model_for, file_digest, read_demos
         from .what import build_encoder
-        from .what.efficientnet import load_effnet
+        from .where.features import dense_featurizer
         from .where.pipeline import WherePipeline, make_segmenter
 
         attrs, demos = read_demos(data_path)
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
         where = config.where
-        effnet = load_effnet()
-        featurize = lambda images: effnet.dense_features(images, stride=where.feature_stride).cpu().numpy()  # noqa: E731
+        descriptor, featurize = dense_featurizer(where.feature_stride, weights_dir)
         background = None
         if where.screens:
-            background = background_model_for(attrs["task"], demos, featurize, cache_dir(), digest or file_digest(data_path))[0]
+            background = background_model_for(attrs["task"], demos, featurize, cache_dir(), f"{descriptor}-{digest or file_digest(data_path)}")[0]
         pipeline = WherePipeline(where, make_segmenter(where, robot_id, weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
         return cls(pipeline, build_encoder(config.what, weights_dir), config.location)
 

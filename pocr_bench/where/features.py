@@ -1,0 +1,33 @@
+"""The dense descriptor behind screening and ROI pooling: DINOv2 when present, else EfficientNet.
+
+DINOv2 ViT-S/14 (what the screening method was designed around) is used when its official
+checkpoint is in the weights folder; otherwise the embedded EfficientNet-Lite0's stride-8 map.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+
+def descriptor_name(feature_stride: int = 8, weights_dir=None) -> str:
+    from ..what import weights
+
+    if all(p.is_file() for p in weights.paths("dinov2_vits14", weights_dir)):
+        return "dinov2_vits14"
+    return f"effnet_stride{feature_stride}"
+
+
+def dense_featurizer(feature_stride: int = 8, weights_dir=None) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
+    """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32."""
+    name = descriptor_name(feature_stride, weights_dir)
+    if name == "dinov2_vits14":
+        from ..what.dino import load_dino
+
+        model = load_dino(weights_dir)
+        return name, lambda images: model.dense_features(images).numpy()
+    from ..what.efficientnet import load_effnet
+
+    model = load_effnet()
+    return name, lambda images: model.dense_features(images, stride=feature_stride).cpu().numpy()
