@@ -24,7 +24,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pocr_bench.where.binding import SlotBinder, roi_pool  # noqa: E402
+from pocr_bench.where.binding import SlotBinder, describe, roi_pool  # noqa: E402
 from pocr_bench.where.nms import greedy_nms  # noqa: E402
 from pocr_bench.where.screening import BackgroundModel  # noqa: E402
 
@@ -51,7 +51,9 @@ def time_where(count: int, repeats: int, rng) -> float:
         start = time.perf_counter()
         background = model.background_masks(features[None], (128, 128))[0]
         kept = greedy_nms(masks, background, 0.3, 0.5, 8)
-        previous = binder.bind(masks[kept], roi_pool(features, masks[kept]), previous)
+        candidates = masks[kept]
+        pooled, mask_centroids = describe(features, candidates)
+        previous = binder.bind(candidates, pooled, previous, mask_centroids)
         times.append(time.perf_counter() - start)
     return 1000 * statistics.median(times)
 

@@ -30,19 +30,25 @@ def _area_matrix(size_in: int, size_out: int) -> np.ndarray:
     return (overlap / overlap.sum(1, keepdims=True)).astype(np.float32)
 
 
-def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
-    """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
+def describe(feature_map: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ROI-pooled descriptors (M, C) and normalised centroids (M, 2) of masks, from one float copy."""
     channels, h, w = feature_map.shape
     count, height, width = masks.shape
     if count == 0:
-        return np.zeros((0, channels), dtype=np.float32)
+        return np.zeros((0, channels), dtype=np.float32), np.zeros((0, 2), dtype=np.float32)
+    weights_full = masks.astype(np.float32)
     # Area-downsample every mask to the feature grid with two small matrix products.
-    coverage = _area_matrix(height, h) @ (masks.astype(np.float32) @ _area_matrix(width, w).T)
+    coverage = _area_matrix(height, h) @ (weights_full @ _area_matrix(width, w).T)
     weights = coverage.reshape(count, h * w)
     for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
         weights[i, (h // 2) * w + w // 2] = 1.0
     weights /= weights.sum(1, keepdims=True)
-    return weights @ feature_map.reshape(channels, -1).T
+    return weights @ feature_map.reshape(channels, -1).T, _centroids(weights_full.reshape(count, -1), height, width)
+
+
+def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
+    return describe(feature_map, masks)[0]
 
 
 @lru_cache(maxsize=16)
@@ -52,14 +58,18 @@ def _pixel_centres(height: int, width: int) -> np.ndarray:
     return np.stack([(xs.ravel() + 0.5) / width, (ys.ravel() + 0.5) / height, np.ones(height * width, np.float32)], axis=1)
 
 
+def _centroids(flat_masks: np.ndarray, height: int, width: int) -> np.ndarray:
+    moments = flat_masks @ _pixel_centres(height, width)
+    area = moments[:, 2:]
+    return np.where(area > 0, moments[:, :2] / np.maximum(area, 1), 0.5).astype(np.float32)
+
+
 def centroids(masks: np.ndarray) -> np.ndarray:
     """Normalised (x, y) centroids of masks; (0.5, 0.5) for an empty mask."""
     count, height, width = masks.shape
     if count == 0:
         return np.zeros((0, 2), dtype=np.float32)
-    moments = masks.reshape(count, -1).view(np.uint8).astype(np.float32) @ _pixel_centres(height, width)
-    area = moments[:, 2:]
-    return np.where(area > 0, moments[:, :2] / np.maximum(area, 1), 0.5).astype(np.float32)
+    return _centroids(masks.reshape(count, -1).astype(np.float32), height, width)
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -103,9 +113,10 @@ class SlotBinder:
         cost[~(self.has_reference | tracked)] = np.inf
         return cost
 
-    def bind(self, masks: np.ndarray, features: np.ndarray, previous: Binding | None = None) -> Binding:
+    def bind(self, masks: np.ndarray, features: np.ndarray, previous: Binding | None = None, candidate_centroids: np.ndarray | None = None) -> Binding:
         shape = masks.shape[1:]
-        candidate_centroids = centroids(masks)
+        if candidate_centroids is None:
+            candidate_centroids = centroids(masks)
         cost = self.cost_matrix(features, candidate_centroids, previous) if len(masks) else np.zeros((self.num_slots, 0), np.float32)
         assignment = np.full(self.num_slots, -1)
         usable = np.nonzero(np.isfinite(cost).any(1))[0]

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import UsageError
-from .binding import Binding, SlotBinder, roi_pool
+from .binding import Binding, SlotBinder, describe
 from .nms import greedy_nms
 from .screening import BackgroundModel, Featurizer
 
@@ -98,15 +98,15 @@ class WherePipeline:
         seconds["screen_nms"] = time.perf_counter() - start
         masks = proposals[kept]
         start = time.perf_counter()
-        pooled = roi_pool(features, masks)
+        pooled, mask_centroids = describe(features, masks)
         seconds["roi_pool"] = time.perf_counter() - start
-        return {"proposals": proposals, "background": background, "kept": kept, "masks": masks, "features": pooled, "seconds": seconds}
+        return {"proposals": proposals, "background": background, "kept": kept, "masks": masks, "features": pooled, "centroids": mask_centroids, "seconds": seconds}
 
     def __call__(self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None) -> FrameSlots:
         """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
         found = self._candidates(rgb, seg, features)
         start = time.perf_counter()
-        binding = self.binder.bind(found["masks"], found["features"], self.previous)
+        binding = self.binder.bind(found["masks"], found["features"], self.previous, found["centroids"])
         self.previous = binding
         found["seconds"]["binding"] = time.perf_counter() - start
         proposals, background, kept = found["proposals"], found["background"], found["kept"]
