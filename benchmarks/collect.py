@@ -55,7 +55,7 @@ def bare_loop(env: KeyframeEnv, seed: int, arrays: dict) -> float:
         pb.stepSimulation(physicsClientId=client)
     for frame, q in enumerate(trajectory):
         if frame in rendered:
-            pb.getCameraImage(size, size, backend._view, backend._proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=client)
+            pb.getCameraImage(size, size, backend.view_matrix, backend.projection_matrix, renderer=pb.ER_TINY_RENDERER, physicsClientId=client)
         pb.setJointMotorControlArray(backend.robot, joints, pb.POSITION_CONTROL, targetPositions=list(q), physicsClientId=client)
         for _ in range(env.record_every):
             pb.stepSimulation(physicsClientId=client)

@@ -176,7 +176,7 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
                     "record_hz": 20,
                     "versions": json.dumps(package_versions()),
                     "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
-                    "state_layout": json.dumps({k: [s.start, s.stop] for k, s in env._layout.items()}),
+                    "state_layout": json.dumps(env.state_layout),
                     "env_args": json.dumps({"env_name": env.task.name, "type": "pocr_bench", "env_kwargs": {"backend": backend, "image_size": image_size}}),
                 }
             )

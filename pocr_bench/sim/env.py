@@ -405,6 +405,11 @@ class KeyframeEnv(gym.Env):
     def state_slice(self, key: str) -> slice:
         return self._layout[key]
 
+    @property
+    def state_layout(self) -> dict[str, tuple[int, int]]:
+        """Where each named part sits in the state vector: {name: (start, stop)}."""
+        return {k: (s.start, s.stop) for k, s in self._layout.items()}
+
     def get_state(self) -> np.ndarray:
         state = np.zeros(self.state_size)
         L = self._layout

@@ -90,8 +90,8 @@ class PyBulletBackend(Backend):
         for i, name in enumerate(self.names):
             self._seg_lut[self.bodies[name] + 1] = i + 1
         self._seg_lut[self.robot + 1] = self.robot_id
-        self._view = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
-        self._proj = pb.computeProjectionMatrixFOV(camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c)
+        self.view_matrix = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
+        self.projection_matrix = pb.computeProjectionMatrixFOV(camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c)
         self._open_all_joints()
         self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
         self.command_arm(HOME_ARM)
@@ -249,7 +249,7 @@ class PyBulletBackend(Backend):
     def render(self, size: int | None = None):
         size = size or self.camera.image_size
         _, _, rgba, _, seg = pb.getCameraImage(
-            size, size, self._view, self._proj, renderer=pb.ER_TINY_RENDERER,
+            size, size, self.view_matrix, self.projection_matrix, renderer=pb.ER_TINY_RENDERER,
             physicsClientId=self.client,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy()
