@@ -102,13 +102,13 @@ def test_smoke_run_end_to_end(smoke_run):
 
 
 def test_a_finished_run_is_not_redone(smoke_run):
-    out, _, first_seconds = smoke_run
-    before = {p.name: p.read_text() for p in (out / "rows").glob("*.json")}
-    start = time.perf_counter()
+    out, _, _ = smoke_run
+    rows = sorted((out / "rows").glob("*.json"))
+    before = {p.name: (p.read_text(), p.stat().st_mtime_ns) for p in rows}
     result = _run(out)
     assert result.returncode == 0, result.stderr
-    assert {p.name: p.read_text() for p in (out / "rows").glob("*.json")} == before
-    assert time.perf_counter() - start < 0.5 * first_seconds
+    # Same rows, not rewritten: a finished run is read back, never trained again.
+    assert {p.name: (p.read_text(), p.stat().st_mtime_ns) for p in sorted((out / "rows").glob("*.json"))} == before
 
 
 def test_killed_run_resumes_to_the_same_table(smoke_run, tmp_path):
