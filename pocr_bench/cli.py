@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--seed", type=_nonnegative_int, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
     collect.add_argument("--out", default="data/demos", help="output folder; the file is <task>.h5 (default data/demos)")
     collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
-    collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
+    collect.add_argument("--backend", choices=["pybullet"], default="pybullet", help="simulator (default pybullet)")
     collect.add_argument("--report-json", help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")

@@ -21,7 +21,6 @@ import numpy as np
 from .where.binding import location_features
 from .where.pipeline import WhereConfig
 
-LOCATIONS = ("bbox", "centroid", "none")
 CACHE_VERSION = 1
 
 

@@ -10,10 +10,6 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Callable
 
-import numpy as np
-
-from .sim.geometry import to_local
-
 if TYPE_CHECKING:
     from .sim.env import KeyframeEnv
 
@@ -55,8 +51,3 @@ CONDITION_FUNCTIONS: dict[str, Callable[..., bool]] = {
 def evaluate(env: KeyframeEnv) -> dict[str, bool]:
     """Each condition's description and whether it holds now."""
     return {c.describe(): bool(CONDITION_FUNCTIONS[c.kind](env, **c.args)) for c in env.task.success}
-
-
-def region_contains(region_pose: tuple[np.ndarray, np.ndarray], low, high, point) -> bool:
-    local = to_local(region_pose[0], region_pose[1], point)
-    return bool(np.all(local >= low) and np.all(local <= high))

@@ -8,7 +8,6 @@ no torch, so ``pocr-bench tasks`` stays fast.
 
 from __future__ import annotations
 
-import math
 import os
 try:
     import tomllib
@@ -437,7 +436,3 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
         name, path, description, randomization, success_text, max_keyframes, min_clearance, objects,
         tuple(conditions), tuple(waypoints), tuple(palettes), tuple(shuffles), pouring, raw.get("extends"),
     )
-
-
-def deg(values) -> tuple[float, ...]:
-    return tuple(math.radians(v) for v in values)

@@ -218,3 +218,26 @@ def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name):
     assert not _success(env)
     env.backend.set_joint_state(name, [math.radians(5)], [0.0])
     assert _success(env)
+
+
+def test_task_file_friction_reaches_the_simulator(tmp_path):
+    import pybullet as pb
+
+    from pocr_bench.taskspec import tasks_dir
+
+    text = (tasks_dir() / "pick_up_cup.toml").read_text().replace('name = "distractor_cup"', 'name = "distractor_cup"\nfriction = 0.3')
+    path = tmp_path / "slippery.toml"
+    path.write_text(text)
+    env = pocr_bench.make_env(str(path), image_size=32)
+    try:
+        friction = lambda name: pb.getDynamicsInfo(env.backend.bodies[name], -1, physicsClientId=env.backend.client)[1]  # noqa: E731
+        assert friction("distractor_cup") == pytest.approx(0.3) and friction("target_cup") == pytest.approx(1.0)
+    finally:
+        env.close()
+
+
+def test_unknown_backend_is_a_usage_error():
+    from pocr_bench.errors import UsageError
+
+    with pytest.raises(UsageError, match="unknown backend 'sapien'"):
+        pocr_bench.make_env("close_box", backend="sapien")

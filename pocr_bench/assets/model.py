@@ -62,8 +62,12 @@ class Region:
     low: tuple[float, float, float]
     high: tuple[float, float, float]
 
-    def contains(self, local_point: np.ndarray) -> bool:
-        return bool(np.all(local_point >= self.low) and np.all(local_point <= self.high))
+    def contains(self, local_point: np.ndarray, above: bool = False) -> bool:
+        """Whether a point in the link's frame is inside the box (or anywhere over its footprint)."""
+        high = np.array(self.high, dtype=float)
+        if above:
+            high[2] = np.inf
+        return bool(np.all(local_point >= self.low) and np.all(local_point <= high))
 
 
 @dataclass

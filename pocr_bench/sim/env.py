@@ -16,13 +16,13 @@ import numpy as np
 from ..assets import AssetModel, build_asset
 from ..assets.model import centre_of
 from ..errors import UsageError
-from ..success import evaluate, region_contains
+from ..success import evaluate
 from ..taskspec import TaskSpec, load_task
 from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
-from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp
+from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
 
-BACKENDS = ("pybullet", "sapien")
+BACKENDS = ("pybullet",)  # SAPIEN / ManiSkill3 joins when its backend exists
 
 RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
 IK_EVERY = 4              # sim steps between IK solves (60 Hz at 240 Hz physics)
@@ -72,14 +72,10 @@ class KeyframeEnv(gym.Env):
         pouring = self.task.pouring
         drops = pouring.drops if pouring else 0
         colors = {o.name: o.color for o in self.task.objects}
-        if backend == "pybullet":
-            from .pybullet_backend import PyBulletBackend
+        from .pybullet_backend import PyBulletBackend
 
-            self.backend: Backend = PyBulletBackend(self.models, colors, self.camera, drops, pouring.drop_radius if pouring else 0.006)
-        else:
-            from .sapien_backend import SapienBackend  # noqa: F401  (provided by the SAPIEN backend)
-
-            self.backend = SapienBackend(self.models, colors, self.camera, drops)
+        frictions = {o.name: o.friction for o in self.task.objects}
+        self.backend: Backend = PyBulletBackend(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
         self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {self.backend.robot_id: "robot"}
         self.record_every = self.backend.sim_hz // RECORD_HZ
         size = image_size
@@ -276,27 +272,18 @@ class KeyframeEnv(gym.Env):
         if self.drops_spawned >= pouring.drops or now - self.last_drop_time < pouring.interval_s:
             return
         tip, tilt = self._spout()
-        if tilt < pouring.min_tilt_deg or not self._over_region(tip, pouring.target):
+        if tilt < pouring.min_tilt_deg or not self.in_region(tip, pouring.target, above=True):
             return
         self.backend.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
         self.drops_spawned += 1
         self.last_drop_time = now
 
-    def _over_region(self, point, region_ref: str) -> bool:
-        """Whether the point lies above the region's footprint (anywhere over it)."""
-        low, high, pose = self._region(region_ref)
-        raised = np.array(high, dtype=float)
-        raised[2] = 10.0
-        return region_contains(pose, np.array(low), raised, point)
-
-    def _region(self, region_ref: str):
+    def in_region(self, point, region_ref: str, above: bool = False) -> bool:
+        """Whether a world point is inside a named region (``above``: anywhere over its footprint)."""
         name, region_name = region_ref.split("/")
         region = self.models[name].regions[region_name]
-        return region.low, region.high, self.backend.get_link_pose(name, region.link)
-
-    def in_region(self, point, region_ref: str) -> bool:
-        low, high, pose = self._region(region_ref)
-        return region_contains(pose, np.array(low), np.array(high), point)
+        pos, quat = self.backend.get_link_pose(name, region.link)
+        return region.contains(to_local(pos, quat, point), above)
 
     def drops_in(self, region_ref: str) -> int:
         positions = self.backend.get_drop_positions()[: self.drops_spawned]

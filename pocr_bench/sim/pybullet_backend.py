@@ -20,7 +20,7 @@ PARK = np.array([6.0, 0.0, -0.74])
 class PyBulletBackend(Backend):
     sim_hz = 240
 
-    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
+    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
         self.client = pb.connect(pb.DIRECT)
         self.camera = camera
         c = self.client
@@ -68,7 +68,7 @@ class PyBulletBackend(Backend):
             self.link_index[name] = links
             self.joint_links[name] = [links[n] for n in model.joint_names]
             for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
-                pb.changeDynamics(body, link, lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+                pb.changeDynamics(body, link, lateralFriction=frictions[name], spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
             # Sleep timers are not part of a saved state; bodies that never sleep replay exactly.
             pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
             self.primary_shapes[name] = self._primary_shapes(body, model)
@@ -241,9 +241,6 @@ class PyBulletBackend(Backend):
         body = self.drop_bodies[index]
         pb.resetBasePositionAndOrientation(body, list(pos), [0, 0, 0, 1], physicsClientId=self.client)
         pb.resetBaseVelocity(body, list(velocity), [0, 0, 0], physicsClientId=self.client)
-
-    def parked_drop_position(self, index: int) -> np.ndarray:
-        return PARK + np.array([0.05 * index, 0.0, 0.006])
 
     # ------------------------------------------------------------------------------- camera
     def render(self, size: int | None = None):

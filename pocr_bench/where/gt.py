@@ -7,7 +7,6 @@ import numpy as np
 
 class GroundTruthSegmenter:
     name = "gt"
-    needs_seg = True
 
     def __init__(self, robot_id: int | None = None, include_robot: bool = True):
         # The robot is an object with a slot of its own by default, as in the paper's figures.

@@ -27,7 +27,6 @@ class FelzenszwalbConfig:
 
 class FelzenszwalbSegmenter:
     name = "felzenszwalb"
-    needs_seg = False
 
     def __init__(self, config: FelzenszwalbConfig | None = None):
         self.config = config or FelzenszwalbConfig()
