@@ -42,12 +42,18 @@ def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, l
     masks = np.stack([b.binding.masks for b in bindings])            # (T, k, H, W)
     valid = np.stack([b.binding.valid for b in bindings])            # (T, k)
     locations = np.stack([location_features(m, v, location) for m, v in zip(masks, valid)])
+    return {"embeddings": encode_slots(encoder, rgb, masks, valid), "locations": locations.astype(np.float32), "valid": valid}
+
+
+def encode_slots(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(T, H, W, 3) frames, (T, k, H, W) masks, (T, k) valid -> (T, k, D) embeddings of every valid
+    slot's masked frame, all encoded in one batched call (empty slots stay zero)."""
     embeddings = np.zeros(valid.shape + (encoder.output_dim,), dtype=np.float32)
     if encoder.output_dim and valid.any():
         frames, slots = np.nonzero(valid)
         inputs = rgb[frames] * masks[frames, slots][..., None].astype(rgb.dtype)
         embeddings[frames, slots] = encoder.encode(inputs).numpy()
-    return {"embeddings": embeddings, "locations": locations.astype(np.float32), "valid": valid}
+    return embeddings
 
 
 def _checksum(arrays: dict[str, np.ndarray]) -> str:
@@ -186,8 +192,5 @@ class SlotRepresentation:
         frame = self.pipeline(rgb, seg)
         binding = frame.binding
         locations = location_features(binding.masks, binding.valid, self.location)
-        embeddings = np.zeros((len(binding.valid), self.encoder.output_dim), dtype=np.float32)
-        if self.encoder.output_dim and binding.valid.any():
-            inputs = rgb[None] * binding.masks[binding.valid][..., None].astype(rgb.dtype)
-            embeddings[binding.valid] = self.encoder.encode(inputs).numpy()
+        embeddings = encode_slots(self.encoder, rgb[None], binding.masks[None], binding.valid[None])[0]
         return {"embeddings": embeddings, "locations": locations.astype(np.float32), "valid": binding.valid, "frame": frame}

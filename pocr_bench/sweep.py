@@ -125,9 +125,10 @@ def run_one(preset: Preset, task: str, method_name: str, seed: int, out: Path, w
     cache = out / "cache"
     if method.representation == "slots":
         slot_config = SlotConfig(WhereConfig(method.where, screening=method.screening), method.what, method.location)
-        arrays = SlotDataset(data, slot_config, cache, weights_dir).load()
+        dataset = SlotDataset(data, slot_config, cache, weights_dir)
+        arrays = dataset.load()
         inputs = slot_inputs(arrays["embeddings"], arrays["locations"], arrays["valid"])
-        representation = SlotRepresentation.from_demos(data, slot_config, weights_dir)
+        representation = SlotRepresentation.from_demos(data, slot_config, weights_dir, dataset.digest)
         observer = Observer(method, representation=representation)
     else:
         from .what import build_encoder

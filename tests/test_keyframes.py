@@ -26,9 +26,10 @@ def test_heuristic_on_a_synthetic_trajectory():
 def test_adjacent_final_keyframes_are_merged():
     velocity = np.ones((12, 7))
     velocity[9:] = 0.0
-    keyframes = discover_keyframes(velocity, np.ones(12))
-    assert keyframes == [9, 11] or keyframes[-1] == 11
-    assert not (len(keyframes) > 1 and keyframes[-1] - keyframes[-2] == 1)
+    assert discover_keyframes(velocity, np.ones(12)) == [9, 11]  # a stop, then the last frame
+    gripper = np.ones(12)
+    gripper[10:] = 0  # a gripper change on the second-to-last frame
+    assert discover_keyframes(np.ones((12, 7)), gripper) == [11]  # 10 and 11 are adjacent: 10 goes
 
 
 def test_next_keyframe_targets():

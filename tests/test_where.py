@@ -215,3 +215,18 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     damaged = SlotDataset(demos, config, cache_root=tmp_path)
     np.testing.assert_array_equal(damaged.load()["embeddings"], arrays["embeddings"])
     assert damaged.rebuilt
+
+
+def test_nms_says_why_each_mask_was_dropped():
+    from pocr_bench.where.nms import suppress
+
+    shape = (40, 40)
+    table = np.zeros(shape, bool)
+    table[30:] = True
+    on_table = np.zeros(shape, bool)
+    on_table[32:38, 5:30] = True
+    tiny = np.zeros(shape, bool)
+    tiny[2, 2] = True
+    masks = np.stack([_disc(shape, 20, 20, 5), _disc(shape, 20, 20, 10), on_table, tiny])
+    result = suppress(masks, table, 0.3, 0.5, min_area=3)
+    assert (result.kept, result.screened, result.suppressed, result.too_small) == ([1], [2], [0], [3])

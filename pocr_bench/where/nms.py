@@ -7,14 +7,25 @@ their thresholds.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 
-def greedy_nms(masks: np.ndarray, background: np.ndarray | None = None, max_mask_overlap: float = 0.3, max_background_overlap: float = 0.5, min_area: int = 1) -> list[int]:
-    """Indices of the kept masks, in the order kept (largest foreground area first)."""
+@dataclass
+class NmsResult:
+    kept: list[int] = field(default_factory=list)        # in the order kept
+    screened: list[int] = field(default_factory=list)    # dropped for lying on the background
+    suppressed: list[int] = field(default_factory=list)  # dropped for overlapping a kept mask
+    too_small: list[int] = field(default_factory=list)
+
+
+def suppress(masks: np.ndarray, background: np.ndarray | None = None, max_mask_overlap: float = 0.3, max_background_overlap: float = 0.5, min_area: int = 1) -> NmsResult:
+    """Greedy NMS, saying why each dropped mask was dropped (the debugger shows it)."""
+    result = NmsResult()
     count = len(masks)
     if count == 0:
-        return []
+        return result
     # Masks packed 8 pixels to a byte: every overlap test is an AND and a popcount.
     packed = np.packbits(masks.reshape(count, -1).astype(bool, copy=False), axis=1)
     area = np.bitwise_count(packed).sum(1, dtype=np.int64)
@@ -23,12 +34,20 @@ def greedy_nms(masks: np.ndarray, background: np.ndarray | None = None, max_mask
     else:
         on_background = np.bitwise_count(packed & np.packbits(background.reshape(-1))).sum(1, dtype=np.int64)
     covered = np.zeros(packed.shape[1], dtype=np.uint8)
-    kept = []
     for i in np.argsort(-(area - on_background), kind="stable"):
-        if area[i] < min_area or on_background[i] > max_background_overlap * area[i]:
-            continue
-        if kept and np.bitwise_count(packed[i] & covered).sum() > max_mask_overlap * area[i]:
-            continue
-        kept.append(int(i))
-        covered |= packed[i]
-    return kept
+        i = int(i)
+        if area[i] < min_area:
+            result.too_small.append(i)
+        elif on_background[i] > max_background_overlap * area[i]:
+            result.screened.append(i)
+        elif result.kept and np.bitwise_count(packed[i] & covered).sum() > max_mask_overlap * area[i]:
+            result.suppressed.append(i)
+        else:
+            result.kept.append(i)
+            covered |= packed[i]
+    return result
+
+
+def greedy_nms(masks: np.ndarray, background: np.ndarray | None = None, max_mask_overlap: float = 0.3, max_background_overlap: float = 0.5, min_area: int = 1) -> list[int]:
+    """Indices of the kept masks, in the order kept (largest foreground area first)."""
+    return suppress(masks, background, max_mask_overlap, max_background_overlap, min_area).kept

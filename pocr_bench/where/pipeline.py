@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import UsageError
 from .binding import Binding, SlotBinder, describe
-from .nms import greedy_nms
+from .nms import suppress
 from .screening import BackgroundModel, Featurizer
 
 SEGMENTERS = ("gt", "felzenszwalb", "sam")
@@ -63,7 +63,7 @@ class FrameSlots:
     proposals: np.ndarray             # (M, H, W) all proposed masks
     background: np.ndarray | None     # (H, W) screened-out pixels
     screened_out: list[int]           # proposals dropped for lying on the background
-    suppressed: list[int]             # proposals dropped by NMS for overlapping a kept mask
+    suppressed: list[int]             # proposals dropped by NMS for overlapping a kept mask (or too small)
     kept: list[int]                   # proposals that reached binding, in binding order
     seconds: dict = field(default_factory=dict)
 
@@ -94,13 +94,14 @@ class WherePipeline:
             seconds["features"] = time.perf_counter() - start
         start = time.perf_counter()
         background = self.background.background_masks(features[None], rgb.shape[:2])[0] if c.screens else None
-        kept = greedy_nms(proposals, background, c.max_mask_overlap, c.max_background_overlap if c.screens else 1.0, c.min_area)
+        nms = suppress(proposals, background, c.max_mask_overlap, c.max_background_overlap if c.screens else 1.0, c.min_area)
+        kept = nms.kept
         seconds["screen_nms"] = time.perf_counter() - start
         masks = proposals[kept]
         start = time.perf_counter()
         pooled, mask_centroids = describe(features, masks)
         seconds["roi_pool"] = time.perf_counter() - start
-        return {"proposals": proposals, "background": background, "kept": kept, "masks": masks, "features": pooled, "centroids": mask_centroids, "seconds": seconds}
+        return {"proposals": proposals, "background": background, "nms": nms, "kept": kept, "masks": masks, "features": pooled, "centroids": mask_centroids, "seconds": seconds}
 
     def __call__(self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None) -> FrameSlots:
         """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
@@ -109,14 +110,5 @@ class WherePipeline:
         binding = self.binder.bind(found["masks"], found["features"], self.previous, found["centroids"])
         self.previous = binding
         found["seconds"]["binding"] = time.perf_counter() - start
-        proposals, background, kept = found["proposals"], found["background"], found["kept"]
-        screened, suppressed = [], []
-        if len(proposals):
-            flat = proposals.reshape(len(proposals), -1)
-            area = np.maximum(flat.sum(1), 1)
-            on_background = (flat & background.reshape(1, -1)).sum(1) / area if background is not None else np.zeros(len(proposals))
-            for i in range(len(proposals)):
-                if i in kept:
-                    continue
-                (screened if on_background[i] > self.config.max_background_overlap else suppressed).append(i)
-        return FrameSlots(binding, proposals, background, screened, suppressed, kept, found["seconds"])
+        nms = found["nms"]
+        return FrameSlots(binding, found["proposals"], found["background"], nms.screened, nms.suppressed + nms.too_small, nms.kept, found["seconds"])
