@@ -147,7 +147,8 @@ def run_one(preset: Preset, task: str, method_name: str, seed: int, out: Path, w
             novel_curve.append(rollout_success(envs[GENERALISATION[task]], policy, observer, seeds))
         return success
 
-    torch.set_num_threads(1 if os.environ.get("POCR_WORKER") else torch.get_num_threads())
+    if os.environ.get("POCR_WORKER"):  # parallel workers share the cores: one thread each
+        torch.set_num_threads(1)
     _, result = train(method.policy, inputs, proprio, actions, TrainConfig(preset.steps, eval_every=preset.eval_every, seed=seed), evaluate)
     for env in envs.values():
         env.close()

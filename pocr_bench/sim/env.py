@@ -7,6 +7,7 @@ arm settle, then opens or closes the gripper, all within a fixed step budget.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -66,9 +67,7 @@ class KeyframeEnv(gym.Env):
         self.backend_name = backend
         self.models: dict[str, AssetModel] = {o.name: build_asset(o.asset, o.color, o.params) for o in self.task.objects}
         self._centres = {name: centre_of(model) for name, model in self.models.items()}
-        self.camera = (camera or Camera())
-        if self.camera.image_size != image_size:
-            self.camera = Camera(image_size, self.camera.eye, self.camera.target, self.camera.up, self.camera.fov_deg, self.camera.near, self.camera.far)
+        self.camera = dataclasses.replace(camera or Camera(), image_size=image_size)
         pouring = self.task.pouring
         drops = pouring.drops if pouring else 0
         colors = {o.name: o.color for o in self.task.objects}
