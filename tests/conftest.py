@@ -2,6 +2,7 @@ import os
 
 import pytest
 
+from pocr_bench.sim.env import BACKENDS
 from pocr_bench.taskspec import task_names
 
 TASKS = task_names()
@@ -13,8 +14,14 @@ def _asset_cache(tmp_path_factory):
     os.environ.setdefault("POCR_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
 
 
+@pytest.fixture(scope="module", params=BACKENDS)
+def backend(request):
+    """Every test of the environment contract runs once per simulator."""
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def env_factory():
+def env_factory(backend):
     import pocr_bench
 
     made = {}
@@ -22,7 +29,7 @@ def env_factory():
     def make(task, image_size=64):
         key = (task, image_size)
         if key not in made:
-            made[key] = pocr_bench.make_env(task, image_size=image_size)
+            made[key] = pocr_bench.make_env(task, backend=backend, image_size=image_size)
         return made[key]
 
     yield make

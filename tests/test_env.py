@@ -220,18 +220,24 @@ def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name):
     assert _success(env)
 
 
-def test_task_file_friction_reaches_the_simulator(tmp_path):
-    import pybullet as pb
+def _friction_of(env, name):
+    if env.backend_name == "pybullet":
+        import pybullet as pb
 
+        return pb.getDynamicsInfo(env.backend.bodies[name], -1, physicsClientId=env.backend.client)[1]
+    shapes = env.backend._body(name).get_collision_shapes()
+    return shapes[0].get_physical_material().dynamic_friction
+
+
+def test_task_file_friction_reaches_the_simulator(tmp_path, backend):
     from pocr_bench.taskspec import tasks_dir
 
     text = (tasks_dir() / "pick_up_cup.toml").read_text().replace('name = "distractor_cup"', 'name = "distractor_cup"\nfriction = 0.3')
     path = tmp_path / "slippery.toml"
     path.write_text(text)
-    env = pocr_bench.make_env(str(path), image_size=32)
+    env = pocr_bench.make_env(str(path), backend=backend, image_size=32)
     try:
-        friction = lambda name: pb.getDynamicsInfo(env.backend.bodies[name], -1, physicsClientId=env.backend.client)[1]  # noqa: E731
-        assert friction("distractor_cup") == pytest.approx(0.3) and friction("target_cup") == pytest.approx(1.0)
+        assert _friction_of(env, "distractor_cup") == pytest.approx(0.3) and _friction_of(env, "target_cup") == pytest.approx(1.0)
     finally:
         env.close()
 
@@ -239,5 +245,5 @@ def test_task_file_friction_reaches_the_simulator(tmp_path):
 def test_unknown_backend_is_a_usage_error():
     from pocr_bench.errors import UsageError
 
-    with pytest.raises(UsageError, match="unknown backend 'sapien'"):
-        pocr_bench.make_env("close_box", backend="sapien")
+    with pytest.raises(UsageError, match="unknown backend 'mujoco': choose one of pybullet, sapien"):
+        pocr_bench.make_env("close_box", backend="mujoco")

@@ -16,7 +16,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .model import AssetModel, Collision
+from .model import AssetModel, Collision, Link
 
 
 def cache_dir() -> Path:
@@ -47,14 +47,21 @@ def _geometry(collision: Collision, mesh_file: str | None) -> str:
     return f"<mesh filename={quoteattr(mesh_file)}/>"
 
 
-def _inertia(mass: float, collisions: list[Collision], meshes) -> str:
-    """Inertia of a solid box spanning the link's collision geometry: coarse but stable."""
+def link_inertia(link: Link) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass, centre and diagonal inertia of a solid box spanning the link's collision geometry:
+    coarse but stable, and what every simulator is given."""
+    meshes = _collision_bounds_meshes(link.collisions)
+    # Static links get a nominal mass too: simulators warn about links without one.
+    mass = link.mass if link.mass > 0 else 1.0
     points = np.vstack([m.bounds for m in meshes]) if meshes else np.zeros((2, 3))
     extent = np.maximum(points.max(0) - points.min(0), 0.01)
     centre = (points.max(0) + points.min(0)) / 2
-    ix = mass / 12 * (extent[1] ** 2 + extent[2] ** 2)
-    iy = mass / 12 * (extent[0] ** 2 + extent[2] ** 2)
-    iz = mass / 12 * (extent[0] ** 2 + extent[1] ** 2)
+    inertia = mass / 12 * np.array([extent[1] ** 2 + extent[2] ** 2, extent[0] ** 2 + extent[2] ** 2, extent[0] ** 2 + extent[1] ** 2])
+    return mass, centre, inertia
+
+
+def _inertia(link: Link) -> str:
+    mass, centre, (ix, iy, iz) = link_inertia(link)
     return (
         f"<inertial>{_origin(centre, (0, 0, 0))}<mass value=\"{mass:.6f}\"/>"
         f'<inertia ixx="{ix:.8f}" ixy="0" ixz="0" iyy="{iy:.8f}" iyz="0" izz="{iz:.8f}"/></inertial>'
@@ -102,8 +109,7 @@ def render_files(model: AssetModel, name: str) -> dict[str, str]:
                 mesh_file = f"{link.name}_collision_{i}.obj"
                 files[mesh_file] = _obj_text(collision.mesh.convex_hull)
             parts.append(f"<collision>{_origin(collision.xyz, collision.rpy)}<geometry>{_geometry(collision, mesh_file)}</geometry></collision>")
-        # Static links get a nominal inertia too: simulators warn about links without one.
-        parts.append(_inertia(link.mass if link.mass > 0 else 1.0, link.collisions, _collision_bounds_meshes(link.collisions)))
+        parts.append(_inertia(link))
         links_xml.append(f'<link name="{link.name}">{"".join(parts)}</link>')
         if link.joint is not None:
             j = link.joint

@@ -23,7 +23,7 @@ from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
 
-BACKENDS = ("pybullet",)  # SAPIEN / ManiSkill3 joins when its backend exists
+BACKENDS = ("pybullet", "sapien")
 
 RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
 IK_EVERY = 4              # sim steps between IK solves (60 Hz at 240 Hz physics)
@@ -51,6 +51,17 @@ class DenseTrajectory:
     gripper_changes: list[int] = field(default_factory=list)
 
 
+def _backend_class(name: str) -> type[Backend]:
+    # Imported on demand: each simulator is a heavy import the other backend does not need.
+    if name == "sapien":
+        from .sapien_backend import SapienBackend
+
+        return SapienBackend
+    from .pybullet_backend import PyBulletBackend
+
+    return PyBulletBackend
+
+
 def _min_jerk(s: float) -> float:
     return s * s * s * (10 - 15 * s + 6 * s * s)
 
@@ -71,10 +82,8 @@ class KeyframeEnv(gym.Env):
         pouring = self.task.pouring
         drops = pouring.drops if pouring else 0
         colors = {o.name: o.color for o in self.task.objects}
-        from .pybullet_backend import PyBulletBackend
-
         frictions = {o.name: o.friction for o in self.task.objects}
-        self.backend: Backend = PyBulletBackend(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
+        self.backend: Backend = _backend_class(backend)(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
         self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {self.backend.robot_id: "robot"}
         self.record_every = self.backend.sim_hz // RECORD_HZ
         size = image_size

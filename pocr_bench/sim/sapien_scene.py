@@ -1,0 +1,171 @@
+"""Build the task scene in SAPIEN from asset models: the part the keyframe backend and the
+ManiSkill3 environments share.
+
+Geometry comes from the same URDF + OBJ folder PyBullet loads (:func:`write_urdf`): visuals
+from the written OBJ files, collision primitives and convex hulls from the same records, mass
+and inertia as the URDF states them. The builders passed in may be SAPIEN's own or ManiSkill's
+(which subclass them), so one function serves both.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ..assets import AssetModel, write_urdf
+from ..assets.model import Link
+from ..assets.urdf import link_inertia
+from .geometry import quat_from_rpy, quat_multiply
+
+TABLE_HALF = (0.6, 0.7, 0.025)
+TABLE_CENTRE = (0.45, 0.0, -0.025)
+TABLE_RGBA = (0.72, 0.6, 0.45, 1.0)
+FLOOR_Z = -0.75
+FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
+DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
+DROP_MASS = 0.002
+# SAPIEN's cylinders run along x; the task geometry's run along z.
+Z_TO_X = quat_from_rpy((0.0, math.pi / 2, 0.0))
+
+
+def import_sapien():
+    """Import SAPIEN with the project's Vulkan driver and asset folder in place."""
+    from . import vulkan
+
+    vulkan.activate()
+    with warnings.catch_warnings():
+        # SAPIEN notes it uses its bundled Vulkan loader when the system has none: expected here.
+        warnings.simplefilter("ignore")
+        import sapien
+    return sapien
+
+
+def wxyz(quat_xyzw) -> list[float]:
+    x, y, z, w = (float(v) for v in quat_xyzw)
+    return [w, x, y, z]
+
+
+def xyzw(quat_wxyz) -> np.ndarray:
+    w, x, y, z = (float(v) for v in quat_wxyz)
+    return np.array([x, y, z, w])
+
+
+def pose(sapien, pos, quat_xyzw=(0, 0, 0, 1)):
+    return sapien.Pose([float(v) for v in pos], wxyz(quat_xyzw))
+
+
+def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> list:
+    """Collisions, visuals and inertia of one link; returns the render materials of its primary visuals."""
+    for i, collision in enumerate(link.collisions):
+        quat = quat_from_rpy(collision.rpy)
+        if collision.kind == "box":
+            builder.add_box_collision(pose(sapien, collision.xyz, quat), half_size=[s / 2 for s in collision.size], material=material)
+        elif collision.kind == "sphere":
+            builder.add_sphere_collision(pose(sapien, collision.xyz, quat), radius=collision.size[0], material=material)
+        elif collision.kind == "cylinder":
+            builder.add_cylinder_collision(pose(sapien, collision.xyz, quat_multiply(quat, Z_TO_X)), radius=collision.size[0], half_length=collision.size[1] / 2, material=material)
+        else:
+            builder.add_convex_collision_from_file(str(folder / f"{link.name}_collision_{i}.obj"), material=material)
+    primary = []
+    for i, visual in enumerate(link.visuals):
+        render_material = sapien.render.RenderMaterial(base_color=list(visual.color), roughness=0.7, metallic=0.0)
+        builder.add_visual_from_file(str(folder / f"{link.name}_visual_{i}.obj"), material=render_material)
+        if visual.primary:
+            primary.append(render_material)
+    mass, centre, inertia = link_inertia(link)
+    builder.set_mass_and_inertia(mass, sapien.Pose([float(c) for c in centre]), [float(v) for v in inertia])
+    return primary
+
+
+def build_object(sapien, scene, name: str, model: AssetModel, friction: float):
+    """One task object as a rigid actor (one link) or an articulation (hinged links).
+
+    Returns (handle, {link name: entity}, primary render materials).
+    """
+    folder = write_urdf(model, model.kind).parent
+    material = scene.create_physical_material(friction, friction, 0.0)
+    if not model.joint_names:
+        builder = scene.create_actor_builder()
+        primary = add_link_geometry(sapien, builder, model.links[0], folder, material)
+        builder.set_name(name)
+        actor = builder.build_kinematic(name=name) if model.fixed_base else builder.build(name=name)
+        return actor, {"base": actor}, primary
+    builder = scene.create_articulation_builder()
+    link_builders, primary = {}, []
+    for link in model.links:
+        parent = link_builders[link.joint.parent] if link.joint else None
+        link_builder = builder.create_link_builder(parent)
+        link_builder.set_name(link.name)
+        primary += add_link_geometry(sapien, link_builder, link, folder, material)
+        if link.joint is not None:
+            # A revolute joint turns about its frame's x axis: align x with the model's axis.
+            frame = _axis_frame(link.joint.axis)
+            link_builder.set_joint_name(link.name)
+            link_builder.set_joint_properties(
+                "revolute", limits=[[link.joint.lower, link.joint.upper]],
+                pose_in_parent=pose(sapien, link.joint.origin, frame), pose_in_child=pose(sapien, (0, 0, 0), frame),
+                friction=0.0, damping=0.0,
+            )
+        link_builders[link.name] = link_builder
+    articulation = _build_articulation(builder, name, model.fixed_base)
+    for joint in articulation.get_active_joints():
+        # The builder's joints read back a small default friction that holds a light lid open.
+        joint.set_friction(0.0)
+    links = {link.name: link for link in articulation.get_links()}
+    return articulation, links, primary
+
+
+def _build_articulation(builder, name: str, fixed: bool):
+    try:  # ManiSkill's builder names the articulation in build()
+        return builder.build(name=name, fix_root_link=fixed)
+    except TypeError:
+        articulation = builder.build(fix_root_link=fixed)
+        articulation.name = name
+        return articulation
+
+
+def _axis_frame(axis) -> np.ndarray:
+    """A rotation whose x axis is ``axis``."""
+    x = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(np.column_stack([x, y, z])).as_quat()
+
+
+def build_table(sapien, scene):
+    builder = scene.create_actor_builder()
+    builder.add_box_collision(half_size=list(TABLE_HALF))
+    builder.add_box_visual(half_size=list(TABLE_HALF), material=sapien.render.RenderMaterial(base_color=list(TABLE_RGBA), roughness=0.9))
+    builder.set_initial_pose(sapien.Pose(list(TABLE_CENTRE)))
+    table = builder.build_static(name="table")
+    floor = scene.create_actor_builder()
+    floor.add_plane_collision(sapien.Pose([0, 0, FLOOR_Z], wxyz(quat_from_rpy((0, -math.pi / 2, 0)))))
+    floor.add_box_visual(sapien.Pose([0, 0, FLOOR_Z - 0.01]), half_size=[4, 4, 0.01], material=sapien.render.RenderMaterial(base_color=list(FLOOR_RGBA)))
+    return table, floor.build_static(name="floor")
+
+
+def build_drop(sapien, scene, index: int, radius: float):
+    builder = scene.create_actor_builder()
+    builder.add_sphere_collision(radius=radius)
+    builder.add_sphere_visual(radius=radius, material=sapien.render.RenderMaterial(base_color=list(DROP_RGBA)))
+    builder.set_mass_and_inertia(DROP_MASS, sapien.Pose(), [0.4 * DROP_MASS * radius**2] * 3)
+    return builder.build(name=f"drop_{index}")
+
+
+def look_at(eye, target, up) -> np.ndarray:
+    """Camera orientation (xyzw) for SAPIEN's convention: x forward, y left, z up."""
+    from scipy.spatial.transform import Rotation
+
+    forward = np.asarray(target, float) - np.asarray(eye, float)
+    forward /= np.linalg.norm(forward)
+    left = np.cross(np.asarray(up, float), forward)
+    left /= np.linalg.norm(left)
+    true_up = np.cross(forward, left)
+    return Rotation.from_matrix(np.column_stack([forward, left, true_up])).as_quat()
