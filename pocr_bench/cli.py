@@ -51,9 +51,19 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--seed", type=_nonnegative_int, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
     collect.add_argument("--out", default="data/demos", help="output folder; the file is <task>.h5 (default data/demos)")
     collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
-    collect.add_argument("--backend", choices=["pybullet"], default="pybullet", help="simulator (default pybullet)")
+    collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
     collect.add_argument("--report-json", help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    setup = commands.add_parser("setup", help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache")
+    setup.add_argument("--force", action="store_true", help="download and unpack the driver again")
+
+    parity = commands.add_parser("parity", help="run the expert on PyBullet and SAPIEN with the same seeds and compare")
+    parity.add_argument("--task", required=True, help="a task name, a path to a .toml task file, or `all`")
+    parity.add_argument("--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)")
+    parity.add_argument("--image-size", type=_image_size, default=128, help="camera image side for the mask comparison (default 128)")
+    parity.add_argument("--out", default="reports/parity", help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
+    parity.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
     segcheck.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
     segcheck.add_argument("--where", required=True, choices=["gt", "felzenszwalb", "sam"], help="the mask proposer")
@@ -162,7 +172,36 @@ def _cmd_collect(args) -> int:
     return 0
 
 
-COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "weights": _cmd_weights}
+def _cmd_setup(args) -> int:
+    from .sim import vulkan
+
+    if vulkan.vendor_driver_present():
+        print("a GPU vendor's Vulkan driver is installed: SAPIEN renders with it")
+    icd = vulkan.install_lavapipe(force=args.force)
+    print(f"Mesa lavapipe (software Vulkan) ready for machines without a GPU: {icd}")
+    print(f"ManiSkill asset folder: {vulkan.asset_dir()}")
+    return 0
+
+
+def _cmd_parity(args) -> int:
+    from tqdm import tqdm
+
+    from .parity import format_table, task_parity, write_reports
+    from .taskspec import load_task, task_names
+
+    tasks = task_names() if args.task == "all" else [args.task]
+    for task in tasks:
+        load_task(task)  # every task file is checked before a simulator starts
+    for task in tasks:
+        with tqdm(total=args.episodes, desc=f"parity {task}", unit="episode", disable=args.no_progress, leave=False) as bar:
+            report = task_parity(task, args.episodes, args.image_size, progress=lambda done: bar.update(1))
+        paths = write_reports(report, args.out)
+        print(format_table([report]).splitlines()[-1])
+    print(f"table over every task reported so far: {paths['markdown']}")
+    return 0
+
+
+COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,6 +22,9 @@ FINGER_OPEN = 0.04
 class Backend(ABC):
     sim_hz: int
     robot_id: int  # object id used for the robot in segmentation
+    # Height above the table an object is spawned at: a small gap where the engine would
+    # otherwise start it in penetration, none where dropping even 1 mm can rock it over.
+    spawn_height: float
 
     @abstractmethod
     def restore_pristine(self) -> None:

@@ -66,7 +66,128 @@ def _min_jerk(s: float) -> float:
     return s * s * s * (10 - 15 * s + 6 * s * s)
 
 
-class KeyframeEnv(gym.Env):
+@dataclass
+class EpisodeSample:
+    """What a seed decides: palette colours, (x, y, yaw) per object and initial joint positions."""
+
+    colors: dict[str, np.ndarray]
+    placement: dict[str, tuple[float, float, float]]
+    joints: dict[str, list[float]]
+
+
+def sample_episode(task: TaskSpec, models: dict[str, AssetModel], rng: np.random.Generator) -> EpisodeSample:
+    """One episode's randomization, drawn in a fixed order so every backend gets the same one."""
+    colors = {}
+    for palette in task.color_palettes:
+        colors[palette.object] = np.array(palette.colors[rng.integers(len(palette.colors))])
+    for _ in range(100):
+        placement = _sample_placement(task, models, rng)
+        if placement is not None:
+            break
+    else:
+        raise RuntimeError(f"{task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance")
+    joints = {}
+    for spec in task.objects:
+        names = models[spec.name].joint_names
+        if names:
+            joints[spec.name] = [rng.uniform(*spec.joints.get(j, (0.0, 0.0))) for j in names]
+    return EpisodeSample(colors, placement, joints)
+
+
+def _sample_placement(task: TaskSpec, models: dict[str, AssetModel], rng):
+    placed: dict[str, tuple[float, float, float]] = {}
+    for spec in task.objects:
+        radius = models[spec.name].footprint_radius
+        for _ in range(200):
+            x, y = rng.uniform(*spec.spawn.x), rng.uniform(*spec.spawn.y)
+            yaw = math.radians(rng.uniform(*spec.spawn.yaw_deg))
+            if _clear(task, models, placed, spec.name, x, y, radius):
+                placed[spec.name] = (x, y, yaw)
+                break
+        else:
+            return None
+    for group in task.shuffle_groups:
+        order = rng.permutation(len(group))
+        spots = [placed[name][:2] for name in group]
+        for name, k in zip(group, order):
+            placed[name] = (*spots[k], placed[name][2])
+        for name in group:
+            others = {n: p for n, p in placed.items() if n != name}
+            if not _clear(task, models, others, name, *placed[name][:2], models[name].footprint_radius):
+                return None
+    return placed
+
+
+def _clear(task: TaskSpec, models, placed, name, x, y, radius) -> bool:
+    for other, (ox, oy, _) in placed.items():
+        if other == name:
+            continue
+        gap = math.hypot(x - ox, y - oy) - radius - models[other].footprint_radius
+        if gap < task.min_clearance:
+            return False
+    return True
+
+
+class TaskQueries:
+    """The questions success conditions and pouring ask of a running task, answered from a
+    backend's object poses: shared by the keyframe env and the ManiSkill3 envs.
+
+    Expects ``task``, ``models``, ``backend``, ``_centres``, ``_start``, ``sim_steps``,
+    ``drops_spawned``, ``last_drop_time`` and ``gripper_open``.
+    """
+
+    # ------------------------------------------------------------------------------ pouring
+    def _spout(self) -> tuple[np.ndarray, float]:
+        pouring = self.task.pouring
+        pos, quat = self.backend.get_object_pose(pouring.source)
+        link, point = self.models[pouring.source].points[pouring.spout]
+        tip = compose(*self.backend.get_link_pose(pouring.source, link), point, (0, 0, 0, 1))[0]
+        tilt = math.degrees(math.acos(np.clip(rotate(quat, (0, 0, 1))[2], -1, 1)))
+        return tip, tilt
+
+    def _pour(self):
+        pouring = self.task.pouring
+        now = self.sim_steps / self.backend.sim_hz
+        if self.drops_spawned >= pouring.drops or now - self.last_drop_time < pouring.interval_s:
+            return
+        tip, tilt = self._spout()
+        if tilt < pouring.min_tilt_deg or not self.in_region(tip, pouring.target, above=True):
+            return
+        self.backend.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
+        self.drops_spawned += 1
+        self.last_drop_time = now
+
+    def in_region(self, point, region_ref: str, above: bool = False) -> bool:
+        """Whether a world point is inside a named region (``above``: anywhere over its footprint)."""
+        name, region_name = region_ref.split("/")
+        region = self.models[name].regions[region_name]
+        pos, quat = self.backend.get_link_pose(name, region.link)
+        return region.contains(to_local(pos, quat, point), above)
+
+    def drops_in(self, region_ref: str) -> int:
+        positions = self.backend.get_drop_positions()[: self.drops_spawned]
+        return sum(self.in_region(p, region_ref) for p in positions)
+
+    # ------------------------------------------------------------------------------ queries
+    def object_position(self, name: str) -> np.ndarray:
+        return self.backend.get_object_pose(name)[0]
+
+    def object_centre(self, name: str) -> np.ndarray:
+        pos, quat = self.backend.get_object_pose(name)
+        return pos + rotate(quat, self._centres[name])
+
+    def start_position(self, name: str) -> np.ndarray:
+        return self._start[name]
+
+    def joint_position(self, name: str, joint: str) -> float:
+        index = self.models[name].joint_names.index(joint)
+        return float(self.backend.get_joint_state(name)[0][index])
+
+    def evaluate_success(self) -> dict[str, bool]:
+        return evaluate(self)
+
+
+class KeyframeEnv(TaskQueries, gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, task: str | TaskSpec, backend: str = "pybullet", image_size: int = 128, camera: Camera | None = None):
@@ -142,56 +263,17 @@ class KeyframeEnv(gym.Env):
         return bool(np.all(counts[1 : len(self.task.objects) + 1] >= MIN_VISIBLE_FRACTION * seg.size))
 
     def _sample_episode(self, rng: np.random.Generator):
-        for palette in self.task.color_palettes:
-            color = np.array(palette.colors[rng.integers(len(palette.colors))])
-            self._colors[palette.object] = color
-            self.backend.set_object_color(palette.object, color)
-        for _ in range(100):
-            placement = self._sample_placement(rng)
-            if placement is not None:
-                break
-        else:
-            raise RuntimeError(f"{self.task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance")
+        sample = sample_episode(self.task, self.models, rng)
+        for name, color in sample.colors.items():
+            self._colors[name] = color
+            self.backend.set_object_color(name, color)
         for spec in self.task.objects:
-            x, y, yaw = placement[spec.name]
-            self.backend.set_object_pose(spec.name, (x, y, 0.001), quat_from_rpy((0.0, 0.0, yaw)))
+            x, y, yaw = sample.placement[spec.name]
+            self.backend.set_object_pose(spec.name, (x, y, self.backend.spawn_height), quat_from_rpy((0.0, 0.0, yaw)))
             self.backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
-            model = self.models[spec.name]
-            if model.joint_names:
-                q = [rng.uniform(*spec.joints.get(j, (0.0, 0.0))) for j in model.joint_names]
+            if spec.name in sample.joints:
+                q = sample.joints[spec.name]
                 self.backend.set_joint_state(spec.name, q, np.zeros(len(q)))
-
-    def _sample_placement(self, rng):
-        placed: dict[str, tuple[float, float, float]] = {}
-        for spec in self.task.objects:
-            radius = self.models[spec.name].footprint_radius
-            for _ in range(200):
-                x, y = rng.uniform(*spec.spawn.x), rng.uniform(*spec.spawn.y)
-                yaw = math.radians(rng.uniform(*spec.spawn.yaw_deg))
-                if self._clear(placed, spec.name, x, y, radius):
-                    placed[spec.name] = (x, y, yaw)
-                    break
-            else:
-                return None
-        for group in self.task.shuffle_groups:
-            order = rng.permutation(len(group))
-            spots = [placed[name][:2] for name in group]
-            for name, k in zip(group, order):
-                placed[name] = (*spots[k], placed[name][2])
-            for name in group:
-                others = {n: p for n, p in placed.items() if n != name}
-                if not self._clear(others, name, *placed[name][:2], self.models[name].footprint_radius):
-                    return None
-        return placed
-
-    def _clear(self, placed, name, x, y, radius) -> bool:
-        for other, (ox, oy, _) in placed.items():
-            if other == name:
-                continue
-            gap = math.hypot(x - ox, y - oy) - radius - self.models[other].footprint_radius
-            if gap < self.task.min_clearance:
-                return False
-        return True
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, action):
@@ -265,53 +347,6 @@ class KeyframeEnv(gym.Env):
                 self.failure = f"object left the workspace: {name}"
                 return
 
-    # ------------------------------------------------------------------------------ pouring
-    def _spout(self) -> tuple[np.ndarray, float]:
-        pouring = self.task.pouring
-        pos, quat = self.backend.get_object_pose(pouring.source)
-        link, point = self.models[pouring.source].points[pouring.spout]
-        tip = compose(*self.backend.get_link_pose(pouring.source, link), point, (0, 0, 0, 1))[0]
-        tilt = math.degrees(math.acos(np.clip(rotate(quat, (0, 0, 1))[2], -1, 1)))
-        return tip, tilt
-
-    def _pour(self):
-        pouring = self.task.pouring
-        now = self.sim_steps / self.backend.sim_hz
-        if self.drops_spawned >= pouring.drops or now - self.last_drop_time < pouring.interval_s:
-            return
-        tip, tilt = self._spout()
-        if tilt < pouring.min_tilt_deg or not self.in_region(tip, pouring.target, above=True):
-            return
-        self.backend.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
-        self.drops_spawned += 1
-        self.last_drop_time = now
-
-    def in_region(self, point, region_ref: str, above: bool = False) -> bool:
-        """Whether a world point is inside a named region (``above``: anywhere over its footprint)."""
-        name, region_name = region_ref.split("/")
-        region = self.models[name].regions[region_name]
-        pos, quat = self.backend.get_link_pose(name, region.link)
-        return region.contains(to_local(pos, quat, point), above)
-
-    def drops_in(self, region_ref: str) -> int:
-        positions = self.backend.get_drop_positions()[: self.drops_spawned]
-        return sum(self.in_region(p, region_ref) for p in positions)
-
-    # ------------------------------------------------------------------------------ queries
-    def object_position(self, name: str) -> np.ndarray:
-        return self.backend.get_object_pose(name)[0]
-
-    def object_centre(self, name: str) -> np.ndarray:
-        pos, quat = self.backend.get_object_pose(name)
-        return pos + rotate(quat, self._centres[name])
-
-    def start_position(self, name: str) -> np.ndarray:
-        return self._start[name]
-
-    def joint_position(self, name: str, joint: str) -> float:
-        index = self.models[name].joint_names.index(joint)
-        return float(self.backend.get_joint_state(name)[0][index])
-
     def get_object_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         self._known(name)
         return self.backend.get_object_pose(name)
@@ -330,9 +365,6 @@ class KeyframeEnv(gym.Env):
     def _known(self, name: str):
         if name not in self.models:
             raise KeyError(f"unknown object {name!r}; objects: {', '.join(self.models)}")
-
-    def evaluate_success(self) -> dict[str, bool]:
-        return evaluate(self)
 
     def _info(self, goal_pos=None, goal_quat=None) -> dict:
         conditions = self.evaluate_success()

@@ -19,6 +19,7 @@ PARK = np.array([6.0, 0.0, -0.74])
 
 class PyBulletBackend(Backend):
     sim_hz = 240
+    spawn_height = 0.001
 
     def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
         self.client = pb.connect(pb.DIRECT)

@@ -17,13 +17,15 @@ from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
 from .geometry import compose, quat_from_rpy
-from .sapien_scene import build_drop, build_object, build_table, import_sapien, look_at, pose, wxyz, xyzw
+from .sapien_scene import build_drop, drop_parking, build_object, build_table, import_sapien, look_at, pose, wxyz, xyzw
 
 GRASP_OFFSET = (0.0, 0.0, 0.105)  # grasp target in the hand frame, as PyBullet's panda_grasptarget
 HAND_LINK = "panda_hand"
 FINGER_LINKS = (("panda_leftfinger", "panda_leftfinger_pad"), ("panda_rightfinger", "panda_rightfinger_pad"))
 FINGER_FORCE = 40.0
-ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE = 2000.0, 200.0, 200.0
+# Mass-normalised (acceleration) drives: every joint tracks like a critically damped
+# oscillator at 100 rad/s whatever the inertia it moves, close to PyBullet's stiff motors.
+ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE = 1.0e4, 200.0, 200.0
 FINGER_STIFFNESS, FINGER_DAMPING = 1000.0, 100.0
 CONTACT_IMPULSE = 1e-3 / 240  # PyBullet's 1 mN normal-force threshold over one step
 SOLVER_ITERATIONS = 40
@@ -35,110 +37,15 @@ def panda_urdf() -> Path:
 
     return Path(mani_skill.__file__).parent / "assets" / "robots" / "panda" / "panda_v2.urdf"
 
+class SapienObjects:
+    """Reading and moving the task objects of a SAPIEN scene: shared by the keyframe backend
+    and the ManiSkill3 environments, which build the same objects with ManiSkill's builders.
 
-class SapienBackend(Backend):
-    sim_hz = 240
+    Expects ``scene`` (a sapien.Scene), ``models``, ``handles`` (an Entity per rigid object, a
+    PhysxArticulation per hinged one), ``links``, ``_articulated``, ``_materials``,
+    ``_finger_components`` and ``drops``.
+    """
 
-    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
-        sapien = import_sapien()
-        self.sapien = sapien
-        self.camera = camera
-        try:
-            sapien.render.RenderSystem()
-        except RuntimeError as error:
-            raise UsageError(f"SAPIEN found no usable Vulkan driver ({str(error).strip().splitlines()[0]}): {vulkan.HOW_TO_INSTALL}") from None
-        # Bodies never sleep (a sleep timer is no part of a saved state) and the contact solver
-        # does not depend on the order bodies were touched in: same seed, same episode.
-        sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=True, enable_tgs=True)
-        sapien.physx.set_body_config(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
-        self.models = models
-        self.names = list(models)
-        self._build_colors = dict(colors)
-        self._frictions = dict(frictions)
-        self._drop_count, self._drop_radius = drops, drop_radius
-        self._articulated = {name for name, model in models.items() if model.joint_names}
-        # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
-        self.robot_id = len(self.names) + 1
-        self._camera_pose = pose(sapien, camera.eye, look_at(camera.eye, camera.target, camera.up))
-        self.scene = None
-        self.restore_pristine()
-
-    def _build_scene(self) -> None:
-        sapien = self.sapien
-        scene = sapien.Scene()
-        scene.set_timestep(1.0 / self.sim_hz)
-        scene.set_ambient_light([0.45, 0.45, 0.45])
-        scene.add_directional_light([0.3, 0.4, -1.0], [0.7, 0.7, 0.7], shadow=False)
-        self.scene = scene
-        self.table, self.floor = build_table(sapien, scene)
-
-        loader = scene.create_urdf_loader()
-        loader.fix_root_link = True
-        self.robot = loader.load(str(panda_urdf()))
-        self.robot.set_root_pose(sapien.Pose())
-        self.joints = self.robot.get_active_joints()
-        finger_material = scene.create_physical_material(1.5, 1.5, 0.0)
-        self.robot_links = {link.name: link for link in self.robot.get_links()}
-        for link in self.robot.get_links():
-            # Gravity-compensated arm, as a torque-controlled Panda holds itself up.
-            link.disable_gravity = True
-            if any(link.name in names for names in FINGER_LINKS):
-                for shape in link.get_collision_shapes():
-                    shape.set_physical_material(finger_material)
-        for joint in self.joints[:ARM_JOINTS]:
-            joint.set_drive_property(ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE, "force")
-        for joint in self.joints[ARM_JOINTS:]:
-            joint.set_drive_property(FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE, "force")
-        self._finger_components = [{self.robot_links[n] for n in names} for names in FINGER_LINKS]
-        self._pinocchio = self.robot.create_pinocchio_model()
-        self._hand_index = [link.name for link in self.robot.get_links()].index(HAND_LINK)
-        self._lower, self._upper = self.robot.get_qlimits()[:, 0], self.robot.get_qlimits()[:, 1]
-
-        self.handles, self.links, self._materials = {}, {}, {}
-        for name, model in self.models.items():
-            self.handles[name], self.links[name], self._materials[name] = build_object(sapien, scene, name, model, self._frictions[name])
-        self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
-
-        entities = [(i + 1, getattr(link, "entity", link)) for i, name in enumerate(self.names) for link in self.links[name].values()]
-        entities += [(self.robot_id, link.entity) for link in self.robot.get_links()]
-        self._seg_lut = np.zeros(max(e.per_scene_id for _, e in entities) + 2, dtype=np.int32)
-        for object_id, entity in entities:
-            self._seg_lut[entity.per_scene_id] = object_id
-        self._cameras: dict[int, object] = {}
-
-    @staticmethod
-    def _parking(index: int) -> list[float]:
-        return [10.0 + index, 0.0, PARK_Z]
-
-    # ------------------------------------------------------------------------------- scene
-    def restore_pristine(self) -> None:
-        # A fresh PhysX scene per episode (about 50 ms): restoring poses and joint states, or
-        # even PhysX's own packed state, leaves solver and contact-pair history behind, and an
-        # episode after another then drifts by ~1e-5 once contacts start, which grasps amplify.
-        self._build_scene()
-        self._park_everything()
-        for name, rgba in self._build_colors.items():
-            self.set_object_color(name, rgba)
-
-    def _park_everything(self) -> None:
-        for i, name in enumerate(self.names):
-            self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
-            self.set_object_velocity(name, (0, 0, 0), (0, 0, 0))
-            if name in self._articulated:
-                upper = [j.get_limits()[0][1] for j in self.handles[name].get_active_joints()]
-                self.set_joint_state(name, upper, np.zeros(len(upper)))
-        for i in range(len(self.drops)):
-            self.set_drop(i, [10.0 + i, 1.0, PARK_Z], (0, 0, 0))
-        self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
-        self.command_arm(HOME_ARM)
-        self.command_gripper(True)
-        for name, rgba in self._build_colors.items():
-            self.set_object_color(name, rgba)
-
-    def step_physics(self) -> None:
-        self.scene.step()
-
-    # ------------------------------------------------------------------------------- objects
     def get_object_pose(self, name):
         p = self.handles[name].get_root_pose() if name in self._articulated else self.handles[name].get_pose()
         return np.asarray(p.p, dtype=np.float64), xyzw(p.q)
@@ -189,6 +96,140 @@ class SapienBackend(Backend):
         for material in self._materials[name]:
             material.set_base_color([float(c) for c in rgba])
 
+    def finger_contacts(self, name):
+        own = {link for link in self.links[name].values()}
+        own = {self._body(name)} if name not in self._articulated else own
+        touching = [False, False]
+        for contact in self.scene.get_contacts():
+            a, b = contact.bodies
+            for side, finger in enumerate(self._finger_components):
+                if (a in finger and b in own) or (b in finger and a in own):
+                    if sum(np.linalg.norm(point.impulse) for point in contact.points) > CONTACT_IMPULSE:
+                        touching[side] = True
+        return touching[0], touching[1]
+
+    # ------------------------------------------------------------------------------- drops
+    def get_drop_positions(self):
+        return np.array([d.get_pose().p for d in self.drops], dtype=np.float64).reshape(-1, 3)
+
+    def get_drop_velocities(self):
+        return np.array([d.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent).get_linear_velocity() for d in self.drops], dtype=np.float64).reshape(-1, 3)
+
+    def set_drop(self, index, pos, velocity):
+        drop = self.drops[index]
+        drop.set_pose(self.sapien.Pose([float(v) for v in pos]))
+        body = drop.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent)
+        body.set_linear_velocity([float(v) for v in velocity])
+        body.set_angular_velocity([0.0, 0.0, 0.0])
+
+
+class SapienBackend(SapienObjects, Backend):
+    sim_hz = 240
+    # PhysX rests shapes at zero separation; a 1 mm drop tips the watering can (its centre of
+    # mass sits 5 mm inside its rim) over on one seed in four.
+    spawn_height = 0.0
+
+    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
+        sapien = import_sapien()
+        self.sapien = sapien
+        self.camera = camera
+        try:
+            sapien.render.RenderSystem()
+        except RuntimeError as error:
+            raise UsageError(f"SAPIEN found no usable Vulkan driver ({str(error).strip().splitlines()[0]}): {vulkan.HOW_TO_INSTALL}") from None
+        # Bodies never sleep and the solver does not depend on the order bodies were touched in:
+        # same seed, same episode. Without persistent contact manifolds a flat face resting on
+        # the table is held at its rim; PCM reduces it to four inner points, which tips the
+        # watering can (centre of mass near its rim) over.
+        sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=True)
+        sapien.physx.set_body_config(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
+        self.models = models
+        self.names = list(models)
+        self._build_colors = dict(colors)
+        self._frictions = dict(frictions)
+        self._drop_count, self._drop_radius = drops, drop_radius
+        self._articulated = {name for name, model in models.items() if model.joint_names}
+        # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
+        self.robot_id = len(self.names) + 1
+        self._camera_pose = pose(sapien, camera.eye, look_at(camera.eye, camera.target, camera.up))
+        self.scene = None
+        self.restore_pristine()
+
+    def _build_scene(self) -> None:
+        sapien = self.sapien
+        scene = sapien.Scene()
+        scene.set_timestep(1.0 / self.sim_hz)
+        scene.set_ambient_light([0.45, 0.45, 0.45])
+        scene.add_directional_light([0.3, 0.4, -1.0], [0.7, 0.7, 0.7], shadow=False)
+        self.scene = scene
+        self.table, self.floor = build_table(sapien, scene)
+
+        loader = scene.create_urdf_loader()
+        loader.fix_root_link = True
+        self.robot = loader.load(str(panda_urdf()))
+        self.robot.set_root_pose(sapien.Pose())
+        self.joints = self.robot.get_active_joints()
+        finger_material = scene.create_physical_material(1.5, 1.5, 0.0)
+        self.robot_links = {link.name: link for link in self.robot.get_links()}
+        for link in self.robot.get_links():
+            # Gravity-compensated arm, as a torque-controlled Panda holds itself up.
+            link.disable_gravity = True
+            if any(link.name in names for names in FINGER_LINKS):
+                for shape in link.get_collision_shapes():
+                    shape.set_physical_material(finger_material)
+        for joint in self.joints[:ARM_JOINTS]:
+            joint.set_drive_property(ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE, "acceleration")
+        for joint in self.joints[ARM_JOINTS:]:
+            joint.set_drive_property(FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE, "force")
+        self._finger_components = [{self.robot_links[n] for n in names} for names in FINGER_LINKS]
+        self._pinocchio = self.robot.create_pinocchio_model()
+        self._hand_index = [link.name for link in self.robot.get_links()].index(HAND_LINK)
+        self._lower, self._upper = self.robot.get_qlimits()[:, 0], self.robot.get_qlimits()[:, 1]
+
+        self.handles, self.links, self._materials = {}, {}, {}
+        for name, model in self.models.items():
+            self.handles[name], self.links[name], self._materials[name] = build_object(sapien, scene, name, model, self._frictions[name], self._parking(len(self.handles)))
+        self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
+
+        entities = [(i + 1, getattr(link, "entity", link)) for i, name in enumerate(self.names) for link in self.links[name].values()]
+        entities += [(self.robot_id, link.entity) for link in self.robot.get_links()]
+        self._seg_lut = np.zeros(max(e.per_scene_id for _, e in entities) + 2, dtype=np.int32)
+        for object_id, entity in entities:
+            self._seg_lut[entity.per_scene_id] = object_id
+        self._cameras: dict[int, object] = {}
+
+    @staticmethod
+    def _parking(index: int) -> list[float]:
+        return [10.0 + index, 0.0, PARK_Z]
+
+    # ------------------------------------------------------------------------------- scene
+    def restore_pristine(self) -> None:
+        # A fresh PhysX scene per episode (about 50 ms): restoring poses and joint states, or
+        # even PhysX's own packed state, leaves solver and contact-pair history behind, and an
+        # episode after another then drifts by ~1e-5 once contacts start, which grasps amplify.
+        self._build_scene()
+        self._park_everything()
+        for name, rgba in self._build_colors.items():
+            self.set_object_color(name, rgba)
+
+    def _park_everything(self) -> None:
+        for i, name in enumerate(self.names):
+            self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
+            self.set_object_velocity(name, (0, 0, 0), (0, 0, 0))
+            if name in self._articulated:
+                upper = [j.get_limits()[0][1] for j in self.handles[name].get_active_joints()]
+                self.set_joint_state(name, upper, np.zeros(len(upper)))
+        for i in range(len(self.drops)):
+            self.set_drop(i, drop_parking(i), (0, 0, 0))
+        self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
+        self.command_arm(HOME_ARM)
+        self.command_gripper(True)
+        for name, rgba in self._build_colors.items():
+            self.set_object_color(name, rgba)
+
+    def step_physics(self) -> None:
+        self.scene.step()
+
     # ------------------------------------------------------------------------------- robot
     def get_robot_state(self):
         return np.asarray(self.robot.get_qpos(), dtype=np.float64), np.asarray(self.robot.get_qvel(), dtype=np.float64)
@@ -218,32 +259,6 @@ class SapienBackend(Backend):
         target = FINGER_OPEN if open_ else 0.0
         for joint in self.joints[ARM_JOINTS:]:
             joint.set_drive_target(target)
-
-    def finger_contacts(self, name):
-        own = {link for link in self.links[name].values()}
-        own = {self._body(name)} if name not in self._articulated else own
-        touching = [False, False]
-        for contact in self.scene.get_contacts():
-            a, b = contact.bodies
-            for side, finger in enumerate(self._finger_components):
-                if (a in finger and b in own) or (b in finger and a in own):
-                    if sum(np.linalg.norm(point.impulse) for point in contact.points) > CONTACT_IMPULSE:
-                        touching[side] = True
-        return touching[0], touching[1]
-
-    # ------------------------------------------------------------------------------- drops
-    def get_drop_positions(self):
-        return np.array([d.get_pose().p for d in self.drops], dtype=np.float64).reshape(-1, 3)
-
-    def get_drop_velocities(self):
-        return np.array([d.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent).get_linear_velocity() for d in self.drops], dtype=np.float64).reshape(-1, 3)
-
-    def set_drop(self, index, pos, velocity):
-        drop = self.drops[index]
-        drop.set_pose(self.sapien.Pose([float(v) for v in pos]))
-        body = drop.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent)
-        body.set_linear_velocity([float(v) for v in velocity])
-        body.set_angular_velocity([0.0, 0.0, 0.0])
 
     # ------------------------------------------------------------------------------- camera
     def _camera(self, size: int):

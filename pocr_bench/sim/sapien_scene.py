@@ -10,6 +10,7 @@ and inertia as the URDF states them. The builders passed in may be SAPIEN's own 
 from __future__ import annotations
 
 import math
+import os
 import warnings
 from pathlib import Path
 
@@ -17,8 +18,8 @@ import numpy as np
 
 from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
-from ..assets.urdf import link_inertia
-from .geometry import quat_from_rpy, quat_multiply
+from ..assets.urdf import cache_dir, link_inertia
+from .geometry import quat_from_rpy
 
 TABLE_HALF = (0.6, 0.7, 0.025)
 TABLE_CENTRE = (0.45, 0.0, -0.025)
@@ -27,8 +28,7 @@ FLOOR_Z = -0.75
 FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
 DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
 DROP_MASS = 0.002
-# SAPIEN's cylinders run along x; the task geometry's run along z.
-Z_TO_X = quat_from_rpy((0.0, math.pi / 2, 0.0))
+CYLINDER_SECTIONS = 32
 
 
 def import_sapien():
@@ -57,6 +57,20 @@ def pose(sapien, pos, quat_xyzw=(0, 0, 0, 1)):
     return sapien.Pose([float(v) for v in pos], wxyz(quat_xyzw))
 
 
+def unit_cylinder_file() -> Path:
+    """An OBJ of a radius-1, length-1 cylinder along z (centred), scaled per use."""
+    path = cache_dir() / "sapien" / f"unit_cylinder_{CYLINDER_SECTIONS}.obj"
+    if not path.exists():
+        import trimesh
+
+        mesh = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=CYLINDER_SECTIONS)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+        mesh.export(staging, file_type="obj")
+        os.replace(staging, path)
+    return path
+
+
 def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> list:
     """Collisions, visuals and inertia of one link; returns the render materials of its primary visuals."""
     for i, collision in enumerate(link.collisions):
@@ -66,7 +80,10 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
         elif collision.kind == "sphere":
             builder.add_sphere_collision(pose(sapien, collision.xyz, quat), radius=collision.size[0], material=material)
         elif collision.kind == "cylinder":
-            builder.add_cylinder_collision(pose(sapien, collision.xyz, quat_multiply(quat, Z_TO_X)), radius=collision.size[0], half_length=collision.size[1] / 2, material=material)
+            # A convex hull, not PhysX's analytic cylinder: that one touches a table at a few
+            # points only, too few to hold up a can whose centre of mass sits near its rim.
+            radius, length = collision.size[0], collision.size[1]
+            builder.add_convex_collision_from_file(str(unit_cylinder_file()), pose(sapien, collision.xyz, quat), scale=[radius, radius, length], material=material)
         else:
             builder.add_convex_collision_from_file(str(folder / f"{link.name}_collision_{i}.obj"), material=material)
     primary = []
@@ -80,20 +97,23 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
     return primary
 
 
-def build_object(sapien, scene, name: str, model: AssetModel, friction: float):
+def build_object(sapien, scene, name: str, model: AssetModel, friction: float, initial_position=(0.0, 0.0, 0.0)):
     """One task object as a rigid actor (one link) or an articulation (hinged links).
 
-    Returns (handle, {link name: entity}, primary render materials).
+    Returns (what the builder built, {link name: what it built for the link}, primary render
+    materials); with ManiSkill's builders these are ManiSkill's wrappers.
     """
     folder = write_urdf(model, model.kind).parent
-    material = scene.create_physical_material(friction, friction, 0.0)
+    material = sapien.physx.PhysxMaterial(friction, friction, 0.0)
     if not model.joint_names:
         builder = scene.create_actor_builder()
         primary = add_link_geometry(sapien, builder, model.links[0], folder, material)
         builder.set_name(name)
+        builder.set_initial_pose(sapien.Pose([float(v) for v in initial_position]))
         actor = builder.build_kinematic(name=name) if model.fixed_base else builder.build(name=name)
         return actor, {"base": actor}, primary
     builder = scene.create_articulation_builder()
+    builder.set_initial_pose(sapien.Pose([float(v) for v in initial_position]))
     link_builders, primary = {}, []
     for link in model.links:
         parent = link_builders[link.joint.parent] if link.joint else None
@@ -148,11 +168,17 @@ def build_table(sapien, scene):
     floor = scene.create_actor_builder()
     floor.add_plane_collision(sapien.Pose([0, 0, FLOOR_Z], wxyz(quat_from_rpy((0, -math.pi / 2, 0)))))
     floor.add_box_visual(sapien.Pose([0, 0, FLOOR_Z - 0.01]), half_size=[4, 4, 0.01], material=sapien.render.RenderMaterial(base_color=list(FLOOR_RGBA)))
+    floor.set_initial_pose(sapien.Pose())
     return table, floor.build_static(name="floor")
+
+
+def drop_parking(index: int) -> list[float]:
+    return [10.0 + index, 1.0, 2.0]
 
 
 def build_drop(sapien, scene, index: int, radius: float):
     builder = scene.create_actor_builder()
+    builder.set_initial_pose(sapien.Pose(drop_parking(index)))
     builder.add_sphere_collision(radius=radius)
     builder.add_sphere_visual(radius=radius, material=sapien.render.RenderMaterial(base_color=list(DROP_RGBA)))
     builder.set_mass_and_inertia(DROP_MASS, sapien.Pose(), [0.4 * DROP_MASS * radius**2] * 3)

@@ -1,0 +1,142 @@
+"""Cross-simulator parity: the expert on PyBullet and on SAPIEN with the same seeds.
+
+Physics is compared episode by episode (success, keyframes found in the dense trajectory, how
+far apart the objects end up). Rendering is compared with physics taken out: PyBullet's states
+along its episode are loaded into the SAPIEN scene, both render from the same camera pose, and
+each object's ground-truth mask is compared by IoU.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .demos.dataset import package_versions, run_expert_episode, write_json_atomic
+from .demos.keyframes import discover_keyframes
+from .sim.env import KeyframeEnv
+from .sim.geometry import angle_between
+
+MASK_FRAMES_PER_EPISODE = 4  # the reset frame and up to three commanded keyframes
+
+
+def _keyframe_count(env: KeyframeEnv, episode) -> int:
+    dense = episode.dense_states
+    return len(discover_keyframes(dense[:, env.state_slice("robot_qd")][:, :7], dense[:, env.state_slice("scalars")][:, 1]))
+
+
+def _pose_difference(env: KeyframeEnv, state_a: np.ndarray, state_b: np.ndarray) -> tuple[float, float]:
+    """Mean over objects of the position distance (m) and the rotation angle (deg)."""
+    distances, angles = [], []
+    for name in env.task.object_names:
+        a, b = state_a[env.state_slice(f"{name}/pose")], state_b[env.state_slice(f"{name}/pose")]
+        distances.append(float(np.linalg.norm(a[:3] - b[:3])))
+        angles.append(float(np.degrees(angle_between(a[3:], b[3:]))))
+    return float(np.mean(distances)), float(np.mean(angles))
+
+
+def _mask_frames(episode) -> list[int]:
+    frames = [0] + list(episode.commanded_keyframes)
+    return frames[:MASK_FRAMES_PER_EPISODE]
+
+
+def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) -> dict:
+    """Both backends, seeds 0..episodes-1; returns the per-task report."""
+    bullet = KeyframeEnv(task, backend="pybullet", image_size=image_size)
+    sapien = KeyframeEnv(task, backend="sapien", image_size=image_size)
+    names = dict(bullet.objects)
+    intersections = {name: 0 for name in names.values()}
+    unions = {name: 0 for name in names.values()}
+    per_episode = []
+    seconds = {"pybullet": 0.0, "sapien": 0.0}
+    mask_frames = 0
+    try:
+        for seed in range(episodes):
+            start = time.perf_counter()
+            ours = run_expert_episode(bullet, seed)
+            seconds["pybullet"] += time.perf_counter() - start
+            start = time.perf_counter()
+            theirs = run_expert_episode(sapien, seed)
+            seconds["sapien"] += time.perf_counter() - start
+            start_distance, _ = _pose_difference(bullet, ours.dense_states[0], theirs.dense_states[0])
+            final_distance, final_angle = _pose_difference(bullet, ours.dense_states[-1], theirs.dense_states[-1])
+            for frame in _mask_frames(ours):
+                mask_frames += 1
+                state = ours.dense_states[frame]
+                seg_a = bullet.reset_to(state)["seg"]
+                seg_b = sapien.reset_to(state)["seg"]
+                for object_id, name in names.items():
+                    a, b = seg_a == object_id, seg_b == object_id
+                    intersections[name] += int((a & b).sum())
+                    unions[name] += int((a | b).sum())
+            per_episode.append(
+                {
+                    "seed": seed,
+                    "success": {"pybullet": ours.success, "sapien": theirs.success},
+                    "keyframes": {"pybullet": _keyframe_count(bullet, ours), "sapien": _keyframe_count(sapien, theirs)},
+                    "start_position_difference_m": start_distance,
+                    "final_position_difference_m": final_distance,
+                    "final_rotation_difference_deg": final_angle,
+                    "failure": {"pybullet": ours.info.get("failure"), "sapien": theirs.info.get("failure")},
+                }
+            )
+            if progress:
+                progress(seed + 1)
+    finally:
+        bullet.close()
+        sapien.close()
+    summary = {}
+    for backend in ("pybullet", "sapien"):
+        summary[backend] = {
+            "successes": sum(e["success"][backend] for e in per_episode),
+            "success_rate": float(np.mean([e["success"][backend] for e in per_episode])),
+            "mean_keyframes": float(np.mean([e["keyframes"][backend] for e in per_episode])),
+            "seconds_per_episode": seconds[backend] / episodes,
+        }
+    return {
+        "task": bullet.task.name,
+        "episodes": episodes,
+        "seeds": [0, episodes - 1],
+        "image_size": image_size,
+        **{f"{backend}": summary[backend] for backend in summary},
+        "both_succeeded": sum(e["success"]["pybullet"] and e["success"]["sapien"] for e in per_episode),
+        "mean_start_position_difference_m": float(np.mean([e["start_position_difference_m"] for e in per_episode])),
+        "mean_final_position_difference_m": float(np.mean([e["final_position_difference_m"] for e in per_episode])),
+        "mean_final_rotation_difference_deg": float(np.mean([e["final_rotation_difference_deg"] for e in per_episode])),
+        "mask_iou": {name: (intersections[name] / unions[name] if unions[name] else None) for name in names.values()},
+        "mask_frames": mask_frames,
+        "versions": package_versions(),
+        "per_episode": per_episode,
+    }
+
+
+def format_table(reports: list[dict]) -> str:
+    lines = [
+        "| task | episodes | expert success PyBullet | expert success SAPIEN | keyframes PyBullet / SAPIEN | final object-pose difference | GT-mask IoU per object |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in sorted(reports, key=lambda r: r["task"]):
+        ious = ", ".join(f"{name} {iou:.2f}" for name, iou in r["mask_iou"].items() if iou is not None)
+        lines.append(
+            f"| `{r['task']}` | {r['episodes']} | {r['pybullet']['successes']}/{r['episodes']} | {r['sapien']['successes']}/{r['episodes']} | "
+            f"{r['pybullet']['mean_keyframes']:.1f} / {r['sapien']['mean_keyframes']:.1f} | "
+            f"{100 * r['mean_final_position_difference_m']:.1f} cm, {r['mean_final_rotation_difference_deg']:.1f}° | {ious} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_reports(report: dict, out_dir: str | Path) -> dict[str, Path]:
+    """The task's JSON, then the summary table over every task report in the folder."""
+    out_dir = Path(out_dir)
+    task_path = out_dir / f"{report['task']}.json"
+    write_json_atomic(task_path, report)
+    reports = [json.loads(p.read_text()) for p in sorted(out_dir.glob("*.json")) if p.name != "summary.json"]
+    summary = {r["task"]: {k: v for k, v in r.items() if k != "per_episode"} for r in reports}
+    write_json_atomic(out_dir / "summary.json", summary)
+    markdown = out_dir / "parity.md"
+    staging = markdown.with_name(f".{markdown.name}.tmp")
+    staging.write_text("# Cross-simulator parity: the expert on PyBullet and SAPIEN, same seeds\n\n" + format_table(reports))
+    staging.replace(markdown)
+    return {"task": task_path, "summary": out_dir / "summary.json", "markdown": markdown}
