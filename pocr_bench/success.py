@@ -15,11 +15,11 @@ if TYPE_CHECKING:
 
 
 def grasped(env: KeyframeEnv, object: str) -> bool:
-    return not env.gripper_open and all(env.backend.finger_contacts(object))
+    return not env.gripper_open and all(env.sim.finger_contacts(object))
 
 
 def nothing_grasped(env: KeyframeEnv) -> bool:
-    return not any(all(env.backend.finger_contacts(name)) for name in env.task.object_names)
+    return not any(all(env.sim.finger_contacts(name)) for name in env.task.object_names)
 
 
 def lifted(env: KeyframeEnv, object: str, height: float) -> bool:

@@ -132,28 +132,28 @@ class TaskQueries:
     """The questions success conditions and pouring ask of a running task, answered from a
     backend's object poses: shared by the keyframe env and the ManiSkill3 envs.
 
-    Expects ``task``, ``models``, ``backend``, ``_centres``, ``_start``, ``sim_steps``,
+    Expects ``task``, ``models``, ``sim`` (object poses, joints, contacts, drops), ``_centres``, ``_start``, ``sim_steps``,
     ``drops_spawned``, ``last_drop_time`` and ``gripper_open``.
     """
 
     # ------------------------------------------------------------------------------ pouring
     def _spout(self) -> tuple[np.ndarray, float]:
         pouring = self.task.pouring
-        pos, quat = self.backend.get_object_pose(pouring.source)
+        pos, quat = self.sim.get_object_pose(pouring.source)
         link, point = self.models[pouring.source].points[pouring.spout]
-        tip = compose(*self.backend.get_link_pose(pouring.source, link), point, (0, 0, 0, 1))[0]
+        tip = compose(*self.sim.get_link_pose(pouring.source, link), point, (0, 0, 0, 1))[0]
         tilt = math.degrees(math.acos(np.clip(rotate(quat, (0, 0, 1))[2], -1, 1)))
         return tip, tilt
 
     def _pour(self):
         pouring = self.task.pouring
-        now = self.sim_steps / self.backend.sim_hz
+        now = self.sim_steps / self.sim.sim_hz
         if self.drops_spawned >= pouring.drops or now - self.last_drop_time < pouring.interval_s:
             return
         tip, tilt = self._spout()
         if tilt < pouring.min_tilt_deg or not self.in_region(tip, pouring.target, above=True):
             return
-        self.backend.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
+        self.sim.set_drop(self.drops_spawned, tip + (0, 0, -0.012), (0, 0, -0.2))
         self.drops_spawned += 1
         self.last_drop_time = now
 
@@ -161,19 +161,19 @@ class TaskQueries:
         """Whether a world point is inside a named region (``above``: anywhere over its footprint)."""
         name, region_name = region_ref.split("/")
         region = self.models[name].regions[region_name]
-        pos, quat = self.backend.get_link_pose(name, region.link)
+        pos, quat = self.sim.get_link_pose(name, region.link)
         return region.contains(to_local(pos, quat, point), above)
 
     def drops_in(self, region_ref: str) -> int:
-        positions = self.backend.get_drop_positions()[: self.drops_spawned]
+        positions = self.sim.get_drop_positions()[: self.drops_spawned]
         return sum(self.in_region(p, region_ref) for p in positions)
 
     # ------------------------------------------------------------------------------ queries
     def object_position(self, name: str) -> np.ndarray:
-        return self.backend.get_object_pose(name)[0]
+        return self.sim.get_object_pose(name)[0]
 
     def object_centre(self, name: str) -> np.ndarray:
-        pos, quat = self.backend.get_object_pose(name)
+        pos, quat = self.sim.get_object_pose(name)
         return pos + rotate(quat, self._centres[name])
 
     def start_position(self, name: str) -> np.ndarray:
@@ -181,7 +181,7 @@ class TaskQueries:
 
     def joint_position(self, name: str, joint: str) -> float:
         index = self.models[name].joint_names.index(joint)
-        return float(self.backend.get_joint_state(name)[0][index])
+        return float(self.sim.get_joint_state(name)[0][index])
 
     def evaluate_success(self) -> dict[str, bool]:
         return evaluate(self)
@@ -219,6 +219,10 @@ class KeyframeEnv(TaskQueries, gym.Env):
         self._layout = self._state_layout()
         self._recording: DenseTrajectory | None = None
         self._reset_bookkeeping()
+
+    @property
+    def sim(self) -> Backend:
+        return self.backend
 
     # ------------------------------------------------------------------------------ episode
     def _reset_bookkeeping(self):

@@ -264,6 +264,10 @@ class SapienBackend(SapienObjects, Backend):
     def _camera(self, size: int):
         if size not in self._cameras:
             sapien = self.sapien
+            # The shader pack is global and ManiSkill switches it: ask for the one whose
+            # "Segmentation" picture this backend reads.
+            sapien.render.set_camera_shader_dir("default")
+            sapien.render.set_picture_format("Color", "r32g32b32a32sfloat")
             entity = sapien.Entity()
             component = sapien.render.RenderCameraComponent(size, size)
             component.set_fovy(np.deg2rad(self.camera.fov_deg))
