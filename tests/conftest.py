@@ -1,3 +1,4 @@
+import functools
 import os
 
 import pytest
@@ -10,13 +11,32 @@ TASKS = task_names()
 
 @pytest.fixture(autouse=True, scope="session")
 def _asset_cache(tmp_path_factory):
-    # Tests generate assets into a private cache, so they never depend on a user's cache.
+    # Tests generate assets into a private cache, so they never depend on a user's cache; the
+    # Vulkan driver stays where `pocr-bench setup` installed it.
+    from pocr_bench.sim import vulkan
+
+    os.environ.setdefault("POCR_VULKAN_DIR", str(vulkan.driver_dir()))
     os.environ.setdefault("POCR_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
 
 
+@functools.cache
+def _sapien_renders() -> bool:
+    from pocr_bench.sim import vulkan
+
+    return vulkan.renders()
+
+
+def require_sapien():
+    """Skip outside CI when SAPIEN cannot render here; in CI a missing driver is a failure."""
+    if not os.environ.get("CI") and not _sapien_renders():
+        pytest.skip("SAPIEN finds no Vulkan driver: run `pocr-bench setup` (installs Mesa's lavapipe into the project cache)")
+
+
 @pytest.fixture(scope="module", params=BACKENDS)
-def backend(request):
+def backend(request, _asset_cache):
     """Every test of the environment contract runs once per simulator."""
+    if request.param == "sapien":
+        require_sapien()
     return request.param
 
 

@@ -30,12 +30,24 @@ HOW_TO_INSTALL = "run `pocr-bench setup` to install Mesa's lavapipe into the pro
 
 
 def driver_dir() -> Path:
-    return cache_dir() / "vulkan"
+    # Overridable on its own, so a run with a private asset cache (the tests) finds the driver.
+    return Path(os.environ.get("POCR_VULKAN_DIR") or cache_dir() / "vulkan")
 
 
 def asset_dir() -> Path:
     """ManiSkill's asset folder: the Panda ships in its wheel, everything else is ours."""
     return cache_dir() / "maniskill"
+
+
+def renders() -> bool:
+    """Whether SAPIEN finds a Vulkan device to render with."""
+    from .sapien_scene import import_sapien
+
+    try:
+        import_sapien().render.RenderSystem()
+    except RuntimeError:
+        return False
+    return True
 
 
 def icd_path() -> Path:
@@ -85,24 +97,29 @@ def _codename() -> str:
     text = Path("/etc/os-release").read_text() if Path("/etc/os-release").exists() else ""
     match = re.search(r"^VERSION_CODENAME=\"?([a-z]+)", text, re.M)
     if not match:
-        raise UsageError(f"cannot tell the Debian release from /etc/os-release: {HOW_TO_INSTALL.split(', or ')[1]}")
+        raise UsageError("cannot tell the Debian release from /etc/os-release: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager")
     return match.group(1)
 
 
-def private_sources(codename: str) -> str:
+def private_sources(codename: str, apt_dir: Path = Path("/etc/apt")) -> str:
     """A deb822 source list for ``codename`` and its backports, from the system's own entries."""
     entries = []
-    for path in [Path("/etc/apt/sources.list.d/debian.sources"), *sorted(Path("/etc/apt/sources.list.d").glob("*.sources"))]:
+    for path in sorted((apt_dir / "sources.list.d").glob("*.sources"), key=lambda p: p.name != "debian.sources"):
         if path.is_file():
             entries += [s for s in _deb822_stanzas(path.read_text()) if codename in s.get("Suites", "").split()]
-    legacy = Path("/etc/apt/sources.list")
+    legacy = apt_dir / "sources.list"
     if not entries and legacy.is_file():
         for line in legacy.read_text().splitlines():
-            parts = line.split()
-            if len(parts) >= 4 and parts[0] == "deb" and parts[2] == codename and not parts[1].startswith("["):
-                entries.append({"Types": "deb", "URIs": parts[1], "Suites": codename, "Components": "main"})
+            options = re.search(r"\[([^\]]*)\]", line)
+            parts = re.sub(r"\[[^\]]*\]", " ", line).split()
+            if len(parts) >= 4 and parts[0] == "deb" and parts[2] == codename:
+                entry = {"Types": "deb", "URIs": parts[1], "Suites": codename, "Components": "main"}
+                signed = re.search(r"signed-by=(\S+)", options.group(1)) if options else None
+                if signed:
+                    entry["Signed-By"] = signed.group(1)
+                entries.append(entry)
     if not entries:
-        raise UsageError(f"no Debian '{codename}' entry in /etc/apt/sources.list.d/*.sources or /etc/apt/sources.list to derive a backports source from; install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself")
+        raise UsageError(f"no Debian '{codename}' entry in {apt_dir}/sources.list.d/*.sources or {apt_dir}/sources.list to derive a backports source from; install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself")
     stanza = entries[0]
     lines = ["Types: deb", f"URIs: {stanza['URIs']}", f"Suites: {codename} {codename}-backports", "Components: main"]
     if "Signed-By" in stanza:
