@@ -1,12 +1,15 @@
-"""Collection speed: the bare PyBullet loop vs the harness, and demos per minute per task.
+"""Collection speed: the bare PyBullet loop vs the harness, PyBullet vs SAPIEN, and demos per minute per task.
 
-    python benchmarks/collect.py [--task pick_up_cup] [--repeats 3] [--demos 5]
+    python benchmarks/collect.py [--task pick_up_cup] [--repeats 3] [--backend-demos 10] [--demos 5]
 
 For one expert episode the harness (reset with its visibility check, keyframe execution with
 IK, recording, keyframe discovery, rendering the stored frames, HDF5 writing) is timed against a
 bare loop of raw PyBullet calls over the same episode: the same joint trajectory, the same
 number of ``stepSimulation`` calls and the same frames rendered. The ratio bare / harness is the
 share of the harness's time that simulation and rendering need anyway (goal ≥ 0.7).
+
+Then the same collection (task, demos, collection seed, image size) runs on each backend and
+the demos per minute are printed side by side with the ratio SAPIEN / PyBullet.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import pybullet as pb
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.demos.dataset import collect, episode_arrays, run_expert_episode  # noqa: E402
-from pocr_bench.sim.env import KeyframeEnv  # noqa: E402
+from pocr_bench.sim.env import BACKENDS, KeyframeEnv  # noqa: E402
 from pocr_bench.taskspec import task_names  # noqa: E402
 
 
@@ -67,6 +70,7 @@ def main():
     parser.add_argument("--task", default="pick_up_cup")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--demos", type=int, default=5, help="demos per task for the demos/minute table (0 skips it)")
+    parser.add_argument("--backend-demos", type=int, default=10, help="demos per backend for the PyBullet / SAPIEN comparison (0 skips it)")
     parser.add_argument("--image-size", type=int, default=128)
     args = parser.parse_args()
 
@@ -85,6 +89,17 @@ def main():
     print(f"harness (collect)   : {statistics.median(harness_times) * 1000:7.1f} ms / episode")
     print(f"ratio bare/harness  : {statistics.median(ratios):.2f}  (goal >= 0.7)")
     env.close()
+
+    if args.backend_demos:
+        rates = {}
+        print(f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend:")
+        print(f"{'backend':10s} {'demos/min':>9s} {'s/demo':>7s} {'expert success':>15s}")
+        with tempfile.TemporaryDirectory() as tmp:
+            for backend in BACKENDS:
+                report = collect(args.task, args.backend_demos, seed=0, out_dir=Path(tmp) / backend, image_size=args.image_size, backend=backend, progress=False)
+                rates[backend] = report.demos_per_minute
+                print(f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} {report.successes:>7d}/{report.attempts:<7d}")
+        print(f"ratio sapien/pybullet: {rates['sapien'] / rates['pybullet']:.2f}")
 
     if args.demos:
         print(f"\n{'task':32s} {'demos/min':>9s} {'expert success':>15s}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..assets import AssetModel
 from ..errors import UsageError
@@ -24,9 +25,14 @@ HAND_LINK = "panda_hand"
 FINGER_LINKS = (("panda_leftfinger", "panda_leftfinger_pad"), ("panda_rightfinger", "panda_rightfinger_pad"))
 FINGER_FORCE = 40.0
 # Mass-normalised (acceleration) drives: every joint tracks like a critically damped
-# oscillator at 100 rad/s whatever the inertia it moves, close to PyBullet's stiff motors.
-ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE = 1.0e4, 200.0, 200.0
-FINGER_STIFFNESS, FINGER_DAMPING = 1000.0, 100.0
+# oscillator at 200 rad/s whatever the inertia it moves, close to PyBullet's stiff motors.
+ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE = 4.0e4, 400.0, 200.0
+# Stiff enough to close in about 0.2 s (as on PyBullet); the force limit is the grip force.
+FINGER_STIFFNESS, FINGER_DAMPING = 2000.0, 20.0
+IK_ITERATIONS = 20
+IK_DAMPING = 0.05
+IK_REST_GAIN = 0.05  # per iteration, in the null space only: never trades off reaching the target
+IK_TOLERANCE_M, IK_TOLERANCE_RAD = 1e-4, 1e-3
 CONTACT_IMPULSE = 1e-3 / 240  # PyBullet's 1 mN normal-force threshold over one step
 SOLVER_ITERATIONS = 40
 PARK_Z = 2.0
@@ -141,7 +147,7 @@ class SapienBackend(SapienObjects, Backend):
         # same seed, same episode. Without persistent contact manifolds a flat face resting on
         # the table is held at its rim; PCM reduces it to four inner points, which tips the
         # watering can (centre of mass near its rim) over.
-        sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=True)
+        sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=False)
         sapien.physx.set_body_config(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
         self.models = models
         self.names = list(models)
@@ -243,13 +249,27 @@ class SapienBackend(SapienObjects, Backend):
         return compose(hand.p, xyzw(hand.q), GRASP_OFFSET, (0, 0, 0, 1))
 
     def inverse_kinematics(self, pos, quat):
+        """Damped least squares from the current joints, with a null-space pull towards the home
+        posture (as PyBullet's solver's rest pose), on SAPIEN's Pinocchio model of the arm."""
         hand_pos, hand_quat = compose(pos, quat, [-v for v in GRASP_OFFSET], (0, 0, 0, 1))
+        target_rotation = Rotation.from_quat(hand_quat)
         q = np.asarray(self.robot.get_qpos(), dtype=np.float64)
-        mask = np.r_[np.ones(ARM_JOINTS), np.zeros(len(q) - ARM_JOINTS)].astype(np.int32)
-        solution, _, _ = self._pinocchio.compute_inverse_kinematics(
-            self._hand_index, self.sapien.Pose(hand_pos, wxyz(hand_quat)), initial_qpos=q, active_qmask=mask, eps=1e-4, max_iterations=20, dt=0.5, damp=1e-3,
-        )
-        return np.clip(np.asarray(solution[:ARM_JOINTS]), self._lower[:ARM_JOINTS], self._upper[:ARM_JOINTS])
+        lower, upper = self._lower[:ARM_JOINTS], self._upper[:ARM_JOINTS]
+        for _ in range(IK_ITERATIONS):
+            self._pinocchio.compute_forward_kinematics(q)
+            hand = self._pinocchio.get_link_pose(self._hand_index)
+            rotation = Rotation.from_quat(xyzw(hand.q))
+            error = np.r_[hand_pos - hand.p, (target_rotation * rotation.inv()).as_rotvec()]
+            if np.linalg.norm(error[:3]) < IK_TOLERANCE_M and np.linalg.norm(error[3:]) < IK_TOLERANCE_RAD:
+                break
+            local = self._pinocchio.compute_single_link_local_jacobian(q, self._hand_index)[:, :ARM_JOINTS]
+            matrix = rotation.as_matrix()
+            jacobian = np.vstack([matrix @ local[:3], matrix @ local[3:]])
+            inverse = jacobian.T @ np.linalg.inv(jacobian @ jacobian.T + IK_DAMPING**2 * np.eye(6))
+            null_space = np.eye(ARM_JOINTS) - inverse @ jacobian
+            step = inverse @ error + null_space @ (IK_REST_GAIN * (HOME_ARM - q[:ARM_JOINTS]))
+            q[:ARM_JOINTS] = np.clip(q[:ARM_JOINTS] + step, lower, upper)
+        return q[:ARM_JOINTS].copy()
 
     def command_arm(self, arm_targets):
         for joint, target in zip(self.joints[:ARM_JOINTS], arm_targets):
