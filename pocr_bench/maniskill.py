@@ -183,8 +183,8 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
 
         conditions = self.evaluate_success()
         result = {"success": torch.tensor([all(conditions.values())], device=self.device)}
-        for i, value in enumerate(conditions.values()):
-            result[f"condition_{i}"] = torch.tensor([value], device=self.device)
+        for description, value in conditions.items():
+            result[description] = torch.tensor([value], device=self.device)
         return result
 
     def _get_obs_extra(self, info: dict):

@@ -17,8 +17,8 @@ from ..errors import UsageError
 from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
-from .geometry import compose, quat_from_rpy
-from .sapien_scene import build_drop, drop_parking, build_object, build_table, import_sapien, look_at, pose, wxyz, xyzw
+from .geometry import compose
+from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, xyzw
 
 GRASP_OFFSET = (0.0, 0.0, 0.105)  # grasp target in the hand frame, as PyBullet's panda_grasptarget
 HAND_LINK = "panda_hand"
@@ -132,7 +132,7 @@ class SapienObjects:
 class SapienBackend(SapienObjects, Backend):
     sim_hz = 240
     # PhysX rests shapes at zero separation; a 1 mm drop tips the watering can (its centre of
-    # mass sits 5 mm inside its rim) over on one seed in four.
+    # mass sits 5 mm inside its rim) over on some seeds.
     spawn_height = 0.0
 
     def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
@@ -146,7 +146,8 @@ class SapienBackend(SapienObjects, Backend):
         # Bodies never sleep and the solver does not depend on the order bodies were touched in:
         # same seed, same episode. Without persistent contact manifolds a flat face resting on
         # the table is held at its rim; PCM reduces it to four inner points, which tips the
-        # watering can (centre of mass near its rim) over.
+        # watering can (centre of mass near its rim) over. PGS, because under TGS the fingers of
+        # a closed gripper report a creeping velocity and a grasp never reads as settled.
         sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=False)
         sapien.physx.set_body_config(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
         self.models = models
@@ -215,8 +216,6 @@ class SapienBackend(SapienObjects, Backend):
         # episode after another then drifts by ~1e-5 once contacts start, which grasps amplify.
         self._build_scene()
         self._park_everything()
-        for name, rgba in self._build_colors.items():
-            self.set_object_color(name, rgba)
 
     def _park_everything(self) -> None:
         for i, name in enumerate(self.names):
@@ -297,9 +296,6 @@ class SapienBackend(SapienObjects, Backend):
             self.scene.add_entity(entity)
             self._cameras[size] = component
         return self._cameras[size]
-
-    def camera_for(self, size: int | None = None):
-        return self._camera(size or self.camera.image_size)
 
     def render(self, size: int | None = None):
         camera = self._camera(size or self.camera.image_size)
