@@ -28,7 +28,7 @@ from .sim.camera import Camera
 from .sim.env import TaskQueries, sample_episode
 from .sim.geometry import quat_from_rpy
 from .sim.sapien_backend import FINGER_LINKS, SOLVER_ITERATIONS, SapienObjects
-from .sim.sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose
+from .sim.sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
 from .taskspec import load_task, task_names
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
@@ -92,15 +92,21 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         )
         return SimConfig(sim_freq=SIM_HZ, control_freq=CONTROL_HZ, scene_config=scene)
 
+    def _camera_config(self, uid: str, size: int) -> CameraConfig:
+        """The keyframe env's front camera: same pose, field of view and pixel grid."""
+        c = self.camera
+        focal = size / 2 / math.tan(math.radians(c.fov_deg) / 2)
+        cx, cy = principal_point(size)
+        intrinsic = np.array([[focal, 0.0, cx], [0.0, focal, cy], [0.0, 0.0, 1.0]])
+        return CameraConfig(uid, pose=pose(sapien, c.eye, look_at(c.eye, c.target, c.up)), width=size, height=size, intrinsic=intrinsic, near=c.near, far=c.far)
+
     @property
     def _default_sensor_configs(self):
-        c = self.camera
-        return [CameraConfig("front", pose=pose(sapien, c.eye, look_at(c.eye, c.target, c.up)), width=c.image_size, height=c.image_size, fov=math.radians(c.fov_deg), near=c.near, far=c.far)]
+        return [self._camera_config("front", self.camera.image_size)]
 
     @property
     def _default_human_render_camera_configs(self):
-        c = self.camera
-        return CameraConfig("render_camera", pose=pose(sapien, c.eye, look_at(c.eye, c.target, c.up)), width=512, height=512, fov=math.radians(c.fov_deg), near=c.near, far=c.far)
+        return self._camera_config("render_camera", 512)
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose())

@@ -18,7 +18,7 @@ from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
 from .geometry import compose
-from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, xyzw
+from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point, xyzw
 
 GRASP_OFFSET = (0.0, 0.0, 0.105)  # grasp target in the hand frame, as PyBullet's panda_grasptarget
 HAND_LINK = "panda_hand"
@@ -290,6 +290,7 @@ class SapienBackend(SapienObjects, Backend):
             entity = sapien.Entity()
             component = sapien.render.RenderCameraComponent(size, size)
             component.set_fovy(np.deg2rad(self.camera.fov_deg))
+            component.set_principal_point(*principal_point(size))
             component.near, component.far = self.camera.near, self.camera.far
             entity.add_component(component)
             entity.set_pose(self._camera_pose)

@@ -185,6 +185,13 @@ def build_drop(sapien, scene, index: int, radius: float):
     return builder.build(name=f"drop_{index}")
 
 
+def principal_point(size: int) -> tuple[float, float]:
+    """Where the optical axis meets the image, in SAPIEN's pixel coordinates, so a point lands
+    on the same pixel as in PyBullet's renderer (measured: cup masks then agree to IoU 1.0;
+    SAPIEN's default centre is half a pixel off in x and in y)."""
+    return size / 2 + 0.5, size / 2 - 0.5
+
+
 def look_at(eye, target, up) -> np.ndarray:
     """Camera orientation (xyzw) for SAPIEN's convention: x forward, y left, z up."""
     from scipy.spatial.transform import Rotation
