@@ -19,7 +19,7 @@ import numpy as np
 from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
 from ..assets.urdf import cache_dir, link_inertia
-from .geometry import quat_from_rpy
+from .geometry import quat_from_rpy, quat_multiply
 
 TABLE_HALF = (0.6, 0.7, 0.025)
 TABLE_CENTRE = (0.45, 0.0, -0.025)
@@ -28,7 +28,8 @@ FLOOR_Z = -0.75
 FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
 DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
 DROP_MASS = 0.002
-CYLINDER_SECTIONS = 32
+CYLINDER_SECTORS = 4
+ARC_POINTS = 9  # per sector: 32 around the rim, as the OBJ meshes drawn
 
 
 def import_sapien():
@@ -57,13 +58,18 @@ def pose(sapien, pos, quat_xyzw=(0, 0, 0, 1)):
     return sapien.Pose([float(v) for v in pos], wxyz(quat_xyzw))
 
 
-def unit_cylinder_file() -> Path:
-    """An OBJ of a radius-1, length-1 cylinder along z (centred), scaled per use."""
-    path = cache_dir() / "sapien" / f"unit_cylinder_{CYLINDER_SECTIONS}.obj"
+def unit_sector_file() -> Path:
+    """An OBJ of one of CYLINDER_SECTORS equal sectors of a radius-1, length-1 cylinder along z
+    (centred), the first centred on +x; placed rotated and scaled per use."""
+    path = cache_dir() / "sapien" / f"unit_cylinder_sector_{CYLINDER_SECTORS}_{ARC_POINTS}.obj"
     if not path.exists():
         import trimesh
 
-        mesh = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=CYLINDER_SECTIONS)
+        half = math.pi / CYLINDER_SECTORS
+        angles = np.linspace(-half, half, ARC_POINTS)
+        ring = [(0.0, 0.0)] + [(math.cos(a), math.sin(a)) for a in angles]
+        points = np.array([(x, y, z) for z in (-0.5, 0.5) for x, y in ring])
+        mesh = trimesh.Trimesh(vertices=points).convex_hull
         path.parent.mkdir(parents=True, exist_ok=True)
         staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
         mesh.export(staging, file_type="obj")
@@ -80,10 +86,14 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
         elif collision.kind == "sphere":
             builder.add_sphere_collision(pose(sapien, collision.xyz, quat), radius=collision.size[0], material=material)
         elif collision.kind == "cylinder":
-            # A convex hull, not PhysX's analytic cylinder: that one touches a table at a few
-            # points only, too few to hold up a can whose centre of mass sits near its rim.
+            # PhysX keeps at most four contact points per pair of shapes, so a single cylinder
+            # standing on the table rests on a square inscribed in its rim, whose sides come
+            # within 0.71 r of the axis: the watering can (centre of mass 0.87 r out) tips over.
+            # As four convex sectors it stands on up to sixteen points around the rim.
             radius, length = collision.size[0], collision.size[1]
-            builder.add_convex_collision_from_file(str(unit_cylinder_file()), pose(sapien, collision.xyz, quat), scale=[radius, radius, length], material=material)
+            for k in range(CYLINDER_SECTORS):
+                sector = quat_multiply(quat, quat_from_rpy((0.0, 0.0, 2 * math.pi * k / CYLINDER_SECTORS)))
+                builder.add_convex_collision_from_file(str(unit_sector_file()), pose(sapien, collision.xyz, sector), scale=[radius, radius, length], material=material)
         else:
             builder.add_convex_collision_from_file(str(folder / f"{link.name}_collision_{i}.obj"), material=material)
     primary = []
