@@ -55,10 +55,16 @@ def icd_path() -> Path:
 
 
 def vendor_driver_present() -> bool:
+    """Whether the system has a GPU's Vulkan driver: an NVIDIA one, or Mesa's for a GPU that is
+    actually there (a render node), rather than only a software rasteriser."""
+    icds = []
     for folder in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d"):
-        if os.path.isdir(folder) and any("nvidia" in f for f in os.listdir(folder)):
-            return True
-    return False
+        if os.path.isdir(folder):
+            icds += [f for f in os.listdir(folder) if f.endswith(".json") and "lvp" not in f]
+    if any("nvidia" in f for f in icds):
+        return True
+    render_nodes = os.path.isdir("/dev/dri") and any(f.startswith("renderD") for f in os.listdir("/dev/dri"))
+    return bool(icds) and render_nodes
 
 
 def activate() -> None:
