@@ -123,9 +123,6 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
     def _after_reconfigure(self, options):
         super()._after_reconfigure(options)
         self.sim = _RawObjects(self)
-        for joints in (b.get_active_joints() for name, b in self.built.items() if self.models[name].joint_names):
-            for joint in joints:
-                joint.set_friction(0.0)  # the builder's default joint friction holds a light lid open
 
     # ------------------------------------------------------------------------------ episodes
     def reset(self, seed=None, options=None):

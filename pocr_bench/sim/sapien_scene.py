@@ -9,6 +9,7 @@ and inertia as the URDF states them. The builders passed in may be SAPIEN's own 
 
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import warnings
@@ -149,12 +150,11 @@ def build_object(sapien, scene, name: str, model: AssetModel, friction: float, i
 
 
 def _build_articulation(builder, name: str, fixed: bool):
-    try:  # ManiSkill's builder names the articulation in build()
+    if "name" in inspect.signature(builder.build).parameters:  # ManiSkill's builder names it here
         return builder.build(name=name, fix_root_link=fixed)
-    except TypeError:
-        articulation = builder.build(fix_root_link=fixed)
-        articulation.name = name
-        return articulation
+    articulation = builder.build(fix_root_link=fixed)
+    articulation.name = name
+    return articulation
 
 
 def _axis_frame(axis) -> np.ndarray:
