@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from .errors import UsageError
@@ -66,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
     run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
     run.add_argument("--seeds", nargs="+", type=_nonnegative_int, help="override the preset's training seeds")
-    run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default 1)")
+    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
+    run.add_argument("--executor", choices=["local", "ray"], default="local", help="local worker processes, or a Ray cluster (default local)")
+    run.add_argument("--address", help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)")
     run.add_argument("--out", help="run folder with demos, caches and result rows (default runs/<preset>)")
     run.add_argument("--report-dir", help="where the tables go (default <out>/reports)")
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
@@ -103,8 +106,10 @@ def _cmd_run(args) -> int:
 
     start = time.perf_counter()
     out = Path(args.out or f"runs/{args.preset}")
-    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress)
-    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run")
+    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress,
+                     executor=args.executor, address=args.address)
+    manifest = json.loads((out / "manifest.json").read_text())
+    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest)
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0

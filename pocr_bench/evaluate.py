@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .train import decode_action, slot_inputs
+from .inputs import policy_inputs
+from .train import decode_action
 
 EVAL_SEED_BASE = 1_000_000  # disjoint from collection seeds (S * 100000 + j for S < 10)
 
@@ -20,20 +21,31 @@ def evaluation_seeds(count: int) -> list[int]:
 
 
 class Observer:
-    """Turns an observation into a policy input, for slot or flat representations."""
+    """Turns an observation into a method's policy input (a batch of one).
+
+    Slot methods go through the task's fitted where + what pipeline with binding carried from
+    step to step; flat methods through their frozen encoder; Scratch sees the raw frame.
+    """
 
     def __init__(self, method, representation=None, encoder=None):
         self.method, self.representation, self.encoder = method, representation, encoder
+        self.last_frame = None  # the where pipeline's decisions for the latest observation
 
     def new_episode(self):
         if self.representation is not None:
             self.representation.new_episode()
 
-    def __call__(self, obs) -> np.ndarray:
+    def __call__(self, obs) -> dict[str, np.ndarray]:
+        rgb = obs["rgb"][None]
         if self.method.representation == "slots":
             slots = self.representation.step(obs["rgb"], obs["seg"])
-            return slot_inputs(slots["embeddings"], slots["locations"], slots["valid"])
-        return self.encoder.encode(obs["rgb"][None]).numpy()[0]
+            self.last_frame = slots.pop("frame")
+            arrays = {key: value[None] for key, value in slots.items()}
+        elif self.encoder is not None:
+            arrays = {"features": self.encoder.encode(rgb).numpy()}
+        else:
+            arrays = {}
+        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None])
 
 
 @torch.no_grad()
@@ -42,9 +54,10 @@ def rollout_success(env, policy, observer: Observer, seeds: list[int]) -> float:
     for seed in seeds:
         obs, info = env.reset(seed=seed)
         observer.new_episode()
+        policy.reset()
         for _ in range(env.task.max_keyframes):
-            x = torch.from_numpy(observer(obs)[None].astype(np.float32))
-            prediction = policy(x, torch.from_numpy(obs["proprio"][None])).numpy()[0]
+            inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs).items()}
+            prediction = policy.act(inputs).numpy()[0]
             obs, _, terminated, truncated, info = env.step(decode_action(prediction))
             if terminated or truncated:
                 break

@@ -1,13 +1,31 @@
-"""Comparison tables from result rows: CSV, Markdown and LaTeX (methods x tasks, mean ± s.e.)."""
+"""Comparison tables and plots from result rows: CSV, Markdown, LaTeX and a PNG, shaped like the paper's.
+
+- the main table: methods x tasks (the paper's Table II), success rate (%) of the maximum each
+  seed reaches during training, mean ± s.e. over seeds;
+- ablations, found from the methods themselves: every group of methods that differ in exactly
+  one attribute gives a table (the "what" encoder: Table I; location: bbox / centroid / none;
+  where: SAM vs GT masks; screening on / off; policy: MLP vs self-attention vs BC-RNN);
+- in distribution vs unseen distractors for the tasks that have a variant;
+- success vs number of demos (PNG) when the run has a demo-count ablation.
+
+Where a method reproduces a row of the paper, the paper's number is printed in its own column,
+headed "(paper)": it was measured in RLBench with 100 demos and 250k steps, not by this code.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from . import paper
+from .methods import get_method
+
+ABLATIONS = {"what": "\"what\" encoder", "location": "slot location", "where": "\"where\" masks", "screening": "foreground screening", "policy": "policy"}
 
 
 def _mean_se(values) -> str:
@@ -22,21 +40,81 @@ def results_frame(rows: list[dict]) -> pd.DataFrame:
     records = []
     for r in rows:
         records.append({
-            "task": r["task"], "method": r["method"], "seed": r["seed"], "status": r["status"],
+            "task": r["task"], "method": r["method"], "seed": r["seed"], "demos": r.get("demos"), "status": r["status"],
             "max_success": r.get("max_success"), "final_success": r.get("final_success"),
-            "novel_max_success": r.get("novel_max_success"), "reason": r.get("reason", ""),
-            "train_eval_s": (r.get("timings") or {}).get("train_eval_s"), "config_hash": r["config_hash"],
+            "novel_max_success": r.get("novel_max_success"), "novel_final_success": r.get("novel_final_success"), "reason": r.get("reason", ""),
+            "train_eval_s": (r.get("timings") or {}).get("train_eval_s"), "encode_s": (r.get("timings") or {}).get("encode_s"),
+            "config_hash": r["config_hash"],
         })
     return pd.DataFrame.from_records(records)
 
 
-def success_table(frame: pd.DataFrame, column: str = "max_success") -> pd.DataFrame:
+def success_table(frame: pd.DataFrame, column: str = "max_success", methods=None, with_paper: bool = True) -> pd.DataFrame:
+    """Methods x tasks, mean ± s.e.; skipped methods say why; the paper's numbers beside ours."""
+    methods = list(dict.fromkeys(frame.method if methods is None else methods))
+    tasks = list(dict.fromkeys(frame.task))
     done = frame[frame.status == "done"]
-    table = done.groupby(["method", "task"])[column].apply(_mean_se).unstack("task").fillna("")
-    skipped = frame[frame.status == "skipped"].drop_duplicates("method")
-    for _, row in skipped.iterrows():
-        table.loc[row.method, :] = "skipped — " + row.reason.split(" (")[0]
+    cells = done.groupby(["method", "task"])[column].apply(_mean_se)
+    table = pd.DataFrame(index=pd.Index(methods, name="method"))
+    for task in tasks:
+        table[task] = [cells.get((m, task), "") for m in methods]
+        if with_paper and any(paper.cell(get_method(m).paper_row, task) for m in methods):
+            table[f"{task} (paper)"] = [paper.cell(get_method(m).paper_row, task) for m in methods]
+    skipped = frame[frame.status == "skipped"].drop_duplicates("method").set_index("method").reason
+    for method in methods:
+        if method in skipped.index and method not in set(done.method):
+            for task in tasks:
+                table.loc[method, task] = "skipped — " + skipped[method].split(" (")[0]
     return table
+
+
+def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
+    """For each attribute, the groups of (at least two) methods that differ in that attribute only."""
+    groups: dict[str, list[list[str]]] = {}
+    for attribute in ABLATIONS:
+        buckets: dict[str, list[str]] = {}
+        for name in methods:
+            fields = asdict(get_method(name))
+            key = json.dumps({k: v for k, v in fields.items() if k not in (attribute, "name", "paper_row")}, sort_keys=True)
+            buckets.setdefault(key, []).append(name)
+        found = [names for names in buckets.values() if len(names) > 1]
+        if found:
+            groups[attribute] = found
+    return groups
+
+
+def demo_curve(frame: pd.DataFrame) -> pd.DataFrame:
+    """Mean and s.e. of max success per (task, method, demos), for methods run at several demo counts."""
+    done = frame[frame.status == "done"].dropna(subset=["demos"])
+    counts = done.groupby(["task", "method"]).demos.nunique()
+    several = counts[counts > 1].index
+    done = done.set_index(["task", "method"]).loc[several].reset_index() if len(several) else done.iloc[:0]
+    agg = done.groupby(["task", "method", "demos"]).max_success.agg(["mean", "std", "count"]).reset_index()
+    agg["se"] = (agg["std"].fillna(0) / np.sqrt(agg["count"])).where(agg["count"] > 1, 0.0)
+    return agg
+
+
+def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(dict.fromkeys(curve.task))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for method, part in curve[curve.task == task].groupby("method", sort=False):
+            part = part.sort_values("demos")
+            ax.plot(part.demos, 100 * part["mean"], marker="o", label=method)
+            ax.fill_between(part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2)
+        ax.set(title=task, xlabel="demonstrations", ylabel="success (%)", ylim=(-2, 102))
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
+    fig.savefig(staging, dpi=120)
+    plt.close(fig)
+    os.replace(staging, path)
 
 
 def _write(path: Path, text: str) -> None:
@@ -46,18 +124,45 @@ def _write(path: Path, text: str) -> None:
     os.replace(staging, path)
 
 
-def write_reports(rows: list[dict], directory: str | os.PathLike, title: str) -> dict[str, Path]:
+def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None) -> dict[str, Path]:
     directory = Path(directory)
     frame = results_frame(rows)
-    table = success_table(frame)
+    demos = frame.demos.dropna()
+    main_demos = demos.mode().iloc[0] if len(demos) else None
+    main = frame if main_demos is None else frame[frame.demos.isna() | (frame.demos == main_demos)]
+    table = success_table(main)
     paths = {"csv": directory / "results.csv", "markdown": directory / "results.md", "latex": directory / "results.tex", "rows": directory / "rows.json"}
     _write(paths["csv"], frame.to_csv(index=False))
-    text = [f"# {title}", "", "Success rate (%) of the maximum each seed reaches during training, mean ± s.e. over seeds.", "", table.to_markdown()]
-    if frame.novel_max_success.notna().any():
-        done = frame[(frame.status == "done") & frame.novel_max_success.notna()]
-        pairs = done.groupby("method").agg(in_distribution=("max_success", _mean_se), novel_distractors=("novel_max_success", _mean_se))
-        text += ["", "## pick_up_cup: in distribution vs unseen carrot and banana distractors", "", pairs.to_markdown()]
+    demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
+    text = [f"# {title}", "", f"Success rate (%) of the maximum each seed reaches during training{demo_note}, mean ± s.e. over "
+            f"{main.seed.nunique()} seed(s). Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, "
+            "250k steps), not measured here.", "", table.to_markdown()]
+    final = success_table(main, "final_success", with_paper=False)
+    text += ["", "## Success at the end of training", "", final.to_markdown()]
+    latex = [table.to_latex(escape=True)]
+    for attribute, groups in ablation_groups(list(dict.fromkeys(main.method))).items():
+        for names in groups:
+            ablation = success_table(main, methods=names)
+            if (ablation.drop(columns=[c for c in ablation.columns if c.endswith("(paper)")]) == "").all(axis=None):
+                continue
+            text += ["", f"## Ablation: {ABLATIONS[attribute]}", "", ablation.to_markdown()]
+            latex.append(ablation.to_latex(escape=True))
+    if main.novel_max_success.notna().any():
+        done = main[(main.status == "done") & main.novel_max_success.notna()]
+        for task, part in done.groupby("task"):
+            pairs = part.groupby("method", sort=False).agg(in_distribution=("max_success", _mean_se), novel_distractors=("novel_max_success", _mean_se))
+            text += ["", f"## {task}: in distribution vs unseen carrot and banana distractors", "", pairs.to_markdown()]
+    curve = demo_curve(frame)
+    if len(curve):
+        paths["demos_plot"] = directory / "success_vs_demos.png"
+        directory.mkdir(parents=True, exist_ok=True)
+        plot_demo_curve(curve, paths["demos_plot"])
+        shown = curve.assign(success=[f"{100 * m:.1f} ± {100 * s:.1f}" for m, s in zip(curve["mean"], curve.se)]).pivot(index=["task", "method"], columns="demos", values="success")
+        text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", shown.to_markdown()]
+    if manifest is not None:
+        paths["manifest"] = directory / "manifest.json"
+        _write(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
     _write(paths["markdown"], "\n".join(text) + "\n")
-    _write(paths["latex"], table.to_latex(escape=True))
+    _write(paths["latex"], "\n\n".join(latex))
     _write(paths["rows"], json.dumps(rows, indent=1, default=float) + "\n")
     return paths

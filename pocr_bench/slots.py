@@ -35,25 +35,60 @@ class SlotConfig:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str) -> dict[str, np.ndarray]:
+# "What"s learned with the policy keep a view of each slot instead of a frozen embedding.
+SLOT_VIEWS = {"scratch": "masks", "crops": "crops"}
+CROP_SIZE = 32
+
+
+def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str, view: str | None = None) -> dict[str, np.ndarray]:
     """Bind and encode one episode's frames in order (binding tracks objects through time)."""
     pipeline.new_episode()
     bindings = [pipeline(frame, None if seg is None else seg[t]) for t, frame in enumerate(rgb)]
     masks = np.stack([b.binding.masks for b in bindings])            # (T, k, H, W)
     valid = np.stack([b.binding.valid for b in bindings])            # (T, k)
+    return slot_arrays(encoder, rgb, masks, valid, location, view)
+
+
+def slot_arrays(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, location: str, view: str | None = None) -> dict[str, np.ndarray]:
+    """(T, H, W, 3) frames and their bound (T, k, H, W) masks -> the slot arrays of the cache."""
     locations = np.stack([location_features(m, v, location) for m, v in zip(masks, valid)])
-    return {"embeddings": encode_slots(encoder, rgb, masks, valid), "locations": locations.astype(np.float32), "valid": valid}
+    out = {"embeddings": encode_slots(encoder, rgb, masks, valid), "locations": locations.astype(np.float32), "valid": valid}
+    if view == "masks":
+        out["masks"] = masks & valid[..., None, None]
+    elif view == "crops":
+        out["crops"] = object_crops(rgb, masks, valid)
+    return out
 
 
 def encode_slots(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(T, H, W, 3) frames, (T, k, H, W) masks, (T, k) valid -> (T, k, D) embeddings of every valid
-    slot's masked frame, all encoded in one batched call (empty slots stay zero)."""
-    embeddings = np.zeros(valid.shape + (encoder.output_dim,), dtype=np.float32)
-    if encoder.output_dim and valid.any():
+    slot's masked frame, all encoded in one batched call (empty slots stay zero; no encoder: D = 0)."""
+    dim = 0 if encoder is None else encoder.output_dim
+    embeddings = np.zeros(valid.shape + (dim,), dtype=np.float32)
+    if dim and valid.any():
         frames, slots = np.nonzero(valid)
         inputs = rgb[frames] * masks[frames, slots][..., None].astype(rgb.dtype)
         embeddings[frames, slots] = encoder.encode(inputs).numpy()
     return embeddings
+
+
+def object_crops(rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, size: int = CROP_SIZE) -> np.ndarray:
+    """VIMA-style object crops: the square around each valid slot's bounding box, resized to
+    ``size``; (T, k, size, size, 3) uint8, empty slots black."""
+    import cv2
+
+    crops = np.zeros(valid.shape + (size, size, 3), dtype=np.uint8)
+    height, width = rgb.shape[1:3]
+    for t, i in zip(*np.nonzero(valid)):
+        ys, xs = np.nonzero(masks[t, i])
+        if not len(ys):
+            continue
+        side = max(ys.max() - ys.min(), xs.max() - xs.min()) + 1
+        cy, cx = (ys.max() + ys.min()) // 2, (xs.max() + xs.min()) // 2
+        top, left = np.clip(cy - side // 2, 0, max(height - side, 0)), np.clip(cx - side // 2, 0, max(width - side, 0))
+        patch = rgb[t, top:top + side, left:left + side]
+        crops[t, i] = cv2.resize(patch, (size, size), interpolation=cv2.INTER_AREA)
+    return crops
 
 
 def _checksum(arrays: dict[str, np.ndarray]) -> str:
@@ -153,14 +188,23 @@ class SlotDataset(_CachedEncoding):
         parts = [representation.episode(d.rgb, d.seg) for d in demos]
         out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
+        if "masks" in out:  # a bit per pixel on disk
+            out["mask_width"] = np.array(out["masks"].shape[-1])
+            out["masks"] = np.packbits(out["masks"], axis=-1)
         return out
+
+    def load(self) -> dict[str, np.ndarray]:
+        arrays = super().load()
+        if "mask_width" in arrays:
+            arrays["masks"] = np.unpackbits(arrays["masks"], axis=-1, count=int(arrays.pop("mask_width"))).astype(bool)
+        return arrays
 
 
 class SlotRepresentation:
     """The where + what pipeline of one task, fitted from its demos; also used online in rollouts."""
 
-    def __init__(self, pipeline, encoder, location: str):
-        self.pipeline, self.encoder, self.location = pipeline, encoder, location
+    def __init__(self, pipeline, encoder, location: str, view: str | None = None):
+        self.pipeline, self.encoder, self.location, self.view = pipeline, encoder, location, view
 
     @classmethod
     def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None) -> "SlotRepresentation":
@@ -179,10 +223,12 @@ class SlotRepresentation:
         if where.screens:
             background = background_model_for(attrs["task"], demos, featurize, cache_dir(), f"{descriptor}-{digest or file_digest(data_path)}")[0]
         pipeline = WherePipeline(where, make_segmenter(where, robot_id, weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
-        return cls(pipeline, build_encoder(config.what, weights_dir), config.location)
+        view = SLOT_VIEWS.get(config.what)
+        encoder = None if view else build_encoder(config.what, weights_dir)
+        return cls(pipeline, encoder, config.location, view)
 
     def episode(self, rgb: np.ndarray, seg: np.ndarray | None) -> dict[str, np.ndarray]:
-        return encode_episode(self.pipeline, self.encoder, rgb, seg, self.location)
+        return encode_episode(self.pipeline, self.encoder, rgb, seg, self.location, self.view)
 
     def new_episode(self) -> None:
         self.pipeline.new_episode()
@@ -191,6 +237,5 @@ class SlotRepresentation:
         """One frame of the current episode (binding continues from the previous frame)."""
         frame = self.pipeline(rgb, seg)
         binding = frame.binding
-        locations = location_features(binding.masks, binding.valid, self.location)
-        embeddings = encode_slots(self.encoder, rgb[None], binding.masks[None], binding.valid[None])[0]
-        return {"embeddings": embeddings, "locations": locations.astype(np.float32), "valid": binding.valid, "frame": frame}
+        arrays = slot_arrays(self.encoder, rgb[None], binding.masks[None], binding.valid[None], self.location, self.view)
+        return {key: value[0] for key, value in arrays.items()} | {"frame": frame}

@@ -33,27 +33,58 @@ class Preset:
     steps: int
     eval_every: int
     eval_episodes: int
-    image_size: int = 128
+    image_size: int = 128          # camera image side
+    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
+    # The success-vs-demos ablation: these methods on these tasks with each demo count.
+    demo_counts: tuple[int, ...] = ()
+    demo_methods: tuple[str, ...] = ()
+    demo_tasks: tuple[str, ...] = ()
+    gpus_per_job: float = 0.0      # requested from Ray per run
+
+    @property
+    def collected_demos(self) -> int:
+        return max((self.demos, *self.demo_counts))
 
 
 PRESETS = {
-    "smoke": Preset(("pick_up_cup",), ("pocr/gt-effnet", "effnet", "pocr/sam-liv"), (0,), demos=4, steps=120, eval_every=60, eval_episodes=2),
+    "smoke": Preset(("pick_up_cup",), ("pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
+                    demos=4, steps=120, eval_every=60, eval_episodes=2, scratch_image_size=64),
     "default": Preset(
         ("pick_up_cup", "close_box"),
-        ("pocr/gt-effnet", "pocr/felzenszwalb-effnet", "effnet", "pocr/sam-liv", "liv"),
-        (0, 1), demos=20, steps=1000, eval_every=500, eval_episodes=8,
+        ("pocr/gt-effnet", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", "pocr/sam-liv", "liv"),
+        (0, 1), demos=20, steps=1000, eval_every=500, eval_episodes=8, scratch_image_size=64,
     ),
     "paper": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants", "close_box", "close_laptop_lid"),
-        ("pocr/sam-liv", "pocr/sam-r3m", "pocr/sam-imagenet", "pocr/sam-none", "pocr/sam-liv/centroid", "pocr/sam-liv/no-loc",
-         "pocr/sam-liv/no-screen", "pocr/gt-liv", "liv", "r3m", "imagenet"),
+        ("pocr/sam-liv", "pocr/sam-r3m", "pocr/sam-imagenet", "pocr/sam-scratch", "pocr/sam-none", "pocr/sam-none/centroid",
+         "pocr/sam-liv/centroid", "pocr/sam-liv/no-loc", "pocr/sam-r3m/no-loc", "pocr/sam-imagenet/no-loc", "pocr/sam-scratch/no-loc",
+         "pocr/sam-liv/no-screen", "pocr/gt-liv", "liv", "r3m", "imagenet", "scratch", "vima/gt",
+         "pocr/sam-liv/rnn", "liv/rnn", "r3m/rnn", "imagenet/rnn"),
         (0, 1, 2), demos=100, steps=250_000, eval_every=25_000, eval_episodes=100,
+        demo_counts=(10, 25, 50), demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"), demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
+        gpus_per_job=0.25,
     ),
 }
 
 
-def config_hash(preset: Preset, task: str, method: Method, seed: int) -> str:
-    text = json.dumps({"preset": asdict(preset), "task": task, "method": asdict(method), "seed": seed}, sort_keys=True)
+@dataclass(frozen=True)
+class Job:
+    task: str
+    method: str
+    seed: int
+    demos: int
+
+
+def jobs_of(preset: Preset) -> list[Job]:
+    jobs = [Job(t, m, s, preset.demos) for t in preset.tasks for m in preset.methods for s in preset.seeds]
+    jobs += [Job(t, m, s, n) for t in preset.demo_tasks for m in preset.demo_methods for s in preset.seeds for n in preset.demo_counts if n != preset.demos]
+    return jobs
+
+
+def config_hash(preset: Preset, job: Job) -> str:
+    # The preset's task and method lists are left out: adding a method must not redo finished runs.
+    sizes = {k: v for k, v in asdict(preset).items() if k not in ("tasks", "methods", "seeds", "demo_methods", "demo_tasks", "gpus_per_job")}
+    text = json.dumps({"preset": sizes, "job": asdict(job), "method": asdict(get_method(job.method))}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -64,8 +95,8 @@ def git_commit() -> str:
         return "unknown"
 
 
-def row_path(out: Path, task: str, method: str, seed: int) -> Path:
-    return out / "rows" / f"{task}__{method.replace('/', '_')}__seed{seed}.json"
+def row_path(out: Path, job: Job) -> Path:
+    return out / "rows" / f"{job.task}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
 
 
 def missing_weights(method: Method, weights_dir=None) -> list[str]:
@@ -85,71 +116,81 @@ def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
 
     path = out / "demos" / f"{task}.h5"
     if not path.is_file():
-        collect(task, preset.demos, seed=0, out_dir=path.parent, image_size=preset.image_size, progress=False)
+        collect(task, preset.collected_demos, seed=0, out_dir=path.parent, image_size=preset.image_size, progress=False)
     return path
 
 
-def run_one(preset: Preset, task: str, method_name: str, seed: int, out: Path, weights_dir=None) -> dict:
-    """Train and evaluate one (task, method, seed); returns the result row (also written to disk)."""
+def _representation(method: Method, data: Path, cache: Path, weights_dir):
+    """Per-frame arrays of every stored frame (cached) and the observer that makes them online."""
+    from .evaluate import Observer
+    from .slots import FlatDataset, SlotConfig, SlotDataset, SlotRepresentation
+    from .where.pipeline import WhereConfig
+
+    if method.representation == "slots":
+        config = SlotConfig(WhereConfig(method.where, screening=method.screening), method.what, method.location)
+        dataset = SlotDataset(data, config, cache, weights_dir)
+        arrays = dataset.load()
+        return arrays, Observer(method, representation=SlotRepresentation.from_demos(data, config, weights_dir, dataset.digest))
+    if method.what == "scratch":
+        return {}, Observer(method)
+    from .what import build_encoder
+
+    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=build_encoder(method.what, weights_dir))
+
+
+def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
+    """Train and evaluate one (task, method, seed, demos); returns the result row (also written to disk)."""
     import numpy as np
     import torch
 
     from . import make_env
     from .demos.dataset import package_versions, write_json_atomic
-    from .evaluate import Observer, evaluation_seeds, rollout_success
+    from .evaluate import evaluation_seeds, rollout_success
+    from .inputs import policy_inputs
     from .segcheck import read_demos
-    from .slots import FlatDataset, SlotConfig, SlotDataset, SlotRepresentation
-    from .train import TrainConfig, slot_inputs, train
-    from .where.pipeline import WhereConfig
+    from .train import TrainConfig, train
 
-    method = get_method(method_name)
+    method = get_method(job.method)
     row = {
-        "task": task, "method": method.name, "seed": seed, "preset": asdict(preset), "config_hash": config_hash(preset, task, method, seed),
-        "versions": package_versions() | {"torch": torch.__version__}, "commit": git_commit(),
+        "task": job.task, "method": method.name, "seed": job.seed, "demos": job.demos, "preset": asdict(preset),
+        "config_hash": config_hash(preset, job), "versions": package_versions() | {"torch": torch.__version__}, "commit": git_commit(),
     }
     missing = missing_weights(method, weights_dir)
     if missing:
         row |= {"status": "skipped", "reason": f"weights missing: {missing[0]}"}
-        write_json_atomic(row_path(out, task, method.name, seed), row)
+        write_json_atomic(row_path(out, job), row)
         return row
+    if os.environ.get("POCR_WORKER"):  # parallel workers share the cores: one thread each
+        torch.set_num_threads(1)
 
     timings = {}
     start = time.perf_counter()
-    data = ensure_demos(task, preset, out)
-    timings["demos_s"] = time.perf_counter() - start
+    data = ensure_demos(job.task, preset, out)
     _, demos = read_demos(data)
-    proprio = np.concatenate([d.proprio for d in demos])
-    actions = np.concatenate([d.actions for d in demos])
+    timings["demos_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    cache = out / "cache"
-    if method.representation == "slots":
-        slot_config = SlotConfig(WhereConfig(method.where, screening=method.screening), method.what, method.location)
-        dataset = SlotDataset(data, slot_config, cache, weights_dir)
-        arrays = dataset.load()
-        inputs = slot_inputs(arrays["embeddings"], arrays["locations"], arrays["valid"])
-        representation = SlotRepresentation.from_demos(data, slot_config, weights_dir, dataset.digest)
-        observer = Observer(method, representation=representation)
-    else:
-        from .what import build_encoder
-
-        inputs = FlatDataset(data, method.what, cache, weights_dir).load()["features"]
-        observer = Observer(method, encoder=build_encoder(method.what, weights_dir))
+    arrays, observer = _representation(method, data, out / "cache", weights_dir)
     timings["encode_s"] = time.perf_counter() - start
+    # Every stored frame is encoded once per file; a run trains on its first `demos` episodes.
+    episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
+    keep = episode < job.demos
+    frames = lambda key: np.concatenate([getattr(d, key) for d in demos])[keep]  # noqa: E731
+    arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
+    inputs = policy_inputs(method, arrays, frames("rgb"), frames("proprio"))
 
-    envs = {name: make_env(name, image_size=preset.image_size) for name in [task] + ([GENERALISATION[task]] if task in GENERALISATION else [])}
+    envs = {name: make_env(name, image_size=preset.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
     seeds = evaluation_seeds(preset.eval_episodes)
     novel_curve = []
 
     def evaluate(policy):
-        success = rollout_success(envs[task], policy, observer, seeds)
-        if task in GENERALISATION:
-            novel_curve.append(rollout_success(envs[GENERALISATION[task]], policy, observer, seeds))
+        success = rollout_success(envs[job.task], policy, observer, seeds)
+        if job.task in GENERALISATION:
+            novel_curve.append(rollout_success(envs[GENERALISATION[job.task]], policy, observer, seeds))
         return success
 
-    if os.environ.get("POCR_WORKER"):  # parallel workers share the cores: one thread each
-        torch.set_num_threads(1)
-    _, result = train(method.policy, inputs, proprio, actions, TrainConfig(preset.steps, eval_every=preset.eval_every, seed=seed), evaluate)
+    config = TrainConfig(preset.steps, eval_every=preset.eval_every, seed=job.seed, image_size=preset.scratch_image_size)
+    _, result = train(method.policy, inputs, frames("actions"), config, evaluate, episode[keep], frames("is_keyframe"))
     for env in envs.values():
         env.close()
     timings["train_eval_s"] = result.seconds
@@ -160,11 +201,11 @@ def run_one(preset: Preset, task: str, method_name: str, seed: int, out: Path, w
         "final_success": result.final_success,
         "final_loss": float(np.mean(result.losses[-20:])),
         "timings": timings,
-        "frames": int(len(actions)),
+        "frames": int(keep.sum()),
     }
-    if task in GENERALISATION:
-        row |= {"novel_task": GENERALISATION[task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve), "novel_final_success": novel_curve[-1]}
-    write_json_atomic(row_path(out, task, method.name, seed), row)
+    if job.task in GENERALISATION:
+        row |= {"novel_task": GENERALISATION[job.task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve), "novel_final_success": novel_curve[-1]}
+    write_json_atomic(row_path(out, job), row)
     return row
 
 
@@ -173,45 +214,94 @@ def _worker(args):
     return run_one(*args)
 
 
-def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, workers: int = 1, weights_dir=None, progress: bool = True) -> list[dict]:
+EXECUTORS = ("local", "ray")
+
+
+def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, workers: int = 1, weights_dir=None, progress: bool = True,
+              executor: str = "local", address: str | None = None) -> list[dict]:
+    """Every job of the preset (narrowed by tasks / methods / seeds) that has no finished row yet,
+    on local worker processes or a Ray cluster; returns all rows, finished before or now."""
     from tqdm import tqdm
+
+    from .taskspec import load_task
 
     if preset_name not in PRESETS:
         raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
+    if executor not in EXECUTORS:
+        raise UsageError(f"unknown executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
     preset = PRESETS[preset_name]
     preset = replace(preset, tasks=tuple(tasks or preset.tasks), methods=tuple(methods or preset.methods), seeds=tuple(preset.seeds if seeds is None else seeds))
-    from .taskspec import load_task
-
+    if tasks or methods:  # an explicit selection narrows the demo-count ablation too
+        preset = replace(preset, demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks), demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods))
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
         get_method(name)
     out = Path(out or f"runs/{preset_name}")
-    jobs, rows = [], []
-    for task in preset.tasks:
-        for name in preset.methods:
-            for seed in preset.seeds:
-                path = row_path(out, task, name, seed)
-                if path.is_file():
-                    row = json.loads(path.read_text())
-                    if row.get("config_hash") == config_hash(preset, task, get_method(name), seed):
-                        rows.append(row)
-                        continue
-                jobs.append((preset, task, name, seed, out, weights_dir))
-    # Demos first, once per task, so parallel workers never collect the same file twice.
-    for task in {job[1] for job in jobs}:
-        ensure_demos(task, preset, out)
-    bar = tqdm(total=len(jobs) + len(rows), initial=len(rows), desc=f"run {preset_name}", unit="run", disable=not progress)
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for row in pool.map(_worker, jobs):
+    pending, rows = [], []
+    for job in jobs_of(preset):
+        path = row_path(out, job)
+        if path.is_file():
+            row = json.loads(path.read_text())
+            if row.get("config_hash") == config_hash(preset, job):
                 rows.append(row)
-                bar.update(1)
-    else:
-        for job in jobs:
-            rows.append(run_one(*job))
-            bar.update(1)
+                continue
+        pending.append((preset, job, out, weights_dir))
+    # Demos first, once per task, so parallel workers never collect the same file twice.
+    for task in sorted({args[1].task for args in pending}):
+        ensure_demos(task, preset, out)
+    start = time.perf_counter()
+    bar = tqdm(total=len(pending) + len(rows), initial=len(rows), desc=f"run {preset_name}", unit="run", disable=not progress)
+    for row in _execute(pending, executor, workers, address, preset.gpus_per_job):
+        rows.append(row)
+        bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
+        bar.update(1)
     bar.close()
-    manifest = {"preset": asdict(preset), "commit": git_commit(), "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()}}
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
-    return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"]))
+    from .demos.dataset import package_versions, write_json_atomic
+
+    stages: dict[str, float] = {}
+    for row in rows:
+        for stage, seconds in (row.get("timings") or {}).items():
+            stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
+    manifest = {
+        "preset": asdict(preset), "config_hashes": {row_path(out, job).stem: config_hash(preset, job) for job in jobs_of(preset)},
+        "commit": git_commit(), "versions": package_versions(), "executor": executor, "workers": workers,
+        "sweep_s": round(time.perf_counter() - start, 1), "runs": len(rows), "ran_now": len(pending), "stage_s_summed_over_runs": stages,
+        "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()},
+    }
+    write_json_atomic(out / "manifest.json", manifest)
+    return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
+
+
+def _execute(pending: list[tuple], executor: str, workers: int, address: str | None, gpus_per_job: float):
+    """Run the jobs, yielding rows as they finish."""
+    if executor == "ray":
+        yield from _execute_on_ray(pending, workers, address, gpus_per_job)
+    elif workers > 1 and len(pending) > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            yield from pool.map(_worker, pending)
+    else:
+        for args in pending:
+            yield run_one(*args)
+
+
+def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: float):
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("--executor ray needs Ray: pip install 'pocr-bench[ray]'") from None
+    if address:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+    else:  # a private local cluster, reachable from this machine only
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    try:
+        import torch
+
+        gpus = gpus_per_job if (address or torch.cuda.is_available()) else 0
+        remote = ray.remote(num_cpus=1, num_gpus=gpus)(_worker)
+        waiting = [remote.remote(args) for args in pending]
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        ray.shutdown()

@@ -2,8 +2,13 @@
 
 Targets: position normalised to the workspace, rotation as the first two columns of its matrix
 (a continuous representation), and the gripper's open flag, all regressed with MSE. Frozen
-representations train from the cache; every ``eval_every`` steps the policy is rolled out on
-the fixed evaluation seeds and the success rate is added to the curve.
+representations train from the cache, Scratch and VIMA from the stored frames; every
+``eval_every`` steps the policy is rolled out on the fixed evaluation seeds and the success rate
+is added to the curve.
+
+Deviation from the paper: inputs are standardised with training-set statistics (inside the
+policy, see :mod:`pocr_bench.policies`). Without it, on 20 pick_up_cup demos the 1280-d
+embeddings drowned the 4 bounding-box numbers and no policy succeeded.
 """
 
 from __future__ import annotations
@@ -40,11 +45,6 @@ def decode_action(prediction: np.ndarray) -> np.ndarray:
     return np.concatenate([position, quat, [1.0 if prediction[9] >= 0.5 else 0.0]]).astype(np.float32)
 
 
-def slot_inputs(embeddings: np.ndarray, locations: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(..., k, D), (..., k, L), (..., k) -> (..., k, D + L + 1)."""
-    return np.concatenate([embeddings, locations, valid[..., None].astype(np.float32)], axis=-1)
-
-
 @dataclass
 class TrainConfig:
     steps: int = 2000
@@ -52,6 +52,7 @@ class TrainConfig:
     learning_rate: float = 5e-4
     eval_every: int = 500
     seed: int = 0
+    image_size: int = 128  # input size of CNNs trained from scratch
 
 
 @dataclass
@@ -69,21 +70,47 @@ class TrainResult:
         return self.curve[-1][1] if self.curve else 0.0
 
 
-def train(policy_kind: str, inputs: np.ndarray, proprio: np.ndarray, actions: np.ndarray, config: TrainConfig, evaluate=None) -> tuple[torch.nn.Module, TrainResult]:
-    """Fit a policy on (inputs, proprio) -> next keyframe; ``evaluate(policy) -> success rate``."""
+def sequences(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
+    """BC-RNN training sequences as (S, T) frame indices, -1 padded: one from the first frame and
+    one from every augmentation frame, each followed by the episode's later keyframe frames (the
+    states a rollout stops at), which is demo augmentation applied to histories."""
+    rows = []
+    for episode in np.unique(episodes):
+        frames = np.nonzero(episodes == episode)[0]
+        keys = frames[is_keyframe[frames]]
+        rows += [[start, *keys[keys > start]] for start in frames if not is_keyframe[start]]
+    out = np.full((len(rows), max(map(len, rows))), -1, dtype=np.int64)
+    for i, row in enumerate(rows):
+        out[i, :len(row)] = row
+    return out
+
+
+def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, config: TrainConfig, evaluate=None,
+          episodes: np.ndarray | None = None, is_keyframe: np.ndarray | None = None) -> tuple[torch.nn.Module, TrainResult]:
+    """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.inputs`) -> next keyframe.
+
+    ``evaluate(policy) -> success rate`` is called every ``eval_every`` steps and at the end.
+    Recurrent policies also need each frame's ``episodes`` index and ``is_keyframe`` flag.
+    """
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    policy = build_policy(policy_kind, inputs.shape[1:])
+    policy = build_policy(policy_kind, inputs, config.image_size)
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    x = torch.from_numpy(np.asarray(inputs, dtype=np.float32))
-    p = torch.from_numpy(np.asarray(proprio, dtype=np.float32))
     y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64)))
+    index = sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
     result = TrainResult()
     start = time.perf_counter()
     for step in range(1, config.steps + 1):
         policy.train()
-        batch = torch.from_numpy(rng.integers(0, len(x), size=min(config.batch_size, len(x))))
-        loss = torch.nn.functional.mse_loss(policy(x[batch], p[batch]), y[batch])
+        rows = index[rng.integers(0, len(index), size=min(config.batch_size, len(index)))]
+        frames = np.maximum(rows, 0) if policy.recurrent else rows[:, 0]
+        batch = {key: torch.from_numpy(values[frames]) for key, values in inputs.items()}
+        error = (policy(batch) - y[frames]).pow(2).mean(-1)
+        if policy.recurrent:
+            present = torch.from_numpy(rows >= 0).float()
+            loss = (error * present).sum() / present.sum()
+        else:
+            loss = error.mean()
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()

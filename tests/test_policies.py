@@ -12,25 +12,96 @@ import pytest
 import torch
 
 from pocr_bench.methods import METHODS, get_method
-from pocr_bench.policies import ACTION_DIM, build_policy
-from pocr_bench.train import TrainConfig, decode_action, encode_actions, train
+from pocr_bench.policies import ACTION_DIM, POLICIES, build_policy
+from pocr_bench.train import TrainConfig, decode_action, encode_actions, sequences, train
 
 
-@pytest.mark.parametrize("kind,shape", [("slot_mlp", (10, 37)), ("slot_attention", (10, 37)), ("flat_mlp", (1280,))])
-def test_policy_shapes(kind, shape):
-    policy = build_policy(kind, shape)
-    out = policy(torch.randn(5, *shape), torch.randn(5, 8))
-    assert out.shape == (5, ACTION_DIM)
+def _examples(n=6, k=5, d=12, size=32, seed=0):
+    rng = np.random.default_rng(seed)
+    masks = np.zeros((n, k, size, size), dtype=bool)
+    masks[:, :3, 4:20, 6:24] = True  # three valid slots, two empty
+    crops = np.zeros((n, k, 32, 32, 3), dtype=np.uint8)
+    crops[:, :3] = rng.integers(1, 255, (n, 3, 32, 32, 3))
+    return {
+        "proprio": rng.normal(size=(n, 8)).astype(np.float32),
+        "slots": rng.normal(size=(n, k, d)).astype(np.float32),
+        "features": rng.normal(size=(n, 40)).astype(np.float32),
+        "rgb": rng.integers(0, 255, (n, size, size, 3), dtype=np.uint8),
+        "masks": masks,
+        "crops": crops,
+    }
 
 
-def test_self_attention_policy_ignores_slot_order():
+NEEDS = {
+    "slot_mlp": ("slots",), "slot_attention": ("slots",), "flat_mlp": ("features",), "scratch_flat": ("rgb",),
+    "scratch_slots": ("slots", "rgb", "masks"), "vima": ("slots", "crops"), "rnn": ("slots",),
+}
+
+
+def _only(examples, kind):
+    return {k: examples[k] for k in ("proprio", *NEEDS[kind])}
+
+
+def _batch(examples, kind):
+    return {k: torch.from_numpy(v) for k, v in _only(examples, kind).items()}
+
+
+@pytest.mark.parametrize("kind", POLICIES)
+def test_policy_shapes(kind):
+    examples = _examples()
+    policy = build_policy(kind, _only(examples, kind), image_size=32)
+    batch = _batch(examples, kind)
+    if policy.recurrent:  # (B, T, ...) in, (B, T, 10) out
+        batch = {k: v[None].expand(2, *v.shape) for k, v in batch.items()}
+        assert policy(batch).shape == (2, 6, ACTION_DIM)
+    else:
+        assert policy(batch).shape == (6, ACTION_DIM)
+    assert policy.act({k: v[:1] for k, v in _batch(examples, kind).items()}).shape == (1, ACTION_DIM)
+
+
+@pytest.mark.parametrize("kind", ["slot_attention", "vima"])
+def test_set_policies_ignore_slot_order(kind):
     torch.manual_seed(0)
-    policy = build_policy("slot_attention", (6, 12)).eval()
-    slots, proprio = torch.randn(3, 6, 12), torch.randn(3, 8)
-    shuffled = slots[:, torch.randperm(6)]
-    torch.testing.assert_close(policy(slots, proprio), policy(shuffled, proprio), atol=1e-5, rtol=1e-5)
-    mlp = build_policy("slot_mlp", (6, 12)).eval()
-    assert not torch.allclose(mlp(slots, proprio), mlp(shuffled, proprio))  # the MLP does see order
+    examples = _examples()
+    policy = build_policy(kind, _only(examples, kind)).eval()
+    batch = _batch(examples, kind)
+    order = torch.tensor([2, 0, 4, 1, 3])
+    shuffled = {k: (v[:, order] if k != "proprio" else v) for k, v in batch.items()}
+    torch.testing.assert_close(policy(batch), policy(shuffled), atol=1e-4, rtol=1e-4)
+    mlp = build_policy("slot_mlp", _only(examples, "slot_mlp")).eval()
+    assert not torch.allclose(mlp(batch), mlp(shuffled))  # the MLP does see order
+
+
+def test_recurrent_policy_steps_match_the_whole_sequence():
+    torch.manual_seed(0)
+    examples = _examples()
+    policy = build_policy("rnn", _only(examples, "rnn")).eval()
+    batch = {k: torch.from_numpy(examples[k])[None] for k in ("proprio", "slots")}  # one sequence of 6 steps
+    whole = policy(batch)[0]
+    policy.reset()
+    stepped = torch.cat([policy.act({k: v[:, t] for k, v in batch.items()}) for t in range(6)])
+    torch.testing.assert_close(whole, stepped, atol=1e-5, rtol=1e-5)
+    policy.reset()
+    assert torch.allclose(policy.act({k: v[:, 0] for k, v in batch.items()}), whole[:1], atol=1e-5)
+
+
+def test_inputs_are_standardised_inside_the_policy():
+    examples = _examples()
+    examples["slots"][..., 0] = 1.0  # a constant feature (a slot that is always valid) is only centred
+    policy = build_policy("slot_mlp", examples)
+    standardised = policy.standardize({k: torch.from_numpy(v) for k, v in examples.items()})
+    np.testing.assert_allclose(standardised["slots"].mean((0, 1)).numpy(), 0, atol=1e-5)
+    assert torch.all(standardised["slots"][..., 0] == 0)
+    np.testing.assert_allclose(standardised["proprio"].std(0, unbiased=False).numpy(), 1, atol=1e-4)
+    assert torch.equal(standardised["rgb"], torch.from_numpy(examples["rgb"]))  # pixels are left to the CNNs
+
+
+def test_rnn_sequences_follow_demo_augmentation():
+    episodes = np.array([0, 0, 0, 0, 1, 1, 1])
+    is_keyframe = np.array([False, True, False, True, False, False, True])
+    rows = sequences(episodes, is_keyframe)
+    # From each non-keyframe start: the start, then the episode's later keyframes.
+    assert rows.tolist() == [[0, 1, 3], [2, 3, -1], [4, 6, -1], [5, 6, -1]]
 
 
 def test_action_encoding_round_trips():
@@ -48,13 +119,13 @@ def test_action_encoding_round_trips():
 
 def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
-    inputs = rng.normal(size=(64, 4, 6)).astype(np.float32)
-    proprio = rng.normal(size=(64, 8)).astype(np.float32)
-    actions = np.hstack([0.5 + 0.1 * inputs[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (inputs[:, 1, :1] > 0)])
+    slots = rng.normal(size=(64, 4, 6)).astype(np.float32)
+    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 8)).astype(np.float32)}
+    actions = np.hstack([0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)])
     curves = []
     for _ in range(2):
         calls = []
-        _, result = train("slot_attention", inputs, proprio, actions, TrainConfig(steps=60, batch_size=16, eval_every=30, seed=3), lambda p: calls.append(1) or len(calls) / 10)
+        _, result = train("slot_attention", inputs, actions, TrainConfig(steps=60, batch_size=16, eval_every=30, seed=3), lambda p: calls.append(1) or len(calls) / 10)
         curves.append((result.curve, result.losses))
     assert curves[0] == curves[1]
     assert curves[0][0] == [(30, 0.1), (60, 0.2)]
@@ -64,7 +135,7 @@ def test_training_is_deterministic_and_learns():
 def test_every_method_is_well_formed():
     for name, method in METHODS.items():
         assert method.representation in ("slots", "flat")
-        assert method.policy in ("slot_mlp", "slot_attention", "flat_mlp")
+        assert method.policy in POLICIES
         assert get_method(name) is method
     assert get_method("pocr/sam-liv").weights() == ["liv", "sam_vit_h"]
     assert get_method("pocr/gt-effnet").weights() == []
@@ -89,7 +160,8 @@ def test_smoke_run_end_to_end(smoke_run):
     out, result, seconds = smoke_run
     assert result.returncode == 0, result.stderr
     rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
-    assert set(rows) == {"pocr/gt-effnet", "effnet", "pocr/sam-liv"}
+    assert set(rows) == {"pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"}
+    assert all(rows[m]["status"] == "done" for m in rows if m != "pocr/sam-liv")
     done = rows["pocr/gt-effnet"]
     assert done["status"] == "done" and [s for s, _ in done["curve"]] == [60, 120]
     assert 0 <= done["max_success"] <= 1 and done["max_success"] >= done["final_success"]
@@ -124,7 +196,7 @@ def test_killed_run_resumes_to_the_same_table(smoke_run, tmp_path):
         time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)  # mid-run: one row written, the others not yet
     process.wait()
-    assert 1 <= len(list(rows.glob("*.json"))) < 3
+    assert 1 <= len(list(rows.glob("*.json"))) < 6
     result = _run(victim)
     assert result.returncode == 0, result.stderr
     compared = ["task", "method", "seed", "status", "max_success", "final_success", "novel_max_success", "reason", "config_hash"]
@@ -137,3 +209,48 @@ def test_bad_run_arguments_are_one_line():
     for args, needle in [(["--preset", "huge"], "--preset"), (["--preset", "smoke", "--methods", "magic"], "unknown method 'magic'"), (["--preset", "smoke", "--tasks", "fly"], "unknown task 'fly'")]:
         result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "run", *args, "--out", "/tmp/never-written"], capture_output=True, text=True, timeout=120)
         assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr, result.stderr
+
+
+def _row(task, method, seed, success, demos=20, status="done"):
+    row = {"task": task, "method": method, "seed": seed, "demos": demos, "status": status, "config_hash": f"{task}{method}{seed}{demos}"}
+    if status == "done":
+        row |= {"max_success": success, "final_success": success / 2, "curve": [[10, success]], "timings": {"train_eval_s": 1.0}}
+    else:
+        row["reason"] = "weights missing: /w/liv/model.pt (download it)"
+    return row
+
+
+def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
+    from pocr_bench.report import write_reports
+
+    rows = [_row("pick_up_cup", m, s, v) for m, v in [("pocr/gt-effnet", 0.5), ("pocr/gt-none", 0.2), ("pocr/gt-effnet/centroid", 0.3), ("scratch", 0.1)] for s in (0, 1)]
+    rows += [_row("pick_up_cup", "pocr/gt-effnet", s, 0.1 * n / 10, demos=n) for s in (0, 1) for n in (5, 10)]
+    rows += [_row("pick_up_cup", "liv", 0, None, status="skipped")]
+    rows[0]["max_success"] = 0.7  # seeds 0.7 and 0.5: mean 60.0, s.e. 10.0
+    paths = write_reports(rows, tmp_path, "test", manifest={"sweep_s": 12.0})
+    text = paths["markdown"].read_text()
+    main = text.split("## Success at the end")[0]
+    assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
+    assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
+    assert "skipped — weights missing: /w/liv/model.pt" in main
+    assert "## Ablation: \"what\" encoder" in text and "## Ablation: slot location" in text
+    what = text.split("## Ablation: \"what\" encoder")[1].split("##")[0]
+    assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
+    assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
+    assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
+    assert "\\begin{tabular}" in paths["latex"].read_text()
+
+
+def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
+    import pandas as pd
+
+    out, _, _ = smoke_run
+    methods = ["pocr/gt-effnet", "effnet"]
+    result = _run(tmp_path / "ray", "--executor", "ray", "--workers", "2", "--methods", *methods)
+    assert result.returncode == 0, result.stderr
+    compared = ["task", "method", "seed", "status", "max_success", "final_success", "novel_max_success", "config_hash"]
+    local = pd.read_csv(out / "reports" / "results.csv")
+    local = local[local.method.isin(methods)].reset_index(drop=True)[compared]
+    pd.testing.assert_frame_equal(local, pd.read_csv(tmp_path / "ray" / "reports" / "results.csv")[compared])
+    assert json.loads((tmp_path / "ray" / "manifest.json").read_text())["executor"] == "ray"
