@@ -4,7 +4,7 @@
 
 1. Gradient steps per second for each policy at batch 128: on cached inputs (10 slots of
    EfficientNet-Lite0 embeddings + bounding box + valid flag, or a 1280-d flat feature), and on
-   64² frames for the policies that learn from pixels (3 of 10 slots valid, as with GT masks on
+   64² frames for the policies that learn from pixels (CNN width 16, as in the `default` preset) (3 of 10 slots valid, as with GT masks on
    pick_up_cup).
 2. The `smoke` preset's sweep with 1 and with 2 local workers on four runs (goal ≥ 1.7×).
 3. A finished sweep started again: its cost as a fraction of the first run (goal ≤ 5 %).
@@ -17,6 +17,7 @@ import shutil
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from pocr_bench.train import TrainConfig, train  # noqa: E402
 
 def example_inputs(kind: str, frames: int = 512) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
-    inputs = {"proprio": rng.normal(size=(frames, 8)).astype(np.float32)}
+    inputs = {"proprio": rng.normal(size=(frames, 9)).astype(np.float32)}
     if kind == "flat_mlp":
         inputs["features"] = rng.normal(size=(frames, 1280)).astype(np.float32)
         return inputs
@@ -55,8 +56,8 @@ def steps_per_second(kind: str, steps: int) -> float:
     rng = np.random.default_rng(1)
     actions = np.hstack([rng.uniform(0.3, 0.6, (frames, 3)), np.tile([1.0, 0, 0, 0], (frames, 1)), rng.integers(0, 2, (frames, 1))])
     episodes, is_keyframe = np.arange(frames) // 8, np.arange(frames) % 8 >= 4  # 8-frame episodes for BC-RNN
-    config = TrainConfig(steps=steps, image_size=64)
-    train(kind, inputs, actions, TrainConfig(steps=5, image_size=64), episodes=episodes, is_keyframe=is_keyframe)  # warm-up
+    config = TrainConfig(steps=steps, scratch_image_size=64, scratch_width=16)
+    train(kind, inputs, actions, replace(config, steps=5), episodes=episodes, is_keyframe=is_keyframe)  # warm-up
     _, result = train(kind, inputs, actions, config, episodes=episodes, is_keyframe=is_keyframe)
     return steps / result.seconds
 

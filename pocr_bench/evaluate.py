@@ -35,7 +35,7 @@ class Observer:
         if self.representation is not None:
             self.representation.new_episode()
 
-    def __call__(self, obs) -> dict[str, np.ndarray]:
+    def __call__(self, obs, keyframes_done: int) -> dict[str, np.ndarray]:
         rgb = obs["rgb"][None]
         if self.method.representation == "slots":
             slots = self.representation.step(obs["rgb"], obs["seg"])
@@ -45,7 +45,7 @@ class Observer:
             arrays = {"features": self.encoder.encode(rgb).numpy()}
         else:
             arrays = {}
-        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None])
+        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]))
 
 
 @torch.no_grad()
@@ -55,8 +55,8 @@ def rollout_success(env, policy, observer: Observer, seeds: list[int]) -> float:
         obs, info = env.reset(seed=seed)
         observer.new_episode()
         policy.reset()
-        for _ in range(env.task.max_keyframes):
-            inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs).items()}
+        for step in range(env.task.max_keyframes):
+            inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs, step).items()}
             prediction = policy.act(inputs).numpy()[0]
             obs, _, terminated, truncated, info = env.step(decode_action(prediction))
             if terminated or truncated:

@@ -2,7 +2,8 @@
 
 A policy takes a dict of batch-first tensors, built by :func:`pocr_bench.inputs.policy_inputs`:
 
-- ``proprio``  (B, 8)            end-effector position, quaternion, finger opening (every policy)
+- ``proprio``  (B, 9)            end-effector position, quaternion, finger opening, keyframes
+                                   reached so far (every policy)
 - ``slots``    (B, k, D)         slot vectors: frozen embedding, location, valid flag
 - ``features`` (B, D)            a frozen whole-image feature (flat baselines)
 - ``rgb``      (B, H, W, 3)      uint8 frames (Scratch, trained end to end)
@@ -13,7 +14,8 @@ Recurrent policies take the same entries with a time axis after the batch axis (
 Policies are built from example inputs (the training frames), which fix their shapes. Float
 entries are standardised per feature with statistics of the training set (shared by all slots,
 so set policies stay permutation invariant), stored as buffers so a saved policy carries them;
-constant features (a slot that is always valid) are only centred.
+constant features (a slot that is always valid) are only centred, and no feature is scaled up
+by more than 1 / MIN_STD.
 
 Architectures:
 
@@ -40,8 +42,9 @@ import torch
 from torch import nn
 
 ACTION_DIM = 10
-PROPRIO_DIM = 8
+PROPRIO_DIM = 9
 STANDARDISED = ("proprio", "slots", "features")
+MIN_STD = 0.01
 POLICIES = ("slot_mlp", "slot_attention", "flat_mlp", "scratch_flat", "scratch_slots", "vima", "rnn")
 
 
@@ -64,7 +67,10 @@ class Standardize(nn.Module):
             values = np.asarray(examples[key], dtype=np.float64)
             values = values.reshape(-1, values.shape[-1])  # one statistic per feature, shared by all slots
             std = values.std(0)
-            std[std < 1e-6] = 1.0
+            std[std < 1e-6] = 1.0  # constant: only centred
+            # Barely varying features (the hand's roll and pitch) are not blown up: a change the
+            # demos never showed would otherwise dominate every input at rollout time.
+            std = np.maximum(std, MIN_STD)
             self.register_buffer(f"mean_{key}", torch.from_numpy(values.mean(0)).float())
             self.register_buffer(f"std_{key}", torch.from_numpy(std).float())
 
@@ -136,11 +142,11 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
 
 
 class ScratchFlat(Policy):
-    def __init__(self, examples, image_size: int = 128, embedding: int = 256):
+    def __init__(self, examples, image_size: int = 128, width: int = 32, embedding: int = 256):
         from .what.scratch import ScratchCNN
 
         super().__init__(examples)
-        self.encoder = ScratchCNN(embedding, image_size)
+        self.encoder = ScratchCNN(embedding, image_size, width)
         self.head = mlp(embedding + PROPRIO_DIM)
 
     def predict(self, x):
@@ -150,12 +156,12 @@ class ScratchFlat(Policy):
 class ScratchSlots(Policy):
     """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
 
-    def __init__(self, examples, image_size: int = 128, embedding: int = 256):
+    def __init__(self, examples, image_size: int = 128, width: int = 32, embedding: int = 256):
         from .what.scratch import ScratchCNN
 
         super().__init__(examples)
         k, d = examples["slots"].shape[1:]
-        self.encoder = ScratchCNN(embedding, image_size)
+        self.encoder = ScratchCNN(embedding, image_size, width)
         self.head = mlp(k * (embedding + d) + PROPRIO_DIM)
 
     def predict(self, x):
@@ -243,8 +249,9 @@ class RecurrentPolicy(Policy):
         return out[:, -1]
 
 
-def build_policy(kind: str, examples: dict[str, np.ndarray], image_size: int = 128) -> Policy:
-    """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics)."""
+def build_policy(kind: str, examples: dict[str, np.ndarray], image_size: int = 128, cnn_width: int = 32) -> Policy:
+    """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics);
+    ``image_size`` and ``cnn_width`` size the CNNs that Scratch trains from pixels."""
     if kind == "slot_mlp":
         return SlotMLP(examples)
     if kind == "slot_attention":
@@ -252,9 +259,9 @@ def build_policy(kind: str, examples: dict[str, np.ndarray], image_size: int = 1
     if kind == "flat_mlp":
         return FlatMLP(examples)
     if kind == "scratch_flat":
-        return ScratchFlat(examples, image_size)
+        return ScratchFlat(examples, image_size, cnn_width)
     if kind == "scratch_slots":
-        return ScratchSlots(examples, image_size)
+        return ScratchSlots(examples, image_size, cnn_width)
     if kind == "vima":
         return VimaTokens(examples)
     if kind == "rnn":

@@ -21,7 +21,7 @@ import numpy as np
 from .where.binding import location_features
 from .where.pipeline import WhereConfig
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 
 
 @dataclass(frozen=True)

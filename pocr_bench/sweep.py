@@ -35,6 +35,7 @@ class Preset:
     eval_episodes: int
     image_size: int = 128          # camera image side
     scratch_image_size: int = 128  # input side of the CNNs trained from scratch
+    scratch_width: int = 32        # their first layer's channels
     # The success-vs-demos ablation: these methods on these tasks with each demo count.
     demo_counts: tuple[int, ...] = ()
     demo_methods: tuple[str, ...] = ()
@@ -146,7 +147,7 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
     from . import make_env
     from .demos.dataset import package_versions, write_json_atomic
     from .evaluate import evaluation_seeds, rollout_success
-    from .inputs import policy_inputs
+    from .inputs import keyframes_done, policy_inputs
     from .segcheck import read_demos
     from .train import TrainConfig, train
 
@@ -177,7 +178,8 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
     keep = episode < job.demos
     frames = lambda key: np.concatenate([getattr(d, key) for d in demos])[keep]  # noqa: E731
     arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
-    inputs = policy_inputs(method, arrays, frames("rgb"), frames("proprio"))
+    is_keyframe = frames("is_keyframe")
+    inputs = policy_inputs(method, arrays, frames("rgb"), frames("proprio"), keyframes_done(episode[keep], is_keyframe))
 
     envs = {name: make_env(name, image_size=preset.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
     seeds = evaluation_seeds(preset.eval_episodes)
@@ -189,8 +191,8 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
             novel_curve.append(rollout_success(envs[GENERALISATION[job.task]], policy, observer, seeds))
         return success
 
-    config = TrainConfig(preset.steps, eval_every=preset.eval_every, seed=job.seed, image_size=preset.scratch_image_size)
-    _, result = train(method.policy, inputs, frames("actions"), config, evaluate, episode[keep], frames("is_keyframe"))
+    config = TrainConfig(preset.steps, eval_every=preset.eval_every, seed=job.seed, scratch_image_size=preset.scratch_image_size, scratch_width=preset.scratch_width)
+    _, result = train(method.policy, inputs, frames("actions"), config, evaluate, episode[keep], is_keyframe)
     for env in envs.values():
         env.close()
     timings["train_eval_s"] = result.seconds
@@ -248,10 +250,10 @@ def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, 
                 continue
         pending.append((preset, job, out, weights_dir))
     # Demos first, once per task, so parallel workers never collect the same file twice.
-    for task in sorted({args[1].task for args in pending}):
+    for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
         ensure_demos(task, preset, out)
     start = time.perf_counter()
-    bar = tqdm(total=len(pending) + len(rows), initial=len(rows), desc=f"run {preset_name}", unit="run", disable=not progress)
+    bar = tqdm(total=len(pending) + len(rows), initial=len(rows), desc="stage 2/2: encode, train, evaluate", unit="run", disable=not progress)
     for row in _execute(pending, executor, workers, address, preset.gpus_per_job):
         rows.append(row)
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")

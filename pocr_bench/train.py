@@ -52,7 +52,8 @@ class TrainConfig:
     learning_rate: float = 5e-4
     eval_every: int = 500
     seed: int = 0
-    image_size: int = 128  # input size of CNNs trained from scratch
+    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
+    scratch_width: int = 32        # their first layer's channels
 
 
 @dataclass
@@ -94,7 +95,7 @@ def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, 
     """
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    policy = build_policy(policy_kind, inputs, config.image_size)
+    policy = build_policy(policy_kind, inputs, config.scratch_image_size, config.scratch_width)
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
     y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64)))
     index = sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]

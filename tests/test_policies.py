@@ -23,7 +23,7 @@ def _examples(n=6, k=5, d=12, size=32, seed=0):
     crops = np.zeros((n, k, 32, 32, 3), dtype=np.uint8)
     crops[:, :3] = rng.integers(1, 255, (n, 3, 32, 32, 3))
     return {
-        "proprio": rng.normal(size=(n, 8)).astype(np.float32),
+        "proprio": rng.normal(size=(n, 9)).astype(np.float32),
         "slots": rng.normal(size=(n, k, d)).astype(np.float32),
         "features": rng.normal(size=(n, 40)).astype(np.float32),
         "rgb": rng.integers(0, 255, (n, size, size, 3), dtype=np.uint8),
@@ -96,6 +96,17 @@ def test_inputs_are_standardised_inside_the_policy():
     assert torch.equal(standardised["rgb"], torch.from_numpy(examples["rgb"]))  # pixels are left to the CNNs
 
 
+def test_proprioception_counts_the_keyframes_reached():
+    from pocr_bench.inputs import keyframes_done, policy_inputs
+    from pocr_bench.methods import get_method
+
+    episodes = np.array([0, 0, 0, 1, 1])
+    done = keyframes_done(episodes, np.array([False, True, True, False, True]))
+    assert done.tolist() == [0, 1, 2, 0, 1]  # a rollout's step counter at the same states
+    inputs = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, np.ones((5, 8)), done)
+    assert inputs["proprio"].shape == (5, 9) and inputs["proprio"][:, -1].tolist() == [0, 1, 2, 0, 1]
+
+
 def test_rnn_sequences_follow_demo_augmentation():
     episodes = np.array([0, 0, 0, 0, 1, 1, 1])
     is_keyframe = np.array([False, True, False, True, False, False, True])
@@ -120,7 +131,7 @@ def test_action_encoding_round_trips():
 def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
     slots = rng.normal(size=(64, 4, 6)).astype(np.float32)
-    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 8)).astype(np.float32)}
+    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 9)).astype(np.float32)}
     actions = np.hstack([0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)])
     curves = []
     for _ in range(2):

@@ -203,9 +203,10 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     arrays = first.load()
     assert first.rebuilt
     frames = len(arrays["episode"])
-    assert arrays["embeddings"].shape == (frames, 4, 1280)
-    assert arrays["locations"].shape == (frames, 4, 4) and arrays["valid"].shape == (frames, 4)
-    assert arrays["valid"][:, :3].all() and not arrays["valid"][:, 3].any()  # two cups + robot
+    # Two cups + robot: the fourth slot could never be filled, so it is left out.
+    assert arrays["embeddings"].shape == (frames, 3, 1280)
+    assert arrays["locations"].shape == (frames, 3, 4) and arrays["valid"].shape == (frames, 3)
+    assert arrays["valid"].all()
     again = SlotDataset(demos, config, cache_root=tmp_path)
     np.testing.assert_array_equal(again.load()["embeddings"], arrays["embeddings"])
     assert not again.rebuilt

@@ -9,7 +9,8 @@ from .resnet import Encoder, resize
 
 
 class ScratchCNN(Encoder):
-    """Four stride-2 convolutions with ReLU, global average pooling and a linear layer.
+    """Four stride-2 convolutions with ReLU (``width`` to 8 x ``width`` channels), global average
+    pooling and a linear layer.
 
     `forward` takes float NCHW images in 0..1 (resized to `image_size` when they differ) and keeps
     gradients; `encode` takes uint8 (N, H, W, 3) images like every other encoder.
@@ -18,11 +19,11 @@ class ScratchCNN(Encoder):
     name = "scratch"
     frozen = False
 
-    def __init__(self, output_dim: int = 256, image_size: int = 128):
+    def __init__(self, output_dim: int = 256, image_size: int = 128, width: int = 32):
         super().__init__()
         self.output_dim = int(output_dim)
         self.image_size = int(image_size)
-        channels = (3, 32, 64, 128, 256)
+        channels = (3, width, 2 * width, 4 * width, 8 * width)
         layers = []
         for i, (cin, cout) in enumerate(zip(channels[:-1], channels[1:])):
             kernel = 5 if i == 0 else 3

@@ -74,8 +74,11 @@ class WherePipeline:
         if config.screens and background is None:
             raise ValueError("screening is on but no background model was given")
         reference = self._candidates(reference_rgb, reference_seg)
-        self.reference_masks = reference["masks"][: config.num_slots]
-        self.binder = SlotBinder(reference["features"][: config.num_slots], config.num_slots, config.position_weight)
+        # A slot is only ever bound if it has a reference mask, so slots beyond the reference
+        # frame's masks would stay empty in every frame: they are left out (k <= num_slots).
+        self.num_slots = min(config.num_slots, max(1, len(reference["masks"])))
+        self.reference_masks = reference["masks"][: self.num_slots]
+        self.binder = SlotBinder(reference["features"][: self.num_slots], self.num_slots, config.position_weight)
         self.previous: Binding | None = None
 
     def new_episode(self) -> None:
