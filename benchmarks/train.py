@@ -4,7 +4,7 @@
 
 1. Gradient steps per second for each policy at batch 128: on cached inputs (10 slots of
    EfficientNet-Lite0 embeddings + bounding box + valid flag, or a 1280-d flat feature), and on
-   64² frames for the policies that learn from pixels (CNN width 16, as in the `default` preset) (3 of 10 slots valid, as with GT masks on
+   64² frames for the policies that learn from pixels (CNN width 8, as in the `default` preset) (3 of 10 slots valid, as with GT masks on
    pick_up_cup).
 2. The `smoke` preset's sweep with 1 and with 2 local workers on four runs (goal ≥ 1.7×).
 3. A finished sweep started again: its cost as a fraction of the first run (goal ≤ 5 %).
@@ -27,6 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pocr_bench.policies import POLICIES  # noqa: E402
 from pocr_bench.sweep import run_sweep  # noqa: E402
 from pocr_bench.train import TrainConfig, train  # noqa: E402
+
+
+WIDTH = 8  # the `default` preset's CNN width
 
 
 def example_inputs(kind: str, frames: int = 512) -> dict[str, np.ndarray]:
@@ -56,7 +59,7 @@ def steps_per_second(kind: str, steps: int) -> float:
     rng = np.random.default_rng(1)
     actions = np.hstack([rng.uniform(0.3, 0.6, (frames, 3)), np.tile([1.0, 0, 0, 0], (frames, 1)), rng.integers(0, 2, (frames, 1))])
     episodes, is_keyframe = np.arange(frames) // 8, np.arange(frames) % 8 >= 4  # 8-frame episodes for BC-RNN
-    config = TrainConfig(steps=steps, scratch_image_size=64, scratch_width=16)
+    config = TrainConfig(steps=steps, scratch_image_size=64, scratch_width=WIDTH)
     train(kind, inputs, actions, replace(config, steps=5), episodes=episodes, is_keyframe=is_keyframe)  # warm-up
     _, result = train(kind, inputs, actions, config, episodes=episodes, is_keyframe=is_keyframe)
     return steps / result.seconds

@@ -178,9 +178,9 @@ class ScratchSlots(Policy):
 class CropCNN(nn.Module):
     """VIMA's object-crop encoder, trained from scratch: three stride-2 convolutions and a linear layer."""
 
-    def __init__(self, output_dim: int):
+    def __init__(self, output_dim: int, width: int = 32):
         super().__init__()
-        channels = (3, 32, 64, 128)
+        channels = (3, width, 2 * width, 4 * width)
         layers = []
         for cin, cout in zip(channels[:-1], channels[1:]):
             layers += [nn.Conv2d(cin, cout, 3, stride=2, padding=1), nn.ReLU(inplace=True)]
@@ -194,9 +194,9 @@ class CropCNN(nn.Module):
 class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 
-    def __init__(self, examples, width: int = 128, heads: int = 4, layers: int = 2):
+    def __init__(self, examples, cnn_width: int = 32, width: int = 128, heads: int = 4, layers: int = 2):
         super().__init__(examples)
-        self.crop = CropCNN(width)
+        self.crop = CropCNN(width, cnn_width)
         self.box = nn.Sequential(nn.Linear(examples["slots"].shape[-1], width), nn.ReLU(), nn.Linear(width, width))
         self.proprio = nn.Linear(PROPRIO_DIM, width)
         layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True)
@@ -263,7 +263,7 @@ def build_policy(kind: str, examples: dict[str, np.ndarray], image_size: int = 1
     if kind == "scratch_slots":
         return ScratchSlots(examples, image_size, cnn_width)
     if kind == "vima":
-        return VimaTokens(examples)
+        return VimaTokens(examples, cnn_width)
     if kind == "rnn":
         return RecurrentPolicy(examples)
     raise ValueError(f"unknown policy {kind!r}: choose one of {', '.join(POLICIES)}")

@@ -32,8 +32,9 @@ def _mean_se(values) -> str:
     values = np.asarray(values, dtype=float)
     if len(values) == 0:
         return ""
-    se = values.std(ddof=1) / np.sqrt(len(values)) if len(values) > 1 else 0.0
-    return f"{100 * values.mean():.1f} ± {100 * se:.1f}"
+    if len(values) == 1:  # one seed: no standard error to show
+        return f"{100 * values[0]:.1f}"
+    return f"{100 * values.mean():.1f} ± {100 * values.std(ddof=1) / np.sqrt(len(values)):.1f}"
 
 
 def results_frame(rows: list[dict]) -> pd.DataFrame:

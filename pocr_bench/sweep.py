@@ -14,7 +14,7 @@ import os
 import platform
 import subprocess
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -49,11 +49,13 @@ class Preset:
 
 PRESETS = {
     "smoke": Preset(("pick_up_cup",), ("pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
-                    demos=4, steps=120, eval_every=60, eval_episodes=2, scratch_image_size=64),
+                    demos=4, steps=120, eval_every=60, eval_episodes=2, scratch_image_size=64, scratch_width=8),
+    # Sized for about 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's protocol.
     "default": Preset(
         ("pick_up_cup", "close_box"),
-        ("pocr/gt-effnet", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", "pocr/sam-liv", "liv"),
-        (0, 1), demos=20, steps=1000, eval_every=500, eval_episodes=8, scratch_image_size=64,
+        ("pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", "pocr/sam-liv", "liv"),
+        (0,), demos=20, steps=2000, eval_every=1000, eval_episodes=10, scratch_image_size=64, scratch_width=8,
+        demo_counts=(10,), demo_methods=("pocr/gt-effnet", "effnet"), demo_tasks=("pick_up_cup",),
     ),
     "paper": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants", "close_box", "close_laptop_lid"),
@@ -83,8 +85,10 @@ def jobs_of(preset: Preset) -> list[Job]:
 
 
 def config_hash(preset: Preset, job: Job) -> str:
-    # The preset's task and method lists are left out: adding a method must not redo finished runs.
-    sizes = {k: v for k, v in asdict(preset).items() if k not in ("tasks", "methods", "seeds", "demo_methods", "demo_tasks", "gpus_per_job")}
+    # What a run's result depends on: its job and the preset's sizes. The lists of jobs are left
+    # out (adding a method must not redo finished runs), and so is the number of demos collected,
+    # as a run trains on the first `job.demos`, the same whatever the file holds.
+    sizes = {k: v for k, v in asdict(preset).items() if k not in ("tasks", "methods", "seeds", "demos", "demo_counts", "demo_methods", "demo_tasks", "gpus_per_job")}
     text = json.dumps({"preset": sizes, "job": asdict(job), "method": asdict(get_method(job.method))}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -281,7 +285,8 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
         yield from _execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            yield from pool.map(_worker, pending)
+            for future in as_completed([pool.submit(_worker, args) for args in pending]):
+                yield future.result()
     else:
         for args in pending:
             yield run_one(*args)
