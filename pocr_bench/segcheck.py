@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UsageError
-from .where.metrics import binding_accuracy, fg_ari, labels_from_masks
+from .where.metrics import correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
 from .where.pipeline import WhereConfig, WherePipeline, make_segmenter
 
 REFERENCE_IMAGES = 50
@@ -76,6 +76,9 @@ def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Pat
 
 
 def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
+    """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
+    checks)`` sees every frame, with ``checks`` the per-object (best slot, assigned slot) of
+    :func:`~pocr_bench.where.metrics.frame_bindings`."""
     from .assets import cache_dir
     from .where.features import dense_featurizer
 
@@ -97,18 +100,19 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
     start = time.perf_counter()
     for demo in demos:
         pipeline.new_episode()
-        slot_masks = []
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
             frame = pipeline(rgb, seg)
-            slot_masks.append(frame.binding.masks)
+            if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
+                assigned = reference_assignment(seg, frame.binding.masks, counted_ids)
+            checks = frame_bindings(seg, frame.binding.masks, counted_ids, assigned, config.min_area)
+            counted += len(checks)
+            correct += correctly_bound(checks)
             ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
             aris.append(ari)
             for key, value in frame.seconds.items():
                 seconds.setdefault(key, []).append(value)
             if recorder is not None:
-                recorder(demo.name, index, rgb, seg, frame, ari)
-        _, c, n = binding_accuracy(list(demo.seg), slot_masks, counted_ids, min_pixels=config.min_area)
-        correct, counted = correct + c, counted + n
+                recorder(demo.name, index, rgb, seg, frame, ari, checks)
     return {
         "task": task,
         "where": where,

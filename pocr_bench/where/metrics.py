@@ -54,6 +54,39 @@ def gt_masks(seg: np.ndarray, ids) -> np.ndarray:
     return seg[None] == np.asarray(list(ids))[:, None, None]
 
 
+def best_slots(seg: np.ndarray, slot_masks: np.ndarray, object_ids, min_pixels: int = 1) -> dict[int, tuple[int, float]]:
+    """For each object showing at least ``min_pixels`` pixels: (the slot overlapping it most by
+    IoU, that IoU); the slot is -1 when no slot overlaps it. Hidden objects are left out."""
+    present = [o for o in object_ids if (seg == o).sum() >= min_pixels]
+    if not present:
+        return {}
+    overlap = iou_matrix(gt_masks(seg, present), slot_masks)
+    best = {}
+    for row, obj in enumerate(present):
+        slot = int(np.argmax(overlap[row])) if overlap.shape[1] and overlap[row].max() > 0 else -1
+        best[obj] = (slot, float(overlap[row, slot]) if slot >= 0 else 0.0)
+    return best
+
+
+def reference_assignment(seg: np.ndarray, slot_masks: np.ndarray, object_ids) -> dict[int, int]:
+    """Object id -> slot, by Hungarian matching on IoU at an episode's reference frame."""
+    object_ids = list(object_ids)
+    reference = iou_matrix(gt_masks(seg, object_ids), slot_masks)
+    rows, cols = linear_sum_assignment(-reference)
+    return {object_ids[r]: int(c) for r, c in zip(rows, cols) if reference[r, c] > 0}
+
+
+def frame_bindings(seg: np.ndarray, slot_masks: np.ndarray, object_ids, assigned: dict[int, int], min_pixels: int = 1) -> dict[int, tuple[int, int]]:
+    """For each visible object: (the slot overlapping it most, the slot it was assigned; -1 for
+    none). The object is correctly bound when the two agree and are not -1."""
+    return {obj: (slot, assigned.get(obj, -1)) for obj, (slot, _) in best_slots(seg, slot_masks, object_ids, min_pixels).items()}
+
+
+def correctly_bound(checks: dict[int, tuple[int, int]]) -> int:
+    """How many of :func:`frame_bindings`' objects sit in their assigned slot."""
+    return sum(best == expected != -1 for best, expected in checks.values())
+
+
 def binding_accuracy(gt_segs: list[np.ndarray], slot_masks: list[np.ndarray], object_ids, min_pixels: int = 1) -> tuple[float, int, int]:
     """The paper's procedure over one episode's frames (the first is the reference).
 
@@ -63,18 +96,10 @@ def binding_accuracy(gt_segs: list[np.ndarray], slot_masks: list[np.ndarray], ob
     all but hidden) are not counted there.
     Returns (accuracy, correct, counted).
     """
-    object_ids = list(object_ids)
-    reference = iou_matrix(gt_masks(gt_segs[0], object_ids), slot_masks[0])
-    rows, cols = linear_sum_assignment(-reference)
-    assigned = {object_ids[r]: c for r, c in zip(rows, cols) if reference[r, c] > 0}
+    assigned = reference_assignment(gt_segs[0], slot_masks[0], object_ids)
     correct = counted = 0
     for seg, masks in zip(gt_segs, slot_masks):
-        present = [o for o in object_ids if (seg == o).sum() >= min_pixels]
-        if not present:
-            continue
-        overlap = iou_matrix(gt_masks(seg, present), masks)
-        for row, obj in enumerate(present):
-            counted += 1
-            best = int(np.argmax(overlap[row])) if overlap[row].max() > 0 else -1
-            correct += int(obj in assigned and best == assigned[obj])
+        checks = frame_bindings(seg, masks, object_ids, assigned, min_pixels)
+        counted += len(checks)
+        correct += correctly_bound(checks)
     return (correct / counted if counted else 1.0), correct, counted
