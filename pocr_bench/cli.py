@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from .errors import UsageError
@@ -38,6 +39,12 @@ def _image_size(text: str) -> int:
     return value
 
 
+def _rerun_dir(text: str) -> str:
+    if os.path.exists(text) and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"--rerun needs a folder for the .rrd recordings, but {text} is a file")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="pocr-bench", description="Pre-trained object-centric representations for robot manipulation, benchmarked.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -54,12 +61,14 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--backend", choices=["pybullet"], default="pybullet", help="simulator (default pybullet)")
     collect.add_argument("--report-json", help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    collect.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
     segcheck.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
     segcheck.add_argument("--where", required=True, choices=["gt", "felzenszwalb", "sam"], help="the mask proposer")
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
     segcheck.add_argument("--report-json", help="also write the report to this JSON file")
+    segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per checked demo into DIR (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
     run.add_argument("--preset", choices=["smoke", "default", "paper"], default="default", help="sizes of the sweep (default: default)")
@@ -72,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
+    view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
+    view.add_argument("path", help="an .rrd file or a folder of them")
+    view.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead of opening a window")
+    view.add_argument("--web-port", type=_positive_int, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)")
+
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
     weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
@@ -83,12 +97,24 @@ def _cmd_segcheck(args) -> int:
     from .demos.dataset import write_json_atomic
     from .segcheck import format_table, run_segcheck
 
-    report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
+    if args.rerun:
+        from .segcheck import read_demos
+        from .viz.recorders import SegcheckRecorder
+        from .where.pipeline import WhereConfig
+
+        attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
+        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        with SegcheckRecorder(args.rerun, attrs["task"], args.where, objects, WhereConfig(segmenter=args.where).num_slots) as recorder:
+            report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir, recorder)
+    else:
+        report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
     print(format_table([report]))
     timing = ", ".join(f"{k} {v:.1f} ms" for k, v in report["ms_per_frame"].items())
     print(f"per frame: {timing}")
     if report["screening_fit_seconds"] is not None:
         print(f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}")
+    if args.rerun:
+        _print_recordings(recorder.written, args.rerun)
     if args.report_json:
         write_json_atomic(args.report_json, report)
     return 0
@@ -151,18 +177,41 @@ def _cmd_collect(args) -> int:
     from .taskspec import load_task
 
     load_task(args.task)  # validate the task file before any simulator starts
-    report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress)
+    recorder = None
+    if args.rerun:
+        from .viz.recorders import DemoRecorder
+
+        recorder = DemoRecorder(args.rerun)
+    try:
+        report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress, recorder=recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.remove_written()
+        raise
     print(
         f"{report.task}: expert success {report.successes}/{report.attempts} = {report.expert_success_rate:.1%}; "
         f"{report.demos} demos, {report.frames} stored frames, {report.mean_keyframes:.1f} keyframes per demo, "
         f"{report.seconds:.1f} s ({report.demos_per_minute:.1f} demos/min) -> {report.path}"
     )
+    if recorder is not None:
+        _print_recordings(recorder.written, args.rerun)
     if args.report_json:
         write_json_atomic(args.report_json, report_dict(report))
     return 0
 
 
-COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "weights": _cmd_weights}
+def _print_recordings(paths, folder: str) -> None:
+    megabytes = sum(p.stat().st_size for p in paths) / 1e6
+    print(f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); open with `pocr-bench view {folder}`")
+
+
+def _cmd_view(args) -> int:
+    from .viz.view import view
+
+    return view(args.path, args.web, args.web_port)
+
+
+COMMANDS = {"tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "view": _cmd_view, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -123,7 +123,9 @@ def package_versions() -> dict[str, str]:
     return versions
 
 
-def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, image_size: int = 128, backend: str = "pybullet", max_attempts: int | None = None, progress: bool = True) -> CollectReport:
+def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, image_size: int = 128, backend: str = "pybullet", max_attempts: int | None = None, progress: bool = True, recorder=None) -> CollectReport:
+    """Collect ``num_demos`` successful expert demos; ``recorder(env, demo_name, arrays)``, when
+    given, sees every stored demo's arrays (see :func:`episode_arrays`)."""
     import h5py
     from tqdm import tqdm
 
@@ -154,6 +156,8 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
                     bar.set_postfix(attempts=attempts, failed=len(failures))
                     continue
                 arrays = episode_arrays(env, episode)
+                if recorder is not None:
+                    recorder(env, f"demo_{successes}", arrays)
                 group = data.create_group(f"demo_{successes}")
                 for key, value in arrays.items():
                     # Level 1 compresses images 9x at a third of level 4's cost.

@@ -1,0 +1,37 @@
+"""Rerun recordings of demos, segmenter checks and policy rollouts, and the layout they open in.
+
+One ``.rrd`` file per episode (a demo, a checked demo, a rollout), written headless and
+atomically. Nothing here is imported unless a recording is asked for, so the command line stays
+light. Timelines: ``step`` (the stored frame or rollout keyframe index) and ``sim_time``
+(simulated seconds).
+
+Entity layout (stable; tests and users rely on it):
+
+=============================  ==================================================================
+``camera/rgb``                 the observation, JPEG-compressed
+``camera/gt_seg``              ground-truth segmentation; an annotation context names and colours
+                               every object (its median colour in the episode's first frame)
+``camera/pred_seg``            the bound slots as one label map (slot ``i`` is class ``i + 1``)
+``slots/<i>/mask``             slot ``i``'s mask (class ``i + 1``; cleared while the slot is empty)
+``slots/<i>/bbox``             slot ``i``'s box, class ``i + 1``: every slot keeps one colour and
+                               id across frames; the label names its reference object and gets a
+                               ``✗`` when the slot holds another object
+``binding/cost``               the matched (slot x candidate) cost matrix; NaN for slots with no
+                               reference
+``binding/errors``             red boxes on objects that are missed or in the wrong slot
+``where/proposals``            every proposed mask (proposal ``j`` is class ``j + 1``)
+``where/screened_out``         proposals dropped by background screening
+``where/suppressed``           proposals dropped by NMS (overlap or too small)
+``where/background``           the pixels screening called background
+``robot/ee``                   the end-effector position; ``robot/ee/path`` its 3D path
+``robot/keyframes``            end-effector positions at the demo's keyframes
+``objects/<name>``             each object's pose (a transform with axes)
+``policy/action``              the action taken: next keyframe position (a point and an arrow from
+                               the end effector; the label says the gripper state)
+``policy/expert_action``       the expert's action for the same state, where one exists
+``metrics/<name>``             scalars: ``fg_ari``, ``binding_accuracy``, ``binding_errors``,
+                               ``gripper_open``, ``action_error_m``, ``success``
+``events``                     text: keyframes reached, wrong bindings, the outcome
+``attribution/first_error``    a failed rollout's class, logged at the step it first went wrong
+=============================  ==================================================================
+"""

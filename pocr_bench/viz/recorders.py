@@ -1,0 +1,174 @@
+"""The three recordings: a collected demo, a segmenter check of a demo, a policy rollout."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from ..attribution import BINDING_ERROR, SEGMENTATION_MISS, Attribution, RepresentationError, representation_errors
+from ..where.metrics import correctly_bound
+from . import layout
+from .recording import Recording
+
+
+class DemoRecorder:
+    """``collect``'s per-demo hook: writes ``<out_dir>/<task>-<demo>.rrd`` from the arrays stored
+    for the demo (see :func:`pocr_bench.demos.dataset.episode_arrays`)."""
+
+    def __init__(self, out_dir: str | os.PathLike):
+        self.out_dir = Path(out_dir)
+        self.written: list[Path] = []
+
+    def remove_written(self) -> None:
+        """Remove this collection's recordings (its demo file was not written)."""
+        for path in self.written:
+            path.unlink(missing_ok=True)
+
+    def __call__(self, env, demo: str, arrays: dict[str, np.ndarray]) -> Path:
+        frames = arrays["frame_index"]
+        ee = arrays["dense/ee_pose"][:, :3]
+        keyframes = arrays["keyframes"]
+        with Recording(self.out_dir / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0) as recording:
+            stream = recording.stream
+            stream.log(layout.KEYFRAMES, rr.Points3D(ee[keyframes], radii=0.008, colors=[(120, 160, 255)], labels=[f"keyframe {k}" for k in range(len(keyframes))]), static=True)
+            stream.log(layout.EE_PATH, rr.LineStrips3D([ee], radii=0.003, colors=[(200, 200, 200)]), static=True)
+            for step, frame in enumerate(frames):
+                recording.at(step, arrays["dense/sim_time"][frame])
+                recording.camera(arrays["obs/rgb"][step], arrays["obs/seg"][step])
+                recording.end_effector(ee[frame])
+                poses = arrays["dense/object_poses"][frame]
+                recording.object_poses(dict(zip(env.task.object_names, poses)))
+                recording.action(arrays["actions"][step], ee[frame], expert=False)
+                recording.scalar("gripper_open", arrays["dense/gripper_open"][frame])
+                if arrays["is_keyframe"][step]:
+                    recording.event(f"keyframe {int(np.searchsorted(keyframes, frame))} reached (dense frame {frame})")
+        self.written.append(recording.path)
+        return recording.path
+
+
+def binding_check_errors(checks: dict[int, tuple[int, int]]) -> list[RepresentationError]:
+    """``frame_bindings``' per-object (best slot, assigned slot) as the wrong ones among them."""
+    errors = []
+    for obj, (best, expected) in checks.items():
+        if best < 0:
+            errors.append(RepresentationError(SEGMENTATION_MISS, obj, -1, expected))
+        elif best != expected:
+            errors.append(RepresentationError(BINDING_ERROR, obj, best, expected))
+    return errors
+
+
+class SegcheckRecorder:
+    """``segcheck``'s per-frame hook: the whole check as one ``<out_dir>/<task>-<where>.rrd``.
+
+    ``step`` counts frames across the check's demos (a file per demo would spend more on its
+    per-entity overhead than on its frames); an event marks where each demo starts. Use as a
+    context manager: the file is renamed into place on leaving it, or removed if an error escapes.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, task: str, where: str, objects: dict[int, str], num_slots: int):
+        self.recording = Recording(Path(out_dir) / f"{task}-{where}.rrd", objects, num_slots)
+        self.demo: str | None = None
+        self.step = 0
+        self.written: list[Path] = []
+
+    def __call__(self, demo: str, index: int, rgb, seg, frame, ari: float, checks: dict[int, tuple[int, int]]) -> None:
+        recording = self.recording
+        recording.at(self.step)
+        if demo != self.demo:
+            recording.event(f"{demo} starts (its frame 0 assigns objects to slots)")
+            self.demo = demo
+        errors = binding_check_errors(checks)
+        recording.camera(rgb, seg)
+        recording.where(frame)
+        recording.slots(frame.binding, errors)
+        recording.binding_errors(seg, errors)
+        recording.scalar("fg_ari", ari)
+        recording.scalar("binding_accuracy", correctly_bound(checks) / len(checks) if checks else 1.0)
+        self.step += 1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        if kind is None:
+            self.written.append(self.recording.close())
+        else:
+            self.recording.discard()
+
+
+class RolloutRecorder:
+    """One policy rollout as ``path`` (an ``.rrd``), written when :meth:`finish` is called.
+
+    ::
+
+        recorder = RolloutRecorder(path, objects=env.objects, num_slots=k,
+                                   slot_objects=slot_objects, relevant_ids=relevant_ids)
+        for step in range(max_keyframes):
+            recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame_slots,
+                              predicted_action, expert_action=None, object_poses=None)
+            obs, ... = env.step(predicted_action)
+        recorder.finish(success, attribution)     # -> the written path
+
+    - ``objects``: segmentation id -> object name (``env.objects``).
+    - ``slot_objects``: each slot's reference object id
+      (:func:`pocr_bench.attribution.reference_slot_objects`); with ``relevant_ids`` (ids of the
+      task-relevant objects) every step marks missed and wrongly bound objects as it is logged.
+    - ``obs``: the observation the policy acted on (``rgb``, ``seg``, ``proprio``).
+    - ``frame_slots``: the where pipeline's ``FrameSlots`` for that observation (None for flat
+      representations).
+    - ``predicted_action`` / ``expert_action``: 8-vector keyframe actions (xyz, quaternion xyzw,
+      gripper open); the expert's where one exists for the same state.
+    - ``object_poses``: optional name -> 7-vector pose (xyz, quaternion xyzw).
+    - ``finish(success, attribution)``: logs the outcome and, for a failed rollout, the
+      :class:`~pocr_bench.attribution.Attribution` at the step it first went wrong; then the
+      file is renamed into place. :meth:`discard` drops an unfinished recording.
+    """
+
+    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None, relevant_ids=None):
+        self.recording = Recording(path, objects, num_slots, slot_objects)
+        self.slot_objects, self.relevant_ids = slot_objects, relevant_ids
+        self.ee_path: list[np.ndarray] = []
+        self.last_step = 0
+
+    def log_step(self, step: int, sim_time: float, obs: dict, frame_slots=None, predicted_action=None, expert_action=None, object_poses=None) -> None:
+        recording = self.recording
+        recording.at(step, sim_time)
+        self.last_step = step
+        seg = obs.get("seg")
+        recording.camera(obs["rgb"], seg)
+        ee = np.asarray(obs["proprio"][:3], dtype=np.float32)
+        self.ee_path.append(ee)
+        recording.end_effector(ee, np.stack(self.ee_path))
+        if object_poses:
+            recording.object_poses(object_poses)
+        if frame_slots is not None:
+            errors = []
+            if seg is not None and self.slot_objects is not None and self.relevant_ids is not None:
+                errors = representation_errors(seg, frame_slots.binding.masks, self.slot_objects, self.relevant_ids)
+                recording.binding_errors(seg, errors)
+            recording.where(frame_slots)
+            recording.slots(frame_slots.binding, errors)
+        if predicted_action is not None:
+            recording.action(predicted_action, ee)
+            recording.scalar("gripper_open", predicted_action[7])
+        if expert_action is not None:
+            recording.action(expert_action, ee, expert=True)
+            if predicted_action is not None:
+                recording.scalar("action_error_m", np.linalg.norm(np.asarray(predicted_action[:3]) - np.asarray(expert_action[:3])))
+
+    def finish(self, success: bool, attribution: Attribution | None = None) -> Path:
+        recording = self.recording
+        recording.at(self.last_step)
+        recording.scalar("success", float(success))
+        recording.event("success" if success else "failure", "INFO" if success else "WARN")
+        if attribution is not None:
+            recording.at(self.last_step if attribution.step is None else attribution.step)
+            where = "step unknown" if attribution.step is None else f"first at step {attribution.step}"
+            recording.stream.log(layout.FIRST_ERROR, rr.TextLog(f"{attribution.kind} ({where}): {attribution.detail}", level="ERROR"))
+        return recording.close()
+
+    def discard(self) -> None:
+        self.recording.discard()

@@ -1,0 +1,67 @@
+"""``pocr-bench view``: open recordings in the stock rerun viewer, bound to localhost only."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from ..errors import UsageError
+
+LOCALHOST = "127.0.0.1"
+GRPC_PORT = 9876  # rerun's default; the web viewer page fetches the recording from it
+
+
+def recordings(path: str | os.PathLike) -> list[Path]:
+    """The ``.rrd`` file at ``path``, or every one in the folder ``path``."""
+    path = Path(path)
+    if path.is_dir():
+        found = sorted(path.glob("*.rrd"))
+        if not found:
+            raise UsageError(f"{path} holds no .rrd recordings: write some with `pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`")
+        return found
+    if not path.is_file():
+        raise UsageError(f"recording {path} does not exist: pass an .rrd file or a folder of them")
+    if path.suffix != ".rrd":
+        raise UsageError(f"{path} is not a rerun recording: pass an .rrd file or a folder of them")
+    return [path]
+
+
+def layouts(files: list[Path]) -> list[Path]:
+    """The layout files beside the recordings, the one with most slots last (the viewer makes the
+    last one active)."""
+    found = {p for f in files for p in f.parent.glob("pocr-bench-*-slots.rbl")}
+    return sorted(found, key=lambda p: int(p.name.split("-")[2]) if p.name.split("-")[2].isdigit() else -1)
+
+
+def viewer_command(files: list[Path], web: bool, web_port: int = 9090) -> list[str]:
+    """The rerun command line; its servers listen on localhost only (rerun's default is every interface)."""
+    command = [sys.executable, "-m", "rerun", "--bind", LOCALHOST, "--port", str(GRPC_PORT)]
+    if web:
+        command += ["--serve-web", "--web-viewer-port", str(web_port)]
+    return command + [str(f) for f in files]
+
+
+def has_display() -> bool:
+    return sys.platform != "linux" or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> int:
+    files = recordings(path)
+    files += layouts(files)
+    command = viewer_command(files, web, web_port)
+    if web:
+        print(f"serving {len(files)} recording(s) at http://{LOCALHOST}:{web_port} (from another machine: "
+              f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it", flush=True)
+        return subprocess.call(command)
+    if not has_display():
+        shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
+        print("no display here. Either serve the viewer on localhost and open it in a browser:\n"
+              f"  pocr-bench view {path} --web\n"
+              "or copy the recordings to a machine with a display and run there:\n"
+              f"  rerun {shown}")
+        return 0
+    viewer = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    print(f"opened {len(files)} recording(s) in the rerun viewer (pid {viewer.pid})")
+    return 0
