@@ -49,10 +49,12 @@ def has_display() -> bool:
 
 def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> int:
     files = recordings(path)
+    count = len(files)
     files += layouts(files)
     command = viewer_command(files, web, web_port)
     if web:
-        print(f"serving {len(files)} recording(s) at http://{LOCALHOST}:{web_port} (from another machine: "
+        address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{GRPC_PORT}%2Fproxy"
+        print(f"serving {count} recording(s) at {address} (from another machine: "
               f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it", flush=True)
         return subprocess.call(command)
     if not has_display():
@@ -63,5 +65,5 @@ def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> in
               f"  rerun {shown}")
         return 0
     viewer = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    print(f"opened {len(files)} recording(s) in the rerun viewer (pid {viewer.pid})")
+    print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid})")
     return 0

@@ -1,0 +1,95 @@
+"""Failure attribution on planted cases: a missing object, swapped slots, a perturbed action."""
+
+import numpy as np
+import pytest
+
+from pocr_bench.attribution import (
+    BINDING_ERROR, POLICY_ERROR, SEGMENTATION_MISS, attribute_failure, reference_slot_objects, representation_errors,
+    task_relevant_objects,
+)
+
+SHAPE = (48, 48)
+NAMES = {1: "cube", 2: "bowl", 3: "robot"}
+
+
+def _scene():
+    seg = np.zeros(SHAPE, np.int32)
+    seg[30:40, 5:15] = 1
+    seg[30:42, 28:44] = 2
+    seg[2:10, 20:30] = 3
+    return seg
+
+
+def _slots(seg, order, num_slots=5):
+    masks = np.zeros((num_slots,) + SHAPE, bool)
+    for slot, obj in enumerate(order):
+        if obj:
+            masks[slot] = seg == obj
+    return masks
+
+
+SEG = _scene()
+REFERENCE = _slots(SEG, (1, 2, 3))
+SLOT_OBJECTS = reference_slot_objects(REFERENCE, SEG, 5)
+ACTIONS = [np.array([0.5, 0.1 * t, 0.2, 1, 0, 0, 0, t % 2], np.float32) for t in range(4)]
+
+
+def _attribute(orders, predicted=ACTIONS, expert=ACTIONS, relevant=(1, 2), segs=None):
+    segs = segs or [SEG] * len(orders)
+    return attribute_failure(segs, [_slots(s, o) for s, o in zip(segs, orders)], SLOT_OBJECTS, list(relevant), NAMES, predicted, expert)
+
+
+def test_reference_slots_name_the_objects_they_cover():
+    assert SLOT_OBJECTS.tolist() == [1, 2, 3, 0, 0]
+
+
+def test_an_object_removed_from_the_masks_is_a_segmentation_miss_at_that_step():
+    result = _attribute([(1, 2, 3), (1, 2, 3), (0, 2, 3), (0, 2, 3)])
+    assert (result.kind, result.step, result.object) == (SEGMENTATION_MISS, 2, "cube")
+    assert "cube is in no slot" in result.detail
+
+
+def test_two_swapped_slots_are_a_binding_error_at_the_swap():
+    result = _attribute([(1, 2, 3), (2, 1, 3), (1, 2, 3), (1, 2, 3)])
+    assert (result.kind, result.step) == (BINDING_ERROR, 1)
+    assert result.object in ("cube", "bowl") and "reference slot" in result.detail
+
+
+def test_a_perturbed_action_with_a_correct_representation_is_a_policy_error_at_that_step():
+    perturbed = [a.copy() for a in ACTIONS]
+    perturbed[2][:3] += (0.0, 0.08, 0.0)
+    result = _attribute([(1, 2, 3)] * 4, predicted=perturbed)
+    assert (result.kind, result.step, result.object) == (POLICY_ERROR, 2, None)
+    gripper_flipped = [a.copy() for a in ACTIONS]
+    gripper_flipped[3][7] = 1 - gripper_flipped[3][7]
+    assert _attribute([(1, 2, 3)] * 4, predicted=gripper_flipped).step == 3
+    assert _attribute([(1, 2, 3)] * 4, expert=None).step is None
+
+
+def test_only_task_relevant_and_visible_objects_count():
+    swapped_irrelevant = _attribute([(1, 3, 2)] * 4, relevant=(1,))
+    assert swapped_irrelevant.kind == POLICY_ERROR
+    hidden = SEG.copy()
+    hidden[hidden == 1] = 0  # the cube is out of view: an empty slot is no miss
+    result = _attribute([(1, 2, 3), (0, 2, 3)], segs=[SEG, hidden], predicted=ACTIONS[:2], expert=ACTIONS[:2])
+    assert result.kind == POLICY_ERROR
+
+
+def test_a_miss_outranks_a_binding_error_in_the_same_frame():
+    errors = representation_errors(SEG, _slots(SEG, (0, 1, 3)), SLOT_OBJECTS, [1, 2])
+    assert [(e.kind, e.object_id) for e in errors] == [(SEGMENTATION_MISS, 2), (BINDING_ERROR, 1)]
+
+
+def test_a_partial_mask_below_the_iou_threshold_is_a_miss():
+    partial = _slots(SEG, (1, 2, 3))
+    partial[0, 30:40, 9:15] = False  # 40 % of the cube left
+    assert representation_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.5)[0].kind == SEGMENTATION_MISS
+    assert representation_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.3) == []
+
+
+@pytest.mark.parametrize(
+    "task, relevant",
+    [("pick_up_cup", ["target_cup"]), ("phone_on_base", ["phone_base", "phone"]), ("pick_up_cup_novel_distractors", ["target_cup"])],
+)
+def test_task_relevant_objects_come_from_success_and_expert(task, relevant):
+    assert task_relevant_objects(task) == relevant

@@ -1,0 +1,321 @@
+"""Rerun recordings read back: entity layout, frame counts, stable slot colours, marked errors,
+the viewer's localhost binding, and the recordings' size."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+
+from pocr_bench.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
+from pocr_bench.where.binding import Binding
+from pocr_bench.where.metrics import frame_bindings, reference_assignment
+from pocr_bench.where.pipeline import FrameSlots
+
+pytest.importorskip("rerun", reason="rerun-sdk is not installed")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from pocr_bench.viz import layout  # noqa: E402
+from pocr_bench.viz.recorders import RolloutRecorder, SegcheckRecorder  # noqa: E402
+
+MAX_BYTES_PER_100_FRAMES = 1_000_000  # at 128²
+
+
+def read_entities(path) -> dict[str, list[dict]]:
+    """Entity path -> its rows (column name -> value), static rows first, then by step."""
+    rows: dict[str, list[dict]] = {}
+    for chunk in RrdReader(str(path)).stream().to_chunks():
+        batch = chunk.to_record_batch()
+        columns = {name: batch.column(name).to_pylist() for name in batch.schema.names}
+        entity = str(chunk.entity_path).lstrip("/")
+        rows.setdefault(entity, []).extend({name: values[i] for name, values in columns.items()} for i in range(chunk.num_rows))
+    for entity_rows in rows.values():
+        entity_rows.sort(key=lambda row: -1 if row.get("step") is None else row["step"])
+    return rows
+
+
+def timed(rows: list[dict], column: str) -> dict[int, object]:
+    """step -> the column's value, for the rows that carry the column."""
+    return {row["step"]: row[column] for row in rows if row.get("step") is not None and row.get(column) is not None}
+
+
+def decode_png(blob) -> np.ndarray:
+    return cv2.imdecode(np.frombuffer(bytes(blob), np.uint8), cv2.IMREAD_UNCHANGED)
+
+
+def assert_no_staging_files(folder):
+    assert not [p for p in os.listdir(folder) if p.startswith(".")], "a temporary file was left behind"
+
+
+# ------------------------------------------------------------------ recordings of real demos
+
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    root = tmp_path_factory.mktemp("viz")
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "pick_up_cup", "--num-demos", "2", "--seed", "3",
+         "--out", str(root / "demos"), "--image-size", "128", "--rerun", str(root / "rerun"), "--no-progress"],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "rerun recording(s)" in result.stdout
+    return root
+
+
+def test_collect_records_every_demo_with_the_documented_layout(collected):
+    folder = collected / "rerun"
+    with h5py.File(collected / "demos" / "pick_up_cup.h5") as f:
+        frames = {name: len(f["data"][name]["actions"]) for name in f["data"]}
+        keyframe_counts = {name: int(f["data"][name]["is_keyframe"][()].sum()) for name in f["data"]}
+        objects = json.loads(f["data"].attrs["objects"])
+    assert sorted(p.name for p in folder.glob("*.rrd")) == ["pick_up_cup-demo_0.rrd", "pick_up_cup-demo_1.rrd"]
+    assert layout.blueprint_path(folder, 0).is_file()
+    assert_no_staging_files(folder)
+    for demo, count in frames.items():
+        entities = read_entities(folder / f"pick_up_cup-{demo}.rrd")
+        expected = {"camera/rgb", "camera/gt_seg", "robot/ee", "robot/ee/path", "robot/keyframes", "objects/target_cup",
+                    "objects/distractor_cup", "policy/action", "metrics/gripper_open", "events"}
+        assert expected <= set(entities)
+        for entity in ("camera/rgb", "camera/gt_seg", "robot/ee", "objects/target_cup", "policy/action"):
+            assert len(timed(entities[entity], "log_time")) == count, entity
+        assert sorted(timed(entities["camera/rgb"], "log_time")) == list(range(count))
+        assert all(row["EncodedImage:media_type"] == ["image/jpeg"] for row in entities["camera/rgb"])
+        context = next(row["AnnotationContext:context"] for row in entities["camera/gt_seg"] if row.get("AnnotationContext:context"))
+        labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in context[0]}
+        assert {int(k): v for k, v in objects.items()}.items() <= labels.items()
+        sim_times = [row["sim_time"] for row in entities["camera/rgb"]]
+        assert sim_times == sorted(sim_times) and sim_times[-1] > sim_times[0]
+        keyframe_events = [t for t in timed(entities["events"], "TextLog:text").values() if "keyframe" in t[0]]
+        assert len(keyframe_events) == keyframe_counts[demo]
+
+
+def test_recordings_fit_the_size_budget(collected, tmp_path):
+    from pocr_bench.segcheck import read_demos, run_segcheck
+
+    demos = collected / "demos" / "pick_up_cup.h5"
+    recordings = sorted((collected / "rerun").glob("*.rrd"))
+    with h5py.File(demos) as f:
+        frames = sum(len(f["data"][name]["actions"]) for name in f["data"])
+    assert sum(p.stat().st_size for p in recordings) / frames * 100 <= MAX_BYTES_PER_100_FRAMES
+    attrs, _ = read_demos(demos, 1)
+    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+    sizes = {}
+    for max_demos in (1, 2):
+        with SegcheckRecorder(tmp_path / str(max_demos), "pick_up_cup", "gt", objects, num_slots=10) as recorder:
+            report = run_segcheck(demos, "gt", max_demos, recorder=recorder)
+        sizes[report["frames"]] = recorder.written[0].stat().st_size
+    # A check is one file: a fixed cost (its entities' schemas and index) and a cost per frame.
+    (few, small), (many, large) = sorted(sizes.items())
+    per_frame = (large - small) / (many - few)
+    assert small + (100 - few) * per_frame <= MAX_BYTES_PER_100_FRAMES
+
+
+def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(collected / "demos" / "pick_up_cup.h5"),
+         "--where", "gt", "--rerun", str(tmp_path), "--report-json", str(tmp_path / "report.json")],
+        capture_output=True, text=True, timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    entities = read_entities(tmp_path / "pick_up_cup-gt.rrd")
+    assert_no_staging_files(tmp_path)
+    expected = {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "binding/cost", "binding/errors", "where/proposals",
+                "where/screened_out", "where/suppressed", "metrics/fg_ari", "metrics/binding_accuracy", "metrics/binding_errors"}
+    assert expected <= set(entities)
+    frames = report["frames"]
+    assert len(timed(entities["camera/rgb"], "log_time")) == frames
+    assert list(timed(entities["metrics/fg_ari"], "Scalars:scalars").values()) == [[1.0]] * frames
+    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0]] * frames
+    shapes = [t[0]["shape"] for t in timed(entities["binding/cost"], "Tensor:data").values()]
+    assert len(shapes) == frames and all(shape[0] == 10 for shape in shapes)
+    bound = [i for i in range(10) if timed(entities[f"slots/{i}/bbox"], "Boxes2D:class_ids")]
+    assert len(bound) == 3  # two cups and the robot
+    for empty in set(range(10)) - set(bound):  # cleared at every frame, so nothing stale shows
+        assert len(timed(entities[f"slots/{empty}/mask"], "Clear:is_recursive")) == frames
+    for slot in bound:
+        class_ids = timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids")
+        assert len(class_ids) == frames and set(map(tuple, class_ids.values())) == {(slot + 1,)}
+        colours = set()
+        for blob in timed(entities[f"slots/{slot}/mask"], "EncodedImage:blob").values():
+            mask = decode_png(blob[0])
+            colours |= {tuple(int(c) for c in px[2::-1]) for px in mask[mask[..., 3] > 0]}
+        assert colours == {layout.palette(slot)}
+
+
+# ------------------------------------------------------------------ planted errors
+
+
+def _disc(shape, cy, cx, r):
+    ys, xs = np.mgrid[: shape[0], : shape[1]]
+    return (ys - cy) ** 2 + (xs - cx) ** 2 <= r * r
+
+
+SHAPE = (64, 64)
+OBJECTS = {1: "target_cup", 2: "distractor_cup", 3: "robot"}
+
+
+def scene():
+    seg = np.zeros(SHAPE, np.int32)
+    seg[_disc(SHAPE, 40, 16, 7)] = 1
+    seg[_disc(SHAPE, 40, 48, 7)] = 2
+    seg[4:14, 26:38] = 3
+    return seg
+
+
+def slots_of(seg, order, num_slots=4):
+    masks = np.zeros((num_slots,) + SHAPE, bool)
+    for slot, obj in enumerate(order):
+        if obj:
+            masks[slot] = seg == obj
+    return masks
+
+
+def frame_slots(masks) -> FrameSlots:
+    valid = masks.reshape(len(masks), -1).any(1)
+    cost = np.random.default_rng(0).random((len(masks), int(valid.sum()))).astype(np.float32)
+    binding = Binding(masks, valid, np.where(valid, np.cumsum(valid) - 1, -1), cost, np.zeros((len(masks), 4), np.float32), np.zeros((len(masks), 2), np.float32), valid)
+    proposals = masks[valid]
+    return FrameSlots(binding, proposals, None, [], [], list(range(len(proposals))))
+
+
+GOOD, SWAPPED, WITHOUT_TARGET = (1, 2, 3), (2, 1, 3), (0, 2, 3)
+
+
+def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_path):
+    seg = scene()
+    orders = [GOOD, GOOD, SWAPPED, GOOD]
+    with SegcheckRecorder(tmp_path, "synthetic", "gt", OBJECTS, num_slots=4) as recorder:
+        for index, order in enumerate(orders):
+            masks = slots_of(seg, order)
+            if index == 0:
+                assigned = reference_assignment(seg, masks, OBJECTS)
+            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame_slots(masks), 1.0, frame_bindings(seg, masks, OBJECTS, assigned))
+    entities = read_entities(tmp_path / "synthetic-gt.rrd")
+    errors = timed(entities["binding/errors"], "Boxes2D:labels")
+    assert list(errors) == [2] and len(errors[2]) == 2
+    assert any("target_cup is in slot 1" in text for text in errors[2])
+    cleared = timed(entities["binding/errors"], "Clear:is_recursive")
+    assert sorted(cleared) == [0, 1, 3]
+    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0], [0.0], [2.0], [0.0]]
+    assert list(timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()) == [[1.0], [1.0], [1 / 3], [1.0]]
+    labels = timed(entities["slots/0/bbox"], "Boxes2D:labels")
+    assert "✗" in labels[2][0] and all("✗" not in labels[s][0] for s in (0, 1, 3))
+    for slot in range(3):
+        assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {(slot + 1,)}
+    warnings = [row["step"] for row in entities["events"] if row.get("TextLog:level") == ["WARN"]]
+    assert warnings == [2, 2]
+
+
+def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
+    seg = scene()
+    slot_objects = reference_slot_objects(slots_of(seg, GOOD), seg, 4)
+    orders = [GOOD, SWAPPED, SWAPPED]
+    expert = np.array([0.5, 0.0, 0.2, 1, 0, 0, 0, 1], np.float32)
+    path = tmp_path / "rollout.rrd"
+    recorder = RolloutRecorder(path, OBJECTS, num_slots=4, slot_objects=slot_objects, relevant_ids=[1])
+    masks_seen = []
+    for step, order in enumerate(orders):
+        masks = slots_of(seg, order)
+        masks_seen.append(masks)
+        obs = {"rgb": np.zeros(SHAPE + (3,), np.uint8), "seg": seg, "proprio": np.array([0.4, 0.0, 0.3, 1, 0, 0, 0, 0.08], np.float32)}
+        recorder.log_step(step, 0.5 * step, obs, frame_slots(masks), expert + [0.01, 0, 0, 0, 0, 0, 0, 0], expert,
+                          object_poses={"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]})
+    attribution = attribute_failure([seg] * 3, masks_seen, slot_objects, [1], OBJECTS)
+    assert attribution.kind == BINDING_ERROR and attribution.step == 1
+    assert recorder.finish(False, attribution) == path
+    assert path.is_file()
+    assert_no_staging_files(tmp_path)
+    entities = read_entities(path)
+    assert {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "slots/0/mask", "slots/0/bbox", "binding/cost", "robot/ee",
+            "robot/ee/path", "objects/target_cup", "policy/action", "policy/expert_action", "metrics/action_error_m"} <= set(entities)
+    assert len(timed(entities["policy/action"], "Points3D:positions")) == 3
+    first = timed(entities["attribution/first_error"], "TextLog:text")
+    assert list(first) == [1] and first[1][0].startswith("binding_error")
+    assert list(timed(entities["binding/errors"], "Boxes2D:labels")) == [1, 2]
+    assert timed(entities["metrics/success"], "Scalars:scalars") == {2: [0.0]}
+    assert [round(v[0], 3) for v in timed(entities["metrics/action_error_m"], "Scalars:scalars").values()] == [0.01] * 3
+
+
+def test_a_discarded_rollout_leaves_no_file(tmp_path):
+    recorder = RolloutRecorder(tmp_path / "rollout.rrd", OBJECTS, num_slots=2)
+    recorder.log_step(0, 0.0, {"rgb": np.zeros(SHAPE + (3,), np.uint8), "proprio": np.zeros(8, np.float32)})
+    recorder.discard()
+    assert os.listdir(tmp_path) == [p.name for p in tmp_path.glob("*.rbl")]
+
+
+# ------------------------------------------------------------------ the command line
+
+
+def _run_cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120, env=env)
+
+
+def test_help_does_not_import_rerun():
+    code = "import sys; from pocr_bench.cli import build_parser; build_parser().format_help(); print('rerun' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def test_bad_rerun_and_view_arguments_are_one_line(tmp_path):
+    afile = tmp_path / "file.txt"
+    afile.write_text("x")
+    for args, fragment in (
+        (["collect", "--task", "pick_up_cup", "--rerun", str(afile)], "is a file"),
+        (["view", str(tmp_path / "missing.rrd")], "does not exist"),
+        (["view", str(afile)], "is not a rerun recording"),
+        (["view", str(tmp_path)], "holds no .rrd recordings"),
+    ):
+        result = _run_cli(*args)
+        assert result.returncode == 2 and result.stderr.count("\n") == 1 and fragment in result.stderr, (args, result.stderr)
+    assert os.listdir(tmp_path) == ["file.txt"]
+
+
+def test_view_without_a_display_says_what_to_run(collected):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    result = _run_cli("view", str(collected / "rerun"), env=env)
+    assert result.returncode == 0, result.stderr
+    assert "--web" in result.stdout and "rerun " in result.stdout and "pocr-bench-0-slots.rbl" in result.stdout
+
+
+def test_viewer_binds_to_localhost_only(collected):
+    from pocr_bench.viz.view import viewer_command
+
+    files = sorted((collected / "rerun").glob("*.rrd"))
+    for web in (False, True):
+        command = viewer_command(files, web)
+        assert command[command.index("--bind") + 1] == "127.0.0.1"
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    server = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not _listening(port):
+            time.sleep(0.2)
+        addresses = _listening(port)
+        assert addresses == {"127.0.0.1"}, addresses
+    finally:
+        os.killpg(server.pid, 15)
+        server.wait(timeout=10)
+
+
+def _listening(port: int) -> set[str]:
+    """Addresses with a listening TCP socket on ``port`` (IPv4 and IPv6)."""
+    found = set()
+    for table, size in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        if not os.path.exists(table):
+            continue
+        for line in open(table).readlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, hex_port = local.split(":")
+            if state == "0A" and int(hex_port, 16) == port:
+                found.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(address)[::-1]) if size == 8 else address)
+    return found
