@@ -138,8 +138,7 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
     assert len(shapes) == frames and all(shape[0] == 10 for shape in shapes)
     bound = [i for i in range(10) if timed(entities[f"slots/{i}/bbox"], "Boxes2D:class_ids")]
     assert len(bound) == 3  # two cups and the robot
-    for empty in set(range(10)) - set(bound):  # cleared at every frame, so nothing stale shows
-        assert len(timed(entities[f"slots/{empty}/mask"], "Clear:is_recursive")) == frames
+    assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(entities)  # never bound, never logged
     for slot in bound:
         class_ids = timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids")
         assert len(class_ids) == frames and set(map(tuple, class_ids.values())) == {(slot + 1,)}
@@ -191,7 +190,7 @@ GOOD, SWAPPED, WITHOUT_TARGET = (1, 2, 3), (2, 1, 3), (0, 2, 3)
 
 def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_path):
     seg = scene()
-    orders = [GOOD, GOOD, SWAPPED, GOOD]
+    orders = [GOOD, GOOD, SWAPPED, GOOD, WITHOUT_TARGET]
     with SegcheckRecorder(tmp_path, "synthetic", "gt", OBJECTS, num_slots=4) as recorder:
         for index, order in enumerate(orders):
             masks = slots_of(seg, order)
@@ -200,18 +199,20 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
             recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame_slots(masks), 1.0, frame_bindings(seg, masks, OBJECTS, assigned))
     entities = read_entities(tmp_path / "synthetic-gt.rrd")
     errors = timed(entities["binding/errors"], "Boxes2D:labels")
-    assert list(errors) == [2] and len(errors[2]) == 2
+    assert sorted(errors) == [2, 4] and len(errors[2]) == 2
     assert any("target_cup is in slot 1" in text for text in errors[2])
-    cleared = timed(entities["binding/errors"], "Clear:is_recursive")
-    assert sorted(cleared) == [0, 1, 3]
-    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0], [0.0], [2.0], [0.0]]
-    assert list(timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()) == [[1.0], [1.0], [1 / 3], [1.0]]
+    assert errors[4] == ["target_cup is in no slot (its reference slot: slot 0)"]
+    assert sorted(timed(entities["binding/errors"], "Clear:is_recursive")) == [3]  # the marks go when the binding is right again
+    assert sorted(timed(entities["slots/0/mask"], "Clear:is_recursive")) == [4]  # an emptied slot shows nothing stale
+    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0], [0.0], [2.0], [0.0], [1.0]]
+    accuracy = [v[0] for v in timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()]
+    assert accuracy == pytest.approx([1.0, 1.0, 1 / 3, 1.0, 2 / 3])
     labels = timed(entities["slots/0/bbox"], "Boxes2D:labels")
     assert "✗" in labels[2][0] and all("✗" not in labels[s][0] for s in (0, 1, 3))
     for slot in range(3):
         assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {(slot + 1,)}
-    warnings = [row["step"] for row in entities["events"] if row.get("TextLog:level") == ["WARN"]]
-    assert warnings == [2, 2]
+    levels = [(row["step"], row["TextLog:level"][0]) for row in entities["events"] if row.get("TextLog:level") != ["INFO"]]
+    assert levels == [(2, "WARN"), (2, "WARN"), (4, "ERROR")]
 
 
 def test_rollout_recording_marks_the_first_wrong_step(tmp_path):

@@ -1,25 +1,30 @@
 """Rerun recordings of demos, segmenter checks and policy rollouts, and the layout they open in.
 
-One ``.rrd`` file per episode (a demo, a checked demo, a rollout), written headless and
-atomically. Nothing here is imported unless a recording is asked for, so the command line stays
-light. Timelines: ``step`` (the stored frame or rollout keyframe index) and ``sim_time``
-(simulated seconds).
+One ``.rrd`` file per demo (``collect --rerun``), per check (``segcheck --rerun``: ``step``
+runs on across its demos) and per rollout (:class:`~pocr_bench.viz.recorders.RolloutRecorder`),
+written headless to a hidden name and renamed into place when complete. The default layout goes
+once per folder into ``pocr-bench-<k>-slots.rbl`` (inside every recording it would outweigh the
+recording); ``pocr-bench view`` loads it with the recordings. Nothing here is imported unless a
+recording is asked for, so the command line stays light. Timelines: ``step`` (the stored frame
+or rollout keyframe index) and ``sim_time`` (simulated seconds).
 
 Entity layout (stable; tests and users rely on it):
 
 =============================  ==================================================================
 ``camera/rgb``                 the observation, JPEG-compressed
 ``camera/gt_seg``              ground-truth segmentation; an annotation context names and colours
-                               every object (its median colour in the episode's first frame)
+                               every object (object id ``j`` has palette colour ``j - 1``)
 ``camera/pred_seg``            the bound slots as one label map (slot ``i`` is class ``i + 1``)
-``slots/<i>/mask``             slot ``i``'s mask (class ``i + 1``; cleared while the slot is empty)
+``slots/<i>/mask``             slot ``i``'s mask, a PNG overlay in the slot's palette colour
+                               (cleared while the slot is empty)
 ``slots/<i>/bbox``             slot ``i``'s box, class ``i + 1``: every slot keeps one colour and
                                id across frames; the label names its reference object and gets a
                                ``✗`` when the slot holds another object
 ``binding/cost``               the matched (slot x candidate) cost matrix; NaN for slots with no
                                reference
 ``binding/errors``             red boxes on objects that are missed or in the wrong slot
-``where/proposals``            every proposed mask (proposal ``j`` is class ``j + 1``)
+``where/proposals``            every proposed mask, a PNG overlay (proposal ``j`` in palette colour
+                               ``j``, so the next two show the same masks in the same colours)
 ``where/screened_out``         proposals dropped by background screening
 ``where/suppressed``           proposals dropped by NMS (overlap or too small)
 ``where/background``           the pixels screening called background

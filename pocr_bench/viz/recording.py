@@ -79,6 +79,7 @@ class Recording:
         self._staging = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
+        self._shown: set[str] = set()
         # Every chunk stores its schema (about 2 KB): batch an entity's rows into as few chunks as
         # memory allows rather than flushing on a timer (a slow segmenter would get one per frame).
         batching = rr.ChunkBatcherConfig(flush_tick=3600.0, flush_num_bytes=32 << 20, flush_num_rows=1 << 20)
@@ -114,6 +115,17 @@ class Recording:
             self.discard()
 
     # ---------------------------------------------------------------------------- logging
+    def _show(self, path: str, *parts) -> None:
+        self.stream.log(path, *parts)
+        self._shown.add(path)
+
+    def _hide(self, path: str) -> None:
+        """Clear what ``path`` shows from this step on. A path never shown is not logged at all:
+        every entity costs its own chunk schemas (about 2 KB) in the file."""
+        if path in self._shown:
+            self.stream.log(path, rr.Clear(recursive=False))
+            self._shown.discard(path)
+
     def slot_name(self, slot: int) -> str:
         owner = None if self.slot_objects is None else int(self.slot_objects[slot])
         return f"slot {slot}" + (f" ({self.objects.get(owner, owner)})" if owner else "")
@@ -143,35 +155,38 @@ class Recording:
         boxes = pixel_boxes(binding.masks)
         for i in range(self.num_slots):
             if not binding.valid[i]:
-                self.stream.log(layout.slot_mask(i), rr.Clear(recursive=False))
-                self.stream.log(layout.slot_bbox(i), rr.Clear(recursive=False))
+                self._hide(layout.slot_mask(i))
+                self._hide(layout.slot_bbox(i))
                 continue
             label = self.slot_name(i) + (f" ✗ holds {wrong_slots[i]}" if i in wrong_slots else "")
-            self.stream.log(layout.slot_mask(i), overlay_png(binding.masks[i] * (i + 1)))
-            self.stream.log(layout.slot_bbox(i), rr.Boxes2D(array=boxes[i : i + 1], array_format=rr.Box2DFormat.XYXY, class_ids=[i + 1], labels=[label]))
+            self._show(layout.slot_mask(i), overlay_png(binding.masks[i] * (i + 1)))
+            self._show(layout.slot_bbox(i), rr.Boxes2D(array=boxes[i : i + 1], array_format=rr.Box2DFormat.XYXY, class_ids=[i + 1], labels=[label]))
         cost = np.where(np.isfinite(binding.cost), binding.cost, np.nan).astype(np.float32)
         if cost.size:
-            self.stream.log(layout.COST, rr.Tensor(cost, dim_names=["slot", "candidate"]))
+            self._show(layout.COST, rr.Tensor(cost, dim_names=["slot", "candidate"]))
         else:
-            self.stream.log(layout.COST, rr.Clear(recursive=False))
+            self._hide(layout.COST)
 
     def where(self, frame) -> None:
         """What the where pipeline proposed and dropped in one frame (a ``FrameSlots``)."""
         proposals = frame.proposals
         for path, indices in ((layout.PROPOSALS, range(len(proposals))), (layout.SCREENED_OUT, frame.screened_out), (layout.SUPPRESSED, frame.suppressed)):
-            self.stream.log(path, overlay_png(_label_map(proposals, indices)))
+            if len(indices):
+                self._show(path, overlay_png(_label_map(proposals, indices)))
+            else:
+                self._hide(path)
         if frame.background is not None:
-            self.stream.log(layout.BACKGROUND, overlay_png(frame.background.astype(np.int64)))
+            self._show(layout.BACKGROUND, overlay_png(frame.background.astype(np.int64)))
 
     def binding_errors(self, seg: np.ndarray, errors: list[RepresentationError]) -> None:
         """Red boxes on the objects missed or wrongly bound in this frame (cleared when none)."""
         self.scalar("binding_errors", len(errors))
         if not errors:
-            self.stream.log(layout.BINDING_ERRORS, rr.Clear(recursive=False))
+            self._hide(layout.BINDING_ERRORS)
             return
         texts = [describe_error(e, self.objects) for e in errors]
         boxes = pixel_boxes(gt_masks(seg, [e.object_id for e in errors]))
-        self.stream.log(layout.BINDING_ERRORS, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[1] * len(errors), labels=texts))
+        self._show(layout.BINDING_ERRORS, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[1] * len(errors), labels=texts))
         for error, text in zip(errors, texts):
             self.event(text, "ERROR" if error.kind == SEGMENTATION_MISS else "WARN")
 
