@@ -20,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pocr_bench.attribution import reference_slot_objects, task_relevant_objects  # noqa: E402
 from pocr_bench.demos.dataset import collect  # noqa: E402
 from pocr_bench.segcheck import read_demos, run_segcheck  # noqa: E402
 from pocr_bench.slots import SlotConfig, SlotRepresentation  # noqa: E402
@@ -54,7 +55,11 @@ def main() -> None:
     representation.new_episode()
     demo = demos[0]
     start = time.perf_counter()
-    rollout = RolloutRecorder(root / "rollout.rrd", objects, representation.pipeline.config.num_slots)
+    pipeline = representation.pipeline
+    num_slots = pipeline.config.num_slots
+    relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
+    slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, num_slots)
+    rollout = RolloutRecorder(root / "rollout.rrd", objects, num_slots, slot_objects, relevant)
     for step, (rgb, seg, proprio, action) in enumerate(zip(demo.rgb, demo.seg, demo.proprio, demo.actions)):
         slots = representation.step(rgb, seg)
         rollout.log_step(step, 0.5 * step, {"rgb": rgb, "seg": seg, "proprio": proprio}, slots["frame"], action, action)

@@ -16,7 +16,7 @@ import pytest
 from pocr_bench.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
 from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import frame_bindings, reference_assignment
-from pocr_bench.where.pipeline import FrameSlots
+from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -127,16 +127,19 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
     report = json.loads((tmp_path / "report.json").read_text())
     entities = read_entities(tmp_path / "pick_up_cup-gt.rrd")
     assert_no_staging_files(tmp_path)
-    expected = {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "binding/cost", "binding/errors", "where/proposals",
-                "where/screened_out", "where/suppressed", "metrics/fg_ari", "metrics/binding_accuracy", "metrics/binding_errors"}
+    expected = {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "binding/cost", "where/proposals",
+                "metrics/fg_ari", "metrics/binding_accuracy", "metrics/binding_errors"}
     assert expected <= set(entities)
+    # Ground truth proposes no background and binds every object: nothing to drop or mark.
+    assert not {"where/screened_out", "where/suppressed"} & set(entities)
+    assert not timed(entities["binding/errors"], "Boxes2D:labels")
     frames = report["frames"]
     assert len(timed(entities["camera/rgb"], "log_time")) == frames
     assert list(timed(entities["metrics/fg_ari"], "Scalars:scalars").values()) == [[1.0]] * frames
     assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0]] * frames
     shapes = [t[0]["shape"] for t in timed(entities["binding/cost"], "Tensor:data").values()]
     assert len(shapes) == frames and all(shape[0] == 10 for shape in shapes)
-    bound = [i for i in range(10) if timed(entities[f"slots/{i}/bbox"], "Boxes2D:class_ids")]
+    bound = [i for i in range(10) if timed(entities.get(f"slots/{i}/bbox", []), "Boxes2D:class_ids")]
     assert len(bound) == 3  # two cups and the robot
     assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(entities)  # never bound, never logged
     for slot in bound:
@@ -147,6 +150,25 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
             mask = decode_png(blob[0])
             colours |= {tuple(int(c) for c in px[2::-1]) for px in mask[mask[..., 3] > 0]}
         assert colours == {layout.palette(slot)}
+
+
+def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(collected):
+    from pocr_bench.attribution import POLICY_ERROR, task_relevant_objects
+    from pocr_bench.segcheck import read_demos
+    from pocr_bench.slots import SlotConfig, SlotRepresentation
+
+    data = collected / "demos" / "pick_up_cup.h5"
+    attrs, demos = read_demos(data)
+    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+    pipeline = SlotRepresentation.from_demos(data, SlotConfig(WhereConfig("gt", num_slots=4))).pipeline
+    slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, 4)
+    assert sorted(slot_objects[slot_objects > 0]) == sorted(objects)
+    relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
+    demo = demos[1]
+    pipeline.new_episode()
+    masks = [pipeline(rgb, seg).binding.masks for rgb, seg in zip(demo.rgb, demo.seg)]
+    result = attribute_failure(list(demo.seg), masks, slot_objects, relevant, objects, list(demo.actions), list(demo.actions))
+    assert (result.kind, result.step) == (POLICY_ERROR, None)
 
 
 # ------------------------------------------------------------------ planted errors
@@ -177,12 +199,19 @@ def slots_of(seg, order, num_slots=4):
     return masks
 
 
-def frame_slots(masks) -> FrameSlots:
+def frame_slots(masks, screened_out: bool = False) -> FrameSlots:
+    """The slots as bound; with ``screened_out``, one more proposal (a table patch) that
+    screening dropped."""
     valid = masks.reshape(len(masks), -1).any(1)
     cost = np.random.default_rng(0).random((len(masks), int(valid.sum()))).astype(np.float32)
     binding = Binding(masks, valid, np.where(valid, np.cumsum(valid) - 1, -1), cost, np.zeros((len(masks), 4), np.float32), np.zeros((len(masks), 2), np.float32), valid)
     proposals = masks[valid]
-    return FrameSlots(binding, proposals, None, [], [], list(range(len(proposals))))
+    kept = list(range(len(proposals)))
+    if screened_out:
+        table = np.zeros((1,) + SHAPE, bool)
+        table[0, 55:, :] = True
+        proposals = np.concatenate([proposals, table])
+    return FrameSlots(binding, proposals, None, [len(kept)] if screened_out else [], [], kept)
 
 
 GOOD, SWAPPED, WITHOUT_TARGET = (1, 2, 3), (2, 1, 3), (0, 2, 3)
@@ -196,8 +225,12 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
             masks = slots_of(seg, order)
             if index == 0:
                 assigned = reference_assignment(seg, masks, OBJECTS)
-            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame_slots(masks), 1.0, frame_bindings(seg, masks, OBJECTS, assigned))
+            frame = frame_slots(masks, screened_out=index == 1)
+            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame, 1.0, frame_bindings(seg, masks, OBJECTS, assigned))
     entities = read_entities(tmp_path / "synthetic-gt.rrd")
+    screened = timed(entities["where/screened_out"], "EncodedImage:blob")
+    assert list(screened) == [1] and (decode_png(screened[1][0])[..., 3] > 0).sum() == 9 * 64
+    assert sorted(timed(entities["where/screened_out"], "Clear:is_recursive")) == [2]
     errors = timed(entities["binding/errors"], "Boxes2D:labels")
     assert sorted(errors) == [2, 4] and len(errors[2]) == 2
     assert any("target_cup is in slot 1" in text for text in errors[2])
@@ -249,7 +282,7 @@ def test_a_discarded_rollout_leaves_no_file(tmp_path):
     recorder = RolloutRecorder(tmp_path / "rollout.rrd", OBJECTS, num_slots=2)
     recorder.log_step(0, 0.0, {"rgb": np.zeros(SHAPE + (3,), np.uint8), "proprio": np.zeros(8, np.float32)})
     recorder.discard()
-    assert os.listdir(tmp_path) == [p.name for p in tmp_path.glob("*.rbl")]
+    assert os.listdir(tmp_path) == []
 
 
 # ------------------------------------------------------------------ the command line

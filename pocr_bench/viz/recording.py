@@ -85,7 +85,6 @@ class Recording:
         batching = rr.ChunkBatcherConfig(flush_tick=3600.0, flush_num_bytes=32 << 20, flush_num_rows=1 << 20)
         self.stream = rr.RecordingStream(layout.APPLICATION_ID, recording_id=str(uuid.uuid4()), batcher_config=batching)
         self.stream.save(self._staging)
-        save_blueprint(self.path.parent, num_slots)
         objects = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
         objects += [rr.AnnotationInfo(id=int(i), label=name, color=layout.palette(int(i) - 1)) for i, name in self.objects.items()]
         self.stream.log(layout.GT_SEG, rr.AnnotationContext(objects), static=True)
@@ -98,6 +97,7 @@ class Recording:
     def close(self) -> Path:
         self.stream.flush()
         self.stream.disconnect()
+        save_blueprint(self.path.parent, self.num_slots)
         os.replace(self._staging, self.path)
         return self.path
 

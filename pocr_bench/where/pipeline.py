@@ -75,6 +75,7 @@ class WherePipeline:
             raise ValueError("screening is on but no background model was given")
         reference = self._candidates(reference_rgb, reference_seg)
         self.reference_masks = reference["masks"][: config.num_slots]
+        self.reference_seg = reference_seg  # what the reference slots show, for failure attribution
         self.binder = SlotBinder(reference["features"][: config.num_slots], config.num_slots, config.position_weight)
         self.previous: Binding | None = None
 
