@@ -8,6 +8,8 @@ from pocr_bench.attribution import (
     task_relevant_objects,
 )
 
+from .planted import slot_masks_for
+
 SHAPE = (48, 48)
 NAMES = {1: "cube", 2: "bowl", 3: "robot"}
 
@@ -20,12 +22,8 @@ def _scene():
     return seg
 
 
-def _slots(seg, order, num_slots=5):
-    masks = np.zeros((num_slots,) + SHAPE, bool)
-    for slot, obj in enumerate(order):
-        if obj:
-            masks[slot] = seg == obj
-    return masks
+def _slots(seg, order):
+    return slot_masks_for(seg, order, 5)
 
 
 SEG = _scene()

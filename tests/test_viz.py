@@ -18,6 +18,8 @@ from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import frame_bindings, reference_assignment
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
+from .planted import slot_masks_for
+
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from rerun.chunk import RrdReader  # noqa: E402
 
@@ -191,12 +193,8 @@ def scene():
     return seg
 
 
-def slots_of(seg, order, num_slots=4):
-    masks = np.zeros((num_slots,) + SHAPE, bool)
-    for slot, obj in enumerate(order):
-        if obj:
-            masks[slot] = seg == obj
-    return masks
+def slots_of(seg, order):
+    return slot_masks_for(seg, order, 4)
 
 
 def frame_slots(masks, screened_out: bool = False) -> FrameSlots:

@@ -10,6 +10,7 @@ import numpy as np
 import rerun as rr
 
 from ..attribution import SEGMENTATION_MISS, RepresentationError, describe_error
+from ..errors import UsageError
 from ..where.binding import location_features
 from ..where.metrics import gt_masks, labels_from_masks
 from . import layout
@@ -75,7 +76,10 @@ class Recording:
 
     def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int, slot_objects=None):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UsageError(f"cannot write recordings into {self.path.parent} ({e.strerror}): pass a writable folder") from None
         self._staging = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
