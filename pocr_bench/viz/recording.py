@@ -48,7 +48,8 @@ def overlay_png(labels: np.ndarray, opacity: int = 150):
     ok, png = cv2.imencode(".png", table[labels])
     if not ok:
         raise RuntimeError("OpenCV could not encode a PNG overlay")
-    return rr.EncodedImage(contents=png.tobytes(), media_type="image/png")
+    # Above the camera image (both would default to -10 and flicker), below label maps and boxes.
+    return rr.EncodedImage(contents=png.tobytes(), media_type="image/png", draw_order=-5.0)
 
 
 def save_blueprint(folder: Path, num_slots: int) -> Path:
