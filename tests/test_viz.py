@@ -271,6 +271,7 @@ def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
     assert len(timed(entities["policy/action"], "Points3D:positions")) == 3
     first = timed(entities["attribution/first_error"], "TextLog:text")
     assert list(first) == [1] and first[1][0].startswith("binding_error")
+    assert [row["sim_time"] for row in entities["attribution/first_error"]] == [timed(entities["camera/rgb"], "sim_time")[1]]
     assert list(timed(entities["binding/errors"], "Boxes2D:labels")) == [1, 2]
     assert timed(entities["metrics/success"], "Scalars:scalars") == {2: [0.0]}
     assert [round(v[0], 3) for v in timed(entities["metrics/action_error_m"], "Scalars:scalars").values()] == [0.01] * 3

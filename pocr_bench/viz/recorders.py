@@ -131,12 +131,14 @@ class RolloutRecorder:
         self.recording = Recording(path, objects, num_slots, slot_objects)
         self.slot_objects, self.relevant_ids = slot_objects, relevant_ids
         self.ee_path: list[np.ndarray] = []
+        self.sim_times: dict[int, float] = {}  # so the outcome and first error sit right on both timelines
         self.last_step = 0
 
     def log_step(self, step: int, sim_time: float, obs: dict, frame_slots=None, predicted_action=None, expert_action=None, object_poses=None) -> None:
         recording = self.recording
         recording.at(step, sim_time)
         self.last_step = step
+        self.sim_times[step] = sim_time
         seg = obs.get("seg")
         recording.camera(obs["rgb"], seg)
         ee = np.asarray(obs["proprio"][:3], dtype=np.float32)
@@ -161,11 +163,12 @@ class RolloutRecorder:
 
     def finish(self, success: bool, attribution: Attribution | None = None) -> Path:
         recording = self.recording
-        recording.at(self.last_step)
+        recording.at(self.last_step, self.sim_times.get(self.last_step))
         recording.scalar("success", float(success))
         recording.event("success" if success else "failure", "INFO" if success else "WARN")
         if attribution is not None:
-            recording.at(self.last_step if attribution.step is None else attribution.step)
+            step = self.last_step if attribution.step is None else attribution.step
+            recording.at(step, self.sim_times.get(step))
             where = "step unknown" if attribution.step is None else f"first at step {attribution.step}"
             recording.stream.log(layout.FIRST_ERROR, rr.TextLog(f"{attribution.kind} ({where}): {attribution.detail}", level="ERROR"))
         return recording.close()

@@ -212,7 +212,7 @@ class Recording:
         action = np.asarray(action, dtype=np.float32)
         path = layout.EXPERT_ACTION if expert else layout.ACTION
         color = (60, 200, 90) if expert else (255, 170, 0)
-        label = f"{'expert' if expert else 'policy'}: gripper {'open' if action[7] >= 0.5 else 'closed'}"
+        label = f"{'expert' if expert else 'action'}: gripper {'open' if action[7] >= 0.5 else 'closed'}"
         parts = [rr.Points3D([action[:3]], radii=0.01, colors=[color], labels=[label])]
         if ee_position is not None:
             parts.append(rr.Arrows3D(origins=[ee_position], vectors=[action[:3] - np.asarray(ee_position, dtype=np.float32)], colors=[color]))
