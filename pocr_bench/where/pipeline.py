@@ -78,6 +78,7 @@ class WherePipeline:
         # frame's masks would stay empty in every frame: they are left out (k <= num_slots).
         self.num_slots = min(config.num_slots, max(1, len(reference["masks"])))
         self.reference_masks = reference["masks"][: self.num_slots]
+        self.reference_seg = reference_seg  # what the reference slots show, for failure attribution
         self.binder = SlotBinder(reference["features"][: self.num_slots], self.num_slots, config.position_weight)
         self.previous: Binding | None = None
 
