@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="run folder with demos, caches and result rows (default runs/<preset>)")
     run.add_argument("--report-dir", help="where the tables go (default <out>/reports)")
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
@@ -132,7 +133,7 @@ def _cmd_run(args) -> int:
     start = time.perf_counter()
     out = Path(args.out or f"runs/{args.preset}")
     rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress,
-                     executor=args.executor, address=args.address)
+                     executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes)
     manifest = json.loads((out / "manifest.json").read_text())
     paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest)
     print(paths["markdown"].read_text())

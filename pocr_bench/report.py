@@ -6,7 +6,8 @@
   one attribute gives a table (the "what" encoder: Table I; location: bbox / centroid / none;
   where: SAM vs GT masks; screening on / off; policy: MLP vs self-attention vs BC-RNN);
 - in distribution vs unseen distractors for the tasks that have a variant;
-- success vs number of demos (PNG) when the run has a demo-count ablation.
+- success vs number of demos (PNG) when the run has a demo-count ablation;
+- failure attribution counts (segmentation miss, binding error, policy error) for slot methods.
 
 Where a method reproduces a row of the paper, the paper's number is printed in its own column,
 headed "(paper)": it was measured in RLBench with 100 demos and 250k steps, not by this code.
@@ -23,7 +24,8 @@ import numpy as np
 import pandas as pd
 
 from . import paper
-from .methods import get_method
+from .attribution import KINDS
+from .methods import METHODS, get_method
 
 ABLATIONS = {"what": "\"what\" encoder", "location": "slot location", "where": "\"where\" masks", "screening": "foreground screening", "policy": "policy"}
 
@@ -46,14 +48,21 @@ def results_frame(rows: list[dict]) -> pd.DataFrame:
             "novel_max_success": r.get("novel_max_success"), "novel_final_success": r.get("novel_final_success"), "reason": r.get("reason", ""),
             "train_eval_s": (r.get("timings") or {}).get("train_eval_s"), "encode_s": (r.get("timings") or {}).get("encode_s"),
             "config_hash": r["config_hash"],
+            **{f"failures_{kind}": (r.get("attribution") or {}).get(kind) for kind in KINDS},
         })
     return pd.DataFrame.from_records(records)
 
 
+def _ordered(names, order: list[str]) -> list[str]:
+    """Distinct names in the registry's order (the paper's task order), unknown ones last."""
+    names = list(dict.fromkeys(names))
+    return sorted(names, key=lambda n: (order.index(n) if n in order else len(order), n))
+
+
 def success_table(frame: pd.DataFrame, column: str = "max_success", methods=None, with_paper: bool = True) -> pd.DataFrame:
     """Methods x tasks, mean ± s.e.; skipped methods say why; the paper's numbers beside ours."""
-    methods = list(dict.fromkeys(frame.method if methods is None else methods))
-    tasks = list(dict.fromkeys(frame.task))
+    methods = _ordered(frame.method if methods is None else methods, list(METHODS))
+    tasks = _ordered(frame.task, [*paper.TASKS, "pick_up_cup_novel_distractors"])
     done = frame[frame.status == "done"]
     cells = done.groupby(["method", "task"])[column].apply(_mean_se)
     table = pd.DataFrame(index=pd.Index(methods, name="method"))
@@ -65,8 +74,18 @@ def success_table(frame: pd.DataFrame, column: str = "max_success", methods=None
     for method in methods:
         if method in skipped.index and method not in set(done.method):
             for task in tasks:
-                table.loc[method, task] = "skipped — " + skipped[method].split(" (")[0]
+                table.loc[method, task] = "skipped — " + skipped[method].split(":")[0]
     return table
+
+
+def skipped_notes(frame: pd.DataFrame) -> list[str]:
+    """One line per skipped method: which file is missing and how to get it."""
+    skipped = frame[frame.status == "skipped"].drop_duplicates("method")
+    return [f"- `{row.method}`: skipped — {row.reason}" for row in skipped.itertuples()]
+
+
+def markdown(table: pd.DataFrame) -> str:
+    return table.to_markdown(disable_numparse=True)  # keep "40.0" as written, not re-parsed as 40
 
 
 def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
@@ -137,29 +156,44 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
     demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
     text = [f"# {title}", "", f"Success rate (%) of the maximum each seed reaches during training{demo_note}, mean ± s.e. over "
             f"{main.seed.nunique()} seed(s). Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, "
-            "250k steps), not measured here.", "", table.to_markdown()]
+            "250k steps), not measured here.", "", markdown(table)]
+    notes = skipped_notes(main)
+    if notes:
+        text += ["", "Skipped for missing checkpoints (`pocr-bench weights list` shows them all):", "", *notes]
     final = success_table(main, "final_success", with_paper=False)
-    text += ["", "## Success at the end of training", "", final.to_markdown()]
+    text += ["", "## Success at the end of training", "", markdown(final)]
     latex = [table.to_latex(escape=True)]
     for attribute, groups in ablation_groups(list(dict.fromkeys(main.method))).items():
         for names in groups:
             ablation = success_table(main, methods=names)
             if (ablation.drop(columns=[c for c in ablation.columns if c.endswith("(paper)")]) == "").all(axis=None):
                 continue
-            text += ["", f"## Ablation: {ABLATIONS[attribute]}", "", ablation.to_markdown()]
+            text += ["", f"## Ablation: {ABLATIONS[attribute]}", "", markdown(ablation)]
             latex.append(ablation.to_latex(escape=True))
     if main.novel_max_success.notna().any():
         done = main[(main.status == "done") & main.novel_max_success.notna()]
         for task, part in done.groupby("task"):
             pairs = part.groupby("method", sort=False).agg(in_distribution=("max_success", _mean_se), novel_distractors=("novel_max_success", _mean_se))
-            text += ["", f"## {task}: in distribution vs unseen carrot and banana distractors", "", pairs.to_markdown()]
+            text += ["", f"## {task}: in distribution vs unseen carrot and banana distractors", "", markdown(pairs)]
+    attributed = main[(main.status == "done") & main[f"failures_{KINDS[0]}"].notna()]
+    if len(attributed):
+        counts = attributed.groupby(["task", "method"], sort=False)[[f"failures_{k}" for k in KINDS]].sum().astype(int)
+        counts.columns = [k.replace("_", " ") for k in KINDS]
+        text += ["", "## Why the slot policies failed (final evaluation, all seeds)", "",
+                 "Each failed rollout, classified from ground-truth masks step by step: a task object in no slot (segmentation "
+                 "miss), in another object's slot (binding error), or every task object in its own slot throughout (policy error).",
+                 "", markdown(counts)]
     curve = demo_curve(frame)
+    done_rows = frame[frame.status == "done"].dropna(subset=["demos"])
     if len(curve):
         paths["demos_plot"] = directory / "success_vs_demos.png"
         directory.mkdir(parents=True, exist_ok=True)
         plot_demo_curve(curve, paths["demos_plot"])
-        shown = curve.assign(success=[f"{100 * m:.1f} ± {100 * s:.1f}" for m, s in zip(curve["mean"], curve.se)]).pivot(index=["task", "method"], columns="demos", values="success")
-        text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", shown.to_markdown()]
+        cells = done_rows.groupby(["task", "method", "demos"]).max_success.apply(_mean_se).reset_index()
+        cells = cells.set_index(["task", "method"]).loc[curve.set_index(["task", "method"]).index.unique()].reset_index()
+        shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
+        shown.columns = [f"{int(c)} demos" for c in shown.columns]
+        text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", markdown(shown)]
     if manifest is not None:
         paths["manifest"] = directory / "manifest.json"
         _write(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")

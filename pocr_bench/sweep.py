@@ -54,7 +54,7 @@ PRESETS = {
     "default": Preset(
         ("pick_up_cup", "close_box"),
         ("pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", "pocr/sam-liv", "liv"),
-        (0,), demos=20, steps=2000, eval_every=1000, eval_episodes=10, scratch_image_size=64, scratch_width=8,
+        (0,), demos=20, steps=1500, eval_every=750, eval_episodes=10, scratch_image_size=64, scratch_width=8,
         demo_counts=(10,), demo_methods=("pocr/gt-effnet", "effnet"), demo_tasks=("pick_up_cup",),
     ),
     "paper": Preset(
@@ -143,14 +143,16 @@ def _representation(method: Method, data: Path, cache: Path, weights_dir):
     return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=build_encoder(method.what, weights_dir))
 
 
-def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
-    """Train and evaluate one (task, method, seed, demos); returns the result row (also written to disk)."""
+def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:
+    """Train and evaluate one (task, method, seed, demos); returns the result row (also written to
+    disk). The final evaluation's first ``rerun_episodes`` rollouts per task are recorded under
+    ``out/rerun/<run>/``."""
     import numpy as np
     import torch
 
     from . import make_env
     from .demos.dataset import package_versions, write_json_atomic
-    from .evaluate import evaluation_seeds, rollout_success
+    from .evaluate import evaluate, evaluation_seeds
     from .inputs import keyframes_done, policy_inputs
     from .segcheck import read_demos
     from .train import TrainConfig, train
@@ -187,16 +189,27 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
 
     envs = {name: make_env(name, image_size=preset.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
     seeds = evaluation_seeds(preset.eval_episodes)
-    novel_curve = []
+    evaluations = len(range(preset.eval_every, preset.steps + 1, preset.eval_every)) + (preset.steps % preset.eval_every != 0)
+    calls, novel_curve, final = [], [], {}
 
-    def evaluate(policy):
-        success = rollout_success(envs[job.task], policy, observer, seeds)
-        if job.task in GENERALISATION:
-            novel_curve.append(rollout_success(envs[GENERALISATION[job.task]], policy, observer, seeds))
+    def evaluate_policy(policy):
+        # The last evaluation's failures are attributed in the row and its first rollouts recorded.
+        calls.append(len(calls) + 1)
+        last = calls[-1] == evaluations
+        record = out / "rerun" / row_path(out, job).stem if last and rerun_episodes else None
+        success = 0.0
+        for name, env in envs.items():
+            result = evaluate(env, policy, observer, seeds, record, rerun_episodes)
+            if last:
+                final[name] = result
+            if name == job.task:
+                success = result.success_rate
+            else:
+                novel_curve.append(result.success_rate)
         return success
 
     config = TrainConfig(preset.steps, eval_every=preset.eval_every, seed=job.seed, scratch_image_size=preset.scratch_image_size, scratch_width=preset.scratch_width)
-    _, result = train(method.policy, inputs, frames("actions"), config, evaluate, episode[keep], is_keyframe)
+    _, result = train(method.policy, inputs, frames("actions"), config, evaluate_policy, episode[keep], is_keyframe)
     for env in envs.values():
         env.close()
     timings["train_eval_s"] = result.seconds
@@ -208,9 +221,14 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None) -> dict:
         "final_loss": float(np.mean(result.losses[-20:])),
         "timings": timings,
         "frames": int(keep.sum()),
+        "recordings": [path for name in envs for path in final[name].recordings],
     }
+    if method.representation == "slots":
+        row["attribution"] = final[job.task].attribution_counts()
     if job.task in GENERALISATION:
         row |= {"novel_task": GENERALISATION[job.task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve), "novel_final_success": novel_curve[-1]}
+        if method.representation == "slots":
+            row["novel_attribution"] = final[GENERALISATION[job.task]].attribution_counts()
     write_json_atomic(row_path(out, job), row)
     return row
 
@@ -224,7 +242,7 @@ EXECUTORS = ("local", "ray")
 
 
 def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, workers: int = 1, weights_dir=None, progress: bool = True,
-              executor: str = "local", address: str | None = None) -> list[dict]:
+              executor: str = "local", address: str | None = None, rerun_episodes: int = 0) -> list[dict]:
     """Every job of the preset (narrowed by tasks / methods / seeds) that has no finished row yet,
     on local worker processes or a Ray cluster; returns all rows, finished before or now."""
     from tqdm import tqdm
@@ -252,7 +270,7 @@ def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, 
             if row.get("config_hash") == config_hash(preset, job):
                 rows.append(row)
                 continue
-        pending.append((preset, job, out, weights_dir))
+        pending.append((preset, job, out, weights_dir, rerun_episodes))
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
         ensure_demos(task, preset, out)

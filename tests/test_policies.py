@@ -265,3 +265,24 @@ def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
     local = local[local.method.isin(methods)].reset_index(drop=True)[compared]
     pd.testing.assert_frame_equal(local, pd.read_csv(tmp_path / "ray" / "reports" / "results.csv")[compared])
     assert json.loads((tmp_path / "ray" / "manifest.json").read_text())["executor"] == "ray"
+
+
+def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
+    out, _, _ = smoke_run
+    from pocr_bench.attribution import KINDS
+
+    rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
+    for method in ("pocr/gt-effnet", "vima/gt"):
+        counts = rows[method]["attribution"]
+        failures = round((1 - rows[method]["final_success"]) * rows[method]["preset"]["eval_episodes"])
+        assert set(counts) == set(KINDS) and sum(counts.values()) == failures
+    assert "attribution" not in rows["effnet"]  # a flat feature has no slots to blame
+    assert "## Why the slot policies failed" in (out / "reports" / "results.md").read_text()
+    result = _run(tmp_path / "rec", "--methods", "pocr/gt-effnet", "--rerun-episodes", "1")
+    assert result.returncode == 0, result.stderr
+    recorded = sorted((tmp_path / "rec" / "rerun").rglob("*.rrd"))
+    assert [p.name for p in recorded] == ["pick_up_cup-seed1000000.rrd", "pick_up_cup_novel_distractors-seed1000000.rrd"]
+    from rerun.chunk import RrdReader
+
+    entities = {str(chunk.entity_path).lstrip("/") for chunk in RrdReader(recorded[0]).stream().to_chunks()}
+    assert {"camera/rgb", "camera/gt_seg", "slots/0/mask", "policy/action", "policy/expert_action", "robot/ee"} <= entities

@@ -140,7 +140,7 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
     assert list(timed(entities["metrics/fg_ari"], "Scalars:scalars").values()) == [[1.0]] * frames
     assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0]] * frames
     shapes = [t[0]["shape"] for t in timed(entities["binding/cost"], "Tensor:data").values()]
-    assert len(shapes) == frames and all(shape[0] == 10 for shape in shapes)
+    assert len(shapes) == frames and all(shape == [3, 3] for shape in shapes)  # slots x candidates: two cups and the robot
     bound = [i for i in range(10) if timed(entities.get(f"slots/{i}/bbox", []), "Boxes2D:class_ids")]
     assert len(bound) == 3  # two cups and the robot
     assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(entities)  # never bound, never logged
