@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 from .errors import UsageError
@@ -38,6 +39,12 @@ def _image_size(text: str) -> int:
     return value
 
 
+def _rerun_dir(text: str) -> str:
+    if os.path.exists(text) and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"--rerun needs a folder for the .rrd recordings, but {text} is a file")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="pocr-bench", description="Pre-trained object-centric representations for robot manipulation, benchmarked.")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -54,6 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
     collect.add_argument("--report-json", help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    collect.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
     setup = commands.add_parser("setup", help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache")
     setup.add_argument("--force", action="store_true", help="download and unpack the driver again")
 
@@ -70,17 +78,26 @@ def build_parser() -> argparse.ArgumentParser:
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
     segcheck.add_argument("--report-json", help="also write the report to this JSON file")
+    segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per checked demo into DIR (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
     run.add_argument("--preset", choices=["smoke", "default", "paper"], default="default", help="sizes of the sweep (default: default)")
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
     run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
     run.add_argument("--seeds", nargs="+", type=_nonnegative_int, help="override the preset's training seeds")
-    run.add_argument("--workers", type=_positive_int, default=1, help="local worker processes (default 1)")
+    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
+    run.add_argument("--executor", choices=["local", "ray"], default="local", help="local worker processes, or a Ray cluster (default local)")
+    run.add_argument("--address", help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)")
     run.add_argument("--out", help="run folder with demos, caches and result rows (default runs/<preset>)")
     run.add_argument("--report-dir", help="where the tables go (default <out>/reports)")
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
+    view.add_argument("path", help="an .rrd file or a folder of them")
+    view.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead of opening a window")
+    view.add_argument("--web-port", type=_positive_int, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)")
 
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
@@ -93,12 +110,24 @@ def _cmd_segcheck(args) -> int:
     from .demos.dataset import write_json_atomic
     from .segcheck import format_table, run_segcheck
 
-    report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
+    if args.rerun:
+        from .segcheck import read_demos
+        from .viz.recorders import SegcheckRecorder
+        from .where.pipeline import WhereConfig
+
+        attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
+        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        with SegcheckRecorder(args.rerun, attrs["task"], args.where, objects, WhereConfig(segmenter=args.where).num_slots) as recorder:
+            report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir, recorder)
+    else:
+        report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
     print(format_table([report]))
     timing = ", ".join(f"{k} {v:.1f} ms" for k, v in report["ms_per_frame"].items())
     print(f"per frame: {timing}")
     if report["screening_fit_seconds"] is not None:
         print(f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}")
+    if args.rerun:
+        _print_recordings(recorder.written, args.rerun)
     if args.report_json:
         write_json_atomic(args.report_json, report)
     return 0
@@ -113,8 +142,10 @@ def _cmd_run(args) -> int:
 
     start = time.perf_counter()
     out = Path(args.out or f"runs/{args.preset}")
-    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress)
-    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run")
+    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress,
+                     executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes)
+    manifest = json.loads((out / "manifest.json").read_text())
+    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest)
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0
@@ -161,15 +192,38 @@ def _cmd_collect(args) -> int:
     from .taskspec import load_task
 
     load_task(args.task)  # validate the task file before any simulator starts
-    report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress)
+    recorder = None
+    if args.rerun:
+        from .viz.recorders import DemoRecorder
+
+        recorder = DemoRecorder(args.rerun)
+    try:
+        report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress, recorder=recorder)
+    except BaseException:
+        if recorder is not None:
+            recorder.remove_written()
+        raise
     print(
         f"{report.task}: expert success {report.successes}/{report.attempts} = {report.expert_success_rate:.1%}; "
         f"{report.demos} demos, {report.frames} stored frames, {report.mean_keyframes:.1f} keyframes per demo, "
         f"{report.seconds:.1f} s ({report.demos_per_minute:.1f} demos/min) -> {report.path}"
     )
+    if recorder is not None:
+        _print_recordings(recorder.written, args.rerun)
     if args.report_json:
         write_json_atomic(args.report_json, report_dict(report))
     return 0
+
+
+def _print_recordings(paths, folder: str) -> None:
+    megabytes = sum(p.stat().st_size for p in paths) / 1e6
+    print(f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); open with `pocr-bench view {folder}`")
+
+
+def _cmd_view(args) -> int:
+    from .viz.view import view
+
+    return view(args.path, args.web, args.web_port)
 
 
 def _cmd_setup(args) -> int:
@@ -201,7 +255,7 @@ def _cmd_parity(args) -> int:
     return 0
 
 
-COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "weights": _cmd_weights}
+COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "view": _cmd_view, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

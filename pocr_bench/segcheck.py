@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UsageError
-from .where.metrics import binding_accuracy, fg_ari, labels_from_masks
+from .where.metrics import correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
 from .where.pipeline import WhereConfig, WherePipeline, make_segmenter
 
 REFERENCE_IMAGES = 50
@@ -29,6 +29,7 @@ class Demo:
     seg: np.ndarray
     proprio: np.ndarray
     actions: np.ndarray
+    is_keyframe: np.ndarray
 
 
 def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
@@ -42,7 +43,7 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
             data = f["data"]
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in data.attrs.items()}
             names = sorted(data, key=lambda n: int(n.split("_")[1]))[:max_demos]
-            demos = [Demo(n, data[n]["obs/rgb"][()], data[n]["obs/seg"][()], data[n]["obs/proprio"][()], data[n]["actions"][()]) for n in names]
+            demos = [Demo(n, *(data[n][key][()] for key in ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe"))) for n in names]
     except (OSError, KeyError) as e:
         raise UsageError(f"{path} is not a pocr-bench demo file ({e}): collect one with `pocr-bench collect`") from None
     if not demos:
@@ -76,6 +77,9 @@ def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Pat
 
 
 def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
+    """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
+    checks)`` sees every frame, with ``checks`` the per-object (best slot, assigned slot) of
+    :func:`~pocr_bench.where.metrics.frame_bindings`."""
     from .assets import cache_dir
     from .where.features import dense_featurizer
 
@@ -97,18 +101,19 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
     start = time.perf_counter()
     for demo in demos:
         pipeline.new_episode()
-        slot_masks = []
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
             frame = pipeline(rgb, seg)
-            slot_masks.append(frame.binding.masks)
+            if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
+                assigned = reference_assignment(seg, frame.binding.masks, counted_ids)
+            checks = frame_bindings(seg, frame.binding.masks, counted_ids, assigned, config.min_area)
+            counted += len(checks)
+            correct += correctly_bound(checks)
             ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
             aris.append(ari)
             for key, value in frame.seconds.items():
                 seconds.setdefault(key, []).append(value)
             if recorder is not None:
-                recorder(demo.name, index, rgb, seg, frame, ari)
-        _, c, n = binding_accuracy(list(demo.seg), slot_masks, counted_ids, min_pixels=config.min_area)
-        correct, counted = correct + c, counted + n
+                recorder(demo.name, index, rgb, seg, frame, ari, checks)
     return {
         "task": task,
         "where": where,
@@ -118,7 +123,7 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
         "fg_ari_min": float(np.min(aris)),
         "binding_accuracy": correct / counted if counted else 1.0,
         "bindings_counted": counted,
-        "num_slots": config.num_slots,
+        "num_slots": pipeline.num_slots,
         "descriptor": descriptor,
         "screening": config.screens,
         "screening_fit_seconds": background.fit_seconds if background is not None else None,
