@@ -22,22 +22,22 @@ from .conftest import require_sapien
 def test_backports_source_is_derived_from_the_machines_own_entries(tmp_path):
     (tmp_path / "sources.list.d").mkdir()
     (tmp_path / "sources.list.d" / "debian.sources").write_text(
-        "Types: deb\n# a comment\nURIs: http://mirror.example/debian\nSuites: bookworm bookworm-updates\nComponents: main\n"
+        "Types: deb\n# a comment\nURIs: file:///srv/mirror/debian\nSuites: bookworm bookworm-updates\nComponents: main\n"
         "Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg\n\n"
-        "Types: deb\nURIs: http://security.example/debian-security\nSuites: bookworm-security\nComponents: main\n"
+        "Types: deb\nURIs: file:///srv/mirror/debian-security\nSuites: bookworm-security\nComponents: main\n"
     )
     text = vulkan.private_sources("bookworm", tmp_path)
-    assert "URIs: http://mirror.example/debian\n" in text
+    assert "URIs: file:///srv/mirror/debian\n" in text
     assert "Suites: bookworm bookworm-backports\n" in text
     assert "Signed-By: /usr/share/keyrings/debian-archive-keyring.gpg" in text
-    assert "security.example" not in text
+    assert "debian-security" not in text
 
 
 def test_backports_source_from_a_one_line_sources_list(tmp_path):
     (tmp_path / "sources.list.d").mkdir()
-    (tmp_path / "sources.list").write_text("deb [arch=amd64 signed-by=/k.gpg] http://mirror.example/debian bookworm main\n")
+    (tmp_path / "sources.list").write_text("deb [arch=amd64 signed-by=/k.gpg] file:///srv/mirror/debian bookworm main\n")
     text = vulkan.private_sources("bookworm", tmp_path)
-    assert "URIs: http://mirror.example/debian\n" in text and "Signed-By: /k.gpg" in text
+    assert "URIs: file:///srv/mirror/debian\n" in text and "Signed-By: /k.gpg" in text
 
 
 def test_no_debian_source_is_a_usage_error(tmp_path):
