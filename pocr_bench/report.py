@@ -85,6 +85,8 @@ def skipped_notes(frame: pd.DataFrame) -> list[str]:
 
 
 def markdown(table: pd.DataFrame) -> str:
+    if isinstance(table.index, pd.MultiIndex):  # (task, method) rows as two columns
+        return table.reset_index().to_markdown(index=False, disable_numparse=True)
     return table.to_markdown(disable_numparse=True)  # keep "40.0" as written, not re-parsed as 40
 
 

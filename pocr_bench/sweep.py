@@ -274,7 +274,7 @@ def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, 
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
         ensure_demos(task, preset, out)
-    start = time.perf_counter()
+    start, started = time.perf_counter(), time.time()
     bar = tqdm(total=len(pending) + len(rows), initial=len(rows), desc="stage 2/2: encode, train, evaluate", unit="run", disable=not progress)
     for row in _execute(pending, executor, workers, address, preset.gpus_per_job):
         rows.append(row)
@@ -287,13 +287,17 @@ def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, 
     for row in rows:
         for stage, seconds in (row.get("timings") or {}).items():
             stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
+    invocation = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)), "sweep_s": round(time.perf_counter() - start, 1),
+                  "ran": len(pending), "read_back": len(rows) - len(pending), "executor": executor, "workers": workers, "commit": git_commit()}
+    path = out / "manifest.json"
+    history = json.loads(path.read_text()).get("invocations", []) if path.is_file() else []
     manifest = {
         "preset": asdict(preset), "config_hashes": {row_path(out, job).stem: config_hash(preset, job) for job in jobs_of(preset)},
-        "commit": git_commit(), "versions": package_versions(), "executor": executor, "workers": workers,
-        "sweep_s": round(time.perf_counter() - start, 1), "runs": len(rows), "ran_now": len(pending), "stage_s_summed_over_runs": stages,
+        "versions": package_versions(), "runs": len(rows), "stage_s_summed_over_runs": stages,
         "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()},
+        "invocations": history + [invocation],  # every start of this sweep, the first one did the work
     }
-    write_json_atomic(out / "manifest.json", manifest)
+    write_json_atomic(path, manifest)
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
 
 

@@ -264,7 +264,7 @@ def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
     local = pd.read_csv(out / "reports" / "results.csv")
     local = local[local.method.isin(methods)].reset_index(drop=True)[compared]
     pd.testing.assert_frame_equal(local, pd.read_csv(tmp_path / "ray" / "reports" / "results.csv")[compared])
-    assert json.loads((tmp_path / "ray" / "manifest.json").read_text())["executor"] == "ray"
+    assert json.loads((tmp_path / "ray" / "manifest.json").read_text())["invocations"][-1]["executor"] == "ray"
 
 
 def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
