@@ -70,16 +70,23 @@ class Evaluation:
         return {kind: sum(a.kind == kind for a in self.attributions) for kind in KINDS}
 
 
-class _Attributor:
-    """What failure attribution and the recordings need to know of a slot method's rollout."""
+@dataclass(frozen=True)
+class SlotTruth:
+    """What failure attribution and the recordings know of a slot method: its slot count, each
+    reference slot's ground-truth object, and the ids of the task-relevant objects."""
 
-    def __init__(self, env, observer: Observer):
+    num_slots: int
+    slot_objects: np.ndarray
+    relevant_ids: list[int]
+
+    @classmethod
+    def of(cls, env, observer: Observer) -> "SlotTruth":
         from .attribution import reference_slot_objects, task_relevant_objects
 
         pipeline = observer.representation.pipeline
-        self.slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots)
         relevant = set(task_relevant_objects(env.task))
-        self.relevant_ids = [i for i, name in env.objects.items() if name in relevant]
+        return cls(pipeline.num_slots, reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots),
+                   [i for i, name in env.objects.items() if name in relevant])
 
 
 @torch.no_grad()
@@ -87,45 +94,54 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
     """Roll the policy out once per seed; the first ``record_episodes`` rollouts are written as
     rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`)."""
     from .attribution import attribute_failure
-    from .demos.expert import expert_actions
 
-    slots = observer.method.representation == "slots"
-    attributor = _Attributor(env, observer) if slots else None
+    truth = SlotTruth.of(env, observer) if observer.method.representation == "slots" else None
     result = Evaluation()
     for episode, seed in enumerate(seeds):
-        obs, info = env.reset(seed=seed)
-        observer.new_episode()
-        policy.reset()
-        # The expert's action exists for the first state only: after that the states differ.
-        expert = [expert_actions(env)[0]]
         recorder = None
         if record_dir is not None and episode < record_episodes:
             from .viz.recorders import RolloutRecorder
 
-            recorder = RolloutRecorder(record_dir / f"{env.task.name}-seed{seed}.rrd", env.objects, observer.representation.pipeline.num_slots if slots else 0,
-                                       attributor.slot_objects if slots else None, attributor.relevant_ids if slots else None)
-        segs, masks, actions = [], [], []
-        for step in range(env.task.max_keyframes):
-            inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs, step).items()}
-            action = decode_action(policy.act(inputs).numpy()[0])
-            frame = observer.last_frame if slots else None
-            if slots:
-                segs.append(obs["seg"])
-                masks.append(frame.binding.masks)
-            actions.append(action)
+            path = record_dir / f"{env.task.name}-seed{seed}.rrd"
+            recorder = RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects, truth.relevant_ids) if truth else RolloutRecorder(path, env.objects, 0)
+        try:
+            success, seen = _rollout(env, policy, observer, seed, recorder)
+        except BaseException:
             if recorder is not None:
-                poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
-                recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert[step] if step < len(expert) else None, poses)
-            obs, _, terminated, truncated, info = env.step(action)
-            if terminated or truncated:
-                break
-        success = bool(info["success"])
+                recorder.discard()  # no half-written recording
+            raise
         result.successes.append(success)
         attribution = None
-        if slots and not success:
-            attribution = attribute_failure(segs, masks, attributor.slot_objects, attributor.relevant_ids, env.objects, actions, expert)
+        if truth is not None and not success:
+            attribution = attribute_failure(seen["segs"], seen["masks"], truth.slot_objects, truth.relevant_ids, env.objects, seen["actions"], seen["expert"])
             result.attributions.append(attribution)
         if recorder is not None:
             result.recordings.append(str(recorder.finish(success, attribution)))
     return result
 
+
+def _rollout(env, policy, observer: Observer, seed: int, recorder=None) -> tuple[bool, dict[str, list]]:
+    """One episode; returns success and what the policy saw and did at every step."""
+    from .demos.expert import expert_actions
+
+    obs, info = env.reset(seed=seed)
+    observer.new_episode()
+    policy.reset()
+    # The expert's action exists for the first state only: after that the states differ.
+    seen = {"segs": [], "masks": [], "actions": [], "expert": [expert_actions(env)[0]]}
+    for step in range(env.task.max_keyframes):
+        inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs, step).items()}
+        action = decode_action(policy.act(inputs).numpy()[0])
+        frame = observer.last_frame if observer.method.representation == "slots" else None
+        if frame is not None:
+            seen["segs"].append(obs["seg"])
+            seen["masks"].append(frame.binding.masks)
+        seen["actions"].append(action)
+        if recorder is not None:
+            poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
+            expert = seen["expert"][step] if step < len(seen["expert"]) else None
+            recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses)
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    return bool(info["success"]), seen
