@@ -1,7 +1,9 @@
+import functools
 import os
 
 import pytest
 
+from pocr_bench.sim.env import BACKENDS
 from pocr_bench.taskspec import task_names
 
 TASKS = task_names()
@@ -9,12 +11,37 @@ TASKS = task_names()
 
 @pytest.fixture(autouse=True, scope="session")
 def _asset_cache(tmp_path_factory):
-    # Tests generate assets into a private cache, so they never depend on a user's cache.
+    # Tests generate assets into a private cache, so they never depend on a user's cache; the
+    # Vulkan driver stays where `pocr-bench setup` installed it.
+    from pocr_bench.sim import vulkan
+
+    os.environ.setdefault("POCR_VULKAN_DIR", str(vulkan.driver_dir()))
     os.environ.setdefault("POCR_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
 
 
+@functools.cache
+def _sapien_renders() -> bool:
+    from pocr_bench.sim import vulkan
+
+    return vulkan.renders()
+
+
+def require_sapien():
+    """Skip outside CI when SAPIEN cannot render here; in CI a missing driver is a failure."""
+    if not os.environ.get("CI") and not _sapien_renders():
+        pytest.skip("SAPIEN finds no Vulkan driver: run `pocr-bench setup` (installs Mesa's lavapipe into the project cache)")
+
+
+@pytest.fixture(scope="module", params=BACKENDS)
+def backend(request, _asset_cache):
+    """Every test of the environment contract runs once per simulator."""
+    if request.param == "sapien":
+        require_sapien()
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def env_factory():
+def env_factory(backend):
     import pocr_bench
 
     made = {}
@@ -22,7 +49,7 @@ def env_factory():
     def make(task, image_size=64):
         key = (task, image_size)
         if key not in made:
-            made[key] = pocr_bench.make_env(task, image_size=image_size)
+            made[key] = pocr_bench.make_env(task, backend=backend, image_size=image_size)
         return made[key]
 
     yield make
