@@ -199,7 +199,8 @@ def test_killed_run_resumes_to_the_same_table(smoke_run, tmp_path):
 
     out, _, _ = smoke_run
     victim = tmp_path / "killed"
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(victim), "--no-progress"],
+    methods = ["--methods", "pocr/gt-effnet", "effnet", "pocr/sam-liv"]  # a trained, a flat and a skipped row
+    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(victim), "--no-progress", *methods],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     rows = victim / "rows"
     deadline = time.time() + 300
@@ -207,11 +208,12 @@ def test_killed_run_resumes_to_the_same_table(smoke_run, tmp_path):
         time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)  # mid-run: one row written, the others not yet
     process.wait()
-    assert 1 <= len(list(rows.glob("*.json"))) < 6
-    result = _run(victim)
+    assert 1 <= len(list(rows.glob("*.json"))) < 3
+    result = _run(victim, *methods)
     assert result.returncode == 0, result.stderr
     compared = ["task", "method", "seed", "status", "max_success", "final_success", "novel_max_success", "reason", "config_hash"]
-    first = pd.read_csv(out / "reports" / "results.csv")[compared]
+    first = pd.read_csv(out / "reports" / "results.csv")
+    first = first[first.method.isin(methods[1:])].reset_index(drop=True)[compared]
     resumed = pd.read_csv(victim / "reports" / "results.csv")[compared]
     pd.testing.assert_frame_equal(first, resumed)
 
