@@ -182,7 +182,10 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     # Every stored frame is encoded once per file; a run trains on its first `demos` episodes.
     episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
     keep = episode < job.demos
-    frames = lambda key: np.concatenate([getattr(d, key) for d in demos])[keep]  # noqa: E731
+
+    def frames(key: str) -> np.ndarray:
+        return np.concatenate([getattr(d, key) for d in demos])[keep]
+
     arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
     is_keyframe = frames("is_keyframe")
     inputs = policy_inputs(method, arrays, frames("rgb"), frames("proprio"), keyframes_done(episode[keep], is_keyframe))
@@ -194,8 +197,8 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
 
     def evaluate_policy(policy):
         # The last evaluation's failures are attributed in the row and its first rollouts recorded.
-        calls.append(len(calls) + 1)
-        last = calls[-1] == evaluations
+        calls.append(policy)
+        last = len(calls) == evaluations
         record = out / "rerun" / row_path(out, job).stem if last and rerun_episodes else None
         success = 0.0
         for name, env in envs.items():
