@@ -193,12 +193,13 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     envs = {name: make_env(name, image_size=preset.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
     seeds = evaluation_seeds(preset.eval_episodes)
     evaluations = len(range(preset.eval_every, preset.steps + 1, preset.eval_every)) + (preset.steps % preset.eval_every != 0)
-    calls, novel_curve, final = [], [], {}
+    evaluated, novel_curve, final = 0, [], {}
 
     def evaluate_policy(policy):
         # The last evaluation's failures are attributed in the row and its first rollouts recorded.
-        calls.append(policy)
-        last = len(calls) == evaluations
+        nonlocal evaluated
+        evaluated += 1
+        last = evaluated == evaluations
         record = out / "rerun" / row_path(out, job).stem if last and rerun_episodes else None
         success = 0.0
         for name, env in envs.items():
