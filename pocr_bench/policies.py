@@ -68,8 +68,8 @@ class Standardize(nn.Module):
             values = values.reshape(-1, values.shape[-1])  # one statistic per feature, shared by all slots
             std = values.std(0)
             std[std < 1e-6] = 1.0  # constant: only centred
-            # Barely varying features (the hand's roll and pitch) are not blown up: a change the
-            # demos never showed would otherwise dominate every input at rollout time.
+            # Barely varying features are not blown up: a change the demos never showed would
+            # otherwise dominate the input at rollout time.
             std = np.maximum(std, MIN_STD)
             self.register_buffer(f"mean_{key}", torch.from_numpy(values.mean(0)).float())
             self.register_buffer(f"std_{key}", torch.from_numpy(std).float())
