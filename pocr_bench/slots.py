@@ -172,20 +172,32 @@ class SlotDataset(_CachedEncoding):
 
     kind = "slots"
 
-    def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None):
+    def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None, demos: tuple | None = None):
+        """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
         from .where.features import descriptor_name
 
-        self.config = config
+        self.config, self._demos, self._representation = config, demos, None
         # The descriptor depends on which checkpoints are present, so it is part of the key.
         key = hashlib.sha256(f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()).hexdigest()[:16]
         super().__init__(data_path, key, cache_root, weights_dir)
 
-    def _compute(self) -> dict[str, np.ndarray]:
+    def _read(self) -> tuple:
         from .segcheck import read_demos
 
-        _, demos = read_demos(self.data_path)
-        representation = SlotRepresentation.from_demos(self.data_path, self.config, self.weights_dir, self.digest)
-        parts = [representation.episode(d.rgb, d.seg) for d in demos]
+        if self._demos is None:
+            self._demos = read_demos(self.data_path)
+        return self._demos
+
+    @property
+    def representation(self) -> "SlotRepresentation":
+        """The fitted pipeline that encodes this file, built once (rollouts reuse it)."""
+        if self._representation is None:
+            self._representation = SlotRepresentation.from_demos(self.data_path, self.config, self.weights_dir, self.digest, self._read())
+        return self._representation
+
+    def _compute(self) -> dict[str, np.ndarray]:
+        _, demos = self._read()
+        parts = [self.representation.episode(d.rgb, d.seg) for d in demos]
         out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         if "masks" in out:  # a bit per pixel on disk
@@ -207,14 +219,15 @@ class SlotRepresentation:
         self.pipeline, self.encoder, self.location, self.view = pipeline, encoder, location, view
 
     @classmethod
-    def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None) -> "SlotRepresentation":
+    def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None, demos: tuple | None = None) -> "SlotRepresentation":
+        """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
         from .assets import cache_dir
         from .segcheck import background_model_for, file_digest, read_demos
         from .what import build_encoder
         from .where.features import dense_featurizer
         from .where.pipeline import WherePipeline, make_segmenter
 
-        attrs, demos = read_demos(data_path)
+        attrs, demos = demos or read_demos(data_path)
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
         where = config.where

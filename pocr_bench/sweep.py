@@ -125,17 +125,17 @@ def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
     return path
 
 
-def _representation(method: Method, data: Path, cache: Path, weights_dir):
-    """Per-frame arrays of every stored frame (cached) and the observer that makes them online."""
+def _representation(method: Method, data: Path, demos: tuple, cache: Path, weights_dir):
+    """Per-frame arrays of every stored frame (cached) and the observer that makes them online;
+    ``demos`` is the file, already read."""
     from .evaluate import Observer
-    from .slots import FlatDataset, SlotConfig, SlotDataset, SlotRepresentation
+    from .slots import FlatDataset, SlotConfig, SlotDataset
     from .where.pipeline import WhereConfig
 
     if method.representation == "slots":
         config = SlotConfig(WhereConfig(method.where, screening=method.screening), method.what, method.location)
-        dataset = SlotDataset(data, config, cache, weights_dir)
-        arrays = dataset.load()
-        return arrays, Observer(method, representation=SlotRepresentation.from_demos(data, config, weights_dir, dataset.digest))
+        dataset = SlotDataset(data, config, cache, weights_dir, demos)
+        return dataset.load(), Observer(method, representation=dataset.representation)
     if method.what == "scratch":
         return {}, Observer(method)
     from .what import build_encoder
@@ -173,11 +173,12 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     timings = {}
     start = time.perf_counter()
     data = ensure_demos(job.task, preset, out)
-    _, demos = read_demos(data)
+    read = read_demos(data)
+    demos = read[1]
     timings["demos_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    arrays, observer = _representation(method, data, out / "cache", weights_dir)
+    arrays, observer = _representation(method, data, read, out / "cache", weights_dir)
     timings["encode_s"] = time.perf_counter() - start
     # Every stored frame is encoded once per file; a run trains on its first `demos` episodes.
     episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
