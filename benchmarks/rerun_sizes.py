@@ -48,7 +48,7 @@ def main() -> None:
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
     for where in args.where:
         start = time.perf_counter()
-        with SegcheckRecorder(root / "segcheck", attrs["task"], where, objects, WhereConfig(segmenter=where).num_slots) as checker:
+        with SegcheckRecorder(root / "segcheck", attrs["task"], where, objects) as checker:
             check = run_segcheck(report.path, where, recorder=checker)
         print(line(f"segcheck {where} (per check)", checker.written, check["frames"], time.perf_counter() - start))
     representation = SlotRepresentation.from_demos(report.path, SlotConfig(WhereConfig("gt")))
@@ -56,7 +56,7 @@ def main() -> None:
     demo = demos[0]
     start = time.perf_counter()
     pipeline = representation.pipeline
-    num_slots = pipeline.config.num_slots
+    num_slots = pipeline.num_slots  # as the runner records rollouts
     relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
     slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, num_slots)
     rollout = RolloutRecorder(root / "rollout.rrd", objects, num_slots, slot_objects, relevant)

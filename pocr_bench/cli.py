@@ -39,6 +39,13 @@ def _image_size(text: str) -> int:
     return value
 
 
+def _port(text: str) -> int:
+    value = _positive_int(text)
+    if value > 65535:
+        raise argparse.ArgumentTypeError(f"a port is in 1..65535, got {value}")
+    return value
+
+
 def _rerun_dir(text: str) -> str:
     if os.path.exists(text) and not os.path.isdir(text):
         raise argparse.ArgumentTypeError(f"--rerun needs a folder for the .rrd recordings, but {text} is a file")
@@ -78,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
     segcheck.add_argument("--report-json", help="also write the report to this JSON file")
-    segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per checked demo into DIR (open with `pocr-bench view DIR`)")
+    segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
     run.add_argument("--preset", choices=["smoke", "default", "paper"], default="default", help="sizes of the sweep (default: default)")
@@ -97,7 +104,7 @@ def build_parser() -> argparse.ArgumentParser:
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
     view.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead of opening a window")
-    view.add_argument("--web-port", type=_positive_int, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)")
+    view.add_argument("--web-port", type=_port, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)")
 
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
@@ -113,11 +120,10 @@ def _cmd_segcheck(args) -> int:
     if args.rerun:
         from .segcheck import read_demos
         from .viz.recorders import SegcheckRecorder
-        from .where.pipeline import WhereConfig
 
         attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
-        with SegcheckRecorder(args.rerun, attrs["task"], args.where, objects, WhereConfig(segmenter=args.where).num_slots) as recorder:
+        with SegcheckRecorder(args.rerun, attrs["task"], args.where, objects) as recorder:
             report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir, recorder)
     else:
         report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)

@@ -110,7 +110,7 @@ def test_recordings_fit_the_size_budget(collected, tmp_path):
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
     sizes = {}
     for max_demos in (1, 2):
-        with SegcheckRecorder(tmp_path / str(max_demos), "pick_up_cup", "gt", objects, num_slots=10) as recorder:
+        with SegcheckRecorder(tmp_path / str(max_demos), "pick_up_cup", "gt", objects) as recorder:
             report = run_segcheck(demos, "gt", max_demos, recorder=recorder)
         sizes[report["frames"]] = recorder.written[0].stat().st_size
     # A check is one file: a fixed cost (its entities' schemas and index) and a cost per frame.
@@ -218,7 +218,7 @@ GOOD, SWAPPED, WITHOUT_TARGET = (1, 2, 3), (2, 1, 3), (0, 2, 3)
 def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_path):
     seg = scene()
     orders = [GOOD, GOOD, SWAPPED, GOOD, WITHOUT_TARGET]
-    with SegcheckRecorder(tmp_path, "synthetic", "gt", OBJECTS, num_slots=4) as recorder:
+    with SegcheckRecorder(tmp_path, "synthetic", "gt", OBJECTS) as recorder:
         for index, order in enumerate(orders):
             masks = slots_of(seg, order)
             if index == 0:

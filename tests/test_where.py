@@ -9,7 +9,7 @@ import pytest
 from sklearn.metrics import adjusted_rand_score
 
 from pocr_bench.where.binding import SlotBinder, location_features, roi_pool
-from pocr_bench.where.metrics import adjusted_rand_index, binding_accuracy, fg_ari, labels_from_masks
+from pocr_bench.where.metrics import adjusted_rand_index, correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
 from pocr_bench.where.nms import greedy_nms
 from pocr_bench.where.screening import elbow, fit_background
 
@@ -126,8 +126,11 @@ def test_binding_accuracy_counts_swaps():
     seg[4:, 4:] = 2
     good = np.stack([seg == 1, seg == 2])
     swapped = good[::-1]
-    assert binding_accuracy([seg, seg], [good, good], [1, 2])[0] == 1.0
-    assert binding_accuracy([seg, seg], [good, swapped], [1, 2])[0] == 0.5
+    # segcheck's procedure: the first frame assigns objects to slots, later frames are checked.
+    assigned = reference_assignment(seg, good, [1, 2])
+    assert assigned == {1: 0, 2: 1}
+    assert correctly_bound(frame_bindings(seg, good, [1, 2], assigned)) == 2
+    assert correctly_bound(frame_bindings(seg, swapped, [1, 2], assigned)) == 0
     assert labels_from_masks(good)[0, 0] == 1 and labels_from_masks(good)[7, 7] == 2
 
 

@@ -68,13 +68,16 @@ class SegcheckRecorder:
     context manager: the file is renamed into place on leaving it, or removed if an error escapes.
     """
 
-    def __init__(self, out_dir: str | os.PathLike, task: str, where: str, objects: dict[int, str], num_slots: int):
-        self.recording = Recording(Path(out_dir) / f"{task}-{where}.rrd", objects, num_slots)
+    def __init__(self, out_dir: str | os.PathLike, task: str, where: str, objects: dict[int, str]):
+        self.path, self.objects = Path(out_dir) / f"{task}-{where}.rrd", objects
+        self.recording: Recording | None = None  # opened at the first frame, sized by the pipeline's slots
         self.demo: str | None = None
         self.step = 0
         self.written: list[Path] = []
 
     def __call__(self, demo: str, index: int, rgb, seg, frame, ari: float, checks: dict[int, tuple[int, int]]) -> None:
+        if self.recording is None:
+            self.recording = Recording(self.path, self.objects, len(frame.binding.valid))
         recording = self.recording
         recording.at(self.step)
         if demo != self.demo:
@@ -93,6 +96,8 @@ class SegcheckRecorder:
         return self
 
     def __exit__(self, kind, error, traceback):
+        if self.recording is None:
+            return
         if kind is None:
             self.written.append(self.recording.close())
         else:

@@ -85,21 +85,3 @@ def frame_bindings(seg: np.ndarray, slot_masks: np.ndarray, object_ids, assigned
 def correctly_bound(checks: dict[int, tuple[int, int]]) -> int:
     """How many of :func:`frame_bindings`' objects sit in their assigned slot."""
     return sum(best == expected != -1 for best, expected in checks.values())
-
-
-def binding_accuracy(gt_segs: list[np.ndarray], slot_masks: list[np.ndarray], object_ids, min_pixels: int = 1) -> tuple[float, int, int]:
-    """The paper's procedure over one episode's frames (the first is the reference).
-
-    At the reference frame every ground-truth object is matched to a slot by Hungarian matching
-    on IoU; at every frame an object is correctly bound when the slot overlapping it most is the
-    one it was matched to. Objects showing fewer than ``min_pixels`` pixels in a frame (absent or
-    all but hidden) are not counted there.
-    Returns (accuracy, correct, counted).
-    """
-    assigned = reference_assignment(gt_segs[0], slot_masks[0], object_ids)
-    correct = counted = 0
-    for seg, masks in zip(gt_segs, slot_masks):
-        checks = frame_bindings(seg, masks, object_ids, assigned, min_pixels)
-        counted += len(checks)
-        correct += correctly_bound(checks)
-    return (correct / counted if counted else 1.0), correct, counted
