@@ -27,7 +27,7 @@ from .sim.base import FINGER_OPEN, HOME_ARM
 from .sim.camera import Camera
 from .sim.env import TaskQueries, sample_episode
 from .sim.geometry import quat_from_rpy
-from .sim.sapien_backend import FINGER_LINKS, SOLVER_ITERATIONS, SapienObjects
+from .sim.sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
 from .sim.sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
 from .taskspec import load_task, task_names
 
@@ -38,7 +38,7 @@ from mani_skill.sensors.camera import CameraConfig  # noqa: E402
 from mani_skill.utils.registration import register_env  # noqa: E402
 from mani_skill.utils.structs.types import SceneConfig, SimConfig  # noqa: E402
 
-SIM_HZ = 240
+SIM_HZ = SapienBackend.sim_hz
 CONTROL_HZ = 20
 MAX_EPISODE_STEPS = 200
 
@@ -86,11 +86,7 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
     @property
     def _default_sim_config(self):
         # The keyframe backend's physics settings (see SapienBackend).
-        scene = SceneConfig(
-            solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0,
-            enable_pcm=False, enable_enhanced_determinism=True,
-        )
-        return SimConfig(sim_freq=SIM_HZ, control_freq=CONTROL_HZ, scene_config=scene)
+        return SimConfig(sim_freq=SIM_HZ, control_freq=CONTROL_HZ, scene_config=SceneConfig(**PHYSX_SCENE, **PHYSX_BODY))
 
     def _camera_config(self, uid: str, size: int) -> CameraConfig:
         """The keyframe env's front camera: same pose, field of view and pixel grid."""
@@ -149,6 +145,8 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
             backend.set_drop(i, drop_parking(i), (0, 0, 0))
         self.sim_steps, self.drops_spawned, self.last_drop_time = 0, 0, -1e9
         self.agent.reset(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN].astype(np.float32))
+        robot = self.agent.robot  # drives hold the home posture, hand open, until the first action
+        robot.set_joint_drive_targets(robot.get_qpos(), robot.get_active_joints())
 
     def _after_simulation_step(self):
         self.sim_steps += 1
@@ -158,7 +156,9 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
     # ------------------------------------------------------------------------------ task state
     @property
     def gripper_open(self) -> bool:
-        return float(self.agent.robot.get_qpos()[0, -2:].sum()) > FINGER_OPEN
+        # The commanded state, as in the keyframe env: fingers closed on a 6 cm cup stay wider
+        # than half open, so the measured width would call a grasp open.
+        return float(self.agent.robot.get_drive_targets()[0, -2:].sum()) > FINGER_OPEN
 
     @property
     def object_ids(self) -> dict[int, str]:

@@ -129,6 +129,15 @@ class SapienObjects:
         body.set_angular_velocity([0.0, 0.0, 0.0])
 
 
+# Bodies never sleep and the solver does not depend on the order bodies were touched in: same
+# seed, same episode. Without persistent contact manifolds a flat face resting on the table is
+# held at its rim; PCM reduces it to four inner points, which tips the watering can (centre of
+# mass near its rim) over. PGS, because under TGS the fingers of a closed gripper report a
+# creeping velocity and a grasp never reads as settled. The ManiSkill envs use the same settings.
+PHYSX_SCENE = dict(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=False)
+PHYSX_BODY = dict(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
+
+
 class SapienBackend(SapienObjects, Backend):
     sim_hz = 240
     # PhysX rests shapes at zero separation; a 1 mm drop tips the watering can (its centre of
@@ -143,13 +152,6 @@ class SapienBackend(SapienObjects, Backend):
             sapien.render.RenderSystem()
         except RuntimeError as error:
             raise UsageError(f"SAPIEN found no usable Vulkan driver ({str(error).strip().splitlines()[0]}): {vulkan.HOW_TO_INSTALL}") from None
-        # Bodies never sleep and the solver does not depend on the order bodies were touched in:
-        # same seed, same episode. Without persistent contact manifolds a flat face resting on
-        # the table is held at its rim; PCM reduces it to four inner points, which tips the
-        # watering can (centre of mass near its rim) over. PGS, because under TGS the fingers of
-        # a closed gripper report a creeping velocity and a grasp never reads as settled.
-        sapien.physx.set_scene_config(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=False)
-        sapien.physx.set_body_config(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
         self.models = models
         self.names = list(models)
         self._build_colors = dict(colors)
@@ -164,6 +166,10 @@ class SapienBackend(SapienObjects, Backend):
 
     def _build_scene(self) -> None:
         sapien = self.sapien
+        # Global PhysX defaults, read when a scene is made: set for every scene, so another
+        # SAPIEN user in the process (a ManiSkill env) cannot change ours.
+        sapien.physx.set_scene_config(**PHYSX_SCENE)
+        sapien.physx.set_body_config(**PHYSX_BODY)
         scene = sapien.Scene()
         scene.set_timestep(1.0 / self.sim_hz)
         scene.set_ambient_light([0.45, 0.45, 0.45])
