@@ -46,10 +46,18 @@ def _port(text: str) -> int:
     return value
 
 
-def _rerun_dir(text: str) -> str:
-    if os.path.exists(text) and not os.path.isdir(text):
-        raise argparse.ArgumentTypeError(f"--rerun needs a folder for the .rrd recordings, but {text} is a file")
-    return text
+def _folder(flag: str, contents: str):
+    """An output folder argument, checked when parsed rather than after the work that fills it."""
+    def parse(text: str) -> str:
+        if os.path.exists(text) and not os.path.isdir(text):
+            raise argparse.ArgumentTypeError(f"{flag} needs a folder for {contents}, but {text} is a file")
+        return text
+
+    return parse
+
+
+_rerun_dir = _folder("--rerun", "the .rrd recordings")
+_report_dir = _folder("--out", "the reports")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     parity.add_argument("--task", required=True, help="a task name, a path to a .toml task file, or `all`")
     parity.add_argument("--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)")
     parity.add_argument("--image-size", type=_image_size, default=128, help="camera image side for the mask comparison (default 128)")
-    parity.add_argument("--out", default="reports/parity", help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
+    parity.add_argument("--out", default="reports/parity", type=_report_dir, help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
     parity.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")

@@ -198,7 +198,10 @@ def install_lavapipe(force: bool = False) -> Path:
         staging = work / "driver"
         (staging / "root").mkdir(parents=True)
         for deb in sorted(work.glob("*.deb")):
-            subprocess.run(["dpkg", "-x", str(deb), str(staging / "root")], check=True)
+            unpacked = subprocess.run(["dpkg", "-x", str(deb), str(staging / "root")], capture_output=True, text=True)
+            if unpacked.returncode != 0:
+                detail = (unpacked.stderr.strip().splitlines() or ["no output"])[-1]
+                raise UsageError(f"could not unpack {deb.name} ({detail}): run `pocr-bench setup --force` to download it again")
         library = staging / "root" / LIB_SUBDIR / "libvulkan_lvp.so"
         if not library.is_file():
             raise UsageError(f"the downloaded mesa-vulkan-drivers has no {library.name}; install Mesa >= 25 lavapipe yourself")
