@@ -96,7 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
     segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
-    run.add_argument("--preset", choices=["smoke", "default", "paper"], default="default", help="sizes of the sweep (default: default)")
+    run.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="default", help="the sweep and its configuration (default: default)")
+    run.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
+                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; keys: pocr_bench/config.py)")
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
     run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
     run.add_argument("--seeds", nargs="+", type=_nonnegative_int, help="override the preset's training seeds")
@@ -108,6 +110,18 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+    diagnose = commands.add_parser("diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts")
+    diagnose.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
+    diagnose.add_argument("--method", required=True, help="a method (see pocr_bench/methods.py), e.g. pocr/gt-effnet")
+    diagnose.add_argument("--held-out", type=_positive_int, default=10, help="last demos kept out of training (default 10)")
+    diagnose.add_argument("--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)")
+    diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
+    diagnose.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="study", help="the configuration to start from (default study)")
+    diagnose.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help="override a setting, as for `run`")
+    diagnose.add_argument("--cache", help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)")
+    diagnose.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    diagnose.add_argument("--report-json", help="also write the report to this JSON file")
 
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
@@ -152,16 +166,31 @@ def _cmd_run(args) -> int:
     from pathlib import Path
 
     from .report import write_reports
-    from .sweep import run_sweep
+    from .sweep import resolve_preset, run_sweep
 
     start = time.perf_counter()
+    preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out or f"runs/{args.preset}")
-    rows = run_sweep(args.preset, args.tasks, args.methods, args.seeds, out, args.workers, args.weights_dir, progress=not args.no_progress,
+    rows = run_sweep(preset, out, args.workers, args.weights_dir, progress=not args.no_progress,
                      executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes)
     manifest = json.loads((out / "manifest.json").read_text())
     paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest)
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
+    return 0
+
+
+def _cmd_diagnose(args) -> int:
+    from .config import with_overrides
+    from .demos.dataset import write_json_atomic
+    from .diagnose import diagnose
+    from .sweep import PRESETS
+
+    config = with_overrides(PRESETS[args.preset].config, args.overrides)
+    report = diagnose(args.data, args.method, config, args.seed, args.held_out, args.rollouts, cache=args.cache, weights_dir=args.weights_dir)
+    print(json.dumps(report | {"config": "(see --report-json)"}, indent=1))
+    if args.report_json:
+        write_json_atomic(args.report_json, report)
     return 0
 
 
@@ -269,7 +298,7 @@ def _cmd_parity(args) -> int:
     return 0
 
 
-COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "view": _cmd_view, "weights": _cmd_weights}
+COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "diagnose": _cmd_diagnose, "view": _cmd_view, "weights": _cmd_weights}
 
 
 def main(argv: list[str] | None = None) -> int:

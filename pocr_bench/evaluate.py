@@ -28,20 +28,31 @@ class Observer:
     """Turns an observation into a method's policy input (a batch of one).
 
     Slot methods go through the task's fitted where + what pipeline with binding carried from
-    step to step; flat methods through their frozen encoder; Scratch sees the raw frame.
+    step to step; flat methods through their frozen encoder; Scratch sees the raw frame; the
+    ``state`` ceiling reads the poses of ``state_task``'s objects (the training task's, so
+    distractors added by a variant stay unseen) from the simulator.
     """
 
-    def __init__(self, method, representation=None, encoder=None):
+    def __init__(self, method, representation=None, encoder=None, proprio_kind: str = "gripper", state_task=None):
+        from .inputs import randomised_headings
+
         self.method, self.representation, self.encoder = method, representation, encoder
+        self.proprio_kind, self.state_task = proprio_kind, state_task
+        self.headings = randomised_headings(state_task) if state_task is not None else ()
         self.last_frame = None  # the where pipeline's decisions for the latest observation
 
     def new_episode(self):
         if self.representation is not None:
             self.representation.new_episode()
 
-    def __call__(self, obs, keyframes_done: int) -> dict[str, np.ndarray]:
+    def __call__(self, obs, keyframes_done: int, env=None) -> dict[str, np.ndarray]:
         rgb = obs["rgb"][None]
-        if self.method.representation == "slots":
+        if self.method.representation == "state":
+            from .inputs import state_features
+
+            poses = np.stack([np.concatenate(env.get_object_pose(name)) for name in self.state_task.object_names])
+            arrays = {"features": state_features(poses[None], self.headings)}
+        elif self.method.representation == "slots":
             slots = self.representation.step(obs["rgb"], obs["seg"])
             self.last_frame = slots.pop("frame")
             arrays = {key: value[None] for key, value in slots.items()}
@@ -49,7 +60,7 @@ class Observer:
             arrays = {"features": self.encoder.encode(rgb).numpy()}
         else:
             arrays = {}
-        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]))
+        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]), self.proprio_kind)
 
 
 @dataclass
@@ -57,6 +68,7 @@ class Evaluation:
     """The rollouts of one evaluation: success per seed, and why each failed slot rollout failed."""
 
     successes: list[bool] = field(default_factory=list)
+    first_keyframe_errors: list[float] = field(default_factory=list)  # m, the first predicted keyframe vs the expert's
     attributions: list = field(default_factory=list)   # an Attribution per failed rollout of a slot method
     recordings: list[str] = field(default_factory=list)
 
@@ -111,6 +123,7 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
                 recorder.discard()  # no half-written recording
             raise
         result.successes.append(success)
+        result.first_keyframe_errors.append(float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3])))
         attribution = None
         if truth is not None and not success:
             attribution = attribute_failure(seen["segs"], seen["masks"], truth.slot_objects, truth.relevant_ids, env.objects, seen["actions"], seen["expert"])
@@ -130,8 +143,9 @@ def _rollout(env, policy, observer: Observer, seed: int, recorder=None) -> tuple
     # The expert's action exists for the first state only: after that the states differ.
     seen = {"segs": [], "masks": [], "actions": [], "expert": [expert_actions(env)[0]]}
     for step in range(env.task.max_keyframes):
-        inputs = {key: torch.from_numpy(np.ascontiguousarray(value)) for key, value in observer(obs, step).items()}
-        action = decode_action(policy.act(inputs).numpy()[0])
+        device = next(policy.buffers()).device
+        inputs = {key: torch.from_numpy(np.ascontiguousarray(value)).to(device) for key, value in observer(obs, step, env).items()}
+        action = decode_action(policy.act(inputs).cpu().numpy()[0])
         frame = observer.last_frame if observer.method.representation == "slots" else None
         if frame is not None:
             seen["segs"].append(obs["seg"])

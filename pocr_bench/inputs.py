@@ -24,19 +24,56 @@ def keyframes_done(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
     return done
 
 
-def policy_inputs(method, representation: dict[str, np.ndarray], rgb: np.ndarray, proprio: np.ndarray, keyframes: np.ndarray) -> dict[str, np.ndarray]:
+def proprioception(proprio: np.ndarray, keyframes: np.ndarray, kind: str = "gripper") -> np.ndarray:
+    """(N, 8) observed proprioception (end-effector xyz, quaternion xyzw, finger opening) and the
+    keyframes reached so far -> the policy's proprioceptive input: the finger opening (kind
+    "gripper") or the pose too ("pose+gripper"), then the keyframe count."""
+    proprio = np.asarray(proprio, dtype=np.float32)
+    kept = proprio[:, 7:8] if kind == "gripper" else proprio
+    return np.concatenate([kept, np.asarray(keyframes, dtype=np.float32).reshape(-1, 1)], axis=1)
+
+
+def state_features(object_poses: np.ndarray, headings: tuple[bool, ...]) -> np.ndarray:
+    """(N, objects, 7) poses (xyz, quaternion xyzw) -> the ``state`` ceiling's input: every
+    object's position, plus the cosine and sine of its heading where ``headings`` says the task
+    randomises it.
+
+    Why not the whole rotation: the headings the task never varies stay within a wobble of a
+    constant, which standardisation magnifies; with all of them on pick_up_cup the ceiling fell
+    from 100 % to 40 % of 20 rollouts (see the README's "Learning stack").
+    """
+    from scipy.spatial.transform import Rotation
+
+    poses = np.asarray(object_poses, dtype=np.float64)
+    parts = []
+    for i, heading in enumerate(headings):
+        parts.append(poses[:, i, :3])
+        if heading:
+            x_axis = Rotation.from_quat(poses[:, i, 3:7]).apply([1.0, 0.0, 0.0])
+            yaw = np.arctan2(x_axis[:, 1], x_axis[:, 0])
+            parts.append(np.stack([np.cos(yaw), np.sin(yaw)], axis=1))
+    return np.concatenate(parts, axis=1).astype(np.float32)
+
+
+def randomised_headings(task) -> tuple[bool, ...]:
+    """For each of the task's objects, whether its spawn draws a heading (yaw range of nonzero width)."""
+    return tuple(o.spawn.yaw_deg[1] > o.spawn.yaw_deg[0] for o in task.objects)
+
+
+def policy_inputs(method, representation: dict[str, np.ndarray], rgb: np.ndarray, proprio: np.ndarray, keyframes: np.ndarray,
+                  proprio_kind: str = "gripper") -> dict[str, np.ndarray]:
     """Batch-first policy inputs (see :mod:`pocr_bench.policies`) from a representation's arrays.
 
-    ``representation`` holds a flat method's ``features`` or a slot method's ``embeddings``,
-    ``locations``, ``valid`` (and ``masks`` or ``crops`` for the "what"s trained with the policy);
-    ``rgb`` is the frames, used only by methods that learn from pixels. ``keyframes`` (how many
-    keyframes were reached so far) joins the proprioception, as the keyframe timestep does in ARM
-    and its successors: at the moment the arm stops on a keyframe the frame looks just like the
-    frames before it, which lead to that keyframe, and only the count tells the next one apart.
+    ``representation`` holds a flat method's ``features`` (for ``state``: the object poses of
+    :func:`state_features`) or a slot method's ``embeddings``, ``locations``, ``valid`` (and
+    ``masks`` or ``crops`` for the "what"s trained with the policy); ``rgb`` is the frames, used
+    only by methods that learn from pixels. ``keyframes`` (how many keyframes were reached so
+    far) joins the proprioception, as the keyframe timestep does in ARM and its successors: at
+    the moment the arm stops on a keyframe the frame looks just like the frames before it, which
+    lead to that keyframe, and only the count tells the next one apart.
     """
-    progress = np.asarray(keyframes, dtype=np.float32).reshape(-1, 1)
-    out = {"proprio": np.concatenate([np.asarray(proprio, dtype=np.float32), progress], axis=1)}
-    if method.representation == "flat":
+    out = {"proprio": proprioception(proprio, keyframes, proprio_kind)}
+    if method.representation in ("flat", "state"):
         if method.what == "scratch":
             out["rgb"] = rgb
         else:

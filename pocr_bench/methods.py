@@ -1,7 +1,8 @@
 """Every representation compared, as data: each row of the paper's tables is an entry here.
 
-A method is a representation (object slots from a where + what pipeline, or a flat whole-image
-feature) and a policy. Methods whose checkpoints are missing are reported as skipped by the
+A method is a representation (object slots from a where + what pipeline, a flat whole-image
+feature, or the privileged ``state`` ceiling: the task objects' poses from the simulator) and a
+policy. Methods whose checkpoints are missing are reported as skipped by the
 runner, never dropped or faked.
 """
 
@@ -13,13 +14,14 @@ from .errors import UsageError
 
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
+CHECKPOINTED_WHATS = ("liv", "r3m", "imagenet")  # frozen encoders whose official weights a user brings
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
-    representation: str          # "slots" | "flat"
-    what: str                    # a frozen encoder (pocr_bench.what.ENCODERS) or one of TRAINED_WHATS
+    representation: str          # "slots" | "flat" | "state"
+    what: str                    # a frozen encoder (pocr_bench.what.ENCODERS), one of TRAINED_WHATS, or "poses" (state)
     where: str = "gt"            # segmenter, for slot methods
     location: str = "bbox"
     screening: bool | None = None
@@ -28,10 +30,17 @@ class Method:
 
     def weights(self) -> list[str]:
         """Official checkpoints this method needs (the embedded EfficientNet needs none)."""
-        needed = [] if self.what in ("effnet", "none", *TRAINED_WHATS) else [self.what]
+        needed = [self.what] if self.what in CHECKPOINTED_WHATS else []
         if self.representation == "slots" and self.where == "sam":
             needed.append("sam_vit_h")
         return needed
+
+    @property
+    def frozen_dim(self) -> int:
+        """Width of the frozen embedding in each slot or flat feature (0: none, or learned)."""
+        from .what import OUTPUT_DIMS
+
+        return OUTPUT_DIMS.get(self.what, 0) if self.representation in ("slots", "flat") else 0
 
 
 def _slots(name, where, what, location="bbox", screening=None, policy="slot_mlp", paper_row=""):
@@ -45,6 +54,8 @@ def _flat(name, what, policy="flat_mlp", paper_row=""):
 METHODS: dict[str, Method] = {
     m.name: m
     for m in [
+        # The ceiling: privileged object poses through the same head and loops.
+        Method("state", "state", "poses", policy="flat_mlp"),
         # Embedded: run here with no download.
         _slots("pocr/gt-effnet", "gt", "effnet"),
         _slots("pocr/gt-effnet/attention", "gt", "effnet", policy="slot_attention"),
@@ -53,6 +64,9 @@ METHODS: dict[str, Method] = {
         _slots("pocr/gt-effnet/rnn", "gt", "effnet", policy="rnn"),
         _slots("pocr/felzenszwalb-effnet", "felzenszwalb", "effnet"),
         _slots("pocr/felzenszwalb-effnet/no-screen", "felzenszwalb", "effnet", screening=False),
+        _slots("pocr/felzenszwalb-effnet/centroid", "felzenszwalb", "effnet", location="centroid"),
+        _slots("pocr/felzenszwalb-effnet/no-loc", "felzenszwalb", "effnet", location="none"),
+        _slots("pocr/felzenszwalb-none", "felzenszwalb", "none"),
         _slots("pocr/gt-none", "gt", "none"),
         _slots("pocr/gt-scratch", "gt", "scratch", policy="scratch_slots"),
         _flat("effnet", "effnet"),

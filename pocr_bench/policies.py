@@ -2,17 +2,20 @@
 
 A policy takes a dict of batch-first tensors, built by :func:`pocr_bench.inputs.policy_inputs`:
 
-- ``proprio``  (B, 9)            end-effector position, quaternion, finger opening, keyframes
-                                   reached so far (every policy)
+- ``proprio``  (B, P)            finger opening (and, with ``policy.proprio = "pose+gripper"``,
+                                   the end-effector pose), keyframes reached so far (every policy)
 - ``slots``    (B, k, D)         slot vectors: frozen embedding, location, valid flag
-- ``features`` (B, D)            a frozen whole-image feature (flat baselines)
+- ``features`` (B, D)            a frozen whole-image feature (flat baselines), or the
+                                   privileged object poses (``state``)
 - ``rgb``      (B, H, W, 3)      uint8 frames (Scratch, trained end to end)
 - ``masks``    (B, k, H, W)      bool slot masks (slot Scratch: each slot's masked frame)
 - ``crops``    (B, k, c, c, 3)   uint8 object crops (VIMA object tokens)
 
 Recurrent policies take the same entries with a time axis after the batch axis (B, T, ...).
-Policies are built from example inputs (the training frames), which fix their shapes. Float
-entries are standardised per feature with statistics of the training set (shared by all slots,
+Policies are built from example inputs (the training frames), which fix their shapes. Frozen
+embeddings (the first ``frozen_dim`` columns of ``slots`` or ``features``) are first projected
+onto their leading principal components, fitted on the examples (shared by all slots); see
+:class:`Reduce`. Float entries are then standardised per feature with statistics of the training set (shared by all slots,
 so set policies stay permutation invariant), stored as buffers so a saved policy carries them;
 constant features (a slot that is always valid) are only centred, and no feature is scaled up
 by more than 1 / MIN_STD.
@@ -41,11 +44,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from .config import PolicyConfig
+
 ACTION_DIM = 10
-PROPRIO_DIM = 9
 STANDARDISED = ("proprio", "slots", "features")
 MIN_STD = 0.01
-POLICIES = ("slot_mlp", "slot_attention", "flat_mlp", "scratch_flat", "scratch_slots", "vima", "rnn")
 
 
 def mlp(inputs: int, hidden=(256, 256), outputs: int = ACTION_DIM) -> nn.Sequential:
@@ -55,6 +58,55 @@ def mlp(inputs: int, hidden=(256, 256), outputs: int = ACTION_DIM) -> nn.Sequent
         width = size
     layers.append(nn.Linear(width, outputs))
     return nn.Sequential(*layers)
+
+
+class Reduce(nn.Module):
+    """Frozen embeddings onto their ``dims`` leading principal components, fitted on the examples.
+
+    Why: a 1280-d EfficientNet embedding per slot let the policy tell the training frames apart
+    by their appearance and ignore the slots' boxes, so rollouts failed where the same slots
+    without an embedding succeeded (see the README's "Learning stack"). The projection is fixed,
+    part of the policy, and applied to slot and flat features alike.
+    """
+
+    def __init__(self, examples: dict[str, np.ndarray], frozen_dim: int, dims: int):
+        super().__init__()
+        self.frozen_dim = frozen_dim if 0 < dims < frozen_dim else 0
+        self.key = next((k for k in ("slots", "features") if k in examples), None)
+        if not self.frozen_dim or self.key is None:
+            self.frozen_dim = 0
+            return
+        values = np.asarray(examples[self.key], dtype=np.float64)
+        if self.key == "slots":
+            values = values[values[..., -1] > 0.5]  # valid slots only: empty ones are all zero
+        values = torch.from_numpy(values.reshape(-1, values.shape[-1])[:, :frozen_dim])
+        mean = values.mean(0)
+        # Eigenvectors of the covariance, largest first, each signed so its largest entry is
+        # positive (eigh's signs are arbitrary): the same examples give the same projection.
+        _, vectors = torch.linalg.eigh(torch.cov((values - mean).T))
+        basis = vectors.flip(1)[:, :dims]
+        basis = basis * torch.sign(basis.gather(0, basis.abs().argmax(0, keepdim=True)))
+        self.register_buffer("mean", mean.float())
+        self.register_buffer("basis", basis.float())
+
+    @property
+    def output_dims(self) -> int:
+        return self.basis.shape[1] if self.frozen_dim else 0
+
+    def forward(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        if not self.frozen_dim:
+            return inputs
+        values = inputs[self.key].float()
+        reduced = (values[..., :self.frozen_dim] - self.mean) @ self.basis
+        return inputs | {self.key: torch.cat([reduced, values[..., self.frozen_dim:]], dim=-1)}
+
+    def numpy(self, examples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The reduction of numpy examples (to fit the standardisation on what it will see)."""
+        if not self.frozen_dim:
+            return examples
+        with torch.no_grad():
+            out = self({self.key: torch.from_numpy(np.asarray(examples[self.key], dtype=np.float32))})
+        return examples | {self.key: out[self.key].numpy()}
 
 
 class Standardize(nn.Module):
@@ -86,12 +138,21 @@ class Policy(nn.Module):
 
     recurrent = False
 
-    def __init__(self, examples: dict[str, np.ndarray]):
+    def __init__(self, examples: dict[str, np.ndarray], config: PolicyConfig, frozen_dim: int = 0, pca_dims: int = 0):
         super().__init__()
+        self.config = config
+        self.reduce = Reduce(examples, frozen_dim, pca_dims)
+        examples = self.reduce.numpy(examples)
         self.standardize = Standardize(examples)
+        self.proprio_dim = examples["proprio"].shape[-1]
+        self.slot_dim = examples["slots"].shape[-1] if "slots" in examples else 0
+        self.feature_dim = examples["features"].shape[-1] if "features" in examples else 0
+
+    def prepare(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return self.standardize(self.reduce(inputs))
 
     def forward(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.predict(self.standardize(inputs))
+        return self.predict(self.prepare(inputs))
 
     def predict(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
         raise NotImplementedError
@@ -105,21 +166,20 @@ class Policy(nn.Module):
 
 
 class SlotMLP(Policy):
-    def __init__(self, examples):
-        super().__init__(examples)
-        k, d = examples["slots"].shape[1:]
-        self.head = mlp(k * d + PROPRIO_DIM)
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
+        super().__init__(examples, config, frozen_dim, pca_dims)
+        self.head = mlp(examples["slots"].shape[1] * self.slot_dim + self.proprio_dim, config.hidden)
 
     def predict(self, x):
         return self.head(torch.cat([x["slots"].flatten(1), x["proprio"]], dim=1))
 
 
 class SlotAttention(Policy):
-    def __init__(self, examples, hidden: int = 256, heads: int = 4):
-        super().__init__(examples)
-        self.project = nn.Linear(examples["slots"].shape[-1], hidden)
-        self.attention = nn.MultiheadAttention(hidden, heads, batch_first=True)
-        self.head = mlp(hidden + PROPRIO_DIM)
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
+        super().__init__(examples, config, frozen_dim, pca_dims)
+        self.project = nn.Linear(self.slot_dim, config.attention_width)
+        self.attention = nn.MultiheadAttention(config.attention_width, config.attention_heads, batch_first=True)
+        self.head = mlp(config.attention_width + self.proprio_dim, config.hidden)
 
     def predict(self, x):
         tokens = self.project(x["slots"])
@@ -128,9 +188,9 @@ class SlotAttention(Policy):
 
 
 class FlatMLP(Policy):
-    def __init__(self, examples):
-        super().__init__(examples)
-        self.head = mlp(examples["features"].shape[-1] + PROPRIO_DIM)
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
+        super().__init__(examples, config, frozen_dim, pca_dims)
+        self.head = mlp(self.feature_dim + self.proprio_dim, config.hidden)
 
     def predict(self, x):
         return self.head(torch.cat([x["features"], x["proprio"]], dim=1))
@@ -142,12 +202,12 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
 
 
 class ScratchFlat(Policy):
-    def __init__(self, examples, image_size: int = 128, width: int = 32, embedding: int = 256):
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from .what.scratch import ScratchCNN
 
-        super().__init__(examples)
-        self.encoder = ScratchCNN(embedding, image_size, width)
-        self.head = mlp(embedding + PROPRIO_DIM)
+        super().__init__(examples, config)
+        self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
+        self.head = mlp(embedding + self.proprio_dim, config.hidden)
 
     def predict(self, x):
         return self.head(torch.cat([self.encoder(images_to_float(x["rgb"])), x["proprio"]], dim=1))
@@ -156,13 +216,12 @@ class ScratchFlat(Policy):
 class ScratchSlots(Policy):
     """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
 
-    def __init__(self, examples, image_size: int = 128, width: int = 32, embedding: int = 256):
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from .what.scratch import ScratchCNN
 
-        super().__init__(examples)
-        k, d = examples["slots"].shape[1:]
-        self.encoder = ScratchCNN(embedding, image_size, width)
-        self.head = mlp(k * (embedding + d) + PROPRIO_DIM)
+        super().__init__(examples, config)
+        self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
+        self.head = mlp(examples["slots"].shape[1] * (embedding + self.slot_dim) + self.proprio_dim, config.hidden)
 
     def predict(self, x):
         valid = x["masks"].flatten(2).bool().any(-1)                                # (B, k)
@@ -194,14 +253,15 @@ class CropCNN(nn.Module):
 class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 
-    def __init__(self, examples, cnn_width: int = 32, width: int = 128, heads: int = 4, layers: int = 2):
-        super().__init__(examples)
-        self.crop = CropCNN(width, cnn_width)
-        self.box = nn.Sequential(nn.Linear(examples["slots"].shape[-1], width), nn.ReLU(), nn.Linear(width, width))
-        self.proprio = nn.Linear(PROPRIO_DIM, width)
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, width: int = 128, layers: int = 2):
+        super().__init__(examples, config)
+        heads = config.attention_heads
+        self.crop = CropCNN(width, config.scratch_width)
+        self.box = nn.Sequential(nn.Linear(self.slot_dim, width), nn.ReLU(), nn.Linear(width, width))
+        self.proprio = nn.Linear(self.proprio_dim, width)
         layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True)
         self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
-        self.head = mlp(width)
+        self.head = mlp(width, config.hidden)
 
     def predict(self, x):
         crops, slots = x["crops"], x["slots"]
@@ -223,10 +283,10 @@ class RecurrentPolicy(Policy):
 
     recurrent = True
 
-    def __init__(self, examples, hidden: int = 400, layers: int = 2, embedding: int = 256):
-        super().__init__(examples)
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, hidden: int = 400, layers: int = 2, embedding: int = 256):
+        super().__init__(examples, config, frozen_dim, pca_dims)
         self.keys = [k for k in ("slots", "features") if k in examples]
-        width = sum(int(np.prod(examples[k].shape[1:])) for k in self.keys) + PROPRIO_DIM
+        width = (examples["slots"].shape[-2] * self.slot_dim if "slots" in examples else 0) + self.feature_dim + self.proprio_dim
         self.encode = nn.Sequential(nn.Linear(width, embedding), nn.LeakyReLU())
         self.lstm = nn.LSTM(embedding, hidden, layers, batch_first=True)
         self.head = nn.Linear(hidden, ACTION_DIM)
@@ -238,32 +298,28 @@ class RecurrentPolicy(Policy):
         return self.head(out), state
 
     def forward(self, inputs):
-        return self.predict(self.standardize(inputs))[0]
+        return self.predict(self.prepare(inputs))[0]
 
     def reset(self) -> None:
         self.state = None
 
     def act(self, inputs):
         step = {k: v[:, None] for k, v in inputs.items()}
-        out, self.state = self.predict(self.standardize(step), self.state)
+        out, self.state = self.predict(self.prepare(step), self.state)
         return out[:, -1]
 
 
-def build_policy(kind: str, examples: dict[str, np.ndarray], image_size: int = 128, cnn_width: int = 32) -> Policy:
-    """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics);
-    ``image_size`` and ``cnn_width`` size the CNNs that Scratch trains from pixels."""
-    if kind == "slot_mlp":
-        return SlotMLP(examples)
-    if kind == "slot_attention":
-        return SlotAttention(examples)
-    if kind == "flat_mlp":
-        return FlatMLP(examples)
-    if kind == "scratch_flat":
-        return ScratchFlat(examples, image_size, cnn_width)
-    if kind == "scratch_slots":
-        return ScratchSlots(examples, image_size, cnn_width)
-    if kind == "vima":
-        return VimaTokens(examples, cnn_width)
-    if kind == "rnn":
-        return RecurrentPolicy(examples)
-    raise ValueError(f"unknown policy {kind!r}: choose one of {', '.join(POLICIES)}")
+POLICY_CLASSES = {"slot_mlp": SlotMLP, "slot_attention": SlotAttention, "flat_mlp": FlatMLP, "scratch_flat": ScratchFlat,
+                  "scratch_slots": ScratchSlots, "vima": VimaTokens, "rnn": RecurrentPolicy}
+POLICIES = tuple(POLICY_CLASSES)
+
+
+def build_policy(kind: str, examples: dict[str, np.ndarray], config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0) -> Policy:
+    """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics).
+
+    ``frozen_dim``: how many leading columns of ``slots`` / ``features`` are a frozen embedding,
+    projected onto ``pca_dims`` principal components (0: kept whole).
+    """
+    if kind not in POLICY_CLASSES:
+        raise ValueError(f"unknown policy {kind!r}: choose one of {', '.join(POLICIES)}")
+    return POLICY_CLASSES[kind](examples, config or PolicyConfig(), frozen_dim, pca_dims)

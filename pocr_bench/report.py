@@ -1,13 +1,15 @@
 """Comparison tables and plots from result rows: CSV, Markdown, LaTeX and a PNG, shaped like the paper's.
 
-- the main table: methods x tasks (the paper's Table II), success rate (%) of the maximum each
-  seed reaches during training, mean ± s.e. over seeds;
+- the headline table: methods x tasks, success (%) at the final evaluation (the one with the
+  most rollouts), mean ± s.e. over seeds with a 95 % stratified-bootstrap CI (:mod:`pocr_bench.stats`);
+- the paper's protocol beside it: the maximum each seed reaches during training, mean ± s.e.;
 - ablations, found from the methods themselves: every group of methods that differ in exactly
   one attribute gives a table (the "what" encoder: Table I; location: bbox / centroid / none;
   where: SAM vs GT masks; screening on / off; policy: MLP vs self-attention vs BC-RNN);
 - in distribution vs unseen distractors for the tasks that have a variant;
 - success vs number of demos (PNG) when the run has a demo-count ablation;
-- failure attribution counts (segmentation miss, binding error, policy error) for slot methods.
+- failure attribution counts (segmentation miss, binding error, policy error) for slot methods;
+- ``claims.md``: the paper's directional claims with paired differences (:mod:`pocr_bench.claims`).
 
 Where a method reproduces a row of the paper, the paper's number is printed in its own column,
 headed "(paper)": it was measured in RLBench with 100 demos and 250k steps, not by this code.
@@ -39,6 +41,14 @@ def _mean_se(values) -> str:
     return f"{100 * values.mean():.1f} ± {100 * values.std(ddof=1) / np.sqrt(len(values)):.1f}"
 
 
+def _estimate_cell(rollouts) -> str:
+    """Per-seed rollout lists (a column of a group) -> 'mean ± s.e. [low, high]' in %."""
+    from .stats import estimate
+
+    per_seed = [list(r) for r in rollouts if isinstance(r, list) and r]
+    return estimate(per_seed).percent() if per_seed else ""
+
+
 def results_frame(rows: list[dict]) -> pd.DataFrame:
     records = []
     for r in rows:
@@ -46,6 +56,8 @@ def results_frame(rows: list[dict]) -> pd.DataFrame:
             "task": r["task"], "method": r["method"], "seed": r["seed"], "demos": r.get("demos"), "status": r["status"],
             "max_success": r.get("max_success"), "final_success": r.get("final_success"),
             "novel_max_success": r.get("novel_max_success"), "novel_final_success": r.get("novel_final_success"), "reason": r.get("reason", ""),
+            "final_rollouts": r.get("final_rollouts"), "novel_final_rollouts": r.get("novel_final_rollouts"),
+            "first_keyframe_error_m": r.get("first_keyframe_error_m"),
             "train_eval_s": (r.get("timings") or {}).get("train_eval_s"), "encode_s": (r.get("timings") or {}).get("encode_s"),
             "config_hash": r["config_hash"],
             **{f"failures_{kind}": (r.get("attribution") or {}).get(kind) for kind in KINDS},
@@ -60,11 +72,12 @@ def _ordered(names, order: list[str]) -> list[str]:
 
 
 def success_table(frame: pd.DataFrame, column: str = "max_success", methods=None, with_paper: bool = True) -> pd.DataFrame:
-    """Methods x tasks, mean ± s.e.; skipped methods say why; the paper's numbers beside ours."""
+    """Methods x tasks, mean ± s.e. (of a ``*_rollouts`` column: with its bootstrap CI); skipped
+    methods say why; the paper's numbers beside ours."""
     methods = _ordered(frame.method if methods is None else methods, list(METHODS))
     tasks = _ordered(frame.task, [*paper.TASKS, "pick_up_cup_novel_distractors"])
     done = frame[frame.status == "done"]
-    cells = done.groupby(["method", "task"])[column].apply(_mean_se)
+    cells = done.groupby(["method", "task"])[column].apply(_estimate_cell if column.endswith("_rollouts") else _mean_se)
     table = pd.DataFrame(index=pd.Index(methods, name="method"))
     for task in tasks:
         table[task] = [cells.get((m, task), "") for m in methods]
@@ -88,6 +101,16 @@ def markdown(table: pd.DataFrame) -> str:
     if isinstance(table.index, pd.MultiIndex):  # (task, method) rows as two columns
         return table.reset_index().to_markdown(index=False, disable_numparse=True)
     return table.to_markdown(disable_numparse=True)  # keep "40.0" as written, not re-parsed as 40
+
+
+def _group_name(attribute: str, names: list[str]) -> str:
+    """What the methods of an ablation group share, e.g. 'GT masks, bbox, slot_mlp'."""
+    method = get_method(names[0])
+    shared = {"where": f"{method.where} masks", "what": f"\"what\" {method.what}", "location": method.location,
+              "screening": f"screening {method.screening}", "policy": method.policy}
+    if method.representation != "slots":
+        shared = {"what": f"flat \"what\" {method.what}", "policy": method.policy}
+    return ", ".join(v for k, v in shared.items() if k != attribute and not (k == "screening" and method.screening is None))
 
 
 def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
@@ -146,36 +169,44 @@ def _write(path: Path, text: str) -> None:
     os.replace(staging, path)
 
 
-def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None) -> dict[str, Path]:
+def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None, binding: list[dict] | None = None) -> dict[str, Path]:
+    """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims table."""
+    from .claims import claims_markdown, test_claims
+
     directory = Path(directory)
     frame = results_frame(rows)
     demos = frame.demos.dropna()
     main_demos = demos.mode().iloc[0] if len(demos) else None
     main = frame if main_demos is None else frame[frame.demos.isna() | (frame.demos == main_demos)]
+    headline = success_table(main, "final_rollouts")
     table = success_table(main)
     paths = {"csv": directory / "results.csv", "markdown": directory / "results.md", "latex": directory / "results.tex", "rows": directory / "rows.json"}
-    _write(paths["csv"], frame.to_csv(index=False))
+    _write(paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False))
     demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
-    text = [f"# {title}", "", f"Success rate (%) of the maximum each seed reaches during training{demo_note}, mean ± s.e. over "
-            f"{main.seed.nunique()} seed(s). Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, "
-            "250k steps), not measured here.", "", markdown(table)]
+    rollouts = sorted({len(r) for r in main.final_rollouts if isinstance(r, list)})
+    text = [f"# {title}", "", f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
+            f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) [95 % stratified-bootstrap CI]. "
+            "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
+            "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.", "",
+            markdown(headline)]
     notes = skipped_notes(main)
     if notes:
         text += ["", "Skipped for missing checkpoints (`pocr-bench weights list` shows them all):", "", *notes]
-    final = success_table(main, "final_success", with_paper=False)
-    text += ["", "## Success at the end of training", "", markdown(final)]
-    latex = [table.to_latex(escape=True)]
+    text += ["", "## The maximum during training (the paper's protocol)", "",
+             "The maximum each seed reaches over the evaluations during training, mean ± s.e. over seeds. Earlier evaluations "
+             "may use fewer rollouts than the final one, so this maximum is biased upwards.", "", markdown(table)]
+    latex = [headline.to_latex(escape=True), table.to_latex(escape=True)]
     for attribute, groups in ablation_groups(list(dict.fromkeys(main.method))).items():
         for names in groups:
-            ablation = success_table(main, methods=names)
+            ablation = success_table(main, "final_rollouts", methods=names)
             if (ablation.drop(columns=[c for c in ablation.columns if c.endswith("(paper)")]) == "").all(axis=None):
                 continue
-            text += ["", f"## Ablation: {ABLATIONS[attribute]}", "", markdown(ablation)]
+            text += ["", f"## Ablation: {ABLATIONS[attribute]} ({_group_name(attribute, names)})", "", markdown(ablation)]
             latex.append(ablation.to_latex(escape=True))
     if main.novel_max_success.notna().any():
         done = main[(main.status == "done") & main.novel_max_success.notna()]
         for task, part in done.groupby("task"):
-            pairs = part.groupby("method", sort=False).agg(in_distribution=("max_success", _mean_se), novel_distractors=("novel_max_success", _mean_se))
+            pairs = part.groupby("method", sort=False).agg(in_distribution=("final_rollouts", _estimate_cell), novel_distractors=("novel_final_rollouts", _estimate_cell))
             text += ["", f"## {task}: in distribution vs unseen carrot and banana distractors", "", markdown(pairs)]
     attributed = main[(main.status == "done") & main[f"failures_{KINDS[0]}"].notna()]
     if len(attributed):
@@ -196,6 +227,10 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
         shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
         shown.columns = [f"{int(c)} demos" for c in shown.columns]
         text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", markdown(shown)]
+    if test_claims(rows) or binding:
+        paths["claims"] = directory / "claims.md"
+        _write(paths["claims"], claims_markdown(rows, binding))
+        text += ["", f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name})."]
     if manifest is not None:
         paths["manifest"] = directory / "manifest.json"
         _write(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")

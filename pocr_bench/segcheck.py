@@ -30,6 +30,7 @@ class Demo:
     proprio: np.ndarray
     actions: np.ndarray
     is_keyframe: np.ndarray
+    object_poses: np.ndarray  # (frames, task objects, 7): privileged poses (xyz, quat xyzw) at each stored frame
 
 
 def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
@@ -43,7 +44,8 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
             data = f["data"]
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in data.attrs.items()}
             names = sorted(data, key=lambda n: int(n.split("_")[1]))[:max_demos]
-            demos = [Demo(n, *(data[n][key][()] for key in ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe"))) for n in names]
+            demos = [Demo(n, *(data[n][key][()] for key in ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe")),
+                          data[n]["dense/object_poses"][()][data[n]["frame_index"][()]]) for n in names]
     except (OSError, KeyError) as e:
         raise UsageError(f"{path} is not a pocr-bench demo file ({e}): collect one with `pocr-bench collect`") from None
     if not demos:

@@ -21,7 +21,8 @@ import numpy as np
 from .where.binding import location_features
 from .where.pipeline import WhereConfig
 
-CACHE_VERSION = 2
+CACHE_VERSION = 3
+CACHED_LOCATIONS = ("bbox", "centroid")  # a cached encoding serves every location variant
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,8 @@ class SlotConfig:
     location: str = "bbox"
 
     def key(self) -> str:
-        text = json.dumps({"version": CACHE_VERSION, **asdict(self)}, sort_keys=True)
+        # The location is left out: the cache holds every kind (see CACHED_LOCATIONS).
+        text = json.dumps({"version": CACHE_VERSION, **{k: v for k, v in asdict(self).items() if k != "location"}}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -40,8 +42,9 @@ SLOT_VIEWS = {"scratch": "masks", "crops": "crops"}
 CROP_SIZE = 32
 
 
-def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str, view: str | None = None) -> dict[str, np.ndarray]:
-    """Bind and encode one episode's frames in order (binding tracks objects through time)."""
+def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...], view: str | None = None) -> dict[str, np.ndarray]:
+    """Bind and encode one episode's frames in order (binding tracks objects through time);
+    ``location`` may name several kinds (then ``locations_<kind>`` for each)."""
     pipeline.new_episode()
     bindings = [pipeline(frame, None if seg is None else seg[t]) for t, frame in enumerate(rgb)]
     masks = np.stack([b.binding.masks for b in bindings])            # (T, k, H, W)
@@ -49,10 +52,13 @@ def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, l
     return slot_arrays(encoder, rgb, masks, valid, location, view)
 
 
-def slot_arrays(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, location: str, view: str | None = None) -> dict[str, np.ndarray]:
-    """(T, H, W, 3) frames and their bound (T, k, H, W) masks -> the slot arrays of the cache."""
-    locations = np.stack([location_features(m, v, location) for m, v in zip(masks, valid)])
-    out = {"embeddings": encode_slots(encoder, rgb, masks, valid), "locations": locations.astype(np.float32), "valid": valid}
+def slot_arrays(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, location: str | tuple[str, ...], view: str | None = None) -> dict[str, np.ndarray]:
+    """(T, H, W, 3) frames and their bound (T, k, H, W) masks -> the slot arrays of the cache:
+    ``locations`` of one kind, or ``locations_<kind>`` for each of several."""
+    out = {"embeddings": encode_slots(encoder, rgb, masks, valid), "valid": valid}
+    for kind in (location,) if isinstance(location, str) else location:
+        locations = np.stack([location_features(m, v, kind) for m, v in zip(masks, valid)]).astype(np.float32)
+        out["locations" if isinstance(location, str) else f"locations_{kind}"] = locations
     if view == "masks":
         out["masks"] = masks & valid[..., None, None]
     elif view == "crops":
@@ -136,10 +142,19 @@ class _CachedEncoding:
 
     def load(self) -> dict[str, np.ndarray]:
         arrays = load_cache(self.path)
-        if arrays is None:
-            arrays = self._compute()
-            save_cache(self.path, arrays)
-            self.rebuilt = True
+        if arrays is not None:
+            return arrays
+        import fcntl
+
+        # Parallel runs of one dataset wait for whichever started encoding it, then read its file.
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path.with_name(f".{self.path.name}.lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            arrays = load_cache(self.path)
+            if arrays is None:
+                arrays = self._compute()
+                save_cache(self.path, arrays)
+                self.rebuilt = True
         return arrays
 
     def _compute(self) -> dict[str, np.ndarray]:
@@ -197,7 +212,7 @@ class SlotDataset(_CachedEncoding):
 
     def _compute(self) -> dict[str, np.ndarray]:
         _, demos = self._read()
-        parts = [self.representation.episode(d.rgb, d.seg) for d in demos]
+        parts = [self.representation.episode(d.rgb, d.seg, CACHED_LOCATIONS) for d in demos]
         out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         if "masks" in out:  # a bit per pixel on disk
@@ -207,6 +222,9 @@ class SlotDataset(_CachedEncoding):
 
     def load(self) -> dict[str, np.ndarray]:
         arrays = super().load()
+        location = self.config.location
+        cached = {kind: arrays.pop(f"locations_{kind}") for kind in CACHED_LOCATIONS}
+        arrays["locations"] = cached[location] if location in cached else np.zeros(arrays["valid"].shape + (0,), dtype=np.float32)
         if "mask_width" in arrays:
             arrays["masks"] = np.unpackbits(arrays["masks"], axis=-1, count=int(arrays.pop("mask_width"))).astype(bool)
         return arrays
@@ -240,8 +258,8 @@ class SlotRepresentation:
         encoder = None if view else build_encoder(config.what, weights_dir)
         return cls(pipeline, encoder, config.location, view)
 
-    def episode(self, rgb: np.ndarray, seg: np.ndarray | None) -> dict[str, np.ndarray]:
-        return encode_episode(self.pipeline, self.encoder, rgb, seg, self.location, self.view)
+    def episode(self, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        return encode_episode(self.pipeline, self.encoder, rgb, seg, location or self.location, self.view)
 
     def new_episode(self) -> None:
         self.pipeline.new_episode()

@@ -13,11 +13,13 @@ import json
 import os
 import platform
 import subprocess
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
 from .errors import UsageError
 from .methods import Method, get_method
 
@@ -26,16 +28,12 @@ GENERALISATION = {"pick_up_cup": "pick_up_cup_novel_distractors"}
 
 @dataclass(frozen=True)
 class Preset:
+    """A sweep: which tasks, methods and seeds, and the one configuration every run shares."""
+
     tasks: tuple[str, ...]
     methods: tuple[str, ...]
     seeds: tuple[int, ...]
-    demos: int
-    steps: int
-    eval_every: int
-    eval_episodes: int
-    image_size: int = 128          # camera image side
-    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
-    scratch_width: int = 32        # their first layer's channels
+    config: RunConfig
     # The success-vs-demos ablation: these methods on these tasks with each demo count.
     demo_counts: tuple[int, ...] = ()
     demo_methods: tuple[str, ...] = ()
@@ -44,26 +42,44 @@ class Preset:
 
     @property
     def collected_demos(self) -> int:
-        return max((self.demos, *self.demo_counts))
+        return max((self.config.data.demos, *self.demo_counts))
 
 
+def _config(demos, steps, every, episodes, final_episodes, scratch_image_size=128, scratch_width=32, device="cpu") -> RunConfig:
+    return RunConfig(
+        data=DataConfig(demos=demos), train=TrainConfig(steps=steps),
+        policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
+        evaluation=EvaluationConfig(every=every, episodes=episodes, final_episodes=final_episodes), compute=ComputeConfig(device=device),
+    )
+
+
+# The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
+PAPER_ROWS = ("pocr/sam-liv", "liv")
 PRESETS = {
-    "smoke": Preset(("pick_up_cup",), ("pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
-                    demos=4, steps=120, eval_every=60, eval_episodes=2, scratch_image_size=64, scratch_width=8),
+    "smoke": Preset(("pick_up_cup",), ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
+                    _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8)),
     # Sized for about 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's protocol.
     "default": Preset(
         ("pick_up_cup", "close_box"),
-        ("pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", "pocr/sam-liv", "liv"),
-        (0,), demos=20, steps=1500, eval_every=750, eval_episodes=10, scratch_image_size=64, scratch_width=8,
+        ("state", "pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", *PAPER_ROWS), (0,),
+        _config(20, 1500, 750, 10, 10, scratch_image_size=64, scratch_width=8),
         demo_counts=(10,), demo_methods=("pocr/gt-effnet", "effnet"), demo_tasks=("pick_up_cup",),
+    ),
+    # The comparison at this machine's scale: the paper's 100 demos, 3 seeds, 50 final rollouts.
+    "study": Preset(
+        ("pick_up_cup", "put_rubbish_in_bin", "close_box"),
+        ("state", "pocr/gt-effnet", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-effnet/no-screen", "pocr/felzenszwalb-none",
+         "pocr/felzenszwalb-effnet/centroid", "pocr/felzenszwalb-effnet/no-loc", "pocr/gt-none", "effnet", "scratch", "vima/gt",
+         "pocr/sam-liv", "pocr/sam-none", "pocr/gt-liv", "liv", "r3m", "imagenet"),
+        (0, 1, 2), _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
     ),
     "paper": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants", "close_box", "close_laptop_lid"),
-        ("pocr/sam-liv", "pocr/sam-r3m", "pocr/sam-imagenet", "pocr/sam-scratch", "pocr/sam-none", "pocr/sam-none/centroid",
+        ("state", "pocr/sam-liv", "pocr/sam-r3m", "pocr/sam-imagenet", "pocr/sam-scratch", "pocr/sam-none", "pocr/sam-none/centroid",
          "pocr/sam-liv/centroid", "pocr/sam-liv/no-loc", "pocr/sam-r3m/no-loc", "pocr/sam-imagenet/no-loc", "pocr/sam-scratch/no-loc",
          "pocr/sam-liv/no-screen", "pocr/gt-liv", "liv", "r3m", "imagenet", "scratch", "vima/gt",
          "pocr/sam-liv/rnn", "liv/rnn", "r3m/rnn", "imagenet/rnn"),
-        (0, 1, 2), demos=100, steps=250_000, eval_every=25_000, eval_episodes=100,
+        (0, 1, 2), _config(100, 250_000, 25_000, 100, 100, device="cuda"),
         demo_counts=(10, 25, 50), demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"), demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
         gpus_per_job=0.25,
     ),
@@ -79,17 +95,17 @@ class Job:
 
 
 def jobs_of(preset: Preset) -> list[Job]:
-    jobs = [Job(t, m, s, preset.demos) for t in preset.tasks for m in preset.methods for s in preset.seeds]
-    jobs += [Job(t, m, s, n) for t in preset.demo_tasks for m in preset.demo_methods for s in preset.seeds for n in preset.demo_counts if n != preset.demos]
+    demos = preset.config.data.demos
+    # Seed by seed: a sweep stopped early has every method on every task with the same seeds.
+    jobs = [Job(t, m, s, demos) for s in preset.seeds for t in preset.tasks for m in preset.methods]
+    jobs += [Job(t, m, s, n) for t in preset.demo_tasks for m in preset.demo_methods for s in preset.seeds for n in preset.demo_counts if n != demos]
     return jobs
 
 
-def config_hash(preset: Preset, job: Job) -> str:
-    # What a run's result depends on: its job and the preset's sizes. The lists of jobs are left
-    # out (adding a method must not redo finished runs), and so is the number of demos collected,
-    # as a run trains on the first `job.demos`, the same whatever the file holds.
-    sizes = {k: v for k, v in asdict(preset).items() if k not in ("tasks", "methods", "seeds", "demos", "demo_counts", "demo_methods", "demo_tasks", "gpus_per_job")}
-    text = json.dumps({"preset": sizes, "job": asdict(job), "method": asdict(get_method(job.method))}, sort_keys=True)
+def config_hash(config: RunConfig, job: Job) -> str:
+    """What a run's result depends on: the whole configuration tree, the job and the method. The
+    lists of jobs are left out, so adding a method or a seed redoes no finished run."""
+    text = json.dumps({"config": config.to_dict(), "job": asdict(job), "method": asdict(get_method(job.method))}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -121,26 +137,78 @@ def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
 
     path = out / "demos" / f"{task}.h5"
     if not path.is_file():
-        collect(task, preset.collected_demos, seed=0, out_dir=path.parent, image_size=preset.image_size, progress=False)
+        data = preset.config.data
+        collect(task, preset.collected_demos, seed=data.collection_seed, out_dir=path.parent, image_size=data.image_size, progress=False)
     return path
 
 
-def _representation(method: Method, data: Path, demos: tuple, cache: Path, weights_dir):
+def _representation(method: Method, config: RunConfig, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
     """Per-frame arrays of every stored frame (cached) and the observer that makes them online;
     ``demos`` is the file, already read."""
-    from .evaluate import Observer
-    from .slots import FlatDataset, SlotConfig, SlotDataset
-    from .where.pipeline import WhereConfig
+    import numpy as np
 
+    from .evaluate import Observer
+    from .inputs import randomised_headings, state_features
+    from .slots import FlatDataset, SlotConfig, SlotDataset
+    from .taskspec import load_task
+
+    proprio = config.policy.proprio
+    if method.representation == "state":
+        spec = load_task(task)
+        features = state_features(np.concatenate([d.object_poses for d in demos[1]]), randomised_headings(spec))
+        return {"features": features}, Observer(method, proprio_kind=proprio, state_task=spec)
     if method.representation == "slots":
-        config = SlotConfig(WhereConfig(method.where, screening=method.screening), method.what, method.location)
-        dataset = SlotDataset(data, config, cache, weights_dir, demos)
-        return dataset.load(), Observer(method, representation=dataset.representation)
+        where = replace(config.where, segmenter=method.where, screening=method.screening)
+        dataset = SlotDataset(data, SlotConfig(where, method.what, method.location), cache, weights_dir, demos)
+        return dataset.load(), Observer(method, representation=dataset.representation, proprio_kind=proprio)
     if method.what == "scratch":
-        return {}, Observer(method)
+        return {}, Observer(method, proprio_kind=proprio)
     from .what import build_encoder
 
-    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=build_encoder(method.what, weights_dir))
+    encoder = build_encoder(method.what, weights_dir, config.compute.device)
+    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=encoder, proprio_kind=proprio)
+
+
+@dataclass
+class TrainingFrames:
+    """A run's training set: the policy inputs, targets and episode structure of the stored
+    frames of its first ``demos`` episodes (every frame of the file is encoded once)."""
+
+    inputs: dict
+    actions: "np.ndarray"
+    episodes: "np.ndarray"
+    is_keyframe: "np.ndarray"
+
+    @classmethod
+    def of(cls, method: Method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0) -> "TrainingFrames":
+        """Episodes ``first`` .. ``first + count - 1`` of the file (``arrays``: its encoded frames)."""
+        import numpy as np
+
+        from .inputs import keyframes_done, policy_inputs
+
+        episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
+        keep = (episode >= first) & (episode < first + count)
+
+        def stored(key: str):
+            return np.concatenate([getattr(d, key) for d in demos])[keep]
+
+        arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
+        is_keyframe = stored("is_keyframe")
+        inputs = policy_inputs(method, arrays, stored("rgb"), stored("proprio"), keyframes_done(episode[keep], is_keyframe), config.policy.proprio)
+        return cls(inputs, stored("actions"), episode[keep], is_keyframe)
+
+
+def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: Job) -> None:
+    """A reused demo file must be the one this configuration collects: same task, collection
+    seed and image size, and at least as many demos as the run trains on."""
+    data = preset.config.data
+    found = {"task": attrs.get("task"), "seed": attrs.get("seed"), "image_size": attrs.get("image_size")}
+    wanted = {"task": job.task, "seed": data.collection_seed, "image_size": data.image_size}
+    for key, value in wanted.items():
+        if found[key] is None or str(found[key]) != str(value) and not (key == "task" and Path(str(value)).stem == found[key]):
+            raise UsageError(f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: delete the file (it is collected again) or use another --out")
+    if stored < job.demos:
+        raise UsageError(f"{path} holds {stored} demos, but this run trains on {job.demos}: delete the file (it is collected again) or use another --out")
 
 
 def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:
@@ -153,54 +221,48 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     from . import make_env
     from .demos.dataset import package_versions, write_json_atomic
     from .evaluate import evaluate, evaluation_seeds
-    from .inputs import keyframes_done, policy_inputs
     from .segcheck import read_demos
-    from .train import TrainConfig, train
+    from .train import train
 
+    config = preset.config
     method = get_method(job.method)
     row = {
-        "task": job.task, "method": method.name, "seed": job.seed, "demos": job.demos, "preset": asdict(preset),
-        "config_hash": config_hash(preset, job), "versions": package_versions() | {"torch": torch.__version__}, "commit": git_commit(),
+        "task": job.task, "method": method.name, "seed": job.seed, "demos": job.demos, "config": config.to_dict(),
+        "config_hash": config_hash(config, job), "versions": package_versions() | {"torch": torch.__version__}, "commit": git_commit(),
     }
     missing = missing_weights(method, weights_dir)
     if missing:
         row |= {"status": "skipped", "reason": f"weights missing: {missing[0]}"}
         write_json_atomic(row_path(out, job), row)
         return row
-    if os.environ.get("POCR_WORKER"):  # parallel workers share the cores: one thread each
-        torch.set_num_threads(1)
+    # The same thread count however the run was started (in-process, worker, Ray, resumed):
+    # it changes the order of floating-point sums, so results depend on it.
+    torch.set_num_threads(config.compute.threads)
 
     timings = {}
     start = time.perf_counter()
     data = ensure_demos(job.task, preset, out)
     read = read_demos(data)
-    demos = read[1]
+    check_demo_file(read[0], len(read[1]), data, preset, job)
     timings["demos_s"] = time.perf_counter() - start
 
     start = time.perf_counter()
-    arrays, observer = _representation(method, data, read, out / "cache", weights_dir)
+    arrays, observer = _representation(method, config, job.task, data, read, out / "cache", weights_dir)
     timings["encode_s"] = time.perf_counter() - start
-    # Every stored frame is encoded once per file; a run trains on its first `demos` episodes.
-    episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
-    keep = episode < job.demos
+    frames = TrainingFrames.of(method, config, read[1], arrays, job.demos)
 
-    def frames(key: str) -> np.ndarray:
-        return np.concatenate([getattr(d, key) for d in demos])[keep]
-
-    arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
-    is_keyframe = frames("is_keyframe")
-    inputs = policy_inputs(method, arrays, frames("rgb"), frames("proprio"), keyframes_done(episode[keep], is_keyframe))
-
-    envs = {name: make_env(name, image_size=preset.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
-    seeds = evaluation_seeds(preset.eval_episodes)
-    evaluations = len(range(preset.eval_every, preset.steps + 1, preset.eval_every)) + (preset.steps % preset.eval_every != 0)
+    envs = {name: make_env(name, image_size=config.data.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
+    every, steps = config.evaluation.every, config.train.steps
+    evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
     evaluated, novel_curve, final = 0, [], {}
 
     def evaluate_policy(policy):
-        # The last evaluation's failures are attributed in the row and its first rollouts recorded.
+        # The last evaluation has the most rollouts (the tables' confidence intervals use them);
+        # its failures are attributed in the row and its first rollouts recorded.
         nonlocal evaluated
         evaluated += 1
         last = evaluated == evaluations
+        seeds = evaluation_seeds(config.evaluation.final_episodes if last else config.evaluation.episodes)
         record = out / "rerun" / row_path(out, job).stem if last and rerun_episodes else None
         success = 0.0
         for name, env in envs.items():
@@ -213,69 +275,100 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
                 novel_curve.append(result.success_rate)
         return success
 
-    config = TrainConfig(preset.steps, eval_every=preset.eval_every, seed=job.seed, scratch_image_size=preset.scratch_image_size, scratch_width=preset.scratch_width)
-    _, result = train(method.policy, inputs, frames("actions"), config, evaluate_policy, episode[keep], is_keyframe)
+    _, result = train(method.policy, frames.inputs, frames.actions, config.train, job.seed, evaluate_policy, every, frames.episodes, frames.is_keyframe,
+                      config.policy, method.frozen_dim, config.what.pca_dims, config.compute.device)
     for env in envs.values():
         env.close()
     timings["train_eval_s"] = result.seconds
+    main = final[job.task]
     row |= {
         "status": "done",
         "curve": result.curve,
         "max_success": result.max_success,
         "final_success": result.final_success,
+        "final_rollouts": [int(s) for s in main.successes],
+        "first_keyframe_error_m": float(np.mean(main.first_keyframe_errors)),
         "final_loss": float(np.mean(result.losses[-20:])),
         "timings": timings,
-        "frames": int(keep.sum()),
+        "frames": len(frames.actions),
         "recordings": [path for name in envs for path in final[name].recordings],
     }
     if method.representation == "slots":
-        row["attribution"] = final[job.task].attribution_counts()
+        row["attribution"] = main.attribution_counts()
     if job.task in GENERALISATION:
-        row |= {"novel_task": GENERALISATION[job.task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve), "novel_final_success": novel_curve[-1]}
+        novel = final[GENERALISATION[job.task]]
+        row |= {"novel_task": GENERALISATION[job.task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve),
+                "novel_final_success": novel_curve[-1], "novel_final_rollouts": [int(s) for s in novel.successes]}
         if method.representation == "slots":
-            row["novel_attribution"] = final[GENERALISATION[job.task]].attribution_counts()
+            row["novel_attribution"] = novel.attribution_counts()
     write_json_atomic(row_path(out, job), row)
     return row
 
 
 def _worker(args):
-    os.environ["POCR_WORKER"] = "1"
     return run_one(*args)
 
 
 EXECUTORS = ("local", "ray")
 
 
-def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, workers: int = 1, weights_dir=None, progress: bool = True,
+def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overrides=()) -> Preset:
+    """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
+    ``overrides`` (``KEY=VALUE``) applied to its configuration."""
+    from .config import with_overrides
+
+    if preset_name not in PRESETS:
+        raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
+    preset = PRESETS[preset_name]
+    preset = replace(preset, tasks=tuple(tasks or preset.tasks), methods=tuple(methods or preset.methods),
+                     seeds=tuple(preset.seeds if seeds is None else seeds), config=with_overrides(preset.config, overrides))
+    if tasks or methods:  # an explicit selection narrows the demo-count ablation too
+        preset = replace(preset, demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks), demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods))
+    return preset
+
+
+def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=None) -> dict | None:
+    """The row at ``path`` if it is a finished run of this configuration; None when it must be
+    (re)done: missing, damaged (with a warning), of another configuration, or skipped for a
+    reason that no longer holds (the weights have appeared)."""
+    if not path.is_file():
+        return None
+    try:
+        row = json.loads(path.read_text())
+        if not isinstance(row, dict):
+            raise ValueError("not a JSON object")
+    except (OSError, ValueError) as e:
+        print(f"pocr-bench: warning: {path} is damaged ({e}); the run is redone", file=sys.stderr)
+        return None
+    if row.get("config_hash") != expected_hash:
+        return None
+    if row.get("status") == "skipped" and not missing_weights(method, weights_dir):
+        return None
+    return row
+
+
+def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, progress: bool = True,
               executor: str = "local", address: str | None = None, rerun_episodes: int = 0) -> list[dict]:
-    """Every job of the preset (narrowed by tasks / methods / seeds) that has no finished row yet,
-    on local worker processes or a Ray cluster; returns all rows, finished before or now."""
+    """Every job of the preset that has no finished row yet, on local worker processes or a Ray
+    cluster; returns all rows, finished before or now."""
     from tqdm import tqdm
 
     from .taskspec import load_task
 
-    if preset_name not in PRESETS:
-        raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
-    preset = PRESETS[preset_name]
-    preset = replace(preset, tasks=tuple(tasks or preset.tasks), methods=tuple(methods or preset.methods), seeds=tuple(preset.seeds if seeds is None else seeds))
-    if tasks or methods:  # an explicit selection narrows the demo-count ablation too
-        preset = replace(preset, demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks), demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods))
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
         get_method(name)
-    out = Path(out or f"runs/{preset_name}")
+    out = Path(out)
     pending, rows = [], []
     for job in jobs_of(preset):
-        path = row_path(out, job)
-        if path.is_file():
-            row = json.loads(path.read_text())
-            if row.get("config_hash") == config_hash(preset, job):
-                rows.append(row)
-                continue
-        pending.append((preset, job, out, weights_dir, rerun_episodes))
+        row = finished_row(row_path(out, job), config_hash(preset.config, job), get_method(job.method), weights_dir)
+        if row is not None:
+            rows.append(row)
+        else:
+            pending.append((preset, job, out, weights_dir, rerun_episodes))
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
         ensure_demos(task, preset, out)
@@ -295,15 +388,32 @@ def run_sweep(preset_name: str, tasks=None, methods=None, seeds=None, out=None, 
     invocation = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)), "sweep_s": round(time.perf_counter() - start, 1),
                   "ran": len(pending), "read_back": len(rows) - len(pending), "executor": executor, "workers": workers, "commit": git_commit()}
     path = out / "manifest.json"
-    history = json.loads(path.read_text()).get("invocations", []) if path.is_file() else []
     manifest = {
-        "preset": asdict(preset), "config_hashes": {row_path(out, job).stem: config_hash(preset, job) for job in jobs_of(preset)},
+        "preset": asdict(preset), "config": preset.config.to_dict(), "config_digest": preset.config.digest(),
+        "config_hashes": {row_path(out, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)},
         "versions": package_versions(), "runs": len(rows), "stage_s_summed_over_runs": stages,
         "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()},
-        "invocations": history + [invocation],  # every start of this sweep, the first one did the work
+        "invocations": _manifest_history(path) + [invocation],  # every start of this sweep, the first one did the work
     }
     write_json_atomic(path, manifest)
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
+
+
+def _manifest_history(path: Path) -> list[dict]:
+    """The invocations a previous manifest recorded; a damaged one is set aside (with a warning)
+    and the history starts again."""
+    if not path.is_file():
+        return []
+    try:
+        history = json.loads(path.read_text()).get("invocations", [])
+        if not isinstance(history, list):
+            raise ValueError("its invocations are not a list")
+        return history
+    except (OSError, ValueError, AttributeError) as e:
+        aside = path.with_name(f"{path.name}.damaged-{int(time.time())}")
+        os.replace(path, aside)
+        print(f"pocr-bench: warning: {path} was damaged ({e}); set aside as {aside.name} and rebuilt", file=sys.stderr)
+        return []
 
 
 def _execute(pending: list[tuple], executor: str, workers: int, address: str | None, gpus_per_job: float):

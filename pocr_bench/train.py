@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from .config import PolicyConfig, TrainConfig
 from .policies import build_policy
 
 WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
@@ -43,17 +44,6 @@ def decode_action(prediction: np.ndarray) -> np.ndarray:
     y = b / max(np.linalg.norm(b), 1e-8)
     quat = Rotation.from_matrix(np.stack([x, y, np.cross(x, y)], axis=1)).as_quat()
     return np.concatenate([position, quat, [1.0 if prediction[9] >= 0.5 else 0.0]]).astype(np.float32)
-
-
-@dataclass
-class TrainConfig:
-    steps: int = 2000
-    batch_size: int = 128
-    learning_rate: float = 5e-4
-    eval_every: int = 500
-    seed: int = 0
-    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
-    scratch_width: int = 32        # their first layer's channels
 
 
 @dataclass
@@ -86,38 +76,66 @@ def sequences(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
     return out
 
 
-def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, config: TrainConfig, evaluate=None,
-          episodes: np.ndarray | None = None, is_keyframe: np.ndarray | None = None) -> tuple[torch.nn.Module, TrainResult]:
+def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, config: TrainConfig, seed: int = 0, evaluate=None,
+          eval_every: int | None = None, episodes: np.ndarray | None = None, is_keyframe: np.ndarray | None = None,
+          policy_config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0, device: str = "cpu") -> tuple[torch.nn.Module, TrainResult]:
     """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.inputs`) -> next keyframe.
 
-    ``evaluate(policy) -> success rate`` is called every ``eval_every`` steps and at the end.
-    Recurrent policies also need each frame's ``episodes`` index and ``is_keyframe`` flag.
+    Inputs and targets are moved to ``device`` once; every batch is drawn there by a seeded
+    generator, so a step costs only the model. ``evaluate(policy) -> success rate`` is called
+    every ``eval_every`` steps and at the end. Recurrent policies also need each frame's
+    ``episodes`` index and ``is_keyframe`` flag. ``frozen_dim`` / ``pca_dims``: see
+    :func:`pocr_bench.policies.build_policy`.
     """
-    torch.manual_seed(config.seed)
-    rng = np.random.default_rng(config.seed)
-    policy = build_policy(policy_kind, inputs, config.scratch_image_size, config.scratch_width)
+    torch.manual_seed(seed)
+    policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64)))
-    index = sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
+    tensors = {key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()}
+    y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64))).to(device)
+    index = torch.from_numpy(sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]).to(device)
+    generator = torch.Generator(device=device).manual_seed(seed)
+    batch_size = min(config.batch_size, len(index))
+    eval_every = eval_every or config.steps
     result = TrainResult()
+    losses = torch.zeros(config.steps, device=device)
     start = time.perf_counter()
+    policy.train()
     for step in range(1, config.steps + 1):
-        policy.train()
-        rows = index[rng.integers(0, len(index), size=min(config.batch_size, len(index)))]
-        frames = np.maximum(rows, 0) if policy.recurrent else rows[:, 0]
-        batch = {key: torch.from_numpy(values[frames]) for key, values in inputs.items()}
+        rows = index[torch.randint(len(index), (batch_size,), device=device, generator=generator)]
+        frames = rows.clamp(min=0) if policy.recurrent else rows[:, 0]
+        batch = {key: values[frames] for key, values in tensors.items()}
         error = (policy(batch) - y[frames]).pow(2).mean(-1)
         if policy.recurrent:
-            present = torch.from_numpy(rows >= 0).float()
+            present = (rows >= 0).float()
             loss = (error * present).sum() / present.sum()
         else:
             loss = error.mean()
-        optimiser.zero_grad()
+        optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()
-        result.losses.append(loss.item())
-        if evaluate is not None and (step % config.eval_every == 0 or step == config.steps):
+        losses[step - 1] = loss.detach()
+        if evaluate is not None and (step % eval_every == 0 or step == config.steps):
             policy.eval()
             result.curve.append((step, float(evaluate(policy))))
+            policy.train()
+    policy.eval()
+    result.losses = losses.cpu().tolist()
     result.seconds = time.perf_counter() - start
     return policy, result
+
+
+def validation_loss(policy, inputs: dict[str, np.ndarray], actions: np.ndarray, device: str = "cpu") -> dict[str, float]:
+    """A feed-forward policy's errors on held-out frames: the MSE of its targets and, per part of
+    the keyframe, the position error (m), the rotation error (rad) and the gripper error rate."""
+    with torch.no_grad():
+        batch = {key: torch.from_numpy(np.ascontiguousarray(v)).to(device) for key, v in inputs.items()}
+        predicted = policy(batch).cpu().numpy()
+    target = encode_actions(np.asarray(actions, dtype=np.float64))
+    decoded = np.stack([decode_action(p) for p in predicted])
+    angle = (Rotation.from_quat(decoded[:, 3:7]) * Rotation.from_quat(actions[:, 3:7]).inv()).magnitude()
+    return {
+        "mse": float(((predicted - target) ** 2).mean()),
+        "position_m": float(np.linalg.norm(decoded[:, :3] - actions[:, :3], axis=1).mean()),
+        "rotation_rad": float(angle.mean()),
+        "gripper_error": float((decoded[:, 7] != actions[:, 7]).mean()),
+    }

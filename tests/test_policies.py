@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 
+from pocr_bench.config import PolicyConfig, TrainConfig
 from pocr_bench.methods import METHODS, get_method
 from pocr_bench.policies import ACTION_DIM, POLICIES, build_policy
-from pocr_bench.train import TrainConfig, decode_action, encode_actions, sequences, train
+from pocr_bench.train import decode_action, encode_actions, sequences, train
 
 
 def _examples(n=6, k=5, d=12, size=32, seed=0):
@@ -23,7 +24,7 @@ def _examples(n=6, k=5, d=12, size=32, seed=0):
     crops = np.zeros((n, k, 32, 32, 3), dtype=np.uint8)
     crops[:, :3] = rng.integers(1, 255, (n, 3, 32, 32, 3))
     return {
-        "proprio": rng.normal(size=(n, 9)).astype(np.float32),
+        "proprio": rng.normal(size=(n, 2)).astype(np.float32),
         "slots": rng.normal(size=(n, k, d)).astype(np.float32),
         "features": rng.normal(size=(n, 40)).astype(np.float32),
         "rgb": rng.integers(0, 255, (n, size, size, 3), dtype=np.uint8),
@@ -49,7 +50,7 @@ def _batch(examples, kind):
 @pytest.mark.parametrize("kind", POLICIES)
 def test_policy_shapes(kind):
     examples = _examples()
-    policy = build_policy(kind, _only(examples, kind), image_size=32)
+    policy = build_policy(kind, _only(examples, kind), PolicyConfig(scratch_image_size=32))
     batch = _batch(examples, kind)
     if policy.recurrent:  # (B, T, ...) in, (B, T, 10) out
         batch = {k: v[None].expand(2, *v.shape) for k, v in batch.items()}
@@ -103,8 +104,12 @@ def test_proprioception_counts_the_keyframes_reached():
     episodes = np.array([0, 0, 0, 1, 1])
     done = keyframes_done(episodes, np.array([False, True, True, False, True]))
     assert done.tolist() == [0, 1, 2, 0, 1]  # a rollout's step counter at the same states
-    inputs = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, np.ones((5, 8)), done)
-    assert inputs["proprio"].shape == (5, 9) and inputs["proprio"][:, -1].tolist() == [0, 1, 2, 0, 1]
+    proprio = np.arange(40, dtype=np.float32).reshape(5, 8)
+    inputs = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done)
+    # By default the finger opening and the count, as ARM gives: the end-effector pose is left out.
+    assert inputs["proprio"].tolist() == [[7, 0], [15, 1], [23, 2], [31, 0], [39, 1]]
+    with_pose = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done, "pose+gripper")
+    assert with_pose["proprio"].shape == (5, 9) and with_pose["proprio"][:, :8].tolist() == proprio.tolist()
 
 
 def test_rnn_sequences_follow_demo_augmentation():
@@ -131,12 +136,13 @@ def test_action_encoding_round_trips():
 def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
     slots = rng.normal(size=(64, 4, 6)).astype(np.float32)
-    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 9)).astype(np.float32)}
+    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 2)).astype(np.float32)}
     actions = np.hstack([0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)])
     curves = []
     for _ in range(2):
         calls = []
-        _, result = train("slot_attention", inputs, actions, TrainConfig(steps=60, batch_size=16, eval_every=30, seed=3), lambda p: calls.append(1) or len(calls) / 10)
+        _, result = train("slot_attention", inputs, actions, TrainConfig(steps=60, batch_size=16), seed=3,
+                          evaluate=lambda p: calls.append(1) or len(calls) / 10, eval_every=30)
         curves.append((result.curve, result.losses))
     assert curves[0] == curves[1]
     assert curves[0][0] == [(30, 0.1), (60, 0.2)]
@@ -145,7 +151,7 @@ def test_training_is_deterministic_and_learns():
 
 def test_every_method_is_well_formed():
     for name, method in METHODS.items():
-        assert method.representation in ("slots", "flat")
+        assert method.representation in ("slots", "flat", "state")
         assert method.policy in POLICIES
         assert get_method(name) is method
     assert get_method("pocr/sam-liv").weights() == ["liv", "sam_vit_h"]
@@ -171,7 +177,7 @@ def test_smoke_run_end_to_end(smoke_run):
     out, result, seconds = smoke_run
     assert result.returncode == 0, result.stderr
     rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
-    assert set(rows) == {"pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"}
+    assert set(rows) == {"state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"}
     assert all(rows[m]["status"] == "done" for m in rows if m != "pocr/sam-liv")
     done = rows["pocr/gt-effnet"]
     assert done["status"] == "done" and [s for s, _ in done["curve"]] == [60, 120]
@@ -276,7 +282,7 @@ def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
     rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
     for method in ("pocr/gt-effnet", "vima/gt"):
         counts = rows[method]["attribution"]
-        failures = round((1 - rows[method]["final_success"]) * rows[method]["preset"]["eval_episodes"])
+        failures = round((1 - rows[method]["final_success"]) * rows[method]["config"]["evaluation"]["final_episodes"])
         assert set(counts) == set(KINDS) and sum(counts.values()) == failures
     assert "attribution" not in rows["effnet"]  # a flat feature has no slots to blame
     assert "## Why the slot policies failed" in (out / "reports" / "results.md").read_text()

@@ -1,0 +1,190 @@
+"""The run configuration: one typed tree holding every setting that changes a result.
+
+A preset is a sweep (which tasks, methods and seeds) plus a :class:`RunConfig`. The tree is
+hashed whole into every result row's ``config_hash`` and saved in the row, so a change to any
+setting re-runs the rows it affects and nothing else (the job lists are not part of it: adding a
+method re-runs no finished row). ``--set train.learning_rate=1e-3`` overrides one leaf.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import types
+import typing
+from dataclasses import asdict, dataclass, field
+
+from .errors import UsageError
+from .where.pipeline import WhereConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    demos: int = 20                # demos a run trains on (the demo-count ablation adds others)
+    image_size: int = 128          # camera image side
+    collection_seed: int = 0       # `collect --seed`
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 2000
+    batch_size: int = 128
+    learning_rate: float = 5e-4
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    hidden: tuple[int, ...] = (256, 256)   # MLP head widths (the paper: [256, 256])
+    attention_width: int = 256
+    attention_heads: int = 4
+    # Proprioception every policy sees besides its representation, always with the number of
+    # keyframes reached so far: "gripper" (finger opening, as ARM and C2F-ARM give) or
+    # "pose+gripper" (also the end-effector pose). The pose let rollouts drift off the demos'
+    # states: see the README's "Learning stack" section.
+    proprio: str = "gripper"
+    scratch_image_size: int = 128          # input side of the CNNs trained from scratch
+    scratch_width: int = 32                # their first layer's channels
+
+
+@dataclass(frozen=True)
+class WhatConfig:
+    # Frozen embeddings (slot and flat alike) are projected onto this many principal components
+    # fitted on the training frames, inside the policy; 0 keeps them whole. See the README.
+    pca_dims: int = 4
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    every: int = 500               # evaluate every this many gradient steps, and at the end
+    episodes: int = 10             # rollouts of an intermediate evaluation
+    final_episodes: int = 10       # rollouts of the last evaluation (the one the tables' CIs use)
+
+
+@dataclass(frozen=True)
+class ComputeConfig:
+    # Torch threads per run, the same in-process, on local workers and on Ray: a result must
+    # not depend on how the run was started (thread counts change floating-point sums).
+    threads: int = 1
+    device: str = "cpu"            # "cpu" or "cuda" (training, frozen encoders and the where pipeline)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    where: WhereConfig = field(default_factory=WhereConfig)
+    what: WhatConfig = field(default_factory=WhatConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    compute: ComputeConfig = field(default_factory=ComputeConfig)
+
+    def __post_init__(self):
+        check_config(self)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+CHOICES = {"policy.proprio": ("gripper", "pose+gripper"), "compute.device": ("cpu", "cuda")}
+POSITIVE = ("data.demos", "data.image_size", "train.steps", "train.batch_size", "policy.attention_width", "policy.attention_heads",
+            "policy.scratch_image_size", "policy.scratch_width", "evaluation.every", "evaluation.episodes", "evaluation.final_episodes",
+            "compute.threads")
+
+
+def check_config(config: RunConfig) -> None:
+    """Values no run can use fail here, naming the key."""
+    flat = flatten(config)
+    for key, allowed in CHOICES.items():
+        if flat[key] not in allowed:
+            raise UsageError(f"{key} = {flat[key]!r}: choose one of {', '.join(allowed)}")
+    for key in POSITIVE:
+        if flat[key] < 1:
+            raise UsageError(f"{key} = {flat[key]!r}: must be at least 1")
+    if not (math.isfinite(config.train.learning_rate) and config.train.learning_rate > 0):
+        raise UsageError(f"train.learning_rate = {config.train.learning_rate!r}: must be a positive number")
+    if config.what.pca_dims < 0:
+        raise UsageError(f"what.pca_dims = {config.what.pca_dims}: must be 0 (keep whole) or more")
+    if not config.policy.hidden or min(config.policy.hidden) < 1:
+        raise UsageError(f"policy.hidden = {config.policy.hidden!r}: needs at least one positive width")
+    if not 16 <= config.data.image_size <= 1024:
+        raise UsageError(f"data.image_size = {config.data.image_size}: must be in 16..1024")
+
+
+def flatten(config, prefix: str = "") -> dict[str, typing.Any]:
+    """Dotted leaf keys -> values, e.g. {"train.steps": 2000, ...}."""
+    out = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            out |= flatten(value, key + ".")
+        else:
+            out[key] = value
+    return out
+
+
+def _parse(text: str, kind, key: str):
+    """``text`` as a value of the annotated type ``kind``; one line naming the key when it is not."""
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin in (typing.Union, types.UnionType):
+        if type(None) in args and text.lower() in ("none", "null", "auto"):
+            return None
+        for option in (a for a in args if a is not type(None)):
+            return _parse(text, option, key)
+    if origin is tuple:
+        parts = [p for p in text.replace(",", " ").split() if p]
+        return tuple(_parse(p, args[0], key) for p in parts)
+    try:
+        if kind is bool:
+            if text.lower() in ("true", "1", "yes", "on"):
+                return True
+            if text.lower() in ("false", "0", "no", "off"):
+                return False
+            raise ValueError
+        if kind is int:
+            return int(text)
+        if kind is float:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError
+            return value
+        if kind is str:
+            return text
+    except ValueError:
+        pass
+    name = getattr(kind, "__name__", str(kind))
+    raise UsageError(f"--set {key}={text}: expected {'a' if name[0] not in 'aeiou' else 'an'} {name}")
+
+
+def with_overrides(config: RunConfig, assignments: typing.Iterable[str]) -> RunConfig:
+    """``config`` with each ``KEY=VALUE`` (dotted key) applied, checked and typed."""
+    for assignment in assignments:
+        key, sep, text = assignment.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise UsageError(f"--set {assignment!r}: expected KEY=VALUE, e.g. --set train.learning_rate=1e-3")
+        config = _replace_leaf(config, key.split("."), text.strip(), key)
+    check_config(config)
+    return config
+
+
+def _replace_leaf(node, path: list[str], text: str, key: str):
+    hints = typing.get_type_hints(type(node))
+    names = [f.name for f in dataclasses.fields(node)]
+    head = path[0]
+    if head not in names:
+        where = key[: len(key) - len(".".join(path))].rstrip(".") or "the run configuration"
+        raise UsageError(f"--set {key}: unknown setting {head!r} in {where}; known: {', '.join(names)}")
+    child = getattr(node, head)
+    if dataclasses.is_dataclass(child):
+        if len(path) == 1:
+            raise UsageError(f"--set {key}: {key} is a group; set one of its keys: {', '.join(f.name for f in dataclasses.fields(child))}")
+        return dataclasses.replace(node, **{head: _replace_leaf(child, path[1:], text, key)})
+    if len(path) > 1:
+        raise UsageError(f"--set {key}: {'.'.join(key.split('.')[:-len(path) + 1])} is a value, not a group")
+    return dataclasses.replace(node, **{head: _parse(text, hints[head], key)})

@@ -1,0 +1,86 @@
+"""``pocr-bench diagnose``: is the learner or the representation the bottleneck?
+
+Trains one method on a demo file's first demos exactly as a run does, holds the last demos out,
+and reports what a success rate alone hides:
+
+- training vs held-out loss through training (over-fitting shows as a gap that grows);
+- held-out errors per keyframe (position in m, rotation in rad, gripper flips), grouped by how
+  many keyframes the frame's episode had reached;
+- rollouts: success and the first predicted keyframe's distance from the expert's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import RunConfig
+from .errors import UsageError
+
+
+def per_keyframe_errors(policy, frames, device: str = "cpu") -> list[dict]:
+    """Held-out errors grouped by the keyframes reached so far (the proprio's last entry)."""
+    from .train import validation_loss
+
+    reached = frames.inputs["proprio"][:, -1].astype(int)
+    out = []
+    for count in np.unique(reached):
+        rows = reached == count
+        errors = validation_loss(policy, {k: v[rows] for k, v in frames.inputs.items()}, frames.actions[rows], device)
+        out.append({"keyframes_reached": int(count), "frames": int(rows.sum())} | {k: round(v, 5) for k, v in errors.items()})
+    return out
+
+
+def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 0, held_out: int = 10, rollouts: int = 20,
+             checkpoints: int = 4, cache: str | Path | None = None, weights_dir=None) -> dict:
+    """Train ``method_name`` on up to ``config.data.demos`` demos of ``data`` (never the last
+    ``held_out``), and measure it; returns the report as a dict."""
+    import torch
+
+    from . import make_env
+    from .evaluate import evaluate, evaluation_seeds
+    from .methods import get_method
+    from .segcheck import read_demos
+    from .sweep import GENERALISATION, TrainingFrames, _representation
+    from .train import train, validation_loss
+
+    method = get_method(method_name)
+    if method.policy == "rnn":
+        raise UsageError("diagnose trains feed-forward policies; BC-RNN's held-out loss needs histories (pick a method without /rnn)")
+    torch.set_num_threads(config.compute.threads)
+    read = read_demos(data)
+    attrs, demos = read
+    if len(demos) <= held_out:
+        raise UsageError(f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on")
+    count = min(config.data.demos, len(demos) - held_out)
+    arrays, observer = _representation(method, config, attrs["task"], Path(data), read, Path(cache) if cache else Path(data).parent / "cache", weights_dir)
+    training = TrainingFrames.of(method, config, demos, arrays, count)
+    validation = TrainingFrames.of(method, config, demos, arrays, held_out, first=len(demos) - held_out)
+    curve = []
+
+    def checkpoint(policy):
+        step = (len(curve) + 1) * every
+        curve.append({"step": min(step, config.train.steps),
+                      "train_mse": round(validation_loss(policy, training.inputs, training.actions, config.compute.device)["mse"], 6),
+                      "held_out_mse": round(validation_loss(policy, validation.inputs, validation.actions, config.compute.device)["mse"], 6)})
+        return 0.0
+
+    every = max(1, config.train.steps // checkpoints)
+    policy, result = train(method.policy, training.inputs, training.actions, config.train, seed, checkpoint, every, training.episodes,
+                           training.is_keyframe, config.policy, method.frozen_dim, config.what.pca_dims, config.compute.device)
+    report = {
+        "task": attrs["task"], "method": method.name, "seed": seed, "train_demos": count, "held_out_demos": held_out,
+        "config": config.to_dict(), "loss_curve": curve,
+        "held_out": {k: round(v, 5) for k, v in validation_loss(policy, validation.inputs, validation.actions, config.compute.device).items()},
+        "held_out_per_keyframe": per_keyframe_errors(policy, validation, config.compute.device),
+        "train_seconds": round(result.seconds, 1),
+    }
+    tasks = [attrs["task"]] + ([GENERALISATION[attrs["task"]]] if attrs["task"] in GENERALISATION else [])
+    for name in tasks if rollouts else []:
+        env = make_env(name, image_size=int(attrs["image_size"]))
+        outcome = evaluate(env, policy, observer, evaluation_seeds(rollouts))
+        env.close()
+        report[f"rollouts/{name}"] = {"success": outcome.success_rate, "episodes": rollouts,
+                                      "first_keyframe_error_m": round(float(np.mean(outcome.first_keyframe_errors)), 4)}
+    return report
