@@ -1,13 +1,16 @@
 """Training and runner speed.
 
-    python benchmarks/train.py [--steps 300]
+    python benchmarks/train.py [--steps 1000] [--skip-sweep]
 
-1. Gradient steps per second for each policy at batch 128: on cached inputs (10 slots of
-   EfficientNet-Lite0 embeddings + bounding box + valid flag, or a 1280-d flat feature), and on
-   64² frames for the policies that learn from pixels (CNN width 8, as in the `default` preset) (3 of 10 slots valid, as with GT masks on
-   pick_up_cup).
-2. The `smoke` preset's sweep with 1 and with 2 local workers on four runs (goal ≥ 1.7×).
-3. A finished sweep started again: its cost as a fraction of the first run (goal ≤ 5 %).
+1. Gradient steps per second for each policy at batch 128, measured side by side: the harness's
+   `train()` against a bare torch loop over the same model on the same preloaded tensors (the
+   floor any harness can reach); goal: ratio >= 0.9. Inputs as in a `study` run on pick_up_cup:
+   3 GT slots of a 1280-d EfficientNet-Lite0 embedding (reduced to 4 principal components inside
+   the policy) + bbox + valid flag, a 1280-d flat feature, or 64² frames for the policies that
+   learn from pixels (CNN width 8). On the CPU with the run's one thread, and on CUDA when there
+   is a GPU.
+2. The `smoke` preset's sweep with 1 and with 2 local workers on four runs (goal >= 1.7x).
+3. A finished sweep started again: its cost as a fraction of the first run (goal <= 5 %).
 """
 
 from __future__ import annotations
@@ -21,68 +24,135 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pocr_bench.policies import POLICIES  # noqa: E402
-from pocr_bench.sweep import run_sweep  # noqa: E402
-from pocr_bench.train import TrainConfig, train  # noqa: E402
+from pocr_bench.config import PolicyConfig, TrainConfig  # noqa: E402
+from pocr_bench.policies import POLICIES, build_policy  # noqa: E402
+from pocr_bench.sweep import resolve_preset, run_sweep  # noqa: E402
+from pocr_bench.train import encode_actions, sequences, train  # noqa: E402
+
+WIDTH = 8         # the study's CNN width
+SLOTS = 3         # GT slots on pick_up_cup
+EMBEDDING = 1280  # EfficientNet-Lite0
+PCA_DIMS = 4      # the default reduction
+PIXEL_POLICIES = ("scratch_flat", "scratch_slots", "vima")
 
 
-WIDTH = 8  # the `default` preset's CNN width
-
-
-def example_inputs(kind: str, frames: int = 512) -> dict[str, np.ndarray]:
+def example_inputs(kind: str, frames: int = 913) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(0)
-    inputs = {"proprio": rng.normal(size=(frames, 9)).astype(np.float32)}
+    inputs = {"proprio": rng.normal(size=(frames, 2)).astype(np.float32)}
     if kind == "flat_mlp":
-        inputs["features"] = rng.normal(size=(frames, 1280)).astype(np.float32)
+        inputs["features"] = rng.normal(size=(frames, EMBEDDING)).astype(np.float32)
         return inputs
     if kind == "scratch_flat":
         inputs["rgb"] = rng.integers(0, 255, (frames, 64, 64, 3), dtype=np.uint8)
         return inputs
-    embedding = 1280 if kind in ("slot_mlp", "slot_attention", "rnn") else 0
-    inputs["slots"] = rng.normal(size=(frames, 10, embedding + 5)).astype(np.float32)
+    embedding = EMBEDDING if kind in ("slot_mlp", "slot_attention", "rnn") else 0
+    inputs["slots"] = np.concatenate([rng.normal(size=(frames, SLOTS, embedding + 4)), np.ones((frames, SLOTS, 1))], axis=-1).astype(np.float32)
     if kind == "scratch_slots":
         inputs["rgb"] = rng.integers(0, 255, (frames, 64, 64, 3), dtype=np.uint8)
-        inputs["masks"] = np.zeros((frames, 10, 64, 64), dtype=bool)
-        inputs["masks"][:, :3, 10:40, 10:40] = True
+        inputs["masks"] = np.zeros((frames, SLOTS, 64, 64), dtype=bool)
+        inputs["masks"][:, :, 10:40, 10:40] = True
     if kind == "vima":
-        inputs["crops"] = np.zeros((frames, 10, 32, 32, 3), dtype=np.uint8)
-        inputs["crops"][:, :3] = rng.integers(1, 255, (frames, 3, 32, 32, 3))
+        inputs["crops"] = rng.integers(1, 255, (frames, SLOTS, 32, 32, 3), dtype=np.uint8)
     return inputs
 
 
-def steps_per_second(kind: str, steps: int) -> float:
+def _problem(kind: str):
     inputs = example_inputs(kind)
     frames = len(inputs["proprio"])
     rng = np.random.default_rng(1)
-    actions = np.hstack([rng.uniform(0.3, 0.6, (frames, 3)), np.tile([1.0, 0, 0, 0], (frames, 1)), rng.integers(0, 2, (frames, 1))])
-    episodes, is_keyframe = np.arange(frames) // 8, np.arange(frames) % 8 >= 4  # 8-frame episodes for BC-RNN
-    config = TrainConfig(steps=steps, scratch_image_size=64, scratch_width=WIDTH)
-    train(kind, inputs, actions, replace(config, steps=5), episodes=episodes, is_keyframe=is_keyframe)  # warm-up
-    _, result = train(kind, inputs, actions, config, episodes=episodes, is_keyframe=is_keyframe)
+    actions = np.hstack([rng.uniform(0.3, 0.6, (frames, 3)), np.tile([0.0, 0, 0, 1.0], (frames, 1)), rng.integers(0, 2, (frames, 1))])
+    episodes, is_keyframe = np.arange(frames) // 9, np.arange(frames) % 9 >= 4  # 9-frame episodes, as stored
+    frozen = EMBEDDING if kind in ("slot_mlp", "slot_attention", "rnn", "flat_mlp") else 0
+    return inputs, actions, episodes, is_keyframe, frozen
+
+
+def harness_rate(kind: str, steps: int, device: str) -> float:
+    inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
+    config, policy = TrainConfig(steps=steps), PolicyConfig(scratch_image_size=64, scratch_width=WIDTH)
+    train(kind, inputs, actions, replace(config, steps=5), episodes=episodes, is_keyframe=is_keyframe, policy_config=policy,
+          frozen_dim=frozen, pca_dims=PCA_DIMS, device=device)  # warm-up
+    _, result = train(kind, inputs, actions, config, episodes=episodes, is_keyframe=is_keyframe, policy_config=policy,
+                      frozen_dim=frozen, pca_dims=PCA_DIMS, device=device)
     return steps / result.seconds
+
+
+def bare_rate(kind: str, steps: int, device: str) -> float:
+    """The floor: the same model and optimiser, batches indexed from tensors already on the device."""
+    inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
+    torch.manual_seed(0)
+    model = build_policy(kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS).to(device)
+    optimiser = torch.optim.Adam(model.parameters(), lr=5e-4)
+    tensors = {k: torch.from_numpy(v).to(device) for k, v in inputs.items()}
+    y = torch.from_numpy(encode_actions(actions)).to(device)
+    index = torch.from_numpy(sequences(episodes, is_keyframe) if model.recurrent else np.arange(len(y))[:, None]).to(device)
+
+    def step():
+        rows = index[torch.randint(len(index), (128,), device=device)]
+        frames = rows.clamp(min=0) if model.recurrent else rows[:, 0]
+        error = (model({k: v[frames] for k, v in tensors.items()}) - y[frames]).pow(2).mean(-1)
+        if model.recurrent:  # padded steps of shorter histories do not count
+            present = (rows >= 0).float()
+            loss = (error * present).sum() / present.sum()
+        else:
+            loss = error.mean()
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+
+    for _ in range(5):
+        step()
+    _sync(device)
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    _sync(device)
+    return steps / (time.perf_counter() - start)
+
+
+def _sync(device: str) -> None:
+    if device == "cuda":
+        torch.cuda.synchronize()
 
 
 def sweep_seconds(out: Path, workers: int) -> float:
     start = time.perf_counter()
-    run_sweep("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[0, 1], out=out, workers=workers, progress=False)
+    run_sweep(resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[0, 1]), out, workers=workers, progress=False)
     return time.perf_counter() - start
+
+
+def training_table(steps: int, device: str) -> None:
+    print(f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): harness train() vs a bare torch loop")
+    print(f"  {'policy':15s} {'harness':>9s} {'bare':>9s} {'ratio':>6s}   (goal ratio >= 0.9)")
+    for kind in POLICIES:
+        n = steps // 10 if kind in PIXEL_POLICIES and device == "cpu" else steps
+        # Alternate the two, twice each, and keep each one's best: a shared machine's noise hits both.
+        harness = max(harness_rate(kind, n, device) for _ in range(2))
+        bare = max(bare_rate(kind, n, device) for _ in range(2))
+        print(f"  {kind:15s} {harness:9.1f} {bare:9.1f} {harness / bare:6.2f}")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--skip-sweep", action="store_true", help="only the training table")
     args = parser.parse_args()
-    print("gradient steps per second (batch 128, CPU):")
-    for kind in POLICIES:
-        print(f"  {kind:15s} {steps_per_second(kind, args.steps if kind in ('slot_mlp', 'slot_attention', 'flat_mlp', 'rnn') else args.steps // 10):8.1f}")
+    torch.set_num_threads(1)  # as every run does (compute.threads)
+    training_table(args.steps, "cpu")
+    if torch.cuda.is_available():
+        training_table(args.steps, "cuda")
+    else:
+        print("no GPU available here: CUDA figures not measured")
+    if args.skip_sweep:
+        return
     root = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
     try:
         # Demos and encodings are cached per run folder: warm a shared copy so both sweeps only train and evaluate.
         warm = root / "warm"
-        run_sweep("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[9], out=warm, progress=False)
+        run_sweep(resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[9]), warm, progress=False)
         timings = {}
         for workers in (1, 2):
             out = root / f"w{workers}"

@@ -79,7 +79,7 @@ class Verdict:
         return "inconclusive"
 
 
-def test_claims(rows: list[dict]) -> list[Verdict]:
+def verdicts(rows: list[dict]) -> list[Verdict]:
     """Every claim on every task where both sides have rows."""
     out = []
     for claim in CLAIMS:
@@ -105,10 +105,10 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         "difference's CI lies above 0, **does not hold** when below, **inconclusive** otherwise. For (vi) each side is",
         "the drop from in-distribution to unseen distractors, so the claim holds when flat drops more than POCR.",
         "",
-        "| claim | task | higher (paper) | ours | lower (paper) | ours | difference | verdict | paper |",
+        "| claim | task | the paper's higher side | its success | the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for v in test_claims(rows):
+    for v in verdicts(rows):
         lines.append(f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | {v.better.percent()} | `{v.claim.worse}` | "
                      f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |")
     if binding:

@@ -30,6 +30,14 @@ def _int_at_least(minimum: int, what: str):
 
 _positive_int = _int_at_least(1, "positive")
 _nonnegative_int = _int_at_least(0, "non-negative")
+MAX_SEED = 10**9  # attempt seeds S * 100000 + j stay within int64, which HDF5 attributes hold
+
+
+def _seed(text: str) -> int:
+    value = _nonnegative_int(text)
+    if value > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"a seed is in 0..{MAX_SEED}, got {text}")
+    return value
 
 
 def _image_size(text: str) -> int:
@@ -46,18 +54,35 @@ def _port(text: str) -> int:
     return value
 
 
-def _folder(flag: str, contents: str):
-    """An output folder argument, checked when parsed rather than after the work that fills it."""
+def _output(flag: str, contents: str, kind: str = "folder"):
+    """An output path argument (``kind`` "folder" or "file"), checked when parsed rather than
+    after the work that fills it: the path is of the right kind, and the nearest existing folder
+    it would be created in takes a file."""
     def parse(text: str) -> str:
-        if os.path.exists(text) and not os.path.isdir(text):
+        import tempfile
+        from pathlib import Path
+
+        path = Path(text)
+        if kind == "folder" and path.exists() and not path.is_dir():
             raise argparse.ArgumentTypeError(f"{flag} needs a folder for {contents}, but {text} is a file")
+        if kind == "file" and path.is_dir():
+            raise argparse.ArgumentTypeError(f"{flag} needs a file name for {contents}, but {text} is a folder")
+        ancestor = path if kind == "folder" else path.parent
+        ancestor = ancestor.absolute()
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise argparse.ArgumentTypeError(f"{flag} {text}: {ancestor} is a file, so no folder can be made under it")
+        try:
+            tempfile.TemporaryFile(dir=ancestor).close()
+        except OSError as e:
+            raise argparse.ArgumentTypeError(f"{flag} {text}: cannot write in {ancestor} ({e.strerror or e}): choose a writable place") from None
         return text
 
     return parse
 
 
-_rerun_dir = _folder("--rerun", "the .rrd recordings")
-_report_dir = _folder("--out", "the reports")
+_rerun_dir = _output("--rerun", "the .rrd recordings")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,11 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
     collect = commands.add_parser("collect", help="collect scripted-expert demos for one task into an HDF5 file")
     collect.add_argument("--task", required=True, help="a task name from tasks/ or a path to a .toml task file")
     collect.add_argument("--num-demos", type=_positive_int, default=10, help="successful demos to store (default 10)")
-    collect.add_argument("--seed", type=_nonnegative_int, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
-    collect.add_argument("--out", default="data/demos", help="output folder; the file is <task>.h5 (default data/demos)")
+    collect.add_argument("--seed", type=_seed, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
+    collect.add_argument("--out", default="data/demos", type=_output("--out", "the demo file"), help="output folder; the file is <task>.h5 (default data/demos)")
     collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
     collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
-    collect.add_argument("--report-json", help="also write the collection report to this JSON file")
+    collect.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     collect.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
     setup = commands.add_parser("setup", help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache")
@@ -84,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     parity.add_argument("--task", required=True, help="a task name, a path to a .toml task file, or `all`")
     parity.add_argument("--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)")
     parity.add_argument("--image-size", type=_image_size, default=128, help="camera image side for the mask comparison (default 128)")
-    parity.add_argument("--out", default="reports/parity", type=_report_dir, help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
+    parity.add_argument("--out", default="reports/parity", type=_output("--out", "the reports"), help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
     parity.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
@@ -92,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     segcheck.add_argument("--where", required=True, choices=["gt", "felzenszwalb", "sam"], help="the mask proposer")
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
-    segcheck.add_argument("--report-json", help="also write the report to this JSON file")
+    segcheck.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
     segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
@@ -101,12 +126,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; keys: pocr_bench/config.py)")
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
     run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
-    run.add_argument("--seeds", nargs="+", type=_nonnegative_int, help="override the preset's training seeds")
+    run.add_argument("--seeds", nargs="+", type=_seed, help="override the preset's training seeds")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
     run.add_argument("--executor", choices=["local", "ray"], default="local", help="local worker processes, or a Ray cluster (default local)")
     run.add_argument("--address", help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)")
-    run.add_argument("--out", help="run folder with demos, caches and result rows (default runs/<preset>)")
-    run.add_argument("--report-dir", help="where the tables go (default <out>/reports)")
+    run.add_argument("--out", type=_output("--out", "the run"), help="run folder with demos, caches and result rows (default runs/<preset>)")
+    run.add_argument("--report-dir", type=_output("--report-dir", "the tables"), help="where the tables go (default <out>/reports)")
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -119,9 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
     diagnose.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="study", help="the configuration to start from (default study)")
     diagnose.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help="override a setting, as for `run`")
-    diagnose.add_argument("--cache", help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)")
+    diagnose.add_argument("--cache", type=_output("--cache", "the encodings"), help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)")
     diagnose.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    diagnose.add_argument("--report-json", help="also write the report to this JSON file")
+    diagnose.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
 
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
@@ -209,7 +234,10 @@ def _cmd_weights(args) -> int:
         print(f"  {row['name']:14s} {'present' if row['present'] else 'missing':8s} {row['checksum']:26s} {row['path']}")
         if not row["present"]:
             print(f"  {'':14s} get it: {row['how']}")
-    return 0
+    failed = [row for row in rows if row.get("ok") is False]
+    for row in failed:
+        print(f"pocr-bench: {row['name']} {row['file']}: {row['problem']}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _cmd_tasks(args) -> int:
@@ -301,10 +329,24 @@ def _cmd_parity(args) -> int:
 COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "diagnose": _cmd_diagnose, "view": _cmd_view, "weights": _cmd_weights}
 
 
+class Terminated(Exception):
+    """SIGTERM, raised in the main thread so that every ``finally`` cleans up as on Ctrl-C."""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser().parse_args(argv)
         return COMMANDS[args.command](args)
+    except Terminated:
+        print("pocr-bench: terminated", file=sys.stderr)
+        return 143
     except UsageError as error:
         print(f"pocr-bench: error: {error}", file=sys.stderr)
         return 2
@@ -314,6 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pocr-bench: interrupted", file=sys.stderr)
         return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,9 @@ class Method:
         """Official checkpoints this method needs (the embedded EfficientNet needs none)."""
         needed = [self.what] if self.what in CHECKPOINTED_WHATS else []
         if self.representation == "slots" and self.where == "sam":
-            needed.append("sam_vit_h")
+            from .where.sam import SamConfig
+
+            needed.append(SamConfig().weights_name)  # the variant the segmenter loads
         return needed
 
     @property

@@ -89,10 +89,6 @@ class Reduce(nn.Module):
         self.register_buffer("mean", mean.float())
         self.register_buffer("basis", basis.float())
 
-    @property
-    def output_dims(self) -> int:
-        return self.basis.shape[1] if self.frozen_dim else 0
-
     def forward(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         if not self.frozen_dim:
             return inputs
@@ -140,7 +136,6 @@ class Policy(nn.Module):
 
     def __init__(self, examples: dict[str, np.ndarray], config: PolicyConfig, frozen_dim: int = 0, pca_dims: int = 0):
         super().__init__()
-        self.config = config
         self.reduce = Reduce(examples, frozen_dim, pca_dims)
         examples = self.reduce.numpy(examples)
         self.standardize = Standardize(examples)

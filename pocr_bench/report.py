@@ -171,7 +171,7 @@ def _write(path: Path, text: str) -> None:
 
 def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None, binding: list[dict] | None = None) -> dict[str, Path]:
     """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims table."""
-    from .claims import claims_markdown, test_claims
+    from .claims import claims_markdown, verdicts
 
     directory = Path(directory)
     frame = results_frame(rows)
@@ -227,7 +227,7 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
         shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
         shown.columns = [f"{int(c)} demos" for c in shown.columns]
         text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", markdown(shown)]
-    if test_claims(rows) or binding:
+    if verdicts(rows) or binding:
         paths["claims"] = directory / "claims.md"
         _write(paths["claims"], claims_markdown(rows, binding))
         text += ["", f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name})."]

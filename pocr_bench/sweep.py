@@ -58,18 +58,22 @@ PAPER_ROWS = ("pocr/sam-liv", "liv")
 PRESETS = {
     "smoke": Preset(("pick_up_cup",), ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
                     _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8)),
-    # Sized for about 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's protocol.
+    # Sized for under 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's
+    # protocol. One task, the one that separates the representations (with the unseen-distractor
+    # evaluation); 25 demos, where the `state` ceiling already reaches about 85 %.
     "default": Preset(
-        ("pick_up_cup", "close_box"),
+        ("pick_up_cup",),
         ("state", "pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", *PAPER_ROWS), (0,),
-        _config(20, 1500, 750, 10, 10, scratch_image_size=64, scratch_width=8),
-        demo_counts=(10,), demo_methods=("pocr/gt-effnet", "effnet"), demo_tasks=("pick_up_cup",),
+        _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8),
+        demo_counts=(10,), demo_methods=("state", "pocr/gt-effnet"), demo_tasks=("pick_up_cup",),
     ),
     # The comparison at this machine's scale: the paper's 100 demos, 3 seeds, 50 final rollouts.
+    # VIMA-GT is left out to fit 2 hours on 2 cores (its crop CNN trains at about 12 steps/s on
+    # one thread); the `default` run has it.
     "study": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "close_box"),
         ("state", "pocr/gt-effnet", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-effnet/no-screen", "pocr/felzenszwalb-none",
-         "pocr/felzenszwalb-effnet/centroid", "pocr/felzenszwalb-effnet/no-loc", "pocr/gt-none", "effnet", "scratch", "vima/gt",
+         "pocr/felzenszwalb-effnet/centroid", "pocr/felzenszwalb-effnet/no-loc", "pocr/gt-none", "effnet", "scratch",
          "pocr/sam-liv", "pocr/sam-none", "pocr/gt-liv", "liv", "r3m", "imagenet"),
         (0, 1, 2), _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
     ),
@@ -116,8 +120,23 @@ def git_commit() -> str:
         return "unknown"
 
 
+def task_label(task: str) -> str:
+    """The task's name, for file names inside the run folder (``task`` may be a path to a file)."""
+    from .taskspec import load_task
+
+    return task if os.sep not in task and not task.endswith(".toml") else load_task(task).name
+
+
 def row_path(out: Path, job: Job) -> Path:
-    return out / "rows" / f"{job.task}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
+    return out / "rows" / f"{task_label(job.task)}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
+
+
+def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, str]]:
+    """sha256 of every checkpoint file the method uses (the embedded EfficientNet included)."""
+    from .what import weights
+
+    names = [*method.weights(), *(["effnet"] if method.representation == "slots" or method.what == "effnet" else [])]  # slots: dense descriptors
+    return {name: weights.checkpoint_digests(name, weights_dir) for name in names}
 
 
 def missing_weights(method: Method, weights_dir=None) -> list[str]:
@@ -125,8 +144,10 @@ def missing_weights(method: Method, weights_dir=None) -> list[str]:
 
     missing = []
     for name in method.weights():
-        for path in weights.paths(name, weights_dir):
-            if not path.is_file():
+        entry = weights.get(name)
+        for file in entry.files:
+            path = weights.file_path(entry, file, weights_dir)
+            if file.required and not path.is_file():  # an optional side file (LIV's config.yaml) is not needed
                 missing.append(f"{path} ({weights.how_to_get(name, path)})")
                 break
     return missing
@@ -135,7 +156,7 @@ def missing_weights(method: Method, weights_dir=None) -> list[str]:
 def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
     from .demos.dataset import collect
 
-    path = out / "demos" / f"{task}.h5"
+    path = out / "demos" / f"{task_label(task)}.h5"
     if not path.is_file():
         data = preset.config.data
         collect(task, preset.collected_demos, seed=data.collection_seed, out_dir=path.parent, image_size=data.image_size, progress=False)
@@ -203,9 +224,9 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
     seed and image size, and at least as many demos as the run trains on."""
     data = preset.config.data
     found = {"task": attrs.get("task"), "seed": attrs.get("seed"), "image_size": attrs.get("image_size")}
-    wanted = {"task": job.task, "seed": data.collection_seed, "image_size": data.image_size}
+    wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
     for key, value in wanted.items():
-        if found[key] is None or str(found[key]) != str(value) and not (key == "task" and Path(str(value)).stem == found[key]):
+        if found[key] is None or str(found[key]) != str(value):
             raise UsageError(f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: delete the file (it is collected again) or use another --out")
     if stored < job.demos:
         raise UsageError(f"{path} holds {stored} demos, but this run trains on {job.demos}: delete the file (it is collected again) or use another --out")
@@ -235,6 +256,7 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         row |= {"status": "skipped", "reason": f"weights missing: {missing[0]}"}
         write_json_atomic(row_path(out, job), row)
         return row
+    row["checkpoints"] = checkpoint_digests(method, weights_dir)
     # The same thread count however the run was started (in-process, worker, Ray, resumed):
     # it changes the order of floating-point sums, so results depend on it.
     torch.set_num_threads(config.compute.threads)
@@ -309,6 +331,20 @@ def _worker(args):
     return run_one(*args)
 
 
+def _die_with_parent(parent: int) -> None:
+    """Worker initialiser: the kernel kills this worker when the runner dies, even by SIGKILL, so
+    no orphan keeps computing (or writes a row) for a sweep that is gone."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG (Linux)
+    except (OSError, AttributeError):
+        return  # not Linux: the pool's own shutdown is all there is
+    if os.getppid() != parent:  # the runner died before the signal was armed
+        os._exit(1)
+
+
 EXECUTORS = ("local", "ray")
 
 
@@ -357,6 +393,11 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
 
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
+    if preset.config.compute.device == "cuda" and executor == "local":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise UsageError("compute.device = cuda, but torch sees no CUDA device here: add --set compute.device=cpu (or run where a GPU is)")
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
@@ -392,6 +433,7 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
         "preset": asdict(preset), "config": preset.config.to_dict(), "config_digest": preset.config.digest(),
         "config_hashes": {row_path(out, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)},
         "versions": package_versions(), "runs": len(rows), "stage_s_summed_over_runs": stages,
+        "checkpoints": {name: files for row in rows for name, files in (row.get("checkpoints") or {}).items()},
         "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()},
         "invocations": _manifest_history(path) + [invocation],  # every start of this sweep, the first one did the work
     }
@@ -421,7 +463,7 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
     if executor == "ray":
         yield from _execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
             for future in as_completed([pool.submit(_worker, args) for args in pending]):
                 yield future.result()
     else:

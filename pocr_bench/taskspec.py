@@ -8,6 +8,7 @@ no torch, so ``pocr-bench tasks`` stays fast.
 
 from __future__ import annotations
 
+import math
 import os
 try:
     import tomllib
@@ -21,6 +22,13 @@ from .errors import UsageError
 
 Range = tuple[float, float]
 
+# Plausible values: a task file outside them describes no tabletop scene (and would crash or
+# silently change the simulation), so it fails naming the field.
+WORKSPACE_M = (-2.0, 2.0)          # spawn positions
+ANGLE_DEG = (-360.0, 360.0)
+ASSET_SIZE_M = (1e-4, 2.0)         # asset lengths and masses (kg) alike
+ASSET_ANGLE_DEG = (1e-3, 360.0)    # asset parameters given in degrees
+
 CONDITIONS: dict[str, dict[str, type]] = {
     # name: {argument: type}; every argument is required.
     "grasped": {"object": str},
@@ -30,6 +38,7 @@ CONDITIONS: dict[str, dict[str, type]] = {
     "joint_at": {"object": str, "joint": str, "target_deg": float, "tolerance_deg": float},
     "poured": {"region": str, "at_least": int},
 }
+CONDITION_RANGES: dict[str, tuple[float, float]] = {"height": (1e-3, 1.0), "target_deg": (-360.0, 360.0), "tolerance_deg": (1e-3, 180.0), "at_least": (1, 1000)}
 
 
 class TaskFileError(UsageError):
@@ -127,7 +136,11 @@ class TaskSpec:
 
 def tasks_dir() -> Path:
     env = os.environ.get("POCR_TASKS_DIR")
-    return Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+    path = Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+    if not path.is_dir():
+        source = f"POCR_TASKS_DIR={env}" if env else "the package's tasks folder"
+        raise UsageError(f"{source}: {path} is not a folder of task files: point POCR_TASKS_DIR at one (or unset it)")
+    return path
 
 
 def task_names() -> list[str]:
@@ -163,7 +176,11 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
         raise TaskFileError(path, "extends", "circular inheritance")
     try:
         with open(path, "rb") as f:
-            raw = tomllib.load(f)
+            raw = tomllib.loads(f.read().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise TaskFileError(path, "encoding", f"not UTF-8 text (byte {e.start}): save the file as UTF-8") from None
+    except OSError as e:
+        raise TaskFileError(path, "file", f"cannot be read ({e.strerror or e}): check its permissions") from None
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(path, "syntax", str(e)) from None
     base_name = raw.get("extends")
@@ -174,7 +191,13 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
     base_path = path.parent / f"{base_name}.toml" if not base_name.endswith(".toml") else path.parent / base_name
     if not base_path.is_file():
         raise TaskFileError(path, "extends", f"base task {base_name!r} not found beside the file")
-    base = _load_raw(base_path, chain + (path.resolve(),))
+    try:
+        base = _load_raw(base_path, chain + (path.resolve(),))
+        # Validated on its own first, so a broken base is reported as the base's problem.
+        if base.get("extends") is None:
+            _validate(base_path, base)
+    except TaskFileError as e:
+        raise TaskFileError(path, "extends", f"its base is broken: {e}") from None
     return _merge(base, raw)
 
 
@@ -220,7 +243,8 @@ class _Reader:
             self.fail(key, "missing required field")
         return False, default
 
-    def get(self, key: str, kind: type, default: Any = ...) -> Any:
+    def get(self, key: str, kind: type, default: Any = ..., within: Range | None = None) -> Any:
+        """The field as ``kind``; numbers must be finite and, with ``within``, in that closed range."""
         found, value = self._raw(key, default)
         if not found:
             return value
@@ -228,23 +252,34 @@ class _Reader:
             value = float(value)
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             self.fail(key, f"expected {kind.__name__}, got {type(value).__name__} {value!r}")
+        if kind in (int, float):
+            self.check_number(key, value, within)
         return value
 
-    def numbers(self, key: str, length: int, default: Any = ...) -> tuple[float, ...]:
+    def check_number(self, key: str, value: float, within: Range | None = None) -> None:
+        if not math.isfinite(value):
+            self.fail(key, f"expected a finite number, got {value!r}")
+        if within is not None and not within[0] <= value <= within[1]:
+            self.fail(key, f"{value!r} is outside the plausible range [{within[0]:g}, {within[1]:g}]")
+
+    def numbers(self, key: str, length: int, default: Any = ..., within: Range | None = None) -> tuple[float, ...]:
         value = self.get(key, list, default)
         if value is default and default is not ...:
             return default
         if len(value) != length or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
             self.fail(key, f"expected a list of {length} numbers, got {value!r}")
+        for v in value:
+            self.check_number(key, v, within)
         return tuple(float(v) for v in value)
 
-    def range(self, key: str, default: Any = ...) -> Range:
+    def range(self, key: str, default: Any = ..., within: Range | None = None) -> Range:
         found, value = self._raw(key, default)
         if not found:
             return value
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            self.check_number(key, value, within)
             return (float(value), float(value))
-        low, high = self.numbers(key, 2)
+        low, high = self.numbers(key, 2, within=within)
         if low > high:
             self.fail(key, f"range minimum {low} exceeds maximum {high}")
         return (low, high)
@@ -289,15 +324,21 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
                 params[key] = tuple(float(v) for v in value)
             elif not isinstance(value, (int, float)) or isinstance(value, bool):
                 r.fail(f"params.{key}", f"expected a number, got {value!r}")
+            for number in params[key] if isinstance(params[key], tuple) else (value,):
+                r.check_number(f"params.{key}", number, ASSET_ANGLE_DEG if "deg" in key else ASSET_SIZE_M)
         spawn_reader = _Reader(path, r.get("spawn", dict), f"objects[{i}].spawn")
-        spawn = Spawn(spawn_reader.range("x"), spawn_reader.range("y"), spawn_reader.range("yaw_deg", (0.0, 0.0)))
+        spawn = Spawn(spawn_reader.range("x", within=WORKSPACE_M), spawn_reader.range("y", within=WORKSPACE_M),
+                      spawn_reader.range("yaw_deg", (0.0, 0.0), within=ANGLE_DEG))
         spawn_reader.done()
         joints_reader = _Reader(path, r.get("joints", dict, {}), f"objects[{i}].joints")
-        joints = {key: joints_reader.range(key) for key in list(joints_reader.table)}
+        joints = {key: joints_reader.range(key, within=(-2 * math.pi, 2 * math.pi)) for key in list(joints_reader.table)}
         joints_reader.done()
-        spec = ObjectSpec(name, asset, _color(r, "color", (0.6, 0.6, 0.6, 1.0)), spawn, params, joints, r.get("friction", float, 1.0))
+        spec = ObjectSpec(name, asset, _color(r, "color", (0.6, 0.6, 0.6, 1.0)), spawn, params, joints, r.get("friction", float, 1.0, within=(0.0, 10.0)))
         r.done()
-        model = _model_of(spec)
+        try:
+            model = _model_of(spec)
+        except (ValueError, ArithmeticError, RuntimeError) as e:
+            r.fail("params", f"asset {asset!r} cannot be built from these parameters ({e})")
         for joint in joints:
             if joint not in model.joint_names:
                 joints_reader.fail(joint, f"asset {asset!r} has no joint {joint!r}; joints: {model.joint_names or 'none'}")
@@ -337,8 +378,8 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
     description = r.get("description", str)
     randomization = r.get("randomization", str)
     success_text = r.get("success_text", str)
-    max_keyframes = r.get("max_keyframes", int, 12)
-    min_clearance = r.get("min_clearance", float, 0.02)
+    max_keyframes = r.get("max_keyframes", int, 12, within=(1, 100))
+    min_clearance = r.get("min_clearance", float, 0.02, within=(0.0, 0.5))
     objects = _objects(path, r.get("objects", list))
     by_name = {o.name: o for o in objects}
     if not objects:
@@ -376,7 +417,7 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             c.fail(next(iter(table), ""), f"each condition is one of: {', '.join(CONDITIONS)}")
         kind = next(iter(table))
         a = _Reader(path, c.get(kind, dict), f"success[{i}].{kind}")
-        args = {key: a.get(key, typ) for key, typ in CONDITIONS[kind].items()}
+        args = {key: a.get(key, typ, within=CONDITION_RANGES.get(key)) for key, typ in CONDITIONS[kind].items()}
         a.done()
         if "object" in args:
             _check_reference(a, "object", args["object"], by_name, "object")
@@ -402,8 +443,8 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             Waypoint(
                 w.get("name", str, f"waypoint_{i}"),
                 frame,
-                w.numbers("xyz", 3),
-                w.numbers("rpy_deg", 3, (180.0, 0.0, 0.0)),
+                w.numbers("xyz", 3, within=WORKSPACE_M),
+                w.numbers("rpy_deg", 3, (180.0, 0.0, 0.0), within=ANGLE_DEG),
                 gripper == "open",
                 rotation_frame,
                 w.get("yaw_symmetric", bool, False),
@@ -426,7 +467,8 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
         _check_reference(p, "target", target, by_name, "region")
         pouring = Pouring(
             source, spout, target,
-            p.get("min_tilt_deg", float, 35.0), p.get("drops", int, 8), p.get("interval_s", float, 0.12), p.get("drop_radius", float, 0.006),
+            p.get("min_tilt_deg", float, 35.0, within=(0.0, 180.0)), p.get("drops", int, 8, within=(1, 100)),
+            p.get("interval_s", float, 0.12, within=(1e-3, 10.0)), p.get("drop_radius", float, 0.006, within=(1e-4, 0.1)),
         )
         p.done()
     if any(c.kind == "poured" for c in conditions) and pouring is None:

@@ -91,3 +91,52 @@ def test_cli_collect_writes_report(tmp_path):
     assert REPORT_KEYS <= set(report)
     assert report["demos"] == 1 and 0 < report["expert_success_rate"] <= 1
     assert (tmp_path / "demos" / "close_box.h5").is_file()
+
+
+def _damaged(collected, tmp_path, damage):
+    import shutil
+
+    out, _ = collected
+    path = tmp_path / "damaged.h5"
+    shutil.copy(out / "pick_up_cup.h5", path)
+    with h5py.File(path, "r+") as f:
+        damage(f["data"])
+    return path
+
+
+def _replace(group, key, value):
+    del group[key]
+    group[key] = value
+
+
+DAMAGES = [
+    ("no task", lambda d: d.attrs.__delitem__("task"), "data.attrs['task']: missing"),
+    ("no objects", lambda d: d.attrs.__delitem__("objects"), "data.attrs['objects']: missing"),
+    ("objects not JSON", lambda d: d.attrs.__setitem__("objects", "{1: cup"), "data.attrs['objects']: not JSON"),
+    ("no robot", lambda d: d.attrs.__setitem__("objects", '{"1": "target_cup"}'), "names no robot"),
+    ("stray group", lambda d: d.create_group("demoX"), "data/demoX: unexpected group"),
+    ("zero frames", lambda d: [_replace(d["demo_0"], k, d["demo_0"][k][()][:0]) for k in
+                               ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe", "frame_index")], "holds no frames"),
+    ("float64 rgb", lambda d: _replace(d["demo_0"], "obs/rgb", d["demo_0"]["obs/rgb"][()].astype(np.float64)), "obs/rgb: dtype float64"),
+    ("half-size rgb", lambda d: _replace(d["demo_0"], "obs/seg", np.repeat(np.repeat(d["demo_0"]["obs/seg"][()], 2, 1), 2, 2)), "obs/seg: shape"),
+    ("float seg", lambda d: _replace(d["demo_0"], "obs/seg", d["demo_0"]["obs/seg"][()].astype(np.float32)), "obs/seg: dtype float32"),
+    ("missing actions", lambda d: d["demo_1"].__delitem__("actions"), "data/demo_1/actions: missing"),
+]
+
+
+@pytest.mark.parametrize("case,damage,needle", DAMAGES, ids=[d[0] for d in DAMAGES])
+def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, damage, needle):
+    from pocr_bench.errors import UsageError
+    from pocr_bench.segcheck import read_demos
+
+    path = _damaged(collected, tmp_path, damage)
+    with pytest.raises(UsageError) as error:
+        read_demos(path)
+    assert str(path) in str(error.value) and needle in str(error.value)
+
+
+def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
+    path = _damaged(collected, tmp_path, DAMAGES[6][1])
+    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(path), "--where", "gt"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "dtype float64" in result.stderr

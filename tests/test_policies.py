@@ -154,7 +154,10 @@ def test_every_method_is_well_formed():
         assert method.representation in ("slots", "flat", "state")
         assert method.policy in POLICIES
         assert get_method(name) is method
-    assert get_method("pocr/sam-liv").weights() == ["liv", "sam_vit_h"]
+    from pocr_bench.where.sam import SamConfig
+
+    # The SAM checkpoint a method asks for is the one its segmenter loads.
+    assert get_method("pocr/sam-liv").weights() == ["liv", SamConfig().weights_name]
     assert get_method("pocr/gt-effnet").weights() == []
 
 
@@ -169,8 +172,87 @@ def _run(out, *extra, timeout=600):
 def smoke_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke")
     start = time.perf_counter()
-    result = _run(out)
+    result = _run(out, "--workers", "2")
     return out, result, time.perf_counter() - start
+
+
+RESULT_FIELDS = ("status", "max_success", "final_success", "final_rollouts", "novel_final_rollouts", "final_loss", "curve", "config_hash", "frames")
+
+
+def _rows_of(out) -> dict:
+    rows = (json.loads(p.read_text()) for p in (out / "rows").glob("*.json"))
+    return {(r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows}
+
+
+def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
+    out, result, _ = smoke_run
+    assert result.returncode == 0, result.stderr
+    methods = ["state", "pocr/gt-effnet/rnn", "effnet"]  # the recurrent row differed between worker modes before threads were fixed
+    single = _run(tmp_path / "one", "--workers", "1", "--methods", *methods)
+    assert single.returncode == 0, single.stderr
+    two = {key: row for key, row in _rows_of(out).items() if key[1] in methods}
+    assert _rows_of(tmp_path / "one") == two and len(two) == 3
+
+
+def test_a_damaged_row_is_redone_with_a_warning(smoke_run, tmp_path):
+    import shutil
+
+    out, _, _ = smoke_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    damaged = copy / "rows" / "pick_up_cup__effnet__seed0__demos4.json"
+    damaged.write_text('{"task": "pick_up')  # a write cut short
+    (copy / "manifest.json").write_text("{")
+    result = _run(copy, "--workers", "1")
+    assert result.returncode == 0, result.stderr
+    assert f"{damaged} is damaged" in result.stderr and "manifest.json was damaged" in result.stderr
+    assert _rows_of(copy) == _rows_of(out)
+    assert len(json.loads((copy / "manifest.json").read_text())["invocations"]) == 1  # rebuilt
+    assert list(copy.glob("manifest.json.damaged-*"))  # the damaged one set aside, not lost
+
+
+def test_a_skipped_row_is_retried_once_its_weights_appear(tmp_path):
+    from pocr_bench.sweep import PRESETS, Job, config_hash, finished_row, row_path
+    from pocr_bench.what import weights
+
+    preset, method = PRESETS["smoke"], get_method("liv")
+    job = Job("pick_up_cup", "liv", 0, preset.config.data.demos)
+    path = row_path(tmp_path, job)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"status": "skipped", "config_hash": config_hash(preset.config, job), "reason": "weights missing"}))
+    assert finished_row(path, config_hash(preset.config, job), method, tmp_path / "weights")["status"] == "skipped"
+    for file in weights.paths("liv", tmp_path / "weights"):
+        file.parent.mkdir(parents=True, exist_ok=True)
+        file.write_bytes(b"now present")
+    assert finished_row(path, config_hash(preset.config, job), method, tmp_path / "weights") is None
+
+
+def test_an_optional_side_file_is_not_required(tmp_path):
+    from pocr_bench.sweep import missing_weights
+    from pocr_bench.what import weights
+
+    entry = weights.get("liv")
+    checkpoint = next(f for f in entry.files if f.checkpoint)
+    path = weights.file_path(entry, checkpoint, tmp_path)
+    assert missing_weights(get_method("liv"), tmp_path) and "model.pt" in missing_weights(get_method("liv"), tmp_path)[0]
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"x")
+    assert missing_weights(get_method("liv"), tmp_path) == []  # config.yaml is published beside it, not needed
+
+
+def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
+    from pocr_bench.errors import UsageError
+    from pocr_bench.sweep import PRESETS, Job, check_demo_file
+
+    preset = PRESETS["smoke"]
+    job = Job("pick_up_cup", "effnet", 0, 4)
+    good = {"task": "pick_up_cup", "seed": 0, "image_size": 128}
+    check_demo_file(good, 4, tmp_path / "d.h5", preset, job)
+    for attrs, count, needle in [(good, 1, "holds 1 demos, but this run trains on 4"), (good | {"seed": 3}, 4, "seed = 3"),
+                                 (good | {"image_size": 64}, 4, "image_size = 64"), (good | {"task": "close_box"}, 4, "task = 'close_box'")]:
+        with pytest.raises(UsageError, match="delete the file") as error:
+            check_demo_file(attrs, count, tmp_path / "d.h5", preset, job)
+        assert needle in str(error.value)
 
 
 def test_smoke_run_end_to_end(smoke_run):
@@ -200,28 +282,26 @@ def test_a_finished_run_is_not_redone(smoke_run):
     assert {p.name: (p.read_text(), p.stat().st_mtime_ns) for p in sorted((out / "rows").glob("*.json"))} == before
 
 
-def test_killed_run_resumes_to_the_same_table(smoke_run, tmp_path):
-    import pandas as pd
-
+@pytest.mark.parametrize("rows_before_kill", [0, 1, 2])
+def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_kill):
     out, _, _ = smoke_run
     victim = tmp_path / "killed"
-    methods = ["--methods", "pocr/gt-effnet", "effnet", "pocr/sam-liv"]  # a trained, a flat and a skipped row
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(victim), "--no-progress", *methods],
+    methods = ["--methods", "pocr/gt-effnet", "effnet", "state", "pocr/sam-liv"]  # trained slot, flat, state and skipped rows
+    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(victim), "--no-progress", "--workers", "2", *methods],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     rows = victim / "rows"
     deadline = time.time() + 300
-    while time.time() < deadline and not (rows.is_dir() and any(rows.glob("*.json"))):
-        time.sleep(0.1)
-    os.killpg(process.pid, signal.SIGKILL)  # mid-run: one row written, the others not yet
+    # 0: during demo collection; 1, 2: with that many rows written
+    ready = (lambda: (victim / "demos").is_dir()) if rows_before_kill == 0 else (lambda: rows.is_dir() and len(list(rows.glob("*.json"))) >= rows_before_kill)
+    while time.time() < deadline and not ready() and process.poll() is None:
+        time.sleep(0.05)
+    os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    assert 1 <= len(list(rows.glob("*.json"))) < 3
-    result = _run(victim, *methods)
+    assert len(list(rows.glob("*.json")) if rows.is_dir() else []) < 4
+    result = _run(victim, "--workers", "2", *methods)
     assert result.returncode == 0, result.stderr
-    compared = ["task", "method", "seed", "status", "max_success", "final_success", "novel_max_success", "reason", "config_hash"]
-    first = pd.read_csv(out / "reports" / "results.csv")
-    first = first[first.method.isin(methods[1:])].reset_index(drop=True)[compared]
-    resumed = pd.read_csv(victim / "reports" / "results.csv")[compared]
-    pd.testing.assert_frame_equal(first, resumed)
+    expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
+    assert _rows_of(victim) == expected and len(expected) == 4
 
 
 def test_bad_run_arguments_are_one_line():
@@ -233,7 +313,8 @@ def test_bad_run_arguments_are_one_line():
 def _row(task, method, seed, success, demos=20, status="done"):
     row = {"task": task, "method": method, "seed": seed, "demos": demos, "status": status, "config_hash": f"{task}{method}{seed}{demos}"}
     if status == "done":
-        row |= {"max_success": success, "final_success": success / 2, "curve": [[10, success]], "timings": {"train_eval_s": 1.0}}
+        final = [1] * round(10 * success / 2) + [0] * (10 - round(10 * success / 2))  # 10 rollouts at half the maximum
+        row |= {"max_success": success, "final_success": success / 2, "final_rollouts": final, "curve": [[10, success]], "timings": {"train_eval_s": 1.0}}
     else:
         row["reason"] = "weights missing: /w/liv/model.pt (download it)"
     return row
@@ -246,13 +327,16 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     rows += [_row("pick_up_cup", "pocr/gt-effnet", s, 0.1 * n / 10, demos=n) for s in (0, 1) for n in (5, 10)]
     rows += [_row("pick_up_cup", "liv", 0, None, status="skipped")]
     rows[0]["max_success"] = 0.7  # seeds 0.7 and 0.5: mean 60.0, s.e. 10.0
+    rows[0]["final_rollouts"] = [1] * 4 + [0] * 6  # seeds 4/10 and 2/10 at the end: mean 30.0, s.e. 10.0
     paths = write_reports(rows, tmp_path, "test", manifest={"sweep_s": 12.0})
     text = paths["markdown"].read_text()
-    main = text.split("## Success at the end")[0]
+    headline, main = text.split("## The maximum during training")[0], text.split("## The maximum during training")[1].split("##")[0]
+    # The headline: final rollouts, mean ± s.e. over seeds with the bootstrap CI.
+    assert "| pocr/gt-effnet " in headline and "30.0 ± 10.0 [" in headline
     assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
     assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
-    assert "skipped — weights missing: /w/liv/model.pt" in main
-    assert "## Ablation: \"what\" encoder" in text and "## Ablation: slot location" in text
+    assert "skipped — weights missing: /w/liv/model.pt" in headline
+    assert "## Ablation: \"what\" encoder (gt masks, bbox, slot_mlp)" in text and "## Ablation: slot location" in text
     what = text.split("## Ablation: \"what\" encoder")[1].split("##")[0]
     assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
     assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
@@ -294,3 +378,101 @@ def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
 
     entities = {str(chunk.entity_path).lstrip("/") for chunk in RrdReader(recorded[0]).stream().to_chunks()}
     assert {"camera/rgb", "camera/gt_seg", "slots/0/mask", "policy/action", "policy/expert_action", "robot/ee"} <= entities
+
+
+def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
+    rng = np.random.default_rng(0)
+    n, k, d = 40, 3, 16
+    embeddings = rng.normal(size=(n, k, d)) * np.r_[10.0, 5.0, np.full(d - 2, 0.1)]  # two dominant directions
+    slots = np.concatenate([embeddings, rng.uniform(size=(n, k, 4)), np.ones((n, k, 1))], axis=-1).astype(np.float32)
+    slots[:, 2] = 0  # an empty slot never fits the projection
+    examples = {"slots": slots, "proprio": rng.normal(size=(n, 2)).astype(np.float32)}
+    policy = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=2)
+    reduced = policy.reduce({"slots": torch.from_numpy(slots)})["slots"]
+    assert reduced.shape == (n, k, 2 + 4 + 1)
+    torch.testing.assert_close(reduced[..., 2:], torch.from_numpy(slots[..., d:]))  # location and valid flag untouched
+    basis = policy.reduce.basis.numpy()
+    assert abs(basis[0, 0]) > 0.99 and abs(basis[1, 1]) > 0.99  # the two large directions, largest first
+    again = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=2)
+    assert torch.equal(again.reduce.basis, policy.reduce.basis)  # signs fixed: the same examples, the same projection
+    assert policy.head[0].in_features == k * 7 + 2
+    whole = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=0)
+    assert whole.head[0].in_features == k * (d + 5) + 2
+    state = build_policy("flat_mlp", {"features": slots[:, 0], "proprio": examples["proprio"]}, frozen_dim=0, pca_dims=4)
+    assert state.head[0].in_features == d + 5 + 2  # nothing frozen (the state ceiling): nothing reduced
+
+
+def test_state_features_are_positions_and_the_randomised_headings():
+    from scipy.spatial.transform import Rotation
+
+    from pocr_bench.inputs import randomised_headings, state_features
+    from pocr_bench.taskspec import load_task
+
+    yaw = np.array([0.3, -1.0])
+    quats = Rotation.from_euler("z", yaw[:, None]).as_quat()
+    poses = np.stack([np.concatenate([[0.5, 0.1, 0.02], quats[0]]), np.concatenate([[0.4, -0.1, 0.0], quats[1]])])[None]
+    features = state_features(poses, (True, False))
+    np.testing.assert_allclose(features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6)
+    assert randomised_headings(load_task("pick_up_cup")) == (False, False)
+    assert randomised_headings(load_task("close_box")) == (True,)
+    assert get_method("state").weights() == [] and get_method("state").frozen_dim == 0
+    assert get_method("pocr/gt-effnet").frozen_dim == 1280 and get_method("pocr/gt-none").frozen_dim == 0
+
+
+def _children(pid: int) -> list[int]:
+    path = f"/proc/{pid}/task/{pid}/children"
+    return [int(c) for c in open(path).read().split()] if os.path.exists(path) else []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (killed, not yet reaped by init) counts as gone
+    return open(f"/proc/{pid}/stat").read().split(")")[-1].split()[0] != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signals and /proc are Linux's")
+def test_workers_die_with_a_killed_runner(tmp_path):
+    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run"), "--no-progress",
+                                "--workers", "2", "--methods", "pocr/gt-effnet", "effnet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(_children(process.pid)) < 2 and process.poll() is None:
+        time.sleep(0.1)
+    workers = _children(process.pid)
+    assert len(workers) >= 2, "the pool never started"
+    process.kill()  # SIGKILL to the runner alone, not its process group
+    process.wait()
+    deadline = time.time() + 5  # well before a job could finish and let an orphan exit on its own
+    while time.time() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.2)
+    assert not any(_alive(w) for w in workers)
+
+
+def test_stale_staging_files_are_removed_at_the_next_start(tmp_path):
+    from pocr_bench.demos.dataset import collect, remove_stale_staging
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".close_box.h5.tmp-{dead.pid}"
+    live = tmp_path / f".close_box.h5.tmp-{os.getpid()}"
+    stale.write_bytes(b"half a file")
+    live.write_bytes(b"another collection, still running")
+    assert remove_stale_staging(tmp_path, "close_box.h5") == [stale] and live.exists()
+    live.unlink()
+    stale.write_bytes(b"half a file")
+    collect("close_box", 1, seed=0, out_dir=tmp_path, image_size=32, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["close_box.h5"]
+
+
+def test_a_terminated_collection_cleans_up(tmp_path):
+    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "50", "--out", str(tmp_path),
+                                "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".close_box.h5.tmp-*")):
+        time.sleep(0.05)
+    process.terminate()
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143 and "terminated" in stderr
+    assert list(tmp_path.iterdir()) == []

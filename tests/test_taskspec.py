@@ -59,6 +59,20 @@ MALFORMED = [
     ("bad range", BASE.replace("x = [0.48, 0.58]", "x = [0.58, 0.48]"), "objects[0].spawn.x"),
     ("unknown asset", BASE.replace('asset = "hinged_box"', 'asset = "crate"'), "objects[0].asset"),
     ("unknown joint", BASE.replace("joints = { lid = 1.95 }", "joints = { door = 1.0 }"), "objects[0].joints.door"),
+    # Values no tabletop scene has: each names its field instead of changing the task or crashing.
+    ("negative size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { wall = -0.006 }'), "objects[0].params.wall"),
+    ("zero size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [0.0, 0.12, 0.08] }'), "objects[0].params.size"),
+    ("huge size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [1e300, 0.12, 0.08] }'), "objects[0].params.size"),
+    ("nan spawn", BASE.replace("x = [0.48, 0.58]", "x = [nan, 0.58]"), "objects[0].spawn.x"),
+    ("infinite spawn", BASE.replace("x = [0.48, 0.58]", "x = [0.48, inf]"), "objects[0].spawn.x"),
+    ("huge clearance", BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_clearance = 1e308"), "min_clearance"),
+    ("zero keyframes", BASE.replace("max_keyframes = 7", "max_keyframes = 0"), "max_keyframes"),
+    ("negative friction", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nfriction = -1.0'), "objects[0].friction"),
+]
+CUP = (Path(__file__).parent.parent / "tasks" / "pick_up_cup.toml").read_text()
+MALFORMED += [
+    ("negative radius", CUP.replace('asset = "cup"', 'asset = "cup"\nparams = { radius = -0.03 }', 1), "objects[0].params.radius"),
+    ("negative lift", CUP.replace("height = 0.05", "height = -0.05"), "success[1].lifted.height"),
 ]
 
 
@@ -70,6 +84,37 @@ def test_malformed_task_names_file_and_field(tmp_path, case, text, field):
         load_task(str(path))
     assert str(path) in str(error.value)
     assert field in str(error.value)
+
+
+def test_non_utf8_task_file_names_the_encoding(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(BASE.replace("Close the lid", "Ferme le couvercle \xe9").encode("latin-1"))
+    with pytest.raises(TaskFileError, match="not UTF-8"):
+        load_task(str(path))
+
+
+@pytest.mark.skipif(__import__("os").geteuid() == 0, reason="root reads files whatever their permissions")
+def test_unreadable_task_file_names_the_permission(tmp_path):
+    path = tmp_path / "locked.toml"
+    path.write_text(BASE)
+    path.chmod(0)
+    with pytest.raises(TaskFileError, match="cannot be read"):
+        load_task(str(path))
+
+
+def test_a_variant_of_a_broken_base_names_the_base(tmp_path):
+    (tmp_path / "base.toml").write_text(CUP.replace("height = 0.05", "height = -0.05"))
+    child = tmp_path / "child.toml"
+    child.write_text('extends = "base"\nname = "child"\n')
+    with pytest.raises(TaskFileError) as error:
+        load_task(str(child))
+    assert str(child) in str(error.value) and "its base is broken" in str(error.value) and str(tmp_path / "base.toml") in str(error.value)
+
+
+def test_a_missing_tasks_folder_is_one_line(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "tasks"], capture_output=True, text=True, timeout=120,
+                            env=__import__("os").environ | {"POCR_TASKS_DIR": str(tmp_path / "nowhere")})
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "POCR_TASKS_DIR" in result.stderr
 
 
 def _cli(*args):

@@ -222,7 +222,7 @@ def test_status_reports_presence_and_checksums(tmp_path):
         if name != "effnet":
             assert not row["present"] and row["checksum"] == "missing"
             assert str(tmp_path) in row["path"] and "pocr-bench weights download" in row["get"]
-    assert rows["effnet"]["present"] and rows["effnet"]["checksum"] == "sha256 prefix ok"
+    assert rows["effnet"]["present"] and rows["effnet"]["checksum"] == "pinned: sha256 prefix ok"
 
     junk = np.random.default_rng(1).integers(0, 256, 1000, dtype=np.uint8).tobytes()
     (tmp_path / "resnet50-0676ba61.pth").write_bytes(junk)
@@ -231,9 +231,9 @@ def test_status_reports_presence_and_checksums(tmp_path):
     (tmp_path / "r3m_50").mkdir()
     (tmp_path / "r3m_50" / "model.pt").write_bytes(junk)
     rows = {row["name"]: row for row in W.status(tmp_path)}
-    assert rows["imagenet"]["present"] and rows["imagenet"]["checksum"] == "sha256 prefix MISMATCH"
-    assert rows["sam_vit_b"]["present"] and rows["sam_vit_b"]["checksum"] == "md5 prefix MISMATCH"
-    assert rows["dinov2_vits14"]["present"] and rows["dinov2_vits14"]["checksum"] == "no published checksum"
+    assert rows["imagenet"]["present"] and rows["imagenet"]["checksum"] == "pinned: sha256 prefix MISMATCH"
+    assert rows["sam_vit_b"]["present"] and rows["sam_vit_b"]["checksum"] == "pinned: md5 prefix MISMATCH"
+    assert rows["dinov2_vits14"]["present"] and rows["dinov2_vits14"]["checksum"] == "first use: sha256 not yet recorded"
     assert rows["r3m"]["present"]  # config.yaml is published beside it but not needed to load
 
 
@@ -243,15 +243,15 @@ def test_checksum_state_accepts_a_matching_prefix(tmp_path):
     path = tmp_path / "file.pth"
     path.write_bytes(b"some bytes")
     digest = hashlib.sha256(b"some bytes").hexdigest()
-    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", digest[:8])) == "sha256 prefix ok"
-    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", "00000000")) == "sha256 prefix MISMATCH"
+    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", digest[:8])) == "pinned: sha256 prefix ok"
+    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", "00000000")) == "pinned: sha256 prefix MISMATCH"
 
 
 def test_verify_flags_corrupt_files(tmp_path, official_dir):
     root, _ = official_dir
     results = {r["name"]: r for r in W.verify(root)}
     assert results["liv"]["ok"] and results["liv"]["loads"] and results["r3m"]["ok"]
-    assert results["imagenet"]["hash"] == "sha256 prefix MISMATCH" and not results["imagenet"]["ok"]
+    assert results["imagenet"]["hash"] == "pinned: sha256 prefix MISMATCH" and not results["imagenet"]["ok"]
     assert results["effnet"]["ok"]
     (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
     bad = {r["name"]: r for r in W.verify(tmp_path)}["dinov2_vits14"]
@@ -293,7 +293,9 @@ def test_download_checks_hash_then_renames(tmp_path, monkeypatch):
     (path,) = W.download("dinov2_vits14", tmp_path)  # no published checksum: must still load
     assert path == tmp_path / "dinov2_vits14_pretrain.pth"
     assert torch.equal(torch.load(path, weights_only=True)["w"], torch.arange(3.0))
-    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+    # No staging file is left; the digest is recorded at download (trust on first use).
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([path.name, W.FIRST_USE_DIGESTS])
+    assert W.checksum_state(path, W.get("dinov2_vits14").files[0]) == "first use: sha256 as recorded"
 
 
 def test_download_rejects_web_pages(tmp_path, monkeypatch):
@@ -388,3 +390,30 @@ def test_scratch_cnn_trains_and_encodes():
     encoded = net.encode(_batch(2))
     assert encoded.shape == (2, 32) and not encoded.requires_grad
     assert torch.allclose(encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5)
+
+
+def test_unpublished_checkpoints_are_trusted_on_first_use(tmp_path):
+    entry = W.get("dinov2_vits14")
+    path = W.file_path(entry, entry.files[0], tmp_path)
+    path.write_bytes(b"the file a user brought")
+    assert W.checksum_state(path, entry.files[0]) == "first use: sha256 not yet recorded"
+    digests = W.checkpoint_digests("dinov2_vits14", tmp_path)  # a run's first use records it
+    assert list(digests.values()) == [__import__("hashlib").sha256(b"the file a user brought").hexdigest()]
+    assert W.checksum_state(path, entry.files[0]) == "first use: sha256 as recorded"
+    path.write_bytes(b"swapped for another file")
+    assert W.checksum_state(path, entry.files[0]) == "first use: sha256 MISMATCH"
+    with pytest.raises(W.WeightsError, match="not the file first used"):
+        W.checkpoint_digests("dinov2_vits14", tmp_path)
+
+
+def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
+    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "weights", "verify", "--weights-dir", str(tmp_path)],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
+    listed = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "weights", "list", "--weights-dir", "/etc/passwd"],
+                            capture_output=True, text=True, timeout=120)
+    assert listed.returncode == 2 and listed.stderr.count("\n") == 1 and "is a file" in listed.stderr

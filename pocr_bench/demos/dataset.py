@@ -137,6 +137,7 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{env.task.name}.h5"
+    remove_stale_staging(out_dir, f"{env.task.name}.h5")
     staging = out_dir / f".{env.task.name}.h5.tmp-{os.getpid()}"
     max_attempts = max_attempts or max(10, 3 * num_demos)
     start = time.perf_counter()
@@ -201,8 +202,33 @@ def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    staging.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-    os.replace(staging, path)
+    try:
+        staging.write_text(json.dumps(payload, indent=2, default=float) + "\n")
+        os.replace(staging, path)
+    finally:
+        staging.unlink(missing_ok=True)  # a failed write leaves no staging file
+
+
+def remove_stale_staging(folder: Path, name: str) -> list[Path]:
+    """Staging files ``.<name>.tmp-<pid>`` left in ``folder`` by processes that died (SIGKILL);
+    those of live processes are kept. Returns what was removed."""
+    removed = []
+    for staging in folder.glob(f".{name}.tmp-*"):
+        pid = staging.name.rsplit("-", 1)[-1].split(".")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            staging.unlink(missing_ok=True)
+            removed.append(staging)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def report_dict(report: CollectReport) -> dict:

@@ -11,6 +11,19 @@ from ..errors import UsageError
 
 LOCALHOST = "127.0.0.1"
 GRPC_PORT = 9876  # rerun's default; the web viewer page fetches the recording from it
+RRD_MAGIC = b"RRF"  # every .rrd file starts with it, then its format version
+
+
+def check_header(path: Path) -> Path:
+    """``path`` if it starts like a rerun recording; one line naming it otherwise."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise UsageError(f"recording {path} cannot be read ({e.strerror or e})") from None
+    if not head.startswith(RRD_MAGIC):
+        raise UsageError(f"{path} is not a rerun recording (it does not start with an .rrd header): pass a file written by pocr-bench")
+    return path
 
 
 def recordings(path: str | os.PathLike) -> list[Path]:
@@ -20,12 +33,12 @@ def recordings(path: str | os.PathLike) -> list[Path]:
         found = sorted(path.glob("*.rrd"))
         if not found:
             raise UsageError(f"{path} holds no .rrd recordings: write some with `pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`")
-        return found
+        return [check_header(p) for p in found]
     if not path.is_file():
         raise UsageError(f"recording {path} does not exist: pass an .rrd file or a folder of them")
     if path.suffix != ".rrd":
         raise UsageError(f"{path} is not a rerun recording: pass an .rrd file or a folder of them")
-    return [path]
+    return [check_header(path)]
 
 
 def layouts(files: list[Path]) -> list[Path]:

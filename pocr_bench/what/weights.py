@@ -106,14 +106,15 @@ def get(name: str) -> ModelWeights:
 
 
 def weights_dir(override: str | os.PathLike | None = None) -> Path:
-    """The weights folder: the override, else $POCR_WEIGHTS_DIR, else the user cache. Not created."""
-    if override:
-        return Path(override).expanduser()
+    """The weights folder: the override, else $POCR_WEIGHTS_DIR, else the user cache. Not created;
+    a path that exists and is no folder fails with one line."""
     env = os.environ.get("POCR_WEIGHTS_DIR")
-    if env:
-        return Path(env).expanduser()
     cache = os.environ.get("XDG_CACHE_HOME") or str(Path("~/.cache").expanduser())
-    return Path(cache).expanduser() / "pocr-bench" / "weights"
+    path = Path(override or env or Path(cache) / "pocr-bench" / "weights").expanduser()
+    if path.exists() and not path.is_dir():
+        source = "--weights-dir" if override else ("POCR_WEIGHTS_DIR" if env else "the weights folder")
+        raise UsageError(f"{source} {path} is a file, not a folder of checkpoints: point it at a folder")
+    return path
 
 
 _resolve_dir = weights_dir  # for functions whose `weights_dir` parameter shadows it
@@ -176,14 +177,76 @@ def _digest(path: Path, algo: str) -> str:
     return _DIGESTS[key]
 
 
+# Files without a published digest are trusted on first use: their sha256 is recorded here (in
+# the weights folder) when first downloaded or used, and every later use must match it.
+FIRST_USE_DIGESTS = ".pocr-bench-sha256.json"
+
+
+def _first_use_book(path: Path) -> Path:
+    return path.parent / FIRST_USE_DIGESTS
+
+
+def recorded_digest(path: Path) -> str | None:
+    """The sha256 recorded for ``path`` at its first use, if any."""
+    import json
+
+    book = _first_use_book(path)
+    try:
+        return json.loads(book.read_text()).get(path.name)
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def record_digest(path: Path) -> str:
+    """Record (trust on first use) and return the sha256 of ``path``."""
+    import json
+
+    book = _first_use_book(path)
+    try:
+        entries = json.loads(book.read_text()) if book.is_file() else {}
+        entries = entries if isinstance(entries, dict) else {}
+    except (OSError, ValueError):
+        entries = {}
+    digest = _digest(path, "sha256")
+    entries[path.name] = digest
+    staging = book.with_name(f".{book.name}.tmp-{os.getpid()}")
+    try:
+        staging.write_text(json.dumps(entries, indent=1, sort_keys=True) + "\n")
+        os.replace(staging, book)
+    finally:
+        staging.unlink(missing_ok=True)
+    return digest
+
+
 def checksum_state(path: Path, file: WeightFile) -> str:
-    """One of: missing, no published checksum, <algo> prefix ok, <algo> prefix MISMATCH."""
+    """One of: missing; <algo> prefix ok / MISMATCH (a published digest: pinned); sha256 as first
+    used / sha256 MISMATCH since first use / not yet recorded (trust on first use)."""
     if not path.is_file():
         return "missing"
     if not file.hash_prefix:
-        return "no published checksum"
+        recorded = recorded_digest(path)
+        if recorded is None:
+            return "first use: sha256 not yet recorded"
+        return "first use: sha256 as recorded" if _digest(path, "sha256") == recorded else "first use: sha256 MISMATCH"
     ok = _digest(path, file.hash_algo).startswith(file.hash_prefix)
-    return f"{file.hash_algo} prefix {'ok' if ok else 'MISMATCH'}"
+    return f"pinned: {file.hash_algo} prefix {'ok' if ok else 'MISMATCH'}"
+
+
+def checkpoint_digests(name: str, weights_dir: str | os.PathLike | None = None) -> dict[str, str]:
+    """sha256 of each present file of a model, for a run's row; an unpublished file is recorded
+    on first use, and one that changed since fails with one line."""
+    entry = get(name)
+    out = {}
+    for file in entry.files:
+        path = file_path(entry, file, weights_dir)
+        if not path.is_file():
+            continue
+        state = checksum_state(path, file)
+        if state.endswith("MISMATCH"):
+            raise WeightsError(f"weights file {path} for {name!r} is not the file first used or published ({state}): "
+                               f"{how_to_get(name, path)}", name=name, path=path, problem="mismatch")
+        out[file.relpath] = record_digest(path) if state == "first use: sha256 not yet recorded" else _digest(path, "sha256")
+    return out
 
 
 def status(weights_dir: str | os.PathLike | None = None, *, check_hashes: bool = True) -> list[dict]:
@@ -225,7 +288,7 @@ def _summarise(states: list[str]) -> str:
     mismatches = [s for s in states if s.endswith("MISMATCH")]
     if mismatches:
         return mismatches[0]
-    oks = [s for s in states if s.endswith(" ok")]
+    oks = [s for s in states if s.endswith(" ok") or s.endswith("as recorded")]
     if oks:
         return oks[0]
     return states[0] if states else "missing"
@@ -337,6 +400,8 @@ def download(name: str, weights_dir: str | os.PathLike | None = None, *, force: 
             done.append(dest)
             continue
         _fetch(entry, file, dest, timeout, progress)
+        if not file.hash_prefix:
+            record_digest(dest)  # trust on first use: later uses must match this download
         done.append(dest)
     return done
 

@@ -1,0 +1,59 @@
+"""Interval estimates and the claims table."""
+
+import numpy as np
+import pytest
+
+from pocr_bench.claims import claims_markdown, verdicts as claim_verdicts
+from pocr_bench.stats import estimate, paired_difference
+
+
+def test_estimate_is_the_mean_of_seed_means_with_its_standard_error():
+    result = estimate([[1] * 8 + [0] * 2, [1] * 6 + [0] * 4, [1] * 7 + [0] * 3])
+    assert result.mean == pytest.approx(0.7) and result.se == pytest.approx(np.std([0.8, 0.6, 0.7], ddof=1) / np.sqrt(3))
+    assert result.low < 0.7 < result.high and result.seeds == 3 and result.rollouts == 10
+    assert result.percent().startswith("70.0 ± 5.8 [")
+
+
+def test_more_rollouts_narrow_the_interval_and_constant_outcomes_have_none():
+    rng = np.random.default_rng(0)
+    few = estimate([rng.integers(0, 2, 10) for _ in range(3)])
+    many = estimate([rng.integers(0, 2, 200) for _ in range(3)])
+    assert many.high - many.low < few.high - few.low
+    assert estimate([[1] * 5, [1] * 5]).low == estimate([[1] * 5, [1] * 5]).high == 1.0
+
+
+def test_the_bootstrap_is_seeded():
+    data = [[1, 0, 1, 1, 0], [0, 0, 1, 0, 1]]
+    assert estimate(data) == estimate(data)
+
+
+def test_paired_difference_uses_the_shared_seeds_rollout_by_rollout():
+    a = {0: [1, 1, 1, 1], 1: [1, 1, 0, 1], 2: [1, 1, 1, 1]}
+    b = {0: [0, 1, 0, 1], 1: [0, 1, 0, 1]}
+    difference = paired_difference(a, b)
+    assert difference.seeds == 2 and difference.mean == pytest.approx((0.5 + 0.25) / 2)
+    assert paired_difference(a, {5: [1]}) is None
+
+
+def _rows(method, successes_per_seed, novel=None, task="pick_up_cup"):
+    rows = []
+    for seed, wins in enumerate(successes_per_seed):
+        row = {"task": task, "method": method, "seed": seed, "status": "done", "final_rollouts": [1] * wins + [0] * (50 - wins)}
+        if novel is not None:
+            row["novel_final_rollouts"] = [1] * novel[seed] + [0] * (50 - novel[seed])
+        rows.append(row)
+    return rows
+
+
+def test_claim_verdicts_follow_the_interval():
+    rows = _rows("pocr/gt-effnet", [45, 44, 46], novel=[44, 43, 45]) + _rows("effnet", [10, 12, 9], novel=[2, 3, 1])
+    rows += _rows("pocr/gt-none", [45, 46, 44])
+    verdicts = {(v.claim.better, v.claim.worse): v for v in claim_verdicts(rows)}
+    assert verdicts[("pocr/gt-effnet", "effnet")].verdict == "holds"
+    assert verdicts[("pocr/gt-effnet", "pocr/gt-none")].verdict == "inconclusive"
+    # (vi): flat drops by about 8 of 50, POCR by 1: the claim holds.
+    assert verdicts[("effnet", "pocr/gt-effnet")].verdict == "holds"
+    reversed_rows = _rows("pocr/gt-effnet", [5, 6, 4]) + _rows("effnet", [40, 41, 42])
+    assert {v.verdict for v in claim_verdicts(reversed_rows)} == {"does not hold"}
+    text = claims_markdown(rows, [{"task": "pick_up_cup", "where": "felzenszwalb", "frames": 60, "binding_accuracy": 0.95, "fg_ari": 0.89}])
+    assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text
