@@ -96,7 +96,7 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
 
 
 def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
-    """The claims table; ``binding``: segcheck reports (task, where, binding_accuracy) for claim (vii)."""
+    """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.segcheck.run_segcheck`) for claim (vii)."""
     lines = [
         "# The paper's claims, tested",
         "",
@@ -113,11 +113,11 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
                      f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |")
     if binding:
         lines += ["", "## (vii) Binding accuracy near the paper's 94.4 %", "",
-                  "From `pocr-bench segcheck` (the paper's procedure: objects matched to slots by IoU on each demo's first frame,",
-                  "then checked in every frame). The paper: 94.4 % overall with SAM, 76.5–99.4 % per task.", "",
+                  "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: objects matched to slots by IoU on each",
+                  "demo's first frame, then checked in every frame). The paper: 94.4 % overall with SAM, 76.5–99.4 % per task.", "",
                   "| task | where | frames | binding accuracy | FG-ARI |", "|---|---|---|---|---|"]
         for b in binding:
-            lines.append(f"| `{b['task']}` | {b['where']} | {b['frames']} | {100 * b['binding_accuracy']:.1f} % | {b['fg_ari']:.3f} |")
+            lines.append(f"| `{b['task']}` | {b['where']} | {b['frames']} | {100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |")
         weightfree = [b for b in binding if b["where"] != "gt"]
         if weightfree:
             frames = sum(b["frames"] for b in weightfree)

@@ -191,7 +191,8 @@ def _cmd_run(args) -> int:
     from pathlib import Path
 
     from .report import write_reports
-    from .sweep import resolve_preset, run_sweep
+    from .segcheck import run_folder_checks
+    from .sweep import resolve_preset, run_sweep, segmenters_used
 
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
@@ -199,7 +200,8 @@ def _cmd_run(args) -> int:
     rows = run_sweep(preset, out, args.workers, args.weights_dir, progress=not args.no_progress,
                      executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes)
     manifest = json.loads((out / "manifest.json").read_text())
-    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest)
+    binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir)
+    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest, binding)
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0

@@ -198,6 +198,24 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
     }
 
 
+def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None) -> list[dict]:
+    """Segcheck of each (task, segmenter) on a run folder's own demo files, kept in
+    ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
+    of the masks its slot methods were trained and evaluated on."""
+    from .demos.dataset import write_json_atomic
+
+    reports = []
+    for task, where in pairs:
+        path = Path(out) / "segcheck" / f"{task}-{where}.json"
+        try:
+            report = json.loads(path.read_text())
+        except (OSError, ValueError):
+            report = run_segcheck(Path(out) / "demos" / f"{task}.h5", where, weights_dir=weights_dir)
+            write_json_atomic(path, report)
+        reports.append(report)
+    return reports
+
+
 def format_table(reports: list[dict]) -> str:
     lines = [f"{'task':32s} {'where':13s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}"]
     for r in reports:

@@ -125,6 +125,12 @@ def load_cache(path: Path) -> dict[str, np.ndarray] | None:
     return arrays if stored == _checksum(arrays) else None
 
 
+def _threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
 class _CachedEncoding:
     """Arrays computed once per (dataset content, configuration) and kept on disk."""
 
@@ -137,7 +143,9 @@ class _CachedEncoding:
         self.data_path, self.weights_dir = Path(data_path), weights_dir
         self.digest = file_digest(self.data_path)
         root = Path(cache_root) if cache_root else cache_dir() / self.kind
-        self.path = root / f"{self.data_path.stem}-{self.digest[:16]}-{config_key}.npz"
+        # The encoder's bytes depend on the thread count (the order of its sums), so it keys the
+        # file: a cache built with 2 threads never serves a run configured for 1.
+        self.path = root / f"{self.data_path.stem}-{self.digest[:16]}-{config_key}-t{_threads()}.npz"
         self.rebuilt = False
 
     def load(self) -> dict[str, np.ndarray]:

@@ -441,6 +441,12 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
 
 
+def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
+    """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
+    pairs = {(task_label(r["task"]), get_method(r["method"]).where) for r in rows if r.get("status") == "done" and get_method(r["method"]).representation == "slots"}
+    return sorted(p for p in pairs if p[1] != "gt")
+
+
 def _manifest_history(path: Path) -> list[dict]:
     """The invocations a previous manifest recorded; a damaged one is set aside (with a warning)
     and the history starts again."""
@@ -463,9 +469,18 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
     if executor == "ray":
         yield from _execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
-        with ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),)) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+        try:
             for future in as_completed([pool.submit(_worker, args) for args in pending]):
                 yield future.result()
+        except BaseException:
+            # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
+            # wait for them; their rows are not written, so a restart redoes them.
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
     else:
         for args in pending:
             yield run_one(*args)

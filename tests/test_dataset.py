@@ -140,3 +140,10 @@ def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
     result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(path), "--where", "gt"],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "dtype float64" in result.stderr
+
+
+def test_a_failed_json_write_leaves_no_staging_file(tmp_path):
+    target = tmp_path / "row.json"
+    with pytest.raises(TypeError):
+        dataset.write_json_atomic(target, {"bad": object()})  # not serialisable
+    assert list(tmp_path.iterdir()) == []

@@ -476,3 +476,18 @@ def test_a_terminated_collection_cleans_up(tmp_path):
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 143 and "terminated" in stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
+    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run"), "--no-progress",
+                                "--workers", "2", "--methods", "pocr/gt-effnet", "effnet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and len(_children(process.pid)) < 2 and process.poll() is None:
+        time.sleep(0.1)
+    workers = _children(process.pid)
+    start = time.time()
+    process.terminate()
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143 and "terminated" in stderr and time.time() - start < 10, stderr
+    assert not any(_alive(w) for w in workers)
+    assert not list((tmp_path / "run").rglob(".*.tmp-*"))  # no staging file left behind

@@ -55,5 +55,5 @@ def test_claim_verdicts_follow_the_interval():
     assert verdicts[("effnet", "pocr/gt-effnet")].verdict == "holds"
     reversed_rows = _rows("pocr/gt-effnet", [5, 6, 4]) + _rows("effnet", [40, 41, 42])
     assert {v.verdict for v in claim_verdicts(reversed_rows)} == {"does not hold"}
-    text = claims_markdown(rows, [{"task": "pick_up_cup", "where": "felzenszwalb", "frames": 60, "binding_accuracy": 0.95, "fg_ari": 0.89}])
+    text = claims_markdown(rows, [{"task": "pick_up_cup", "where": "felzenszwalb", "frames": 60, "binding_accuracy": 0.95, "fg_ari_mean": 0.89}])
     assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text

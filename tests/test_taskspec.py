@@ -130,6 +130,15 @@ def _cli(*args):
         (["collect", "--task", "close_box", "--backend", "mujoco"], "--backend"),
         (["collect", "--task", "missing/file.toml"], "does not exist"),
         (["fly"], "invalid choice"),
+        (["collect", "--task", "close_box", "--seed", "99999999999999999999"], "a seed is in 0.."),
+        (["collect", "--task", "close_box", "--out", "/etc/hostname"], "is a file"),
+        (["collect", "--task", "close_box", "--report-json", "/tmp"], "is a folder"),
+        (["collect", "--task", "close_box", "--out", "/etc/hostname/demos"], "is a file, so no folder"),
+        (["run", "--preset", "smoke", "--out", "/proc/pocr-bench-run"], "cannot write in /proc"),
+        (["run", "--preset", "smoke", "--report-dir", "/etc/hostname"], "--report-dir needs a folder"),
+        (["segcheck", "--data", "x.h5", "--where", "gt", "--report-json", "/proc/1/report.json"], "cannot write in /proc/1"),
+        (["diagnose", "--data", "x.h5", "--method", "state", "--report-json", "/tmp"], "is a folder"),
+        (["run", "--preset", "smoke", "--set", "train.steps=-3"], "train.steps = -3: must be at least 1"),
     ],
 )
 def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
@@ -138,6 +147,32 @@ def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_bad_output_paths_write_nothing(tmp_path):
+    report = tmp_path / "a-file"
+    report.write_text("")
+    out = tmp_path / "run"
+    result = _cli("run", "--preset", "smoke", "--out", str(out), "--report-dir", str(report))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1
+    assert not out.exists() and report.read_text() == ""  # no manifest entry, no demos, nothing
+
+
+def test_view_refuses_a_file_that_is_no_recording(tmp_path):
+    garbage = tmp_path / "garbage.rrd"
+    garbage.write_bytes(bytes(range(256)))
+    result = _cli("view", str(garbage))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "not a rerun recording" in result.stderr
+
+
+def test_a_task_file_outside_the_tasks_folder_keeps_its_demos_in_the_run_folder(tmp_path):
+    from pocr_bench.sweep import Job, row_path, task_label
+
+    path = tmp_path / "elsewhere" / "my_box.toml"
+    path.parent.mkdir()
+    path.write_text(BASE)
+    assert task_label(str(path)) == "close_box"
+    assert row_path(tmp_path / "run", Job(str(path), "state", 0, 4)).parent == tmp_path / "run" / "rows"
 
 
 def test_malformed_task_file_on_the_cli(tmp_path):

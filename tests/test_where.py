@@ -194,7 +194,7 @@ def test_segcheck_bad_input_is_one_line(tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5")
     bad = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(junk), "--where", "gt"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "not a pocr-bench demo file" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "not a readable HDF5 demo file" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
@@ -213,8 +213,19 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     again = SlotDataset(demos, config, cache_root=tmp_path)
     np.testing.assert_array_equal(again.load()["embeddings"], arrays["embeddings"])
     assert not again.rebuilt
-    other = SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="centroid"), cache_root=tmp_path)
-    assert other.path != first.path and other.load()["locations"].shape[-1] == 2 and other.rebuilt
+    # Every location variant reads the same encoding (the cache holds boxes and centroids).
+    centroid = SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="centroid"), cache_root=tmp_path)
+    assert centroid.path == first.path and centroid.load()["locations"].shape[-1] == 2 and not centroid.rebuilt
+    assert SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="none"), cache_root=tmp_path).load()["locations"].shape[-1] == 0
+    other = SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=3)), cache_root=tmp_path)
+    assert other.path != first.path
+    torch = pytest.importorskip("torch")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(threads + 1)
+    try:  # the thread count changes the encoder's bytes, so it keys the file
+        assert SlotDataset(demos, config, cache_root=tmp_path).path != first.path
+    finally:
+        torch.set_num_threads(threads)
     first.path.write_bytes(first.path.read_bytes()[:-100])  # damage the file
     damaged = SlotDataset(demos, config, cache_root=tmp_path)
     np.testing.assert_array_equal(damaged.load()["embeddings"], arrays["embeddings"])

@@ -207,14 +207,10 @@ def record_digest(path: Path) -> str:
         entries = entries if isinstance(entries, dict) else {}
     except (OSError, ValueError):
         entries = {}
+    from ..demos.dataset import write_json_atomic
+
     digest = _digest(path, "sha256")
-    entries[path.name] = digest
-    staging = book.with_name(f".{book.name}.tmp-{os.getpid()}")
-    try:
-        staging.write_text(json.dumps(entries, indent=1, sort_keys=True) + "\n")
-        os.replace(staging, book)
-    finally:
-        staging.unlink(missing_ok=True)
+    write_json_atomic(book, entries | {path.name: digest})
     return digest
 
 
