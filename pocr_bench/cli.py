@@ -135,6 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    run.add_argument("--report-only", action="store_true", help="run nothing: write the tables from the runs already finished in --out")
 
     diagnose = commands.add_parser("diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts")
     diagnose.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
@@ -198,7 +199,7 @@ def _cmd_run(args) -> int:
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out or f"runs/{args.preset}")
     rows = run_sweep(preset, out, args.workers, args.weights_dir, progress=not args.no_progress,
-                     executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes)
+                     executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes, report_only=args.report_only)
     manifest = json.loads((out / "manifest.json").read_text())
     binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir)
     paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest, binding)

@@ -42,7 +42,7 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
     from .evaluate import evaluate, evaluation_seeds
     from .methods import get_method
     from .segcheck import read_demos
-    from .sweep import GENERALISATION, TrainingFrames, _representation
+    from .sweep import GENERALISATION, TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
     from .train import train, validation_loss
 
     method = get_method(method_name)
@@ -78,7 +78,7 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
     }
     tasks = [attrs["task"]] + ([GENERALISATION[attrs["task"]]] if attrs["task"] in GENERALISATION else [])
     for name in tasks if rollouts else []:
-        env = make_env(name, image_size=int(attrs["image_size"]))
+        env = make_env(with_keyframe_budget(name, keyframe_budget(demos[:count])), image_size=int(attrs["image_size"]))
         outcome = evaluate(env, policy, observer, evaluation_seeds(rollouts))
         env.close()
         report[f"rollouts/{name}"] = {"success": outcome.success_rate, "episodes": rollouts,

@@ -28,8 +28,9 @@ class Estimate:
     rollouts: int      # per seed
 
     def percent(self) -> str:
-        """'63.3 ± 2.4 [55.3, 71.3]' in %."""
-        return f"{100 * self.mean:.1f} ± {100 * self.se:.1f} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
+        """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'."""
+        spread = f" ± {100 * self.se:.1f}" if self.seeds > 1 else ""
+        return f"{100 * self.mean:.1f}{spread} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
 
 
 def _mean_of_means(*samples, axis=-1):

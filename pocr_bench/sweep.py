@@ -219,6 +219,22 @@ class TrainingFrames:
         return cls(inputs, stored("actions"), episode[keep], is_keyframe)
 
 
+def keyframe_budget(demos: list) -> int:
+    """Rollout steps the longest demo needed: one per keyframe it reached, as discovered (the
+    policy imitates the discovered keyframes, up to 1.5 more per waypoint than the task file's)."""
+    return max(int(d.is_keyframe.sum()) + 1 for d in demos)
+
+
+def with_keyframe_budget(task: str, steps: int):
+    """The task with its episode limit raised to ``steps`` keyframes where that is more: a rollout
+    cut off before the demos' own number of keyframes could not succeed (on put_rubbish_in_bin the
+    demos reach 8–10 keyframes, the task file allows 7)."""
+    from .taskspec import load_task
+
+    spec = load_task(task)
+    return replace(spec, max_keyframes=max(spec.max_keyframes, steps))
+
+
 def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: Job) -> None:
     """A reused demo file must be the one this configuration collects: same task, collection
     seed and image size, and at least as many demos as the run trains on."""
@@ -273,7 +289,9 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     timings["encode_s"] = time.perf_counter() - start
     frames = TrainingFrames.of(method, config, read[1], arrays, job.demos)
 
-    envs = {name: make_env(name, image_size=config.data.image_size) for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
+    steps = keyframe_budget(read[1][:job.demos])  # the demos the policy learnt from
+    envs = {name: make_env(with_keyframe_budget(name, steps), image_size=config.data.image_size)
+            for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
     every, steps = config.evaluation.every, config.train.steps
     evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
     evaluated, novel_curve, final = 0, [], {}
@@ -384,9 +402,10 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
 
 
 def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, progress: bool = True,
-              executor: str = "local", address: str | None = None, rerun_episodes: int = 0) -> list[dict]:
+              executor: str = "local", address: str | None = None, rerun_episodes: int = 0, report_only: bool = False) -> list[dict]:
     """Every job of the preset that has no finished row yet, on local worker processes or a Ray
-    cluster; returns all rows, finished before or now."""
+    cluster; returns all rows, finished before or now. ``report_only``: run nothing, return the
+    finished rows (the tables of a sweep still under way, or stopped early)."""
     from tqdm import tqdm
 
     from .taskspec import load_task
@@ -410,6 +429,12 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
             rows.append(row)
         else:
             pending.append((preset, job, out, weights_dir, rerun_episodes))
+    if report_only:
+        if not rows:
+            raise UsageError(f"{out} holds no finished rows of this sweep: run it first (without --report-only)")
+        if pending:
+            print(f"pocr-bench: {len(pending)} of {len(pending) + len(rows)} runs are not finished; the tables show the rest", file=sys.stderr)
+        pending = []
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
         ensure_demos(task, preset, out)

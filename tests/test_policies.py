@@ -491,3 +491,31 @@ def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
     assert process.returncode == 143 and "terminated" in stderr and time.time() - start < 10, stderr
     assert not any(_alive(w) for w in workers)
     assert not list((tmp_path / "run").rglob(".*.tmp-*"))  # no staging file left behind
+
+
+def test_rollouts_get_as_many_keyframes_as_the_demos_reached():
+    from types import SimpleNamespace
+
+    from pocr_bench.sweep import keyframe_budget, with_keyframe_budget
+
+    demos = [SimpleNamespace(is_keyframe=np.array([False, True] * n)) for n in (7, 9, 8)]
+    assert keyframe_budget(demos) == 10  # the longest demo: 9 keyframes reached, then the last one
+    assert with_keyframe_budget("put_rubbish_in_bin", 10).max_keyframes == 10  # the task file allows 7
+    assert with_keyframe_budget("pick_up_cup", 4).max_keyframes == 6  # never lowered
+
+
+def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path):
+    import shutil
+
+    out, _, _ = smoke_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    before = sorted(p.name for p in (copy / "rows").glob("*.json"))
+    result = _run(copy, "--methods", "state", "effnet", "pocr/gt-none", "--report-only")  # gt-none never ran
+    assert result.returncode == 0, result.stderr
+    assert "1 of 3 runs are not finished" in result.stderr
+    assert sorted(p.name for p in (copy / "rows").glob("*.json")) == before  # nothing ran
+    table = (copy / "reports" / "results.md").read_text()
+    assert "| state " in table and "| effnet " in table and "pocr/gt-none" not in table
+    empty = _run(tmp_path / "empty", "--report-only")
+    assert empty.returncode == 2 and "holds no finished rows" in empty.stderr
