@@ -1,9 +1,10 @@
 """The paper's directional claims, each tested on a sweep's rows with a paired difference and its CI.
 
 A claim compares two sides (each a method on the same tasks and training seeds, evaluated on the
-same rollout seeds). Its verdict, from the 95 % CI of the paired difference of final success:
-"holds" when the CI lies above zero, "does not hold" when it lies below zero, "inconclusive"
-when it contains zero. Claims whose methods are missing from the rows are left out; the binding
+same rollout seeds). Its verdict, from the paired difference of final success: "holds" when its
+95 % CI lies above zero and every training seed's difference is positive, "does not hold" when
+the CI lies below zero and every seed's difference is negative, "inconclusive" otherwise (the
+CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims whose methods are missing from the rows are left out; the binding
 accuracy claim reads segcheck reports instead.
 """
 
@@ -72,9 +73,10 @@ class Verdict:
 
     @property
     def verdict(self) -> str:
-        if self.difference.low > 0:
+        seeds = self.difference.seed_means
+        if self.difference.low > 0 and all(m > 0 for m in seeds):
             return "holds"
-        if self.difference.high < 0:
+        if self.difference.high < 0 and all(m < 0 for m in seeds):
             return "does not hold"
         return "inconclusive"
 
@@ -102,8 +104,9 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         "",
         "Final success (%) of each side, mean ± s.e. over training seeds [95 % stratified-bootstrap CI]; the paired difference",
         "is taken rollout by rollout (the same evaluation seeds) within each training seed. Verdict: **holds** when the",
-        "difference's CI lies above 0, **does not hold** when below, **inconclusive** otherwise. For (vi) each side is",
-        "the drop from in-distribution to unseen distractors, so the claim holds when flat drops more than POCR.",
+        "difference's CI lies above 0 and every training seed's difference is positive, **does not hold** when the CI lies",
+        "below 0 and every seed's is negative, **inconclusive** otherwise. For (vi) each side is the drop from",
+        "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR.",
         "",
         "| claim | task | the paper's higher side | its success | the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
         "|---|---|---|---|---|---|---|---|---|",

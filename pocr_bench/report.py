@@ -109,7 +109,7 @@ def _group_name(attribute: str, names: list[str]) -> str:
     shared = {"where": f"{method.where} masks", "what": f"\"what\" {method.what}", "location": method.location,
               "screening": f"screening {method.screening}", "policy": method.policy}
     if method.representation != "slots":
-        shared = {"what": f"flat \"what\" {method.what}", "policy": method.policy}
+        shared = {"what": f"{method.representation} \"what\" {method.what}", "representation": method.representation, "policy": method.policy}
     return ", ".join(v for k, v in shared.items() if k != attribute and not (k == "screening" and method.screening is None))
 
 

@@ -4,8 +4,11 @@ A cell of a table is one (task, method) over several training seeds, each evalua
 fixed rollout seeds. Its estimate is the mean of the per-seed success rates. The 95 % CI comes
 from ``scipy.stats.bootstrap`` with one sample per training seed: each seed's rollouts are
 resampled within that seed (the seeds are the strata, as in rliable's stratified bootstrap),
-percentile method. Comparisons are paired: two methods saw the same rollout seeds, so the
-difference is taken rollout by rollout within each training seed, then bootstrapped the same way.
+percentile method. The interval is the rollouts' noise within the seeds; the standard error is
+the spread between seeds, which with 3 seeds can be the larger of the two, so a verdict also
+asks every seed to agree (:mod:`pocr_bench.claims`). Comparisons are paired: two methods saw the
+same rollout seeds, so the difference is taken rollout by rollout within each training seed,
+then bootstrapped the same way.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ class Estimate:
     high: float
     seeds: int
     rollouts: int      # per seed
+    seed_means: tuple[float, ...] = ()
 
     def percent(self) -> str:
         """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'."""
@@ -54,7 +58,7 @@ def estimate(per_seed: list[list[float]]) -> Estimate:
         result = bootstrap(samples, _mean_of_means, n_resamples=RESAMPLES, confidence_level=CONFIDENCE, method="percentile",
                            vectorized=True, rng=np.random.default_rng(0))
         low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
-    return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples))
+    return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples), tuple(float(m) for m in means))
 
 
 def paired_difference(a: dict[int, list[int]], b: dict[int, list[int]]) -> Estimate | None:

@@ -18,10 +18,14 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
 from .errors import UsageError
 from .methods import Method, get_method
+
+if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
+    import numpy as np
 
 GENERALISATION = {"pick_up_cup": "pick_up_cup_novel_distractors"}
 

@@ -55,5 +55,9 @@ def test_claim_verdicts_follow_the_interval():
     assert verdicts[("effnet", "pocr/gt-effnet")].verdict == "holds"
     reversed_rows = _rows("pocr/gt-effnet", [5, 6, 4]) + _rows("effnet", [40, 41, 42])
     assert {v.verdict for v in claim_verdicts(reversed_rows)} == {"does not hold"}
+    # A clear pooled difference that one seed contradicts is not a verdict.
+    split = _rows("pocr/gt-effnet", [45, 45, 10]) + _rows("effnet", [10, 10, 20])
+    (claim,) = [v for v in claim_verdicts(split) if v.claim.worse == "effnet" and not v.claim.novel]
+    assert claim.difference.low > 0 and claim.verdict == "inconclusive"
     text = claims_markdown(rows, [{"task": "pick_up_cup", "where": "felzenszwalb", "frames": 60, "binding_accuracy": 0.95, "fg_ari_mean": 0.89}])
     assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text
