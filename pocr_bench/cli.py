@@ -216,7 +216,7 @@ def _cmd_diagnose(args) -> int:
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
     report = diagnose(args.data, args.method, config, args.seed, args.held_out, args.rollouts, cache=args.cache, weights_dir=args.weights_dir)
-    print(json.dumps(report | {"config": "(see --report-json)"}, indent=1))
+    print(json.dumps({k: v for k, v in report.items() if k != "config"}, indent=1))  # the config is long: it goes to --report-json
     if args.report_json:
         write_json_atomic(args.report_json, report)
     return 0
