@@ -57,7 +57,7 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
     arrays, observer = _representation(method, config, attrs["task"], Path(data), read, Path(cache) if cache else Path(data).parent / "cache", weights_dir)
     training = TrainingFrames.of(method, config, demos, arrays, count)
     validation = TrainingFrames.of(method, config, demos, arrays, held_out, first=len(demos) - held_out)
-    curve = []
+    curve, every = [], max(1, config.train.steps // checkpoints)
 
     def checkpoint(policy):
         step = (len(curve) + 1) * every
@@ -66,7 +66,6 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
                       "held_out_mse": round(validation_loss(policy, validation.inputs, validation.actions, config.compute.device)["mse"], 6)})
         return 0.0
 
-    every = max(1, config.train.steps // checkpoints)
     policy, result = train(method.policy, training.inputs, training.actions, config.train, seed, checkpoint, every, training.episodes,
                            training.is_keyframe, config.policy, method.frozen_dim, config.what.pca_dims, config.compute.device)
     report = {

@@ -142,8 +142,8 @@ def _rollout(env, policy, observer: Observer, seed: int, recorder=None) -> tuple
     policy.reset()
     # The expert's action exists for the first state only: after that the states differ.
     seen = {"segs": [], "masks": [], "actions": [], "expert": [expert_actions(env)[0]]}
+    device = next(policy.buffers()).device  # inputs go where the policy is
     for step in range(env.task.max_keyframes):
-        device = next(policy.buffers()).device
         inputs = {key: torch.from_numpy(np.ascontiguousarray(value)).to(device) for key, value in observer(obs, step, env).items()}
         action = decode_action(policy.act(inputs).cpu().numpy()[0])
         frame = observer.last_frame if observer.method.representation == "slots" else None

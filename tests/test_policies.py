@@ -518,3 +518,20 @@ def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path)
     assert "| state " in table and "| effnet " in table and "pocr/gt-none" not in table
     empty = _run(tmp_path / "empty", "--report-only")
     assert empty.returncode == 2 and "holds no finished rows" in empty.stderr
+
+
+def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, tmp_path):
+    from pocr_bench.config import with_overrides
+    from pocr_bench.diagnose import diagnose
+    from pocr_bench.errors import UsageError
+    from pocr_bench.sweep import PRESETS
+
+    out, _, _ = smoke_run
+    config = with_overrides(PRESETS["smoke"].config, ["train.steps=40"])
+    report = diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=1, rollouts=1, cache=tmp_path)
+    assert [c["step"] for c in report["loss_curve"]] == [10, 20, 30, 40] and report["train_demos"] == 3
+    assert report["loss_curve"][-1]["train_mse"] < report["loss_curve"][0]["train_mse"]  # it learns
+    assert report["held_out_per_keyframe"][0]["keyframes_reached"] == 0 and report["held_out"]["position_m"] > 0
+    assert set(report) >= {"rollouts/pick_up_cup", "rollouts/pick_up_cup_novel_distractors"}
+    with pytest.raises(UsageError, match="held-out 4 leaves none"):
+        diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=4, rollouts=0, cache=tmp_path)
