@@ -352,3 +352,35 @@ def _listening(port: int) -> set[str]:
             if state == "0A" and int(hex_port, 16) == port:
                 found.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(address)[::-1]) if size == 8 else address)
     return found
+
+
+def _serve_once(files, home, extra_env) -> str:
+    """Serve one recording with `pocr-bench view --web` under a fresh home folder until its web
+    port listens, then stop it; returns what the viewer printed."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("CI", "POCR_RERUN_ANALYTICS")}
+    env.update(HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"), XDG_DATA_HOME=str(home / ".local/share"), **extra_env)
+    server = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not _listening(port):
+            time.sleep(0.2)
+        assert _listening(port), "the viewer never listened"
+    finally:
+        os.killpg(server.pid, 15)
+        output = server.communicate(timeout=10)
+    return "".join(output)
+
+
+def test_the_viewer_sends_no_analytics_unless_the_user_opts_in(collected, tmp_path):
+    """rerun prints its usage-data notice and writes its analytics config on a first start; the
+    opted-in run shows that this test would see both."""
+    files = sorted((collected / "rerun").glob("*.rrd"))
+    quiet = _serve_once(files, tmp_path / "default", {})
+    assert "usage data" not in quiet, quiet
+    assert not (tmp_path / "default" / ".config" / "rerun" / "analytics.json").exists()
+    opted_in = _serve_once(files, tmp_path / "opted_in", {"POCR_RERUN_ANALYTICS": "1"})
+    assert "usage data" in opted_in and (tmp_path / "opted_in" / ".config" / "rerun" / "analytics.json").exists(), opted_in

@@ -12,6 +12,18 @@ from ..errors import UsageError
 LOCALHOST = "127.0.0.1"
 GRPC_PORT = 9876  # rerun's default; the web viewer page fetches the recording from it
 RRD_MAGIC = b"RRF"  # every .rrd file starts with it, then its format version
+# rerun sends usage analytics from its viewer unless told not to. It sends none when ``CI`` is set
+# (its own rule, checked in rerun-sdk 0.46: no notice, no analytics files), so the viewer we spawn
+# gets ``CI=1`` unless the user opts in with POCR_RERUN_ANALYTICS=1.
+ANALYTICS_OPT_IN = "POCR_RERUN_ANALYTICS"
+
+
+def viewer_environment(environ=None) -> dict[str, str]:
+    """The environment for a spawned rerun viewer: analytics off unless the user opted in."""
+    environment = dict(os.environ if environ is None else environ)
+    if environment.get(ANALYTICS_OPT_IN) != "1":
+        environment["CI"] = "1"
+    return environment
 
 
 def check_header(path: Path) -> Path:
@@ -69,7 +81,7 @@ def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> in
         address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{GRPC_PORT}%2Fproxy"
         print(f"serving {count} recording(s) at {address} (from another machine: "
               f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it", flush=True)
-        return subprocess.call(command)
+        return subprocess.call(command, env=viewer_environment())
     if not has_display():
         shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
         print("no display here. Either serve the viewer on localhost and open it in a browser:\n"
@@ -77,6 +89,6 @@ def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> in
               "or copy the recordings to a machine with a display and run there:\n"
               f"  rerun {shown}")
         return 0
-    viewer = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    viewer = subprocess.Popen(command, env=viewer_environment(), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid})")
     return 0
