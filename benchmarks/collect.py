@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.demos.dataset import collect, episode_arrays, run_expert_episode  # noqa: E402
 from pocr_bench.sim.env import BACKENDS, KeyframeEnv  # noqa: E402
-from pocr_bench.taskspec import task_names  # noqa: E402
+from pocr_bench.task.spec import task_names  # noqa: E402
 
 
 def harness_episode(env: KeyframeEnv, seed: int, out: Path) -> tuple[float, dict]:

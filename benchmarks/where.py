@@ -59,7 +59,7 @@ def time_where(count: int, repeats: int, rng) -> float:
 
 
 def time_encoding(frames: int, slots: int) -> tuple[float, float]:
-    from pocr_bench.slots import encode_episode
+    from pocr_bench.learn.representations import encode_episode
     from pocr_bench.what.efficientnet import load_effnet
     from pocr_bench.where.gt import GroundTruthSegmenter
     from pocr_bench.where.pipeline import WhereConfig, WherePipeline

@@ -123,9 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
     run.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="default", help="the sweep and its configuration (default: default)")
     run.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; keys: pocr_bench/config.py)")
+                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; keys: pocr_bench/bench/config.py)")
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
-    run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/methods.py)")
+    run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/bench/methods.py)")
     run.add_argument("--seeds", nargs="+", type=_seed, help="override the preset's training seeds")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
     run.add_argument("--executor", choices=["local", "ray"], default="local", help="local worker processes, or a Ray cluster (default local)")
@@ -139,7 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     diagnose = commands.add_parser("diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts")
     diagnose.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
-    diagnose.add_argument("--method", required=True, help="a method (see pocr_bench/methods.py), e.g. pocr/gt-effnet")
+    diagnose.add_argument("--method", required=True, help="a method (see pocr_bench/bench/methods.py), e.g. pocr/gt-effnet")
     diagnose.add_argument("--held-out", type=_positive_int, default=10, help="last demos kept out of training (default 10)")
     diagnose.add_argument("--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)")
     diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
@@ -163,10 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_segcheck(args) -> int:
     from .demos.dataset import write_json_atomic
-    from .segcheck import format_table, run_segcheck
+    from .bench.segcheck import format_table, run_segcheck
 
     if args.rerun:
-        from .segcheck import read_demos
+        from .bench.segcheck import read_demos
         from .viz.recorders import SegcheckRecorder
 
         attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
@@ -191,9 +191,9 @@ def _cmd_run(args) -> int:
     import time
     from pathlib import Path
 
-    from .report import write_reports
-    from .segcheck import run_folder_checks
-    from .sweep import resolve_preset, run_sweep, segmenters_used
+    from .bench.report import write_reports
+    from .bench.segcheck import run_folder_checks
+    from .bench.sweep import resolve_preset, run_sweep, segmenters_used
 
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
@@ -209,10 +209,10 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_diagnose(args) -> int:
-    from .config import with_overrides
+    from .bench.config import with_overrides
     from .demos.dataset import write_json_atomic
-    from .diagnose import diagnose
-    from .sweep import PRESETS
+    from .learn.diagnose import diagnose
+    from .bench.sweep import PRESETS
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
     report = diagnose(args.data, args.method, config, args.seed, args.held_out, args.rollouts, cache=args.cache, weights_dir=args.weights_dir)
@@ -244,7 +244,7 @@ def _cmd_weights(args) -> int:
 
 
 def _cmd_tasks(args) -> int:
-    from .taskspec import load_task, task_names
+    from .task.spec import load_task, task_names
 
     specs = [load_task(name) for name in task_names()]
     if args.json:
@@ -263,7 +263,7 @@ def _cmd_tasks(args) -> int:
 
 def _cmd_collect(args) -> int:
     from .demos.dataset import collect, report_dict, write_json_atomic
-    from .taskspec import load_task
+    from .task.spec import load_task
 
     load_task(args.task)  # validate the task file before any simulator starts
     recorder = None
@@ -314,8 +314,8 @@ def _cmd_setup(args) -> int:
 def _cmd_parity(args) -> int:
     from tqdm import tqdm
 
-    from .parity import format_table, task_parity, write_reports
-    from .taskspec import load_task, task_names
+    from .sim.parity import format_table, task_parity, write_reports
+    from .task.spec import load_task, task_names
 
     tasks = task_names() if args.task == "all" else [args.task]
     for task in tasks:

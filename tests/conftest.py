@@ -4,7 +4,7 @@ import os
 import pytest
 
 from pocr_bench.sim.env import BACKENDS
-from pocr_bench.taskspec import task_names
+from pocr_bench.task.spec import task_names
 
 TASKS = task_names()
 

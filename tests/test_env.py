@@ -230,7 +230,7 @@ def _friction_of(env, name):
 
 
 def test_task_file_friction_reaches_the_simulator(tmp_path, backend):
-    from pocr_bench.taskspec import tasks_dir
+    from pocr_bench.task.spec import tasks_dir
 
     text = (tasks_dir() / "pick_up_cup.toml").read_text().replace('name = "distractor_cup"', 'name = "distractor_cup"\nfriction = 0.3')
     path = tmp_path / "slippery.toml"

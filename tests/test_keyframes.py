@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-import pocr_bench
 from pocr_bench.demos.dataset import episode_arrays, run_expert_episode
 from pocr_bench.demos.keyframes import discover_keyframes, next_keyframe_targets
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from pocr_bench.config import PolicyConfig, TrainConfig
-from pocr_bench.methods import METHODS, get_method
-from pocr_bench.policies import ACTION_DIM, POLICIES, build_policy
-from pocr_bench.train import decode_action, encode_actions, sequences, train
+from pocr_bench.bench.config import PolicyConfig, TrainConfig
+from pocr_bench.bench.methods import METHODS, get_method
+from pocr_bench.learn.policies import ACTION_DIM, POLICIES, build_policy
+from pocr_bench.learn.train import decode_action, encode_actions, sequences, train
 
 
 def _examples(n=6, k=5, d=12, size=32, seed=0):
@@ -98,8 +98,8 @@ def test_inputs_are_standardised_inside_the_policy():
 
 
 def test_proprioception_counts_the_keyframes_reached():
-    from pocr_bench.inputs import keyframes_done, policy_inputs
-    from pocr_bench.methods import get_method
+    from pocr_bench.learn.inputs import keyframes_done, policy_inputs
+    from pocr_bench.bench.methods import get_method
 
     episodes = np.array([0, 0, 0, 1, 1])
     done = keyframes_done(episodes, np.array([False, True, True, False, True]))
@@ -212,7 +212,7 @@ def test_a_damaged_row_is_redone_with_a_warning(smoke_run, tmp_path):
 
 
 def test_a_skipped_row_is_retried_once_its_weights_appear(tmp_path):
-    from pocr_bench.sweep import PRESETS, Job, config_hash, finished_row, row_path
+    from pocr_bench.bench.sweep import PRESETS, Job, config_hash, finished_row, row_path
     from pocr_bench.what import weights
 
     preset, method = PRESETS["smoke"], get_method("liv")
@@ -228,7 +228,7 @@ def test_a_skipped_row_is_retried_once_its_weights_appear(tmp_path):
 
 
 def test_an_optional_side_file_is_not_required(tmp_path):
-    from pocr_bench.sweep import missing_weights
+    from pocr_bench.bench.sweep import missing_weights
     from pocr_bench.what import weights
 
     entry = weights.get("liv")
@@ -242,7 +242,7 @@ def test_an_optional_side_file_is_not_required(tmp_path):
 
 def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
     from pocr_bench.errors import UsageError
-    from pocr_bench.sweep import PRESETS, Job, check_demo_file
+    from pocr_bench.bench.sweep import PRESETS, Job, check_demo_file
 
     preset = PRESETS["smoke"]
     job = Job("pick_up_cup", "effnet", 0, 4)
@@ -321,7 +321,7 @@ def _row(task, method, seed, success, demos=20, status="done"):
 
 
 def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
-    from pocr_bench.report import write_reports
+    from pocr_bench.bench.report import write_reports
 
     rows = [_row("pick_up_cup", m, s, v) for m, v in [("pocr/gt-effnet", 0.5), ("pocr/gt-none", 0.2), ("pocr/gt-effnet/centroid", 0.3), ("scratch", 0.1)] for s in (0, 1)]
     rows += [_row("pick_up_cup", "pocr/gt-effnet", s, 0.1 * n / 10, demos=n) for s in (0, 1) for n in (5, 10)]
@@ -361,7 +361,7 @@ def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
 
 def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
     out, _, _ = smoke_run
-    from pocr_bench.attribution import KINDS
+    from pocr_bench.learn.attribution import KINDS
 
     rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
     for method in ("pocr/gt-effnet", "vima/gt"):
@@ -405,8 +405,8 @@ def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
 def test_state_features_are_positions_and_the_randomised_headings():
     from scipy.spatial.transform import Rotation
 
-    from pocr_bench.inputs import randomised_headings, state_features
-    from pocr_bench.taskspec import load_task
+    from pocr_bench.learn.inputs import randomised_headings, state_features
+    from pocr_bench.task.spec import load_task
 
     yaw = np.array([0.3, -1.0])
     quats = Rotation.from_euler("z", yaw[:, None]).as_quat()
@@ -495,7 +495,7 @@ def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
 def test_rollouts_get_as_many_keyframes_as_the_demos_reached():
     from types import SimpleNamespace
 
-    from pocr_bench.sweep import keyframe_budget, with_keyframe_budget
+    from pocr_bench.bench.sweep import keyframe_budget, with_keyframe_budget
 
     demos = [SimpleNamespace(is_keyframe=np.array([False, True] * n)) for n in (7, 9, 8)]
     assert keyframe_budget(demos) == 10  # the longest demo: 9 keyframes reached, then the last one
@@ -521,10 +521,10 @@ def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path)
 
 
 def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, tmp_path):
-    from pocr_bench.config import with_overrides
-    from pocr_bench.diagnose import diagnose
+    from pocr_bench.bench.config import with_overrides
+    from pocr_bench.learn.diagnose import diagnose
     from pocr_bench.errors import UsageError
-    from pocr_bench.sweep import PRESETS
+    from pocr_bench.bench.sweep import PRESETS
 
     out, _, _ = smoke_run
     config = with_overrides(PRESETS["smoke"].config, ["train.steps=40"])

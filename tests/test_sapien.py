@@ -74,7 +74,7 @@ def maniskill():
     require_sapien()
     import gymnasium as gym
 
-    import pocr_bench.maniskill as module
+    import pocr_bench.sim.maniskill_envs as module
 
     made = []
 
@@ -89,9 +89,9 @@ def maniskill():
 
 
 def test_every_task_is_registered():
-    import pocr_bench.maniskill as module  # first: it puts the driver and asset folder in place
+    import pocr_bench.sim.maniskill_envs as module  # first: it puts the driver and asset folder in place
     from mani_skill.utils.registration import REGISTERED_ENVS
-    from pocr_bench.taskspec import task_names
+    from pocr_bench.task.spec import task_names
 
     assert module.env_id("pick_up_cup") == "pocr_bench/PickUpCup-v0"
     for task in task_names():
@@ -145,7 +145,7 @@ def test_maniskill_success_is_the_task_files_condition(maniskill):
 
 def test_parity_report_compares_both_backends(tmp_path):
     require_sapien()
-    from pocr_bench.parity import task_parity, write_reports
+    from pocr_bench.sim.parity import task_parity, write_reports
 
     report = task_parity("pick_up_cup", episodes=2, image_size=64)
     assert report["episodes"] == 2 and len(report["per_episode"]) == 2

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pocr_bench.claims import claims_markdown, verdicts as claim_verdicts
-from pocr_bench.stats import estimate, paired_difference
+from pocr_bench.bench.claims import claims_markdown, verdicts as claim_verdicts
+from pocr_bench.bench.stats import estimate, paired_difference
 
 
 def test_estimate_is_the_mean_of_seed_means_with_its_standard_error():

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from pocr_bench.success import CONDITION_FUNCTIONS
-from pocr_bench.taskspec import CONDITIONS, TaskFileError, load_task, task_names, tasks_dir
+from pocr_bench.task.success import CONDITION_FUNCTIONS
+from pocr_bench.task.spec import CONDITIONS, TaskFileError, load_task, task_names, tasks_dir
 
 EXPECTED = {
     "pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants",
@@ -166,7 +166,7 @@ def test_view_refuses_a_file_that_is_no_recording(tmp_path):
 
 
 def test_a_task_file_outside_the_tasks_folder_keeps_its_demos_in_the_run_folder(tmp_path):
-    from pocr_bench.sweep import Job, row_path, task_label
+    from pocr_bench.bench.sweep import Job, row_path, task_label
 
     path = tmp_path / "elsewhere" / "my_box.toml"
     path.parent.mkdir()

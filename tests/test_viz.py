@@ -13,7 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
-from pocr_bench.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
+from pocr_bench.learn.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
 from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import frame_bindings, reference_assignment
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
@@ -99,7 +99,7 @@ def test_collect_records_every_demo_with_the_documented_layout(collected):
 
 
 def test_recordings_fit_the_size_budget(collected, tmp_path):
-    from pocr_bench.segcheck import read_demos, run_segcheck
+    from pocr_bench.bench.segcheck import read_demos, run_segcheck
 
     demos = collected / "demos" / "pick_up_cup.h5"
     recordings = sorted((collected / "rerun").glob("*.rrd"))
@@ -155,9 +155,9 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
 
 
 def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(collected):
-    from pocr_bench.attribution import POLICY_ERROR, task_relevant_objects
-    from pocr_bench.segcheck import read_demos
-    from pocr_bench.slots import SlotConfig, SlotRepresentation
+    from pocr_bench.learn.attribution import POLICY_ERROR, task_relevant_objects
+    from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
 
     data = collected / "demos" / "pick_up_cup.h5"
     attrs, demos = read_demos(data)

@@ -149,7 +149,7 @@ def demos(tmp_path_factory):
 
 
 def test_screening_removes_table_and_floor(demos):
-    from pocr_bench.segcheck import read_demos
+    from pocr_bench.bench.segcheck import read_demos
     from pocr_bench.what.efficientnet import load_effnet
 
     _, episodes = read_demos(demos)
@@ -181,7 +181,7 @@ def test_segcheck_gt_is_perfect_and_reports_json(demos, tmp_path):
 
 
 def test_segcheck_weight_free_runs_with_screening(demos):
-    from pocr_bench.segcheck import run_segcheck
+    from pocr_bench.bench.segcheck import run_segcheck
 
     report = run_segcheck(demos, "felzenszwalb", max_demos=2)
     assert report["screening"] and report["screening_fit_seconds"] > 0
@@ -198,7 +198,7 @@ def test_segcheck_bad_input_is_one_line(tmp_path):
 
 
 def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
-    from pocr_bench.slots import SlotConfig, SlotDataset
+    from pocr_bench.learn.representations import SlotConfig, SlotDataset
     from pocr_bench.where.pipeline import WhereConfig
 
     config = SlotConfig(WhereConfig("gt", num_slots=4), what="effnet", location="bbox")

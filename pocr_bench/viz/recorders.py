@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from ..attribution import BINDING_ERROR, SEGMENTATION_MISS, Attribution, RepresentationError, representation_errors
+from ..learn.attribution import BINDING_ERROR, SEGMENTATION_MISS, Attribution, RepresentationError, representation_errors
 from ..where.metrics import correctly_bound
 from . import layout
 from .recording import Recording
@@ -119,7 +119,7 @@ class RolloutRecorder:
 
     - ``objects``: segmentation id -> object name (``env.objects``).
     - ``slot_objects``: each slot's reference object id
-      (:func:`pocr_bench.attribution.reference_slot_objects`); with ``relevant_ids`` (ids of the
+      (:func:`pocr_bench.learn.attribution.reference_slot_objects`); with ``relevant_ids`` (ids of the
       task-relevant objects) every step marks missed and wrongly bound objects as it is logged.
     - ``obs``: the observation the policy acted on (``rgb``, ``seg``, ``proprio``).
     - ``frame_slots``: the where pipeline's ``FrameSlots`` for that observation (None for flat
@@ -128,7 +128,7 @@ class RolloutRecorder:
       gripper open); the expert's where one exists for the same state.
     - ``object_poses``: optional name -> 7-vector pose (xyz, quaternion xyzw).
     - ``finish(success, attribution)``: logs the outcome and, for a failed rollout, the
-      :class:`~pocr_bench.attribution.Attribution` at the step it first went wrong; then the
+      :class:`~pocr_bench.learn.attribution.Attribution` at the step it first went wrong; then the
       file is renamed into place. :meth:`discard` drops an unfinished recording.
     """
 

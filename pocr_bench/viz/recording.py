@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from ..attribution import SEGMENTATION_MISS, RepresentationError, describe_error
+from ..learn.attribution import SEGMENTATION_MISS, RepresentationError, describe_error
 from ..errors import UsageError
 from ..where.binding import location_features
 from ..where.metrics import gt_masks, labels_from_masks

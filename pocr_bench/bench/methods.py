@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import UsageError
+from ..errors import UsageError
 
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
@@ -25,14 +25,14 @@ class Method:
     where: str = "gt"            # segmenter, for slot methods
     location: str = "bbox"
     screening: bool | None = None
-    policy: str = "slot_mlp"     # one of pocr_bench.policies.POLICIES
+    policy: str = "slot_mlp"     # one of pocr_bench.learn.policies.POLICIES
     paper_row: str = ""          # the row of the paper's tables this method reproduces
 
     def weights(self) -> list[str]:
         """Official checkpoints this method needs (the embedded EfficientNet needs none)."""
         needed = [self.what] if self.what in CHECKPOINTED_WHATS else []
         if self.representation == "slots" and self.where == "sam":
-            from .where.sam import SamConfig
+            from ..where.sam import SamConfig
 
             needed.append(SamConfig().weights_name)  # the variant the segmenter loads
         return needed
@@ -40,7 +40,7 @@ class Method:
     @property
     def frozen_dim(self) -> int:
         """Width of the frozen embedding in each slot or flat feature (0: none, or learned)."""
-        from .what import OUTPUT_DIMS
+        from ..what import OUTPUT_DIMS
 
         return OUTPUT_DIMS.get(self.what, 0) if self.representation in ("slots", "flat") else 0
 

@@ -3,7 +3,7 @@
 Each step the policy sees the current observation through the same representation as in
 training (for slot methods: the task's fitted screening and reference slots, binding online).
 Evaluation seeds are fixed and shared by all methods. Every failed rollout of a slot method is
-attributed to the segmenter, the binding or the policy (:mod:`pocr_bench.attribution`).
+attributed to the segmenter, the binding or the policy (:mod:`pocr_bench.learn.attribution`).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
     for episode, seed in enumerate(seeds):
         recorder = None
         if record_dir is not None and episode < record_episodes:
-            from .viz.recorders import RolloutRecorder
+            from ..viz.recorders import RolloutRecorder
 
             path = record_dir / f"{env.task.name}-seed{seed}.rrd"
             recorder = RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects, truth.relevant_ids) if truth else RolloutRecorder(path, env.objects, 0)
@@ -135,7 +135,7 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
 
 def _rollout(env, policy, observer: Observer, seed: int, recorder=None) -> tuple[bool, dict[str, list]]:
     """One episode; returns success and what the policy saw and did at every step."""
-    from .demos.expert import expert_actions
+    from ..demos.expert import expert_actions
 
     obs, info = env.reset(seed=seed)
     observer.new_episode()

@@ -62,7 +62,7 @@ def randomised_headings(task) -> tuple[bool, ...]:
 
 def policy_inputs(method, representation: dict[str, np.ndarray], rgb: np.ndarray, proprio: np.ndarray, keyframes: np.ndarray,
                   proprio_kind: str = "gripper") -> dict[str, np.ndarray]:
-    """Batch-first policy inputs (see :mod:`pocr_bench.policies`) from a representation's arrays.
+    """Batch-first policy inputs (see :mod:`pocr_bench.learn.policies`) from a representation's arrays.
 
     ``representation`` holds a flat method's ``features`` (for ``state``: the object poses of
     :func:`state_features`) or a slot method's ``embeddings``, ``locations``, ``valid`` (and

@@ -7,7 +7,7 @@ representations train from the cache, Scratch and VIMA from the stored frames; e
 is added to the curve.
 
 Deviation from the paper: inputs are standardised with training-set statistics (inside the
-policy, see :mod:`pocr_bench.policies`). Without it, on 20 pick_up_cup demos the 1280-d
+policy, see :mod:`pocr_bench.learn.policies`). Without it, on 20 pick_up_cup demos the 1280-d
 embeddings drowned the 4 bounding-box numbers and no policy succeeded.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from .config import PolicyConfig, TrainConfig
+from ..bench.config import PolicyConfig, TrainConfig
 from .policies import build_policy
 
 WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
@@ -79,13 +79,13 @@ def sequences(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
 def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, config: TrainConfig, seed: int = 0, evaluate=None,
           eval_every: int | None = None, episodes: np.ndarray | None = None, is_keyframe: np.ndarray | None = None,
           policy_config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0, device: str = "cpu") -> tuple[torch.nn.Module, TrainResult]:
-    """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.inputs`) -> next keyframe.
+    """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.learn.inputs`) -> next keyframe.
 
     Inputs and targets are moved to ``device`` once; every batch is drawn there by a seeded
     generator, so a step costs only the model. ``evaluate(policy) -> success rate`` is called
     every ``eval_every`` steps and at the end. Recurrent policies also need each frame's
     ``episodes`` index and ``is_keyframe`` flag. ``frozen_dim`` / ``pca_dims``: see
-    :func:`pocr_bench.policies.build_policy`.
+    :func:`pocr_bench.learn.policies.build_policy`.
     """
     torch.manual_seed(seed)
     policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
-from .errors import UsageError
+from ..errors import UsageError
 from .methods import Method, get_method
 
 if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
@@ -126,7 +126,7 @@ def git_commit() -> str:
 
 def task_label(task: str) -> str:
     """The task's name, for file names inside the run folder (``task`` may be a path to a file)."""
-    from .taskspec import load_task
+    from ..task.spec import load_task
 
     return task if os.sep not in task and not task.endswith(".toml") else load_task(task).name
 
@@ -137,14 +137,14 @@ def row_path(out: Path, job: Job) -> Path:
 
 def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, str]]:
     """sha256 of every checkpoint file the method uses (the embedded EfficientNet included)."""
-    from .what import weights
+    from ..what import weights
 
     names = [*method.weights(), *(["effnet"] if method.representation == "slots" or method.what == "effnet" else [])]  # slots: dense descriptors
     return {name: weights.checkpoint_digests(name, weights_dir) for name in names}
 
 
 def missing_weights(method: Method, weights_dir=None) -> list[str]:
-    from .what import weights
+    from ..what import weights
 
     missing = []
     for name in method.weights():
@@ -158,7 +158,7 @@ def missing_weights(method: Method, weights_dir=None) -> list[str]:
 
 
 def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
-    from .demos.dataset import collect
+    from ..demos.dataset import collect
 
     path = out / "demos" / f"{task_label(task)}.h5"
     if not path.is_file():
@@ -172,10 +172,10 @@ def _representation(method: Method, config: RunConfig, task: str, data: Path, de
     ``demos`` is the file, already read."""
     import numpy as np
 
-    from .evaluate import Observer
-    from .inputs import randomised_headings, state_features
-    from .slots import FlatDataset, SlotConfig, SlotDataset
-    from .taskspec import load_task
+    from ..learn.evaluate import Observer
+    from ..learn.inputs import randomised_headings, state_features
+    from ..learn.representations import FlatDataset, SlotConfig, SlotDataset
+    from ..task.spec import load_task
 
     proprio = config.policy.proprio
     if method.representation == "state":
@@ -188,7 +188,7 @@ def _representation(method: Method, config: RunConfig, task: str, data: Path, de
         return dataset.load(), Observer(method, representation=dataset.representation, proprio_kind=proprio)
     if method.what == "scratch":
         return {}, Observer(method, proprio_kind=proprio)
-    from .what import build_encoder
+    from ..what import build_encoder
 
     encoder = build_encoder(method.what, weights_dir, config.compute.device)
     return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=encoder, proprio_kind=proprio)
@@ -209,7 +209,7 @@ class TrainingFrames:
         """Episodes ``first`` .. ``first + count - 1`` of the file (``arrays``: its encoded frames)."""
         import numpy as np
 
-        from .inputs import keyframes_done, policy_inputs
+        from ..learn.inputs import keyframes_done, policy_inputs
 
         episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         keep = (episode >= first) & (episode < first + count)
@@ -233,7 +233,7 @@ def with_keyframe_budget(task: str, steps: int):
     """The task with its episode limit raised to ``steps`` keyframes where that is more: a rollout
     cut off before the demos' own number of keyframes could not succeed (on put_rubbish_in_bin the
     demos reach 8–10 keyframes, the task file allows 7)."""
-    from .taskspec import load_task
+    from ..task.spec import load_task
 
     spec = load_task(task)
     return replace(spec, max_keyframes=max(spec.max_keyframes, steps))
@@ -259,11 +259,11 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     import numpy as np
     import torch
 
-    from . import make_env
-    from .demos.dataset import package_versions, write_json_atomic
-    from .evaluate import evaluate, evaluation_seeds
+    from .. import make_env
+    from ..demos.dataset import package_versions, write_json_atomic
+    from ..learn.evaluate import evaluate, evaluation_seeds
     from .segcheck import read_demos
-    from .train import train
+    from ..learn.train import train
 
     config = preset.config
     method = get_method(job.method)
@@ -412,7 +412,7 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
     finished rows (the tables of a sweep still under way, or stopped early)."""
     from tqdm import tqdm
 
-    from .taskspec import load_task
+    from ..task.spec import load_task
 
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
@@ -449,7 +449,7 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
         bar.update(1)
     bar.close()
-    from .demos.dataset import package_versions, write_json_atomic
+    from ..demos.dataset import package_versions, write_json_atomic
 
     stages: dict[str, float] = {}
     for row in rows:

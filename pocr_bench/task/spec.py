@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .errors import UsageError
+from ..errors import UsageError
 
 Range = tuple[float, float]
 
@@ -136,7 +136,7 @@ class TaskSpec:
 
 def tasks_dir() -> Path:
     env = os.environ.get("POCR_TASKS_DIR")
-    path = Path(env) if env else Path(__file__).resolve().parent.parent / "tasks"
+    path = Path(env) if env else Path(__file__).resolve().parents[2] / "tasks"
     if not path.is_dir():
         source = f"POCR_TASKS_DIR={env}" if env else "the package's tasks folder"
         raise UsageError(f"{source}: {path} is not a folder of task files: point POCR_TASKS_DIR at one (or unset it)")
@@ -300,7 +300,7 @@ def _color(reader: _Reader, key: str, default=...) -> tuple[float, float, float,
 
 
 def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
-    from .assets import GENERATORS, parameters_of
+    from ..assets import GENERATORS, parameters_of
 
     specs, seen = [], set()
     for i, table in enumerate(raw):
@@ -347,7 +347,7 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
 
 
 def _model_of(spec: ObjectSpec):
-    from .assets import build_asset
+    from ..assets import build_asset
 
     return build_asset(spec.asset, spec.color, spec.params)
 

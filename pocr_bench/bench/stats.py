@@ -6,7 +6,7 @@ from ``scipy.stats.bootstrap`` with one sample per training seed: each seed's ro
 resampled within that seed (the seeds are the strata, as in rliable's stratified bootstrap),
 percentile method. The interval is the rollouts' noise within the seeds; the standard error is
 the spread between seeds, which with 3 seeds can be the larger of the two, so a verdict also
-asks every seed to agree (:mod:`pocr_bench.claims`). Comparisons are paired: two methods saw the
+asks every seed to agree (:mod:`pocr_bench.bench.claims`). Comparisons are paired: two methods saw the
 same rollout seeds, so the difference is taken rollout by rollout within each training seed,
 then bootstrapped the same way.
 """

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .where.binding import location_features
-from .where.pipeline import WhereConfig
+from ..where.binding import location_features
+from ..where.pipeline import WhereConfig
 
 CACHE_VERSION = 3
 CACHED_LOCATIONS = ("bbox", "centroid")  # a cached encoding serves every location variant
@@ -137,8 +137,8 @@ class _CachedEncoding:
     kind = "encoding"
 
     def __init__(self, data_path: str | os.PathLike, config_key: str, cache_root: str | os.PathLike | None = None, weights_dir=None):
-        from .assets import cache_dir
-        from .segcheck import file_digest
+        from ..assets import cache_dir
+        from ..bench.segcheck import file_digest
 
         self.data_path, self.weights_dir = Path(data_path), weights_dir
         self.digest = file_digest(self.data_path)
@@ -179,8 +179,8 @@ class FlatDataset(_CachedEncoding):
         super().__init__(data_path, hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16], cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
-        from .segcheck import read_demos
-        from .what import build_encoder
+        from ..bench.segcheck import read_demos
+        from ..what import build_encoder
 
         _, demos = read_demos(self.data_path)
         encoder = build_encoder(self.what, self.weights_dir)
@@ -197,7 +197,7 @@ class SlotDataset(_CachedEncoding):
 
     def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None, demos: tuple | None = None):
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
-        from .where.features import descriptor_name
+        from ..where.features import descriptor_name
 
         self.config, self._demos, self._representation = config, demos, None
         # The descriptor depends on which checkpoints are present, so it is part of the key.
@@ -205,7 +205,7 @@ class SlotDataset(_CachedEncoding):
         super().__init__(data_path, key, cache_root, weights_dir)
 
     def _read(self) -> tuple:
-        from .segcheck import read_demos
+        from ..bench.segcheck import read_demos
 
         if self._demos is None:
             self._demos = read_demos(self.data_path)
@@ -247,11 +247,11 @@ class SlotRepresentation:
     @classmethod
     def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None, demos: tuple | None = None) -> "SlotRepresentation":
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
-        from .assets import cache_dir
-        from .segcheck import background_model_for, file_digest, read_demos
-        from .what import build_encoder
-        from .where.features import dense_featurizer
-        from .where.pipeline import WherePipeline, make_segmenter
+        from ..assets import cache_dir
+        from ..bench.segcheck import background_model_for, file_digest, read_demos
+        from ..what import build_encoder
+        from ..where.features import dense_featurizer
+        from ..where.pipeline import WherePipeline, make_segmenter
 
         attrs, demos = demos or read_demos(data_path)
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}

@@ -16,8 +16,8 @@ import types
 import typing
 from dataclasses import asdict, dataclass, field
 
-from .errors import UsageError
-from .where.pipeline import WhereConfig
+from ..errors import UsageError
+from ..where.pipeline import WhereConfig
 
 
 @dataclass(frozen=True)

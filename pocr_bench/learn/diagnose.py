@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import RunConfig
-from .errors import UsageError
+from ..bench.config import RunConfig
+from ..errors import UsageError
 
 
 def per_keyframe_errors(policy, frames, device: str = "cpu") -> list[dict]:
@@ -38,11 +38,11 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
     ``held_out``), and measure it; returns the report as a dict."""
     import torch
 
-    from . import make_env
+    from .. import make_env
     from .evaluate import evaluate, evaluation_seeds
-    from .methods import get_method
-    from .segcheck import read_demos
-    from .sweep import GENERALISATION, TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
+    from ..bench.methods import get_method
+    from ..bench.segcheck import read_demos
+    from ..bench.sweep import GENERALISATION, TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
     from .train import train, validation_loss
 
     method = get_method(method_name)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UsageError
-from .where.metrics import correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
-from .where.pipeline import WhereConfig, WherePipeline, make_segmenter
+from ..errors import UsageError
+from ..where.metrics import correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
+from ..where.pipeline import WhereConfig, WherePipeline, make_segmenter
 
 REFERENCE_IMAGES = 50
 
@@ -127,7 +127,7 @@ def file_digest(path: str | Path) -> str:
 def background_model_for(task: str, demos: list[Demo], featurize, cache_dir: Path, key: str):
     """The task's screening model, fitted once from the demos' initial frames and cached under
     ``key`` (the descriptor's name and the demo file's digest)."""
-    from .where.screening import BackgroundModel, fit_background
+    from ..where.screening import BackgroundModel, fit_background
 
     path = cache_dir / "screening" / f"{task}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
     if path.is_file():
@@ -145,8 +145,8 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
     checks)`` sees every frame, with ``checks`` the per-object (best slot, assigned slot) of
     :func:`~pocr_bench.where.metrics.frame_bindings`."""
-    from .assets import cache_dir
-    from .where.features import dense_featurizer
+    from ..assets import cache_dir
+    from ..where.features import dense_featurizer
 
     attrs, demos = read_demos(data, max_demos)
     task = attrs["task"]
@@ -202,7 +202,7 @@ def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None)
     """Segcheck of each (task, segmenter) on a run folder's own demo files, kept in
     ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
     of the masks its slot methods were trained and evaluated on."""
-    from .demos.dataset import write_json_atomic
+    from ..demos.dataset import write_json_atomic
 
     reports = []
     for task, where in pairs:

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .demos.dataset import package_versions, run_expert_episode, write_json_atomic
-from .demos.keyframes import discover_keyframes
-from .sim.env import KeyframeEnv
-from .sim.geometry import angle_between
+from ..demos.dataset import package_versions, run_expert_episode, write_json_atomic
+from ..demos.keyframes import discover_keyframes
+from .env import KeyframeEnv
+from .geometry import angle_between
 
 MASK_FRAMES_PER_EPISODE = 4  # the reset frame and up to three commanded keyframes
 

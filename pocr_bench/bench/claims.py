@@ -98,7 +98,7 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
 
 
 def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
-    """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.segcheck.run_segcheck`) for claim (vii)."""
+    """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`) for claim (vii)."""
     lines = [
         "# The paper's claims, tested",
         "",

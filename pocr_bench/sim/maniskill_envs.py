@@ -9,7 +9,7 @@ and joint positions as ``pocr_bench.make_env(task).reset(seed=seed)`` (the keyfr
 additionally re-draws a placement that hides an object from the camera). Success is the task
 file's success conditions, evaluated by the same code as on the other backends.
 
-    import gymnasium as gym, pocr_bench.maniskill
+    import gymnasium as gym, pocr_bench.sim.maniskill_envs
     env = gym.make("pocr_bench/PickUpCup-v0", obs_mode="rgb+segmentation", render_backend="cpu")
     obs, info = env.reset(seed=0)
     env.unwrapped.object_ids   # {ManiSkill segmentation id: "target_cup" | ... | "robot"}
@@ -21,15 +21,15 @@ import math
 
 import numpy as np
 
-from .assets import build_asset
-from .assets.model import centre_of
-from .sim.base import FINGER_OPEN, HOME_ARM
-from .sim.camera import Camera
-from .sim.env import TaskQueries, sample_episode
-from .sim.geometry import quat_from_rpy
-from .sim.sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
-from .sim.sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
-from .taskspec import load_task, task_names
+from ..assets import build_asset
+from ..assets.model import centre_of
+from .base import FINGER_OPEN, HOME_ARM
+from .camera import Camera
+from .env import TaskQueries, sample_episode
+from .geometry import quat_from_rpy
+from .sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
+from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
+from ..task.spec import load_task, task_names
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
 

@@ -11,7 +11,7 @@ import math
 from typing import TYPE_CHECKING, Callable
 
 if TYPE_CHECKING:
-    from .sim.env import KeyframeEnv
+    from ..sim.env import KeyframeEnv
 
 
 def grasped(env: KeyframeEnv, object: str) -> bool:

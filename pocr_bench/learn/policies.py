@@ -1,6 +1,6 @@
 """Behaviour-cloning policies: one method's observation input -> the next keyframe.
 
-A policy takes a dict of batch-first tensors, built by :func:`pocr_bench.inputs.policy_inputs`:
+A policy takes a dict of batch-first tensors, built by :func:`pocr_bench.learn.inputs.policy_inputs`:
 
 - ``proprio``  (B, P)            finger opening (and, with ``policy.proprio = "pose+gripper"``,
                                    the end-effector pose), keyframes reached so far (every policy)
@@ -44,7 +44,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .config import PolicyConfig
+from ..bench.config import PolicyConfig
 
 ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
@@ -198,7 +198,7 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
 
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
-        from .what.scratch import ScratchCNN
+        from ..what.scratch import ScratchCNN
 
         super().__init__(examples, config)
         self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
@@ -212,7 +212,7 @@ class ScratchSlots(Policy):
     """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
 
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
-        from .what.scratch import ScratchCNN
+        from ..what.scratch import ScratchCNN
 
         super().__init__(examples, config)
         self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)

@@ -1,7 +1,7 @@
 """Comparison tables and plots from result rows: CSV, Markdown, LaTeX and a PNG, shaped like the paper's.
 
 - the headline table: methods x tasks, success (%) at the final evaluation (the one with the
-  most rollouts), mean ± s.e. over seeds with a 95 % stratified-bootstrap CI (:mod:`pocr_bench.stats`);
+  most rollouts), mean ± s.e. over seeds with a 95 % stratified-bootstrap CI (:mod:`pocr_bench.bench.stats`);
 - the paper's protocol beside it: the maximum each seed reaches during training, mean ± s.e.;
 - ablations, found from the methods themselves: every group of methods that differ in exactly
   one attribute gives a table (the "what" encoder: Table I; location: bbox / centroid / none;
@@ -9,7 +9,7 @@
 - in distribution vs unseen distractors for the tasks that have a variant;
 - success vs number of demos (PNG) when the run has a demo-count ablation;
 - failure attribution counts (segmentation miss, binding error, policy error) for slot methods;
-- ``claims.md``: the paper's directional claims with paired differences (:mod:`pocr_bench.claims`).
+- ``claims.md``: the paper's directional claims with paired differences (:mod:`pocr_bench.bench.claims`).
 
 Where a method reproduces a row of the paper, the paper's number is printed in its own column,
 headed "(paper)": it was measured in RLBench with 100 demos and 250k steps, not by this code.
@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 
 from . import paper
-from .attribution import KINDS
+from ..learn.attribution import KINDS
 from .methods import METHODS, get_method
 
 ABLATIONS = {"what": "\"what\" encoder", "location": "slot location", "where": "\"where\" masks", "screening": "foreground screening", "policy": "policy"}

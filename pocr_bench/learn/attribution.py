@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .where.metrics import best_slots
+from ..where.metrics import best_slots
 
 SEGMENTATION_MISS = "segmentation_miss"
 BINDING_ERROR = "binding_error"
@@ -49,7 +49,7 @@ class RepresentationError:
 
 def task_relevant_objects(task) -> list[str]:
     """Objects a task's success or expert depends on, in the task file's order."""
-    from .taskspec import load_task
+    from ..task.spec import load_task
 
     spec = load_task(task)
     named = set()

@@ -1,0 +1,1 @@
+"""The benchmark: methods, the run configuration, the sweep, reports, statistics, claims, segcheck."""

@@ -1,0 +1,1 @@
+"""Tasks as data: the task-file reader and validator, and the success vocabulary."""
