@@ -29,8 +29,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.bench.config import PolicyConfig, TrainConfig  # noqa: E402
-from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
 from pocr_bench.bench.sweep import resolve_preset, run_sweep  # noqa: E402
+from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
 from pocr_bench.learn.train import encode_actions, sequences, train  # noqa: E402
 
 WIDTH = 8         # the study's CNN width

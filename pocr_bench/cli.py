@@ -162,8 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_segcheck(args) -> int:
-    from .demos.dataset import write_json_atomic
     from .bench.segcheck import format_table, run_segcheck
+    from .io import write_json_atomic
 
     if args.rerun:
         from .bench.segcheck import read_demos
@@ -210,9 +210,9 @@ def _cmd_run(args) -> int:
 
 def _cmd_diagnose(args) -> int:
     from .bench.config import with_overrides
-    from .demos.dataset import write_json_atomic
-    from .learn.diagnose import diagnose
     from .bench.sweep import PRESETS
+    from .io import write_json_atomic
+    from .learn.diagnose import diagnose
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
     report = diagnose(args.data, args.method, config, args.seed, args.held_out, args.rollouts, cache=args.cache, weights_dir=args.weights_dir)
@@ -262,7 +262,8 @@ def _cmd_tasks(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    from .demos.dataset import collect, report_dict, write_json_atomic
+    from .demos.dataset import collect, report_dict
+    from .io import write_json_atomic
     from .task.spec import load_task
 
     load_task(args.task)  # validate the task file before any simulator starts

@@ -4,7 +4,12 @@ import numpy as np
 import pytest
 
 from pocr_bench.learn.attribution import (
-    BINDING_ERROR, POLICY_ERROR, SEGMENTATION_MISS, attribute_failure, reference_slot_objects, representation_errors,
+    BINDING_ERROR,
+    POLICY_ERROR,
+    SEGMENTATION_MISS,
+    attribute_failure,
+    reference_slot_objects,
+    representation_errors,
     task_relevant_objects,
 )
 

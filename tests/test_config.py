@@ -6,8 +6,8 @@ import sys
 import pytest
 
 from pocr_bench.bench.config import RunConfig, flatten, with_overrides
-from pocr_bench.errors import UsageError
 from pocr_bench.bench.sweep import PRESETS, Job, config_hash, jobs_of, resolve_preset
+from pocr_bench.errors import UsageError
 
 
 def test_overrides_reach_any_leaf_with_its_type():

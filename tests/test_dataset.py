@@ -8,6 +8,7 @@ import pytest
 
 from pocr_bench.demos import dataset
 from pocr_bench.demos.dataset import collect
+from pocr_bench.io import write_json_atomic
 
 REPORT_KEYS = {"task", "backend", "attempts", "successes", "demos", "expert_success_rate", "seconds", "frames"}
 
@@ -126,8 +127,8 @@ DAMAGES = [
 
 @pytest.mark.parametrize("case,damage,needle", DAMAGES, ids=[d[0] for d in DAMAGES])
 def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, damage, needle):
-    from pocr_bench.errors import UsageError
     from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.errors import UsageError
 
     path = _damaged(collected, tmp_path, damage)
     with pytest.raises(UsageError) as error:
@@ -145,5 +146,5 @@ def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
 def test_a_failed_json_write_leaves_no_staging_file(tmp_path):
     target = tmp_path / "row.json"
     with pytest.raises(TypeError):
-        dataset.write_json_atomic(target, {"bad": object()})  # not serialisable
+        write_json_atomic(target, {"bad": object()})  # not serialisable
     assert list(tmp_path.iterdir()) == []

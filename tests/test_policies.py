@@ -98,8 +98,8 @@ def test_inputs_are_standardised_inside_the_policy():
 
 
 def test_proprioception_counts_the_keyframes_reached():
-    from pocr_bench.learn.inputs import keyframes_done, policy_inputs
     from pocr_bench.bench.methods import get_method
+    from pocr_bench.learn.inputs import keyframes_done, policy_inputs
 
     episodes = np.array([0, 0, 0, 1, 1])
     done = keyframes_done(episodes, np.array([False, True, True, False, True]))
@@ -241,8 +241,8 @@ def test_an_optional_side_file_is_not_required(tmp_path):
 
 
 def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
-    from pocr_bench.errors import UsageError
     from pocr_bench.bench.sweep import PRESETS, Job, check_demo_file
+    from pocr_bench.errors import UsageError
 
     preset = PRESETS["smoke"]
     job = Job("pick_up_cup", "effnet", 0, 4)
@@ -451,7 +451,8 @@ def test_workers_die_with_a_killed_runner(tmp_path):
 
 
 def test_stale_staging_files_are_removed_at_the_next_start(tmp_path):
-    from pocr_bench.demos.dataset import collect, remove_stale_staging
+    from pocr_bench.demos.dataset import collect
+    from pocr_bench.io import remove_stale_staging
 
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
@@ -522,9 +523,9 @@ def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path)
 
 def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, tmp_path):
     from pocr_bench.bench.config import with_overrides
-    from pocr_bench.learn.diagnose import diagnose
-    from pocr_bench.errors import UsageError
     from pocr_bench.bench.sweep import PRESETS
+    from pocr_bench.errors import UsageError
+    from pocr_bench.learn.diagnose import diagnose
 
     out, _, _ = smoke_run
     config = with_overrides(PRESETS["smoke"].config, ["train.steps=40"])

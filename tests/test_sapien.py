@@ -89,8 +89,9 @@ def maniskill():
 
 
 def test_every_task_is_registered():
-    import pocr_bench.sim.maniskill_envs as module  # first: it puts the driver and asset folder in place
     from mani_skill.utils.registration import REGISTERED_ENVS
+
+    import pocr_bench.sim.maniskill_envs as module  # first: it puts the driver and asset folder in place
     from pocr_bench.task.spec import task_names
 
     assert module.env_id("pick_up_cup") == "pocr_bench/PickUpCup-v0"

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from pocr_bench.bench.claims import claims_markdown, verdicts as claim_verdicts
+from pocr_bench.bench.claims import claims_markdown
+from pocr_bench.bench.claims import verdicts as claim_verdicts
 from pocr_bench.bench.stats import estimate, paired_difference
 
 

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from pocr_bench.task.success import CONDITION_FUNCTIONS
 from pocr_bench.task.spec import CONDITIONS, TaskFileError, load_task, task_names, tasks_dir
+from pocr_bench.task.success import CONDITION_FUNCTIONS
 
 EXPECTED = {
     "pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants",

@@ -155,8 +155,8 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
 
 
 def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(collected):
-    from pocr_bench.learn.attribution import POLICY_ERROR, task_relevant_objects
     from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.learn.attribution import POLICY_ERROR, task_relevant_objects
     from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
 
     data = collected / "demos" / "pick_up_cup.h5"

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 from ..errors import UsageError
 
-
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
 CHECKPOINTED_WHATS = ("liv", "r3m", "imagenet")  # frozen encoders whose official weights a user brings
 

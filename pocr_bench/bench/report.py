@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import paper
+from ..io import atomic_path, write_text_atomic
 from ..learn.attribution import KINDS
+from . import paper
 from .methods import METHODS, get_method
 
 ABLATIONS = {"what": "\"what\" encoder", "location": "slot location", "where": "\"where\" masks", "screening": "foreground screening", "policy": "policy"}
@@ -156,17 +157,9 @@ def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=8)
     fig.tight_layout()
-    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
-    fig.savefig(staging, dpi=120)
+    with atomic_path(path, suffix=".png") as staging:
+        fig.savefig(staging, dpi=120)
     plt.close(fig)
-    os.replace(staging, path)
-
-
-def _write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    staging.write_text(text)
-    os.replace(staging, path)
 
 
 def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None, binding: list[dict] | None = None) -> dict[str, Path]:
@@ -181,7 +174,7 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
     headline = success_table(main, "final_rollouts")
     table = success_table(main)
     paths = {"csv": directory / "results.csv", "markdown": directory / "results.md", "latex": directory / "results.tex", "rows": directory / "rows.json"}
-    _write(paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False))
+    write_text_atomic(paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False))
     demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
     rollouts = sorted({len(r) for r in main.final_rollouts if isinstance(r, list)})
     text = [f"# {title}", "", f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
@@ -229,12 +222,12 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
         text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", markdown(shown)]
     if verdicts(rows) or binding:
         paths["claims"] = directory / "claims.md"
-        _write(paths["claims"], claims_markdown(rows, binding))
+        write_text_atomic(paths["claims"], claims_markdown(rows, binding))
         text += ["", f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name})."]
     if manifest is not None:
         paths["manifest"] = directory / "manifest.json"
-        _write(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
-    _write(paths["markdown"], "\n".join(text) + "\n")
-    _write(paths["latex"], "\n\n".join(latex))
-    _write(paths["rows"], json.dumps(rows, indent=1, default=float) + "\n")
+        write_text_atomic(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
+    write_text_atomic(paths["markdown"], "\n".join(text) + "\n")
+    write_text_atomic(paths["latex"], "\n\n".join(latex))
+    write_text_atomic(paths["rows"], json.dumps(rows, indent=1, default=float) + "\n")
     return paths

@@ -202,7 +202,7 @@ def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None)
     """Segcheck of each (task, segmenter) on a run folder's own demo files, kept in
     ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
     of the masks its slot methods were trained and evaluated on."""
-    from ..demos.dataset import write_json_atomic
+    from ..io import write_json_atomic
 
     reports = []
     for task, where in pairs:

@@ -20,8 +20,8 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
 from ..errors import UsageError
+from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
 from .methods import Method, get_method
 
 if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
@@ -260,10 +260,10 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     import torch
 
     from .. import make_env
-    from ..demos.dataset import package_versions, write_json_atomic
+    from ..io import package_versions, write_json_atomic
     from ..learn.evaluate import evaluate, evaluation_seeds
-    from .segcheck import read_demos
     from ..learn.train import train
+    from .segcheck import read_demos
 
     config = preset.config
     method = get_method(job.method)
@@ -449,7 +449,7 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
         bar.update(1)
     bar.close()
-    from ..demos.dataset import package_versions, write_json_atomic
+    from ..io import package_versions, write_json_atomic
 
     stages: dict[str, float] = {}
     for row in rows:

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UsageError
+from ..io import atomic_path, package_versions, remove_stale_staging
 from .keyframes import discover_keyframes, next_keyframe_targets
 
 AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
@@ -111,18 +112,6 @@ def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
     }
 
 
-def package_versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    versions = {}
-    for package in ("pocr-bench", "pybullet", "numpy", "h5py", "gymnasium", "trimesh", "sapien", "mani-skill"):
-        try:
-            versions[package] = version(package)
-        except PackageNotFoundError:
-            continue
-    return versions
-
-
 def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, image_size: int = 128, backend: str = "pybullet", max_attempts: int | None = None, progress: bool = True, recorder=None) -> CollectReport:
     """Collect ``num_demos`` successful expert demos; ``recorder(env, demo_name, arrays)``, when
     given, sees every stored demo's arrays (see :func:`episode_arrays`)."""
@@ -137,15 +126,14 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{env.task.name}.h5"
-    remove_stale_staging(out_dir, f"{env.task.name}.h5")
-    staging = out_dir / f".{env.task.name}.h5.tmp-{os.getpid()}"
+    remove_stale_staging(out_dir, path.name)
     max_attempts = max_attempts or max(10, 3 * num_demos)
     start = time.perf_counter()
     attempts = successes = frames = dense_frames = 0
     keyframe_counts, failures = [], []
     bar = tqdm(total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False)
     try:
-        with h5py.File(staging, "w") as f:
+        with atomic_path(path) as staging, h5py.File(staging, "w") as f:
             data = f.create_group("data")
             while successes < num_demos:
                 if attempts >= max_attempts:
@@ -185,50 +173,14 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
                     "env_args": json.dumps({"env_name": env.task.name, "type": "pocr_bench", "env_kwargs": {"backend": backend, "image_size": image_size}}),
                 }
             )
-        os.replace(staging, path)
     finally:
         bar.close()
         env.close()
-        if staging.exists():
-            staging.unlink()
     seconds = time.perf_counter() - start
     return CollectReport(
         env.task.name, backend, attempts, successes, successes, successes / attempts, round(seconds, 3), frames, dense_frames,
         float(np.mean(keyframe_counts)), round(60 * successes / seconds, 2), failures, str(path),
     )
-
-
-def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        staging.write_text(json.dumps(payload, indent=2, default=float) + "\n")
-        os.replace(staging, path)
-    finally:
-        staging.unlink(missing_ok=True)  # a failed write leaves no staging file
-
-
-def remove_stale_staging(folder: Path, name: str) -> list[Path]:
-    """Staging files ``.<name>.tmp-<pid>`` left in ``folder`` by processes that died (SIGKILL);
-    those of live processes are kept. Returns what was removed."""
-    removed = []
-    for staging in folder.glob(f".{name}.tmp-*"):
-        pid = staging.name.rsplit("-", 1)[-1].split(".")[0]
-        if pid.isdigit() and not _alive(int(pid)):
-            staging.unlink(missing_ok=True)
-            removed.append(staging)
-    return removed
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def report_dict(report: CollectReport) -> dict:

@@ -39,10 +39,10 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
     import torch
 
     from .. import make_env
-    from .evaluate import evaluate, evaluation_seeds
     from ..bench.methods import get_method
     from ..bench.segcheck import read_demos
     from ..bench.sweep import GENERALISATION, TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
+    from .evaluate import evaluate, evaluation_seeds
     from .train import train, validation_loss
 
     method = get_method(method_name)

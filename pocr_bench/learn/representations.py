@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import atomic_path
 from ..where.binding import location_features
 from ..where.pipeline import WhereConfig
 
@@ -106,10 +107,8 @@ def _checksum(arrays: dict[str, np.ndarray]) -> str:
 
 
 def save_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
-    np.savez(staging, __checksum__=np.array(_checksum(arrays)), **arrays)
-    os.replace(staging, path)
+    with atomic_path(path, suffix=".npz") as staging:
+        np.savez(staging, __checksum__=np.array(_checksum(arrays)), **arrays)
 
 
 def load_cache(path: Path) -> dict[str, np.ndarray] | None:

@@ -17,8 +17,8 @@ import numpy as np
 from ..assets import AssetModel, build_asset
 from ..assets.model import centre_of
 from ..errors import UsageError
-from ..task.success import evaluate
 from ..task.spec import TaskSpec, load_task
+from ..task.success import evaluate
 from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local

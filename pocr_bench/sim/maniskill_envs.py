@@ -23,13 +23,13 @@ import numpy as np
 
 from ..assets import build_asset
 from ..assets.model import centre_of
+from ..task.spec import load_task, task_names
 from .base import FINGER_OPEN, HOME_ARM
 from .camera import Camera
 from .env import TaskQueries, sample_episode
 from .geometry import quat_from_rpy
 from .sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
 from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
-from ..task.spec import load_task, task_names
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
 

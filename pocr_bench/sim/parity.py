@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..demos.dataset import package_versions, run_expert_episode, write_json_atomic
+from ..demos.dataset import run_expert_episode
 from ..demos.keyframes import discover_keyframes
+from ..io import package_versions, write_json_atomic, write_text_atomic
 from .env import KeyframeEnv
 from .geometry import angle_between
 
@@ -136,7 +137,5 @@ def write_reports(report: dict, out_dir: str | Path) -> dict[str, Path]:
     summary = {r["task"]: {k: v for k, v in r.items() if k != "per_episode"} for r in reports}
     write_json_atomic(out_dir / "summary.json", summary)
     markdown = out_dir / "parity.md"
-    staging = markdown.with_name(f".{markdown.name}.tmp")
-    staging.write_text("# Cross-simulator parity: the expert on PyBullet and SAPIEN, same seeds\n\n" + format_table(reports))
-    staging.replace(markdown)
+    write_text_atomic(markdown, "# Cross-simulator parity: the expert on PyBullet and SAPIEN, same seeds\n\n" + format_table(reports))
     return {"task": task_path, "summary": out_dir / "summary.json", "markdown": markdown}

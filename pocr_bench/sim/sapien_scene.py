@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 import warnings
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
 from ..assets.urdf import cache_dir, link_inertia
+from ..io import atomic_path
 from .geometry import quat_from_rpy, quat_multiply
 
 TABLE_HALF = (0.6, 0.7, 0.025)
@@ -71,10 +71,8 @@ def unit_sector_file() -> Path:
         ring = [(0.0, 0.0)] + [(math.cos(a), math.sin(a)) for a in angles]
         points = np.array([(x, y, z) for z in (-0.5, 0.5) for x, y in ring])
         mesh = trimesh.Trimesh(vertices=points).convex_hull
-        path.parent.mkdir(parents=True, exist_ok=True)
-        staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        mesh.export(staging, file_type="obj")
-        os.replace(staging, path)
+        with atomic_path(path) as staging:
+            mesh.export(staging, file_type="obj")
     return path
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+
 try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10

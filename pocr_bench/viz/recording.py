@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from ..learn.attribution import SEGMENTATION_MISS, RepresentationError, describe_error
 from ..errors import UsageError
+from ..io import atomic_path, staging_path
+from ..learn.attribution import SEGMENTATION_MISS, RepresentationError, describe_error
 from ..where.binding import location_features
 from ..where.metrics import gt_masks, labels_from_masks
 from . import layout
@@ -57,9 +58,8 @@ def save_blueprint(folder: Path, num_slots: int) -> Path:
     the recording itself (about 5 KB a view)."""
     path = layout.blueprint_path(folder, num_slots)
     if not path.is_file():
-        staging = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        layout.default_blueprint(num_slots).save(layout.APPLICATION_ID, staging)
-        os.replace(staging, path)
+        with atomic_path(path) as staging:
+            layout.default_blueprint(num_slots).save(layout.APPLICATION_ID, staging)
     return path
 
 
@@ -81,7 +81,7 @@ class Recording:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UsageError(f"cannot write recordings into {self.path.parent} ({e.strerror}): pass a writable folder") from None
-        self._staging = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
+        self._staging = staging_path(self.path)
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
         self._shown: set[str] = set()

@@ -13,7 +13,7 @@ from pathlib import Path
 from torch import nn
 
 from . import weights as W
-from .resnet import Encoder, describe_keys, center_crop, normalize, resize_shorter_side
+from .resnet import Encoder, center_crop, describe_keys, normalize, resize_shorter_side
 
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)

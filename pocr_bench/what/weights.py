@@ -207,7 +207,7 @@ def record_digest(path: Path) -> str:
         entries = entries if isinstance(entries, dict) else {}
     except (OSError, ValueError):
         entries = {}
-    from ..demos.dataset import write_json_atomic
+    from ..io import write_json_atomic
 
     digest = _digest(path, "sha256")
     write_json_atomic(book, entries | {path.name: digest})

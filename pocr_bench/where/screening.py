@@ -14,11 +14,12 @@ import json
 import os
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import cv2
 import numpy as np
+
+from ..io import atomic_path
 
 Featurizer = Callable[[np.ndarray], np.ndarray]  # (N, H, W, 3) uint8 -> (N, C, h, w) float32
 
@@ -63,11 +64,8 @@ class BackgroundModel:
         return np.stack([cv2.resize(c, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5 for c in cells])
 
     def save(self, path: str | os.PathLike) -> None:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        staging = path.with_name(f".{path.name}.tmp-{os.getpid()}.npz")
-        np.savez(staging, centroids=self.centroids, foreground=self.foreground, fit_seconds=self.fit_seconds, inertias=json.dumps(self.inertias))
-        os.replace(staging, path)
+        with atomic_path(path, suffix=".npz") as staging:
+            np.savez(staging, centroids=self.centroids, foreground=self.foreground, fit_seconds=self.fit_seconds, inertias=json.dumps(self.inertias))
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "BackgroundModel":

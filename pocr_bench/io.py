@@ -1,0 +1,82 @@
+"""Files written so that a reader never sees half of one: staged beside the target, then renamed.
+
+Every output of pocr-bench (demo files, caches, rows, reports, recordings, meshes) goes through
+:func:`atomic_path`. The staging name ``.<name>.tmp-<pid><suffix>`` carries the writer's pid, so
+:func:`remove_stale_staging` can tell the leftovers of a killed process from a live writer's.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+VERSIONED_PACKAGES = ("pocr-bench", "pybullet", "numpy", "h5py", "gymnasium", "trimesh", "sapien", "mani-skill")
+
+
+def staging_path(path: str | os.PathLike, suffix: str = "") -> Path:
+    """Where ``path`` is written before it is renamed into place. ``suffix`` keeps an extension
+    that the writer insists on (``np.savez`` appends ``.npz``, ``savefig`` reads the format from it)."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}{suffix}")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
+    """Yield a staging path for ``path``; when the block ends without an error it replaces
+    ``path``, otherwise it is removed and ``path`` is left as it was."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    staging = staging_path(path, suffix)
+    try:
+        yield staging
+        os.replace(staging, path)
+    finally:
+        staging.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    with atomic_path(path) as staging:
+        staging.write_text(text)
+
+
+def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
+    # Serialised before anything is staged: an unserialisable payload writes nothing.
+    write_text_atomic(path, json.dumps(payload, indent=2, default=float) + "\n")
+
+
+def remove_stale_staging(folder: Path, name: str) -> list[Path]:
+    """Staging files of ``name`` left in ``folder`` by processes that died (SIGKILL); those of
+    live processes are kept. Returns what was removed."""
+    removed = []
+    for staging in Path(folder).glob(f".{name}.tmp-*"):
+        pid = staging.name.rsplit("-", 1)[-1].split(".")[0]
+        if pid.isdigit() and not _alive(int(pid)):
+            staging.unlink(missing_ok=True)
+            removed.append(staging)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the installed packages that a stored result depends on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    versions = {}
+    for package in VERSIONED_PACKAGES:
+        try:
+            versions[package] = version(package)
+        except PackageNotFoundError:
+            continue
+    return versions
