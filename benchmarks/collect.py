@@ -27,7 +27,8 @@ import pybullet as pb
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.demos.dataset import collect, episode_arrays, run_expert_episode  # noqa: E402
-from pocr_bench.sim.env import BACKENDS, KeyframeEnv  # noqa: E402
+from pocr_bench.registry import BACKENDS  # noqa: E402
+from pocr_bench.sim.env import KeyframeEnv  # noqa: E402
 from pocr_bench.task.spec import task_names  # noqa: E402
 
 
@@ -95,7 +96,7 @@ def main():
         print(f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend:")
         print(f"{'backend':10s} {'demos/min':>9s} {'s/demo':>7s} {'expert success':>15s}")
         with tempfile.TemporaryDirectory() as tmp:
-            for backend in BACKENDS:
+            for backend in BACKENDS.names():
                 report = collect(args.task, args.backend_demos, seed=0, out_dir=Path(tmp) / backend, image_size=args.image_size, backend=backend, progress=False)
                 rates[backend] = report.demos_per_minute
                 print(f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} {report.successes:>7d}/{report.attempts:<7d}")

@@ -20,8 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pocr_bench.bench.segcheck import read_demos, run_segcheck  # noqa: E402
+from pocr_bench.bench.segcheck import run_segcheck  # noqa: E402
 from pocr_bench.demos.dataset import collect  # noqa: E402
+from pocr_bench.demos.reader import read_demos  # noqa: E402
 from pocr_bench.learn.attribution import reference_slot_objects, task_relevant_objects  # noqa: E402
 from pocr_bench.learn.representations import SlotConfig, SlotRepresentation  # noqa: E402
 from pocr_bench.viz.recorders import DemoRecorder, RolloutRecorder, SegcheckRecorder  # noqa: E402

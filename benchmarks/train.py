@@ -127,7 +127,7 @@ def sweep_seconds(out: Path, workers: int) -> float:
 def training_table(steps: int, device: str) -> None:
     print(f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): harness train() vs a bare torch loop")
     print(f"  {'policy':15s} {'harness':>9s} {'bare':>9s} {'ratio':>6s}   (goal ratio >= 0.9)")
-    for kind in POLICIES:
+    for kind in POLICIES.names():
         n = steps // 10 if kind in PIXEL_POLICIES and device == "cpu" else steps
         # Alternate the two, twice each, and keep each one's best: a shared machine's noise hits both.
         harness = max(harness_rate(kind, n, device) for _ in range(2))

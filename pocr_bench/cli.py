@@ -54,6 +54,37 @@ def _port(text: str) -> int:
     return value
 
 
+def _one_of(kind: str, names):
+    """A value checked against ``names()`` (a registry's or the presets'), looked up only when the
+    argument is given, so that ``--help`` imports none of the parts."""
+    def parse(text: str) -> str:
+        choices = tuple(names())
+        if text not in choices:
+            raise argparse.ArgumentTypeError(f"unknown {kind} {text!r}: choose one of {', '.join(choices)} (`pocr-bench methods` lists them)")
+        return text
+    return parse
+
+
+def _registered(registry_name: str, kind: str):
+    def names():
+        from . import registry
+
+        return getattr(registry, registry_name).names()
+    return _one_of(kind, names)
+
+
+def _preset_names():
+    from .bench.sweep import PRESETS
+
+    return PRESETS
+
+
+def _executor_names():
+    from .bench.sweep import EXECUTORS
+
+    return EXECUTORS
+
+
 def _output(flag: str, contents: str, kind: str = "folder"):
     """An output path argument (``kind`` "folder" or "file"), checked when parsed rather than
     after the work that fills it: the path is of the right kind, and the nearest existing folder
@@ -98,7 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     collect.add_argument("--seed", type=_seed, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
     collect.add_argument("--out", default="data/demos", type=_output("--out", "the demo file"), help="output folder; the file is <task>.h5 (default data/demos)")
     collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
-    collect.add_argument("--backend", choices=["pybullet", "sapien"], default="pybullet", help="simulator (default pybullet)")
+    collect.add_argument("--backend", type=_registered("BACKENDS", "backend"), default="pybullet", help="simulator: pybullet (default) or sapien")
     collect.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the collection report to this JSON file")
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     collect.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
@@ -114,21 +145,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
     segcheck.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
-    segcheck.add_argument("--where", required=True, choices=["gt", "felzenszwalb", "sam"], help="the mask proposer")
+    segcheck.add_argument("--where", required=True, type=_registered("SEGMENTERS", "segmenter"), help="the segmenter, e.g. gt, felzenszwalb, sam (`pocr-bench methods` lists them)")
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
     segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
     segcheck.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
     segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)")
 
     run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
-    run.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="default", help="the sweep and its configuration (default: default)")
+    run.add_argument("--preset", type=_one_of("preset", _preset_names), default="default", help="the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)")
     run.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; keys: pocr_bench/bench/config.py)")
+                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; the keys are in pocr_bench/bench/config.py)")
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
-    run.add_argument("--methods", nargs="+", help="override the preset's methods (see pocr_bench/bench/methods.py)")
+    run.add_argument("--methods", nargs="+", help="override the preset's methods (`pocr-bench methods` lists them)")
     run.add_argument("--seeds", nargs="+", type=_seed, help="override the preset's training seeds")
     run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
-    run.add_argument("--executor", choices=["local", "ray"], default="local", help="local worker processes, or a Ray cluster (default local)")
+    run.add_argument("--executor", type=_one_of("executor", _executor_names), default="local", help="local worker processes (default), or a Ray cluster (ray)")
     run.add_argument("--address", help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)")
     run.add_argument("--out", type=_output("--out", "the run"), help="run folder with demos, caches and result rows (default runs/<preset>)")
     run.add_argument("--report-dir", type=_output("--report-dir", "the tables"), help="where the tables go (default <out>/reports)")
@@ -139,15 +170,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     diagnose = commands.add_parser("diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts")
     diagnose.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
-    diagnose.add_argument("--method", required=True, help="a method (see pocr_bench/bench/methods.py), e.g. pocr/gt-effnet")
+    diagnose.add_argument("--method", required=True, help="a method (`pocr-bench methods` lists them), e.g. pocr/gt-effnet")
     diagnose.add_argument("--held-out", type=_positive_int, default=10, help="last demos kept out of training (default 10)")
     diagnose.add_argument("--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)")
     diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
-    diagnose.add_argument("--preset", choices=["smoke", "default", "study", "paper"], default="study", help="the configuration to start from (default study)")
+    diagnose.add_argument("--preset", type=_one_of("preset", _preset_names), default="study", help="the configuration to start from (default study)")
     diagnose.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help="override a setting, as for `run`")
     diagnose.add_argument("--cache", type=_output("--cache", "the encodings"), help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)")
     diagnose.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     diagnose.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
+
+    methods = commands.add_parser("methods", help="list every method (where, what, location, policy, paper row, weights) and the registered parts")
+    methods.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
 
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
@@ -166,7 +200,7 @@ def _cmd_segcheck(args) -> int:
     from .io import write_json_atomic
 
     if args.rerun:
-        from .bench.segcheck import read_demos
+        from .demos.reader import read_demos
         from .viz.recorders import SegcheckRecorder
 
         attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
@@ -241,6 +275,31 @@ def _cmd_weights(args) -> int:
     for row in failed:
         print(f"pocr-bench: {row['name']} {row['file']}: {row['problem']}", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _cmd_methods(args) -> int:
+    from .bench.methods import METHODS
+    from .bench.sweep import PRESETS, missing_weights
+    from .registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
+
+    print(f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} {'policy':15s} {'weights':26s} paper row")
+    for method in METHODS.values():
+        slots = method.representation == "slots"
+        missing = missing_weights(method, args.weights_dir)
+        needed = ", ".join(method.weights()) or "none needed"
+        state = f"{needed} ({'missing' if missing else 'present'})" if method.weights() else needed
+        print(f"{method.name:36s} {method.representation:6s} {method.where if slots else '-':13s} {method.what:9s} "
+              f"{method.location if slots else '-':9s} {method.policy:15s} {state:26s} {method.paper_row or '-'}")
+    print()
+    for title, registry, describe in (
+        ("encoders", ENCODERS, lambda e: f"{e.output_dim}-d, checkpoint {e.weights or 'none'}"),
+        ("segmenters", SEGMENTERS, lambda e: f"checkpoint {e.weights or 'none'}, {'screened' if e.proposes_background else 'not screened'} by default"),
+        ("policies", POLICIES, lambda e: "inputs " + ", ".join(e.inputs)),
+    ):
+        print(f"{title}: " + "; ".join(f"{e.name} ({describe(e)})" for e in registry.entries()))
+    print(f"backends: {', '.join(BACKENDS.names())}")
+    print(f"presets: {', '.join(PRESETS)}")
+    return 0
 
 
 def _cmd_tasks(args) -> int:
@@ -330,7 +389,7 @@ def _cmd_parity(args) -> int:
     return 0
 
 
-COMMANDS = {"setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "diagnose": _cmd_diagnose, "view": _cmd_view, "weights": _cmd_weights}
+COMMANDS = {"methods": _cmd_methods, "setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "diagnose": _cmd_diagnose, "view": _cmd_view, "weights": _cmd_weights}
 
 
 class Terminated(Exception):

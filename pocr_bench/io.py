@@ -7,6 +7,7 @@ Every output of pocr-bench (demo files, caches, rows, reports, recordings, meshe
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from contextlib import contextmanager
@@ -80,3 +81,21 @@ def package_versions() -> dict[str, str]:
         except PackageNotFoundError:
             continue
     return versions
+
+
+_DIGESTS: dict[tuple[str, int, int, str], str] = {}
+
+
+def file_digest(path: str | os.PathLike, algorithm: str = "sha256") -> str:
+    """Hex digest of a file's content, remembered while its size and mtime stay the same (a
+    checkpoint or demo file is hashed once per process, however often it is asked for)."""
+    path = Path(path)
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, algorithm)
+    if key not in _DIGESTS:
+        hasher = hashlib.new(algorithm)
+        with open(path, "rb") as handle:
+            for block in iter(lambda: handle.read(1 << 20), b""):
+                hasher.update(block)
+        _DIGESTS[key] = hasher.hexdigest()
+    return _DIGESTS[key]

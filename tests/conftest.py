@@ -3,7 +3,7 @@ import os
 
 import pytest
 
-from pocr_bench.sim.env import BACKENDS
+from pocr_bench.registry import BACKENDS
 from pocr_bench.task.spec import task_names
 
 TASKS = task_names()
@@ -32,7 +32,7 @@ def require_sapien():
         pytest.skip("SAPIEN finds no Vulkan driver: run `pocr-bench setup` (installs Mesa's lavapipe into the project cache)")
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
+@pytest.fixture(scope="module", params=BACKENDS.names())
 def backend(request, _asset_cache):
     """Every test of the environment contract runs once per simulator."""
     if request.param == "sapien":

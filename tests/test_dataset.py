@@ -127,7 +127,7 @@ DAMAGES = [
 
 @pytest.mark.parametrize("case,damage,needle", DAMAGES, ids=[d[0] for d in DAMAGES])
 def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, damage, needle):
-    from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.demos.reader import read_demos
     from pocr_bench.errors import UsageError
 
     path = _damaged(collected, tmp_path, damage)

@@ -47,7 +47,7 @@ def _batch(examples, kind):
     return {k: torch.from_numpy(v) for k, v in _only(examples, kind).items()}
 
 
-@pytest.mark.parametrize("kind", POLICIES)
+@pytest.mark.parametrize("kind", POLICIES.names())
 def test_policy_shapes(kind):
     examples = _examples()
     policy = build_policy(kind, _only(examples, kind), PolicyConfig(scratch_image_size=32))

@@ -4,22 +4,31 @@ from pathlib import Path
 
 import pytest
 
-from pocr_bench.task.spec import CONDITIONS, TaskFileError, load_task, task_names, tasks_dir
+from pocr_bench.bench.paper import TASKS as PAPER_TASKS
+from pocr_bench.errors import UsageError
+from pocr_bench.task.spec import CONDITIONS, TaskFileError, generalisation_variant, load_task, task_names, tasks_dir
 from pocr_bench.task.success import CONDITION_FUNCTIONS
 
-EXPECTED = {
-    "pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants",
-    "close_box", "close_laptop_lid", "pick_up_cup_novel_distractors",
-}
 
-
-def test_the_eight_tasks_exist_and_load():
-    assert set(task_names()) == EXPECTED
-    for name in EXPECTED:
+def test_the_papers_tasks_exist_and_every_task_file_loads():
+    assert set(PAPER_TASKS) <= set(task_names())
+    for name in task_names():
         spec = load_task(name)
         assert spec.name == name
         assert spec.description and spec.randomization and spec.success_text
         assert spec.expert and spec.success
+
+
+def test_a_variant_declares_the_task_it_tests_generalisation_of(tmp_path, monkeypatch):
+    assert generalisation_variant("pick_up_cup") == "pick_up_cup_novel_distractors"
+    assert generalisation_variant("close_box") is None
+    assert load_task("pick_up_cup").generalises is None  # the role is not inherited back
+    for name in ("pick_up_cup", "pick_up_cup_novel_distractors"):
+        (tmp_path / f"{name}.toml").write_text((tasks_dir() / f"{name}.toml").read_text())
+    (tmp_path / "second_variant.toml").write_text('extends = "pick_up_cup_novel_distractors"\nname = "second_variant"\ngeneralises = "pick_up_cup"\n')
+    monkeypatch.setenv("POCR_TASKS_DIR", str(tmp_path))
+    with pytest.raises(UsageError, match="at most one generalisation variant"):
+        generalisation_variant("pick_up_cup")
 
 
 def test_vocabulary_is_implemented_once():
@@ -191,6 +200,6 @@ def test_tasks_command_lists_everything_without_torch():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
-    for name in EXPECTED:
+    for name in task_names():
         assert name in result.stdout
     assert "randomization:" in result.stdout and "success:" in result.stdout

@@ -99,7 +99,8 @@ def test_collect_records_every_demo_with_the_documented_layout(collected):
 
 
 def test_recordings_fit_the_size_budget(collected, tmp_path):
-    from pocr_bench.bench.segcheck import read_demos, run_segcheck
+    from pocr_bench.bench.segcheck import run_segcheck
+    from pocr_bench.demos.reader import read_demos
 
     demos = collected / "demos" / "pick_up_cup.h5"
     recordings = sorted((collected / "rerun").glob("*.rrd"))
@@ -155,7 +156,7 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
 
 
 def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(collected):
-    from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.demos.reader import read_demos
     from pocr_bench.learn.attribution import POLICY_ERROR, task_relevant_objects
     from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
 

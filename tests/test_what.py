@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from pocr_bench.errors import UsageError
-from pocr_bench.what import ENCODERS, OUTPUT_DIMS, build_encoder
+from pocr_bench.registry import ENCODERS
+from pocr_bench.what import build_encoder
 from pocr_bench.what import weights as W
 from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
 from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD, clip_rn50_visual
@@ -82,9 +83,9 @@ def test_official_checkpoint_loads_exactly(official_dir, name):
     assert set(loaded) == set(expected[name])
     for key, value in expected[name].items():
         assert torch.equal(loaded[key], value), key
-    assert encoder.name == name and encoder.output_dim == OUTPUT_DIMS[name]
+    assert encoder.name == name and encoder.output_dim == ENCODERS.get(name).output_dim
     out = encoder.encode(_batch())
-    assert out.shape == (2, OUTPUT_DIMS[name]) and out.dtype == torch.float32
+    assert out.shape == (2, ENCODERS.get(name).output_dim) and out.dtype == torch.float32
     assert torch.isfinite(out).all()
     assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
     encoder.train()  # a parent module switching to training must not unfreeze BatchNorm
@@ -187,7 +188,7 @@ def test_unknown_encoder_lists_names():
     with pytest.raises(UsageError) as error:
         build_encoder("vip")
     message = str(error.value)
-    assert "\n" not in message and all(name in message for name in ENCODERS)
+    assert "\n" not in message and all(name in message for name in ENCODERS.names())
 
 
 def test_none_encoder():

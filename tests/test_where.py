@@ -149,7 +149,7 @@ def demos(tmp_path_factory):
 
 
 def test_screening_removes_table_and_floor(demos):
-    from pocr_bench.bench.segcheck import read_demos
+    from pocr_bench.demos.reader import read_demos
     from pocr_bench.what.efficientnet import load_effnet
 
     _, episodes = read_demos(demos)

@@ -11,37 +11,43 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..errors import UsageError
+from ..registry import ENCODERS, SEGMENTERS
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
-CHECKPOINTED_WHATS = ("liv", "r3m", "imagenet")  # frozen encoders whose official weights a user brings
 
 
 @dataclass(frozen=True)
 class Method:
     name: str
     representation: str          # "slots" | "flat" | "state"
-    what: str                    # a frozen encoder (pocr_bench.what.ENCODERS), one of TRAINED_WHATS, or "poses" (state)
+    what: str                    # a frozen encoder (registry.ENCODERS), one of TRAINED_WHATS, or "poses" (state)
     where: str = "gt"            # segmenter, for slot methods
     location: str = "bbox"
     screening: bool | None = None
-    policy: str = "slot_mlp"     # one of pocr_bench.learn.policies.POLICIES
+    policy: str = "slot_mlp"     # a policy (registry.POLICIES)
     paper_row: str = ""          # the row of the paper's tables this method reproduces
 
-    def weights(self) -> list[str]:
-        """Official checkpoints this method needs (the embedded EfficientNet needs none)."""
-        needed = [self.what] if self.what in CHECKPOINTED_WHATS else []
-        if self.representation == "slots" and self.where == "sam":
-            from ..where.sam import SamConfig
+    @property
+    def encoder(self):
+        """The registry entry of its frozen encoder; None for a learned "what" or the ceiling."""
+        return ENCODERS.get(self.what) if self.representation in ("slots", "flat") and self.what not in TRAINED_WHATS else None
 
-            needed.append(SamConfig().weights_name)  # the variant the segmenter loads
-        return needed
+    def weights(self) -> list[str]:
+        """Official checkpoints this method needs, from the registries of its encoder and its
+        segmenter (an embedded file, like EfficientNet-Lite0's, is none a user must bring)."""
+        from ..what import weights as W
+
+        needed = []
+        if self.encoder is not None and self.encoder.weights:
+            needed.append(self.encoder.weights)
+        if self.representation == "slots" and SEGMENTERS.get(self.where).weights:
+            needed.append(SEGMENTERS.get(self.where).weights)
+        return [name for name in needed if W.get(name).package is None]
 
     @property
     def frozen_dim(self) -> int:
         """Width of the frozen embedding in each slot or flat feature (0: none, or learned)."""
-        from ..what import OUTPUT_DIMS
-
-        return OUTPUT_DIMS.get(self.what, 0) if self.representation in ("slots", "flat") else 0
+        return self.encoder.output_dim if self.encoder is not None else 0
 
 
 def _slots(name, where, what, location="bbox", screening=None, policy="slot_mlp", paper_row=""):

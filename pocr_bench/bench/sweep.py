@@ -27,7 +27,6 @@ from .methods import Method, get_method
 if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
     import numpy as np
 
-GENERALISATION = {"pick_up_cup": "pick_up_cup_novel_distractors"}
 
 
 @dataclass(frozen=True)
@@ -260,10 +259,11 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     import torch
 
     from .. import make_env
+    from ..demos.reader import read_demos
     from ..io import package_versions, write_json_atomic
     from ..learn.evaluate import evaluate, evaluation_seeds
     from ..learn.train import train
-    from .segcheck import read_demos
+    from ..task.spec import generalisation_variant
 
     config = preset.config
     method = get_method(job.method)
@@ -294,8 +294,9 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     frames = TrainingFrames.of(method, config, read[1], arrays, job.demos)
 
     steps = keyframe_budget(read[1][:job.demos])  # the demos the policy learnt from
+    variant = generalisation_variant(task_label(job.task))
     envs = {name: make_env(with_keyframe_budget(name, steps), image_size=config.data.image_size)
-            for name in [job.task] + ([GENERALISATION[job.task]] if job.task in GENERALISATION else [])}
+            for name in [job.task] + ([variant] if variant else [])}
     every, steps = config.evaluation.every, config.train.steps
     evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
     evaluated, novel_curve, final = 0, [], {}
@@ -339,9 +340,9 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     }
     if method.representation == "slots":
         row["attribution"] = main.attribution_counts()
-    if job.task in GENERALISATION:
-        novel = final[GENERALISATION[job.task]]
-        row |= {"novel_task": GENERALISATION[job.task], "novel_curve": novel_curve, "novel_max_success": max(novel_curve),
+    if variant:
+        novel = final[variant]
+        row |= {"novel_task": variant, "novel_curve": novel_curve, "novel_max_success": max(novel_curve),
                 "novel_final_success": novel_curve[-1], "novel_final_rollouts": [int(s) for s in novel.successes]}
         if method.representation == "slots":
             row["novel_attribution"] = novel.attribution_counts()

@@ -40,8 +40,9 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
 
     from .. import make_env
     from ..bench.methods import get_method
-    from ..bench.segcheck import read_demos
-    from ..bench.sweep import GENERALISATION, TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
+    from ..bench.sweep import TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
+    from ..demos.reader import read_demos
+    from ..task.spec import generalisation_variant
     from .evaluate import evaluate, evaluation_seeds
     from .train import train, validation_loss
 
@@ -75,7 +76,8 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
         "held_out_per_keyframe": per_keyframe_errors(policy, validation, config.compute.device),
         "train_seconds": round(result.seconds, 1),
     }
-    tasks = [attrs["task"]] + ([GENERALISATION[attrs["task"]]] if attrs["task"] in GENERALISATION else [])
+    variant = generalisation_variant(attrs["task"])
+    tasks = [attrs["task"]] + ([variant] if variant else [])
     for name in tasks if rollouts else []:
         env = make_env(with_keyframe_budget(name, keyframe_budget(demos[:count])), image_size=int(attrs["image_size"]))
         outcome = evaluate(env, policy, observer, evaluation_seeds(rollouts))

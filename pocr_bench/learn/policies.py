@@ -45,6 +45,7 @@ import torch
 from torch import nn
 
 from ..bench.config import PolicyConfig
+from ..registry import POLICIES
 
 ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
@@ -160,6 +161,7 @@ class Policy(nn.Module):
         return self(inputs)
 
 
+@POLICIES.register("slot_mlp", inputs=("slots", "proprio"))
 class SlotMLP(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -169,6 +171,7 @@ class SlotMLP(Policy):
         return self.head(torch.cat([x["slots"].flatten(1), x["proprio"]], dim=1))
 
 
+@POLICIES.register("slot_attention", inputs=("slots", "proprio"))
 class SlotAttention(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -182,6 +185,7 @@ class SlotAttention(Policy):
         return self.head(torch.cat([mixed.sum(1), x["proprio"]], dim=1))
 
 
+@POLICIES.register("flat_mlp", inputs=("features", "proprio"))
 class FlatMLP(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -196,6 +200,7 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
     return images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
 
 
+@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"))
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from ..what.scratch import ScratchCNN
@@ -208,6 +213,7 @@ class ScratchFlat(Policy):
         return self.head(torch.cat([self.encoder(images_to_float(x["rgb"])), x["proprio"]], dim=1))
 
 
+@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"))
 class ScratchSlots(Policy):
     """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
 
@@ -245,6 +251,7 @@ class CropCNN(nn.Module):
         return self.head(self.features(images).mean(dim=(2, 3)))
 
 
+@POLICIES.register("vima", inputs=("crops", "slots", "proprio"))
 class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 
@@ -273,6 +280,7 @@ class VimaTokens(Policy):
         return self.head(pooled)
 
 
+@POLICIES.register("rnn", inputs=("slots|features", "proprio"))
 class RecurrentPolicy(Policy):
     """BC-RNN: inputs (B, T, ...) -> (B, T, ACTION_DIM); ``act`` carries the LSTM state across steps."""
 
@@ -304,17 +312,10 @@ class RecurrentPolicy(Policy):
         return out[:, -1]
 
 
-POLICY_CLASSES = {"slot_mlp": SlotMLP, "slot_attention": SlotAttention, "flat_mlp": FlatMLP, "scratch_flat": ScratchFlat,
-                  "scratch_slots": ScratchSlots, "vima": VimaTokens, "rnn": RecurrentPolicy}
-POLICIES = tuple(POLICY_CLASSES)
-
-
 def build_policy(kind: str, examples: dict[str, np.ndarray], config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0) -> Policy:
     """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics).
 
     ``frozen_dim``: how many leading columns of ``slots`` / ``features`` are a frozen embedding,
     projected onto ``pca_dims`` principal components (0: kept whole).
     """
-    if kind not in POLICY_CLASSES:
-        raise ValueError(f"unknown policy {kind!r}: choose one of {', '.join(POLICIES)}")
-    return POLICY_CLASSES[kind](examples, config or PolicyConfig(), frozen_dim, pca_dims)
+    return POLICIES.get(kind).target(examples, config or PolicyConfig(), frozen_dim, pca_dims)

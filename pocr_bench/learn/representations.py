@@ -137,7 +137,7 @@ class _CachedEncoding:
 
     def __init__(self, data_path: str | os.PathLike, config_key: str, cache_root: str | os.PathLike | None = None, weights_dir=None):
         from ..assets import cache_dir
-        from ..bench.segcheck import file_digest
+        from ..io import file_digest
 
         self.data_path, self.weights_dir = Path(data_path), weights_dir
         self.digest = file_digest(self.data_path)
@@ -178,7 +178,7 @@ class FlatDataset(_CachedEncoding):
         super().__init__(data_path, hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16], cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
-        from ..bench.segcheck import read_demos
+        from ..demos.reader import read_demos
         from ..what import build_encoder
 
         _, demos = read_demos(self.data_path)
@@ -204,7 +204,7 @@ class SlotDataset(_CachedEncoding):
         super().__init__(data_path, key, cache_root, weights_dir)
 
     def _read(self) -> tuple:
-        from ..bench.segcheck import read_demos
+        from ..demos.reader import read_demos
 
         if self._demos is None:
             self._demos = read_demos(self.data_path)
@@ -247,10 +247,12 @@ class SlotRepresentation:
     def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None, demos: tuple | None = None) -> "SlotRepresentation":
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
         from ..assets import cache_dir
-        from ..bench.segcheck import background_model_for, file_digest, read_demos
+        from ..demos.reader import read_demos
+        from ..io import file_digest
         from ..what import build_encoder
         from ..where.features import dense_featurizer
         from ..where.pipeline import WherePipeline, make_segmenter
+        from ..where.screening import background_model_for
 
         attrs, demos = demos or read_demos(data_path)
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}

@@ -17,13 +17,12 @@ import numpy as np
 from ..assets import AssetModel, build_asset
 from ..assets.model import centre_of
 from ..errors import UsageError
+from ..registry import BACKENDS
 from ..task.spec import TaskSpec, load_task
 from ..task.success import evaluate
 from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
-
-BACKENDS = ("pybullet", "sapien")
 
 RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
 IK_EVERY = 4              # sim steps between IK solves (60 Hz at 240 Hz physics)
@@ -49,17 +48,6 @@ class DenseTrajectory:
     ee_poses: list[np.ndarray] = field(default_factory=list)
     commanded_keyframes: list[int] = field(default_factory=list)
     gripper_changes: list[int] = field(default_factory=list)
-
-
-def _backend_class(name: str) -> type[Backend]:
-    # Imported on demand: each simulator is a heavy import the other backend does not need.
-    if name == "sapien":
-        from .sapien_backend import SapienBackend
-
-        return SapienBackend
-    from .pybullet_backend import PyBulletBackend
-
-    return PyBulletBackend
 
 
 def _min_jerk(s: float) -> float:
@@ -191,8 +179,7 @@ class KeyframeEnv(TaskQueries, gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, task: str | TaskSpec, backend: str = "pybullet", image_size: int = 128, camera: Camera | None = None):
-        if backend not in BACKENDS:
-            raise UsageError(f"unknown backend {backend!r}: choose one of {', '.join(BACKENDS)}")
+        backend_class = BACKENDS.get(backend).target  # imported on demand: each simulator is a heavy import
         if not isinstance(image_size, int) or not 16 <= image_size <= 1024:
             raise UsageError(f"image size {image_size!r} is out of range: use an integer in 16..1024 (e.g. 128)")
         self.task = load_task(task)
@@ -204,7 +191,7 @@ class KeyframeEnv(TaskQueries, gym.Env):
         drops = pouring.drops if pouring else 0
         colors = {o.name: o.color for o in self.task.objects}
         frictions = {o.name: o.friction for o in self.task.objects}
-        self.backend: Backend = _backend_class(backend)(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
+        self.backend: Backend = backend_class(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
         self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {self.backend.robot_id: "robot"}
         self.record_every = self.backend.sim_hz // RECORD_HZ
         size = image_size

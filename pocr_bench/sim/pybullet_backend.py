@@ -7,6 +7,7 @@ import pybullet as pb
 import pybullet_data
 
 from ..assets import AssetModel, write_urdf
+from ..registry import BACKENDS
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
 
@@ -17,6 +18,7 @@ ARM_FORCES = np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]) * 2.0
 PARK = np.array([6.0, 0.0, -0.74])
 
 
+@BACKENDS.register("pybullet")
 class PyBulletBackend(Backend):
     sim_hz = 240
     spawn_height = 0.001

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from ..assets import AssetModel
 from ..errors import UsageError
+from ..registry import BACKENDS
 from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
@@ -138,6 +139,7 @@ PHYSX_SCENE = dict(enable_enhanced_determinism=True, enable_pcm=False, enable_tg
 PHYSX_BODY = dict(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
 
 
+@BACKENDS.register("sapien")
 class SapienBackend(SapienObjects, Backend):
     sim_hz = 240
     # PhysX rests shapes at zero separation; a 1 mm drop tips the watering can (its centre of

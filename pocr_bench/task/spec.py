@@ -120,6 +120,9 @@ class TaskSpec:
     shuffle_groups: tuple[tuple[str, ...], ...] = ()
     pouring: Pouring | None = None
     extends: str | None = None
+    # The task whose policies this one tests for generalisation (``generalises = "pick_up_cup"``):
+    # a run trained on that task is evaluated on this one too.
+    generalises: str | None = None
 
     def object(self, name: str) -> ObjectSpec:
         for spec in self.objects:
@@ -146,6 +149,14 @@ def tasks_dir() -> Path:
 
 def task_names() -> list[str]:
     return sorted(p.stem for p in tasks_dir().glob("*.toml"))
+
+
+def generalisation_variant(task: str) -> str | None:
+    """The task in ``tasks/`` that declares itself a generalisation test of ``task``, if any."""
+    variants = [name for name in task_names() if load_task(name).generalises == task]
+    if len(variants) > 1:
+        raise UsageError(f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: a task has at most one generalisation variant")
+    return variants[0] if variants else None
 
 
 def resolve_task_path(task: str | os.PathLike) -> Path:
@@ -204,7 +215,7 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
 
 def _merge(base: dict, child: dict) -> dict:
     """The child overrides scalars and tables; objects (by name) and variations are added to the base's."""
-    merged = {k: v for k, v in base.items() if k != "extends"}
+    merged = {k: v for k, v in base.items() if k not in ("extends", "generalises")}  # a variant's role is its own
     for key, value in child.items():
         if key == "objects" and isinstance(value, list):
             names = {o.get("name") for o in value if isinstance(o, dict)}
@@ -375,6 +386,7 @@ def _check_reference(reader: _Reader, key: str, reference: str, objects: dict[st
 def _validate(path: Path, raw: dict) -> TaskSpec:
     r = _Reader(path, raw, "")
     r.get("extends", str, None)
+    generalises = r.get("generalises", str, None)
     name = r.get("name", str)
     description = r.get("description", str)
     randomization = r.get("randomization", str)
@@ -477,5 +489,5 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
     r.done()
     return TaskSpec(
         name, path, description, randomization, success_text, max_keyframes, min_clearance, objects,
-        tuple(conditions), tuple(waypoints), tuple(palettes), tuple(shuffles), pouring, raw.get("extends"),
+        tuple(conditions), tuple(waypoints), tuple(palettes), tuple(shuffles), pouring, raw.get("extends"), generalises,
     )

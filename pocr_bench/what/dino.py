@@ -13,7 +13,7 @@ import functools
 import torch
 
 from . import weights as W
-from .resnet import IMAGENET_MEAN, IMAGENET_STD, Encoder, default_device, normalize, resize
+from .encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder, default_device, normalize, resize
 
 TRAINING_ONLY_KEYS = ("mask_token",)
 

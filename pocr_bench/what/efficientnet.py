@@ -22,14 +22,16 @@ import functools
 import torch
 
 from . import weights as W
-from .resnet import Encoder, default_device, normalize, resize
+from .encoder import Encoder, default_device, normalize, register_encoder, resize
 
 DENSE_BLOCKS = {8: (4, 40), 16: (10, 112)}  # stride → (index of the last block at it, channels)
 
 
+@register_encoder
 class EfficientNetLite0(Encoder):
     name = "effnet"
     output_dim = 1280
+    weights = "effnet"  # embedded: the file ships inside a Python package, nothing to download
     input_size = 224
 
     def __init__(self, state_dict=None, path="<state dict>"):
@@ -44,8 +46,11 @@ class EfficientNetLite0(Encoder):
 
     @classmethod
     def from_weights(cls, weights_dir=None) -> "EfficientNetLite0":
-        path = W.checkpoint_path("effnet")
-        return cls(W.load_checkpoint("effnet"), path)
+        return cls(W.load_checkpoint("effnet"), W.checkpoint_path("effnet"))  # embedded: no weights folder
+
+    @classmethod
+    def build(cls, weights_dir=None, device=None) -> "EfficientNetLite0":
+        return load_effnet(device)  # shared per process and device
 
     def preprocess(self, x):
         return normalize(resize(x / 255.0, self.input_size), (0.5, 0.5, 0.5), (0.5, 0.5, 0.5))

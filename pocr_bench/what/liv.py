@@ -13,7 +13,8 @@ from pathlib import Path
 from torch import nn
 
 from . import weights as W
-from .resnet import Encoder, center_crop, describe_keys, normalize, resize_shorter_side
+from .encoder import Encoder, center_crop, normalize, register_encoder, resize_shorter_side
+from .resnet import describe_keys
 
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -28,9 +29,11 @@ def clip_rn50_visual() -> nn.Module:
     return ModifiedResNet(layers=[3, 4, 6, 3], output_dim=1024, heads=32, image_size=224, width=64)
 
 
+@register_encoder
 class LIVResNet50(Encoder):
     name = "liv"
     output_dim = 1024
+    weights = "liv"
 
     def __init__(self, checkpoint=None, path: Path | str = "<checkpoint>"):
         super().__init__()
@@ -52,11 +55,6 @@ class LIVResNet50(Encoder):
             if visual:
                 return visual
         raise W.wrong_architecture("liv", path, f"no 'module.model.visual.*' keys; found {describe_keys(state)}")
-
-    @classmethod
-    def from_weights(cls, weights_dir=None) -> "LIVResNet50":
-        path = W.checkpoint_path("liv", weights_dir)
-        return cls(W.load_checkpoint("liv", weights_dir), path)
 
     def preprocess(self, x):
         x = center_crop(resize_shorter_side(x / 255.0, 224), 224)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .resnet import Encoder, resize
+from .encoder import Encoder, resize
 
 
 class ScratchCNN(Encoder):

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..errors import UsageError
+from ..io import file_digest
 
 DOWNLOAD_COMMAND = "pocr-bench weights download {name}"
 
@@ -162,21 +163,6 @@ def how_to_get(name: str, path: Path | None = None) -> str:
 
 # ---------------------------------------------------------------- checksums
 
-_DIGESTS: dict[tuple[str, int, int, str], str] = {}
-
-
-def _digest(path: Path, algo: str) -> str:
-    stat = path.stat()
-    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, algo)
-    if key not in _DIGESTS:
-        hasher = hashlib.new(algo)
-        with open(path, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                hasher.update(block)
-        _DIGESTS[key] = hasher.hexdigest()
-    return _DIGESTS[key]
-
-
 # Files without a published digest are trusted on first use: their sha256 is recorded here (in
 # the weights folder) when first downloaded or used, and every later use must match it.
 FIRST_USE_DIGESTS = ".pocr-bench-sha256.json"
@@ -209,7 +195,7 @@ def record_digest(path: Path) -> str:
         entries = {}
     from ..io import write_json_atomic
 
-    digest = _digest(path, "sha256")
+    digest = file_digest(path, "sha256")
     write_json_atomic(book, entries | {path.name: digest})
     return digest
 
@@ -223,8 +209,8 @@ def checksum_state(path: Path, file: WeightFile) -> str:
         recorded = recorded_digest(path)
         if recorded is None:
             return "first use: sha256 not yet recorded"
-        return "first use: sha256 as recorded" if _digest(path, "sha256") == recorded else "first use: sha256 MISMATCH"
-    ok = _digest(path, file.hash_algo).startswith(file.hash_prefix)
+        return "first use: sha256 as recorded" if file_digest(path, "sha256") == recorded else "first use: sha256 MISMATCH"
+    ok = file_digest(path, file.hash_algo).startswith(file.hash_prefix)
     return f"pinned: {file.hash_algo} prefix {'ok' if ok else 'MISMATCH'}"
 
 
@@ -241,7 +227,7 @@ def checkpoint_digests(name: str, weights_dir: str | os.PathLike | None = None) 
         if state.endswith("MISMATCH"):
             raise WeightsError(f"weights file {path} for {name!r} is not the file first used or published ({state}): "
                                f"{how_to_get(name, path)}", name=name, path=path, problem="mismatch")
-        out[file.relpath] = record_digest(path) if state == "first use: sha256 not yet recorded" else _digest(path, "sha256")
+        out[file.relpath] = record_digest(path) if state == "first use: sha256 not yet recorded" else file_digest(path, "sha256")
     return out
 
 

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..registry import SEGMENTERS
 
+
+@SEGMENTERS.register("gt", weights=None, proposes_background=False)
 class GroundTruthSegmenter:
     name = "gt"
 
@@ -12,6 +15,10 @@ class GroundTruthSegmenter:
         # The robot is an object with a slot of its own by default, as in the paper's figures.
         self.robot_id = robot_id
         self.include_robot = include_robot
+
+    @classmethod
+    def from_config(cls, config, robot_id: int | None = None, weights_dir=None) -> "GroundTruthSegmenter":
+        return cls(robot_id, config.include_robot)
 
     def propose(self, rgb: np.ndarray, seg: np.ndarray) -> np.ndarray:
         ids = [i for i in np.unique(seg) if i != 0 and (self.include_robot or i != self.robot_id)]

@@ -8,11 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import UsageError
+from ..registry import SEGMENTERS
 from .binding import Binding, SlotBinder, describe
 from .nms import suppress
 from .screening import BackgroundModel, Featurizer
-
-SEGMENTERS = ("gt", "felzenszwalb", "sam")
 
 
 @dataclass(frozen=True)
@@ -31,28 +30,17 @@ class WhereConfig:
     feature_stride: int = 8
 
     def __post_init__(self):
-        if self.segmenter not in SEGMENTERS:
-            raise UsageError(f"unknown segmenter {self.segmenter!r}: choose one of {', '.join(SEGMENTERS)}")
+        SEGMENTERS.get(self.segmenter)  # an unknown name is one line naming the choices
         if self.num_slots < 1:
             raise UsageError(f"num_slots must be at least 1, got {self.num_slots}")
 
     @property
     def screens(self) -> bool:
-        return self.segmenter != "gt" if self.screening is None else self.screening
+        return SEGMENTERS.get(self.segmenter).proposes_background if self.screening is None else self.screening
 
 
 def make_segmenter(config: WhereConfig, robot_id: int | None = None, weights_dir=None):
-    if config.segmenter == "gt":
-        from .gt import GroundTruthSegmenter
-
-        return GroundTruthSegmenter(robot_id, config.include_robot)
-    if config.segmenter == "felzenszwalb":
-        from .weightfree import FelzenszwalbSegmenter
-
-        return FelzenszwalbSegmenter()
-    from .sam import SamConfig, SamSegmenter
-
-    return SamSegmenter(SamConfig(), weights_dir=weights_dir)
+    return SEGMENTERS.get(config.segmenter).target.from_config(config, robot_id, weights_dir)
 
 
 @dataclass

@@ -13,6 +13,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ..errors import UsageError
+from ..registry import SEGMENTERS
 from ..what import weights as W
 
 VARIANTS = ("vit_b", "vit_l", "vit_h")
@@ -59,8 +60,13 @@ class SamConfig:
         return kwargs
 
 
+@SEGMENTERS.register("sam", weights=SamConfig().weights_name, proposes_background=True)
 class SamSegmenter:
     """Proposes object masks for an RGB frame with SAM's automatic mask generator."""
+
+    @classmethod
+    def from_config(cls, config, robot_id: int | None = None, weights_dir=None) -> "SamSegmenter":
+        return cls(SamConfig(), weights_dir=weights_dir)
 
     def __init__(self, config: SamConfig | None = None, weights_dir=None):
         import torch

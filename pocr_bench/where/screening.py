@@ -10,10 +10,12 @@ model, a small per-task artifact (centroids + flags) saved as ``.npz``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import cv2
@@ -98,3 +100,21 @@ def fit_background(images: np.ndarray, featurize: Featurizer, ks=range(2, 9), se
             votes[cluster] += saliency[image][labels[image] == cluster].mean() > image_mean
     foreground = votes > vote * np.maximum(appearances, 1)
     return BackgroundModel(centroids.astype(np.float32), foreground, time.perf_counter() - start, dict(zip(map(str, ks), inertias)))
+
+
+REFERENCE_IMAGES = 50  # demos whose first frame the background model is fitted on
+
+
+def background_model_for(task: str, demos: list, featurize, cache_dir: Path, key: str):
+    """The task's screening model, fitted once from the demos' initial frames and cached under
+    ``key`` (the descriptor's name and the demo file's digest)."""
+    path = cache_dir / "screening" / f"{task}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+    if path.is_file():
+        try:
+            return BackgroundModel.load(path), path
+        except (OSError, ValueError, KeyError):
+            path.unlink()  # a damaged artifact is refitted
+    images = np.stack([d.rgb[0] for d in demos[:REFERENCE_IMAGES]])
+    model = fit_background(images, featurize)
+    model.save(path)
+    return model, path

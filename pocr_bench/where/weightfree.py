@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..registry import SEGMENTERS
+
 
 @dataclass(frozen=True)
 class FelzenszwalbConfig:
@@ -25,11 +27,16 @@ class FelzenszwalbConfig:
     min_area: int = 6
 
 
+@SEGMENTERS.register("felzenszwalb", weights=None, proposes_background=True)
 class FelzenszwalbSegmenter:
     name = "felzenszwalb"
 
     def __init__(self, config: FelzenszwalbConfig | None = None):
         self.config = config or FelzenszwalbConfig()
+
+    @classmethod
+    def from_config(cls, config, robot_id: int | None = None, weights_dir=None) -> "FelzenszwalbSegmenter":
+        return cls()
 
     def propose(self, rgb: np.ndarray, seg: np.ndarray | None = None) -> np.ndarray:
         from skimage import graph

@@ -1,0 +1,177 @@
+"""The base of every "what" encoder, and the image handling they share.
+
+All encoders take uint8 RGB images (N, H, W, 3) in 0..255, as a numpy array or a tensor (or a
+list of (H, W, 3) images of mixed sizes), apply their published input convention, and return
+float32 embeddings (N, output_dim) on the CPU.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..registry import ENCODERS
+from . import weights as W
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def default_device(device=None) -> torch.device:
+    if device is not None:
+        return torch.device(device)
+    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+
+
+def as_uint8_batches(images) -> list[torch.Tensor]:
+    """Group the input into uint8 (n, H, W, 3) CPU tensors of one size each, in input order."""
+    if isinstance(images, (list, tuple)):
+        items = [_as_tensor(im) for im in images]
+        for im in items:
+            if im.ndim != 3:
+                raise ValueError(f"expected (H, W, 3) images in the list, got shape {tuple(im.shape)}")
+        groups: list[torch.Tensor] = []
+        run: list[torch.Tensor] = []
+        for im in items:
+            if run and im.shape != run[0].shape:
+                groups.append(torch.stack(run))
+                run = []
+            run.append(im)
+        if run:
+            groups.append(torch.stack(run))
+        for g in groups:
+            _check_nhwc(g)
+        return groups
+    batch = _as_tensor(images)
+    _check_nhwc(batch)
+    return [batch]
+
+
+def _as_tensor(images) -> torch.Tensor:
+    if isinstance(images, np.ndarray):
+        images = torch.from_numpy(np.ascontiguousarray(images))
+    if not isinstance(images, torch.Tensor):
+        raise TypeError(f"expected a uint8 numpy array or tensor, got {type(images).__name__}")
+    if images.dtype != torch.uint8:  # other dtypes are taken to hold 0..255 values too
+        images = images.float().clamp(0, 255).round().to(torch.uint8)
+    return images.detach().cpu()
+
+
+def _check_nhwc(batch: torch.Tensor) -> None:
+    if batch.ndim != 4 or batch.shape[-1] != 3:
+        raise ValueError(f"expected uint8 images of shape (N, H, W, 3), got {tuple(batch.shape)}")
+
+
+def resize_shorter_side(x: torch.Tensor, size: int) -> torch.Tensor:
+    """Resize float NCHW so its shorter side is `size`, keeping the aspect ratio (torchvision's Resize(int))."""
+    h, w = x.shape[-2:]
+    if min(h, w) == size:
+        return x
+    if h <= w:
+        new_h, new_w = size, int(size * w / h)
+    else:
+        new_h, new_w = int(size * h / w), size
+    return resize(x, (new_h, new_w))
+
+
+def resize(x: torch.Tensor, size) -> torch.Tensor:
+    size = (size, size) if isinstance(size, int) else tuple(size)
+    if tuple(x.shape[-2:]) == size:
+        return x
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=False, antialias=True)
+
+
+def center_crop(x: torch.Tensor, size: int) -> torch.Tensor:
+    """torchvision's CenterCrop for inputs at least `size` on each side."""
+    h, w = x.shape[-2:]
+    top = int(round((h - size) / 2.0))
+    left = int(round((w - size) / 2.0))
+    return x[..., top:top + size, left:left + size]
+
+
+def normalize(x: torch.Tensor, mean, std) -> torch.Tensor:
+    mean = torch.tensor(mean, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+    std = torch.tensor(std, dtype=x.dtype, device=x.device).view(1, -1, 1, 1)
+    return (x - mean) / std
+
+
+def register_encoder(cls):
+    """Class decorator: a frozen "what" encoder, registered under its ``name`` with its
+    ``output_dim`` and the ``weights`` entry it loads."""
+    return ENCODERS.register(cls.name, output_dim=cls.output_dim, weights=cls.weights)(cls)
+
+
+class Encoder(nn.Module):
+    """Base of every "what" encoder: `encode` batches uint8 images through `preprocess` + `embed`.
+
+    Subclasses set `name` and `output_dim` and implement `preprocess` (float NCHW in 0..255 on the
+    model's device → the network's input) and `embed` (network input → (n, output_dim)). Frozen
+    encoders stay in eval mode even when a parent module calls `.train()`, so BatchNorm keeps its
+    pre-trained statistics.
+    """
+
+    name = "encoder"
+    output_dim = 0
+    weights: str | None = None  # the weights-manager entry of its checkpoint (None: it loads none)
+    frozen = True
+    batch_size = 64  # images per forward pass inside `encode`
+
+    def train(self, mode: bool = True):
+        return super().train(False if self.frozen else mode)
+
+    @property
+    def device(self) -> torch.device:
+        for tensor in self.parameters():
+            return tensor.device
+        for tensor in self.buffers():
+            return tensor.device
+        return torch.device("cpu")
+
+    @classmethod
+    def from_weights(cls, weights_dir=None) -> "Encoder":
+        """The encoder with its official checkpoint, through the weights manager's checks."""
+        return cls(W.load_checkpoint(cls.weights, weights_dir), W.checkpoint_path(cls.weights, weights_dir))
+
+    @classmethod
+    def build(cls, weights_dir=None, device=None) -> "Encoder":
+        return cls.from_weights(weights_dir).to(device)
+
+    def preprocess(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _input_batches(self, images):
+        device = self.device
+        for group in as_uint8_batches(images):
+            for start in range(0, group.shape[0], self.batch_size):
+                chunk = group[start:start + self.batch_size].to(device)
+                yield self.preprocess(chunk.permute(0, 3, 1, 2).float())
+
+    @torch.no_grad()
+    def encode(self, images) -> torch.Tensor:
+        """(N, H, W, 3) uint8 images in 0..255 → float32 (N, output_dim) on the CPU."""
+        out = [self.embed(x).float().cpu() for x in self._input_batches(images)]
+        if not out:
+            return torch.zeros(0, self.output_dim)
+        return torch.cat(out)
+
+
+@register_encoder
+class NoEncoder(Encoder):
+    """The "none" encoder: no visual features at all (output_dim 0)."""
+
+    name = "none"
+    output_dim = 0
+
+    @classmethod
+    def build(cls, weights_dir=None, device=None) -> "NoEncoder":
+        return cls()
+
+    @torch.no_grad()
+    def encode(self, images) -> torch.Tensor:
+        n = sum(g.shape[0] for g in as_uint8_batches(images))
+        return torch.zeros(n, 0)
