@@ -9,9 +9,9 @@ from pocr_bench.learn.attribution import (
     SEGMENTATION_MISS,
     attribute_failure,
     reference_slot_objects,
-    representation_errors,
     task_relevant_objects,
 )
+from pocr_bench.where.metrics import slot_errors
 
 from .planted import slot_masks_for
 
@@ -39,7 +39,8 @@ ACTIONS = [np.array([0.5, 0.1 * t, 0.2, 1, 0, 0, 0, t % 2], np.float32) for t in
 
 def _attribute(orders, predicted=ACTIONS, expert=ACTIONS, relevant=(1, 2), segs=None):
     segs = segs or [SEG] * len(orders)
-    return attribute_failure(segs, [_slots(s, o) for s, o in zip(segs, orders)], SLOT_OBJECTS, list(relevant), NAMES, predicted, expert)
+    errors = [slot_errors(s, _slots(s, o), SLOT_OBJECTS, list(relevant)) for s, o in zip(segs, orders)]
+    return attribute_failure(errors, NAMES, predicted, expert)
 
 
 def test_reference_slots_name_the_objects_they_cover():
@@ -79,15 +80,23 @@ def test_only_task_relevant_and_visible_objects_count():
 
 
 def test_a_miss_outranks_a_binding_error_in_the_same_frame():
-    errors = representation_errors(SEG, _slots(SEG, (0, 1, 3)), SLOT_OBJECTS, [1, 2])
+    errors = slot_errors(SEG, _slots(SEG, (0, 1, 3)), SLOT_OBJECTS, [1, 2])
     assert [(e.kind, e.object_id) for e in errors] == [(SEGMENTATION_MISS, 2), (BINDING_ERROR, 1)]
+
+
+def test_segchecks_threshold_counts_any_overlap_as_held():
+    partial = _slots(SEG, (1, 2, 3))
+    partial[0, 30:40, 6:15] = False  # 10 % of the cube left
+    assert slot_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.0) == []
+    partial[0] = False
+    assert [e.kind for e in slot_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.0)] == [SEGMENTATION_MISS]
 
 
 def test_a_partial_mask_below_the_iou_threshold_is_a_miss():
     partial = _slots(SEG, (1, 2, 3))
     partial[0, 30:40, 9:15] = False  # 40 % of the cube left
-    assert representation_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.5)[0].kind == SEGMENTATION_MISS
-    assert representation_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.3) == []
+    assert slot_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.5)[0].kind == SEGMENTATION_MISS
+    assert slot_errors(SEG, partial, SLOT_OBJECTS, [1], min_iou=0.3) == []
 
 
 @pytest.mark.parametrize(

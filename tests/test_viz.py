@@ -15,7 +15,7 @@ import pytest
 
 from pocr_bench.learn.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
 from pocr_bench.where.binding import Binding
-from pocr_bench.where.metrics import frame_bindings, reference_assignment
+from pocr_bench.where.metrics import reference_assignment, slot_errors, slot_objects_of, visible_objects
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
 from .planted import slot_masks_for
@@ -169,8 +169,8 @@ def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(co
     relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
     demo = demos[1]
     pipeline.new_episode()
-    masks = [pipeline(rgb, seg).binding.masks for rgb, seg in zip(demo.rgb, demo.seg)]
-    result = attribute_failure(list(demo.seg), masks, slot_objects, relevant, objects, list(demo.actions), list(demo.actions))
+    errors = [slot_errors(seg, pipeline(rgb, seg).binding.masks, slot_objects, relevant) for rgb, seg in zip(demo.rgb, demo.seg)]
+    result = attribute_failure(errors, objects, list(demo.actions), list(demo.actions))
     assert (result.kind, result.step) == (POLICY_ERROR, None)
 
 
@@ -223,9 +223,10 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
         for index, order in enumerate(orders):
             masks = slots_of(seg, order)
             if index == 0:
-                assigned = reference_assignment(seg, masks, OBJECTS)
+                expected = slot_objects_of(reference_assignment(seg, masks, OBJECTS), len(masks))
             frame = frame_slots(masks, screened_out=index == 1)
-            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame, 1.0, frame_bindings(seg, masks, OBJECTS, assigned))
+            errors = slot_errors(seg, masks, expected, OBJECTS, min_iou=0.0, min_pixels=1)
+            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame, 1.0, errors, len(visible_objects(seg, OBJECTS, 1)))
     entities = read_entities(tmp_path / "synthetic-gt.rrd")
     screened = timed(entities["where/screened_out"], "EncodedImage:blob")
     assert list(screened) == [1] and (decode_png(screened[1][0])[..., 3] > 0).sum() == 9 * 64
@@ -253,15 +254,16 @@ def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
     orders = [GOOD, SWAPPED, SWAPPED]
     expert = np.array([0.5, 0.0, 0.2, 1, 0, 0, 0, 1], np.float32)
     path = tmp_path / "rollout.rrd"
-    recorder = RolloutRecorder(path, OBJECTS, num_slots=4, slot_objects=slot_objects, relevant_ids=[1])
-    masks_seen = []
+    recorder = RolloutRecorder(path, OBJECTS, num_slots=4, slot_objects=slot_objects)
+    errors_seen = []
     for step, order in enumerate(orders):
         masks = slots_of(seg, order)
-        masks_seen.append(masks)
+        errors = slot_errors(seg, masks, slot_objects, [1])
+        errors_seen.append(errors)
         obs = {"rgb": np.zeros(SHAPE + (3,), np.uint8), "seg": seg, "proprio": np.array([0.4, 0.0, 0.3, 1, 0, 0, 0, 0.08], np.float32)}
         recorder.log_step(step, 0.5 * step, obs, frame_slots(masks), expert + [0.01, 0, 0, 0, 0, 0, 0, 0], expert,
-                          object_poses={"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]})
-    attribution = attribute_failure([seg] * 3, masks_seen, slot_objects, [1], OBJECTS)
+                          object_poses={"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]}, errors=errors)
+    attribution = attribute_failure(errors_seen, OBJECTS)
     assert attribution.kind == BINDING_ERROR and attribution.step == 1
     assert recorder.finish(False, attribution) == path
     assert path.is_file()

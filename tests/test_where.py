@@ -9,7 +9,7 @@ import pytest
 from sklearn.metrics import adjusted_rand_score
 
 from pocr_bench.where.binding import SlotBinder, location_features, roi_pool
-from pocr_bench.where.metrics import adjusted_rand_index, correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
+from pocr_bench.where.metrics import BINDING_ERROR, adjusted_rand_index, fg_ari, labels_from_masks, reference_assignment, slot_errors, slot_objects_of
 from pocr_bench.where.nms import greedy_nms
 from pocr_bench.where.screening import elbow, fit_background
 
@@ -129,8 +129,9 @@ def test_binding_accuracy_counts_swaps():
     # segcheck's procedure: the first frame assigns objects to slots, later frames are checked.
     assigned = reference_assignment(seg, good, [1, 2])
     assert assigned == {1: 0, 2: 1}
-    assert correctly_bound(frame_bindings(seg, good, [1, 2], assigned)) == 2
-    assert correctly_bound(frame_bindings(seg, swapped, [1, 2], assigned)) == 0
+    expected = slot_objects_of(assigned, 2)
+    assert slot_errors(seg, good, expected, [1, 2], min_iou=0.0, min_pixels=1) == []
+    assert [e.kind for e in slot_errors(seg, swapped, expected, [1, 2], min_iou=0.0, min_pixels=1)] == [BINDING_ERROR, BINDING_ERROR]
     assert labels_from_masks(good)[0, 0] == 1 and labels_from_masks(good)[7, 7] == 2
 
 

@@ -15,15 +15,19 @@ import numpy as np
 
 from ..demos.reader import read_demos
 from ..io import file_digest
-from ..where.metrics import correctly_bound, fg_ari, frame_bindings, labels_from_masks, reference_assignment
+from ..where.metrics import fg_ari, labels_from_masks, reference_assignment, slot_errors, slot_objects_of, visible_objects
 from ..where.pipeline import WhereConfig, WherePipeline, make_segmenter
 from ..where.screening import background_model_for
 
 
 def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
-    checks)`` sees every frame, with ``checks`` the per-object (best slot, assigned slot) of
-    :func:`~pocr_bench.where.metrics.frame_bindings`."""
+    errors, visible)`` sees every frame, with the frame's
+    :func:`~pocr_bench.where.metrics.slot_errors` and how many counted objects were visible.
+
+    Binding accuracy is the paper's: the demo's first frame assigns objects to slots by IoU, and
+    an object is correctly bound in a frame when the slot overlapping it most is its own; an
+    object no slot overlaps at all is a miss."""
     from ..assets import cache_dir
     from ..where.features import dense_featurizer
 
@@ -48,16 +52,17 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
             frame = pipeline(rgb, seg)
             if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
-                assigned = reference_assignment(seg, frame.binding.masks, counted_ids)
-            checks = frame_bindings(seg, frame.binding.masks, counted_ids, assigned, config.min_area)
-            counted += len(checks)
-            correct += correctly_bound(checks)
+                expected = slot_objects_of(reference_assignment(seg, frame.binding.masks, counted_ids), pipeline.num_slots)
+            errors = slot_errors(seg, frame.binding.masks, expected, counted_ids, min_iou=0.0, min_pixels=config.min_area)
+            visible = len(visible_objects(seg, counted_ids, config.min_area))
+            counted += visible
+            correct += visible - len(errors)
             ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
             aris.append(ari)
             for key, value in frame.seconds.items():
                 seconds.setdefault(key, []).append(value)
             if recorder is not None:
-                recorder(demo.name, index, rgb, seg, frame, ari, checks)
+                recorder(demo.name, index, rgb, seg, frame, ari, errors, visible)
     return {
         "task": task,
         "where": where,

@@ -23,10 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..where.metrics import best_slots
+from ..where.metrics import BINDING_ERROR, SEGMENTATION_MISS, SlotError
 
-SEGMENTATION_MISS = "segmentation_miss"
-BINDING_ERROR = "binding_error"
 POLICY_ERROR = "policy_error"
 KINDS = (SEGMENTATION_MISS, BINDING_ERROR, POLICY_ERROR)
 
@@ -37,14 +35,6 @@ class Attribution:
     step: int | None     # the first step where it went wrong (None: unknown)
     object: str | None   # the object that went wrong (None for a policy error)
     detail: str          # one readable sentence
-
-
-@dataclass(frozen=True)
-class RepresentationError:
-    kind: str            # SEGMENTATION_MISS or BINDING_ERROR
-    object_id: int
-    slot: int            # the slot holding the object (-1 for a miss)
-    expected_slot: int   # the slot whose reference object it is (-1 when it has none)
 
 
 def task_relevant_objects(task) -> list[str]:
@@ -75,21 +65,6 @@ def reference_slot_objects(reference_masks: np.ndarray, reference_seg: np.ndarra
     return owners
 
 
-def representation_errors(seg: np.ndarray, slot_masks: np.ndarray, slot_objects: np.ndarray, object_ids, min_iou: float = 0.5, min_pixels: int = 8) -> list[RepresentationError]:
-    """Misses and wrong bindings of the visible objects among ``object_ids`` in one frame."""
-    slot_objects = np.asarray(slot_objects)
-    errors = []
-    for obj, (slot, iou) in best_slots(seg, slot_masks, object_ids, min_pixels).items():
-        own = np.nonzero(slot_objects == obj)[0]
-        expected = int(own[0]) if len(own) else -1
-        if slot < 0 or iou < min_iou:
-            errors.append(RepresentationError(SEGMENTATION_MISS, obj, -1, expected))
-        elif slot_objects[slot] != obj:
-            errors.append(RepresentationError(BINDING_ERROR, obj, slot, expected))
-    # A miss is the more basic failure, so it is reported first.
-    return sorted(errors, key=lambda e: e.kind != SEGMENTATION_MISS)
-
-
 def action_differs(predicted: np.ndarray, expert: np.ndarray, position_tolerance: float = 0.03) -> bool:
     """Whether a keyframe action (xyz, quaternion, gripper open) strays from the expert's."""
     predicted, expert = np.asarray(predicted, dtype=np.float64), np.asarray(expert, dtype=np.float64)
@@ -97,7 +72,7 @@ def action_differs(predicted: np.ndarray, expert: np.ndarray, position_tolerance
     return bool(far or (predicted[7] >= 0.5) != (expert[7] >= 0.5))
 
 
-def describe_error(error: RepresentationError, names: dict[int, str]) -> str:
+def describe_error(error: SlotError, names: dict[int, str]) -> str:
     name = names.get(error.object_id, f"object {error.object_id}")
     own = f"slot {error.expected_slot}" if error.expected_slot >= 0 else "no slot"
     if error.kind == SEGMENTATION_MISS:
@@ -105,19 +80,14 @@ def describe_error(error: RepresentationError, names: dict[int, str]) -> str:
     return f"{name} is in slot {error.slot}, but its reference slot is {own}"
 
 
-def attribute_failure(
-    segs, slot_masks, slot_objects: np.ndarray, relevant_ids, names: dict[int, str],
-    predicted_actions=None, expert_actions=None, min_iou: float = 0.5, min_pixels: int = 8, position_tolerance: float = 0.03,
-) -> Attribution:
+def attribute_failure(step_errors, names: dict[int, str], predicted_actions=None, expert_actions=None, position_tolerance: float = 0.03) -> Attribution:
     """Classify one failed rollout.
 
-    ``segs[t]`` is the ground-truth segmentation the policy's step ``t`` observed, and
-    ``slot_masks[t]`` the (k, H, W) slot masks it saw; ``slot_objects`` is
-    :func:`reference_slot_objects`; ``relevant_ids`` the ids of the task-relevant objects;
-    ``names`` id -> object name. ``expert_actions[t]`` may be None where no expert action exists.
+    ``step_errors[t]`` is :func:`~pocr_bench.where.metrics.slot_errors` of the task-relevant
+    objects at the policy's step ``t`` (computed once per step, by the rollout loop); ``names`` id -> object name. ``expert_actions[t]`` may be None
+    where no expert action exists.
     """
-    for step, (seg, masks) in enumerate(zip(segs, slot_masks)):
-        errors = representation_errors(seg, masks, slot_objects, relevant_ids, min_iou, min_pixels)
+    for step, errors in enumerate(step_errors):
         if errors:
             first = errors[0]
             return Attribution(first.kind, step, names.get(first.object_id, str(first.object_id)), describe_error(first, names))

@@ -115,9 +115,9 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
             from ..viz.recorders import RolloutRecorder
 
             path = record_dir / f"{env.task.name}-seed{seed}.rrd"
-            recorder = RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects, truth.relevant_ids) if truth else RolloutRecorder(path, env.objects, 0)
+            recorder = RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects) if truth else RolloutRecorder(path, env.objects, 0)
         try:
-            success, seen = _rollout(env, policy, observer, seed, recorder)
+            success, seen = _rollout(env, policy, observer, seed, truth, recorder)
         except BaseException:
             if recorder is not None:
                 recorder.discard()  # no half-written recording
@@ -126,35 +126,37 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
         result.first_keyframe_errors.append(float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3])))
         attribution = None
         if truth is not None and not success:
-            attribution = attribute_failure(seen["segs"], seen["masks"], truth.slot_objects, truth.relevant_ids, env.objects, seen["actions"], seen["expert"])
+            attribution = attribute_failure(seen["errors"], env.objects, seen["actions"], seen["expert"])
             result.attributions.append(attribution)
         if recorder is not None:
             result.recordings.append(str(recorder.finish(success, attribution)))
     return result
 
 
-def _rollout(env, policy, observer: Observer, seed: int, recorder=None) -> tuple[bool, dict[str, list]]:
-    """One episode; returns success and what the policy saw and did at every step."""
+def _rollout(env, policy, observer: Observer, seed: int, truth: SlotTruth | None = None, recorder=None) -> tuple[bool, dict[str, list]]:
+    """One episode; returns success and what the policy saw and did at every step (with
+    ``truth``, a slot method's: the slot errors of every step, classified once)."""
     from ..demos.expert import expert_actions
+    from ..where.metrics import slot_errors
 
     obs, info = env.reset(seed=seed)
     observer.new_episode()
     policy.reset()
     # The expert's action exists for the first state only: after that the states differ.
-    seen = {"segs": [], "masks": [], "actions": [], "expert": [expert_actions(env)[0]]}
+    seen = {"errors": [], "actions": [], "expert": [expert_actions(env)[0]]}
     device = next(policy.buffers()).device  # inputs go where the policy is
     for step in range(env.task.max_keyframes):
         inputs = {key: torch.from_numpy(np.ascontiguousarray(value)).to(device) for key, value in observer(obs, step, env).items()}
         action = decode_action(policy.act(inputs).cpu().numpy()[0])
         frame = observer.last_frame if observer.method.representation == "slots" else None
-        if frame is not None:
-            seen["segs"].append(obs["seg"])
-            seen["masks"].append(frame.binding.masks)
+        errors = slot_errors(obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids) if truth is not None else None
+        if errors is not None:
+            seen["errors"].append(errors)
         seen["actions"].append(action)
         if recorder is not None:
             poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
             expert = seen["expert"][step] if step < len(seen["expert"]) else None
-            recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses)
+            recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses, errors)
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break

@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from ..learn.attribution import BINDING_ERROR, SEGMENTATION_MISS, Attribution, RepresentationError, representation_errors
-from ..where.metrics import correctly_bound
+from ..learn.attribution import Attribution
 from . import layout
 from .recording import Recording
 
@@ -49,17 +48,6 @@ class DemoRecorder:
         return recording.path
 
 
-def binding_check_errors(checks: dict[int, tuple[int, int]]) -> list[RepresentationError]:
-    """``frame_bindings``' per-object (best slot, assigned slot) as the wrong ones among them."""
-    errors = []
-    for obj, (best, expected) in checks.items():
-        if best < 0:
-            errors.append(RepresentationError(SEGMENTATION_MISS, obj, -1, expected))
-        elif best != expected:
-            errors.append(RepresentationError(BINDING_ERROR, obj, best, expected))
-    return errors
-
-
 class SegcheckRecorder:
     """``segcheck``'s per-frame hook: the whole check as one ``<out_dir>/<task>-<where>.rrd``.
 
@@ -75,7 +63,7 @@ class SegcheckRecorder:
         self.step = 0
         self.written: list[Path] = []
 
-    def __call__(self, demo: str, index: int, rgb, seg, frame, ari: float, checks: dict[int, tuple[int, int]]) -> None:
+    def __call__(self, demo: str, index: int, rgb, seg, frame, ari: float, errors: list, visible: int) -> None:
         if self.recording is None:
             self.recording = Recording(self.path, self.objects, len(frame.binding.valid))
         recording = self.recording
@@ -83,13 +71,12 @@ class SegcheckRecorder:
         if demo != self.demo:
             recording.event(f"{demo} starts (its frame 0 assigns objects to slots)")
             self.demo = demo
-        errors = binding_check_errors(checks)
         recording.camera(rgb, seg)
         recording.where(frame)
         recording.slots(frame.binding, errors)
         recording.binding_errors(seg, errors)
         recording.scalar("fg_ari", ari)
-        recording.scalar("binding_accuracy", correctly_bound(checks) / len(checks) if checks else 1.0)
+        recording.scalar("binding_accuracy", (visible - len(errors)) / visible if visible else 1.0)
         self.step += 1
 
     def __enter__(self):
@@ -109,18 +96,19 @@ class RolloutRecorder:
 
     ::
 
-        recorder = RolloutRecorder(path, objects=env.objects, num_slots=k,
-                                   slot_objects=slot_objects, relevant_ids=relevant_ids)
+        recorder = RolloutRecorder(path, objects=env.objects, num_slots=k, slot_objects=slot_objects)
         for step in range(max_keyframes):
             recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame_slots,
-                              predicted_action, expert_action=None, object_poses=None)
+                              predicted_action, expert_action=None, object_poses=None, errors=errors)
             obs, ... = env.step(predicted_action)
         recorder.finish(success, attribution)     # -> the written path
 
     - ``objects``: segmentation id -> object name (``env.objects``).
     - ``slot_objects``: each slot's reference object id
-      (:func:`pocr_bench.learn.attribution.reference_slot_objects`); with ``relevant_ids`` (ids of the
-      task-relevant objects) every step marks missed and wrongly bound objects as it is logged.
+      (:func:`pocr_bench.learn.attribution.reference_slot_objects`), for the slot labels.
+    - ``errors``: the step's :func:`~pocr_bench.where.metrics.slot_errors` of the task-relevant
+      objects, as the rollout loop classified them (it classifies each step once, for the
+      recording and the attribution alike); missed and wrongly bound objects are marked.
     - ``obs``: the observation the policy acted on (``rgb``, ``seg``, ``proprio``).
     - ``frame_slots``: the where pipeline's ``FrameSlots`` for that observation (None for flat
       representations).
@@ -132,14 +120,13 @@ class RolloutRecorder:
       file is renamed into place. :meth:`discard` drops an unfinished recording.
     """
 
-    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None, relevant_ids=None):
+    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None):
         self.recording = Recording(path, objects, num_slots, slot_objects)
-        self.slot_objects, self.relevant_ids = slot_objects, relevant_ids
         self.ee_path: list[np.ndarray] = []
         self.sim_times: dict[int, float] = {}  # so the outcome and first error sit right on both timelines
         self.last_step = 0
 
-    def log_step(self, step: int, sim_time: float, obs: dict, frame_slots=None, predicted_action=None, expert_action=None, object_poses=None) -> None:
+    def log_step(self, step: int, sim_time: float, obs: dict, frame_slots=None, predicted_action=None, expert_action=None, object_poses=None, errors=None) -> None:
         recording = self.recording
         recording.at(step, sim_time)
         self.last_step = step
@@ -152,12 +139,10 @@ class RolloutRecorder:
         if object_poses:
             recording.object_poses(object_poses)
         if frame_slots is not None:
-            errors = []
-            if seg is not None and self.slot_objects is not None and self.relevant_ids is not None:
-                errors = representation_errors(seg, frame_slots.binding.masks, self.slot_objects, self.relevant_ids)
+            if errors is not None and seg is not None:
                 recording.binding_errors(seg, errors)
             recording.where(frame_slots)
-            recording.slots(frame_slots.binding, errors)
+            recording.slots(frame_slots.binding, errors or [])
         if predicted_action is not None:
             recording.action(predicted_action, ee)
             recording.scalar("gripper_open", predicted_action[7])

@@ -11,9 +11,9 @@ import rerun as rr
 
 from ..errors import UsageError
 from ..io import atomic_path, staging_path
-from ..learn.attribution import SEGMENTATION_MISS, RepresentationError, describe_error
+from ..learn.attribution import describe_error
 from ..where.binding import location_features
-from ..where.metrics import gt_masks, labels_from_masks
+from ..where.metrics import SEGMENTATION_MISS, SlotError, gt_masks, labels_from_masks
 from . import layout
 
 JPEG_QUALITY = 80  # at 128² about 2 KB a frame, with no artefacts that hide a small object
@@ -152,7 +152,7 @@ class Recording:
             return
         self.stream.log(layout.GT_SEG, _segmentation(seg))
 
-    def slots(self, binding, errors: list[RepresentationError] = ()) -> None:
+    def slots(self, binding, errors: list[SlotError] = ()) -> None:
         """The bound slots' masks, boxes and label map, and the cost matrix that bound them; a
         slot holding an object of another slot (in ``errors``) is labelled so."""
         wrong_slots = {e.slot: self.objects.get(e.object_id, str(e.object_id)) for e in errors if e.slot >= 0}
@@ -183,7 +183,7 @@ class Recording:
         if frame.background is not None:
             self._show(layout.BACKGROUND, overlay_png(frame.background.astype(np.int64)))
 
-    def binding_errors(self, seg: np.ndarray, errors: list[RepresentationError]) -> None:
+    def binding_errors(self, seg: np.ndarray, errors: list[SlotError]) -> None:
         """Red boxes on the objects missed or wrongly bound in this frame (cleared when none)."""
         self.scalar("binding_errors", len(errors))
         if not errors:

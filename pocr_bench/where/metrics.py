@@ -1,6 +1,13 @@
-"""Segmentation and binding metrics: FG-ARI and the paper's slot-binding accuracy."""
+"""Segmentation and binding metrics: FG-ARI, and the one classifier of slot errors.
+
+:func:`slot_errors` is the only place that decides whether an object was missed or held by the
+wrong slot. Segcheck (the paper's binding accuracy and its recordings), the rollout recordings
+and failure attribution all call it, each with its own expected-slot map and thresholds.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -57,7 +64,7 @@ def gt_masks(seg: np.ndarray, ids) -> np.ndarray:
 def best_slots(seg: np.ndarray, slot_masks: np.ndarray, object_ids, min_pixels: int = 1) -> dict[int, tuple[int, float]]:
     """For each object showing at least ``min_pixels`` pixels: (the slot overlapping it most by
     IoU, that IoU); the slot is -1 when no slot overlaps it. Hidden objects are left out."""
-    present = [o for o in object_ids if (seg == o).sum() >= min_pixels]
+    present = visible_objects(seg, object_ids, min_pixels)
     if not present:
         return {}
     overlap = iou_matrix(gt_masks(seg, present), slot_masks)
@@ -76,12 +83,46 @@ def reference_assignment(seg: np.ndarray, slot_masks: np.ndarray, object_ids) ->
     return {object_ids[r]: int(c) for r, c in zip(rows, cols) if reference[r, c] > 0}
 
 
-def frame_bindings(seg: np.ndarray, slot_masks: np.ndarray, object_ids, assigned: dict[int, int], min_pixels: int = 1) -> dict[int, tuple[int, int]]:
-    """For each visible object: (the slot overlapping it most, the slot it was assigned; -1 for
-    none). The object is correctly bound when the two agree and are not -1."""
-    return {obj: (slot, assigned.get(obj, -1)) for obj, (slot, _) in best_slots(seg, slot_masks, object_ids, min_pixels).items()}
+SEGMENTATION_MISS = "segmentation_miss"
+BINDING_ERROR = "binding_error"
 
 
-def correctly_bound(checks: dict[int, tuple[int, int]]) -> int:
-    """How many of :func:`frame_bindings`' objects sit in their assigned slot."""
-    return sum(best == expected != -1 for best, expected in checks.values())
+@dataclass(frozen=True)
+class SlotError:
+    kind: str            # SEGMENTATION_MISS or BINDING_ERROR
+    object_id: int
+    slot: int            # the slot holding the object (-1 for a miss)
+    expected_slot: int   # the slot whose reference object it is (-1 when it has none)
+
+
+def slot_errors(seg: np.ndarray, slot_masks: np.ndarray, slot_objects, object_ids, min_iou: float = 0.5, min_pixels: int = 8) -> list[SlotError]:
+    """The visible objects among ``object_ids`` (at least ``min_pixels`` pixels in ``seg``) that
+    are missed or wrongly bound in one frame; every other visible object is fine.
+
+    ``slot_objects[i]`` is the object id slot ``i`` is expected to hold (0: none). An object is
+    missed when no slot overlaps it by ``min_iou`` (with 0, when no slot overlaps it at all), and
+    wrongly bound when the slot overlapping it most is expected to hold another object. Misses
+    come first: a miss is the more basic failure.
+    """
+    slot_objects = np.asarray(slot_objects)
+    errors = []
+    for obj, (slot, iou) in best_slots(seg, slot_masks, object_ids, min_pixels).items():
+        own = np.nonzero(slot_objects == obj)[0]
+        expected = int(own[0]) if len(own) else -1
+        if slot < 0 or iou < min_iou:
+            errors.append(SlotError(SEGMENTATION_MISS, obj, -1, expected))
+        elif slot_objects[slot] != obj:
+            errors.append(SlotError(BINDING_ERROR, obj, slot, expected))
+    return sorted(errors, key=lambda e: e.kind != SEGMENTATION_MISS)
+
+
+def visible_objects(seg: np.ndarray, object_ids, min_pixels: int = 8) -> list[int]:
+    return [o for o in object_ids if (seg == o).sum() >= min_pixels]
+
+
+def slot_objects_of(assigned: dict[int, int], num_slots: int) -> np.ndarray:
+    """An object -> slot assignment (:func:`reference_assignment`) as each slot's object id."""
+    slots = np.zeros(num_slots, dtype=np.int64)
+    for obj, slot in assigned.items():
+        slots[slot] = obj
+    return slots
