@@ -59,8 +59,17 @@ def bare_loop(env: KeyframeEnv, seed: int, arrays: dict) -> float:
         pb.stepSimulation(physicsClientId=client)
     for frame, q in enumerate(trajectory):
         if frame in rendered:
-            pb.getCameraImage(size, size, backend.view_matrix, backend.projection_matrix, renderer=pb.ER_TINY_RENDERER, physicsClientId=client)
-        pb.setJointMotorControlArray(backend.robot, joints, pb.POSITION_CONTROL, targetPositions=list(q), physicsClientId=client)
+            pb.getCameraImage(
+                size,
+                size,
+                backend.view_matrix,
+                backend.projection_matrix,
+                renderer=pb.ER_TINY_RENDERER,
+                physicsClientId=client,
+            )
+        pb.setJointMotorControlArray(
+            backend.robot, joints, pb.POSITION_CONTROL, targetPositions=list(q), physicsClientId=client
+        )
         for _ in range(env.record_every):
             pb.stepSimulation(physicsClientId=client)
     return time.perf_counter() - start
@@ -70,8 +79,15 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="pick_up_cup")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--demos", type=int, default=5, help="demos per task for the demos/minute table (0 skips it)")
-    parser.add_argument("--backend-demos", type=int, default=10, help="demos per backend for the PyBullet / SAPIEN comparison (0 skips it)")
+    parser.add_argument(
+        "--demos", type=int, default=5, help="demos per task for the demos/minute table (0 skips it)"
+    )
+    parser.add_argument(
+        "--backend-demos",
+        type=int,
+        default=10,
+        help="demos per backend for the PyBullet / SAPIEN comparison (0 skips it)",
+    )
     parser.add_argument("--image-size", type=int, default=128)
     args = parser.parse_args()
 
@@ -85,7 +101,9 @@ def main():
             harness_times.append(harness)
             bare_times.append(bare)
     steps = len(arrays["dense/joint_positions"]) * env.record_every
-    print(f"task {args.task}, image {args.image_size}², about {steps} sim steps and {len(arrays['frame_index'])} renders per episode")
+    print(
+        f"task {args.task}, image {args.image_size}², about {steps} sim steps and {len(arrays['frame_index'])} renders per episode"
+    )
     print(f"bare PyBullet loop  : {statistics.median(bare_times) * 1000:7.1f} ms / episode")
     print(f"harness (collect)   : {statistics.median(harness_times) * 1000:7.1f} ms / episode")
     print(f"ratio bare/harness  : {statistics.median(ratios):.2f}  (goal >= 0.7)")
@@ -93,21 +111,37 @@ def main():
 
     if args.backend_demos:
         rates = {}
-        print(f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend:")
+        print(
+            f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend:"
+        )
         print(f"{'backend':10s} {'demos/min':>9s} {'s/demo':>7s} {'expert success':>15s}")
         with tempfile.TemporaryDirectory() as tmp:
             for backend in BACKENDS.names():
-                report = collect(args.task, args.backend_demos, seed=0, out_dir=Path(tmp) / backend, image_size=args.image_size, backend=backend, progress=False)
+                report = collect(
+                    args.task,
+                    args.backend_demos,
+                    seed=0,
+                    out_dir=Path(tmp) / backend,
+                    image_size=args.image_size,
+                    backend=backend,
+                    progress=False,
+                )
                 rates[backend] = report.demos_per_minute
-                print(f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} {report.successes:>7d}/{report.attempts:<7d}")
+                print(
+                    f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} {report.successes:>7d}/{report.attempts:<7d}"
+                )
         print(f"ratio sapien/pybullet: {rates['sapien'] / rates['pybullet']:.2f}")
 
     if args.demos:
         print(f"\n{'task':32s} {'demos/min':>9s} {'expert success':>15s}")
         with tempfile.TemporaryDirectory() as tmp:
             for task in task_names():
-                report = collect(task, args.demos, seed=0, out_dir=tmp, image_size=args.image_size, progress=False)
-                print(f"{task:32s} {report.demos_per_minute:9.1f} {report.successes:>7d}/{report.attempts:<7d}")
+                report = collect(
+                    task, args.demos, seed=0, out_dir=tmp, image_size=args.image_size, progress=False
+                )
+                print(
+                    f"{task:32s} {report.demos_per_minute:9.1f} {report.successes:>7d}/{report.attempts:<7d}"
+                )
 
 
 if __name__ == "__main__":

@@ -51,7 +51,11 @@ def main() -> None:
         start = time.perf_counter()
         with SegcheckRecorder(root / "segcheck", attrs["task"], where, objects) as checker:
             check = run_segcheck(report.path, where, recorder=checker)
-        print(line(f"segcheck {where} (per check)", checker.written, check["frames"], time.perf_counter() - start))
+        print(
+            line(
+                f"segcheck {where} (per check)", checker.written, check["frames"], time.perf_counter() - start
+            )
+        )
     representation = SlotRepresentation.from_demos(report.path, SlotConfig(WhereConfig("gt")))
     representation.new_episode()
     demo = demos[0]
@@ -63,10 +67,14 @@ def main() -> None:
     rollout = RolloutRecorder(root / "rollout.rrd", objects, num_slots, slot_objects, relevant)
     for step, (rgb, seg, proprio, action) in enumerate(zip(demo.rgb, demo.seg, demo.proprio, demo.actions)):
         slots = representation.step(rgb, seg)
-        rollout.log_step(step, 0.5 * step, {"rgb": rgb, "seg": seg, "proprio": proprio}, slots["frame"], action, action)
+        rollout.log_step(
+            step, 0.5 * step, {"rgb": rgb, "seg": seg, "proprio": proprio}, slots["frame"], action, action
+        )
     print(line("rollout (per episode)", [rollout.finish(True)], len(demo.rgb), time.perf_counter() - start))
     layouts = sorted(root.glob("*/*.rbl"))
-    print(f"layout files (one per folder): {', '.join(f'{p.name} {p.stat().st_size / 1e3:.0f} KB' for p in layouts)}")
+    print(
+        f"layout files (one per folder): {', '.join(f'{p.name} {p.stat().st_size / 1e3:.0f} KB' for p in layouts)}"
+    )
     print(f"recordings in {root}")
 
 

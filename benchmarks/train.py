@@ -33,10 +33,10 @@ from pocr_bench.bench.sweep import resolve_preset, run_sweep  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
 from pocr_bench.learn.train import encode_actions, sequences, train  # noqa: E402
 
-WIDTH = 8         # the study's CNN width
-SLOTS = 3         # GT slots on pick_up_cup
+WIDTH = 8  # the study's CNN width
+SLOTS = 3  # GT slots on pick_up_cup
 EMBEDDING = 1280  # EfficientNet-Lite0
-PCA_DIMS = 4      # the default reduction
+PCA_DIMS = 4  # the default reduction
 PIXEL_POLICIES = ("scratch_flat", "scratch_slots", "vima")
 
 
@@ -50,7 +50,9 @@ def example_inputs(kind: str, frames: int = 913) -> dict[str, np.ndarray]:
         inputs["rgb"] = rng.integers(0, 255, (frames, 64, 64, 3), dtype=np.uint8)
         return inputs
     embedding = EMBEDDING if kind in ("slot_mlp", "slot_attention", "rnn") else 0
-    inputs["slots"] = np.concatenate([rng.normal(size=(frames, SLOTS, embedding + 4)), np.ones((frames, SLOTS, 1))], axis=-1).astype(np.float32)
+    inputs["slots"] = np.concatenate(
+        [rng.normal(size=(frames, SLOTS, embedding + 4)), np.ones((frames, SLOTS, 1))], axis=-1
+    ).astype(np.float32)
     if kind == "scratch_slots":
         inputs["rgb"] = rng.integers(0, 255, (frames, 64, 64, 3), dtype=np.uint8)
         inputs["masks"] = np.zeros((frames, SLOTS, 64, 64), dtype=bool)
@@ -64,7 +66,13 @@ def _problem(kind: str):
     inputs = example_inputs(kind)
     frames = len(inputs["proprio"])
     rng = np.random.default_rng(1)
-    actions = np.hstack([rng.uniform(0.3, 0.6, (frames, 3)), np.tile([0.0, 0, 0, 1.0], (frames, 1)), rng.integers(0, 2, (frames, 1))])
+    actions = np.hstack(
+        [
+            rng.uniform(0.3, 0.6, (frames, 3)),
+            np.tile([0.0, 0, 0, 1.0], (frames, 1)),
+            rng.integers(0, 2, (frames, 1)),
+        ]
+    )
     episodes, is_keyframe = np.arange(frames) // 9, np.arange(frames) % 9 >= 4  # 9-frame episodes, as stored
     frozen = EMBEDDING if kind in ("slot_mlp", "slot_attention", "rnn", "flat_mlp") else 0
     return inputs, actions, episodes, is_keyframe, frozen
@@ -73,10 +81,30 @@ def _problem(kind: str):
 def harness_rate(kind: str, steps: int, device: str) -> float:
     inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
     config, policy = TrainConfig(steps=steps), PolicyConfig(scratch_image_size=64, scratch_width=WIDTH)
-    train(kind, inputs, actions, replace(config, steps=5), episodes=episodes, is_keyframe=is_keyframe, policy_config=policy,
-          frozen_dim=frozen, pca_dims=PCA_DIMS, device=device)  # warm-up
-    _, result = train(kind, inputs, actions, config, episodes=episodes, is_keyframe=is_keyframe, policy_config=policy,
-                      frozen_dim=frozen, pca_dims=PCA_DIMS, device=device)
+    train(
+        kind,
+        inputs,
+        actions,
+        replace(config, steps=5),
+        episodes=episodes,
+        is_keyframe=is_keyframe,
+        policy_config=policy,
+        frozen_dim=frozen,
+        pca_dims=PCA_DIMS,
+        device=device,
+    )  # warm-up
+    _, result = train(
+        kind,
+        inputs,
+        actions,
+        config,
+        episodes=episodes,
+        is_keyframe=is_keyframe,
+        policy_config=policy,
+        frozen_dim=frozen,
+        pca_dims=PCA_DIMS,
+        device=device,
+    )
     return steps / result.seconds
 
 
@@ -84,11 +112,15 @@ def bare_rate(kind: str, steps: int, device: str) -> float:
     """The floor: the same model and optimiser, batches indexed from tensors already on the device."""
     inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
     torch.manual_seed(0)
-    model = build_policy(kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS).to(device)
+    model = build_policy(
+        kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS
+    ).to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=5e-4)
     tensors = {k: torch.from_numpy(v).to(device) for k, v in inputs.items()}
     y = torch.from_numpy(encode_actions(actions)).to(device)
-    index = torch.from_numpy(sequences(episodes, is_keyframe) if model.recurrent else np.arange(len(y))[:, None]).to(device)
+    index = torch.from_numpy(
+        sequences(episodes, is_keyframe) if model.recurrent else np.arange(len(y))[:, None]
+    ).to(device)
 
     def step():
         rows = index[torch.randint(len(index), (128,), device=device)]
@@ -120,12 +152,19 @@ def _sync(device: str) -> None:
 
 def sweep_seconds(out: Path, workers: int) -> float:
     start = time.perf_counter()
-    run_sweep(resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[0, 1]), out, workers=workers, progress=False)
+    run_sweep(
+        resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[0, 1]),
+        out,
+        workers=workers,
+        progress=False,
+    )
     return time.perf_counter() - start
 
 
 def training_table(steps: int, device: str) -> None:
-    print(f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): harness train() vs a bare torch loop")
+    print(
+        f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): harness train() vs a bare torch loop"
+    )
     print(f"  {'policy':15s} {'harness':>9s} {'bare':>9s} {'ratio':>6s}   (goal ratio >= 0.9)")
     for kind in POLICIES.names():
         n = steps // 10 if kind in PIXEL_POLICIES and device == "cpu" else steps
@@ -152,7 +191,9 @@ def main():
     try:
         # Demos and encodings are cached per run folder: warm a shared copy so both sweeps only train and evaluate.
         warm = root / "warm"
-        run_sweep(resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[9]), warm, progress=False)
+        run_sweep(
+            resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[9]), warm, progress=False
+        )
         timings = {}
         for workers in (1, 2):
             out = root / f"w{workers}"
@@ -164,7 +205,9 @@ def main():
     print("smoke sweep, 4 runs (2 methods x 2 seeds), demos and encodings cached:")
     print(f"  1 worker : {timings[1]:6.1f} s")
     print(f"  2 workers: {timings[2]:6.1f} s   speed-up {timings[1] / timings[2]:.2f}x (goal >= 1.7x)")
-    print(f"  the same sweep again, all rows finished: {again:.2f} s = {100 * again / timings[1]:.1f} % of the first (goal <= 5 %)")
+    print(
+        f"  the same sweep again, all rows finished: {again:.2f} s = {100 * again / timings[1]:.1f} % of the first (goal <= 5 %)"
+    )
 
 
 if __name__ == "__main__":

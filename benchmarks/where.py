@@ -41,7 +41,9 @@ def random_masks(rng, count, size=128):
 def time_where(count: int, repeats: int, rng) -> float:
     channels, cells = 40, 28
     centroids = rng.normal(size=(4, channels)).astype(np.float32)
-    model = BackgroundModel(centroids / np.linalg.norm(centroids, axis=1, keepdims=True), np.array([True, False, True, False]))
+    model = BackgroundModel(
+        centroids / np.linalg.norm(centroids, axis=1, keepdims=True), np.array([True, False, True, False])
+    )
     features = rng.normal(size=(channels, cells, cells)).astype(np.float32)
     masks = random_masks(rng, count)
     binder = SlotBinder(roi_pool(features, masks[:10]), num_slots=10)
@@ -88,7 +90,9 @@ def time_encoding(frames: int, slots: int) -> tuple[float, float]:
                 encoder.embed(chunk)
 
     bare()
-    pipeline_seconds = min(_seconds(lambda: encode_episode(pipeline, encoder, rgb, seg, "bbox")) for _ in range(2))
+    pipeline_seconds = min(
+        _seconds(lambda: encode_episode(pipeline, encoder, rgb, seg, "bbox")) for _ in range(2)
+    )
     bare_seconds = min(_seconds(bare) for _ in range(2))
     return count / pipeline_seconds, count / bare_seconds
 
@@ -107,11 +111,15 @@ def main():
     rng = np.random.default_rng(0)
     print("screening + NMS + ROI pooling + binding, per 128² frame (10 slots):")
     for count in (5, 10, 20):
-        print(f"  {count:2d} masks: {time_where(count, args.repeats, rng):6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)")
+        print(
+            f"  {count:2d} masks: {time_where(count, args.repeats, rng):6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)"
+        )
     torch.set_num_threads(max(1, torch.get_num_threads()))
     pipeline_rate, bare_rate = time_encoding(args.frames, 8)
     print(f"slot encoding, EfficientNet-Lite0, {args.frames} frames x 8 slots:")
-    print(f"  through encode_episode : {pipeline_rate:7.1f} slots/s (binding with dense features, masking, batching)")
+    print(
+        f"  through encode_episode : {pipeline_rate:7.1f} slots/s (binding with dense features, masking, batching)"
+    )
     print(f"  bare encoder forward   : {bare_rate:7.1f} slots/s")
     print(f"  ratio                  : {pipeline_rate / bare_rate:.2f}  (goal >= 0.9)")
 

@@ -57,11 +57,15 @@ def _port(text: str) -> int:
 def _one_of(kind: str, names):
     """A value checked against ``names()`` (a registry's or the presets'), looked up only when the
     argument is given, so that ``--help`` imports none of the parts."""
+
     def parse(text: str) -> str:
         choices = tuple(names())
         if text not in choices:
-            raise argparse.ArgumentTypeError(f"unknown {kind} {text!r}: choose one of {', '.join(choices)} (`pocr-bench methods` lists them)")
+            raise argparse.ArgumentTypeError(
+                f"unknown {kind} {text!r}: choose one of {', '.join(choices)} (`pocr-bench methods` lists them)"
+            )
         return text
+
     return parse
 
 
@@ -70,6 +74,7 @@ def _registered(registry_name: str, kind: str):
         from . import registry
 
         return getattr(registry, registry_name).names()
+
     return _one_of(kind, names)
 
 
@@ -89,6 +94,7 @@ def _output(flag: str, contents: str, kind: str = "folder"):
     """An output path argument (``kind`` "folder" or "file"), checked when parsed rather than
     after the work that fills it: the path is of the right kind, and the nearest existing folder
     it would be created in takes a file."""
+
     def parse(text: str) -> str:
         import tempfile
         from pathlib import Path
@@ -97,17 +103,23 @@ def _output(flag: str, contents: str, kind: str = "folder"):
         if kind == "folder" and path.exists() and not path.is_dir():
             raise argparse.ArgumentTypeError(f"{flag} needs a folder for {contents}, but {text} is a file")
         if kind == "file" and path.is_dir():
-            raise argparse.ArgumentTypeError(f"{flag} needs a file name for {contents}, but {text} is a folder")
+            raise argparse.ArgumentTypeError(
+                f"{flag} needs a file name for {contents}, but {text} is a folder"
+            )
         ancestor = path if kind == "folder" else path.parent
         ancestor = ancestor.absolute()
         while not ancestor.exists():
             ancestor = ancestor.parent
         if not ancestor.is_dir():
-            raise argparse.ArgumentTypeError(f"{flag} {text}: {ancestor} is a file, so no folder can be made under it")
+            raise argparse.ArgumentTypeError(
+                f"{flag} {text}: {ancestor} is a file, so no folder can be made under it"
+            )
         try:
             tempfile.TemporaryFile(dir=ancestor).close()
         except OSError as e:
-            raise argparse.ArgumentTypeError(f"{flag} {text}: cannot write in {ancestor} ({e.strerror or e}): choose a writable place") from None
+            raise argparse.ArgumentTypeError(
+                f"{flag} {text}: cannot write in {ancestor} ({e.strerror or e}): choose a writable place"
+            ) from None
         return text
 
     return parse
@@ -117,76 +129,229 @@ _rerun_dir = _output("--rerun", "the .rrd recordings")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="pocr-bench", description="Pre-trained object-centric representations for robot manipulation, benchmarked.")
+    parser = _Parser(
+        prog="pocr-bench",
+        description="Pre-trained object-centric representations for robot manipulation, benchmarked.",
+    )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    tasks = commands.add_parser("tasks", help="list every task with its objects, randomization and success condition")
+    tasks = commands.add_parser(
+        "tasks", help="list every task with its objects, randomization and success condition"
+    )
     tasks.add_argument("--json", action="store_true", help="print the list as JSON")
 
-    collect = commands.add_parser("collect", help="collect scripted-expert demos for one task into an HDF5 file")
-    collect.add_argument("--task", required=True, help="a task name from tasks/ or a path to a .toml task file")
-    collect.add_argument("--num-demos", type=_positive_int, default=10, help="successful demos to store (default 10)")
-    collect.add_argument("--seed", type=_seed, default=0, help="collection seed; attempt j resets with seed*100000+j (default 0)")
-    collect.add_argument("--out", default="data/demos", type=_output("--out", "the demo file"), help="output folder; the file is <task>.h5 (default data/demos)")
-    collect.add_argument("--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)")
-    collect.add_argument("--backend", type=_registered("BACKENDS", "backend"), default="pybullet", help="simulator: pybullet (default) or sapien")
-    collect.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the collection report to this JSON file")
+    collect = commands.add_parser(
+        "collect", help="collect scripted-expert demos for one task into an HDF5 file"
+    )
+    collect.add_argument(
+        "--task", required=True, help="a task name from tasks/ or a path to a .toml task file"
+    )
+    collect.add_argument(
+        "--num-demos", type=_positive_int, default=10, help="successful demos to store (default 10)"
+    )
+    collect.add_argument(
+        "--seed",
+        type=_seed,
+        default=0,
+        help="collection seed; attempt j resets with seed*100000+j (default 0)",
+    )
+    collect.add_argument(
+        "--out",
+        default="data/demos",
+        type=_output("--out", "the demo file"),
+        help="output folder; the file is <task>.h5 (default data/demos)",
+    )
+    collect.add_argument(
+        "--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)"
+    )
+    collect.add_argument(
+        "--backend",
+        type=_registered("BACKENDS", "backend"),
+        default="pybullet",
+        help="simulator: pybullet (default) or sapien",
+    )
+    collect.add_argument(
+        "--report-json",
+        type=_output("--report-json", "the report", "file"),
+        help="also write the collection report to this JSON file",
+    )
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    collect.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
-    setup = commands.add_parser("setup", help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache")
+    collect.add_argument(
+        "--rerun",
+        metavar="DIR",
+        type=_rerun_dir,
+        help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)",
+    )
+    setup = commands.add_parser(
+        "setup",
+        help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache",
+    )
     setup.add_argument("--force", action="store_true", help="download and unpack the driver again")
 
-    parity = commands.add_parser("parity", help="run the expert on PyBullet and SAPIEN with the same seeds and compare")
+    parity = commands.add_parser(
+        "parity", help="run the expert on PyBullet and SAPIEN with the same seeds and compare"
+    )
     parity.add_argument("--task", required=True, help="a task name, a path to a .toml task file, or `all`")
-    parity.add_argument("--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)")
-    parity.add_argument("--image-size", type=_image_size, default=128, help="camera image side for the mask comparison (default 128)")
-    parity.add_argument("--out", default="reports/parity", type=_output("--out", "the reports"), help="report folder: <task>.json, summary.json, parity.md (default reports/parity)")
+    parity.add_argument(
+        "--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)"
+    )
+    parity.add_argument(
+        "--image-size",
+        type=_image_size,
+        default=128,
+        help="camera image side for the mask comparison (default 128)",
+    )
+    parity.add_argument(
+        "--out",
+        default="reports/parity",
+        type=_output("--out", "the reports"),
+        help="report folder: <task>.json, summary.json, parity.md (default reports/parity)",
+    )
     parity.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
-    segcheck = commands.add_parser("segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file")
+    segcheck = commands.add_parser(
+        "segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file"
+    )
     segcheck.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
-    segcheck.add_argument("--where", required=True, type=_registered("SEGMENTERS", "segmenter"), help="the segmenter, e.g. gt, felzenszwalb, sam (`pocr-bench methods` lists them)")
+    segcheck.add_argument(
+        "--where",
+        required=True,
+        type=_registered("SEGMENTERS", "segmenter"),
+        help="the segmenter, e.g. gt, felzenszwalb, sam (`pocr-bench methods` lists them)",
+    )
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
-    segcheck.add_argument("--weights-dir", help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)")
-    segcheck.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
-    segcheck.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)")
+    segcheck.add_argument(
+        "--weights-dir",
+        help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)",
+    )
+    segcheck.add_argument(
+        "--report-json",
+        type=_output("--report-json", "the report", "file"),
+        help="also write the report to this JSON file",
+    )
+    segcheck.add_argument(
+        "--rerun",
+        metavar="DIR",
+        type=_rerun_dir,
+        help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)",
+    )
 
-    run = commands.add_parser("run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report")
-    run.add_argument("--preset", type=_one_of("preset", _preset_names), default="default", help="the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)")
-    run.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                     help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; the keys are in pocr_bench/bench/config.py)")
+    run = commands.add_parser(
+        "run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report"
+    )
+    run.add_argument(
+        "--preset",
+        type=_one_of("preset", _preset_names),
+        default="default",
+        help="the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)",
+    )
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; the keys are in pocr_bench/bench/config.py)",
+    )
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
-    run.add_argument("--methods", nargs="+", help="override the preset's methods (`pocr-bench methods` lists them)")
+    run.add_argument(
+        "--methods", nargs="+", help="override the preset's methods (`pocr-bench methods` lists them)"
+    )
     run.add_argument("--seeds", nargs="+", type=_seed, help="override the preset's training seeds")
-    run.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1, help="parallel runs, one CPU thread each (default: one per CPU core)")
-    run.add_argument("--executor", type=_one_of("executor", _executor_names), default="local", help="local worker processes (default), or a Ray cluster (ray)")
-    run.add_argument("--address", help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)")
-    run.add_argument("--out", type=_output("--out", "the run"), help="run folder with demos, caches and result rows (default runs/<preset>)")
-    run.add_argument("--report-dir", type=_output("--report-dir", "the tables"), help="where the tables go (default <out>/reports)")
+    run.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=os.cpu_count() or 1,
+        help="parallel runs, one CPU thread each (default: one per CPU core)",
+    )
+    run.add_argument(
+        "--executor",
+        type=_one_of("executor", _executor_names),
+        default="local",
+        help="local worker processes (default), or a Ray cluster (ray)",
+    )
+    run.add_argument(
+        "--address",
+        help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)",
+    )
+    run.add_argument(
+        "--out",
+        type=_output("--out", "the run"),
+        help="run folder with demos, caches and result rows (default runs/<preset>)",
+    )
+    run.add_argument(
+        "--report-dir",
+        type=_output("--report-dir", "the tables"),
+        help="where the tables go (default <out>/reports)",
+    )
     run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    run.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)")
+    run.add_argument(
+        "--rerun-episodes",
+        type=_nonnegative_int,
+        default=0,
+        help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)",
+    )
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    run.add_argument("--report-only", action="store_true", help="run nothing: write the tables from the runs already finished in --out")
+    run.add_argument(
+        "--report-only",
+        action="store_true",
+        help="run nothing: write the tables from the runs already finished in --out",
+    )
 
-    diagnose = commands.add_parser("diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts")
+    diagnose = commands.add_parser(
+        "diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts"
+    )
     diagnose.add_argument("--data", required=True, help="a demo HDF5 file written by `pocr-bench collect`")
-    diagnose.add_argument("--method", required=True, help="a method (`pocr-bench methods` lists them), e.g. pocr/gt-effnet")
-    diagnose.add_argument("--held-out", type=_positive_int, default=10, help="last demos kept out of training (default 10)")
-    diagnose.add_argument("--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)")
+    diagnose.add_argument(
+        "--method", required=True, help="a method (`pocr-bench methods` lists them), e.g. pocr/gt-effnet"
+    )
+    diagnose.add_argument(
+        "--held-out", type=_positive_int, default=10, help="last demos kept out of training (default 10)"
+    )
+    diagnose.add_argument(
+        "--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)"
+    )
     diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
-    diagnose.add_argument("--preset", type=_one_of("preset", _preset_names), default="study", help="the configuration to start from (default study)")
-    diagnose.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help="override a setting, as for `run`")
-    diagnose.add_argument("--cache", type=_output("--cache", "the encodings"), help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)")
+    diagnose.add_argument(
+        "--preset",
+        type=_one_of("preset", _preset_names),
+        default="study",
+        help="the configuration to start from (default study)",
+    )
+    diagnose.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override a setting, as for `run`",
+    )
+    diagnose.add_argument(
+        "--cache",
+        type=_output("--cache", "the encodings"),
+        help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)",
+    )
     diagnose.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    diagnose.add_argument("--report-json", type=_output("--report-json", "the report", "file"), help="also write the report to this JSON file")
+    diagnose.add_argument(
+        "--report-json",
+        type=_output("--report-json", "the report", "file"),
+        help="also write the report to this JSON file",
+    )
 
-    methods = commands.add_parser("methods", help="list every method (where, what, location, policy, paper row, weights) and the registered parts")
+    methods = commands.add_parser(
+        "methods",
+        help="list every method (where, what, location, policy, paper row, weights) and the registered parts",
+    )
     methods.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
 
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
-    view.add_argument("--web", action="store_true", help="serve the web viewer on localhost instead of opening a window")
-    view.add_argument("--web-port", type=_port, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)")
+    view.add_argument(
+        "--web", action="store_true", help="serve the web viewer on localhost instead of opening a window"
+    )
+    view.add_argument(
+        "--web-port", type=_port, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)"
+    )
 
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
@@ -213,7 +378,9 @@ def _cmd_segcheck(args) -> int:
     timing = ", ".join(f"{k} {v:.1f} ms" for k, v in report["ms_per_frame"].items())
     print(f"per frame: {timing}")
     if report["screening_fit_seconds"] is not None:
-        print(f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}")
+        print(
+            f"screening fitted in {report['screening_fit_seconds']:.1f} s -> {report['screening_artifact']}"
+        )
     if args.rerun:
         _print_recordings(recorder.written, args.rerun)
     if args.report_json:
@@ -232,11 +399,22 @@ def _cmd_run(args) -> int:
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out or f"runs/{args.preset}")
-    rows = run_sweep(preset, out, args.workers, args.weights_dir, progress=not args.no_progress,
-                     executor=args.executor, address=args.address, rerun_episodes=args.rerun_episodes, report_only=args.report_only)
+    rows = run_sweep(
+        preset,
+        out,
+        args.workers,
+        args.weights_dir,
+        progress=not args.no_progress,
+        executor=args.executor,
+        address=args.address,
+        rerun_episodes=args.rerun_episodes,
+        report_only=args.report_only,
+    )
     manifest = json.loads((out / "manifest.json").read_text())
     binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir)
-    paths = write_reports(rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest, binding)
+    paths = write_reports(
+        rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest, binding
+    )
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0
@@ -249,8 +427,19 @@ def _cmd_diagnose(args) -> int:
     from .learn.diagnose import diagnose
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
-    report = diagnose(args.data, args.method, config, args.seed, args.held_out, args.rollouts, cache=args.cache, weights_dir=args.weights_dir)
-    print(json.dumps({k: v for k, v in report.items() if k != "config"}, indent=1))  # the config is long: it goes to --report-json
+    report = diagnose(
+        args.data,
+        args.method,
+        config,
+        args.seed,
+        args.held_out,
+        args.rollouts,
+        cache=args.cache,
+        weights_dir=args.weights_dir,
+    )
+    print(
+        json.dumps({k: v for k, v in report.items() if k != "config"}, indent=1)
+    )  # the config is long: it goes to --report-json
     if args.report_json:
         write_json_atomic(args.report_json, report)
     return 0
@@ -268,7 +457,9 @@ def _cmd_weights(args) -> int:
     rows = weights.status(root) if args.action == "list" else weights.verify(root)
     print(f"weights folder: {root}")
     for row in rows:
-        print(f"  {row['name']:14s} {'present' if row['present'] else 'missing':8s} {row['checksum']:26s} {row['path']}")
+        print(
+            f"  {row['name']:14s} {'present' if row['present'] else 'missing':8s} {row['checksum']:26s} {row['path']}"
+        )
         if not row["present"]:
             print(f"  {'':14s} get it: {row['how']}")
     failed = [row for row in rows if row.get("ok") is False]
@@ -282,18 +473,28 @@ def _cmd_methods(args) -> int:
     from .bench.sweep import PRESETS, missing_weights
     from .registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
 
-    print(f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} {'policy':15s} {'weights':26s} paper row")
+    print(
+        f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} {'policy':15s} {'weights':26s} paper row"
+    )
     for method in METHODS.values():
         slots = method.representation == "slots"
         missing = missing_weights(method, args.weights_dir)
         needed = ", ".join(method.weights()) or "none needed"
         state = f"{needed} ({'missing' if missing else 'present'})" if method.weights() else needed
-        print(f"{method.name:36s} {method.representation:6s} {method.where if slots else '-':13s} {method.what:9s} "
-              f"{method.location if slots else '-':9s} {method.policy:15s} {state:26s} {method.paper_row or '-'}")
+        print(
+            f"{method.name:36s} {method.representation:6s} {method.where if slots else '-':13s} {method.what:9s} "
+            f"{method.location if slots else '-':9s} {method.policy:15s} {state:26s} {method.paper_row or '-'}"
+        )
     print()
     for title, registry, describe in (
         ("encoders", ENCODERS, lambda e: f"{e.output_dim}-d, checkpoint {e.weights or 'none'}"),
-        ("segmenters", SEGMENTERS, lambda e: f"checkpoint {e.weights or 'none'}, {'screened' if e.proposes_background else 'not screened'} by default"),
+        (
+            "segmenters",
+            SEGMENTERS,
+            lambda e: (
+                f"checkpoint {e.weights or 'none'}, {'screened' if e.proposes_background else 'not screened'} by default"
+            ),
+        ),
         ("policies", POLICIES, lambda e: "inputs " + ", ".join(e.inputs)),
     ):
         print(f"{title}: " + "; ".join(f"{e.name} ({describe(e)})" for e in registry.entries()))
@@ -307,7 +508,21 @@ def _cmd_tasks(args) -> int:
 
     specs = [load_task(name) for name in task_names()]
     if args.json:
-        print(json.dumps([{"name": s.name, "description": s.description, "objects": s.object_names, "randomization": s.randomization, "success": s.success_text} for s in specs], indent=2))
+        print(
+            json.dumps(
+                [
+                    {
+                        "name": s.name,
+                        "description": s.description,
+                        "objects": s.object_names,
+                        "randomization": s.randomization,
+                        "success": s.success_text,
+                    }
+                    for s in specs
+                ],
+                indent=2,
+            )
+        )
         return 0
     for spec in specs:
         print(f"{spec.name}" + (f"  (extends {spec.extends})" if spec.extends else ""))
@@ -332,7 +547,16 @@ def _cmd_collect(args) -> int:
 
         recorder = DemoRecorder(args.rerun)
     try:
-        report = collect(args.task, args.num_demos, args.seed, args.out, args.image_size, args.backend, progress=not args.no_progress, recorder=recorder)
+        report = collect(
+            args.task,
+            args.num_demos,
+            args.seed,
+            args.out,
+            args.image_size,
+            args.backend,
+            progress=not args.no_progress,
+            recorder=recorder,
+        )
     except BaseException:
         if recorder is not None:
             recorder.remove_written()
@@ -351,7 +575,9 @@ def _cmd_collect(args) -> int:
 
 def _print_recordings(paths, folder: str) -> None:
     megabytes = sum(p.stat().st_size for p in paths) / 1e6
-    print(f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); open with `pocr-bench view {folder}`")
+    print(
+        f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); open with `pocr-bench view {folder}`"
+    )
 
 
 def _cmd_view(args) -> int:
@@ -381,7 +607,9 @@ def _cmd_parity(args) -> int:
     for task in tasks:
         load_task(task)  # every task file is checked before a simulator starts
     for task in tasks:
-        with tqdm(total=args.episodes, desc=f"parity {task}", unit="episode", disable=args.no_progress, leave=False) as bar:
+        with tqdm(
+            total=args.episodes, desc=f"parity {task}", unit="episode", disable=args.no_progress, leave=False
+        ) as bar:
             report = task_parity(task, args.episodes, args.image_size, progress=lambda done: bar.update(1))
         paths = write_reports(report, args.out)
         print(format_table([report]).splitlines()[-1])
@@ -389,7 +617,18 @@ def _cmd_parity(args) -> int:
     return 0
 
 
-COMMANDS = {"methods": _cmd_methods, "setup": _cmd_setup, "parity": _cmd_parity, "tasks": _cmd_tasks, "collect": _cmd_collect, "segcheck": _cmd_segcheck, "run": _cmd_run, "diagnose": _cmd_diagnose, "view": _cmd_view, "weights": _cmd_weights}
+COMMANDS = {
+    "methods": _cmd_methods,
+    "setup": _cmd_setup,
+    "parity": _cmd_parity,
+    "tasks": _cmd_tasks,
+    "collect": _cmd_collect,
+    "segcheck": _cmd_segcheck,
+    "run": _cmd_run,
+    "diagnose": _cmd_diagnose,
+    "view": _cmd_view,
+    "weights": _cmd_weights,
+}
 
 
 class Terminated(Exception):

@@ -14,7 +14,16 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-VERSIONED_PACKAGES = ("pocr-bench", "pybullet", "numpy", "h5py", "gymnasium", "trimesh", "sapien", "mani-skill")
+VERSIONED_PACKAGES = (
+    "pocr-bench",
+    "pybullet",
+    "numpy",
+    "h5py",
+    "gymnasium",
+    "trimesh",
+    "sapien",
+    "mani-skill",
+)
 
 
 def staging_path(path: str | os.PathLike, suffix: str = "") -> Path:

@@ -24,7 +24,7 @@ from .errors import UsageError
 @dataclass(frozen=True)
 class Entry:
     name: str
-    target: Any                      # the registered class
+    target: Any  # the registered class
     info: dict = field(default_factory=dict)
 
     def __getattr__(self, key: str):
@@ -46,12 +46,15 @@ class Registry:
                 raise ValueError(f"{self.kind} {name!r} is registered twice")
             self._entries[name] = Entry(name, target, info)
             return target
+
         return decorate
 
     def _modules(self) -> list[str]:
         """The package's modules (none when ``package`` is a single module)."""
         path = getattr(importlib.import_module(self.package), "__path__", None)
-        return sorted(m.name for m in pkgutil.iter_modules(path) if not m.name.startswith("_")) if path else []
+        return (
+            sorted(m.name for m in pkgutil.iter_modules(path) if not m.name.startswith("_")) if path else []
+        )
 
     def _import_all(self) -> None:
         if not self._imported:
@@ -63,7 +66,9 @@ class Registry:
 
     def names(self) -> tuple[str, ...]:
         if self.module_suffix is not None:
-            return tuple(m.removesuffix(self.module_suffix) for m in self._modules() if m.endswith(self.module_suffix))
+            return tuple(
+                m.removesuffix(self.module_suffix) for m in self._modules() if m.endswith(self.module_suffix)
+            )
         self._import_all()
         return tuple(sorted(self._entries))
 

@@ -29,7 +29,9 @@ def _sapien_renders() -> bool:
 def require_sapien():
     """Skip outside CI when SAPIEN cannot render here; in CI a missing driver is a failure."""
     if not os.environ.get("CI") and not _sapien_renders():
-        pytest.skip("SAPIEN finds no Vulkan driver: run `pocr-bench setup` (installs Mesa's lavapipe into the project cache)")
+        pytest.skip(
+            "SAPIEN finds no Vulkan driver: run `pocr-bench setup` (installs Mesa's lavapipe into the project cache)"
+        )
 
 
 @pytest.fixture(scope="module", params=BACKENDS.names())

@@ -14,7 +14,9 @@ def test_every_asset_loads(kind):
     model = build_asset(kind, GREY, {})
     client = pb.connect(pb.DIRECT)
     try:
-        body = pb.loadURDF(str(write_urdf(model, kind)), useFixedBase=model.fixed_base, physicsClientId=client)
+        body = pb.loadURDF(
+            str(write_urdf(model, kind)), useFixedBase=model.fixed_base, physicsClientId=client
+        )
         assert pb.getNumJoints(body, physicsClientId=client) == len(model.links) - 1
         low, high = pb.getAABB(body, physicsClientId=client)
         assert all(h > l for l, h in zip(low, high))

@@ -101,7 +101,11 @@ def test_a_partial_mask_below_the_iou_threshold_is_a_miss():
 
 @pytest.mark.parametrize(
     "task, relevant",
-    [("pick_up_cup", ["target_cup"]), ("phone_on_base", ["phone_base", "phone"]), ("pick_up_cup_novel_distractors", ["target_cup"])],
+    [
+        ("pick_up_cup", ["target_cup"]),
+        ("phone_on_base", ["phone_base", "phone"]),
+        ("pick_up_cup_novel_distractors", ["target_cup"]),
+    ],
 )
 def test_task_relevant_objects_come_from_success_and_expert(task, relevant):
     assert task_relevant_objects(task) == relevant

@@ -11,27 +11,43 @@ from pocr_bench.errors import UsageError
 
 
 def test_overrides_reach_any_leaf_with_its_type():
-    config = with_overrides(RunConfig(), ["train.learning_rate=1e-3", "policy.hidden=128,64", "where.position_weight=0.5",
-                                          "what.pca_dims=0", "policy.proprio=pose+gripper", "data.demos=7"])
-    assert config.train.learning_rate == 1e-3 and config.policy.hidden == (128, 64) and config.where.position_weight == 0.5
+    config = with_overrides(
+        RunConfig(),
+        [
+            "train.learning_rate=1e-3",
+            "policy.hidden=128,64",
+            "where.position_weight=0.5",
+            "what.pca_dims=0",
+            "policy.proprio=pose+gripper",
+            "data.demos=7",
+        ],
+    )
+    assert (
+        config.train.learning_rate == 1e-3
+        and config.policy.hidden == (128, 64)
+        and config.where.position_weight == 0.5
+    )
     assert config.what.pca_dims == 0 and config.policy.proprio == "pose+gripper" and config.data.demos == 7
     assert with_overrides(RunConfig(), ["where.screening=none"]).where.screening is None
     assert with_overrides(RunConfig(), ["where.include_robot=false"]).where.include_robot is False
 
 
-@pytest.mark.parametrize("assignment, needle", [
-    ("train.learnig_rate=1", "unknown setting 'learnig_rate' in train"),
-    ("trian.steps=1", "unknown setting 'trian' in the run configuration"),
-    ("train.steps=many", "train.steps=many: expected an int"),
-    ("train.steps=0", "train.steps = 0: must be at least 1"),
-    ("train.learning_rate=nan", "expected a float"),
-    ("train.learning_rate=-1", "must be a positive number"),
-    ("policy.proprio=joints", "choose one of gripper, pose+gripper"),
-    ("train=3", "train is a group"),
-    ("train.steps.x=3", "is a value, not a group"),
-    ("steps", "expected KEY=VALUE"),
-    ("where.include_robot=perhaps", "expected a bool"),
-])
+@pytest.mark.parametrize(
+    "assignment, needle",
+    [
+        ("train.learnig_rate=1", "unknown setting 'learnig_rate' in train"),
+        ("trian.steps=1", "unknown setting 'trian' in the run configuration"),
+        ("train.steps=many", "train.steps=many: expected an int"),
+        ("train.steps=0", "train.steps = 0: must be at least 1"),
+        ("train.learning_rate=nan", "expected a float"),
+        ("train.learning_rate=-1", "must be a positive number"),
+        ("policy.proprio=joints", "choose one of gripper, pose+gripper"),
+        ("train=3", "train is a group"),
+        ("train.steps.x=3", "is a value, not a group"),
+        ("steps", "expected KEY=VALUE"),
+        ("where.include_robot=perhaps", "expected a bool"),
+    ],
+)
 def test_bad_overrides_name_the_key(assignment, needle):
     with pytest.raises(UsageError, match=None) as error:
         with_overrides(RunConfig(), [assignment])
@@ -40,9 +56,28 @@ def test_bad_overrides_name_the_key(assignment, needle):
 
 def test_bad_set_on_the_command_line_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "never"
-    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--set", "train.stepz=3", "--out", str(out)],
-                            capture_output=True, text=True, timeout=120)
-    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "unknown setting 'stepz'" in result.stderr
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--set",
+            "train.stepz=3",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert (
+        result.returncode == 2
+        and result.stderr.count("\n") == 1
+        and "unknown setting 'stepz'" in result.stderr
+    )
     assert not out.exists()
 
 
@@ -51,7 +86,13 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
     job = jobs_of(preset)[0]
     base = config_hash(preset.config, job)
     for key, value in flatten(preset.config).items():
-        changed = {bool: lambda v: not v, int: lambda v: v + 1, float: lambda v: v * 2 + 1e-3, str: None, tuple: lambda v: v + (8,)}
+        changed = {
+            bool: lambda v: not v,
+            int: lambda v: v + 1,
+            float: lambda v: v * 2 + 1e-3,
+            str: None,
+            tuple: lambda v: v + (8,),
+        }
         if isinstance(value, str) or value is None:
             continue  # choices are covered below
         new = changed[type(value)](value)
@@ -68,6 +109,8 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
 def test_resolve_preset_applies_overrides_and_narrows():
     preset = resolve_preset("default", tasks=["close_box"], methods=["state"], overrides=["train.steps=10"])
     assert preset.tasks == ("close_box",) and preset.methods == ("state",) and preset.config.train.steps == 10
-    assert preset.demo_tasks == () and [j.demos for j in jobs_of(preset)] == [preset.config.data.demos]  # no demo-count jobs
+    assert preset.demo_tasks == () and [j.demos for j in jobs_of(preset)] == [
+        preset.config.data.demos
+    ]  # no demo-count jobs
     with pytest.raises(UsageError, match="unknown preset"):
         resolve_preset("huge")

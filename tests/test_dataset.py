@@ -10,7 +10,16 @@ from pocr_bench.demos import dataset
 from pocr_bench.demos.dataset import collect
 from pocr_bench.io import write_json_atomic
 
-REPORT_KEYS = {"task", "backend", "attempts", "successes", "demos", "expert_success_rate", "seconds", "frames"}
+REPORT_KEYS = {
+    "task",
+    "backend",
+    "attempts",
+    "successes",
+    "demos",
+    "expert_success_rate",
+    "seconds",
+    "frames",
+}
 
 
 @pytest.fixture(scope="module")
@@ -52,9 +61,12 @@ def test_same_arguments_same_arrays(collected, tmp_path):
     out, _ = collected
     collect("pick_up_cup", num_demos=2, seed=7, out_dir=tmp_path, image_size=48, progress=False)
     with h5py.File(out / "pick_up_cup.h5") as a, h5py.File(tmp_path / "pick_up_cup.h5") as b:
+
         def items(f):
             found = {}
-            f.visititems(lambda name, obj: found.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None)
+            f.visititems(
+                lambda name, obj: found.__setitem__(name, obj[()]) if isinstance(obj, h5py.Dataset) else None
+            )
             return found
 
         first, second = items(a), items(b)
@@ -82,9 +94,28 @@ def test_an_interrupted_collection_leaves_no_file(tmp_path, monkeypatch):
 def test_cli_collect_writes_report(tmp_path):
     report_path = tmp_path / "report.json"
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "1", "--seed", "3",
-         "--out", str(tmp_path / "demos"), "--image-size", "32", "--report-json", str(report_path), "--no-progress"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "collect",
+            "--task",
+            "close_box",
+            "--num-demos",
+            "1",
+            "--seed",
+            "3",
+            "--out",
+            str(tmp_path / "demos"),
+            "--image-size",
+            "32",
+            "--report-json",
+            str(report_path),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     assert "expert success" in result.stdout
@@ -113,14 +144,38 @@ def _replace(group, key, value):
 DAMAGES = [
     ("no task", lambda d: d.attrs.__delitem__("task"), "data.attrs['task']: missing"),
     ("no objects", lambda d: d.attrs.__delitem__("objects"), "data.attrs['objects']: missing"),
-    ("objects not JSON", lambda d: d.attrs.__setitem__("objects", "{1: cup"), "data.attrs['objects']: not JSON"),
+    (
+        "objects not JSON",
+        lambda d: d.attrs.__setitem__("objects", "{1: cup"),
+        "data.attrs['objects']: not JSON",
+    ),
     ("no robot", lambda d: d.attrs.__setitem__("objects", '{"1": "target_cup"}'), "names no robot"),
     ("stray group", lambda d: d.create_group("demoX"), "data/demoX: unexpected group"),
-    ("zero frames", lambda d: [_replace(d["demo_0"], k, d["demo_0"][k][()][:0]) for k in
-                               ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe", "frame_index")], "holds no frames"),
-    ("float64 rgb", lambda d: _replace(d["demo_0"], "obs/rgb", d["demo_0"]["obs/rgb"][()].astype(np.float64)), "obs/rgb: dtype float64"),
-    ("half-size rgb", lambda d: _replace(d["demo_0"], "obs/seg", np.repeat(np.repeat(d["demo_0"]["obs/seg"][()], 2, 1), 2, 2)), "obs/seg: shape"),
-    ("float seg", lambda d: _replace(d["demo_0"], "obs/seg", d["demo_0"]["obs/seg"][()].astype(np.float32)), "obs/seg: dtype float32"),
+    (
+        "zero frames",
+        lambda d: [
+            _replace(d["demo_0"], k, d["demo_0"][k][()][:0])
+            for k in ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe", "frame_index")
+        ],
+        "holds no frames",
+    ),
+    (
+        "float64 rgb",
+        lambda d: _replace(d["demo_0"], "obs/rgb", d["demo_0"]["obs/rgb"][()].astype(np.float64)),
+        "obs/rgb: dtype float64",
+    ),
+    (
+        "half-size rgb",
+        lambda d: _replace(
+            d["demo_0"], "obs/seg", np.repeat(np.repeat(d["demo_0"]["obs/seg"][()], 2, 1), 2, 2)
+        ),
+        "obs/seg: shape",
+    ),
+    (
+        "float seg",
+        lambda d: _replace(d["demo_0"], "obs/seg", d["demo_0"]["obs/seg"][()].astype(np.float32)),
+        "obs/seg: dtype float32",
+    ),
     ("missing actions", lambda d: d["demo_1"].__delitem__("actions"), "data/demo_1/actions: missing"),
 ]
 
@@ -138,8 +193,12 @@ def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, dam
 
 def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
     path = _damaged(collected, tmp_path, DAMAGES[6][1])
-    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(path), "--where", "gt"],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(path), "--where", "gt"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "dtype float64" in result.stderr
 
 

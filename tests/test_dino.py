@@ -22,7 +22,9 @@ def weights_dir(tmp_path_factory):
 def test_official_layout_loads_and_gives_a_patch_map(weights_dir):
     model = DinoV2Small.from_weights(weights_dir)
     saved = torch.load(weights_dir / "dinov2_vits14_pretrain.pth", weights_only=True)
-    torch.testing.assert_close(model.net.state_dict()["blocks.3.attn.qkv.weight"], saved["blocks.3.attn.qkv.weight"])
+    torch.testing.assert_close(
+        model.net.state_dict()["blocks.3.attn.qkv.weight"], saved["blocks.3.attn.qkv.weight"]
+    )
     images = np.random.default_rng(0).integers(0, 255, (2, 128, 128, 3), dtype=np.uint8)
     assert model.dense_features(images).shape == (2, 384, 16, 16)
     assert model.encode(images).shape == (2, 384)

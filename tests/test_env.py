@@ -115,7 +115,9 @@ def test_holding_still_or_random_keyframes_do_not_succeed(env_factory, task):
                 action = hold
             else:
                 rpy = (math.pi + rng.normal(0, 0.3), rng.normal(0, 0.3), rng.uniform(-math.pi, math.pi))
-                action = np.r_[rng.uniform((0.3, -0.3, 0.02), (0.7, 0.3, 0.4)), quat_from_rpy(rpy), rng.integers(2)]
+                action = np.r_[
+                    rng.uniform((0.3, -0.3, 0.02), (0.7, 0.3, 0.4)), quat_from_rpy(rpy), rng.integers(2)
+                ]
             _, _, terminated, truncated, info = env.step(action)
             if terminated or truncated:
                 break
@@ -232,12 +234,18 @@ def _friction_of(env, name):
 def test_task_file_friction_reaches_the_simulator(tmp_path, backend):
     from pocr_bench.task.spec import tasks_dir
 
-    text = (tasks_dir() / "pick_up_cup.toml").read_text().replace('name = "distractor_cup"', 'name = "distractor_cup"\nfriction = 0.3')
+    text = (
+        (tasks_dir() / "pick_up_cup.toml")
+        .read_text()
+        .replace('name = "distractor_cup"', 'name = "distractor_cup"\nfriction = 0.3')
+    )
     path = tmp_path / "slippery.toml"
     path.write_text(text)
     env = pocr_bench.make_env(str(path), backend=backend, image_size=32)
     try:
-        assert _friction_of(env, "distractor_cup") == pytest.approx(0.3) and _friction_of(env, "target_cup") == pytest.approx(1.0)
+        assert _friction_of(env, "distractor_cup") == pytest.approx(0.3) and _friction_of(
+            env, "target_cup"
+        ) == pytest.approx(1.0)
     finally:
         env.close()
 

@@ -13,10 +13,20 @@ def test_hand_written_quaternion_math_matches_scipy():
     for _ in range(200):
         a, b = Rotation.random(2, random_state=int(rng.integers(1 << 30))).as_quat()
         vector, fraction = rng.normal(size=3), rng.uniform()
-        np.testing.assert_allclose(geometry.rotate(a, vector), Rotation.from_quat(a).apply(vector), atol=1e-12)
-        assert _same_rotation(geometry.quat_multiply(a, b), (Rotation.from_quat(a) * Rotation.from_quat(b)).as_quat())
-        assert _same_rotation(geometry.slerp(a, b, fraction), Slerp([0, 1], Rotation.from_quat([a, b]))(fraction).as_quat())
+        np.testing.assert_allclose(
+            geometry.rotate(a, vector), Rotation.from_quat(a).apply(vector), atol=1e-12
+        )
+        assert _same_rotation(
+            geometry.quat_multiply(a, b), (Rotation.from_quat(a) * Rotation.from_quat(b)).as_quat()
+        )
+        assert _same_rotation(
+            geometry.slerp(a, b, fraction), Slerp([0, 1], Rotation.from_quat([a, b]))(fraction).as_quat()
+        )
         expected = (Rotation.from_quat(a).inv() * Rotation.from_quat(b)).magnitude()
         assert abs(geometry.angle_between(a, b) - expected) < 1e-6
-        np.testing.assert_allclose(geometry.to_local((1, 2, 3), a, geometry.compose((1, 2, 3), a, vector, (0, 0, 0, 1))[0]), vector, atol=1e-12)
+        np.testing.assert_allclose(
+            geometry.to_local((1, 2, 3), a, geometry.compose((1, 2, 3), a, vector, (0, 0, 0, 1))[0]),
+            vector,
+            atol=1e-12,
+        )
     assert geometry.canonical((0, 0, 0, -1))[3] == 1.0

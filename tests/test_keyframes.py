@@ -15,10 +15,10 @@ def test_heuristic_on_a_synthetic_trajectory():
     gripper = np.ones(26)
     gripper[18:] = 0
     keyframes = discover_keyframes(velocity, gripper)
-    assert keyframes[0] == 5          # first stopped frame
-    assert 10 in keyframes            # still stopped once the 4-frame buffer has run out
-    assert 18 in keyframes            # gripper change
-    assert keyframes[-1] == 25        # last frame
+    assert keyframes[0] == 5  # first stopped frame
+    assert 10 in keyframes  # still stopped once the 4-frame buffer has run out
+    assert 18 in keyframes  # gripper change
+    assert keyframes[-1] == 25  # last frame
     assert 6 not in keyframes and 7 not in keyframes
 
 

@@ -34,8 +34,13 @@ def _examples(n=6, k=5, d=12, size=32, seed=0):
 
 
 NEEDS = {
-    "slot_mlp": ("slots",), "slot_attention": ("slots",), "flat_mlp": ("features",), "scratch_flat": ("rgb",),
-    "scratch_slots": ("slots", "rgb", "masks"), "vima": ("slots", "crops"), "rnn": ("slots",),
+    "slot_mlp": ("slots",),
+    "slot_attention": ("slots",),
+    "flat_mlp": ("features",),
+    "scratch_flat": ("rgb",),
+    "scratch_slots": ("slots", "rgb", "masks"),
+    "vima": ("slots", "crops"),
+    "rnn": ("slots",),
 }
 
 
@@ -108,7 +113,9 @@ def test_proprioception_counts_the_keyframes_reached():
     inputs = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done)
     # By default the finger opening and the count, as ARM gives: the end-effector pose is left out.
     assert inputs["proprio"].tolist() == [[7, 0], [15, 1], [23, 2], [31, 0], [39, 1]]
-    with_pose = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done, "pose+gripper")
+    with_pose = policy_inputs(
+        get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done, "pose+gripper"
+    )
     assert with_pose["proprio"].shape == (5, 9) and with_pose["proprio"][:, :8].tolist() == proprio.tolist()
 
 
@@ -125,7 +132,9 @@ def test_action_encoding_round_trips():
     from scipy.spatial.transform import Rotation
 
     quats = Rotation.random(20, random_state=1).as_quat()
-    actions = np.hstack([rng.uniform((0.3, -0.3, 0.0), (0.7, 0.3, 0.4), (20, 3)), quats, rng.integers(0, 2, (20, 1))])
+    actions = np.hstack(
+        [rng.uniform((0.3, -0.3, 0.0), (0.7, 0.3, 0.4), (20, 3)), quats, rng.integers(0, 2, (20, 1))]
+    )
     for action, target in zip(actions, encode_actions(actions)):
         decoded = decode_action(target)
         np.testing.assert_allclose(decoded[:3], action[:3], atol=1e-5)
@@ -137,12 +146,21 @@ def test_training_is_deterministic_and_learns():
     rng = np.random.default_rng(0)
     slots = rng.normal(size=(64, 4, 6)).astype(np.float32)
     inputs = {"slots": slots, "proprio": rng.normal(size=(64, 2)).astype(np.float32)}
-    actions = np.hstack([0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)])
+    actions = np.hstack(
+        [0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)]
+    )
     curves = []
     for _ in range(2):
         calls = []
-        _, result = train("slot_attention", inputs, actions, TrainConfig(steps=60, batch_size=16), seed=3,
-                          evaluate=lambda p: calls.append(1) or len(calls) / 10, eval_every=30)
+        _, result = train(
+            "slot_attention",
+            inputs,
+            actions,
+            TrainConfig(steps=60, batch_size=16),
+            seed=3,
+            evaluate=lambda p: calls.append(1) or len(calls) / 10,
+            eval_every=30,
+        )
         curves.append((result.curve, result.losses))
     assert curves[0] == curves[1]
     assert curves[0][0] == [(30, 0.1), (60, 0.2)]
@@ -163,8 +181,21 @@ def test_every_method_is_well_formed():
 
 def _run(out, *extra, timeout=600):
     return subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(out), "--no-progress", *extra],
-        capture_output=True, text=True, timeout=timeout,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
@@ -176,18 +207,34 @@ def smoke_run(tmp_path_factory):
     return out, result, time.perf_counter() - start
 
 
-RESULT_FIELDS = ("status", "max_success", "final_success", "final_rollouts", "novel_final_rollouts", "final_loss", "curve", "config_hash", "frames")
+RESULT_FIELDS = (
+    "status",
+    "max_success",
+    "final_success",
+    "final_rollouts",
+    "novel_final_rollouts",
+    "final_loss",
+    "curve",
+    "config_hash",
+    "frames",
+)
 
 
 def _rows_of(out) -> dict:
     rows = (json.loads(p.read_text()) for p in (out / "rows").glob("*.json"))
-    return {(r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows}
+    return {
+        (r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows
+    }
 
 
 def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
     out, result, _ = smoke_run
     assert result.returncode == 0, result.stderr
-    methods = ["state", "pocr/gt-effnet/rnn", "effnet"]  # the recurrent row differed between worker modes before threads were fixed
+    methods = [
+        "state",
+        "pocr/gt-effnet/rnn",
+        "effnet",
+    ]  # the recurrent row differed between worker modes before threads were fixed
     single = _run(tmp_path / "one", "--workers", "1", "--methods", *methods)
     assert single.returncode == 0, single.stderr
     two = {key: row for key, row in _rows_of(out).items() if key[1] in methods}
@@ -219,8 +266,15 @@ def test_a_skipped_row_is_retried_once_its_weights_appear(tmp_path):
     job = Job("pick_up_cup", "liv", 0, preset.config.data.demos)
     path = row_path(tmp_path, job)
     path.parent.mkdir(parents=True)
-    path.write_text(json.dumps({"status": "skipped", "config_hash": config_hash(preset.config, job), "reason": "weights missing"}))
-    assert finished_row(path, config_hash(preset.config, job), method, tmp_path / "weights")["status"] == "skipped"
+    path.write_text(
+        json.dumps(
+            {"status": "skipped", "config_hash": config_hash(preset.config, job), "reason": "weights missing"}
+        )
+    )
+    assert (
+        finished_row(path, config_hash(preset.config, job), method, tmp_path / "weights")["status"]
+        == "skipped"
+    )
     for file in weights.paths("liv", tmp_path / "weights"):
         file.parent.mkdir(parents=True, exist_ok=True)
         file.write_bytes(b"now present")
@@ -234,10 +288,15 @@ def test_an_optional_side_file_is_not_required(tmp_path):
     entry = weights.get("liv")
     checkpoint = next(f for f in entry.files if f.checkpoint)
     path = weights.file_path(entry, checkpoint, tmp_path)
-    assert missing_weights(get_method("liv"), tmp_path) and "model.pt" in missing_weights(get_method("liv"), tmp_path)[0]
+    assert (
+        missing_weights(get_method("liv"), tmp_path)
+        and "model.pt" in missing_weights(get_method("liv"), tmp_path)[0]
+    )
     path.parent.mkdir(parents=True)
     path.write_bytes(b"x")
-    assert missing_weights(get_method("liv"), tmp_path) == []  # config.yaml is published beside it, not needed
+    assert (
+        missing_weights(get_method("liv"), tmp_path) == []
+    )  # config.yaml is published beside it, not needed
 
 
 def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
@@ -248,8 +307,12 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
     job = Job("pick_up_cup", "effnet", 0, 4)
     good = {"task": "pick_up_cup", "seed": 0, "image_size": 128}
     check_demo_file(good, 4, tmp_path / "d.h5", preset, job)
-    for attrs, count, needle in [(good, 1, "holds 1 demos, but this run trains on 4"), (good | {"seed": 3}, 4, "seed = 3"),
-                                 (good | {"image_size": 64}, 4, "image_size = 64"), (good | {"task": "close_box"}, 4, "task = 'close_box'")]:
+    for attrs, count, needle in [
+        (good, 1, "holds 1 demos, but this run trains on 4"),
+        (good | {"seed": 3}, 4, "seed = 3"),
+        (good | {"image_size": 64}, 4, "image_size = 64"),
+        (good | {"task": "close_box"}, 4, "task = 'close_box'"),
+    ]:
         with pytest.raises(UsageError, match="delete the file") as error:
             check_demo_file(attrs, count, tmp_path / "d.h5", preset, job)
         assert needle in str(error.value)
@@ -258,15 +321,29 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
 def test_smoke_run_end_to_end(smoke_run):
     out, result, seconds = smoke_run
     assert result.returncode == 0, result.stderr
-    rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
-    assert set(rows) == {"state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"}
+    rows = {
+        json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")
+    }
+    assert set(rows) == {
+        "state",
+        "pocr/gt-effnet",
+        "effnet",
+        "scratch",
+        "vima/gt",
+        "pocr/gt-effnet/rnn",
+        "pocr/sam-liv",
+    }
     assert all(rows[m]["status"] == "done" for m in rows if m != "pocr/sam-liv")
     done = rows["pocr/gt-effnet"]
     assert done["status"] == "done" and [s for s, _ in done["curve"]] == [60, 120]
     assert 0 <= done["max_success"] <= 1 and done["max_success"] >= done["final_success"]
     assert "novel_max_success" in done and done["config_hash"] and done["commit"]
     skipped = rows["pocr/sam-liv"]
-    assert skipped["status"] == "skipped" and "weights missing" in skipped["reason"] and "model.pt" in skipped["reason"]
+    assert (
+        skipped["status"] == "skipped"
+        and "weights missing" in skipped["reason"]
+        and "model.pt" in skipped["reason"]
+    )
     table = (out / "reports" / "results.md").read_text()
     assert "skipped — weights missing" in table and "pocr/gt-effnet" in table
     assert (out / "reports" / "results.csv").is_file() and (out / "manifest.json").is_file()
@@ -279,20 +356,49 @@ def test_a_finished_run_is_not_redone(smoke_run):
     result = _run(out)
     assert result.returncode == 0, result.stderr
     # Same rows, not rewritten: a finished run is read back, never trained again.
-    assert {p.name: (p.read_text(), p.stat().st_mtime_ns) for p in sorted((out / "rows").glob("*.json"))} == before
+    assert {
+        p.name: (p.read_text(), p.stat().st_mtime_ns) for p in sorted((out / "rows").glob("*.json"))
+    } == before
 
 
 @pytest.mark.parametrize("rows_before_kill", [0, 1, 2])
 def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_kill):
     out, _, _ = smoke_run
     victim = tmp_path / "killed"
-    methods = ["--methods", "pocr/gt-effnet", "effnet", "state", "pocr/sam-liv"]  # trained slot, flat, state and skipped rows
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(victim), "--no-progress", "--workers", "2", *methods],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    methods = [
+        "--methods",
+        "pocr/gt-effnet",
+        "effnet",
+        "state",
+        "pocr/sam-liv",
+    ]  # trained slot, flat, state and skipped rows
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--out",
+            str(victim),
+            "--no-progress",
+            "--workers",
+            "2",
+            *methods,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     rows = victim / "rows"
     deadline = time.time() + 300
     # 0: during demo collection; 1, 2: with that many rows written
-    ready = (lambda: (victim / "demos").is_dir()) if rows_before_kill == 0 else (lambda: rows.is_dir() and len(list(rows.glob("*.json"))) >= rows_before_kill)
+    ready = (
+        (lambda: (victim / "demos").is_dir())
+        if rows_before_kill == 0
+        else (lambda: rows.is_dir() and len(list(rows.glob("*.json"))) >= rows_before_kill)
+    )
     while time.time() < deadline and not ready() and process.poll() is None:
         time.sleep(0.05)
     os.killpg(process.pid, signal.SIGKILL)
@@ -305,16 +411,42 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
 
 
 def test_bad_run_arguments_are_one_line():
-    for args, needle in [(["--preset", "huge"], "--preset"), (["--preset", "smoke", "--methods", "magic"], "unknown method 'magic'"), (["--preset", "smoke", "--tasks", "fly"], "unknown task 'fly'")]:
-        result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "run", *args, "--out", "/tmp/never-written"], capture_output=True, text=True, timeout=120)
-        assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr, result.stderr
+    for args, needle in [
+        (["--preset", "huge"], "--preset"),
+        (["--preset", "smoke", "--methods", "magic"], "unknown method 'magic'"),
+        (["--preset", "smoke", "--tasks", "fly"], "unknown task 'fly'"),
+    ]:
+        result = subprocess.run(
+            [sys.executable, "-m", "pocr_bench.cli", "run", *args, "--out", "/tmp/never-written"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr, (
+            result.stderr
+        )
 
 
 def _row(task, method, seed, success, demos=20, status="done"):
-    row = {"task": task, "method": method, "seed": seed, "demos": demos, "status": status, "config_hash": f"{task}{method}{seed}{demos}"}
+    row = {
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "demos": demos,
+        "status": status,
+        "config_hash": f"{task}{method}{seed}{demos}",
+    }
     if status == "done":
-        final = [1] * round(10 * success / 2) + [0] * (10 - round(10 * success / 2))  # 10 rollouts at half the maximum
-        row |= {"max_success": success, "final_success": success / 2, "final_rollouts": final, "curve": [[10, success]], "timings": {"train_eval_s": 1.0}}
+        final = [1] * round(10 * success / 2) + [0] * (
+            10 - round(10 * success / 2)
+        )  # 10 rollouts at half the maximum
+        row |= {
+            "max_success": success,
+            "final_success": success / 2,
+            "final_rollouts": final,
+            "curve": [[10, success]],
+            "timings": {"train_eval_s": 1.0},
+        }
     else:
         row["reason"] = "weights missing: /w/liv/model.pt (download it)"
     return row
@@ -323,21 +455,36 @@ def _row(task, method, seed, success, demos=20, status="done"):
 def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     from pocr_bench.bench.report import write_reports
 
-    rows = [_row("pick_up_cup", m, s, v) for m, v in [("pocr/gt-effnet", 0.5), ("pocr/gt-none", 0.2), ("pocr/gt-effnet/centroid", 0.3), ("scratch", 0.1)] for s in (0, 1)]
+    rows = [
+        _row("pick_up_cup", m, s, v)
+        for m, v in [
+            ("pocr/gt-effnet", 0.5),
+            ("pocr/gt-none", 0.2),
+            ("pocr/gt-effnet/centroid", 0.3),
+            ("scratch", 0.1),
+        ]
+        for s in (0, 1)
+    ]
     rows += [_row("pick_up_cup", "pocr/gt-effnet", s, 0.1 * n / 10, demos=n) for s in (0, 1) for n in (5, 10)]
     rows += [_row("pick_up_cup", "liv", 0, None, status="skipped")]
     rows[0]["max_success"] = 0.7  # seeds 0.7 and 0.5: mean 60.0, s.e. 10.0
     rows[0]["final_rollouts"] = [1] * 4 + [0] * 6  # seeds 4/10 and 2/10 at the end: mean 30.0, s.e. 10.0
     paths = write_reports(rows, tmp_path, "test", manifest={"sweep_s": 12.0})
     text = paths["markdown"].read_text()
-    headline, main = text.split("## The maximum during training")[0], text.split("## The maximum during training")[1].split("##")[0]
+    headline, main = (
+        text.split("## The maximum during training")[0],
+        text.split("## The maximum during training")[1].split("##")[0],
+    )
     # The headline: final rollouts, mean ± s.e. over seeds with the bootstrap CI.
     assert "| pocr/gt-effnet " in headline and "30.0 ± 10.0 [" in headline
     assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
     assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
     assert "skipped — weights missing: /w/liv/model.pt" in headline
-    assert "## Ablation: \"what\" encoder (gt masks, bbox, slot_mlp)" in text and "## Ablation: slot location" in text
-    what = text.split("## Ablation: \"what\" encoder")[1].split("##")[0]
+    assert (
+        '## Ablation: "what" encoder (gt masks, bbox, slot_mlp)' in text
+        and "## Ablation: slot location" in text
+    )
+    what = text.split('## Ablation: "what" encoder')[1].split("##")[0]
     assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
     assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
     assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
@@ -352,53 +499,86 @@ def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
     methods = ["pocr/gt-effnet", "effnet"]
     result = _run(tmp_path / "ray", "--executor", "ray", "--workers", "2", "--methods", *methods)
     assert result.returncode == 0, result.stderr
-    compared = ["task", "method", "seed", "status", "max_success", "final_success", "novel_max_success", "config_hash"]
+    compared = [
+        "task",
+        "method",
+        "seed",
+        "status",
+        "max_success",
+        "final_success",
+        "novel_max_success",
+        "config_hash",
+    ]
     local = pd.read_csv(out / "reports" / "results.csv")
     local = local[local.method.isin(methods)].reset_index(drop=True)[compared]
     pd.testing.assert_frame_equal(local, pd.read_csv(tmp_path / "ray" / "reports" / "results.csv")[compared])
-    assert json.loads((tmp_path / "ray" / "manifest.json").read_text())["invocations"][-1]["executor"] == "ray"
+    assert (
+        json.loads((tmp_path / "ray" / "manifest.json").read_text())["invocations"][-1]["executor"] == "ray"
+    )
 
 
 def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):
     out, _, _ = smoke_run
     from pocr_bench.learn.attribution import KINDS
 
-    rows = {json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")}
+    rows = {
+        json.loads(p.read_text())["method"]: json.loads(p.read_text()) for p in (out / "rows").glob("*.json")
+    }
     for method in ("pocr/gt-effnet", "vima/gt"):
         counts = rows[method]["attribution"]
-        failures = round((1 - rows[method]["final_success"]) * rows[method]["config"]["evaluation"]["final_episodes"])
+        failures = round(
+            (1 - rows[method]["final_success"]) * rows[method]["config"]["evaluation"]["final_episodes"]
+        )
         assert set(counts) == set(KINDS) and sum(counts.values()) == failures
     assert "attribution" not in rows["effnet"]  # a flat feature has no slots to blame
     assert "## Why the slot policies failed" in (out / "reports" / "results.md").read_text()
     result = _run(tmp_path / "rec", "--methods", "pocr/gt-effnet", "--rerun-episodes", "1")
     assert result.returncode == 0, result.stderr
     recorded = sorted((tmp_path / "rec" / "rerun").rglob("*.rrd"))
-    assert [p.name for p in recorded] == ["pick_up_cup-seed1000000.rrd", "pick_up_cup_novel_distractors-seed1000000.rrd"]
+    assert [p.name for p in recorded] == [
+        "pick_up_cup-seed1000000.rrd",
+        "pick_up_cup_novel_distractors-seed1000000.rrd",
+    ]
     from rerun.chunk import RrdReader
 
     entities = {str(chunk.entity_path).lstrip("/") for chunk in RrdReader(recorded[0]).stream().to_chunks()}
-    assert {"camera/rgb", "camera/gt_seg", "slots/0/mask", "policy/action", "policy/expert_action", "robot/ee"} <= entities
+    assert {
+        "camera/rgb",
+        "camera/gt_seg",
+        "slots/0/mask",
+        "policy/action",
+        "policy/expert_action",
+        "robot/ee",
+    } <= entities
 
 
 def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
     rng = np.random.default_rng(0)
     n, k, d = 40, 3, 16
     embeddings = rng.normal(size=(n, k, d)) * np.r_[10.0, 5.0, np.full(d - 2, 0.1)]  # two dominant directions
-    slots = np.concatenate([embeddings, rng.uniform(size=(n, k, 4)), np.ones((n, k, 1))], axis=-1).astype(np.float32)
+    slots = np.concatenate([embeddings, rng.uniform(size=(n, k, 4)), np.ones((n, k, 1))], axis=-1).astype(
+        np.float32
+    )
     slots[:, 2] = 0  # an empty slot never fits the projection
     examples = {"slots": slots, "proprio": rng.normal(size=(n, 2)).astype(np.float32)}
     policy = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=2)
     reduced = policy.reduce({"slots": torch.from_numpy(slots)})["slots"]
     assert reduced.shape == (n, k, 2 + 4 + 1)
-    torch.testing.assert_close(reduced[..., 2:], torch.from_numpy(slots[..., d:]))  # location and valid flag untouched
+    torch.testing.assert_close(
+        reduced[..., 2:], torch.from_numpy(slots[..., d:])
+    )  # location and valid flag untouched
     basis = policy.reduce.basis.numpy()
     assert abs(basis[0, 0]) > 0.99 and abs(basis[1, 1]) > 0.99  # the two large directions, largest first
     again = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=2)
-    assert torch.equal(again.reduce.basis, policy.reduce.basis)  # signs fixed: the same examples, the same projection
+    assert torch.equal(
+        again.reduce.basis, policy.reduce.basis
+    )  # signs fixed: the same examples, the same projection
     assert policy.head[0].in_features == k * 7 + 2
     whole = build_policy("slot_mlp", examples, frozen_dim=d, pca_dims=0)
     assert whole.head[0].in_features == k * (d + 5) + 2
-    state = build_policy("flat_mlp", {"features": slots[:, 0], "proprio": examples["proprio"]}, frozen_dim=0, pca_dims=4)
+    state = build_policy(
+        "flat_mlp", {"features": slots[:, 0], "proprio": examples["proprio"]}, frozen_dim=0, pca_dims=4
+    )
     assert state.head[0].in_features == d + 5 + 2  # nothing frozen (the state ceiling): nothing reduced
 
 
@@ -410,9 +590,13 @@ def test_state_features_are_positions_and_the_randomised_headings():
 
     yaw = np.array([0.3, -1.0])
     quats = Rotation.from_euler("z", yaw[:, None]).as_quat()
-    poses = np.stack([np.concatenate([[0.5, 0.1, 0.02], quats[0]]), np.concatenate([[0.4, -0.1, 0.0], quats[1]])])[None]
+    poses = np.stack(
+        [np.concatenate([[0.5, 0.1, 0.02], quats[0]]), np.concatenate([[0.4, -0.1, 0.0], quats[1]])]
+    )[None]
     features = state_features(poses, (True, False))
-    np.testing.assert_allclose(features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6)
+    np.testing.assert_allclose(
+        features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6
+    )
     assert randomised_headings(load_task("pick_up_cup")) == (False, False)
     assert randomised_headings(load_task("close_box")) == (True,)
     assert get_method("state").weights() == [] and get_method("state").frozen_dim == 0
@@ -435,8 +619,26 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signals and /proc are Linux's")
 def test_workers_die_with_a_killed_runner(tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run"), "--no-progress",
-                                "--workers", "2", "--methods", "pocr/gt-effnet", "effnet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--out",
+            str(tmp_path / "run"),
+            "--no-progress",
+            "--workers",
+            "2",
+            "--methods",
+            "pocr/gt-effnet",
+            "effnet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 300
     while time.time() < deadline and len(_children(process.pid)) < 2 and process.poll() is None:
         time.sleep(0.1)
@@ -468,8 +670,24 @@ def test_stale_staging_files_are_removed_at_the_next_start(tmp_path):
 
 
 def test_a_terminated_collection_cleans_up(tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "50", "--out", str(tmp_path),
-                                "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "collect",
+            "--task",
+            "close_box",
+            "--num-demos",
+            "50",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 120
     while time.time() < deadline and not list(tmp_path.glob(".close_box.h5.tmp-*")):
         time.sleep(0.05)
@@ -480,8 +698,27 @@ def test_a_terminated_collection_cleans_up(tmp_path):
 
 
 def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
-    process = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run"), "--no-progress",
-                                "--workers", "2", "--methods", "pocr/gt-effnet", "effnet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "run",
+            "--preset",
+            "smoke",
+            "--out",
+            str(tmp_path / "run"),
+            "--no-progress",
+            "--workers",
+            "2",
+            "--methods",
+            "pocr/gt-effnet",
+            "effnet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.time() + 300
     while time.time() < deadline and len(_children(process.pid)) < 2 and process.poll() is None:
         time.sleep(0.1)
@@ -529,10 +766,14 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
 
     out, _, _ = smoke_run
     config = with_overrides(PRESETS["smoke"].config, ["train.steps=40"])
-    report = diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=1, rollouts=1, cache=tmp_path)
+    report = diagnose(
+        out / "demos" / "pick_up_cup.h5", "state", config, held_out=1, rollouts=1, cache=tmp_path
+    )
     assert [c["step"] for c in report["loss_curve"]] == [10, 20, 30, 40] and report["train_demos"] == 3
     assert report["loss_curve"][-1]["train_mse"] < report["loss_curve"][0]["train_mse"]  # it learns
-    assert report["held_out_per_keyframe"][0]["keyframes_reached"] == 0 and report["held_out"]["position_m"] > 0
+    assert (
+        report["held_out_per_keyframe"][0]["keyframes_reached"] == 0 and report["held_out"]["position_m"] > 0
+    )
     assert set(report) >= {"rollouts/pick_up_cup", "rollouts/pick_up_cup_novel_distractors"}
     with pytest.raises(UsageError, match="held-out 4 leaves none"):
         diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=4, rollouts=0, cache=tmp_path)

@@ -39,7 +39,10 @@ def test_missing_checkpoint(tmp_path):
 
 
 def test_wrong_architecture(tmp_path):
-    torch.save({"image_encoder.patch_embed.proj.weight": torch.zeros(768, 3, 16, 16)}, tmp_path / "sam_vit_b_01ec64.pth")
+    torch.save(
+        {"image_encoder.patch_embed.proj.weight": torch.zeros(768, 3, 16, 16)},
+        tmp_path / "sam_vit_b_01ec64.pth",
+    )
     with pytest.raises(W.WeightsError, match="wrong architecture"):
         SamSegmenter(SamConfig(), weights_dir=tmp_path)
 
@@ -50,7 +53,9 @@ def test_propose_end_to_end_with_random_weights(tmp_path):
 
     torch.manual_seed(0)
     torch.save(sam_model_registry["vit_b"]().state_dict(), tmp_path / "sam_vit_b_01ec64.pth")
-    config = SamConfig(variant="vit_b", device="cpu", points_per_side=2, pred_iou_thresh=0.0, stability_score_thresh=0.0)
+    config = SamConfig(
+        variant="vit_b", device="cpu", points_per_side=2, pred_iou_thresh=0.0, stability_score_thresh=0.0
+    )
     segmenter = SamSegmenter(config, weights_dir=tmp_path)
 
     y, x = np.mgrid[0:64, 0:64]

@@ -35,7 +35,9 @@ def test_backports_source_is_derived_from_the_machines_own_entries(tmp_path):
 
 def test_backports_source_from_a_one_line_sources_list(tmp_path):
     (tmp_path / "sources.list.d").mkdir()
-    (tmp_path / "sources.list").write_text("deb [arch=amd64 signed-by=/k.gpg] file:///srv/mirror/debian bookworm main\n")
+    (tmp_path / "sources.list").write_text(
+        "deb [arch=amd64 signed-by=/k.gpg] file:///srv/mirror/debian bookworm main\n"
+    )
     text = vulkan.private_sources("bookworm", tmp_path)
     assert "URIs: file:///srv/mirror/debian\n" in text and "Signed-By: /k.gpg" in text
 
@@ -48,11 +50,35 @@ def test_no_debian_source_is_a_usage_error(tmp_path):
 
 def test_without_a_vulkan_driver_sapien_fails_with_one_line(tmp_path):
     icd = tmp_path / "missing_icd.json"
-    icd.write_text(json.dumps({"file_format_version": "1.0.0", "ICD": {"library_path": str(tmp_path / "none.so"), "api_version": "1.3.0"}}))
+    icd.write_text(
+        json.dumps(
+            {
+                "file_format_version": "1.0.0",
+                "ICD": {"library_path": str(tmp_path / "none.so"), "api_version": "1.3.0"},
+            }
+        )
+    )
     env = dict(os.environ, VK_ICD_FILENAMES=str(icd))
     done = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "1", "--backend", "sapien", "--out", str(tmp_path / "demos"), "--no-progress"],
-        env=env, capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "collect",
+            "--task",
+            "close_box",
+            "--num-demos",
+            "1",
+            "--backend",
+            "sapien",
+            "--out",
+            str(tmp_path / "demos"),
+            "--no-progress",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert done.returncode == 2, done.stderr
     lines = [line for line in done.stderr.splitlines() if line.startswith("pocr-bench:")]
@@ -79,7 +105,13 @@ def maniskill():
     made = []
 
     def make(task, **kwargs):
-        env = gym.make(module.env_id(task), obs_mode="rgb+segmentation", sim_backend="physx_cpu", render_backend="cpu", **kwargs)
+        env = gym.make(
+            module.env_id(task),
+            obs_mode="rgb+segmentation",
+            sim_backend="physx_cpu",
+            render_backend="cpu",
+            **kwargs,
+        )
         made.append(env)
         return env
 

@@ -10,7 +10,9 @@ from pocr_bench.bench.stats import estimate, paired_difference
 
 def test_estimate_is_the_mean_of_seed_means_with_its_standard_error():
     result = estimate([[1] * 8 + [0] * 2, [1] * 6 + [0] * 4, [1] * 7 + [0] * 3])
-    assert result.mean == pytest.approx(0.7) and result.se == pytest.approx(np.std([0.8, 0.6, 0.7], ddof=1) / np.sqrt(3))
+    assert result.mean == pytest.approx(0.7) and result.se == pytest.approx(
+        np.std([0.8, 0.6, 0.7], ddof=1) / np.sqrt(3)
+    )
     assert result.low < 0.7 < result.high and result.seeds == 3 and result.rollouts == 10
     assert result.percent().startswith("70.0 ± 5.8 [")
 
@@ -39,7 +41,13 @@ def test_paired_difference_uses_the_shared_seeds_rollout_by_rollout():
 def _rows(method, successes_per_seed, novel=None, task="pick_up_cup"):
     rows = []
     for seed, wins in enumerate(successes_per_seed):
-        row = {"task": task, "method": method, "seed": seed, "status": "done", "final_rollouts": [1] * wins + [0] * (50 - wins)}
+        row = {
+            "task": task,
+            "method": method,
+            "seed": seed,
+            "status": "done",
+            "final_rollouts": [1] * wins + [0] * (50 - wins),
+        }
         if novel is not None:
             row["novel_final_rollouts"] = [1] * novel[seed] + [0] * (50 - novel[seed])
         rows.append(row)
@@ -47,7 +55,9 @@ def _rows(method, successes_per_seed, novel=None, task="pick_up_cup"):
 
 
 def test_claim_verdicts_follow_the_interval():
-    rows = _rows("pocr/gt-effnet", [45, 44, 46], novel=[44, 43, 45]) + _rows("effnet", [10, 12, 9], novel=[2, 3, 1])
+    rows = _rows("pocr/gt-effnet", [45, 44, 46], novel=[44, 43, 45]) + _rows(
+        "effnet", [10, 12, 9], novel=[2, 3, 1]
+    )
     rows += _rows("pocr/gt-none", [45, 46, 44])
     verdicts = {(v.claim.better, v.claim.worse): v for v in claim_verdicts(rows)}
     assert verdicts[("pocr/gt-effnet", "effnet")].verdict == "holds"
@@ -60,5 +70,16 @@ def test_claim_verdicts_follow_the_interval():
     split = _rows("pocr/gt-effnet", [45, 45, 10]) + _rows("effnet", [10, 10, 20])
     (claim,) = [v for v in claim_verdicts(split) if v.claim.worse == "effnet" and not v.claim.novel]
     assert claim.difference.low > 0 and claim.verdict == "inconclusive"
-    text = claims_markdown(rows, [{"task": "pick_up_cup", "where": "felzenszwalb", "frames": 60, "binding_accuracy": 0.95, "fg_ari_mean": 0.89}])
+    text = claims_markdown(
+        rows,
+        [
+            {
+                "task": "pick_up_cup",
+                "where": "felzenszwalb",
+                "frames": 60,
+                "binding_accuracy": 0.95,
+                "fg_ari_mean": 0.89,
+            }
+        ],
+    )
     assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text

@@ -6,7 +6,14 @@ import pytest
 
 from pocr_bench.bench.paper import TASKS as PAPER_TASKS
 from pocr_bench.errors import UsageError
-from pocr_bench.task.spec import CONDITIONS, TaskFileError, generalisation_variant, load_task, task_names, tasks_dir
+from pocr_bench.task.spec import (
+    CONDITIONS,
+    TaskFileError,
+    generalisation_variant,
+    load_task,
+    task_names,
+    tasks_dir,
+)
 from pocr_bench.task.success import CONDITION_FUNCTIONS
 
 
@@ -25,7 +32,9 @@ def test_a_variant_declares_the_task_it_tests_generalisation_of(tmp_path, monkey
     assert load_task("pick_up_cup").generalises is None  # the role is not inherited back
     for name in ("pick_up_cup", "pick_up_cup_novel_distractors"):
         (tmp_path / f"{name}.toml").write_text((tasks_dir() / f"{name}.toml").read_text())
-    (tmp_path / "second_variant.toml").write_text('extends = "pick_up_cup_novel_distractors"\nname = "second_variant"\ngeneralises = "pick_up_cup"\n')
+    (tmp_path / "second_variant.toml").write_text(
+        'extends = "pick_up_cup_novel_distractors"\nname = "second_variant"\ngeneralises = "pick_up_cup"\n'
+    )
     monkeypatch.setenv("POCR_TASKS_DIR", str(tmp_path))
     with pytest.raises(UsageError, match="at most one generalisation variant"):
         generalisation_variant("pick_up_cup")
@@ -63,24 +72,60 @@ MALFORMED = [
     ("syntax", BASE.replace('name = "close_box"', 'name = "close_box'), "syntax"),
     ("unknown field", BASE + '\ncolour_scheme = "x"\n', "colour_scheme"),
     ("wrong type", BASE.replace("max_keyframes = 7", 'max_keyframes = "seven"'), "max_keyframes"),
-    ("condition object", BASE.replace('joint_at = { object = "box"', 'joint_at = { object = "crate"'), "success[0].joint_at.object"),
-    ("waypoint frame", BASE.replace('frame = "box"\nxyz = [0.17, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.17, 0.0, 0.3]'), "expert[0].frame"),
+    (
+        "condition object",
+        BASE.replace('joint_at = { object = "box"', 'joint_at = { object = "crate"'),
+        "success[0].joint_at.object",
+    ),
+    (
+        "waypoint frame",
+        BASE.replace('frame = "box"\nxyz = [0.17, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.17, 0.0, 0.3]'),
+        "expert[0].frame",
+    ),
     ("bad range", BASE.replace("x = [0.48, 0.58]", "x = [0.58, 0.48]"), "objects[0].spawn.x"),
     ("unknown asset", BASE.replace('asset = "hinged_box"', 'asset = "crate"'), "objects[0].asset"),
-    ("unknown joint", BASE.replace("joints = { lid = 1.95 }", "joints = { door = 1.0 }"), "objects[0].joints.door"),
+    (
+        "unknown joint",
+        BASE.replace("joints = { lid = 1.95 }", "joints = { door = 1.0 }"),
+        "objects[0].joints.door",
+    ),
     # Values no tabletop scene has: each names its field instead of changing the task or crashing.
-    ("negative size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { wall = -0.006 }'), "objects[0].params.wall"),
-    ("zero size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [0.0, 0.12, 0.08] }'), "objects[0].params.size"),
-    ("huge size", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [1e300, 0.12, 0.08] }'), "objects[0].params.size"),
+    (
+        "negative size",
+        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { wall = -0.006 }'),
+        "objects[0].params.wall",
+    ),
+    (
+        "zero size",
+        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [0.0, 0.12, 0.08] }'),
+        "objects[0].params.size",
+    ),
+    (
+        "huge size",
+        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [1e300, 0.12, 0.08] }'),
+        "objects[0].params.size",
+    ),
     ("nan spawn", BASE.replace("x = [0.48, 0.58]", "x = [nan, 0.58]"), "objects[0].spawn.x"),
     ("infinite spawn", BASE.replace("x = [0.48, 0.58]", "x = [0.48, inf]"), "objects[0].spawn.x"),
-    ("huge clearance", BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_clearance = 1e308"), "min_clearance"),
+    (
+        "huge clearance",
+        BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_clearance = 1e308"),
+        "min_clearance",
+    ),
     ("zero keyframes", BASE.replace("max_keyframes = 7", "max_keyframes = 0"), "max_keyframes"),
-    ("negative friction", BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nfriction = -1.0'), "objects[0].friction"),
+    (
+        "negative friction",
+        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nfriction = -1.0'),
+        "objects[0].friction",
+    ),
 ]
 CUP = (Path(__file__).parent.parent / "tasks" / "pick_up_cup.toml").read_text()
 MALFORMED += [
-    ("negative radius", CUP.replace('asset = "cup"', 'asset = "cup"\nparams = { radius = -0.03 }', 1), "objects[0].params.radius"),
+    (
+        "negative radius",
+        CUP.replace('asset = "cup"', 'asset = "cup"\nparams = { radius = -0.03 }', 1),
+        "objects[0].params.radius",
+    ),
     ("negative lift", CUP.replace("height = 0.05", "height = -0.05"), "success[1].lifted.height"),
 ]
 
@@ -117,17 +162,28 @@ def test_a_variant_of_a_broken_base_names_the_base(tmp_path):
     child.write_text('extends = "base"\nname = "child"\n')
     with pytest.raises(TaskFileError) as error:
         load_task(str(child))
-    assert str(child) in str(error.value) and "its base is broken" in str(error.value) and str(tmp_path / "base.toml") in str(error.value)
+    assert (
+        str(child) in str(error.value)
+        and "its base is broken" in str(error.value)
+        and str(tmp_path / "base.toml") in str(error.value)
+    )
 
 
 def test_a_missing_tasks_folder_is_one_line(tmp_path):
-    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "tasks"], capture_output=True, text=True, timeout=120,
-                            env=__import__("os").environ | {"POCR_TASKS_DIR": str(tmp_path / "nowhere")})
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "tasks"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=__import__("os").environ | {"POCR_TASKS_DIR": str(tmp_path / "nowhere")},
+    )
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "POCR_TASKS_DIR" in result.stderr
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.parametrize(
@@ -145,7 +201,10 @@ def _cli(*args):
         (["collect", "--task", "close_box", "--out", "/etc/hostname/demos"], "is a file, so no folder"),
         (["run", "--preset", "smoke", "--out", "/proc/pocr-bench-run"], "cannot write in /proc"),
         (["run", "--preset", "smoke", "--report-dir", "/etc/hostname"], "--report-dir needs a folder"),
-        (["segcheck", "--data", "x.h5", "--where", "gt", "--report-json", "/proc/1/report.json"], "cannot write in /proc/1"),
+        (
+            ["segcheck", "--data", "x.h5", "--where", "gt", "--report-json", "/proc/1/report.json"],
+            "cannot write in /proc/1",
+        ),
         (["diagnose", "--data", "x.h5", "--method", "state", "--report-json", "/tmp"], "is a folder"),
         (["run", "--preset", "smoke", "--set", "train.steps=-3"], "train.steps = -3: must be at least 1"),
     ],
@@ -171,7 +230,9 @@ def test_view_refuses_a_file_that_is_no_recording(tmp_path):
     garbage = tmp_path / "garbage.rrd"
     garbage.write_bytes(bytes(range(256)))
     result = _cli("view", str(garbage))
-    assert result.returncode == 2 and result.stderr.count("\n") == 1 and "not a rerun recording" in result.stderr
+    assert (
+        result.returncode == 2 and result.stderr.count("\n") == 1 and "not a rerun recording" in result.stderr
+    )
 
 
 def test_a_task_file_outside_the_tasks_folder_keeps_its_demos_in_the_run_folder(tmp_path):

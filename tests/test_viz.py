@@ -36,7 +36,9 @@ def read_entities(path) -> dict[str, list[dict]]:
         batch = chunk.to_record_batch()
         columns = {name: batch.column(name).to_pylist() for name in batch.schema.names}
         entity = str(chunk.entity_path).lstrip("/")
-        rows.setdefault(entity, []).extend({name: values[i] for name, values in columns.items()} for i in range(chunk.num_rows))
+        rows.setdefault(entity, []).extend(
+            {name: values[i] for name, values in columns.items()} for i in range(chunk.num_rows)
+        )
     for entity_rows in rows.values():
         entity_rows.sort(key=lambda row: -1 if row.get("step") is None else row["step"])
     return rows
@@ -44,7 +46,11 @@ def read_entities(path) -> dict[str, list[dict]]:
 
 def timed(rows: list[dict], column: str) -> dict[int, object]:
     """step -> the column's value, for the rows that carry the column."""
-    return {row["step"]: row[column] for row in rows if row.get("step") is not None and row.get(column) is not None}
+    return {
+        row["step"]: row[column]
+        for row in rows
+        if row.get("step") is not None and row.get(column) is not None
+    }
 
 
 def decode_png(blob) -> np.ndarray:
@@ -62,9 +68,28 @@ def assert_no_staging_files(folder):
 def collected(tmp_path_factory):
     root = tmp_path_factory.mktemp("viz")
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "pick_up_cup", "--num-demos", "2", "--seed", "3",
-         "--out", str(root / "demos"), "--image-size", "128", "--rerun", str(root / "rerun"), "--no-progress"],
-        capture_output=True, text=True, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "collect",
+            "--task",
+            "pick_up_cup",
+            "--num-demos",
+            "2",
+            "--seed",
+            "3",
+            "--out",
+            str(root / "demos"),
+            "--image-size",
+            "128",
+            "--rerun",
+            str(root / "rerun"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr
     assert "rerun recording(s)" in result.stdout
@@ -77,24 +102,43 @@ def test_collect_records_every_demo_with_the_documented_layout(collected):
         frames = {name: len(f["data"][name]["actions"]) for name in f["data"]}
         keyframe_counts = {name: int(f["data"][name]["is_keyframe"][()].sum()) for name in f["data"]}
         objects = json.loads(f["data"].attrs["objects"])
-    assert sorted(p.name for p in folder.glob("*.rrd")) == ["pick_up_cup-demo_0.rrd", "pick_up_cup-demo_1.rrd"]
+    assert sorted(p.name for p in folder.glob("*.rrd")) == [
+        "pick_up_cup-demo_0.rrd",
+        "pick_up_cup-demo_1.rrd",
+    ]
     assert layout.blueprint_path(folder, 0).is_file()
     assert_no_staging_files(folder)
     for demo, count in frames.items():
         entities = read_entities(folder / f"pick_up_cup-{demo}.rrd")
-        expected = {"camera/rgb", "camera/gt_seg", "robot/ee", "robot/ee/path", "robot/keyframes", "objects/target_cup",
-                    "objects/distractor_cup", "policy/action", "metrics/gripper_open", "events"}
+        expected = {
+            "camera/rgb",
+            "camera/gt_seg",
+            "robot/ee",
+            "robot/ee/path",
+            "robot/keyframes",
+            "objects/target_cup",
+            "objects/distractor_cup",
+            "policy/action",
+            "metrics/gripper_open",
+            "events",
+        }
         assert expected <= set(entities)
         for entity in ("camera/rgb", "camera/gt_seg", "robot/ee", "objects/target_cup", "policy/action"):
             assert len(timed(entities[entity], "log_time")) == count, entity
         assert sorted(timed(entities["camera/rgb"], "log_time")) == list(range(count))
         assert all(row["EncodedImage:media_type"] == ["image/jpeg"] for row in entities["camera/rgb"])
-        context = next(row["AnnotationContext:context"] for row in entities["camera/gt_seg"] if row.get("AnnotationContext:context"))
+        context = next(
+            row["AnnotationContext:context"]
+            for row in entities["camera/gt_seg"]
+            if row.get("AnnotationContext:context")
+        )
         labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in context[0]}
         assert {int(k): v for k, v in objects.items()}.items() <= labels.items()
         sim_times = [row["sim_time"] for row in entities["camera/rgb"]]
         assert sim_times == sorted(sim_times) and sim_times[-1] > sim_times[0]
-        keyframe_events = [t for t in timed(entities["events"], "TextLog:text").values() if "keyframe" in t[0]]
+        keyframe_events = [
+            t for t in timed(entities["events"], "TextLog:text").values() if "keyframe" in t[0]
+        ]
         assert len(keyframe_events) == keyframe_counts[demo]
 
 
@@ -122,16 +166,38 @@ def test_recordings_fit_the_size_budget(collected, tmp_path):
 
 def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(collected / "demos" / "pick_up_cup.h5"),
-         "--where", "gt", "--rerun", str(tmp_path), "--report-json", str(tmp_path / "report.json")],
-        capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "segcheck",
+            "--data",
+            str(collected / "demos" / "pick_up_cup.h5"),
+            "--where",
+            "gt",
+            "--rerun",
+            str(tmp_path),
+            "--report-json",
+            str(tmp_path / "report.json"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "report.json").read_text())
     entities = read_entities(tmp_path / "pick_up_cup-gt.rrd")
     assert_no_staging_files(tmp_path)
-    expected = {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "binding/cost", "where/proposals",
-                "metrics/fg_ari", "metrics/binding_accuracy", "metrics/binding_errors"}
+    expected = {
+        "camera/rgb",
+        "camera/gt_seg",
+        "camera/pred_seg",
+        "binding/cost",
+        "where/proposals",
+        "metrics/fg_ari",
+        "metrics/binding_accuracy",
+        "metrics/binding_errors",
+    }
     assert expected <= set(entities)
     # Ground truth proposes no background and binds every object: nothing to drop or mark.
     assert not {"where/screened_out", "where/suppressed"} & set(entities)
@@ -141,10 +207,14 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
     assert list(timed(entities["metrics/fg_ari"], "Scalars:scalars").values()) == [[1.0]] * frames
     assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0]] * frames
     shapes = [t[0]["shape"] for t in timed(entities["binding/cost"], "Tensor:data").values()]
-    assert len(shapes) == frames and all(shape == [3, 3] for shape in shapes)  # slots x candidates: two cups and the robot
+    assert len(shapes) == frames and all(
+        shape == [3, 3] for shape in shapes
+    )  # slots x candidates: two cups and the robot
     bound = [i for i in range(10) if timed(entities.get(f"slots/{i}/bbox", []), "Boxes2D:class_ids")]
     assert len(bound) == 3  # two cups and the robot
-    assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(entities)  # never bound, never logged
+    assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(
+        entities
+    )  # never bound, never logged
     for slot in bound:
         class_ids = timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids")
         assert len(class_ids) == frames and set(map(tuple, class_ids.values())) == {(slot + 1,)}
@@ -169,7 +239,10 @@ def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(co
     relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
     demo = demos[1]
     pipeline.new_episode()
-    errors = [slot_errors(seg, pipeline(rgb, seg).binding.masks, slot_objects, relevant) for rgb, seg in zip(demo.rgb, demo.seg)]
+    errors = [
+        slot_errors(seg, pipeline(rgb, seg).binding.masks, slot_objects, relevant)
+        for rgb, seg in zip(demo.rgb, demo.seg)
+    ]
     result = attribute_failure(errors, objects, list(demo.actions), list(demo.actions))
     assert (result.kind, result.step) == (POLICY_ERROR, None)
 
@@ -203,7 +276,15 @@ def frame_slots(masks, screened_out: bool = False) -> FrameSlots:
     screening dropped."""
     valid = masks.reshape(len(masks), -1).any(1)
     cost = np.random.default_rng(0).random((len(masks), int(valid.sum()))).astype(np.float32)
-    binding = Binding(masks, valid, np.where(valid, np.cumsum(valid) - 1, -1), cost, np.zeros((len(masks), 4), np.float32), np.zeros((len(masks), 2), np.float32), valid)
+    binding = Binding(
+        masks,
+        valid,
+        np.where(valid, np.cumsum(valid) - 1, -1),
+        cost,
+        np.zeros((len(masks), 4), np.float32),
+        np.zeros((len(masks), 2), np.float32),
+        valid,
+    )
     proposals = masks[valid]
     kept = list(range(len(proposals)))
     if screened_out:
@@ -226,7 +307,16 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
                 expected = slot_objects_of(reference_assignment(seg, masks, OBJECTS), len(masks))
             frame = frame_slots(masks, screened_out=index == 1)
             errors = slot_errors(seg, masks, expected, OBJECTS, min_iou=0.0, min_pixels=1)
-            recorder("demo_0", index, np.zeros(SHAPE + (3,), np.uint8), seg, frame, 1.0, errors, len(visible_objects(seg, OBJECTS, 1)))
+            recorder(
+                "demo_0",
+                index,
+                np.zeros(SHAPE + (3,), np.uint8),
+                seg,
+                frame,
+                1.0,
+                errors,
+                len(visible_objects(seg, OBJECTS, 1)),
+            )
     entities = read_entities(tmp_path / "synthetic-gt.rrd")
     screened = timed(entities["where/screened_out"], "EncodedImage:blob")
     assert list(screened) == [1] and (decode_png(screened[1][0])[..., 3] > 0).sum() == 9 * 64
@@ -235,16 +325,32 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     assert sorted(errors) == [2, 4] and len(errors[2]) == 2
     assert any("target_cup is in slot 1" in text for text in errors[2])
     assert errors[4] == ["target_cup is in no slot (its reference slot: slot 0)"]
-    assert sorted(timed(entities["binding/errors"], "Clear:is_recursive")) == [3]  # the marks go when the binding is right again
-    assert sorted(timed(entities["slots/0/mask"], "Clear:is_recursive")) == [4]  # an emptied slot shows nothing stale
-    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0], [0.0], [2.0], [0.0], [1.0]]
+    assert sorted(timed(entities["binding/errors"], "Clear:is_recursive")) == [
+        3
+    ]  # the marks go when the binding is right again
+    assert sorted(timed(entities["slots/0/mask"], "Clear:is_recursive")) == [
+        4
+    ]  # an emptied slot shows nothing stale
+    assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [
+        [0.0],
+        [0.0],
+        [2.0],
+        [0.0],
+        [1.0],
+    ]
     accuracy = [v[0] for v in timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()]
     assert accuracy == pytest.approx([1.0, 1.0, 1 / 3, 1.0, 2 / 3])
     labels = timed(entities["slots/0/bbox"], "Boxes2D:labels")
     assert "✗" in labels[2][0] and all("✗" not in labels[s][0] for s in (0, 1, 3))
     for slot in range(3):
-        assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {(slot + 1,)}
-    levels = [(row["step"], row["TextLog:level"][0]) for row in entities["events"] if row.get("TextLog:level") != ["INFO"]]
+        assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {
+            (slot + 1,)
+        }
+    levels = [
+        (row["step"], row["TextLog:level"][0])
+        for row in entities["events"]
+        if row.get("TextLog:level") != ["INFO"]
+    ]
     assert levels == [(2, "WARN"), (2, "WARN"), (4, "ERROR")]
 
 
@@ -260,24 +366,52 @@ def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
         masks = slots_of(seg, order)
         errors = slot_errors(seg, masks, slot_objects, [1])
         errors_seen.append(errors)
-        obs = {"rgb": np.zeros(SHAPE + (3,), np.uint8), "seg": seg, "proprio": np.array([0.4, 0.0, 0.3, 1, 0, 0, 0, 0.08], np.float32)}
-        recorder.log_step(step, 0.5 * step, obs, frame_slots(masks), expert + [0.01, 0, 0, 0, 0, 0, 0, 0], expert,
-                          object_poses={"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]}, errors=errors)
+        obs = {
+            "rgb": np.zeros(SHAPE + (3,), np.uint8),
+            "seg": seg,
+            "proprio": np.array([0.4, 0.0, 0.3, 1, 0, 0, 0, 0.08], np.float32),
+        }
+        recorder.log_step(
+            step,
+            0.5 * step,
+            obs,
+            frame_slots(masks),
+            expert + [0.01, 0, 0, 0, 0, 0, 0, 0],
+            expert,
+            object_poses={"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]},
+            errors=errors,
+        )
     attribution = attribute_failure(errors_seen, OBJECTS)
     assert attribution.kind == BINDING_ERROR and attribution.step == 1
     assert recorder.finish(False, attribution) == path
     assert path.is_file()
     assert_no_staging_files(tmp_path)
     entities = read_entities(path)
-    assert {"camera/rgb", "camera/gt_seg", "camera/pred_seg", "slots/0/mask", "slots/0/bbox", "binding/cost", "robot/ee",
-            "robot/ee/path", "objects/target_cup", "policy/action", "policy/expert_action", "metrics/action_error_m"} <= set(entities)
+    assert {
+        "camera/rgb",
+        "camera/gt_seg",
+        "camera/pred_seg",
+        "slots/0/mask",
+        "slots/0/bbox",
+        "binding/cost",
+        "robot/ee",
+        "robot/ee/path",
+        "objects/target_cup",
+        "policy/action",
+        "policy/expert_action",
+        "metrics/action_error_m",
+    } <= set(entities)
     assert len(timed(entities["policy/action"], "Points3D:positions")) == 3
     first = timed(entities["attribution/first_error"], "TextLog:text")
     assert list(first) == [1] and first[1][0].startswith("binding_error")
-    assert [row["sim_time"] for row in entities["attribution/first_error"]] == [timed(entities["camera/rgb"], "sim_time")[1]]
+    assert [row["sim_time"] for row in entities["attribution/first_error"]] == [
+        timed(entities["camera/rgb"], "sim_time")[1]
+    ]
     assert list(timed(entities["binding/errors"], "Boxes2D:labels")) == [1, 2]
     assert timed(entities["metrics/success"], "Scalars:scalars") == {2: [0.0]}
-    assert [round(v[0], 3) for v in timed(entities["metrics/action_error_m"], "Scalars:scalars").values()] == [0.01] * 3
+    assert [
+        round(v[0], 3) for v in timed(entities["metrics/action_error_m"], "Scalars:scalars").values()
+    ] == [0.01] * 3
 
 
 def test_a_discarded_rollout_leaves_no_file(tmp_path):
@@ -291,12 +425,19 @@ def test_a_discarded_rollout_leaves_no_file(tmp_path):
 
 
 def _run_cli(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120, env=env)
+    return subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120, env=env
+    )
 
 
 def test_help_does_not_import_rerun():
     code = "import sys; from pocr_bench.cli import build_parser; build_parser().format_help(); print('rerun' in sys.modules)"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+    assert (
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        == "False"
+    )
 
 
 def test_bad_rerun_and_view_arguments_are_one_line(tmp_path):
@@ -309,7 +450,10 @@ def test_bad_rerun_and_view_arguments_are_one_line(tmp_path):
         (["view", str(tmp_path)], "holds no .rrd recordings"),
     ):
         result = _run_cli(*args)
-        assert result.returncode == 2 and result.stderr.count("\n") == 1 and fragment in result.stderr, (args, result.stderr)
+        assert result.returncode == 2 and result.stderr.count("\n") == 1 and fragment in result.stderr, (
+            args,
+            result.stderr,
+        )
     assert os.listdir(tmp_path) == ["file.txt"]
 
 
@@ -317,7 +461,9 @@ def test_view_without_a_display_says_what_to_run(collected):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     result = _run_cli("view", str(collected / "rerun"), env=env)
     assert result.returncode == 0, result.stderr
-    assert "--web" in result.stdout and "rerun " in result.stdout and "pocr-bench-0-slots.rbl" in result.stdout
+    assert (
+        "--web" in result.stdout and "rerun " in result.stdout and "pocr-bench-0-slots.rbl" in result.stdout
+    )
 
 
 def test_viewer_binds_to_localhost_only(collected):
@@ -330,8 +476,12 @@ def test_viewer_binds_to_localhost_only(collected):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
-    server = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
-                              stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not _listening(port):
@@ -353,7 +503,9 @@ def _listening(port: int) -> set[str]:
             local, state = line.split()[1], line.split()[3]
             address, hex_port = local.split(":")
             if state == "0A" and int(hex_port, 16) == port:
-                found.add(socket.inet_ntop(socket.AF_INET, bytes.fromhex(address)[::-1]) if size == 8 else address)
+                found.add(
+                    socket.inet_ntop(socket.AF_INET, bytes.fromhex(address)[::-1]) if size == 8 else address
+                )
     return found
 
 
@@ -364,9 +516,20 @@ def _serve_once(files, home, extra_env) -> str:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if k not in ("CI", "POCR_RERUN_ANALYTICS")}
-    env.update(HOME=str(home), XDG_CONFIG_HOME=str(home / ".config"), XDG_DATA_HOME=str(home / ".local/share"), **extra_env)
-    server = subprocess.Popen([sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+    env.update(
+        HOME=str(home),
+        XDG_CONFIG_HOME=str(home / ".config"),
+        XDG_DATA_HOME=str(home / ".local/share"),
+        **extra_env,
+    )
+    server = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not _listening(port):
@@ -386,4 +549,6 @@ def test_the_viewer_sends_no_analytics_unless_the_user_opts_in(collected, tmp_pa
     assert "usage data" not in quiet, quiet
     assert not (tmp_path / "default" / ".config" / "rerun" / "analytics.json").exists()
     opted_in = _serve_once(files, tmp_path / "opted_in", {"POCR_RERUN_ANALYTICS": "1"})
-    assert "usage data" in opted_in and (tmp_path / "opted_in" / ".config" / "rerun" / "analytics.json").exists(), opted_in
+    assert (
+        "usage data" in opted_in and (tmp_path / "opted_in" / ".config" / "rerun" / "analytics.json").exists()
+    ), opted_in

@@ -75,6 +75,7 @@ def official_dir(tmp_path_factory):
 
 # ---------------------------------------------------------------- loading official formats
 
+
 @pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
 def test_official_checkpoint_loads_exactly(official_dir, name):
     root, expected = official_dir
@@ -95,7 +96,9 @@ def test_official_checkpoint_loads_exactly(official_dir, name):
 def test_input_conventions(official_dir):
     root, _ = official_dir
     rng = np.random.default_rng(3)
-    square = torch.from_numpy(rng.integers(0, 256, (1, 224, 224, 3), dtype=np.uint8)).permute(0, 3, 1, 2).float()
+    square = (
+        torch.from_numpy(rng.integers(0, 256, (1, 224, 224, 3), dtype=np.uint8)).permute(0, 3, 1, 2).float()
+    )
     imagenet_mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     imagenet_std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
 
@@ -106,7 +109,9 @@ def test_input_conventions(official_dir):
     wide = torch.zeros(1, 3, 64, 128)
     wide[..., :, :32] = 255.0  # the left quarter is cropped away by a centre crop
     assert r3m.preprocess(wide).shape == (1, 3, 224, 224)
-    assert torch.allclose(r3m.preprocess(wide), (0 - imagenet_mean) / imagenet_std * torch.ones(1, 3, 224, 224), atol=1e-5)
+    assert torch.allclose(
+        r3m.preprocess(wide), (0 - imagenet_mean) / imagenet_std * torch.ones(1, 3, 224, 224), atol=1e-5
+    )
 
     liv = build_encoder("liv", weights_dir=root, device="cpu")
     clip = (square / 255 - torch.tensor(CLIP_MEAN).view(1, 3, 1, 1)) / torch.tensor(CLIP_STD).view(1, 3, 1, 1)
@@ -114,7 +119,9 @@ def test_input_conventions(official_dir):
     assert liv.preprocess(wide).shape == (1, 3, 224, 224)
 
     imagenet = build_encoder("imagenet", weights_dir=root, device="cpu")
-    assert torch.allclose(imagenet.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6)
+    assert torch.allclose(
+        imagenet.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6
+    )
     # A plain resize keeps the whole (wide) image: the white left quarter survives.
     assert imagenet.preprocess(wide)[0, :, :, :40].mean() > 1.5
 
@@ -123,6 +130,7 @@ def test_input_conventions(official_dir):
 
 
 # ---------------------------------------------------------------- errors
+
 
 def _one_line_naming(error, path, problem):
     message = str(error.value)
@@ -157,14 +165,32 @@ def _resnet18_state():
     return resnet18(weights=None).state_dict()
 
 
-@pytest.mark.parametrize("name, checkpoint", [
-    ("imagenet", lambda: _resnet18_state()),
-    ("r3m", lambda: {"r3m": {f"module.convnet.{k}": v for k, v in _resnet18_state().items() if not k.startswith("fc.")}}),
-    ("r3m", lambda: _resnet18_state()),  # a plain state dict, not R3M's {"r3m": ...}
-    ("r3m", lambda: {"r3m": {"module.convnet.conv1.weight": torch.zeros(64, 3, 7, 7), "module.critic.w": torch.zeros(1)}}),
-    ("liv", lambda: {"liv": {f"module.model.visual.{k}": v for k, v in _resnet18_state().items()}}),
-    ("liv", lambda: {"liv": {"module.model.token_embedding.weight": torch.zeros(2, 2)}}),
-])
+@pytest.mark.parametrize(
+    "name, checkpoint",
+    [
+        ("imagenet", lambda: _resnet18_state()),
+        (
+            "r3m",
+            lambda: {
+                "r3m": {
+                    f"module.convnet.{k}": v for k, v in _resnet18_state().items() if not k.startswith("fc.")
+                }
+            },
+        ),
+        ("r3m", lambda: _resnet18_state()),  # a plain state dict, not R3M's {"r3m": ...}
+        (
+            "r3m",
+            lambda: {
+                "r3m": {
+                    "module.convnet.conv1.weight": torch.zeros(64, 3, 7, 7),
+                    "module.critic.w": torch.zeros(1),
+                }
+            },
+        ),
+        ("liv", lambda: {"liv": {f"module.model.visual.{k}": v for k, v in _resnet18_state().items()}}),
+        ("liv", lambda: {"liv": {"module.model.token_embedding.weight": torch.zeros(2, 2)}}),
+    ],
+)
 def test_wrong_architecture(tmp_path, name, checkpoint):
     path = W.checkpoint_path(name, tmp_path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -199,6 +225,7 @@ def test_none_encoder():
 
 # ---------------------------------------------------------------- weights manager
 
+
 def test_weights_dir_resolution(tmp_path, monkeypatch):
     monkeypatch.delenv("POCR_WEIGHTS_DIR", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
@@ -210,9 +237,17 @@ def test_weights_dir_resolution(tmp_path, monkeypatch):
 
 def test_registry_covers_official_files():
     names = {f.relpath for entry in W.REGISTRY.values() for f in entry.files}
-    for expected in ("sam_vit_b_01ec64.pth", "sam_vit_l_0b3195.pth", "sam_vit_h_4b8939.pth",
-                     "resnet50-0676ba61.pth", "r3m_50/model.pt", "r3m_50/config.yaml",
-                     "liv/resnet50/model.pt", "liv/resnet50/config.yaml", "dinov2_vits14_pretrain.pth"):
+    for expected in (
+        "sam_vit_b_01ec64.pth",
+        "sam_vit_l_0b3195.pth",
+        "sam_vit_h_4b8939.pth",
+        "resnet50-0676ba61.pth",
+        "r3m_50/model.pt",
+        "r3m_50/config.yaml",
+        "liv/resnet50/model.pt",
+        "liv/resnet50/config.yaml",
+        "dinov2_vits14_pretrain.pth",
+    ):
         assert expected in names
 
 
@@ -234,7 +269,10 @@ def test_status_reports_presence_and_checksums(tmp_path):
     rows = {row["name"]: row for row in W.status(tmp_path)}
     assert rows["imagenet"]["present"] and rows["imagenet"]["checksum"] == "pinned: sha256 prefix MISMATCH"
     assert rows["sam_vit_b"]["present"] and rows["sam_vit_b"]["checksum"] == "pinned: md5 prefix MISMATCH"
-    assert rows["dinov2_vits14"]["present"] and rows["dinov2_vits14"]["checksum"] == "first use: sha256 not yet recorded"
+    assert (
+        rows["dinov2_vits14"]["present"]
+        and rows["dinov2_vits14"]["checksum"] == "first use: sha256 not yet recorded"
+    )
     assert rows["r3m"]["present"]  # config.yaml is published beside it but not needed to load
 
 
@@ -244,8 +282,14 @@ def test_checksum_state_accepts_a_matching_prefix(tmp_path):
     path = tmp_path / "file.pth"
     path.write_bytes(b"some bytes")
     digest = hashlib.sha256(b"some bytes").hexdigest()
-    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", digest[:8])) == "pinned: sha256 prefix ok"
-    assert W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", "00000000")) == "pinned: sha256 prefix MISMATCH"
+    assert (
+        W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", digest[:8]))
+        == "pinned: sha256 prefix ok"
+    )
+    assert (
+        W.checksum_state(path, W.WeightFile("file.pth", None, "sha256", "00000000"))
+        == "pinned: sha256 prefix MISMATCH"
+    )
 
 
 def test_verify_flags_corrupt_files(tmp_path, official_dir):
@@ -285,7 +329,9 @@ def test_download_failure_is_one_line(tmp_path, monkeypatch):
 def test_download_checks_hash_then_renames(tmp_path, monkeypatch):
     payload = io.BytesIO()
     torch.save({"w": torch.arange(3.0)}, payload)
-    monkeypatch.setattr(W.urllib.request, "urlopen", lambda request, timeout=None: _Response(payload.getvalue()))
+    monkeypatch.setattr(
+        W.urllib.request, "urlopen", lambda request, timeout=None: _Response(payload.getvalue())
+    )
 
     with pytest.raises(W.WeightsError, match="sha256 starts with .* expected 0676ba61"):
         W.download("imagenet", tmp_path)
@@ -303,20 +349,25 @@ def test_download_rejects_web_pages(tmp_path, monkeypatch):
     class Page(_Response):
         headers = {"Content-Type": "text/html; charset=utf-8"}
 
-    monkeypatch.setattr(W.urllib.request, "urlopen", lambda request, timeout=None: Page(b"<html>quota</html>"))
+    monkeypatch.setattr(
+        W.urllib.request, "urlopen", lambda request, timeout=None: Page(b"<html>quota</html>")
+    )
     with pytest.raises(W.WeightsError, match="drive.google.com.*web page"):
         W.download("liv", tmp_path)
     assert not W.checkpoint_path("liv", tmp_path).exists()
 
 
 def test_import_is_light(tmp_path):
-    code = "import sys, pocr_bench.what, pocr_bench.what.weights as W; W.status(); print('torch' in sys.modules)"
+    code = (
+        "import sys, pocr_bench.what, pocr_bench.what.weights as W; W.status(); print('torch' in sys.modules)"
+    )
     env = {**os.environ, "POCR_WEIGHTS_DIR": str(tmp_path)}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env)
     assert out.stdout.strip() == "False"
 
 
 # ---------------------------------------------------------------- EfficientNet-Lite0 (real weights)
+
 
 def _golden_image():
     h, w = 96, 128
@@ -326,8 +377,16 @@ def _golden_image():
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
 
 
-GOLDEN = {2: 0.5966762, 192: 0.2102835, 431: 0.06447819, 608: 0.09489281, 782: 1.146931,
-          897: 4.127119, 1138: 0.109378, 1277: 0.214952}
+GOLDEN = {
+    2: 0.5966762,
+    192: 0.2102835,
+    431: 0.06447819,
+    608: 0.09489281,
+    782: 1.146931,
+    897: 4.127119,
+    1138: 0.109378,
+    1277: 0.214952,
+}
 GOLDEN_NORM = 13.8998561
 
 
@@ -377,6 +436,7 @@ def test_encode_accepts_tensors_and_empty_batches():
 
 # ---------------------------------------------------------------- from-scratch CNN
 
+
 def test_scratch_cnn_trains_and_encodes():
     torch.manual_seed(0)
     net = ScratchCNN(output_dim=32, image_size=64)
@@ -390,7 +450,9 @@ def test_scratch_cnn_trains_and_encodes():
     assert net.training  # trainable, unlike the frozen encoders
     encoded = net.encode(_batch(2))
     assert encoded.shape == (2, 32) and not encoded.requires_grad
-    assert torch.allclose(encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5)
+    assert torch.allclose(
+        encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5
+    )
 
 
 def test_unpublished_checkpoints_are_trusted_on_first_use(tmp_path):
@@ -412,9 +474,17 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
     import sys
 
     (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
-    result = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "weights", "verify", "--weights-dir", str(tmp_path)],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "weights", "verify", "--weights-dir", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 1 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
-    listed = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "weights", "list", "--weights-dir", "/etc/passwd"],
-                            capture_output=True, text=True, timeout=120)
+    listed = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "weights", "list", "--weights-dir", "/etc/passwd"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert listed.returncode == 2 and listed.stderr.count("\n") == 1 and "is a file" in listed.stderr

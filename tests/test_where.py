@@ -9,7 +9,15 @@ import pytest
 from sklearn.metrics import adjusted_rand_score
 
 from pocr_bench.where.binding import SlotBinder, location_features, roi_pool
-from pocr_bench.where.metrics import BINDING_ERROR, adjusted_rand_index, fg_ari, labels_from_masks, reference_assignment, slot_errors, slot_objects_of
+from pocr_bench.where.metrics import (
+    BINDING_ERROR,
+    adjusted_rand_index,
+    fg_ari,
+    labels_from_masks,
+    reference_assignment,
+    slot_errors,
+    slot_objects_of,
+)
 from pocr_bench.where.nms import greedy_nms
 from pocr_bench.where.screening import elbow, fit_background
 
@@ -44,16 +52,16 @@ def _disc(shape, cy, cx, r):
 def test_nms_keeps_largest_foreground_first_and_drops_overlaps_and_background():
     shape = (40, 40)
     big = _disc(shape, 20, 20, 10)
-    inside = _disc(shape, 20, 20, 5)          # mostly covered by big
+    inside = _disc(shape, 20, 20, 5)  # mostly covered by big
     apart = _disc(shape, 5, 5, 3)
     table = np.zeros(shape, bool)
-    table[30:] = True                          # a background band
+    table[30:] = True  # a background band
     on_table = np.zeros(shape, bool)
     on_table[32:38, 5:30] = True
     masks = np.stack([inside, apart, big, on_table])
     assert greedy_nms(masks, table, 0.3, 0.5) == [2, 1]
     assert greedy_nms(masks, None, 1.0, 1.0) == [2, 3, 0, 1]  # nothing suppressed: area order
-    assert greedy_nms(masks, None, 0.3, 1.0) == [2, 3, 1]     # the covered disc goes
+    assert greedy_nms(masks, None, 0.3, 1.0) == [2, 3, 1]  # the covered disc goes
     assert greedy_nms(masks, None, 0.3, 1.0, min_area=200) == [2]
     assert greedy_nms(masks[:0]) == []
 
@@ -131,7 +139,10 @@ def test_binding_accuracy_counts_swaps():
     assert assigned == {1: 0, 2: 1}
     expected = slot_objects_of(assigned, 2)
     assert slot_errors(seg, good, expected, [1, 2], min_iou=0.0, min_pixels=1) == []
-    assert [e.kind for e in slot_errors(seg, swapped, expected, [1, 2], min_iou=0.0, min_pixels=1)] == [BINDING_ERROR, BINDING_ERROR]
+    assert [e.kind for e in slot_errors(seg, swapped, expected, [1, 2], min_iou=0.0, min_pixels=1)] == [
+        BINDING_ERROR,
+        BINDING_ERROR,
+    ]
     assert labels_from_masks(good)[0, 0] == 1 and labels_from_masks(good)[7, 7] == 2
 
 
@@ -163,15 +174,28 @@ def test_screening_removes_table_and_floor(demos):
     background = model.background_masks(featurize(images), images.shape[1:3])
     table = segs == 0
     objects = (segs != 0) & (segs != 3)  # the cups
-    assert background[table].mean() > 0.85        # most of the table and floor is screened out
-    assert background[objects].mean() < 0.3       # most cup pixels survive
+    assert background[table].mean() > 0.85  # most of the table and floor is screened out
+    assert background[objects].mean() < 0.3  # most cup pixels survive
 
 
 def test_segcheck_gt_is_perfect_and_reports_json(demos, tmp_path):
     report_path = tmp_path / "segcheck.json"
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(demos), "--where", "gt", "--report-json", str(report_path)],
-        capture_output=True, text=True, timeout=600,
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "segcheck",
+            "--data",
+            str(demos),
+            "--where",
+            "gt",
+            "--report-json",
+            str(report_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stderr
     report = json.loads(report_path.read_text())
@@ -190,12 +214,33 @@ def test_segcheck_weight_free_runs_with_screening(demos):
 
 
 def test_segcheck_bad_input_is_one_line(tmp_path):
-    missing = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(tmp_path / "no.h5"), "--where", "gt"], capture_output=True, text=True)
+    missing = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "segcheck",
+            "--data",
+            str(tmp_path / "no.h5"),
+            "--where",
+            "gt",
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert missing.returncode == 2 and missing.stderr.count("\n") == 1 and "does not exist" in missing.stderr
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5")
-    bad = subprocess.run([sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(junk), "--where", "gt"], capture_output=True, text=True)
-    assert bad.returncode == 2 and "not a readable HDF5 demo file" in bad.stderr and "Traceback" not in bad.stderr
+    bad = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(junk), "--where", "gt"],
+        capture_output=True,
+        text=True,
+    )
+    assert (
+        bad.returncode == 2
+        and "not a readable HDF5 demo file" in bad.stderr
+        and "Traceback" not in bad.stderr
+    )
 
 
 def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
@@ -215,9 +260,18 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     np.testing.assert_array_equal(again.load()["embeddings"], arrays["embeddings"])
     assert not again.rebuilt
     # Every location variant reads the same encoding (the cache holds boxes and centroids).
-    centroid = SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="centroid"), cache_root=tmp_path)
-    assert centroid.path == first.path and centroid.load()["locations"].shape[-1] == 2 and not centroid.rebuilt
-    assert SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="none"), cache_root=tmp_path).load()["locations"].shape[-1] == 0
+    centroid = SlotDataset(
+        demos, SlotConfig(WhereConfig("gt", num_slots=4), location="centroid"), cache_root=tmp_path
+    )
+    assert (
+        centroid.path == first.path and centroid.load()["locations"].shape[-1] == 2 and not centroid.rebuilt
+    )
+    assert (
+        SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=4), location="none"), cache_root=tmp_path)
+        .load()["locations"]
+        .shape[-1]
+        == 0
+    )
     other = SlotDataset(demos, SlotConfig(WhereConfig("gt", num_slots=3)), cache_root=tmp_path)
     assert other.path != first.path
     torch = pytest.importorskip("torch")

@@ -134,7 +134,9 @@ def tomato(color: RGBA, radius: float = 0.024, squash: float = 0.82, mass: float
     top = body.vertices[:, 2].max()
     stem = _placed(tm_cylinder(radius=0.004, height=0.012, sections=8), (0, 0, top + 0.004))
     visuals = [Visual(body, color), Visual(stem, (0.2, 0.55, 0.15, 1.0), primary=False)]
-    return AssetModel("tomato", [Link("base", mass, visuals, [Collision("mesh", mesh=body)])], footprint_radius=radius)
+    return AssetModel(
+        "tomato", [Link("base", mass, visuals, [Collision("mesh", mesh=body)])], footprint_radius=radius
+    )
 
 
 @generator("bin")
@@ -164,11 +166,21 @@ def wine_bottle(
     """A bottle revolved from its profile; collided as body cylinder, shoulder hull and neck cylinder."""
     z_shoulder = body_height + shoulder_height
     z_top = z_shoulder + neck_height
-    profile = [(0.0, 0.0), (radius, 0.0), (radius, body_height), (neck_radius, z_shoulder), (neck_radius, z_top), (0.0, z_top)]
+    profile = [
+        (0.0, 0.0),
+        (radius, 0.0),
+        (radius, body_height),
+        (neck_radius, z_shoulder),
+        (neck_radius, z_top),
+        (0.0, z_top),
+    ]
     glass = revolve(np.array(profile), sections=28)
     label = _placed(tm_cylinder(radius=radius + 0.0008, height=0.04, sections=28), (0, 0, body_height * 0.5))
     cap = _placed(tm_cylinder(radius=neck_radius + 0.001, height=0.012, sections=16), (0, 0, z_top - 0.006))
-    shoulder = revolve(np.array([(0.0, body_height), (radius, body_height), (neck_radius, z_shoulder), (0.0, z_shoulder)]), sections=16)
+    shoulder = revolve(
+        np.array([(0.0, body_height), (radius, body_height), (neck_radius, z_shoulder), (0.0, z_shoulder)]),
+        sections=16,
+    )
     collisions = [
         Collision("cylinder", (radius, body_height), (0, 0, body_height / 2)),
         Collision("mesh", mesh=shoulder),
@@ -179,11 +191,22 @@ def wine_bottle(
         Visual(label, (0.93, 0.88, 0.75, 1.0), primary=False),
         Visual(cap, (0.5, 0.05, 0.1, 1.0), primary=False),
     ]
-    return AssetModel("wine_bottle", [Link("base", mass, visuals, collisions)], footprint_radius=radius, points={"neck": ("base", (0, 0, z_shoulder + neck_height / 2))})
+    return AssetModel(
+        "wine_bottle",
+        [Link("base", mass, visuals, collisions)],
+        footprint_radius=radius,
+        points={"neck": ("base", (0, 0, z_shoulder + neck_height / 2))},
+    )
 
 
 @generator("wine_rack")
-def wine_rack(color: RGBA, slot_width: float = 0.085, slot_height: float = 0.06, wall: float = 0.014, plate: float = 0.018):
+def wine_rack(
+    color: RGBA,
+    slot_width: float = 0.085,
+    slot_height: float = 0.06,
+    wall: float = 0.014,
+    plate: float = 0.018,
+):
     """A wooden rack: a base plate carrying a square holder whose opening is the region ``slot``."""
     outer = slot_width + 2 * wall
     plate_size = (outer + 0.05, outer + 0.02, plate)
@@ -206,7 +229,9 @@ def wine_rack(color: RGBA, slot_width: float = 0.085, slot_height: float = 0.06,
 
 
 @generator("phone_handset")
-def phone_handset(color: RGBA, length: float = 0.17, width: float = 0.048, thickness: float = 0.03, mass: float = 0.1):
+def phone_handset(
+    color: RGBA, length: float = 0.17, width: float = 0.048, thickness: float = 0.03, mass: float = 0.1
+):
     """A telephone handset: a grip bar with an earpiece and a mouthpiece at its ends."""
     end = 0.045
     parts = [
@@ -222,7 +247,9 @@ def phone_handset(color: RGBA, length: float = 0.17, width: float = 0.048, thick
 
 
 @generator("phone_base")
-def phone_base(color: RGBA, length: float = 0.21, width: float = 0.12, height: float = 0.03, rim: float = 0.012):
+def phone_base(
+    color: RGBA, length: float = 0.21, width: float = 0.12, height: float = 0.03, rim: float = 0.012
+):
     """A phone base with a shallow cradle; the space above the cradle is the region ``cradle``."""
     parts = [
         _box_part((length, width, height), (0, 0, height / 2)),
@@ -230,18 +257,27 @@ def phone_base(color: RGBA, length: float = 0.21, width: float = 0.12, height: f
         _box_part((rim, width, rim), (-length / 2 + rim / 2, 0, height + rim / 2)),
     ]
     keypad = _placed(tm_box(extents=(0.05, 0.04, 0.002)), (0, -width / 2 + 0.028, height + 0.001))
-    visuals = [Visual(_merge([m for m, _ in parts]), color), Visual(keypad, (0.8, 0.8, 0.8, 1.0), primary=False)]
+    visuals = [
+        Visual(_merge([m for m, _ in parts]), color),
+        Visual(keypad, (0.8, 0.8, 0.8, 1.0), primary=False),
+    ]
     return AssetModel(
         "phone_base",
         [Link("base", 0.0, visuals, [c for _, c in parts])],
         footprint_radius=math.hypot(length, width) / 2,
-        regions={"cradle": Region("base", (-length / 2, -width / 2, height - 0.005), (length / 2, width / 2, height + 0.05))},
+        regions={
+            "cradle": Region(
+                "base", (-length / 2, -width / 2, height - 0.005), (length / 2, width / 2, height + 0.05)
+            )
+        },
         fixed_base=True,
     )
 
 
 @generator("watering_can")
-def watering_can(color: RGBA, radius: float = 0.042, height: float = 0.085, spout_length: float = 0.1, mass: float = 0.12):
+def watering_can(
+    color: RGBA, radius: float = 0.042, height: float = 0.085, spout_length: float = 0.1, mass: float = 0.12
+):
     """A can with a carrying bar on top (grasped across it) and a spout leaning out along +x.
 
     The spout's tip is the point ``spout_tip``; water is poured from there.
@@ -264,12 +300,19 @@ def watering_can(color: RGBA, radius: float = 0.042, height: float = 0.085, spou
     rose = _placed(tm_cylinder(radius=0.013, height=0.01, sections=12), tip, (0, tilt, 0))
     collisions = [Collision("cylinder", (radius, height), (0, 0, height / 2))] + [c for _, c in parts]
     collisions.append(Collision("cylinder", (0.008, spout_length), tuple(centre), (0, tilt, 0)))
-    visuals = [Visual(_merge([body, spout, rose]), color), Visual(_merge([m for m, _ in parts]), (0.25, 0.25, 0.28, 1.0), primary=False)]
+    visuals = [
+        Visual(_merge([body, spout, rose]), color),
+        Visual(_merge([m for m, _ in parts]), (0.25, 0.25, 0.28, 1.0), primary=False),
+    ]
     return AssetModel(
         "watering_can",
         [Link("base", mass, visuals, collisions)],
         footprint_radius=radius + 0.06,
-        points={"spout_tip": ("base", tuple(tip)), "spout_base": ("base", tuple(spout_base)), "handle": ("base", (0.0, 0.0, bar_z))},
+        points={
+            "spout_tip": ("base", tuple(tip)),
+            "spout_base": ("base", tuple(spout_base)),
+            "handle": ("base", (0.0, 0.0, bar_z)),
+        },
     )
 
 
@@ -279,11 +322,21 @@ def potted_plant(color: RGBA, radius: float = 0.06, height: float = 0.085, wall:
 
     The foliage is drawn but not collided with, so poured water reaches the soil.
     """
-    profile = [(0.0, 0.0), (radius * 0.8, 0.0), (radius, height), (radius - wall, height), (radius * 0.8 - wall, wall), (0.0, wall)]
+    profile = [
+        (0.0, 0.0),
+        (radius * 0.8, 0.0),
+        (radius, height),
+        (radius - wall, height),
+        (radius * 0.8 - wall, wall),
+        (0.0, wall),
+    ]
     pot = revolve(np.array(profile), sections=32)
     soil = _placed(tm_cylinder(radius=radius * 0.85, height=0.006, sections=24), (0, 0, height * 0.7))
     stem = _placed(tm_cylinder(radius=0.005, height=0.09, sections=8), (0.015, 0.0, height * 0.7 + 0.045))
-    leaves = [_placed(icosphere(subdivisions=1, radius=0.022), (0.015 + dx, dy, height * 0.7 + dz)) for dx, dy, dz in [(0, 0, 0.1), (0.02, 0.015, 0.08), (-0.018, -0.01, 0.085), (0.0, -0.02, 0.07)]]
+    leaves = [
+        _placed(icosphere(subdivisions=1, radius=0.022), (0.015 + dx, dy, height * 0.7 + dz))
+        for dx, dy, dz in [(0, 0, 0.1), (0.02, 0.015, 0.08), (-0.018, -0.01, 0.085), (0.0, -0.02, 0.07)]
+    ]
     visuals = [
         Visual(pot, color),
         Visual(soil, (0.3, 0.2, 0.12, 1.0), primary=False),
@@ -301,7 +354,17 @@ def potted_plant(color: RGBA, radius: float = 0.06, height: float = 0.085, wall:
     )
 
 
-def _hinged(kind: str, base_visuals, base_collisions, lid_size, hinge_z: float, lid_color: RGBA, lid_extra=(), footprint=0.1, max_open=1.95):
+def _hinged(
+    kind: str,
+    base_visuals,
+    base_collisions,
+    lid_size,
+    hinge_z: float,
+    lid_color: RGBA,
+    lid_extra=(),
+    footprint=0.1,
+    max_open=1.95,
+):
     """A base with a lid hinged along y at its far (+x) edge; joint ``lid`` is 0 when shut."""
     lx, ly, lt = lid_size
     lid_mesh = tm_box(extents=lid_size)
@@ -322,7 +385,15 @@ def hinged_box(color: RGBA, size: tuple = (0.16, 0.12, 0.08), wall: float = 0.00
     """An open box with a hinged lid."""
     meshes, collisions = _open_box(size, wall)
     darker = tuple(c * 0.8 for c in color[:3]) + (1.0,)
-    return _hinged("hinged_box", [Visual(_merge(meshes), color)], collisions, (size[0], size[1], 0.008), size[2], darker, footprint=math.hypot(size[0], size[1]) / 2 + 0.04)
+    return _hinged(
+        "hinged_box",
+        [Visual(_merge(meshes), color)],
+        collisions,
+        (size[0], size[1], 0.008),
+        size[2],
+        darker,
+        footprint=math.hypot(size[0], size[1]) / 2 + 0.04,
+    )
 
 
 @generator("laptop")
@@ -333,18 +404,30 @@ def laptop(color: RGBA, size: tuple = (0.16, 0.24, 0.014), max_open_deg: float =
     keyboard = _placed(tm_box(extents=(sx * 0.45, sy * 0.85, 0.002)), (sx * 0.12, 0, sz + 0.001))
     touchpad = _placed(tm_box(extents=(sx * 0.18, sy * 0.3, 0.002)), (-sx * 0.3, 0, sz + 0.001))
     display = _placed(tm_box(extents=(sx * 0.85, sy * 0.9, 0.002)), (-sx / 2, 0, 0.0))
-    base_visuals = [Visual(base_mesh, color), Visual(_merge([keyboard, touchpad]), (0.12, 0.12, 0.14, 1.0), primary=False)]
+    base_visuals = [
+        Visual(base_mesh, color),
+        Visual(_merge([keyboard, touchpad]), (0.12, 0.12, 0.14, 1.0), primary=False),
+    ]
     screen = Visual(display, (0.1, 0.15, 0.3, 1.0), primary=False)
     return _hinged(
-        "laptop", base_visuals, [base_collision], (sx, sy, 0.008), sz, color, lid_extra=(screen,),
-        footprint=math.hypot(sx, sy) / 2 + 0.03, max_open=math.radians(max_open_deg),
+        "laptop",
+        base_visuals,
+        [base_collision],
+        (sx, sy, 0.008),
+        sz,
+        color,
+        lid_extra=(screen,),
+        footprint=math.hypot(sx, sy) / 2 + 0.03,
+        max_open=math.radians(max_open_deg),
     )
 
 
 @generator("carrot")
 def carrot(color: RGBA, length: float = 0.15, radius: float = 0.017, mass: float = 0.06):
     """An orange tapered root lying on its side, with green leaves at its thick end."""
-    profile = [(0.0, 0.0), (radius * 0.35, 0.0)] + [(radius * (1 - t) ** 0.8 + 1e-4, length * t) for t in np.linspace(0.05, 1.0, 12)]
+    profile = [(0.0, 0.0), (radius * 0.35, 0.0)] + [
+        (radius * (1 - t) ** 0.8 + 1e-4, length * t) for t in np.linspace(0.05, 1.0, 12)
+    ]
     profile = [(r, z) for r, z in profile[:-1]] + [(0.0, length)]
     root = revolve(np.array(profile), sections=20)
     # Thick end at the origin, tip along +x, lying on the table.
@@ -352,15 +435,29 @@ def carrot(color: RGBA, length: float = 0.15, radius: float = 0.017, mass: float
     root.vertices[:, 0] = -root.vertices[:, 0]
     root.invert()
     leaves = [
-        _placed(tm_cylinder(radius=0.003, height=0.06, sections=6), (length / 2 + 0.025, dy, radius + dz), (0, math.pi / 2 + tilt, 0))
+        _placed(
+            tm_cylinder(radius=0.003, height=0.06, sections=6),
+            (length / 2 + 0.025, dy, radius + dz),
+            (0, math.pi / 2 + tilt, 0),
+        )
         for dy, dz, tilt in [(0.0, 0.004, 0.15), (0.008, 0.0, -0.1), (-0.008, 0.002, 0.3)]
     ]
     visuals = [Visual(root, color), Visual(_merge(leaves), (0.2, 0.6, 0.15, 1.0), primary=False)]
-    return AssetModel("carrot", [Link("base", mass, visuals, [Collision("mesh", mesh=root)])], footprint_radius=length / 2 + 0.05)
+    return AssetModel(
+        "carrot",
+        [Link("base", mass, visuals, [Collision("mesh", mesh=root)])],
+        footprint_radius=length / 2 + 0.05,
+    )
 
 
 @generator("banana")
-def banana(color: RGBA, arc_radius: float = 0.11, arc_degrees: float = 110.0, radius: float = 0.017, mass: float = 0.1):
+def banana(
+    color: RGBA,
+    arc_radius: float = 0.11,
+    arc_degrees: float = 110.0,
+    radius: float = 0.017,
+    mass: float = 0.1,
+):
     """A yellow curved banana lying on the table, drawn as a tube swept along an arc with tapered brown tips."""
     rings, ring_points = 24, 14
     angles = np.linspace(-math.radians(arc_degrees) / 2, math.radians(arc_degrees) / 2, rings)
@@ -368,12 +465,20 @@ def banana(color: RGBA, arc_radius: float = 0.11, arc_degrees: float = 110.0, ra
     for i, a in enumerate(angles):
         t = i / (rings - 1)
         r = radius * max(0.25, math.sin(math.pi * t) ** 0.5)
-        centre = np.array([arc_radius * math.sin(a), arc_radius * (1 - math.cos(a)) - arc_radius * (1 - math.cos(angles[0])) / 2, radius])
+        centre = np.array(
+            [
+                arc_radius * math.sin(a),
+                arc_radius * (1 - math.cos(a)) - arc_radius * (1 - math.cos(angles[0])) / 2,
+                radius,
+            ]
+        )
         normal = np.array([-math.sin(a), math.cos(a), 0.0])
         for k in range(ring_points):
             phi = 2 * math.pi * k / ring_points
             # Banana cross-sections are slightly angular: flatten the circle a little.
-            vertices.append(centre + r * (math.cos(phi) * normal + 0.9 * math.sin(phi) * np.array([0, 0, 1.0])))
+            vertices.append(
+                centre + r * (math.cos(phi) * normal + 0.9 * math.sin(phi) * np.array([0, 0, 1.0]))
+            )
     vertices = np.array(vertices)
     faces = []
     for i in range(rings - 1):
@@ -393,6 +498,16 @@ def banana(color: RGBA, arc_radius: float = 0.11, arc_degrees: float = 110.0, ra
     tips = [_placed(icosphere(subdivisions=1, radius=radius * 0.3), vertices[i]) for i in (start, end)]
     # A curved body is concave: collide with the convex hulls of three pieces along the arc.
     pieces = np.array_split(np.arange(rings), 3)
-    collisions = [Collision("mesh", mesh=trimesh.Trimesh(vertices=vertices[np.concatenate([np.arange(i * ring_points, (i + 1) * ring_points) for i in idx])]).convex_hull) for idx in pieces]
+    collisions = [
+        Collision(
+            "mesh",
+            mesh=trimesh.Trimesh(
+                vertices=vertices[
+                    np.concatenate([np.arange(i * ring_points, (i + 1) * ring_points) for i in idx])
+                ]
+            ).convex_hull,
+        )
+        for idx in pieces
+    ]
     visuals = [Visual(peel, color), Visual(_merge(tips), (0.35, 0.25, 0.1, 1.0), primary=False)]
     return AssetModel("banana", [Link("base", mass, visuals, collisions)], footprint_radius=arc_radius * 0.9)

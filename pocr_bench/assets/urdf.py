@@ -20,7 +20,9 @@ from .model import AssetModel, Collision, Link
 
 
 def cache_dir() -> Path:
-    root = os.environ.get("POCR_CACHE_DIR") or os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "pocr-bench")
+    root = os.environ.get("POCR_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")), "pocr-bench"
+    )
     return Path(root)
 
 
@@ -34,7 +36,9 @@ def _obj_text(mesh) -> str:
 
 
 def _origin(xyz, rpy) -> str:
-    return f'<origin xyz="{xyz[0]:.6f} {xyz[1]:.6f} {xyz[2]:.6f}" rpy="{rpy[0]:.6f} {rpy[1]:.6f} {rpy[2]:.6f}"/>'
+    return (
+        f'<origin xyz="{xyz[0]:.6f} {xyz[1]:.6f} {xyz[2]:.6f}" rpy="{rpy[0]:.6f} {rpy[1]:.6f} {rpy[2]:.6f}"/>'
+    )
 
 
 def _geometry(collision: Collision, mesh_file: str | None) -> str:
@@ -56,14 +60,24 @@ def link_inertia(link: Link) -> tuple[float, np.ndarray, np.ndarray]:
     points = np.vstack([m.bounds for m in meshes]) if meshes else np.zeros((2, 3))
     extent = np.maximum(points.max(0) - points.min(0), 0.01)
     centre = (points.max(0) + points.min(0)) / 2
-    inertia = mass / 12 * np.array([extent[1] ** 2 + extent[2] ** 2, extent[0] ** 2 + extent[2] ** 2, extent[0] ** 2 + extent[1] ** 2])
+    inertia = (
+        mass
+        / 12
+        * np.array(
+            [
+                extent[1] ** 2 + extent[2] ** 2,
+                extent[0] ** 2 + extent[2] ** 2,
+                extent[0] ** 2 + extent[1] ** 2,
+            ]
+        )
+    )
     return mass, centre, inertia
 
 
 def _inertia(link: Link) -> str:
     mass, centre, (ix, iy, iz) = link_inertia(link)
     return (
-        f"<inertial>{_origin(centre, (0, 0, 0))}<mass value=\"{mass:.6f}\"/>"
+        f'<inertial>{_origin(centre, (0, 0, 0))}<mass value="{mass:.6f}"/>'
         f'<inertia ixx="{ix:.8f}" ixy="0" ixz="0" iyy="{iy:.8f}" iyz="0" izz="{iz:.8f}"/></inertial>'
     )
 
@@ -108,17 +122,21 @@ def render_files(model: AssetModel, name: str) -> dict[str, str]:
             if collision.kind == "mesh":
                 mesh_file = f"{link.name}_collision_{i}.obj"
                 files[mesh_file] = _obj_text(collision.mesh.convex_hull)
-            parts.append(f"<collision>{_origin(collision.xyz, collision.rpy)}<geometry>{_geometry(collision, mesh_file)}</geometry></collision>")
+            parts.append(
+                f"<collision>{_origin(collision.xyz, collision.rpy)}<geometry>{_geometry(collision, mesh_file)}</geometry></collision>"
+            )
         parts.append(_inertia(link))
         links_xml.append(f'<link name="{link.name}">{"".join(parts)}</link>')
         if link.joint is not None:
             j = link.joint
             joints_xml.append(
                 f'<joint name="{link.name}" type="revolute"><parent link="{j.parent}"/><child link="{link.name}"/>'
-                f"{_origin(j.origin, (0, 0, 0))}<axis xyz=\"{j.axis[0]} {j.axis[1]} {j.axis[2]}\"/>"
+                f'{_origin(j.origin, (0, 0, 0))}<axis xyz="{j.axis[0]} {j.axis[1]} {j.axis[2]}"/>'
                 f'<limit lower="{j.lower}" upper="{j.upper}" effort="0" velocity="10"/><dynamics damping="0.0" friction="0.0"/></joint>'
             )
-    files["model.urdf"] = f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links_xml + joints_xml) + "\n</robot>\n"
+    files["model.urdf"] = (
+        f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links_xml + joints_xml) + "\n</robot>\n"
+    )
     return files
 
 

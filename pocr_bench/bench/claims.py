@@ -19,47 +19,118 @@ from .stats import Estimate, estimate, paired_difference
 class Claim:
     key: str
     text: str
-    better: str          # the side the paper says is higher
+    better: str  # the side the paper says is higher
     worse: str
-    paper: str           # the paper's figures for the corresponding rows
+    paper: str  # the paper's figures for the corresponding rows
     novel: bool = False  # compare the drop under unseen distractors (in-distribution − novel) instead
 
 
 CLAIMS = (
-    Claim("i", "POCR beats its flat counterpart with the same \"what\" (GT masks)", "pocr/gt-effnet", "effnet",
-          "SAM-LIV 79.3 vs LIV 49.3 (pick_up_cup)"),
-    Claim("i", "POCR beats its flat counterpart with the same \"what\" (segmenter masks)", "pocr/felzenszwalb-effnet", "effnet",
-          "SAM-LIV 79.3 vs LIV 49.3 (pick_up_cup)"),
-    Claim("ii", "A pre-trained \"what\" beats no \"what\" under a segmenter's masks", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-none",
-          "SAM-LIV 79.3 vs SAM-None 55.7 (pick_up_cup)"),
-    Claim("ii", "A pre-trained \"what\" beats no \"what\" under GT masks", "pocr/gt-effnet", "pocr/gt-none",
-          "GT-LIV 82.7 vs (no GT-None row)"),
-    Claim("ii", "A pre-trained \"what\" beats Scratch", "pocr/felzenszwalb-effnet", "scratch",
-          "SAM-LIV 79.3 vs Scratch 15.9 (pick_up_cup)"),
-    Claim("ii", "A pre-trained \"what\" beats a slot CNN trained from scratch", "pocr/gt-effnet", "pocr/gt-scratch",
-          "SAM-LIV 79.3 vs SAM-Scratch 32.7 (pick_up_cup)"),
-    Claim("iii", "bbox beats centroid", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-effnet/centroid",
-          "SAM-LIV bbox 79.3 vs centroid 74.0 (pick_up_cup)"),
-    Claim("iii", "centroid beats no location", "pocr/felzenszwalb-effnet/centroid", "pocr/felzenszwalb-effnet/no-loc",
-          "SAM-LIV centroid 74.0 vs -bbox 63.7 (pick_up_cup)"),
-    Claim("iv", "Ground-truth masks ≥ a segmenter's masks (the paper: a small gap)", "pocr/gt-effnet", "pocr/felzenszwalb-effnet",
-          "GT-LIV 82.7 vs SAM-LIV 79.3 (pick_up_cup)"),
-    Claim("v", "Foreground screening matters", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-effnet/no-screen",
-          "SAM-LIV 79.3 with vs 33.0 without screening (pick_up_cup)"),
-    Claim("vi", "POCR degrades less than flat under unseen distractors (drop: in-distribution − novel)", "effnet", "pocr/gt-effnet",
-          "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0", novel=True),
-    Claim("vi", "POCR (segmenter masks) degrades less than flat under unseen distractors", "effnet", "pocr/felzenszwalb-effnet",
-          "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0", novel=True),
+    Claim(
+        "i",
+        'POCR beats its flat counterpart with the same "what" (GT masks)',
+        "pocr/gt-effnet",
+        "effnet",
+        "SAM-LIV 79.3 vs LIV 49.3 (pick_up_cup)",
+    ),
+    Claim(
+        "i",
+        'POCR beats its flat counterpart with the same "what" (segmenter masks)',
+        "pocr/felzenszwalb-effnet",
+        "effnet",
+        "SAM-LIV 79.3 vs LIV 49.3 (pick_up_cup)",
+    ),
+    Claim(
+        "ii",
+        'A pre-trained "what" beats no "what" under a segmenter\'s masks',
+        "pocr/felzenszwalb-effnet",
+        "pocr/felzenszwalb-none",
+        "SAM-LIV 79.3 vs SAM-None 55.7 (pick_up_cup)",
+    ),
+    Claim(
+        "ii",
+        'A pre-trained "what" beats no "what" under GT masks',
+        "pocr/gt-effnet",
+        "pocr/gt-none",
+        "GT-LIV 82.7 vs (no GT-None row)",
+    ),
+    Claim(
+        "ii",
+        'A pre-trained "what" beats Scratch',
+        "pocr/felzenszwalb-effnet",
+        "scratch",
+        "SAM-LIV 79.3 vs Scratch 15.9 (pick_up_cup)",
+    ),
+    Claim(
+        "ii",
+        'A pre-trained "what" beats a slot CNN trained from scratch',
+        "pocr/gt-effnet",
+        "pocr/gt-scratch",
+        "SAM-LIV 79.3 vs SAM-Scratch 32.7 (pick_up_cup)",
+    ),
+    Claim(
+        "iii",
+        "bbox beats centroid",
+        "pocr/felzenszwalb-effnet",
+        "pocr/felzenszwalb-effnet/centroid",
+        "SAM-LIV bbox 79.3 vs centroid 74.0 (pick_up_cup)",
+    ),
+    Claim(
+        "iii",
+        "centroid beats no location",
+        "pocr/felzenszwalb-effnet/centroid",
+        "pocr/felzenszwalb-effnet/no-loc",
+        "SAM-LIV centroid 74.0 vs -bbox 63.7 (pick_up_cup)",
+    ),
+    Claim(
+        "iv",
+        "Ground-truth masks ≥ a segmenter's masks (the paper: a small gap)",
+        "pocr/gt-effnet",
+        "pocr/felzenszwalb-effnet",
+        "GT-LIV 82.7 vs SAM-LIV 79.3 (pick_up_cup)",
+    ),
+    Claim(
+        "v",
+        "Foreground screening matters",
+        "pocr/felzenszwalb-effnet",
+        "pocr/felzenszwalb-effnet/no-screen",
+        "SAM-LIV 79.3 with vs 33.0 without screening (pick_up_cup)",
+    ),
+    Claim(
+        "vi",
+        "POCR degrades less than flat under unseen distractors (drop: in-distribution − novel)",
+        "effnet",
+        "pocr/gt-effnet",
+        "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
+        novel=True,
+    ),
+    Claim(
+        "vi",
+        "POCR (segmenter masks) degrades less than flat under unseen distractors",
+        "effnet",
+        "pocr/felzenszwalb-effnet",
+        "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
+        novel=True,
+    ),
 )
 
 
-def rollouts_by_seed(rows: list[dict], task: str, method: str, key: str = "final_rollouts") -> dict[int, list[int]]:
-    return {r["seed"]: r[key] for r in rows if r["task"] == task and r["method"] == method and r.get("status") == "done" and r.get(key)}
+def rollouts_by_seed(
+    rows: list[dict], task: str, method: str, key: str = "final_rollouts"
+) -> dict[int, list[int]]:
+    return {
+        r["seed"]: r[key]
+        for r in rows
+        if r["task"] == task and r["method"] == method and r.get("status") == "done" and r.get(key)
+    }
 
 
 def _drops(rows, task, method) -> dict[int, list[int]]:
     """Per seed and rollout: in-distribution outcome − novel-distractor outcome (same rollout seeds)."""
-    ins, novel = rollouts_by_seed(rows, task, method), rollouts_by_seed(rows, task, method, "novel_final_rollouts")
+    ins, novel = (
+        rollouts_by_seed(rows, task, method),
+        rollouts_by_seed(rows, task, method, "novel_final_rollouts"),
+    )
     return {s: [a - b for a, b in zip(ins[s], novel[s])] for s in ins if s in novel}
 
 
@@ -86,14 +157,22 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
     out = []
     for claim in CLAIMS:
         for task in sorted({r["task"] for r in rows}):
-            side = (lambda m: _drops(rows, task, m)) if claim.novel else (lambda m: rollouts_by_seed(rows, task, m))
+            side = (
+                (lambda m: _drops(rows, task, m))
+                if claim.novel
+                else (lambda m: rollouts_by_seed(rows, task, m))
+            )
             better, worse = side(claim.better), side(claim.worse)
             if not better or not worse:
                 continue
             difference = paired_difference(better, worse)
             if difference is None:
                 continue
-            out.append(Verdict(claim, task, estimate(list(better.values())), estimate(list(worse.values())), difference))
+            out.append(
+                Verdict(
+                    claim, task, estimate(list(better.values())), estimate(list(worse.values())), difference
+                )
+            )
     return out
 
 
@@ -112,19 +191,36 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for v in verdicts(rows):
-        lines.append(f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | {v.better.percent()} | `{v.claim.worse}` | "
-                     f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |")
+        lines.append(
+            f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | {v.better.percent()} | `{v.claim.worse}` | "
+            f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |"
+        )
     if binding:
-        lines += ["", "## (vii) Binding accuracy near the paper's 94.4 %", "",
-                  "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: objects matched to slots by IoU on each",
-                  "demo's first frame, then checked in every frame). The paper: 94.4 % overall with SAM, 76.5–99.4 % per task.", "",
-                  "| task | where | frames | binding accuracy | FG-ARI |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## (vii) Binding accuracy near the paper's 94.4 %",
+            "",
+            "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: objects matched to slots by IoU on each",
+            "demo's first frame, then checked in every frame). The paper: 94.4 % overall with SAM, 76.5–99.4 % per task.",
+            "",
+            "| task | where | frames | binding accuracy | FG-ARI |",
+            "|---|---|---|---|---|",
+        ]
         for b in binding:
-            lines.append(f"| `{b['task']}` | {b['where']} | {b['frames']} | {100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |")
+            lines.append(
+                f"| `{b['task']}` | {b['where']} | {b['frames']} | {100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
+            )
         weightfree = [b for b in binding if b["where"] != "gt"]
         if weightfree:
             frames = sum(b["frames"] for b in weightfree)
             overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames
-            verdict = "near (within 5 points)" if abs(overall - 0.944) <= 0.05 else ("below" if overall < 0.944 else "above")
-            lines += ["", f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, {verdict} the paper's 94.4 %."]
+            verdict = (
+                "near (within 5 points)"
+                if abs(overall - 0.944) <= 0.05
+                else ("below" if overall < 0.944 else "above")
+            )
+            lines += [
+                "",
+                f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, {verdict} the paper's 94.4 %.",
+            ]
     return "\n".join(lines) + "\n"

@@ -22,9 +22,9 @@ from ..where.pipeline import WhereConfig
 
 @dataclass(frozen=True)
 class DataConfig:
-    demos: int = 20                # demos a run trains on (the demo-count ablation adds others)
-    image_size: int = 128          # camera image side
-    collection_seed: int = 0       # `collect --seed`
+    demos: int = 20  # demos a run trains on (the demo-count ablation adds others)
+    image_size: int = 128  # camera image side
+    collection_seed: int = 0  # `collect --seed`
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    hidden: tuple[int, ...] = (256, 256)   # MLP head widths (the paper: [256, 256])
+    hidden: tuple[int, ...] = (256, 256)  # MLP head widths (the paper: [256, 256])
     attention_width: int = 256
     attention_heads: int = 4
     # Proprioception every policy sees besides its representation, always with the number of
@@ -44,8 +44,8 @@ class PolicyConfig:
     # "pose+gripper" (also the end-effector pose). The pose let rollouts drift off the demos'
     # states: see the README's "Learning stack" section.
     proprio: str = "gripper"
-    scratch_image_size: int = 128          # input side of the CNNs trained from scratch
-    scratch_width: int = 32                # their first layer's channels
+    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
+    scratch_width: int = 32  # their first layer's channels
 
 
 @dataclass(frozen=True)
@@ -57,9 +57,9 @@ class WhatConfig:
 
 @dataclass(frozen=True)
 class EvaluationConfig:
-    every: int = 500               # evaluate every this many gradient steps, and at the end
-    episodes: int = 10             # rollouts of an intermediate evaluation
-    final_episodes: int = 10       # rollouts of the last evaluation (the one the tables' CIs use)
+    every: int = 500  # evaluate every this many gradient steps, and at the end
+    episodes: int = 10  # rollouts of an intermediate evaluation
+    final_episodes: int = 10  # rollouts of the last evaluation (the one the tables' CIs use)
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ class ComputeConfig:
     # Torch threads per run, the same in-process, on local workers and on Ray: a result must
     # not depend on how the run was started (thread counts change floating-point sums).
     threads: int = 1
-    device: str = "cpu"            # "cpu" or "cuda" (training, frozen encoders and the where pipeline)
+    device: str = "cpu"  # "cpu" or "cuda" (training, frozen encoders and the where pipeline)
 
 
 @dataclass(frozen=True)
@@ -91,9 +91,20 @@ class RunConfig:
 
 
 CHOICES = {"policy.proprio": ("gripper", "pose+gripper"), "compute.device": ("cpu", "cuda")}
-POSITIVE = ("data.demos", "data.image_size", "train.steps", "train.batch_size", "policy.attention_width", "policy.attention_heads",
-            "policy.scratch_image_size", "policy.scratch_width", "evaluation.every", "evaluation.episodes", "evaluation.final_episodes",
-            "compute.threads")
+POSITIVE = (
+    "data.demos",
+    "data.image_size",
+    "train.steps",
+    "train.batch_size",
+    "policy.attention_width",
+    "policy.attention_heads",
+    "policy.scratch_image_size",
+    "policy.scratch_width",
+    "evaluation.every",
+    "evaluation.episodes",
+    "evaluation.final_episodes",
+    "compute.threads",
+)
 
 
 def check_config(config: RunConfig) -> None:
@@ -183,8 +194,10 @@ def _replace_leaf(node, path: list[str], text: str, key: str):
     child = getattr(node, head)
     if dataclasses.is_dataclass(child):
         if len(path) == 1:
-            raise UsageError(f"--set {key}: {key} is a group; set one of its keys: {', '.join(f.name for f in dataclasses.fields(child))}")
+            raise UsageError(
+                f"--set {key}: {key} is a group; set one of its keys: {', '.join(f.name for f in dataclasses.fields(child))}"
+            )
         return dataclasses.replace(node, **{head: _replace_leaf(child, path[1:], text, key)})
     if len(path) > 1:
-        raise UsageError(f"--set {key}: {'.'.join(key.split('.')[:-len(path) + 1])} is a value, not a group")
+        raise UsageError(f"--set {key}: {'.'.join(key.split('.')[: -len(path) + 1])} is a value, not a group")
     return dataclasses.replace(node, **{head: _parse(text, hints[head], key)})

@@ -19,18 +19,22 @@ TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no
 @dataclass(frozen=True)
 class Method:
     name: str
-    representation: str          # "slots" | "flat" | "state"
-    what: str                    # a frozen encoder (registry.ENCODERS), one of TRAINED_WHATS, or "poses" (state)
-    where: str = "gt"            # segmenter, for slot methods
+    representation: str  # "slots" | "flat" | "state"
+    what: str  # a frozen encoder (registry.ENCODERS), one of TRAINED_WHATS, or "poses" (state)
+    where: str = "gt"  # segmenter, for slot methods
     location: str = "bbox"
     screening: bool | None = None
-    policy: str = "slot_mlp"     # a policy (registry.POLICIES)
-    paper_row: str = ""          # the row of the paper's tables this method reproduces
+    policy: str = "slot_mlp"  # a policy (registry.POLICIES)
+    paper_row: str = ""  # the row of the paper's tables this method reproduces
 
     @property
     def encoder(self):
         """The registry entry of its frozen encoder; None for a learned "what" or the ceiling."""
-        return ENCODERS.get(self.what) if self.representation in ("slots", "flat") and self.what not in TRAINED_WHATS else None
+        return (
+            ENCODERS.get(self.what)
+            if self.representation in ("slots", "flat") and self.what not in TRAINED_WHATS
+            else None
+        )
 
     def weights(self) -> list[str]:
         """Official checkpoints this method needs, from the registries of its encoder and its
@@ -90,8 +94,17 @@ METHODS: dict[str, Method] = {
         _slots("pocr/sam-liv/centroid", "sam", "liv", location="centroid", paper_row="SAM-LIV (centroid)"),
         _slots("pocr/sam-liv/no-loc", "sam", "liv", location="none", paper_row="SAM-LIV -bbox"),
         _slots("pocr/sam-r3m/no-loc", "sam", "r3m", location="none", paper_row="SAM-R3M -bbox"),
-        _slots("pocr/sam-imagenet/no-loc", "sam", "imagenet", location="none", paper_row="SAM-ImageNet -bbox"),
-        _slots("pocr/sam-scratch/no-loc", "sam", "scratch", location="none", policy="scratch_slots", paper_row="SAM-Scratch -bbox"),
+        _slots(
+            "pocr/sam-imagenet/no-loc", "sam", "imagenet", location="none", paper_row="SAM-ImageNet -bbox"
+        ),
+        _slots(
+            "pocr/sam-scratch/no-loc",
+            "sam",
+            "scratch",
+            location="none",
+            policy="scratch_slots",
+            paper_row="SAM-Scratch -bbox",
+        ),
         _slots("pocr/sam-liv/no-screen", "sam", "liv", screening=False),
         _slots("pocr/sam-liv/attention", "sam", "liv", policy="slot_attention"),
         _slots("pocr/gt-liv", "gt", "liv", paper_row="GT-LIV"),

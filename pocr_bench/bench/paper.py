@@ -7,7 +7,15 @@ paper's row names (``Method.paper_row``) and this benchmark's task names.
 
 from __future__ import annotations
 
-TASKS = ("pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants", "close_box", "close_laptop_lid")
+TASKS = (
+    "pick_up_cup",
+    "put_rubbish_in_bin",
+    "stack_wine",
+    "phone_on_base",
+    "water_plants",
+    "close_box",
+    "close_laptop_lid",
+)
 
 
 def _row(*cells: tuple[float, float]) -> dict[str, tuple[float, float]]:
@@ -17,7 +25,9 @@ def _row(*cells: tuple[float, float]) -> dict[str, tuple[float, float]]:
 # Table II (comparison with prior representations), Table I ("what" ablation) and the appendix
 # tables (bbox vs centroid, without bbox, SAM vs GT masks, BC-RNN).
 RESULTS: dict[str, dict[str, tuple[float, float]]] = {
-    "SAM-LIV": _row((79.3, 0.7), (35.3, 1.8), (54.0, 2.3), (34.7, 3.3), (16.3, 0.9), (96.7, 0.7), (32.7, 1.3)),
+    "SAM-LIV": _row(
+        (79.3, 0.7), (35.3, 1.8), (54.0, 2.3), (34.7, 3.3), (16.3, 0.9), (96.7, 0.7), (32.7, 1.3)
+    ),
     "LIV": _row((49.3, 1.9), (21.9, 0.8), (24.0, 5.0), (18.7, 2.4), (4.0, 1.2), (86.0, 5.3), (35.3, 1.8)),
     "R3M": _row((52.3, 1.5), (20.7, 1.8), (40.0, 2.0), (27.3, 2.4), (8.0, 2.0), (85.3, 1.3), (31.3, 1.3)),
     "ImageNet": _row((14.0, 1.2), (6.7, 0.7), (11.3, 2.4), (7.3, 1.3), (7.3, 0.7), (58.7, 1.3), (30.0, 2.0)),

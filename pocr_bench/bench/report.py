@@ -30,7 +30,13 @@ from ..learn.attribution import KINDS
 from . import paper
 from .methods import METHODS, get_method
 
-ABLATIONS = {"what": "\"what\" encoder", "location": "slot location", "where": "\"where\" masks", "screening": "foreground screening", "policy": "policy"}
+ABLATIONS = {
+    "what": '"what" encoder',
+    "location": "slot location",
+    "where": '"where" masks',
+    "screening": "foreground screening",
+    "policy": "policy",
+}
 
 
 def _mean_se(values) -> str:
@@ -53,16 +59,27 @@ def _estimate_cell(rollouts) -> str:
 def results_frame(rows: list[dict]) -> pd.DataFrame:
     records = []
     for r in rows:
-        records.append({
-            "task": r["task"], "method": r["method"], "seed": r["seed"], "demos": r.get("demos"), "status": r["status"],
-            "max_success": r.get("max_success"), "final_success": r.get("final_success"),
-            "novel_max_success": r.get("novel_max_success"), "novel_final_success": r.get("novel_final_success"), "reason": r.get("reason", ""),
-            "final_rollouts": r.get("final_rollouts"), "novel_final_rollouts": r.get("novel_final_rollouts"),
-            "first_keyframe_error_m": r.get("first_keyframe_error_m"),
-            "train_eval_s": (r.get("timings") or {}).get("train_eval_s"), "encode_s": (r.get("timings") or {}).get("encode_s"),
-            "config_hash": r["config_hash"],
-            **{f"failures_{kind}": (r.get("attribution") or {}).get(kind) for kind in KINDS},
-        })
+        records.append(
+            {
+                "task": r["task"],
+                "method": r["method"],
+                "seed": r["seed"],
+                "demos": r.get("demos"),
+                "status": r["status"],
+                "max_success": r.get("max_success"),
+                "final_success": r.get("final_success"),
+                "novel_max_success": r.get("novel_max_success"),
+                "novel_final_success": r.get("novel_final_success"),
+                "reason": r.get("reason", ""),
+                "final_rollouts": r.get("final_rollouts"),
+                "novel_final_rollouts": r.get("novel_final_rollouts"),
+                "first_keyframe_error_m": r.get("first_keyframe_error_m"),
+                "train_eval_s": (r.get("timings") or {}).get("train_eval_s"),
+                "encode_s": (r.get("timings") or {}).get("encode_s"),
+                "config_hash": r["config_hash"],
+                **{f"failures_{kind}": (r.get("attribution") or {}).get(kind) for kind in KINDS},
+            }
+        )
     return pd.DataFrame.from_records(records)
 
 
@@ -72,13 +89,17 @@ def _ordered(names, order: list[str]) -> list[str]:
     return sorted(names, key=lambda n: (order.index(n) if n in order else len(order), n))
 
 
-def success_table(frame: pd.DataFrame, column: str = "max_success", methods=None, with_paper: bool = True) -> pd.DataFrame:
+def success_table(
+    frame: pd.DataFrame, column: str = "max_success", methods=None, with_paper: bool = True
+) -> pd.DataFrame:
     """Methods x tasks, mean ± s.e. (of a ``*_rollouts`` column: with its bootstrap CI); skipped
     methods say why; the paper's numbers beside ours."""
     methods = _ordered(frame.method if methods is None else methods, list(METHODS))
     tasks = _ordered(frame.task, [*paper.TASKS, "pick_up_cup_novel_distractors"])
     done = frame[frame.status == "done"]
-    cells = done.groupby(["method", "task"])[column].apply(_estimate_cell if column.endswith("_rollouts") else _mean_se)
+    cells = done.groupby(["method", "task"])[column].apply(
+        _estimate_cell if column.endswith("_rollouts") else _mean_se
+    )
     table = pd.DataFrame(index=pd.Index(methods, name="method"))
     for task in tasks:
         table[task] = [cells.get((m, task), "") for m in methods]
@@ -107,11 +128,22 @@ def markdown(table: pd.DataFrame) -> str:
 def _group_name(attribute: str, names: list[str]) -> str:
     """What the methods of an ablation group share, e.g. 'GT masks, bbox, slot_mlp'."""
     method = get_method(names[0])
-    shared = {"where": f"{method.where} masks", "what": f"\"what\" {method.what}", "location": method.location,
-              "screening": f"screening {method.screening}", "policy": method.policy}
+    shared = {
+        "where": f"{method.where} masks",
+        "what": f'"what" {method.what}',
+        "location": method.location,
+        "screening": f"screening {method.screening}",
+        "policy": method.policy,
+    }
     if method.representation != "slots":
-        shared = {"what": f"{method.representation} \"what\" {method.what}", "representation": method.representation, "policy": method.policy}
-    return ", ".join(v for k, v in shared.items() if k != attribute and not (k == "screening" and method.screening is None))
+        shared = {
+            "what": f'{method.representation} "what" {method.what}',
+            "representation": method.representation,
+            "policy": method.policy,
+        }
+    return ", ".join(
+        v for k, v in shared.items() if k != attribute and not (k == "screening" and method.screening is None)
+    )
 
 
 def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
@@ -121,7 +153,9 @@ def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
         buckets: dict[str, list[str]] = {}
         for name in methods:
             fields = asdict(get_method(name))
-            key = json.dumps({k: v for k, v in fields.items() if k not in (attribute, "name", "paper_row")}, sort_keys=True)
+            key = json.dumps(
+                {k: v for k, v in fields.items() if k not in (attribute, "name", "paper_row")}, sort_keys=True
+            )
             buckets.setdefault(key, []).append(name)
         found = [names for names in buckets.values() if len(names) > 1]
         if found:
@@ -152,7 +186,9 @@ def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
         for method, part in curve[curve.task == task].groupby("method", sort=False):
             part = part.sort_values("demos")
             ax.plot(part.demos, 100 * part["mean"], marker="o", label=method)
-            ax.fill_between(part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2)
+            ax.fill_between(
+                part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2
+            )
         ax.set(title=task, xlabel="demonstrations", ylabel="success (%)", ylim=(-2, 102))
         ax.grid(alpha=0.3)
     axes[0][-1].legend(fontsize=8)
@@ -162,7 +198,13 @@ def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
-def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, manifest: dict | None = None, binding: list[dict] | None = None) -> dict[str, Path]:
+def write_reports(
+    rows: list[dict],
+    directory: str | os.PathLike,
+    title: str,
+    manifest: dict | None = None,
+    binding: list[dict] | None = None,
+) -> dict[str, Path]:
     """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims table."""
     from .claims import claims_markdown, verdicts
 
@@ -173,42 +215,89 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
     main = frame if main_demos is None else frame[frame.demos.isna() | (frame.demos == main_demos)]
     headline = success_table(main, "final_rollouts")
     table = success_table(main)
-    paths = {"csv": directory / "results.csv", "markdown": directory / "results.md", "latex": directory / "results.tex", "rows": directory / "rows.json"}
-    write_text_atomic(paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False))
+    paths = {
+        "csv": directory / "results.csv",
+        "markdown": directory / "results.md",
+        "latex": directory / "results.tex",
+        "rows": directory / "rows.json",
+    }
+    write_text_atomic(
+        paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False)
+    )
     demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
     rollouts = sorted({len(r) for r in main.final_rollouts if isinstance(r, list)})
-    text = [f"# {title}", "", f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
-            f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) [95 % stratified-bootstrap CI]. "
-            "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
-            "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.", "",
-            markdown(headline)]
+    text = [
+        f"# {title}",
+        "",
+        f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
+        f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) [95 % stratified-bootstrap CI]. "
+        "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
+        "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.",
+        "",
+        markdown(headline),
+    ]
     notes = skipped_notes(main)
     if notes:
-        text += ["", "Skipped for missing checkpoints (`pocr-bench weights list` shows them all):", "", *notes]
-    text += ["", "## The maximum during training (the paper's protocol)", "",
-             "The maximum each seed reaches over the evaluations during training, mean ± s.e. over seeds. Earlier evaluations "
-             "may use fewer rollouts than the final one, so this maximum is biased upwards.", "", markdown(table)]
+        text += [
+            "",
+            "Skipped for missing checkpoints (`pocr-bench weights list` shows them all):",
+            "",
+            *notes,
+        ]
+    text += [
+        "",
+        "## The maximum during training (the paper's protocol)",
+        "",
+        "The maximum each seed reaches over the evaluations during training, mean ± s.e. over seeds. Earlier evaluations "
+        "may use fewer rollouts than the final one, so this maximum is biased upwards.",
+        "",
+        markdown(table),
+    ]
     latex = [headline.to_latex(escape=True), table.to_latex(escape=True)]
     for attribute, groups in ablation_groups(list(dict.fromkeys(main.method))).items():
         for names in groups:
             ablation = success_table(main, "final_rollouts", methods=names)
-            if (ablation.drop(columns=[c for c in ablation.columns if c.endswith("(paper)")]) == "").all(axis=None):
+            if (ablation.drop(columns=[c for c in ablation.columns if c.endswith("(paper)")]) == "").all(
+                axis=None
+            ):
                 continue
-            text += ["", f"## Ablation: {ABLATIONS[attribute]} ({_group_name(attribute, names)})", "", markdown(ablation)]
+            text += [
+                "",
+                f"## Ablation: {ABLATIONS[attribute]} ({_group_name(attribute, names)})",
+                "",
+                markdown(ablation),
+            ]
             latex.append(ablation.to_latex(escape=True))
     if main.novel_max_success.notna().any():
         done = main[(main.status == "done") & main.novel_max_success.notna()]
         for task, part in done.groupby("task"):
-            pairs = part.groupby("method", sort=False).agg(in_distribution=("final_rollouts", _estimate_cell), novel_distractors=("novel_final_rollouts", _estimate_cell))
-            text += ["", f"## {task}: in distribution vs unseen carrot and banana distractors", "", markdown(pairs)]
+            pairs = part.groupby("method", sort=False).agg(
+                in_distribution=("final_rollouts", _estimate_cell),
+                novel_distractors=("novel_final_rollouts", _estimate_cell),
+            )
+            text += [
+                "",
+                f"## {task}: in distribution vs unseen carrot and banana distractors",
+                "",
+                markdown(pairs),
+            ]
     attributed = main[(main.status == "done") & main[f"failures_{KINDS[0]}"].notna()]
     if len(attributed):
-        counts = attributed.groupby(["task", "method"], sort=False)[[f"failures_{k}" for k in KINDS]].sum().astype(int)
+        counts = (
+            attributed.groupby(["task", "method"], sort=False)[[f"failures_{k}" for k in KINDS]]
+            .sum()
+            .astype(int)
+        )
         counts.columns = [k.replace("_", " ") for k in KINDS]
-        text += ["", "## Why the slot policies failed (final evaluation, all seeds)", "",
-                 "Each failed rollout, classified from ground-truth masks step by step: a task object in no slot (segmentation "
-                 "miss), in another object's slot (binding error), or every task object in its own slot throughout (policy error).",
-                 "", markdown(counts)]
+        text += [
+            "",
+            "## Why the slot policies failed (final evaluation, all seeds)",
+            "",
+            "Each failed rollout, classified from ground-truth masks step by step: a task object in no slot (segmentation "
+            "miss), in another object's slot (binding error), or every task object in its own slot throughout (policy error).",
+            "",
+            markdown(counts),
+        ]
     curve = demo_curve(frame)
     done_rows = frame[frame.status == "done"].dropna(subset=["demos"])
     if len(curve):
@@ -216,14 +305,28 @@ def write_reports(rows: list[dict], directory: str | os.PathLike, title: str, ma
         directory.mkdir(parents=True, exist_ok=True)
         plot_demo_curve(curve, paths["demos_plot"])
         cells = done_rows.groupby(["task", "method", "demos"]).max_success.apply(_mean_se).reset_index()
-        cells = cells.set_index(["task", "method"]).loc[curve.set_index(["task", "method"]).index.unique()].reset_index()
+        cells = (
+            cells.set_index(["task", "method"])
+            .loc[curve.set_index(["task", "method"]).index.unique()]
+            .reset_index()
+        )
         shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
         shown.columns = [f"{int(c)} demos" for c in shown.columns]
-        text += ["", "## Success vs number of demos", "", f"![success vs demos]({paths['demos_plot'].name})", "", markdown(shown)]
+        text += [
+            "",
+            "## Success vs number of demos",
+            "",
+            f"![success vs demos]({paths['demos_plot'].name})",
+            "",
+            markdown(shown),
+        ]
     if verdicts(rows) or binding:
         paths["claims"] = directory / "claims.md"
         write_text_atomic(paths["claims"], claims_markdown(rows, binding))
-        text += ["", f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name})."]
+        text += [
+            "",
+            f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
+        ]
     if manifest is not None:
         paths["manifest"] = directory / "manifest.json"
         write_text_atomic(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")

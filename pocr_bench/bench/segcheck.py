@@ -15,12 +15,21 @@ import numpy as np
 
 from ..demos.reader import read_demos
 from ..io import file_digest
-from ..where.metrics import fg_ari, labels_from_masks, reference_assignment, slot_errors, slot_objects_of, visible_objects
+from ..where.metrics import (
+    fg_ari,
+    labels_from_masks,
+    reference_assignment,
+    slot_errors,
+    slot_objects_of,
+    visible_objects,
+)
 from ..where.pipeline import WhereConfig, WherePipeline, make_segmenter
 from ..where.screening import background_model_for
 
 
-def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None) -> dict:
+def run_segcheck(
+    data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None
+) -> dict:
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
     errors, visible)`` sees every frame, with the frame's
     :func:`~pocr_bench.where.metrics.slot_errors` and how many counted objects were visible.
@@ -39,7 +48,9 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
     descriptor, featurize = dense_featurizer(config.feature_stride, weights_dir)
     background, background_path = (None, None)
     if config.screens:
-        background, background_path = background_model_for(task, demos, featurize, cache_dir(), f"{descriptor}-{file_digest(data)}")
+        background, background_path = background_model_for(
+            task, demos, featurize, cache_dir(), f"{descriptor}-{file_digest(data)}"
+        )
     segmenter = make_segmenter(config, robot_id, weights_dir)
     pipeline = WherePipeline(config, segmenter, featurize, background, demos[0].rgb[0], demos[0].seg[0])
     counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
@@ -52,8 +63,12 @@ def run_segcheck(data: str | Path, where: str, max_demos: int | None = None, wei
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
             frame = pipeline(rgb, seg)
             if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
-                expected = slot_objects_of(reference_assignment(seg, frame.binding.masks, counted_ids), pipeline.num_slots)
-            errors = slot_errors(seg, frame.binding.masks, expected, counted_ids, min_iou=0.0, min_pixels=config.min_area)
+                expected = slot_objects_of(
+                    reference_assignment(seg, frame.binding.masks, counted_ids), pipeline.num_slots
+                )
+            errors = slot_errors(
+                seg, frame.binding.masks, expected, counted_ids, min_iou=0.0, min_pixels=config.min_area
+            )
             visible = len(visible_objects(seg, counted_ids, config.min_area))
             counted += visible
             correct += visible - len(errors)
@@ -103,5 +118,7 @@ def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None)
 def format_table(reports: list[dict]) -> str:
     lines = [f"{'task':32s} {'where':13s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}"]
     for r in reports:
-        lines.append(f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} {r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%")
+        lines.append(
+            f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} {r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%"
+        )
     return "\n".join(lines)

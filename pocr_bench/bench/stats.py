@@ -24,11 +24,11 @@ CONFIDENCE = 0.95
 @dataclass(frozen=True)
 class Estimate:
     mean: float
-    se: float          # standard error over seeds (0 with one seed)
-    low: float         # 95 % CI
+    se: float  # standard error over seeds (0 with one seed)
+    low: float  # 95 % CI
     high: float
     seeds: int
-    rollouts: int      # per seed
+    rollouts: int  # per seed
     seed_means: tuple[float, ...] = ()
 
     def percent(self) -> str:
@@ -55,10 +55,19 @@ def estimate(per_seed: list[list[float]]) -> Estimate:
     else:
         from scipy.stats import bootstrap
 
-        result = bootstrap(samples, _mean_of_means, n_resamples=RESAMPLES, confidence_level=CONFIDENCE, method="percentile",
-                           vectorized=True, rng=np.random.default_rng(0))
+        result = bootstrap(
+            samples,
+            _mean_of_means,
+            n_resamples=RESAMPLES,
+            confidence_level=CONFIDENCE,
+            method="percentile",
+            vectorized=True,
+            rng=np.random.default_rng(0),
+        )
         low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
-    return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples), tuple(float(m) for m in means))
+    return Estimate(
+        mean, se, low, high, len(samples), min(len(s) for s in samples), tuple(float(m) for m in means)
+    )
 
 
 def paired_difference(a: dict[int, list[int]], b: dict[int, list[int]]) -> Estimate | None:
@@ -66,7 +75,7 @@ def paired_difference(a: dict[int, list[int]], b: dict[int, list[int]]) -> Estim
     None when they share no seed."""
     shared = sorted(set(a) & set(b))
     pairs = [(np.asarray(a[s], float), np.asarray(b[s], float)) for s in shared]
-    pairs = [(x[:len(y)], y[:len(x)]) for x, y in pairs]  # the common prefix of the same rollout seeds
+    pairs = [(x[: len(y)], y[: len(x)]) for x, y in pairs]  # the common prefix of the same rollout seeds
     if not pairs:
         return None
     return estimate([x - y for x, y in pairs])

@@ -28,7 +28,6 @@ if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help
     import numpy as np
 
 
-
 @dataclass(frozen=True)
 class Preset:
     """A sweep: which tasks, methods and seeds, and the one configuration every run shares."""
@@ -41,53 +40,121 @@ class Preset:
     demo_counts: tuple[int, ...] = ()
     demo_methods: tuple[str, ...] = ()
     demo_tasks: tuple[str, ...] = ()
-    gpus_per_job: float = 0.0      # requested from Ray per run
+    gpus_per_job: float = 0.0  # requested from Ray per run
 
     @property
     def collected_demos(self) -> int:
         return max((self.config.data.demos, *self.demo_counts))
 
 
-def _config(demos, steps, every, episodes, final_episodes, scratch_image_size=128, scratch_width=32, device="cpu") -> RunConfig:
+def _config(
+    demos, steps, every, episodes, final_episodes, scratch_image_size=128, scratch_width=32, device="cpu"
+) -> RunConfig:
     return RunConfig(
-        data=DataConfig(demos=demos), train=TrainConfig(steps=steps),
+        data=DataConfig(demos=demos),
+        train=TrainConfig(steps=steps),
         policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
-        evaluation=EvaluationConfig(every=every, episodes=episodes, final_episodes=final_episodes), compute=ComputeConfig(device=device),
+        evaluation=EvaluationConfig(every=every, episodes=episodes, final_episodes=final_episodes),
+        compute=ComputeConfig(device=device),
     )
 
 
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
 PAPER_ROWS = ("pocr/sam-liv", "liv")
 PRESETS = {
-    "smoke": Preset(("pick_up_cup",), ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"), (0,),
-                    _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8)),
+    "smoke": Preset(
+        ("pick_up_cup",),
+        ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"),
+        (0,),
+        _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8),
+    ),
     # Sized for under 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's
     # protocol. One task, the one that separates the representations (with the unseen-distractor
     # evaluation); 25 demos, where the `state` ceiling already reaches about 85 %.
     "default": Preset(
         ("pick_up_cup",),
-        ("state", "pocr/gt-effnet", "pocr/gt-none", "pocr/felzenszwalb-effnet", "effnet", "scratch", "vima/gt", *PAPER_ROWS), (0,),
+        (
+            "state",
+            "pocr/gt-effnet",
+            "pocr/gt-none",
+            "pocr/felzenszwalb-effnet",
+            "effnet",
+            "scratch",
+            "vima/gt",
+            *PAPER_ROWS,
+        ),
+        (0,),
         _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8),
-        demo_counts=(10,), demo_methods=("state", "pocr/gt-effnet"), demo_tasks=("pick_up_cup",),
+        demo_counts=(10,),
+        demo_methods=("state", "pocr/gt-effnet"),
+        demo_tasks=("pick_up_cup",),
     ),
     # The comparison at this machine's scale: the paper's 100 demos, 3 seeds, 50 final rollouts.
     # VIMA-GT is left out to fit 2 hours on 2 cores (its crop CNN trains at about 12 steps/s on
     # one thread); the `default` run has it.
     "study": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "close_box"),
-        ("state", "pocr/gt-effnet", "pocr/felzenszwalb-effnet", "pocr/felzenszwalb-effnet/no-screen", "pocr/felzenszwalb-none",
-         "pocr/felzenszwalb-effnet/centroid", "pocr/felzenszwalb-effnet/no-loc", "pocr/gt-none", "effnet", "scratch",
-         "pocr/sam-liv", "pocr/sam-none", "pocr/gt-liv", "liv", "r3m", "imagenet"),
-        (0, 1, 2), _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
+        (
+            "state",
+            "pocr/gt-effnet",
+            "pocr/felzenszwalb-effnet",
+            "pocr/felzenszwalb-effnet/no-screen",
+            "pocr/felzenszwalb-none",
+            "pocr/felzenszwalb-effnet/centroid",
+            "pocr/felzenszwalb-effnet/no-loc",
+            "pocr/gt-none",
+            "effnet",
+            "scratch",
+            "pocr/sam-liv",
+            "pocr/sam-none",
+            "pocr/gt-liv",
+            "liv",
+            "r3m",
+            "imagenet",
+        ),
+        (0, 1, 2),
+        _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
     ),
     "paper": Preset(
-        ("pick_up_cup", "put_rubbish_in_bin", "stack_wine", "phone_on_base", "water_plants", "close_box", "close_laptop_lid"),
-        ("state", "pocr/sam-liv", "pocr/sam-r3m", "pocr/sam-imagenet", "pocr/sam-scratch", "pocr/sam-none", "pocr/sam-none/centroid",
-         "pocr/sam-liv/centroid", "pocr/sam-liv/no-loc", "pocr/sam-r3m/no-loc", "pocr/sam-imagenet/no-loc", "pocr/sam-scratch/no-loc",
-         "pocr/sam-liv/no-screen", "pocr/gt-liv", "liv", "r3m", "imagenet", "scratch", "vima/gt",
-         "pocr/sam-liv/rnn", "liv/rnn", "r3m/rnn", "imagenet/rnn"),
-        (0, 1, 2), _config(100, 250_000, 25_000, 100, 100, device="cuda"),
-        demo_counts=(10, 25, 50), demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"), demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
+        (
+            "pick_up_cup",
+            "put_rubbish_in_bin",
+            "stack_wine",
+            "phone_on_base",
+            "water_plants",
+            "close_box",
+            "close_laptop_lid",
+        ),
+        (
+            "state",
+            "pocr/sam-liv",
+            "pocr/sam-r3m",
+            "pocr/sam-imagenet",
+            "pocr/sam-scratch",
+            "pocr/sam-none",
+            "pocr/sam-none/centroid",
+            "pocr/sam-liv/centroid",
+            "pocr/sam-liv/no-loc",
+            "pocr/sam-r3m/no-loc",
+            "pocr/sam-imagenet/no-loc",
+            "pocr/sam-scratch/no-loc",
+            "pocr/sam-liv/no-screen",
+            "pocr/gt-liv",
+            "liv",
+            "r3m",
+            "imagenet",
+            "scratch",
+            "vima/gt",
+            "pocr/sam-liv/rnn",
+            "liv/rnn",
+            "r3m/rnn",
+            "imagenet/rnn",
+        ),
+        (0, 1, 2),
+        _config(100, 250_000, 25_000, 100, 100, device="cuda"),
+        demo_counts=(10, 25, 50),
+        demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"),
+        demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
         gpus_per_job=0.25,
     ),
 }
@@ -105,20 +172,39 @@ def jobs_of(preset: Preset) -> list[Job]:
     demos = preset.config.data.demos
     # Seed by seed: a sweep stopped early has every method on every task with the same seeds.
     jobs = [Job(t, m, s, demos) for s in preset.seeds for t in preset.tasks for m in preset.methods]
-    jobs += [Job(t, m, s, n) for t in preset.demo_tasks for m in preset.demo_methods for s in preset.seeds for n in preset.demo_counts if n != demos]
+    jobs += [
+        Job(t, m, s, n)
+        for t in preset.demo_tasks
+        for m in preset.demo_methods
+        for s in preset.seeds
+        for n in preset.demo_counts
+        if n != demos
+    ]
     return jobs
 
 
 def config_hash(config: RunConfig, job: Job) -> str:
     """What a run's result depends on: the whole configuration tree, the job and the method. The
     lists of jobs are left out, so adding a method or a seed redoes no finished run."""
-    text = json.dumps({"config": config.to_dict(), "job": asdict(job), "method": asdict(get_method(job.method))}, sort_keys=True)
+    text = json.dumps(
+        {"config": config.to_dict(), "job": asdict(job), "method": asdict(get_method(job.method))},
+        sort_keys=True,
+    )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def git_commit() -> str:
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent, timeout=10).stdout.strip() or "unknown"
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).parent,
+                timeout=10,
+            ).stdout.strip()
+            or "unknown"
+        )
     except (OSError, subprocess.SubprocessError):
         return "unknown"
 
@@ -131,14 +217,21 @@ def task_label(task: str) -> str:
 
 
 def row_path(out: Path, job: Job) -> Path:
-    return out / "rows" / f"{task_label(job.task)}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
+    return (
+        out
+        / "rows"
+        / f"{task_label(job.task)}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
+    )
 
 
 def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, str]]:
     """sha256 of every checkpoint file the method uses (the embedded EfficientNet included)."""
     from ..what import weights
 
-    names = [*method.weights(), *(["effnet"] if method.representation == "slots" or method.what == "effnet" else [])]  # slots: dense descriptors
+    names = [
+        *method.weights(),
+        *(["effnet"] if method.representation == "slots" or method.what == "effnet" else []),
+    ]  # slots: dense descriptors
     return {name: weights.checkpoint_digests(name, weights_dir) for name in names}
 
 
@@ -150,7 +243,9 @@ def missing_weights(method: Method, weights_dir=None) -> list[str]:
         entry = weights.get(name)
         for file in entry.files:
             path = weights.file_path(entry, file, weights_dir)
-            if file.required and not path.is_file():  # an optional side file (LIV's config.yaml) is not needed
+            if (
+                file.required and not path.is_file()
+            ):  # an optional side file (LIV's config.yaml) is not needed
                 missing.append(f"{path} ({weights.how_to_get(name, path)})")
                 break
     return missing
@@ -162,11 +257,20 @@ def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
     path = out / "demos" / f"{task_label(task)}.h5"
     if not path.is_file():
         data = preset.config.data
-        collect(task, preset.collected_demos, seed=data.collection_seed, out_dir=path.parent, image_size=data.image_size, progress=False)
+        collect(
+            task,
+            preset.collected_demos,
+            seed=data.collection_seed,
+            out_dir=path.parent,
+            image_size=data.image_size,
+            progress=False,
+        )
     return path
 
 
-def _representation(method: Method, config: RunConfig, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
+def _representation(
+    method: Method, config: RunConfig, task: str, data: Path, demos: tuple, cache: Path, weights_dir
+):
     """Per-frame arrays of every stored frame (cached) and the observer that makes them online;
     ``demos`` is the file, already read."""
     import numpy as np
@@ -179,18 +283,24 @@ def _representation(method: Method, config: RunConfig, task: str, data: Path, de
     proprio = config.policy.proprio
     if method.representation == "state":
         spec = load_task(task)
-        features = state_features(np.concatenate([d.object_poses for d in demos[1]]), randomised_headings(spec))
+        features = state_features(
+            np.concatenate([d.object_poses for d in demos[1]]), randomised_headings(spec)
+        )
         return {"features": features}, Observer(method, proprio_kind=proprio, state_task=spec)
     if method.representation == "slots":
         where = replace(config.where, segmenter=method.where, screening=method.screening)
-        dataset = SlotDataset(data, SlotConfig(where, method.what, method.location), cache, weights_dir, demos)
+        dataset = SlotDataset(
+            data, SlotConfig(where, method.what, method.location), cache, weights_dir, demos
+        )
         return dataset.load(), Observer(method, representation=dataset.representation, proprio_kind=proprio)
     if method.what == "scratch":
         return {}, Observer(method, proprio_kind=proprio)
     from ..what import build_encoder
 
     encoder = build_encoder(method.what, weights_dir, config.compute.device)
-    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(method, encoder=encoder, proprio_kind=proprio)
+    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(
+        method, encoder=encoder, proprio_kind=proprio
+    )
 
 
 @dataclass
@@ -204,7 +314,9 @@ class TrainingFrames:
     is_keyframe: "np.ndarray"
 
     @classmethod
-    def of(cls, method: Method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0) -> "TrainingFrames":
+    def of(
+        cls, method: Method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0
+    ) -> "TrainingFrames":
         """Episodes ``first`` .. ``first + count - 1`` of the file (``arrays``: its encoded frames)."""
         import numpy as np
 
@@ -218,7 +330,14 @@ class TrainingFrames:
 
         arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
         is_keyframe = stored("is_keyframe")
-        inputs = policy_inputs(method, arrays, stored("rgb"), stored("proprio"), keyframes_done(episode[keep], is_keyframe), config.policy.proprio)
+        inputs = policy_inputs(
+            method,
+            arrays,
+            stored("rgb"),
+            stored("proprio"),
+            keyframes_done(episode[keep], is_keyframe),
+            config.policy.proprio,
+        )
         return cls(inputs, stored("actions"), episode[keep], is_keyframe)
 
 
@@ -246,9 +365,13 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
     wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
     for key, value in wanted.items():
         if found[key] is None or str(found[key]) != str(value):
-            raise UsageError(f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: delete the file (it is collected again) or use another --out")
+            raise UsageError(
+                f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: delete the file (it is collected again) or use another --out"
+            )
     if stored < job.demos:
-        raise UsageError(f"{path} holds {stored} demos, but this run trains on {job.demos}: delete the file (it is collected again) or use another --out")
+        raise UsageError(
+            f"{path} holds {stored} demos, but this run trains on {job.demos}: delete the file (it is collected again) or use another --out"
+        )
 
 
 def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:
@@ -268,8 +391,14 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     config = preset.config
     method = get_method(job.method)
     row = {
-        "task": job.task, "method": method.name, "seed": job.seed, "demos": job.demos, "config": config.to_dict(),
-        "config_hash": config_hash(config, job), "versions": package_versions() | {"torch": torch.__version__}, "commit": git_commit(),
+        "task": job.task,
+        "method": method.name,
+        "seed": job.seed,
+        "demos": job.demos,
+        "config": config.to_dict(),
+        "config_hash": config_hash(config, job),
+        "versions": package_versions() | {"torch": torch.__version__},
+        "commit": git_commit(),
     }
     missing = missing_weights(method, weights_dir)
     if missing:
@@ -293,10 +422,12 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     timings["encode_s"] = time.perf_counter() - start
     frames = TrainingFrames.of(method, config, read[1], arrays, job.demos)
 
-    steps = keyframe_budget(read[1][:job.demos])  # the demos the policy learnt from
+    steps = keyframe_budget(read[1][: job.demos])  # the demos the policy learnt from
     variant = generalisation_variant(task_label(job.task))
-    envs = {name: make_env(with_keyframe_budget(name, steps), image_size=config.data.image_size)
-            for name in [job.task] + ([variant] if variant else [])}
+    envs = {
+        name: make_env(with_keyframe_budget(name, steps), image_size=config.data.image_size)
+        for name in [job.task] + ([variant] if variant else [])
+    }
     every, steps = config.evaluation.every, config.train.steps
     evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
     evaluated, novel_curve, final = 0, [], {}
@@ -320,8 +451,21 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
                 novel_curve.append(result.success_rate)
         return success
 
-    _, result = train(method.policy, frames.inputs, frames.actions, config.train, job.seed, evaluate_policy, every, frames.episodes, frames.is_keyframe,
-                      config.policy, method.frozen_dim, config.what.pca_dims, config.compute.device)
+    _, result = train(
+        method.policy,
+        frames.inputs,
+        frames.actions,
+        config.train,
+        job.seed,
+        evaluate_policy,
+        every,
+        frames.episodes,
+        frames.is_keyframe,
+        config.policy,
+        method.frozen_dim,
+        config.what.pca_dims,
+        config.compute.device,
+    )
     for env in envs.values():
         env.close()
     timings["train_eval_s"] = result.seconds
@@ -342,8 +486,13 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         row["attribution"] = main.attribution_counts()
     if variant:
         novel = final[variant]
-        row |= {"novel_task": variant, "novel_curve": novel_curve, "novel_max_success": max(novel_curve),
-                "novel_final_success": novel_curve[-1], "novel_final_rollouts": [int(s) for s in novel.successes]}
+        row |= {
+            "novel_task": variant,
+            "novel_curve": novel_curve,
+            "novel_max_success": max(novel_curve),
+            "novel_final_success": novel_curve[-1],
+            "novel_final_rollouts": [int(s) for s in novel.successes],
+        }
         if method.representation == "slots":
             row["novel_attribution"] = novel.attribution_counts()
     write_json_atomic(row_path(out, job), row)
@@ -379,10 +528,19 @@ def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overr
     if preset_name not in PRESETS:
         raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
     preset = PRESETS[preset_name]
-    preset = replace(preset, tasks=tuple(tasks or preset.tasks), methods=tuple(methods or preset.methods),
-                     seeds=tuple(preset.seeds if seeds is None else seeds), config=with_overrides(preset.config, overrides))
+    preset = replace(
+        preset,
+        tasks=tuple(tasks or preset.tasks),
+        methods=tuple(methods or preset.methods),
+        seeds=tuple(preset.seeds if seeds is None else seeds),
+        config=with_overrides(preset.config, overrides),
+    )
     if tasks or methods:  # an explicit selection narrows the demo-count ablation too
-        preset = replace(preset, demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks), demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods))
+        preset = replace(
+            preset,
+            demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks),
+            demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods),
+        )
     return preset
 
 
@@ -406,8 +564,17 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
     return row
 
 
-def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, progress: bool = True,
-              executor: str = "local", address: str | None = None, rerun_episodes: int = 0, report_only: bool = False) -> list[dict]:
+def run_sweep(
+    preset: Preset,
+    out: Path,
+    workers: int = 1,
+    weights_dir=None,
+    progress: bool = True,
+    executor: str = "local",
+    address: str | None = None,
+    rerun_episodes: int = 0,
+    report_only: bool = False,
+) -> list[dict]:
     """Every job of the preset that has no finished row yet, on local worker processes or a Ray
     cluster; returns all rows, finished before or now. ``report_only``: run nothing, return the
     finished rows (the tables of a sweep still under way, or stopped early)."""
@@ -421,7 +588,9 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
         import torch
 
         if not torch.cuda.is_available():
-            raise UsageError("compute.device = cuda, but torch sees no CUDA device here: add --set compute.device=cpu (or run where a GPU is)")
+            raise UsageError(
+                "compute.device = cuda, but torch sees no CUDA device here: add --set compute.device=cpu (or run where a GPU is)"
+            )
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
@@ -429,22 +598,37 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
     out = Path(out)
     pending, rows = [], []
     for job in jobs_of(preset):
-        row = finished_row(row_path(out, job), config_hash(preset.config, job), get_method(job.method), weights_dir)
+        row = finished_row(
+            row_path(out, job), config_hash(preset.config, job), get_method(job.method), weights_dir
+        )
         if row is not None:
             rows.append(row)
         else:
             pending.append((preset, job, out, weights_dir, rerun_episodes))
     if report_only:
         if not rows:
-            raise UsageError(f"{out} holds no finished rows of this sweep: run it first (without --report-only)")
+            raise UsageError(
+                f"{out} holds no finished rows of this sweep: run it first (without --report-only)"
+            )
         if pending:
-            print(f"pocr-bench: {len(pending)} of {len(pending) + len(rows)} runs are not finished; the tables show the rest", file=sys.stderr)
+            print(
+                f"pocr-bench: {len(pending)} of {len(pending) + len(rows)} runs are not finished; the tables show the rest",
+                file=sys.stderr,
+            )
         pending = []
     # Demos first, once per task, so parallel workers never collect the same file twice.
-    for task in tqdm(sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress):
+    for task in tqdm(
+        sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress
+    ):
         ensure_demos(task, preset, out)
     start, started = time.perf_counter(), time.time()
-    bar = tqdm(total=len(pending) + len(rows), initial=len(rows), desc="stage 2/2: encode, train, evaluate", unit="run", disable=not progress)
+    bar = tqdm(
+        total=len(pending) + len(rows),
+        initial=len(rows),
+        desc="stage 2/2: encode, train, evaluate",
+        unit="run",
+        disable=not progress,
+    )
     for row in _execute(pending, executor, workers, address, preset.gpus_per_job):
         rows.append(row)
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
@@ -456,16 +640,36 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
     for row in rows:
         for stage, seconds in (row.get("timings") or {}).items():
             stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
-    invocation = {"started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)), "sweep_s": round(time.perf_counter() - start, 1),
-                  "ran": len(pending), "read_back": len(rows) - len(pending), "executor": executor, "workers": workers, "commit": git_commit()}
+    invocation = {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+        "sweep_s": round(time.perf_counter() - start, 1),
+        "ran": len(pending),
+        "read_back": len(rows) - len(pending),
+        "executor": executor,
+        "workers": workers,
+        "commit": git_commit(),
+    }
     path = out / "manifest.json"
     manifest = {
-        "preset": asdict(preset), "config": preset.config.to_dict(), "config_digest": preset.config.digest(),
-        "config_hashes": {row_path(out, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)},
-        "versions": package_versions(), "runs": len(rows), "stage_s_summed_over_runs": stages,
-        "checkpoints": {name: files for row in rows for name, files in (row.get("checkpoints") or {}).items()},
-        "hardware": {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count()},
-        "invocations": _manifest_history(path) + [invocation],  # every start of this sweep, the first one did the work
+        "preset": asdict(preset),
+        "config": preset.config.to_dict(),
+        "config_digest": preset.config.digest(),
+        "config_hashes": {
+            row_path(out, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)
+        },
+        "versions": package_versions(),
+        "runs": len(rows),
+        "stage_s_summed_over_runs": stages,
+        "checkpoints": {
+            name: files for row in rows for name, files in (row.get("checkpoints") or {}).items()
+        },
+        "hardware": {
+            "machine": platform.machine(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+        },
+        "invocations": _manifest_history(path)
+        + [invocation],  # every start of this sweep, the first one did the work
     }
     write_json_atomic(path, manifest)
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
@@ -473,7 +677,11 @@ def run_sweep(preset: Preset, out: Path, workers: int = 1, weights_dir=None, pro
 
 def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
     """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
-    pairs = {(task_label(r["task"]), get_method(r["method"]).where) for r in rows if r.get("status") == "done" and get_method(r["method"]).representation == "slots"}
+    pairs = {
+        (task_label(r["task"]), get_method(r["method"]).where)
+        for r in rows
+        if r.get("status") == "done" and get_method(r["method"]).representation == "slots"
+    }
     return sorted(p for p in pairs if p[1] != "gt")
 
 
@@ -490,7 +698,10 @@ def _manifest_history(path: Path) -> list[dict]:
     except (OSError, ValueError, AttributeError) as e:
         aside = path.with_name(f"{path.name}.damaged-{int(time.time())}")
         os.replace(path, aside)
-        print(f"pocr-bench: warning: {path} was damaged ({e}); set aside as {aside.name} and rebuilt", file=sys.stderr)
+        print(
+            f"pocr-bench: warning: {path} was damaged ({e}); set aside as {aside.name} and rebuilt",
+            file=sys.stderr,
+        )
         return []
 
 

@@ -71,8 +71,14 @@ def run_expert_episode(env, seed: int) -> Episode:
             break
     recording = env.stop_recording()
     return Episode(
-        seed, bool(info["success"]), np.array(recording.states), np.array(recording.ee_poses),
-        recording.commanded_keyframes, recording.gripper_changes, info, first_observation,
+        seed,
+        bool(info["success"]),
+        np.array(recording.states),
+        np.array(recording.ee_poses),
+        recording.commanded_keyframes,
+        recording.gripper_changes,
+        info,
+        first_observation,
     )
 
 
@@ -91,7 +97,9 @@ def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
         rgb.append(obs["rgb"])
         seg.append(obs["seg"])
         proprio.append(obs["proprio"])
-    object_poses = np.stack([dense[:, env.state_slice(f"{name}/pose")] for name in env.task.object_names], axis=1)
+    object_poses = np.stack(
+        [dense[:, env.state_slice(f"{name}/pose")] for name in env.task.object_names], axis=1
+    )
     return {
         "obs/rgb": np.array(rgb, dtype=np.uint8),
         "obs/seg": np.array(seg, dtype=np.int32),
@@ -112,7 +120,17 @@ def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
     }
 
 
-def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, image_size: int = 128, backend: str = "pybullet", max_attempts: int | None = None, progress: bool = True, recorder=None) -> CollectReport:
+def collect(
+    task: str,
+    num_demos: int,
+    seed: int,
+    out_dir: str | os.PathLike,
+    image_size: int = 128,
+    backend: str = "pybullet",
+    max_attempts: int | None = None,
+    progress: bool = True,
+    recorder=None,
+) -> CollectReport:
     """Collect ``num_demos`` successful expert demos; ``recorder(env, demo_name, arrays)``, when
     given, sees every stored demo's arrays (see :func:`episode_arrays`)."""
     import h5py
@@ -131,17 +149,27 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
     start = time.perf_counter()
     attempts = successes = frames = dense_frames = 0
     keyframe_counts, failures = [], []
-    bar = tqdm(total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False)
+    bar = tqdm(
+        total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False
+    )
     try:
         with atomic_path(path) as staging, h5py.File(staging, "w") as f:
             data = f.create_group("data")
             while successes < num_demos:
                 if attempts >= max_attempts:
-                    raise RuntimeError(f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; {num_demos} demos were asked for")
+                    raise RuntimeError(
+                        f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; {num_demos} demos were asked for"
+                    )
                 episode = run_expert_episode(env, episode_seed(seed, attempts))
                 attempts += 1
                 if not episode.success:
-                    failures.append({"seed": episode.seed, "failure": episode.info.get("failure"), "conditions": episode.info.get("conditions")})
+                    failures.append(
+                        {
+                            "seed": episode.seed,
+                            "failure": episode.info.get("failure"),
+                            "conditions": episode.info.get("conditions"),
+                        }
+                    )
                     bar.set_postfix(attempts=attempts, failed=len(failures))
                     continue
                 arrays = episode_arrays(env, episode)
@@ -150,9 +178,13 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
                 group = data.create_group(f"demo_{successes}")
                 for key, value in arrays.items():
                     # Level 1 compresses images 9x at a third of level 4's cost.
-                    compressed = {"compression": "gzip", "compression_opts": 1} if key.startswith("obs/") else {}
+                    compressed = (
+                        {"compression": "gzip", "compression_opts": 1} if key.startswith("obs/") else {}
+                    )
                     group.create_dataset(key, data=value, track_times=False, **compressed)
-                group.attrs.update({"seed": episode.seed, "attempt": attempts - 1, "num_samples": len(arrays["actions"])})
+                group.attrs.update(
+                    {"seed": episode.seed, "attempt": attempts - 1, "num_samples": len(arrays["actions"])}
+                )
                 successes += 1
                 frames += len(arrays["actions"])
                 dense_frames += len(episode.dense_states)
@@ -170,7 +202,13 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
                     "versions": json.dumps(package_versions()),
                     "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
                     "state_layout": json.dumps(env.state_layout),
-                    "env_args": json.dumps({"env_name": env.task.name, "type": "pocr_bench", "env_kwargs": {"backend": backend, "image_size": image_size}}),
+                    "env_args": json.dumps(
+                        {
+                            "env_name": env.task.name,
+                            "type": "pocr_bench",
+                            "env_kwargs": {"backend": backend, "image_size": image_size},
+                        }
+                    ),
                 }
             )
     finally:
@@ -178,8 +216,19 @@ def collect(task: str, num_demos: int, seed: int, out_dir: str | os.PathLike, im
         env.close()
     seconds = time.perf_counter() - start
     return CollectReport(
-        env.task.name, backend, attempts, successes, successes, successes / attempts, round(seconds, 3), frames, dense_frames,
-        float(np.mean(keyframe_counts)), round(60 * successes / seconds, 2), failures, str(path),
+        env.task.name,
+        backend,
+        attempts,
+        successes,
+        successes,
+        successes / attempts,
+        round(seconds, 3),
+        frames,
+        dense_frames,
+        float(np.mean(keyframe_counts)),
+        round(60 * successes / seconds, 2),
+        failures,
+        str(path),
     )
 
 

@@ -12,7 +12,12 @@ from __future__ import annotations
 import numpy as np
 
 
-def discover_keyframes(joint_velocities: np.ndarray, gripper_open: np.ndarray, velocity_tolerance: float = 0.1, stop_buffer: int = 4) -> list[int]:
+def discover_keyframes(
+    joint_velocities: np.ndarray,
+    gripper_open: np.ndarray,
+    velocity_tolerance: float = 0.1,
+    stop_buffer: int = 4,
+) -> list[int]:
     velocities = np.asarray(joint_velocities)
     gripper = np.asarray(gripper_open).astype(bool)
     count = len(gripper)
@@ -20,8 +25,15 @@ def discover_keyframes(joint_velocities: np.ndarray, gripper_open: np.ndarray, v
     buffer = 0
     previous_gripper = gripper[0] if count else True
     for i in range(count):
-        gripper_steady = 2 <= i < count - 2 and gripper[i] == gripper[i + 1] == gripper[i - 1] == gripper[i - 2]
-        stopped = buffer <= 0 and gripper_steady and i != count - 2 and bool(np.all(np.abs(velocities[i]) <= velocity_tolerance))
+        gripper_steady = (
+            2 <= i < count - 2 and gripper[i] == gripper[i + 1] == gripper[i - 1] == gripper[i - 2]
+        )
+        stopped = (
+            buffer <= 0
+            and gripper_steady
+            and i != count - 2
+            and bool(np.all(np.abs(velocities[i]) <= velocity_tolerance))
+        )
         buffer = stop_buffer if stopped else buffer - 1
         if i != 0 and (gripper[i] != previous_gripper or i == count - 1 or stopped):
             keyframes.append(i)

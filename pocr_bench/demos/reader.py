@@ -20,10 +20,20 @@ class Demo:
     proprio: np.ndarray
     actions: np.ndarray
     is_keyframe: np.ndarray
-    object_poses: np.ndarray  # (frames, task objects, 7): privileged poses (xyz, quat xyzw) at each stored frame
+    object_poses: (
+        np.ndarray
+    )  # (frames, task objects, 7): privileged poses (xyz, quat xyzw) at each stored frame
 
 
-DEMO_FIELDS = ("obs/rgb", "obs/seg", "obs/proprio", "actions", "is_keyframe", "frame_index", "dense/object_poses")
+DEMO_FIELDS = (
+    "obs/rgb",
+    "obs/seg",
+    "obs/proprio",
+    "actions",
+    "is_keyframe",
+    "frame_index",
+    "dense/object_poses",
+)
 
 
 def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
@@ -34,7 +44,9 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
 
     path = Path(path)
     if not path.is_file():
-        raise UsageError(f"demo file {path} does not exist: collect one with `pocr-bench collect --task T --out DIR`")
+        raise UsageError(
+            f"demo file {path} does not exist: collect one with `pocr-bench collect --task T --out DIR`"
+        )
     try:
         with h5py.File(path, "r") as f:
             if "data" not in f:
@@ -49,7 +61,9 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
             names = sorted(names, key=lambda n: int(n[5:]))[:max_demos]
             demos = [_read_demo(path, data[name], name) for name in names]
     except OSError as e:
-        raise UsageError(f"{path} is not a readable HDF5 demo file ({e}): collect one with `pocr-bench collect`") from None
+        raise UsageError(
+            f"{path} is not a readable HDF5 demo file ({e}): collect one with `pocr-bench collect`"
+        ) from None
     if not demos:
         raise UsageError(f"{path} holds no demos: collect some with `pocr-bench collect`")
     return attrs, demos
@@ -67,7 +81,9 @@ def _check_attrs(path: Path, attrs: dict) -> None:
         objects = json.loads(attrs["objects"])
     except (TypeError, ValueError):
         _bad(path, "data.attrs['objects']", f"not JSON: {str(attrs['objects'])[:40]!r}")
-    if not isinstance(objects, dict) or not all(str(k).isdigit() and isinstance(v, str) for k, v in objects.items()):
+    if not isinstance(objects, dict) or not all(
+        str(k).isdigit() and isinstance(v, str) for k, v in objects.items()
+    ):
         _bad(path, "data.attrs['objects']", "expected a JSON map of object ids to names")
     if "robot" not in objects.values():
         _bad(path, "data.attrs['objects']", "names no robot")
@@ -81,21 +97,38 @@ def _read_demo(path: Path, group, name: str) -> Demo:
     rgb, seg = arrays["obs/rgb"], arrays["obs/seg"]
     frames = len(rgb)
     expected = {
-        "obs/rgb": (np.uint8, (frames, None, None, 3)), "obs/seg": ("integer", (frames, rgb.shape[1:3] if rgb.ndim == 4 else None)),
-        "obs/proprio": ("floating", (frames, 8)), "actions": ("floating", (frames, 8)), "is_keyframe": (np.bool_, (frames,)),
-        "frame_index": ("integer", (frames,)), "dense/object_poses": ("floating", (None, None, 7)),
+        "obs/rgb": (np.uint8, (frames, None, None, 3)),
+        "obs/seg": ("integer", (frames, rgb.shape[1:3] if rgb.ndim == 4 else None)),
+        "obs/proprio": ("floating", (frames, 8)),
+        "actions": ("floating", (frames, 8)),
+        "is_keyframe": (np.bool_, (frames,)),
+        "frame_index": ("integer", (frames,)),
+        "dense/object_poses": ("floating", (None, None, 7)),
     }
     for key, (dtype, shape) in expected.items():
         value = arrays[key]
-        kind_ok = np.issubdtype(value.dtype, np.integer) if dtype == "integer" else (
-            np.issubdtype(value.dtype, np.floating) if dtype == "floating" else value.dtype == dtype)
+        kind_ok = (
+            np.issubdtype(value.dtype, np.integer)
+            if dtype == "integer"
+            else (np.issubdtype(value.dtype, np.floating) if dtype == "floating" else value.dtype == dtype)
+        )
         if not kind_ok:
-            _bad(path, f"data/{name}/{key}", f"dtype {value.dtype}, expected {dtype if isinstance(dtype, str) else np.dtype(dtype)}")
+            _bad(
+                path,
+                f"data/{name}/{key}",
+                f"dtype {value.dtype}, expected {dtype if isinstance(dtype, str) else np.dtype(dtype)}",
+            )
         flat = []
         for part in shape:
             flat += list(part) if isinstance(part, tuple) else [part]
-        if value.ndim != len(flat) or any(want is not None and got != want for got, want in zip(value.shape, flat)):
-            _bad(path, f"data/{name}/{key}", f"shape {value.shape}, expected {tuple('*' if w is None else w for w in flat)}")
+        if value.ndim != len(flat) or any(
+            want is not None and got != want for got, want in zip(value.shape, flat)
+        ):
+            _bad(
+                path,
+                f"data/{name}/{key}",
+                f"shape {value.shape}, expected {tuple('*' if w is None else w for w in flat)}",
+            )
     if frames == 0:
         _bad(path, f"data/{name}", "holds no frames")
     poses, index = arrays["dense/object_poses"], arrays["frame_index"]

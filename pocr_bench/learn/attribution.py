@@ -31,10 +31,10 @@ KINDS = (SEGMENTATION_MISS, BINDING_ERROR, POLICY_ERROR)
 
 @dataclass(frozen=True)
 class Attribution:
-    kind: str            # one of KINDS
-    step: int | None     # the first step where it went wrong (None: unknown)
-    object: str | None   # the object that went wrong (None for a policy error)
-    detail: str          # one readable sentence
+    kind: str  # one of KINDS
+    step: int | None  # the first step where it went wrong (None: unknown)
+    object: str | None  # the object that went wrong (None for a policy error)
+    detail: str  # one readable sentence
 
 
 def task_relevant_objects(task) -> list[str]:
@@ -54,7 +54,9 @@ def task_relevant_objects(task) -> list[str]:
     return [name for name in spec.object_names if name in named]
 
 
-def reference_slot_objects(reference_masks: np.ndarray, reference_seg: np.ndarray, num_slots: int) -> np.ndarray:
+def reference_slot_objects(
+    reference_masks: np.ndarray, reference_seg: np.ndarray, num_slots: int
+) -> np.ndarray:
     """(num_slots,) the ground-truth object id each reference slot covers most (0: none)."""
     owners = np.zeros(num_slots, dtype=np.int64)
     for slot, mask in enumerate(reference_masks[:num_slots]):
@@ -80,7 +82,13 @@ def describe_error(error: SlotError, names: dict[int, str]) -> str:
     return f"{name} is in slot {error.slot}, but its reference slot is {own}"
 
 
-def attribute_failure(step_errors, names: dict[int, str], predicted_actions=None, expert_actions=None, position_tolerance: float = 0.03) -> Attribution:
+def attribute_failure(
+    step_errors,
+    names: dict[int, str],
+    predicted_actions=None,
+    expert_actions=None,
+    position_tolerance: float = 0.03,
+) -> Attribution:
     """Classify one failed rollout.
 
     ``step_errors[t]`` is :func:`~pocr_bench.where.metrics.slot_errors` of the task-relevant
@@ -90,11 +98,26 @@ def attribute_failure(step_errors, names: dict[int, str], predicted_actions=None
     for step, errors in enumerate(step_errors):
         if errors:
             first = errors[0]
-            return Attribution(first.kind, step, names.get(first.object_id, str(first.object_id)), describe_error(first, names))
+            return Attribution(
+                first.kind,
+                step,
+                names.get(first.object_id, str(first.object_id)),
+                describe_error(first, names),
+            )
     predicted_actions = [] if predicted_actions is None else predicted_actions
     expert_actions = [] if expert_actions is None else expert_actions
     for step, (predicted, expert) in enumerate(zip(predicted_actions, expert_actions)):
         if expert is not None and action_differs(predicted, expert, position_tolerance):
             gap = np.linalg.norm(np.asarray(predicted[:3]) - np.asarray(expert[:3]))
-            return Attribution(POLICY_ERROR, step, None, f"every task object was in its slot; the action is {100 * gap:.1f} cm from the expert's (gripper open {predicted[7]:.2f} vs {expert[7]:.2f})")
-    return Attribution(POLICY_ERROR, None, None, "every task object was in its slot at every step; the actions led to failure")
+            return Attribution(
+                POLICY_ERROR,
+                step,
+                None,
+                f"every task object was in its slot; the action is {100 * gap:.1f} cm from the expert's (gripper open {predicted[7]:.2f} vs {expert[7]:.2f})",
+            )
+    return Attribution(
+        POLICY_ERROR,
+        None,
+        None,
+        "every task object was in its slot at every step; the actions led to failure",
+    )

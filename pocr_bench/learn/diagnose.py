@@ -27,13 +27,27 @@ def per_keyframe_errors(policy, frames, device: str = "cpu") -> list[dict]:
     out = []
     for count in np.unique(reached):
         rows = reached == count
-        errors = validation_loss(policy, {k: v[rows] for k, v in frames.inputs.items()}, frames.actions[rows], device)
-        out.append({"keyframes_reached": int(count), "frames": int(rows.sum())} | {k: round(v, 5) for k, v in errors.items()})
+        errors = validation_loss(
+            policy, {k: v[rows] for k, v in frames.inputs.items()}, frames.actions[rows], device
+        )
+        out.append(
+            {"keyframes_reached": int(count), "frames": int(rows.sum())}
+            | {k: round(v, 5) for k, v in errors.items()}
+        )
     return out
 
 
-def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 0, held_out: int = 10, rollouts: int = 20,
-             checkpoints: int = 4, cache: str | Path | None = None, weights_dir=None) -> dict:
+def diagnose(
+    data: str | Path,
+    method_name: str,
+    config: RunConfig,
+    seed: int = 0,
+    held_out: int = 10,
+    rollouts: int = 20,
+    checkpoints: int = 4,
+    cache: str | Path | None = None,
+    weights_dir=None,
+) -> dict:
     """Train ``method_name`` on up to ``config.data.demos`` demos of ``data`` (never the last
     ``held_out``), and measure it; returns the report as a dict."""
     import torch
@@ -48,40 +62,90 @@ def diagnose(data: str | Path, method_name: str, config: RunConfig, seed: int = 
 
     method = get_method(method_name)
     if method.policy == "rnn":
-        raise UsageError("diagnose trains feed-forward policies; BC-RNN's held-out loss needs histories (pick a method without /rnn)")
+        raise UsageError(
+            "diagnose trains feed-forward policies; BC-RNN's held-out loss needs histories (pick a method without /rnn)"
+        )
     torch.set_num_threads(config.compute.threads)
     read = read_demos(data)
     attrs, demos = read
     if len(demos) <= held_out:
         raise UsageError(f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on")
     count = min(config.data.demos, len(demos) - held_out)
-    arrays, observer = _representation(method, config, attrs["task"], Path(data), read, Path(cache) if cache else Path(data).parent / "cache", weights_dir)
+    arrays, observer = _representation(
+        method,
+        config,
+        attrs["task"],
+        Path(data),
+        read,
+        Path(cache) if cache else Path(data).parent / "cache",
+        weights_dir,
+    )
     training = TrainingFrames.of(method, config, demos, arrays, count)
     validation = TrainingFrames.of(method, config, demos, arrays, held_out, first=len(demos) - held_out)
     curve, every = [], max(1, config.train.steps // checkpoints)
 
     def checkpoint(policy):
         step = (len(curve) + 1) * every
-        curve.append({"step": min(step, config.train.steps),
-                      "train_mse": round(validation_loss(policy, training.inputs, training.actions, config.compute.device)["mse"], 6),
-                      "held_out_mse": round(validation_loss(policy, validation.inputs, validation.actions, config.compute.device)["mse"], 6)})
+        curve.append(
+            {
+                "step": min(step, config.train.steps),
+                "train_mse": round(
+                    validation_loss(policy, training.inputs, training.actions, config.compute.device)["mse"],
+                    6,
+                ),
+                "held_out_mse": round(
+                    validation_loss(policy, validation.inputs, validation.actions, config.compute.device)[
+                        "mse"
+                    ],
+                    6,
+                ),
+            }
+        )
         return 0.0
 
-    policy, result = train(method.policy, training.inputs, training.actions, config.train, seed, checkpoint, every, training.episodes,
-                           training.is_keyframe, config.policy, method.frozen_dim, config.what.pca_dims, config.compute.device)
+    policy, result = train(
+        method.policy,
+        training.inputs,
+        training.actions,
+        config.train,
+        seed,
+        checkpoint,
+        every,
+        training.episodes,
+        training.is_keyframe,
+        config.policy,
+        method.frozen_dim,
+        config.what.pca_dims,
+        config.compute.device,
+    )
     report = {
-        "task": attrs["task"], "method": method.name, "seed": seed, "train_demos": count, "held_out_demos": held_out,
-        "config": config.to_dict(), "loss_curve": curve,
-        "held_out": {k: round(v, 5) for k, v in validation_loss(policy, validation.inputs, validation.actions, config.compute.device).items()},
+        "task": attrs["task"],
+        "method": method.name,
+        "seed": seed,
+        "train_demos": count,
+        "held_out_demos": held_out,
+        "config": config.to_dict(),
+        "loss_curve": curve,
+        "held_out": {
+            k: round(v, 5)
+            for k, v in validation_loss(
+                policy, validation.inputs, validation.actions, config.compute.device
+            ).items()
+        },
         "held_out_per_keyframe": per_keyframe_errors(policy, validation, config.compute.device),
         "train_seconds": round(result.seconds, 1),
     }
     variant = generalisation_variant(attrs["task"])
     tasks = [attrs["task"]] + ([variant] if variant else [])
     for name in tasks if rollouts else []:
-        env = make_env(with_keyframe_budget(name, keyframe_budget(demos[:count])), image_size=int(attrs["image_size"]))
+        env = make_env(
+            with_keyframe_budget(name, keyframe_budget(demos[:count])), image_size=int(attrs["image_size"])
+        )
         outcome = evaluate(env, policy, observer, evaluation_seeds(rollouts))
         env.close()
-        report[f"rollouts/{name}"] = {"success": outcome.success_rate, "episodes": rollouts,
-                                      "first_keyframe_error_m": round(float(np.mean(outcome.first_keyframe_errors)), 4)}
+        report[f"rollouts/{name}"] = {
+            "success": outcome.success_rate,
+            "episodes": rollouts,
+            "first_keyframe_error_m": round(float(np.mean(outcome.first_keyframe_errors)), 4),
+        }
     return report

@@ -33,7 +33,9 @@ class Observer:
     distractors added by a variant stay unseen) from the simulator.
     """
 
-    def __init__(self, method, representation=None, encoder=None, proprio_kind: str = "gripper", state_task=None):
+    def __init__(
+        self, method, representation=None, encoder=None, proprio_kind: str = "gripper", state_task=None
+    ):
         from .inputs import randomised_headings
 
         self.method, self.representation, self.encoder = method, representation, encoder
@@ -50,7 +52,9 @@ class Observer:
         if self.method.representation == "state":
             from .inputs import state_features
 
-            poses = np.stack([np.concatenate(env.get_object_pose(name)) for name in self.state_task.object_names])
+            poses = np.stack(
+                [np.concatenate(env.get_object_pose(name)) for name in self.state_task.object_names]
+            )
             arrays = {"features": state_features(poses[None], self.headings)}
         elif self.method.representation == "slots":
             slots = self.representation.step(obs["rgb"], obs["seg"])
@@ -60,7 +64,9 @@ class Observer:
             arrays = {"features": self.encoder.encode(rgb).numpy()}
         else:
             arrays = {}
-        return policy_inputs(self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]), self.proprio_kind)
+        return policy_inputs(
+            self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]), self.proprio_kind
+        )
 
 
 @dataclass
@@ -68,8 +74,10 @@ class Evaluation:
     """The rollouts of one evaluation: success per seed, and why each failed slot rollout failed."""
 
     successes: list[bool] = field(default_factory=list)
-    first_keyframe_errors: list[float] = field(default_factory=list)  # m, the first predicted keyframe vs the expert's
-    attributions: list = field(default_factory=list)   # an Attribution per failed rollout of a slot method
+    first_keyframe_errors: list[float] = field(
+        default_factory=list
+    )  # m, the first predicted keyframe vs the expert's
+    attributions: list = field(default_factory=list)  # an Attribution per failed rollout of a slot method
     recordings: list[str] = field(default_factory=list)
 
     @property
@@ -97,12 +105,22 @@ class SlotTruth:
 
         pipeline = observer.representation.pipeline
         relevant = set(task_relevant_objects(env.task))
-        return cls(pipeline.num_slots, reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots),
-                   [i for i, name in env.objects.items() if name in relevant])
+        return cls(
+            pipeline.num_slots,
+            reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots),
+            [i for i, name in env.objects.items() if name in relevant],
+        )
 
 
 @torch.no_grad()
-def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path | None = None, record_episodes: int = 0) -> Evaluation:
+def evaluate(
+    env,
+    policy,
+    observer: Observer,
+    seeds: list[int],
+    record_dir: Path | None = None,
+    record_episodes: int = 0,
+) -> Evaluation:
     """Roll the policy out once per seed; the first ``record_episodes`` rollouts are written as
     rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`)."""
     from .attribution import attribute_failure
@@ -115,7 +133,11 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
             from ..viz.recorders import RolloutRecorder
 
             path = record_dir / f"{env.task.name}-seed{seed}.rrd"
-            recorder = RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects) if truth else RolloutRecorder(path, env.objects, 0)
+            recorder = (
+                RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects)
+                if truth
+                else RolloutRecorder(path, env.objects, 0)
+            )
         try:
             success, seen = _rollout(env, policy, observer, seed, truth, recorder)
         except BaseException:
@@ -123,7 +145,9 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
                 recorder.discard()  # no half-written recording
             raise
         result.successes.append(success)
-        result.first_keyframe_errors.append(float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3])))
+        result.first_keyframe_errors.append(
+            float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3]))
+        )
         attribution = None
         if truth is not None and not success:
             attribution = attribute_failure(seen["errors"], env.objects, seen["actions"], seen["expert"])
@@ -133,7 +157,9 @@ def evaluate(env, policy, observer: Observer, seeds: list[int], record_dir: Path
     return result
 
 
-def _rollout(env, policy, observer: Observer, seed: int, truth: SlotTruth | None = None, recorder=None) -> tuple[bool, dict[str, list]]:
+def _rollout(
+    env, policy, observer: Observer, seed: int, truth: SlotTruth | None = None, recorder=None
+) -> tuple[bool, dict[str, list]]:
     """One episode; returns success and what the policy saw and did at every step (with
     ``truth``, a slot method's: the slot errors of every step, classified once)."""
     from ..demos.expert import expert_actions
@@ -146,17 +172,26 @@ def _rollout(env, policy, observer: Observer, seed: int, truth: SlotTruth | None
     seen = {"errors": [], "actions": [], "expert": [expert_actions(env)[0]]}
     device = next(policy.buffers()).device  # inputs go where the policy is
     for step in range(env.task.max_keyframes):
-        inputs = {key: torch.from_numpy(np.ascontiguousarray(value)).to(device) for key, value in observer(obs, step, env).items()}
+        inputs = {
+            key: torch.from_numpy(np.ascontiguousarray(value)).to(device)
+            for key, value in observer(obs, step, env).items()
+        }
         action = decode_action(policy.act(inputs).cpu().numpy()[0])
         frame = observer.last_frame if observer.method.representation == "slots" else None
-        errors = slot_errors(obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids) if truth is not None else None
+        errors = (
+            slot_errors(obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids)
+            if truth is not None
+            else None
+        )
         if errors is not None:
             seen["errors"].append(errors)
         seen["actions"].append(action)
         if recorder is not None:
             poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
             expert = seen["expert"][step] if step < len(seen["expert"]) else None
-            recorder.log_step(step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses, errors)
+            recorder.log_step(
+                step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses, errors
+            )
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break

@@ -60,8 +60,14 @@ def randomised_headings(task) -> tuple[bool, ...]:
     return tuple(o.spawn.yaw_deg[1] > o.spawn.yaw_deg[0] for o in task.objects)
 
 
-def policy_inputs(method, representation: dict[str, np.ndarray], rgb: np.ndarray, proprio: np.ndarray, keyframes: np.ndarray,
-                  proprio_kind: str = "gripper") -> dict[str, np.ndarray]:
+def policy_inputs(
+    method,
+    representation: dict[str, np.ndarray],
+    rgb: np.ndarray,
+    proprio: np.ndarray,
+    keyframes: np.ndarray,
+    proprio_kind: str = "gripper",
+) -> dict[str, np.ndarray]:
     """Batch-first policy inputs (see :mod:`pocr_bench.learn.policies`) from a representation's arrays.
 
     ``representation`` holds a flat method's ``features`` (for ``state``: the object poses of
@@ -79,7 +85,9 @@ def policy_inputs(method, representation: dict[str, np.ndarray], rgb: np.ndarray
         else:
             out["features"] = representation["features"]
         return out
-    out["slots"] = slot_vectors(representation["embeddings"], representation["locations"], representation["valid"])
+    out["slots"] = slot_vectors(
+        representation["embeddings"], representation["locations"], representation["valid"]
+    )
     if "masks" in representation:
         out["rgb"], out["masks"] = rgb, representation["masks"]
     if "crops" in representation:

@@ -94,8 +94,8 @@ class Reduce(nn.Module):
         if not self.frozen_dim:
             return inputs
         values = inputs[self.key].float()
-        reduced = (values[..., :self.frozen_dim] - self.mean) @ self.basis
-        return inputs | {self.key: torch.cat([reduced, values[..., self.frozen_dim:]], dim=-1)}
+        reduced = (values[..., : self.frozen_dim] - self.mean) @ self.basis
+        return inputs | {self.key: torch.cat([reduced, values[..., self.frozen_dim :]], dim=-1)}
 
     def numpy(self, examples: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         """The reduction of numpy examples (to fit the standardisation on what it will see)."""
@@ -135,7 +135,9 @@ class Policy(nn.Module):
 
     recurrent = False
 
-    def __init__(self, examples: dict[str, np.ndarray], config: PolicyConfig, frozen_dim: int = 0, pca_dims: int = 0):
+    def __init__(
+        self, examples: dict[str, np.ndarray], config: PolicyConfig, frozen_dim: int = 0, pca_dims: int = 0
+    ):
         super().__init__()
         self.reduce = Reduce(examples, frozen_dim, pca_dims)
         examples = self.reduce.numpy(examples)
@@ -176,7 +178,9 @@ class SlotAttention(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
         self.project = nn.Linear(self.slot_dim, config.attention_width)
-        self.attention = nn.MultiheadAttention(config.attention_width, config.attention_heads, batch_first=True)
+        self.attention = nn.MultiheadAttention(
+            config.attention_width, config.attention_heads, batch_first=True
+        )
         self.head = mlp(config.attention_width + self.proprio_dim, config.hidden)
 
     def predict(self, x):
@@ -222,10 +226,12 @@ class ScratchSlots(Policy):
 
         super().__init__(examples, config)
         self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
-        self.head = mlp(examples["slots"].shape[1] * (embedding + self.slot_dim) + self.proprio_dim, config.hidden)
+        self.head = mlp(
+            examples["slots"].shape[1] * (embedding + self.slot_dim) + self.proprio_dim, config.hidden
+        )
 
     def predict(self, x):
-        valid = x["masks"].flatten(2).bool().any(-1)                                # (B, k)
+        valid = x["masks"].flatten(2).bool().any(-1)  # (B, k)
         batch, slot = torch.nonzero(valid, as_tuple=True)
         masked = x["rgb"][batch] * x["masks"][batch, slot][..., None].to(torch.uint8)
         embeddings = x["slots"].new_zeros(*valid.shape, self.encoder.output_dim)
@@ -261,13 +267,15 @@ class VimaTokens(Policy):
         self.crop = CropCNN(width, config.scratch_width)
         self.box = nn.Sequential(nn.Linear(self.slot_dim, width), nn.ReLU(), nn.Linear(width, width))
         self.proprio = nn.Linear(self.proprio_dim, width)
-        layer = nn.TransformerEncoderLayer(width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True)
+        layer = nn.TransformerEncoderLayer(
+            width, heads, dim_feedforward=2 * width, dropout=0.0, batch_first=True
+        )
         self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.head = mlp(width, config.hidden)
 
     def predict(self, x):
         crops, slots = x["crops"], x["slots"]
-        valid = (crops.flatten(2) != 0).any(-1)                                     # (B, k)
+        valid = (crops.flatten(2) != 0).any(-1)  # (B, k)
         batch, slot = torch.nonzero(valid, as_tuple=True)
         tokens = self.box(slots)
         crop_tokens = tokens.new_zeros(tokens.shape)
@@ -286,10 +294,23 @@ class RecurrentPolicy(Policy):
 
     recurrent = True
 
-    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, hidden: int = 400, layers: int = 2, embedding: int = 256):
+    def __init__(
+        self,
+        examples,
+        config,
+        frozen_dim=0,
+        pca_dims=0,
+        hidden: int = 400,
+        layers: int = 2,
+        embedding: int = 256,
+    ):
         super().__init__(examples, config, frozen_dim, pca_dims)
         self.keys = [k for k in ("slots", "features") if k in examples]
-        width = (examples["slots"].shape[-2] * self.slot_dim if "slots" in examples else 0) + self.feature_dim + self.proprio_dim
+        width = (
+            (examples["slots"].shape[-2] * self.slot_dim if "slots" in examples else 0)
+            + self.feature_dim
+            + self.proprio_dim
+        )
         self.encode = nn.Sequential(nn.Linear(width, embedding), nn.LeakyReLU())
         self.lstm = nn.LSTM(embedding, hidden, layers, batch_first=True)
         self.head = nn.Linear(hidden, ACTION_DIM)
@@ -312,7 +333,13 @@ class RecurrentPolicy(Policy):
         return out[:, -1]
 
 
-def build_policy(kind: str, examples: dict[str, np.ndarray], config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0) -> Policy:
+def build_policy(
+    kind: str,
+    examples: dict[str, np.ndarray],
+    config: PolicyConfig | None = None,
+    frozen_dim: int = 0,
+    pca_dims: int = 0,
+) -> Policy:
     """A policy for inputs shaped like ``examples`` (the training inputs: their shapes and statistics).
 
     ``frozen_dim``: how many leading columns of ``slots`` / ``features`` are a frozen embedding,

@@ -34,7 +34,10 @@ class SlotConfig:
 
     def key(self) -> str:
         # The location is left out: the cache holds every kind (see CACHED_LOCATIONS).
-        text = json.dumps({"version": CACHE_VERSION, **{k: v for k, v in asdict(self).items() if k != "location"}}, sort_keys=True)
+        text = json.dumps(
+            {"version": CACHE_VERSION, **{k: v for k, v in asdict(self).items() if k != "location"}},
+            sort_keys=True,
+        )
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -43,17 +46,31 @@ SLOT_VIEWS = {"scratch": "masks", "crops": "crops"}
 CROP_SIZE = 32
 
 
-def encode_episode(pipeline, encoder, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...], view: str | None = None) -> dict[str, np.ndarray]:
+def encode_episode(
+    pipeline,
+    encoder,
+    rgb: np.ndarray,
+    seg: np.ndarray | None,
+    location: str | tuple[str, ...],
+    view: str | None = None,
+) -> dict[str, np.ndarray]:
     """Bind and encode one episode's frames in order (binding tracks objects through time);
     ``location`` may name several kinds (then ``locations_<kind>`` for each)."""
     pipeline.new_episode()
     bindings = [pipeline(frame, None if seg is None else seg[t]) for t, frame in enumerate(rgb)]
-    masks = np.stack([b.binding.masks for b in bindings])            # (T, k, H, W)
-    valid = np.stack([b.binding.valid for b in bindings])            # (T, k)
+    masks = np.stack([b.binding.masks for b in bindings])  # (T, k, H, W)
+    valid = np.stack([b.binding.valid for b in bindings])  # (T, k)
     return slot_arrays(encoder, rgb, masks, valid, location, view)
 
 
-def slot_arrays(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, location: str | tuple[str, ...], view: str | None = None) -> dict[str, np.ndarray]:
+def slot_arrays(
+    encoder,
+    rgb: np.ndarray,
+    masks: np.ndarray,
+    valid: np.ndarray,
+    location: str | tuple[str, ...],
+    view: str | None = None,
+) -> dict[str, np.ndarray]:
     """(T, H, W, 3) frames and their bound (T, k, H, W) masks -> the slot arrays of the cache:
     ``locations`` of one kind, or ``locations_<kind>`` for each of several."""
     out = {"embeddings": encode_slots(encoder, rgb, masks, valid), "valid": valid}
@@ -92,8 +109,11 @@ def object_crops(rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, size: in
             continue
         side = max(ys.max() - ys.min(), xs.max() - xs.min()) + 1
         cy, cx = (ys.max() + ys.min()) // 2, (xs.max() + xs.min()) // 2
-        top, left = np.clip(cy - side // 2, 0, max(height - side, 0)), np.clip(cx - side // 2, 0, max(width - side, 0))
-        patch = rgb[t, top:top + side, left:left + side]
+        top, left = (
+            np.clip(cy - side // 2, 0, max(height - side, 0)),
+            np.clip(cx - side // 2, 0, max(width - side, 0)),
+        )
+        patch = rgb[t, top : top + side, left : left + side]
         crops[t, i] = cv2.resize(patch, (size, size), interpolation=cv2.INTER_AREA)
     return crops
 
@@ -135,7 +155,13 @@ class _CachedEncoding:
 
     kind = "encoding"
 
-    def __init__(self, data_path: str | os.PathLike, config_key: str, cache_root: str | os.PathLike | None = None, weights_dir=None):
+    def __init__(
+        self,
+        data_path: str | os.PathLike,
+        config_key: str,
+        cache_root: str | os.PathLike | None = None,
+        weights_dir=None,
+    ):
         from ..assets import cache_dir
         from ..io import file_digest
 
@@ -175,7 +201,12 @@ class FlatDataset(_CachedEncoding):
 
     def __init__(self, data_path, what: str, cache_root=None, weights_dir=None):
         self.what = what
-        super().__init__(data_path, hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16], cache_root, weights_dir)
+        super().__init__(
+            data_path,
+            hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16],
+            cache_root,
+            weights_dir,
+        )
 
     def _compute(self) -> dict[str, np.ndarray]:
         from ..demos.reader import read_demos
@@ -194,13 +225,17 @@ class SlotDataset(_CachedEncoding):
 
     kind = "slots"
 
-    def __init__(self, data_path, config: SlotConfig, cache_root=None, weights_dir=None, demos: tuple | None = None):
+    def __init__(
+        self, data_path, config: SlotConfig, cache_root=None, weights_dir=None, demos: tuple | None = None
+    ):
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
         from ..where.features import descriptor_name
 
         self.config, self._demos, self._representation = config, demos, None
         # The descriptor depends on which checkpoints are present, so it is part of the key.
-        key = hashlib.sha256(f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()).hexdigest()[:16]
+        key = hashlib.sha256(
+            f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()
+        ).hexdigest()[:16]
         super().__init__(data_path, key, cache_root, weights_dir)
 
     def _read(self) -> tuple:
@@ -214,7 +249,9 @@ class SlotDataset(_CachedEncoding):
     def representation(self) -> "SlotRepresentation":
         """The fitted pipeline that encodes this file, built once (rollouts reuse it)."""
         if self._representation is None:
-            self._representation = SlotRepresentation.from_demos(self.data_path, self.config, self.weights_dir, self.digest, self._read())
+            self._representation = SlotRepresentation.from_demos(
+                self.data_path, self.config, self.weights_dir, self.digest, self._read()
+            )
         return self._representation
 
     def _compute(self) -> dict[str, np.ndarray]:
@@ -231,9 +268,15 @@ class SlotDataset(_CachedEncoding):
         arrays = super().load()
         location = self.config.location
         cached = {kind: arrays.pop(f"locations_{kind}") for kind in CACHED_LOCATIONS}
-        arrays["locations"] = cached[location] if location in cached else np.zeros(arrays["valid"].shape + (0,), dtype=np.float32)
+        arrays["locations"] = (
+            cached[location]
+            if location in cached
+            else np.zeros(arrays["valid"].shape + (0,), dtype=np.float32)
+        )
         if "mask_width" in arrays:
-            arrays["masks"] = np.unpackbits(arrays["masks"], axis=-1, count=int(arrays.pop("mask_width"))).astype(bool)
+            arrays["masks"] = np.unpackbits(
+                arrays["masks"], axis=-1, count=int(arrays.pop("mask_width"))
+            ).astype(bool)
         return arrays
 
 
@@ -244,7 +287,14 @@ class SlotRepresentation:
         self.pipeline, self.encoder, self.location, self.view = pipeline, encoder, location, view
 
     @classmethod
-    def from_demos(cls, data_path, config: SlotConfig, weights_dir=None, digest: str | None = None, demos: tuple | None = None) -> "SlotRepresentation":
+    def from_demos(
+        cls,
+        data_path,
+        config: SlotConfig,
+        weights_dir=None,
+        digest: str | None = None,
+        demos: tuple | None = None,
+    ) -> "SlotRepresentation":
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
         from ..assets import cache_dir
         from ..demos.reader import read_demos
@@ -261,13 +311,28 @@ class SlotRepresentation:
         descriptor, featurize = dense_featurizer(where.feature_stride, weights_dir)
         background = None
         if where.screens:
-            background = background_model_for(attrs["task"], demos, featurize, cache_dir(), f"{descriptor}-{digest or file_digest(data_path)}")[0]
-        pipeline = WherePipeline(where, make_segmenter(where, robot_id, weights_dir), featurize, background, demos[0].rgb[0], demos[0].seg[0])
+            background = background_model_for(
+                attrs["task"],
+                demos,
+                featurize,
+                cache_dir(),
+                f"{descriptor}-{digest or file_digest(data_path)}",
+            )[0]
+        pipeline = WherePipeline(
+            where,
+            make_segmenter(where, robot_id, weights_dir),
+            featurize,
+            background,
+            demos[0].rgb[0],
+            demos[0].seg[0],
+        )
         view = SLOT_VIEWS.get(config.what)
         encoder = None if view else build_encoder(config.what, weights_dir)
         return cls(pipeline, encoder, config.location, view)
 
-    def episode(self, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+    def episode(
+        self, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...] | None = None
+    ) -> dict[str, np.ndarray]:
         return encode_episode(self.pipeline, self.encoder, rgb, seg, location or self.location, self.view)
 
     def new_episode(self) -> None:
@@ -277,5 +342,7 @@ class SlotRepresentation:
         """One frame of the current episode (binding continues from the previous frame)."""
         frame = self.pipeline(rgb, seg)
         binding = frame.binding
-        arrays = slot_arrays(self.encoder, rgb[None], binding.masks[None], binding.valid[None], self.location, self.view)
+        arrays = slot_arrays(
+            self.encoder, rgb[None], binding.masks[None], binding.valid[None], self.location, self.view
+        )
         return {key: value[0] for key, value in arrays.items()} | {"frame": frame}

@@ -72,13 +72,25 @@ def sequences(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
         rows += [[start, *keys[keys > start]] for start in frames if not is_keyframe[start]]
     out = np.full((len(rows), max(map(len, rows))), -1, dtype=np.int64)
     for i, row in enumerate(rows):
-        out[i, :len(row)] = row
+        out[i, : len(row)] = row
     return out
 
 
-def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, config: TrainConfig, seed: int = 0, evaluate=None,
-          eval_every: int | None = None, episodes: np.ndarray | None = None, is_keyframe: np.ndarray | None = None,
-          policy_config: PolicyConfig | None = None, frozen_dim: int = 0, pca_dims: int = 0, device: str = "cpu") -> tuple[torch.nn.Module, TrainResult]:
+def train(
+    policy_kind: str,
+    inputs: dict[str, np.ndarray],
+    actions: np.ndarray,
+    config: TrainConfig,
+    seed: int = 0,
+    evaluate=None,
+    eval_every: int | None = None,
+    episodes: np.ndarray | None = None,
+    is_keyframe: np.ndarray | None = None,
+    policy_config: PolicyConfig | None = None,
+    frozen_dim: int = 0,
+    pca_dims: int = 0,
+    device: str = "cpu",
+) -> tuple[torch.nn.Module, TrainResult]:
     """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.learn.inputs`) -> next keyframe.
 
     Inputs and targets are moved to ``device`` once; every batch is drawn there by a seeded
@@ -90,9 +102,13 @@ def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, 
     torch.manual_seed(seed)
     policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
     optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
-    tensors = {key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()}
+    tensors = {
+        key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()
+    }
     y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64))).to(device)
-    index = torch.from_numpy(sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]).to(device)
+    index = torch.from_numpy(
+        sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
+    ).to(device)
     generator = torch.Generator(device=device).manual_seed(seed)
     batch_size = min(config.batch_size, len(index))
     eval_every = eval_every or config.steps
@@ -124,7 +140,9 @@ def train(policy_kind: str, inputs: dict[str, np.ndarray], actions: np.ndarray, 
     return policy, result
 
 
-def validation_loss(policy, inputs: dict[str, np.ndarray], actions: np.ndarray, device: str = "cpu") -> dict[str, float]:
+def validation_loss(
+    policy, inputs: dict[str, np.ndarray], actions: np.ndarray, device: str = "cpu"
+) -> dict[str, float]:
     """A feed-forward policy's errors on held-out frames: the MSE of its targets and, per part of
     the keyframe, the position error (m), the rotation error (rad) and the gripper error rate."""
     with torch.no_grad():

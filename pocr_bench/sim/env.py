@@ -24,12 +24,12 @@ from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
 
-RECORD_HZ = 20            # dense trajectory rate, as RLBench's demos
-IK_EVERY = 4              # sim steps between IK solves (60 Hz at 240 Hz physics)
-LINEAR_SPEED = 0.3        # m/s along the ramp
-ANGULAR_SPEED = 1.2       # rad/s along the ramp
+RECORD_HZ = 20  # dense trajectory rate, as RLBench's demos
+IK_EVERY = 4  # sim steps between IK solves (60 Hz at 240 Hz physics)
+LINEAR_SPEED = 0.3  # m/s along the ramp
+ANGULAR_SPEED = 1.2  # rad/s along the ramp
 MIN_MOVE_S, MAX_MOVE_S = 0.4, 4.0
-SETTLE_S = (0.1, 0.8)     # hold the target at least / at most this long
+SETTLE_S = (0.1, 0.8)  # hold the target at least / at most this long
 GRIPPER_S = (0.15, 0.6)
 MIN_VISIBLE_FRACTION = 0.001  # an object hidden behind another at reset is re-placed
 VISIBILITY_TRIES = 20
@@ -73,7 +73,9 @@ def sample_episode(task: TaskSpec, models: dict[str, AssetModel], rng: np.random
         if placement is not None:
             break
     else:
-        raise RuntimeError(f"{task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance")
+        raise RuntimeError(
+            f"{task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance"
+        )
     joints = {}
     for spec in task.objects:
         names = models[spec.name].joint_names
@@ -178,21 +180,35 @@ class TaskQueries:
 class KeyframeEnv(TaskQueries, gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, task: str | TaskSpec, backend: str = "pybullet", image_size: int = 128, camera: Camera | None = None):
+    def __init__(
+        self,
+        task: str | TaskSpec,
+        backend: str = "pybullet",
+        image_size: int = 128,
+        camera: Camera | None = None,
+    ):
         backend_class = BACKENDS.get(backend).target  # imported on demand: each simulator is a heavy import
         if not isinstance(image_size, int) or not 16 <= image_size <= 1024:
-            raise UsageError(f"image size {image_size!r} is out of range: use an integer in 16..1024 (e.g. 128)")
+            raise UsageError(
+                f"image size {image_size!r} is out of range: use an integer in 16..1024 (e.g. 128)"
+            )
         self.task = load_task(task)
         self.backend_name = backend
-        self.models: dict[str, AssetModel] = {o.name: build_asset(o.asset, o.color, o.params) for o in self.task.objects}
+        self.models: dict[str, AssetModel] = {
+            o.name: build_asset(o.asset, o.color, o.params) for o in self.task.objects
+        }
         self._centres = {name: centre_of(model) for name, model in self.models.items()}
         self.camera = dataclasses.replace(camera or Camera(), image_size=image_size)
         pouring = self.task.pouring
         drops = pouring.drops if pouring else 0
         colors = {o.name: o.color for o in self.task.objects}
         frictions = {o.name: o.friction for o in self.task.objects}
-        self.backend: Backend = backend_class(self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006)
-        self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {self.backend.robot_id: "robot"}
+        self.backend: Backend = backend_class(
+            self.models, colors, frictions, self.camera, drops, pouring.drop_radius if pouring else 0.006
+        )
+        self.objects = {i + 1: name for i, name in enumerate(self.task.object_names)} | {
+            self.backend.robot_id: "robot"
+        }
         self.record_every = self.backend.sim_hz // RECORD_HZ
         size = image_size
         self.observation_space = gym.spaces.Dict(
@@ -237,7 +253,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
                 break
             self.backend.restore_pristine()
         else:
-            raise RuntimeError(f"{self.task.path}: no placement in {VISIBILITY_TRIES} tries showed every object to the camera")
+            raise RuntimeError(
+                f"{self.task.path}: no placement in {VISIBILITY_TRIES} tries showed every object to the camera"
+            )
         self._start = {name: self.object_position(name) for name in self.task.object_names}
         self.sim_steps = 0
         self._recording = None
@@ -260,7 +278,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
             self.backend.set_object_color(name, color)
         for spec in self.task.objects:
             x, y, yaw = sample.placement[spec.name]
-            self.backend.set_object_pose(spec.name, (x, y, self.backend.spawn_height), quat_from_rpy((0.0, 0.0, yaw)))
+            self.backend.set_object_pose(
+                spec.name, (x, y, self.backend.spawn_height), quat_from_rpy((0.0, 0.0, yaw))
+            )
             self.backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
             if spec.name in sample.joints:
                 q = sample.joints[spec.name]
@@ -277,13 +297,18 @@ class KeyframeEnv(TaskQueries, gym.Env):
         """Run one keyframe without rendering (collection renders afterwards, from states)."""
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != (8,) or not np.all(np.isfinite(action)):
-            raise ValueError(f"an action is 8 finite numbers (xyz, quaternion xyzw, gripper_open), got {action!r}")
+            raise ValueError(
+                f"an action is 8 finite numbers (xyz, quaternion xyzw, gripper_open), got {action!r}"
+            )
         goal_pos = np.clip(action[:3], ACTION_LOW[:3], ACTION_HIGH[:3])
         norm = np.linalg.norm(action[3:7])
         goal_quat = action[3:7] / norm if norm > 1e-6 else self._target_quat
         want_open = bool(action[7] >= 0.5)
         start_pos, start_quat = self._target_pos, self._target_quat
-        duration = max(np.linalg.norm(goal_pos - start_pos) / LINEAR_SPEED, angle_between(start_quat, goal_quat) / ANGULAR_SPEED)
+        duration = max(
+            np.linalg.norm(goal_pos - start_pos) / LINEAR_SPEED,
+            angle_between(start_quat, goal_quat) / ANGULAR_SPEED,
+        )
         steps = int(np.clip(duration, MIN_MOVE_S, MAX_MOVE_S) * self.backend.sim_hz)
         for k in range(1, steps + 1):
             if self.failure:
@@ -431,7 +456,13 @@ class KeyframeEnv(TaskQueries, gym.Env):
     def get_state(self) -> np.ndarray:
         state = np.zeros(self.state_size)
         L = self._layout
-        state[L["scalars"]] = [self.sim_steps, self.gripper_open, self.keyframes_done, self.drops_spawned, self.last_drop_time]
+        state[L["scalars"]] = [
+            self.sim_steps,
+            self.gripper_open,
+            self.keyframes_done,
+            self.drops_spawned,
+            self.last_drop_time,
+        ]
         state[L["robot_q"]], state[L["robot_qd"]] = self.backend.get_robot_state()
         state[L["arm_target"]] = self._arm_target
         state[L["target_pose"]] = np.r_[self._target_pos, self._target_quat]
@@ -443,7 +474,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
             state[L[f"{name}/start"]] = self._start[name]
             state[L[f"{name}/rgba"]] = self._colors[name]
         if self.task.pouring:
-            state[L["drops"]] = np.hstack([self.backend.get_drop_positions(), self.backend.get_drop_velocities()]).ravel()
+            state[L["drops"]] = np.hstack(
+                [self.backend.get_drop_positions(), self.backend.get_drop_velocities()]
+            ).ravel()
         return state
 
     def reset_to(self, state) -> dict[str, np.ndarray]:
@@ -453,13 +486,20 @@ class KeyframeEnv(TaskQueries, gym.Env):
             raise ValueError(f"state has shape {state.shape}, this task's states have ({self.state_size},)")
         L = self._layout
         steps, gripper_open, keyframes, drops, last_drop = state[L["scalars"]]
-        self.sim_steps, self.gripper_open, self.keyframes_done = int(steps), bool(gripper_open), int(keyframes)
+        self.sim_steps, self.gripper_open, self.keyframes_done = (
+            int(steps),
+            bool(gripper_open),
+            int(keyframes),
+        )
         self.drops_spawned, self.last_drop_time, self.failure = int(drops), float(last_drop), None
         self.backend.set_robot_state(state[L["robot_q"]], state[L["robot_qd"]])
         self._arm_target = state[L["arm_target"]].copy()
         self.backend.command_arm(self._arm_target)
         self.backend.command_gripper(self.gripper_open)
-        self._target_pos, self._target_quat = state[L["target_pose"]][:3].copy(), state[L["target_pose"]][3:].copy()
+        self._target_pos, self._target_quat = (
+            state[L["target_pose"]][:3].copy(),
+            state[L["target_pose"]][3:].copy(),
+        )
         for name in self.task.object_names:
             pose = state[L[f"{name}/pose"]]
             self.backend.set_object_pose(name, pose[:3], pose[3:])

@@ -29,7 +29,16 @@ from .camera import Camera
 from .env import TaskQueries, sample_episode
 from .geometry import quat_from_rpy
 from .sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
-from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point
+from .sapien_scene import (
+    build_drop,
+    build_object,
+    build_table,
+    drop_parking,
+    import_sapien,
+    look_at,
+    pose,
+    principal_point,
+)
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
 
@@ -59,10 +68,14 @@ class _RawObjects(SapienObjects):
         for name, built in env.built.items():
             raw = built._objs[0]
             self.handles[name] = raw
-            self.links[name] = {link.name: link for link in raw.get_links()} if name in self._articulated else {"base": raw}
+            self.links[name] = (
+                {link.name: link for link in raw.get_links()} if name in self._articulated else {"base": raw}
+            )
         self._materials = env.primary_materials
         robot = env.agent.robot
-        self._finger_components = [{robot.find_link_by_name(n)._objs[0] for n in names} for names in FINGER_LINKS]
+        self._finger_components = [
+            {robot.find_link_by_name(n)._objs[0] for n in names} for names in FINGER_LINKS
+        ]
         self.drops = [d._objs[0] for d in env.drops]
         self.sim_hz = SIM_HZ
 
@@ -86,7 +99,9 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
     @property
     def _default_sim_config(self):
         # The keyframe backend's physics settings (see SapienBackend).
-        return SimConfig(sim_freq=SIM_HZ, control_freq=CONTROL_HZ, scene_config=SceneConfig(**PHYSX_SCENE, **PHYSX_BODY))
+        return SimConfig(
+            sim_freq=SIM_HZ, control_freq=CONTROL_HZ, scene_config=SceneConfig(**PHYSX_SCENE, **PHYSX_BODY)
+        )
 
     def _camera_config(self, uid: str, size: int) -> CameraConfig:
         """The keyframe env's front camera: same pose, field of view and pixel grid."""
@@ -94,7 +109,15 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         focal = size / 2 / math.tan(math.radians(c.fov_deg) / 2)
         cx, cy = principal_point(size)
         intrinsic = np.array([[focal, 0.0, cx], [0.0, focal, cy], [0.0, 0.0, 1.0]])
-        return CameraConfig(uid, pose=pose(sapien, c.eye, look_at(c.eye, c.target, c.up)), width=size, height=size, intrinsic=intrinsic, near=c.near, far=c.far)
+        return CameraConfig(
+            uid,
+            pose=pose(sapien, c.eye, look_at(c.eye, c.target, c.up)),
+            width=size,
+            height=size,
+            intrinsic=intrinsic,
+            near=c.near,
+            far=c.far,
+        )
 
     @property
     def _default_sensor_configs(self):
@@ -111,10 +134,16 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         build_table(sapien, self.scene)
         self.built, self.primary_materials = {}, {}
         for i, spec in enumerate(self.task.objects):
-            built, _, materials = build_object(sapien, self.scene, spec.name, self.models[spec.name], spec.friction, (10.0 + i, 0.0, 2.0))
+            built, _, materials = build_object(
+                sapien, self.scene, spec.name, self.models[spec.name], spec.friction, (10.0 + i, 0.0, 2.0)
+            )
             self.built[spec.name], self.primary_materials[spec.name] = built, materials
         pouring = self.task.pouring
-        self.drops = [build_drop(sapien, self.scene, i, pouring.drop_radius) for i in range(pouring.drops)] if pouring else []
+        self.drops = (
+            [build_drop(sapien, self.scene, i, pouring.drop_radius) for i in range(pouring.drops)]
+            if pouring
+            else []
+        )
 
     def _after_reconfigure(self, options):
         super()._after_reconfigure(options)
@@ -174,7 +203,9 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
 
     def object_segmentation(self, segmentation) -> np.ndarray:
         """ManiSkill's segmentation image as the keyframe env's: 1..n task objects, n+1 robot, 0 else."""
-        numbering = {name: i + 1 for i, name in enumerate(self.task.object_names)} | {"robot": len(self.task.object_names) + 1}
+        numbering = {name: i + 1 for i, name in enumerate(self.task.object_names)} | {
+            "robot": len(self.task.object_names) + 1
+        }
         seg = np.asarray(segmentation).astype(np.int64)
         lut = np.zeros(max(self.object_ids) + 2, dtype=np.int32)
         for scene_id, name in self.object_ids.items():
@@ -203,7 +234,11 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
 def _register_all():
     for task in task_names():
         name = "".join(part.capitalize() for part in task.split("_")) + "Env"
-        cls = type(name, (PocrTaskEnv,), {"task_name": task, "__doc__": f"The `{task}` task file as a ManiSkill3 environment."})
+        cls = type(
+            name,
+            (PocrTaskEnv,),
+            {"task_name": task, "__doc__": f"The `{task}` task file as a ManiSkill3 environment."},
+        )
         register_env(env_id(task), max_episode_steps=MAX_EPISODE_STEPS)(cls)
 
 

@@ -25,7 +25,11 @@ MASK_FRAMES_PER_EPISODE = 4  # the reset frame and up to three commanded keyfram
 
 def _keyframe_count(env: KeyframeEnv, episode) -> int:
     dense = episode.dense_states
-    return len(discover_keyframes(dense[:, env.state_slice("robot_qd")][:, :7], dense[:, env.state_slice("scalars")][:, 1]))
+    return len(
+        discover_keyframes(
+            dense[:, env.state_slice("robot_qd")][:, :7], dense[:, env.state_slice("scalars")][:, 1]
+        )
+    )
 
 
 def _pose_difference(env: KeyframeEnv, state_a: np.ndarray, state_b: np.ndarray) -> tuple[float, float]:
@@ -62,7 +66,9 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
             theirs = run_expert_episode(sapien, seed)
             seconds["sapien"] += time.perf_counter() - start
             start_distance, _ = _pose_difference(bullet, ours.dense_states[0], theirs.dense_states[0])
-            final_distance, final_angle = _pose_difference(bullet, ours.dense_states[-1], theirs.dense_states[-1])
+            final_distance, final_angle = _pose_difference(
+                bullet, ours.dense_states[-1], theirs.dense_states[-1]
+            )
             for frame in _mask_frames(ours):
                 mask_frames += 1
                 state = ours.dense_states[frame]
@@ -76,7 +82,10 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
                 {
                     "seed": seed,
                     "success": {"pybullet": ours.success, "sapien": theirs.success},
-                    "keyframes": {"pybullet": _keyframe_count(bullet, ours), "sapien": _keyframe_count(sapien, theirs)},
+                    "keyframes": {
+                        "pybullet": _keyframe_count(bullet, ours),
+                        "sapien": _keyframe_count(sapien, theirs),
+                    },
                     "start_position_difference_m": start_distance,
                     "final_position_difference_m": final_distance,
                     "final_rotation_difference_deg": final_angle,
@@ -103,10 +112,18 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
         "image_size": image_size,
         **{f"{backend}": summary[backend] for backend in summary},
         "both_succeeded": sum(e["success"]["pybullet"] and e["success"]["sapien"] for e in per_episode),
-        "mean_start_position_difference_m": float(np.mean([e["start_position_difference_m"] for e in per_episode])),
-        "mean_final_position_difference_m": float(np.mean([e["final_position_difference_m"] for e in per_episode])),
-        "mean_final_rotation_difference_deg": float(np.mean([e["final_rotation_difference_deg"] for e in per_episode])),
-        "mask_iou": {name: (intersections[name] / unions[name] if unions[name] else None) for name in names.values()},
+        "mean_start_position_difference_m": float(
+            np.mean([e["start_position_difference_m"] for e in per_episode])
+        ),
+        "mean_final_position_difference_m": float(
+            np.mean([e["final_position_difference_m"] for e in per_episode])
+        ),
+        "mean_final_rotation_difference_deg": float(
+            np.mean([e["final_rotation_difference_deg"] for e in per_episode])
+        ),
+        "mask_iou": {
+            name: (intersections[name] / unions[name] if unions[name] else None) for name in names.values()
+        },
         "mask_frames": mask_frames,
         "versions": package_versions(),
         "per_episode": per_episode,
@@ -137,5 +154,8 @@ def write_reports(report: dict, out_dir: str | Path) -> dict[str, Path]:
     summary = {r["task"]: {k: v for k, v in r.items() if k != "per_episode"} for r in reports}
     write_json_atomic(out_dir / "summary.json", summary)
     markdown = out_dir / "parity.md"
-    write_text_atomic(markdown, "# Cross-simulator parity: the expert on PyBullet and SAPIEN, same seeds\n\n" + format_table(reports))
+    write_text_atomic(
+        markdown,
+        "# Cross-simulator parity: the expert on PyBullet and SAPIEN, same seeds\n\n" + format_table(reports),
+    )
     return {"task": task_path, "summary": out_dir / "summary.json", "markdown": markdown}

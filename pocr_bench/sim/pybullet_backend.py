@@ -23,20 +23,34 @@ class PyBulletBackend(Backend):
     sim_hz = 240
     spawn_height = 0.001
 
-    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
+    def __init__(
+        self,
+        models: dict[str, AssetModel],
+        colors: dict[str, tuple],
+        frictions: dict[str, float],
+        camera: Camera,
+        drops: int = 0,
+        drop_radius: float = 0.006,
+    ):
         self.client = pb.connect(pb.DIRECT)
         self.camera = camera
         c = self.client
         pb.setTimeStep(1.0 / self.sim_hz, physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
         # Sorted contact pairs: the solver order must not depend on what an earlier episode touched.
-        pb.setPhysicsEngineParameter(numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c
+        )
         data = pybullet_data.getDataPath()
         self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, -0.75], physicsClientId=c)
         table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], physicsClientId=c)
-        table_visual = pb.createVisualShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], rgbaColor=[0.72, 0.6, 0.45, 1], physicsClientId=c)
+        table_visual = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], rgbaColor=[0.72, 0.6, 0.45, 1], physicsClientId=c
+        )
         self.table = pb.createMultiBody(0, table_shape, table_visual, [0.45, 0, -0.025], physicsClientId=c)
-        self.robot = pb.loadURDF(f"{data}/franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c)
+        self.robot = pb.loadURDF(
+            f"{data}/franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c
+        )
         for link in FINGERS:
             pb.changeDynamics(self.robot, link, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=c)
         info = [pb.getJointInfo(self.robot, j, physicsClientId=c) for j in range(ARM_JOINTS)]
@@ -57,7 +71,13 @@ class PyBulletBackend(Backend):
             if model.joint_names:
                 # A shut lid must rest on its box: PyBullet skips parent-child contacts by default.
                 flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT
-            body = pb.loadURDF(str(write_urdf(model, model.kind)), self._parking(i), useFixedBase=model.fixed_base, flags=flags, physicsClientId=c)
+            body = pb.loadURDF(
+                str(write_urdf(model, model.kind)),
+                self._parking(i),
+                useFixedBase=model.fixed_base,
+                flags=flags,
+                physicsClientId=c,
+            )
             self.bodies[name] = body
             # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
             dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
@@ -71,19 +91,34 @@ class PyBulletBackend(Backend):
             self.link_index[name] = links
             self.joint_links[name] = [links[n] for n in model.joint_names]
             for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
-                pb.changeDynamics(body, link, lateralFriction=frictions[name], spinningFriction=0.002, rollingFriction=0.0005, physicsClientId=c)
+                pb.changeDynamics(
+                    body,
+                    link,
+                    lateralFriction=frictions[name],
+                    spinningFriction=0.002,
+                    rollingFriction=0.0005,
+                    physicsClientId=c,
+                )
             # Sleep timers are not part of a saved state; bodies that never sleep replay exactly.
-            pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+            pb.changeDynamics(
+                body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
+            )
             self.primary_shapes[name] = self._primary_shapes(body, model)
             self.set_object_color(name, colors[name])
 
         self.drop_bodies = []
         if drops:
             shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=drop_radius, physicsClientId=c)
-            visual = pb.createVisualShape(pb.GEOM_SPHERE, radius=drop_radius, rgbaColor=[0.2, 0.45, 0.95, 1], physicsClientId=c)
+            visual = pb.createVisualShape(
+                pb.GEOM_SPHERE, radius=drop_radius, rgbaColor=[0.2, 0.45, 0.95, 1], physicsClientId=c
+            )
             for i in range(drops):
-                drop = pb.createMultiBody(0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c)
-                pb.changeDynamics(drop, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+                drop = pb.createMultiBody(
+                    0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c
+                )
+                pb.changeDynamics(
+                    drop, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
+                )
                 self.drop_bodies.append(drop)
 
         # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
@@ -94,7 +129,9 @@ class PyBulletBackend(Backend):
             self._seg_lut[self.bodies[name] + 1] = i + 1
         self._seg_lut[self.robot + 1] = self.robot_id
         self.view_matrix = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
-        self.projection_matrix = pb.computeProjectionMatrixFOV(camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c)
+        self.projection_matrix = pb.computeProjectionMatrixFOV(
+            camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c
+        )
         self._open_all_joints()
         self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
         self.command_arm(HOME_ARM)
@@ -173,7 +210,9 @@ class PyBulletBackend(Backend):
         index = self.link_index[name][link]
         if index == -1:
             return self.get_object_pose(name)
-        state = pb.getLinkState(self.bodies[name], index, computeForwardKinematics=True, physicsClientId=self.client)
+        state = pb.getLinkState(
+            self.bodies[name], index, computeForwardKinematics=True, physicsClientId=self.client
+        )
         return np.array(state[4]), np.array(state[5])
 
     def get_joint_state(self, name):
@@ -189,11 +228,15 @@ class PyBulletBackend(Backend):
 
     def set_object_color(self, name, rgba):
         for link, shape in self.primary_shapes[name]:
-            pb.changeVisualShape(self.bodies[name], link, shapeIndex=shape, rgbaColor=list(rgba), physicsClientId=self.client)
+            pb.changeVisualShape(
+                self.bodies[name], link, shapeIndex=shape, rgbaColor=list(rgba), physicsClientId=self.client
+            )
 
     # ------------------------------------------------------------------------------- robot
     def get_robot_state(self):
-        states = pb.getJointStates(self.robot, list(range(ARM_JOINTS)) + list(FINGERS), physicsClientId=self.client)
+        states = pb.getJointStates(
+            self.robot, list(range(ARM_JOINTS)) + list(FINGERS), physicsClientId=self.client
+        )
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
     def set_robot_state(self, positions, velocities):
@@ -201,28 +244,47 @@ class PyBulletBackend(Backend):
             pb.resetJointState(self.robot, j, float(q), float(qd), physicsClientId=self.client)
 
     def ee_pose(self):
-        state = pb.getLinkState(self.robot, GRASP_LINK, computeForwardKinematics=True, physicsClientId=self.client)
+        state = pb.getLinkState(
+            self.robot, GRASP_LINK, computeForwardKinematics=True, physicsClientId=self.client
+        )
         return np.array(state[4]), np.array(state[5])
 
     def inverse_kinematics(self, pos, quat):
         solution = pb.calculateInverseKinematics(
-            self.robot, GRASP_LINK, list(pos), list(quat),
-            lowerLimits=self._lower, upperLimits=self._upper, jointRanges=self._ranges, restPoses=list(HOME_ARM),
-            maxNumIterations=20, residualThreshold=1e-4, physicsClientId=self.client,
+            self.robot,
+            GRASP_LINK,
+            list(pos),
+            list(quat),
+            lowerLimits=self._lower,
+            upperLimits=self._upper,
+            jointRanges=self._ranges,
+            restPoses=list(HOME_ARM),
+            maxNumIterations=20,
+            residualThreshold=1e-4,
+            physicsClientId=self.client,
         )
         return np.array(solution[:ARM_JOINTS])
 
     def command_arm(self, arm_targets):
         pb.setJointMotorControlArray(
-            self.robot, list(range(ARM_JOINTS)), pb.POSITION_CONTROL, targetPositions=list(arm_targets),
-            forces=list(ARM_FORCES), positionGains=[0.3] * ARM_JOINTS, physicsClientId=self.client,
+            self.robot,
+            list(range(ARM_JOINTS)),
+            pb.POSITION_CONTROL,
+            targetPositions=list(arm_targets),
+            forces=list(ARM_FORCES),
+            positionGains=[0.3] * ARM_JOINTS,
+            physicsClientId=self.client,
         )
 
     def command_gripper(self, open_: bool):
         target = FINGER_OPEN if open_ else 0.0
         pb.setJointMotorControlArray(
-            self.robot, list(FINGERS), pb.POSITION_CONTROL, targetPositions=[target, target],
-            forces=[FINGER_FORCE, FINGER_FORCE], physicsClientId=self.client,
+            self.robot,
+            list(FINGERS),
+            pb.POSITION_CONTROL,
+            targetPositions=[target, target],
+            forces=[FINGER_FORCE, FINGER_FORCE],
+            physicsClientId=self.client,
         )
 
     def finger_contacts(self, name):
@@ -235,10 +297,14 @@ class PyBulletBackend(Backend):
 
     # ------------------------------------------------------------------------------- drops
     def get_drop_positions(self):
-        return np.array([pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.drop_bodies]).reshape(-1, 3)
+        return np.array(
+            [pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.drop_bodies]
+        ).reshape(-1, 3)
 
     def get_drop_velocities(self):
-        return np.array([pb.getBaseVelocity(b, physicsClientId=self.client)[0] for b in self.drop_bodies]).reshape(-1, 3)
+        return np.array(
+            [pb.getBaseVelocity(b, physicsClientId=self.client)[0] for b in self.drop_bodies]
+        ).reshape(-1, 3)
 
     def set_drop(self, index, pos, velocity):
         body = self.drop_bodies[index]
@@ -249,7 +315,11 @@ class PyBulletBackend(Backend):
     def render(self, size: int | None = None):
         size = size or self.camera.image_size
         _, _, rgba, _, seg = pb.getCameraImage(
-            size, size, self.view_matrix, self.projection_matrix, renderer=pb.ER_TINY_RENDERER,
+            size,
+            size,
+            self.view_matrix,
+            self.projection_matrix,
+            renderer=pb.ER_TINY_RENDERER,
             physicsClientId=self.client,
         )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[:, :, :3].copy()

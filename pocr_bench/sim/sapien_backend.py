@@ -19,7 +19,17 @@ from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
 from .camera import Camera
 from .geometry import compose
-from .sapien_scene import build_drop, build_object, build_table, drop_parking, import_sapien, look_at, pose, principal_point, xyzw
+from .sapien_scene import (
+    build_drop,
+    build_object,
+    build_table,
+    drop_parking,
+    import_sapien,
+    look_at,
+    pose,
+    principal_point,
+    xyzw,
+)
 
 GRASP_OFFSET = (0.0, 0.0, 0.105)  # grasp target in the hand frame, as PyBullet's panda_grasptarget
 HAND_LINK = "panda_hand"
@@ -43,6 +53,7 @@ def panda_urdf() -> Path:
     import mani_skill
 
     return Path(mani_skill.__file__).parent / "assets" / "robots" / "panda" / "panda_v2.urdf"
+
 
 class SapienObjects:
     """Reading and moving the task objects of a SAPIEN scene: shared by the keyframe backend
@@ -73,7 +84,9 @@ class SapienObjects:
         if self.models[name].fixed_base:
             return np.zeros(3), np.zeros(3)
         body = self._body(name)
-        return np.asarray(body.get_linear_velocity(), dtype=np.float64), np.asarray(body.get_angular_velocity(), dtype=np.float64)
+        return np.asarray(body.get_linear_velocity(), dtype=np.float64), np.asarray(
+            body.get_angular_velocity(), dtype=np.float64
+        )
 
     def set_object_velocity(self, name, linear, angular):
         if self.models[name].fixed_base:
@@ -92,7 +105,9 @@ class SapienObjects:
         if name not in self._articulated:
             return np.zeros(0), np.zeros(0)
         articulation = self.handles[name]
-        return np.asarray(articulation.get_qpos(), dtype=np.float64), np.asarray(articulation.get_qvel(), dtype=np.float64)
+        return np.asarray(articulation.get_qpos(), dtype=np.float64), np.asarray(
+            articulation.get_qvel(), dtype=np.float64
+        )
 
     def set_joint_state(self, name, positions, velocities):
         articulation = self.handles[name]
@@ -120,7 +135,13 @@ class SapienObjects:
         return np.array([d.get_pose().p for d in self.drops], dtype=np.float64).reshape(-1, 3)
 
     def get_drop_velocities(self):
-        return np.array([d.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent).get_linear_velocity() for d in self.drops], dtype=np.float64).reshape(-1, 3)
+        return np.array(
+            [
+                d.find_component_by_type(self.sapien.physx.PhysxRigidBodyComponent).get_linear_velocity()
+                for d in self.drops
+            ],
+            dtype=np.float64,
+        ).reshape(-1, 3)
 
     def set_drop(self, index, pos, velocity):
         drop = self.drops[index]
@@ -136,7 +157,9 @@ class SapienObjects:
 # mass near its rim) over. PGS, because under TGS the fingers of a closed gripper report a
 # creeping velocity and a grasp never reads as settled. The ManiSkill envs use the same settings.
 PHYSX_SCENE = dict(enable_enhanced_determinism=True, enable_pcm=False, enable_tgs=False)
-PHYSX_BODY = dict(solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0)
+PHYSX_BODY = dict(
+    solver_position_iterations=SOLVER_ITERATIONS, solver_velocity_iterations=1, sleep_threshold=0.0
+)
 
 
 @BACKENDS.register("sapien")
@@ -146,14 +169,24 @@ class SapienBackend(SapienObjects, Backend):
     # mass sits 5 mm inside its rim) over on some seeds.
     spawn_height = 0.0
 
-    def __init__(self, models: dict[str, AssetModel], colors: dict[str, tuple], frictions: dict[str, float], camera: Camera, drops: int = 0, drop_radius: float = 0.006):
+    def __init__(
+        self,
+        models: dict[str, AssetModel],
+        colors: dict[str, tuple],
+        frictions: dict[str, float],
+        camera: Camera,
+        drops: int = 0,
+        drop_radius: float = 0.006,
+    ):
         sapien = import_sapien()
         self.sapien = sapien
         self.camera = camera
         try:
             sapien.render.RenderSystem()
         except RuntimeError as error:
-            raise UsageError(f"SAPIEN found no usable Vulkan driver ({str(error).strip().splitlines()[0]}): {vulkan.HOW_TO_INSTALL}") from None
+            raise UsageError(
+                f"SAPIEN found no usable Vulkan driver ({str(error).strip().splitlines()[0]}): {vulkan.HOW_TO_INSTALL}"
+            ) from None
         self.models = models
         self.names = list(models)
         self._build_colors = dict(colors)
@@ -203,10 +236,16 @@ class SapienBackend(SapienObjects, Backend):
 
         self.handles, self.links, self._materials = {}, {}, {}
         for name, model in self.models.items():
-            self.handles[name], self.links[name], self._materials[name] = build_object(sapien, scene, name, model, self._frictions[name], self._parking(len(self.handles)))
+            self.handles[name], self.links[name], self._materials[name] = build_object(
+                sapien, scene, name, model, self._frictions[name], self._parking(len(self.handles))
+            )
         self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
 
-        entities = [(i + 1, getattr(link, "entity", link)) for i, name in enumerate(self.names) for link in self.links[name].values()]
+        entities = [
+            (i + 1, getattr(link, "entity", link))
+            for i, name in enumerate(self.names)
+            for link in self.links[name].values()
+        ]
         entities += [(self.robot_id, link.entity) for link in self.robot.get_links()]
         self._seg_lut = np.zeros(max(e.per_scene_id for _, e in entities) + 2, dtype=np.int32)
         for object_id, entity in entities:
@@ -245,7 +284,9 @@ class SapienBackend(SapienObjects, Backend):
 
     # ------------------------------------------------------------------------------- robot
     def get_robot_state(self):
-        return np.asarray(self.robot.get_qpos(), dtype=np.float64), np.asarray(self.robot.get_qvel(), dtype=np.float64)
+        return np.asarray(self.robot.get_qpos(), dtype=np.float64), np.asarray(
+            self.robot.get_qvel(), dtype=np.float64
+        )
 
     def set_robot_state(self, positions, velocities):
         self.robot.set_qpos(np.asarray(positions, dtype=np.float32))

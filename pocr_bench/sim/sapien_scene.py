@@ -81,9 +81,15 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
     for i, collision in enumerate(link.collisions):
         quat = quat_from_rpy(collision.rpy)
         if collision.kind == "box":
-            builder.add_box_collision(pose(sapien, collision.xyz, quat), half_size=[s / 2 for s in collision.size], material=material)
+            builder.add_box_collision(
+                pose(sapien, collision.xyz, quat),
+                half_size=[s / 2 for s in collision.size],
+                material=material,
+            )
         elif collision.kind == "sphere":
-            builder.add_sphere_collision(pose(sapien, collision.xyz, quat), radius=collision.size[0], material=material)
+            builder.add_sphere_collision(
+                pose(sapien, collision.xyz, quat), radius=collision.size[0], material=material
+            )
         elif collision.kind == "cylinder":
             # PhysX keeps at most four contact points per pair of shapes, so a single cylinder
             # standing on the table rests on a square inscribed in its rim, whose sides come
@@ -92,12 +98,21 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
             radius, length = collision.size[0], collision.size[1]
             for k in range(CYLINDER_SECTORS):
                 sector = quat_multiply(quat, quat_from_rpy((0.0, 0.0, 2 * math.pi * k / CYLINDER_SECTORS)))
-                builder.add_convex_collision_from_file(str(unit_sector_file()), pose(sapien, collision.xyz, sector), scale=[radius, radius, length], material=material)
+                builder.add_convex_collision_from_file(
+                    str(unit_sector_file()),
+                    pose(sapien, collision.xyz, sector),
+                    scale=[radius, radius, length],
+                    material=material,
+                )
         else:
-            builder.add_convex_collision_from_file(str(folder / f"{link.name}_collision_{i}.obj"), material=material)
+            builder.add_convex_collision_from_file(
+                str(folder / f"{link.name}_collision_{i}.obj"), material=material
+            )
     primary = []
     for i, visual in enumerate(link.visuals):
-        render_material = sapien.render.RenderMaterial(base_color=list(visual.color), roughness=0.7, metallic=0.0)
+        render_material = sapien.render.RenderMaterial(
+            base_color=list(visual.color), roughness=0.7, metallic=0.0
+        )
         builder.add_visual_from_file(str(folder / f"{link.name}_visual_{i}.obj"), material=render_material)
         if visual.primary:
             primary.append(render_material)
@@ -106,7 +121,9 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
     return primary
 
 
-def build_object(sapien, scene, name: str, model: AssetModel, friction: float, initial_position=(0.0, 0.0, 0.0)):
+def build_object(
+    sapien, scene, name: str, model: AssetModel, friction: float, initial_position=(0.0, 0.0, 0.0)
+):
     """One task object as a rigid actor (one link) or an articulation (hinged links).
 
     Returns (what the builder built, {link name: what it built for the link}, primary render
@@ -134,9 +151,12 @@ def build_object(sapien, scene, name: str, model: AssetModel, friction: float, i
             frame = _axis_frame(link.joint.axis)
             link_builder.set_joint_name(link.name)
             link_builder.set_joint_properties(
-                "revolute", limits=[[link.joint.lower, link.joint.upper]],
-                pose_in_parent=pose(sapien, link.joint.origin, frame), pose_in_child=pose(sapien, (0, 0, 0), frame),
-                friction=0.0, damping=0.0,
+                "revolute",
+                limits=[[link.joint.lower, link.joint.upper]],
+                pose_in_parent=pose(sapien, link.joint.origin, frame),
+                pose_in_child=pose(sapien, (0, 0, 0), frame),
+                friction=0.0,
+                damping=0.0,
             )
         link_builders[link.name] = link_builder
     articulation = _build_articulation(builder, name, model.fixed_base)
@@ -170,12 +190,19 @@ def _axis_frame(axis) -> np.ndarray:
 def build_table(sapien, scene):
     builder = scene.create_actor_builder()
     builder.add_box_collision(half_size=list(TABLE_HALF))
-    builder.add_box_visual(half_size=list(TABLE_HALF), material=sapien.render.RenderMaterial(base_color=list(TABLE_RGBA), roughness=0.9))
+    builder.add_box_visual(
+        half_size=list(TABLE_HALF),
+        material=sapien.render.RenderMaterial(base_color=list(TABLE_RGBA), roughness=0.9),
+    )
     builder.set_initial_pose(sapien.Pose(list(TABLE_CENTRE)))
     table = builder.build_static(name="table")
     floor = scene.create_actor_builder()
     floor.add_plane_collision(sapien.Pose([0, 0, FLOOR_Z], wxyz(quat_from_rpy((0, -math.pi / 2, 0)))))
-    floor.add_box_visual(sapien.Pose([0, 0, FLOOR_Z - 0.01]), half_size=[4, 4, 0.01], material=sapien.render.RenderMaterial(base_color=list(FLOOR_RGBA)))
+    floor.add_box_visual(
+        sapien.Pose([0, 0, FLOOR_Z - 0.01]),
+        half_size=[4, 4, 0.01],
+        material=sapien.render.RenderMaterial(base_color=list(FLOOR_RGBA)),
+    )
     floor.set_initial_pose(sapien.Pose())
     return table, floor.build_static(name="floor")
 
@@ -188,7 +215,9 @@ def build_drop(sapien, scene, index: int, radius: float):
     builder = scene.create_actor_builder()
     builder.set_initial_pose(sapien.Pose(drop_parking(index)))
     builder.add_sphere_collision(radius=radius)
-    builder.add_sphere_visual(radius=radius, material=sapien.render.RenderMaterial(base_color=list(DROP_RGBA)))
+    builder.add_sphere_visual(
+        radius=radius, material=sapien.render.RenderMaterial(base_color=list(DROP_RGBA))
+    )
     builder.set_mass_and_inertia(DROP_MASS, sapien.Pose(), [0.4 * DROP_MASS * radius**2] * 3)
     return builder.build(name=f"drop_{index}")
 

@@ -103,16 +103,22 @@ def _codename() -> str:
     text = Path("/etc/os-release").read_text() if Path("/etc/os-release").exists() else ""
     match = re.search(r"^VERSION_CODENAME=\"?([a-z]+)", text, re.M)
     if not match:
-        raise UsageError("cannot tell the Debian release from /etc/os-release: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager")
+        raise UsageError(
+            "cannot tell the Debian release from /etc/os-release: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
+        )
     return match.group(1)
 
 
 def private_sources(codename: str, apt_dir: Path = Path("/etc/apt")) -> str:
     """A deb822 source list for ``codename`` and its backports, from the system's own entries."""
     entries = []
-    for path in sorted((apt_dir / "sources.list.d").glob("*.sources"), key=lambda p: p.name != "debian.sources"):
+    for path in sorted(
+        (apt_dir / "sources.list.d").glob("*.sources"), key=lambda p: p.name != "debian.sources"
+    ):
         if path.is_file():
-            entries += [s for s in _deb822_stanzas(path.read_text()) if codename in s.get("Suites", "").split()]
+            entries += [
+                s for s in _deb822_stanzas(path.read_text()) if codename in s.get("Suites", "").split()
+            ]
     legacy = apt_dir / "sources.list"
     if not entries and legacy.is_file():
         for line in legacy.read_text().splitlines():
@@ -125,9 +131,16 @@ def private_sources(codename: str, apt_dir: Path = Path("/etc/apt")) -> str:
                     entry["Signed-By"] = signed.group(1)
                 entries.append(entry)
     if not entries:
-        raise UsageError(f"no Debian '{codename}' entry in {apt_dir}/sources.list.d/*.sources or {apt_dir}/sources.list to derive a backports source from; install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself")
+        raise UsageError(
+            f"no Debian '{codename}' entry in {apt_dir}/sources.list.d/*.sources or {apt_dir}/sources.list to derive a backports source from; install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
+        )
     stanza = entries[0]
-    lines = ["Types: deb", f"URIs: {stanza['URIs']}", f"Suites: {codename} {codename}-backports", "Components: main"]
+    lines = [
+        "Types: deb",
+        f"URIs: {stanza['URIs']}",
+        f"Suites: {codename} {codename}-backports",
+        "Components: main",
+    ]
     if "Signed-By" in stanza:
         lines.append(f"Signed-By: {stanza['Signed-By']}")
     return "\n".join(lines) + "\n"
@@ -140,8 +153,11 @@ class _Apt:
         (work / "private.sources").write_text(sources)
         self.work = work
         self.options = [
-            f"-oDir::Etc::SourceList={work / 'private.sources'}", "-oDir::Etc::SourceParts=/dev/null",
-            f"-oDir::State::Lists={work / 'lists'}", f"-oDir::Cache={work / 'cache'}", "-oDebug::NoLocking=1",
+            f"-oDir::Etc::SourceList={work / 'private.sources'}",
+            "-oDir::Etc::SourceParts=/dev/null",
+            f"-oDir::State::Lists={work / 'lists'}",
+            f"-oDir::Cache={work / 'cache'}",
+            "-oDebug::NoLocking=1",
         ]
         if os.geteuid() == 0:
             # The private folders are not readable by apt's sandbox user; root downloads itself.
@@ -151,7 +167,9 @@ class _Apt:
         done = subprocess.run([tool, *self.options, *args], cwd=self.work, capture_output=True, text=True)
         if done.returncode != 0:
             detail = (done.stderr.strip().splitlines() or ["no output"])[-1]
-            raise UsageError(f"`{tool} {' '.join(args)}` failed ({detail}); check the network, or install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself")
+            raise UsageError(
+                f"`{tool} {' '.join(args)}` failed ({detail}); check the network, or install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
+            )
         return done.stdout
 
 
@@ -175,7 +193,9 @@ def install_lavapipe(force: bool = False) -> Path:
         return icd_path()
     for tool in ("apt-get", "apt-cache", "dpkg", "dpkg-query"):
         if shutil.which(tool) is None:
-            raise UsageError(f"`{tool}` is not available to fetch Mesa's lavapipe: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager")
+            raise UsageError(
+                f"`{tool}` is not available to fetch Mesa's lavapipe: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
+            )
     codename = _codename()
     driver_dir().parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".vulkan-", dir=driver_dir().parent) as tmp:
@@ -198,14 +218,26 @@ def install_lavapipe(force: bool = False) -> Path:
         staging = work / "driver"
         (staging / "root").mkdir(parents=True)
         for deb in sorted(work.glob("*.deb")):
-            unpacked = subprocess.run(["dpkg", "-x", str(deb), str(staging / "root")], capture_output=True, text=True)
+            unpacked = subprocess.run(
+                ["dpkg", "-x", str(deb), str(staging / "root")], capture_output=True, text=True
+            )
             if unpacked.returncode != 0:
                 detail = (unpacked.stderr.strip().splitlines() or ["no output"])[-1]
-                raise UsageError(f"could not unpack {deb.name} ({detail}): run `pocr-bench setup --force` to download it again")
+                raise UsageError(
+                    f"could not unpack {deb.name} ({detail}): run `pocr-bench setup --force` to download it again"
+                )
         library = staging / "root" / LIB_SUBDIR / "libvulkan_lvp.so"
         if not library.is_file():
-            raise UsageError(f"the downloaded mesa-vulkan-drivers has no {library.name}; install Mesa >= 25 lavapipe yourself")
-        manifest = {"file_format_version": "1.0.0", "ICD": {"library_path": str(driver_dir() / "root" / LIB_SUBDIR / library.name), "api_version": "1.3.0"}}
+            raise UsageError(
+                f"the downloaded mesa-vulkan-drivers has no {library.name}; install Mesa >= 25 lavapipe yourself"
+            )
+        manifest = {
+            "file_format_version": "1.0.0",
+            "ICD": {
+                "library_path": str(driver_dir() / "root" / LIB_SUBDIR / library.name),
+                "api_version": "1.3.0",
+            },
+        }
         (staging / ICD_NAME).write_text(json.dumps(manifest, indent=2) + "\n")
         if driver_dir().exists():
             shutil.rmtree(driver_dir())

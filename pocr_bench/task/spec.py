@@ -25,10 +25,10 @@ Range = tuple[float, float]
 
 # Plausible values: a task file outside them describes no tabletop scene (and would crash or
 # silently change the simulation), so it fails naming the field.
-WORKSPACE_M = (-2.0, 2.0)          # spawn positions
+WORKSPACE_M = (-2.0, 2.0)  # spawn positions
 ANGLE_DEG = (-360.0, 360.0)
-ASSET_SIZE_M = (1e-4, 2.0)         # asset lengths and masses (kg) alike
-ASSET_ANGLE_DEG = (1e-3, 360.0)    # asset parameters given in degrees
+ASSET_SIZE_M = (1e-4, 2.0)  # asset lengths and masses (kg) alike
+ASSET_ANGLE_DEG = (1e-3, 360.0)  # asset parameters given in degrees
 
 CONDITIONS: dict[str, dict[str, type]] = {
     # name: {argument: type}; every argument is required.
@@ -39,7 +39,12 @@ CONDITIONS: dict[str, dict[str, type]] = {
     "joint_at": {"object": str, "joint": str, "target_deg": float, "tolerance_deg": float},
     "poured": {"region": str, "at_least": int},
 }
-CONDITION_RANGES: dict[str, tuple[float, float]] = {"height": (1e-3, 1.0), "target_deg": (-360.0, 360.0), "tolerance_deg": (1e-3, 180.0), "at_least": (1, 1000)}
+CONDITION_RANGES: dict[str, tuple[float, float]] = {
+    "height": (1e-3, 1.0),
+    "target_deg": (-360.0, 360.0),
+    "tolerance_deg": (1e-3, 180.0),
+    "at_least": (1, 1000),
+}
 
 
 class TaskFileError(UsageError):
@@ -143,7 +148,9 @@ def tasks_dir() -> Path:
     path = Path(env) if env else Path(__file__).resolve().parents[2] / "tasks"
     if not path.is_dir():
         source = f"POCR_TASKS_DIR={env}" if env else "the package's tasks folder"
-        raise UsageError(f"{source}: {path} is not a folder of task files: point POCR_TASKS_DIR at one (or unset it)")
+        raise UsageError(
+            f"{source}: {path} is not a folder of task files: point POCR_TASKS_DIR at one (or unset it)"
+        )
     return path
 
 
@@ -155,7 +162,9 @@ def generalisation_variant(task: str) -> str | None:
     """The task in ``tasks/`` that declares itself a generalisation test of ``task``, if any."""
     variants = [name for name in task_names() if load_task(name).generalises == task]
     if len(variants) > 1:
-        raise UsageError(f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: a task has at most one generalisation variant")
+        raise UsageError(
+            f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: a task has at most one generalisation variant"
+        )
     return variants[0] if variants else None
 
 
@@ -165,11 +174,15 @@ def resolve_task_path(task: str | os.PathLike) -> Path:
     if text.endswith(".toml") or os.sep in text:
         path = Path(text)
         if not path.is_file():
-            raise UsageError(f"task file {path} does not exist: pass an existing .toml file or a name from {tasks_dir()}")
+            raise UsageError(
+                f"task file {path} does not exist: pass an existing .toml file or a name from {tasks_dir()}"
+            )
         return path
     path = tasks_dir() / f"{text}.toml"
     if not path.is_file():
-        raise UsageError(f"unknown task {text!r}: choose one of {', '.join(task_names())} or pass a path to a .toml file")
+        raise UsageError(
+            f"unknown task {text!r}: choose one of {', '.join(task_names())} or pass a path to a .toml file"
+        )
     return path
 
 
@@ -190,9 +203,13 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
         with open(path, "rb") as f:
             raw = tomllib.loads(f.read().decode("utf-8"))
     except UnicodeDecodeError as e:
-        raise TaskFileError(path, "encoding", f"not UTF-8 text (byte {e.start}): save the file as UTF-8") from None
+        raise TaskFileError(
+            path, "encoding", f"not UTF-8 text (byte {e.start}): save the file as UTF-8"
+        ) from None
     except OSError as e:
-        raise TaskFileError(path, "file", f"cannot be read ({e.strerror or e}): check its permissions") from None
+        raise TaskFileError(
+            path, "file", f"cannot be read ({e.strerror or e}): check its permissions"
+        ) from None
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(path, "syntax", str(e)) from None
     base_name = raw.get("extends")
@@ -200,7 +217,9 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
         return raw
     if not isinstance(base_name, str):
         raise TaskFileError(path, "extends", "expected the name of a task file")
-    base_path = path.parent / f"{base_name}.toml" if not base_name.endswith(".toml") else path.parent / base_name
+    base_path = (
+        path.parent / f"{base_name}.toml" if not base_name.endswith(".toml") else path.parent / base_name
+    )
     if not base_path.is_file():
         raise TaskFileError(path, "extends", f"base task {base_name!r} not found beside the file")
     try:
@@ -215,7 +234,9 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
 
 def _merge(base: dict, child: dict) -> dict:
     """The child overrides scalars and tables; objects (by name) and variations are added to the base's."""
-    merged = {k: v for k, v in base.items() if k not in ("extends", "generalises")}  # a variant's role is its own
+    merged = {
+        k: v for k, v in base.items() if k not in ("extends", "generalises")
+    }  # a variant's role is its own
     for key, value in child.items():
         if key == "objects" and isinstance(value, list):
             names = {o.get("name") for o in value if isinstance(o, dict)}
@@ -274,11 +295,15 @@ class _Reader:
         if within is not None and not within[0] <= value <= within[1]:
             self.fail(key, f"{value!r} is outside the plausible range [{within[0]:g}, {within[1]:g}]")
 
-    def numbers(self, key: str, length: int, default: Any = ..., within: Range | None = None) -> tuple[float, ...]:
+    def numbers(
+        self, key: str, length: int, default: Any = ..., within: Range | None = None
+    ) -> tuple[float, ...]:
         value = self.get(key, list, default)
         if value is default and default is not ...:
             return default
-        if len(value) != length or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        if len(value) != length or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+        ):
             self.fail(key, f"expected a list of {length} numbers, got {value!r}")
         for v in value:
             self.check_number(key, v, within)
@@ -331,7 +356,11 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
                 r.fail(f"params.{key}", f"unknown parameter of asset {asset!r}; known: {', '.join(allowed)}")
             expected = allowed[key]
             if isinstance(expected, tuple):
-                if not (isinstance(value, list) and len(value) == len(expected) and all(isinstance(v, (int, float)) for v in value)):
+                if not (
+                    isinstance(value, list)
+                    and len(value) == len(expected)
+                    and all(isinstance(v, (int, float)) for v in value)
+                ):
                     r.fail(f"params.{key}", f"expected a list of {len(expected)} numbers")
                 params[key] = tuple(float(v) for v in value)
             elif not isinstance(value, (int, float)) or isinstance(value, bool):
@@ -339,13 +368,27 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
             for number in params[key] if isinstance(params[key], tuple) else (value,):
                 r.check_number(f"params.{key}", number, ASSET_ANGLE_DEG if "deg" in key else ASSET_SIZE_M)
         spawn_reader = _Reader(path, r.get("spawn", dict), f"objects[{i}].spawn")
-        spawn = Spawn(spawn_reader.range("x", within=WORKSPACE_M), spawn_reader.range("y", within=WORKSPACE_M),
-                      spawn_reader.range("yaw_deg", (0.0, 0.0), within=ANGLE_DEG))
+        spawn = Spawn(
+            spawn_reader.range("x", within=WORKSPACE_M),
+            spawn_reader.range("y", within=WORKSPACE_M),
+            spawn_reader.range("yaw_deg", (0.0, 0.0), within=ANGLE_DEG),
+        )
         spawn_reader.done()
         joints_reader = _Reader(path, r.get("joints", dict, {}), f"objects[{i}].joints")
-        joints = {key: joints_reader.range(key, within=(-2 * math.pi, 2 * math.pi)) for key in list(joints_reader.table)}
+        joints = {
+            key: joints_reader.range(key, within=(-2 * math.pi, 2 * math.pi))
+            for key in list(joints_reader.table)
+        }
         joints_reader.done()
-        spec = ObjectSpec(name, asset, _color(r, "color", (0.6, 0.6, 0.6, 1.0)), spawn, params, joints, r.get("friction", float, 1.0, within=(0.0, 10.0)))
+        spec = ObjectSpec(
+            name,
+            asset,
+            _color(r, "color", (0.6, 0.6, 0.6, 1.0)),
+            spawn,
+            params,
+            joints,
+            r.get("friction", float, 1.0, within=(0.0, 10.0)),
+        )
         r.done()
         try:
             model = _model_of(spec)
@@ -353,7 +396,9 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
             r.fail("params", f"asset {asset!r} cannot be built from these parameters ({e})")
         for joint in joints:
             if joint not in model.joint_names:
-                joints_reader.fail(joint, f"asset {asset!r} has no joint {joint!r}; joints: {model.joint_names or 'none'}")
+                joints_reader.fail(
+                    joint, f"asset {asset!r} has no joint {joint!r}; joints: {model.joint_names or 'none'}"
+                )
         specs.append(spec)
     return tuple(specs)
 
@@ -380,7 +425,9 @@ def _check_reference(reader: _Reader, key: str, reference: str, objects: dict[st
     if kind == "frame" and not sub:
         return
     if sub not in names:
-        reader.fail(key, f"{objects[name].asset!r} has no {kind} {sub!r}; it has: {', '.join(names) or 'none'}")
+        reader.fail(
+            key, f"{objects[name].asset!r} has no {kind} {sub!r}; it has: {', '.join(names) or 'none'}"
+        )
 
 
 def _validate(path: Path, raw: dict) -> TaskSpec:
@@ -410,7 +457,10 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             colors = p.get("colors", list)
             if not colors:
                 p.fail("colors", "needs at least one colour")
-            parsed = tuple(_color(_Reader(path, {"c": c}, f"variations[{i}].color_palette.colors[{k}]"), "c") for k, c in enumerate(colors))
+            parsed = tuple(
+                _color(_Reader(path, {"c": c}, f"variations[{i}].color_palette.colors[{k}]"), "c")
+                for k, c in enumerate(colors)
+            )
             p.done()
             palettes.append(ColorPalette(target, parsed))
         elif "shuffle_positions" in table:
@@ -430,7 +480,9 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             c.fail(next(iter(table), ""), f"each condition is one of: {', '.join(CONDITIONS)}")
         kind = next(iter(table))
         a = _Reader(path, c.get(kind, dict), f"success[{i}].{kind}")
-        args = {key: a.get(key, typ, within=CONDITION_RANGES.get(key)) for key, typ in CONDITIONS[kind].items()}
+        args = {
+            key: a.get(key, typ, within=CONDITION_RANGES.get(key)) for key, typ in CONDITIONS[kind].items()
+        }
         a.done()
         if "object" in args:
             _check_reference(a, "object", args["object"], by_name, "object")
@@ -479,15 +531,32 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
         target = p.get("target", str)
         _check_reference(p, "target", target, by_name, "region")
         pouring = Pouring(
-            source, spout, target,
-            p.get("min_tilt_deg", float, 35.0, within=(0.0, 180.0)), p.get("drops", int, 8, within=(1, 100)),
-            p.get("interval_s", float, 0.12, within=(1e-3, 10.0)), p.get("drop_radius", float, 0.006, within=(1e-4, 0.1)),
+            source,
+            spout,
+            target,
+            p.get("min_tilt_deg", float, 35.0, within=(0.0, 180.0)),
+            p.get("drops", int, 8, within=(1, 100)),
+            p.get("interval_s", float, 0.12, within=(1e-3, 10.0)),
+            p.get("drop_radius", float, 0.006, within=(1e-4, 0.1)),
         )
         p.done()
     if any(c.kind == "poured" for c in conditions) and pouring is None:
         r.fail("pouring", "a 'poured' condition needs a [pouring] table")
     r.done()
     return TaskSpec(
-        name, path, description, randomization, success_text, max_keyframes, min_clearance, objects,
-        tuple(conditions), tuple(waypoints), tuple(palettes), tuple(shuffles), pouring, raw.get("extends"), generalises,
+        name,
+        path,
+        description,
+        randomization,
+        success_text,
+        max_keyframes,
+        min_clearance,
+        objects,
+        tuple(conditions),
+        tuple(waypoints),
+        tuple(palettes),
+        tuple(shuffles),
+        pouring,
+        raw.get("extends"),
+        generalises,
     )

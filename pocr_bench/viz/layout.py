@@ -61,10 +61,24 @@ def default_blueprint(num_slots: int):
     cost matrix and events."""
     import rerun.blueprint as rrb
 
-    overlay = rrb.Spatial2DView(name="camera: slots", origin="/", contents=[RGB, PRED_SEG, BINDING_ERRORS] + [slot_bbox(i) for i in range(num_slots)])
+    overlay = rrb.Spatial2DView(
+        name="camera: slots",
+        origin="/",
+        contents=[RGB, PRED_SEG, BINDING_ERRORS] + [slot_bbox(i) for i in range(num_slots)],
+    )
     truth = rrb.Spatial2DView(name="ground truth", origin="/", contents=[RGB, GT_SEG, BINDING_ERRORS])
-    where = [rrb.Spatial2DView(name=path.split("/")[1].replace("_", " "), origin="/", contents=[RGB, path]) for path in (PROPOSALS, SCREENED_OUT, SUPPRESSED, BACKGROUND)]
-    slots = rrb.Grid(*[rrb.Spatial2DView(name=f"slot {i}", origin="/", contents=[RGB, f"{SLOTS}/{i}/**"]) for i in range(num_slots)], grid_columns=5, name="slots")
+    where = [
+        rrb.Spatial2DView(name=path.split("/")[1].replace("_", " "), origin="/", contents=[RGB, path])
+        for path in (PROPOSALS, SCREENED_OUT, SUPPRESSED, BACKGROUND)
+    ]
+    slots = rrb.Grid(
+        *[
+            rrb.Spatial2DView(name=f"slot {i}", origin="/", contents=[RGB, f"{SLOTS}/{i}/**"])
+            for i in range(num_slots)
+        ],
+        grid_columns=5,
+        name="slots",
+    )
     scene = rrb.Spatial3DView(name="scene", origin="/", contents=["robot/**", "objects/**", "policy/**"])
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -72,7 +86,10 @@ def default_blueprint(num_slots: int):
             rrb.Vertical(
                 scene,
                 rrb.TimeSeriesView(name="metrics", origin="metrics"),
-                rrb.Tabs(rrb.TextLogView(name="events", origin="/", contents=[EVENTS, FIRST_ERROR]), rrb.TensorView(name="binding cost", origin=COST)),
+                rrb.Tabs(
+                    rrb.TextLogView(name="events", origin="/", contents=[EVENTS, FIRST_ERROR]),
+                    rrb.TensorView(name="binding cost", origin=COST),
+                ),
             ),
             column_shares=[3, 2],
         ),

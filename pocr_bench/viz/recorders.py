@@ -32,8 +32,19 @@ class DemoRecorder:
         keyframes = arrays["keyframes"]
         with Recording(self.out_dir / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0) as recording:
             stream = recording.stream
-            stream.log(layout.KEYFRAMES, rr.Points3D(ee[keyframes], radii=0.008, colors=[(120, 160, 255)], labels=[f"keyframe {k}" for k in range(len(keyframes))]), static=True)
-            stream.log(layout.EE_PATH, rr.LineStrips3D([ee], radii=0.003, colors=[(200, 200, 200)]), static=True)
+            stream.log(
+                layout.KEYFRAMES,
+                rr.Points3D(
+                    ee[keyframes],
+                    radii=0.008,
+                    colors=[(120, 160, 255)],
+                    labels=[f"keyframe {k}" for k in range(len(keyframes))],
+                ),
+                static=True,
+            )
+            stream.log(
+                layout.EE_PATH, rr.LineStrips3D([ee], radii=0.003, colors=[(200, 200, 200)]), static=True
+            )
             for step, frame in enumerate(frames):
                 recording.at(step, arrays["dense/sim_time"][frame])
                 recording.camera(arrays["obs/rgb"][step], arrays["obs/seg"][step])
@@ -43,7 +54,9 @@ class DemoRecorder:
                 recording.action(arrays["actions"][step], ee[frame], expert=False)
                 recording.scalar("gripper_open", arrays["dense/gripper_open"][frame])
                 if arrays["is_keyframe"][step]:
-                    recording.event(f"keyframe {int(np.searchsorted(keyframes, frame))} reached (dense frame {frame})")
+                    recording.event(
+                        f"keyframe {int(np.searchsorted(keyframes, frame))} reached (dense frame {frame})"
+                    )
         self.written.append(recording.path)
         return recording.path
 
@@ -63,7 +76,9 @@ class SegcheckRecorder:
         self.step = 0
         self.written: list[Path] = []
 
-    def __call__(self, demo: str, index: int, rgb, seg, frame, ari: float, errors: list, visible: int) -> None:
+    def __call__(
+        self, demo: str, index: int, rgb, seg, frame, ari: float, errors: list, visible: int
+    ) -> None:
         if self.recording is None:
             self.recording = Recording(self.path, self.objects, len(frame.binding.valid))
         recording = self.recording
@@ -120,13 +135,25 @@ class RolloutRecorder:
       file is renamed into place. :meth:`discard` drops an unfinished recording.
     """
 
-    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None):
+    def __init__(
+        self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None
+    ):
         self.recording = Recording(path, objects, num_slots, slot_objects)
         self.ee_path: list[np.ndarray] = []
         self.sim_times: dict[int, float] = {}  # so the outcome and first error sit right on both timelines
         self.last_step = 0
 
-    def log_step(self, step: int, sim_time: float, obs: dict, frame_slots=None, predicted_action=None, expert_action=None, object_poses=None, errors=None) -> None:
+    def log_step(
+        self,
+        step: int,
+        sim_time: float,
+        obs: dict,
+        frame_slots=None,
+        predicted_action=None,
+        expert_action=None,
+        object_poses=None,
+        errors=None,
+    ) -> None:
         recording = self.recording
         recording.at(step, sim_time)
         self.last_step = step
@@ -149,7 +176,10 @@ class RolloutRecorder:
         if expert_action is not None:
             recording.action(expert_action, ee, expert=True)
             if predicted_action is not None:
-                recording.scalar("action_error_m", np.linalg.norm(np.asarray(predicted_action[:3]) - np.asarray(expert_action[:3])))
+                recording.scalar(
+                    "action_error_m",
+                    np.linalg.norm(np.asarray(predicted_action[:3]) - np.asarray(expert_action[:3])),
+                )
 
     def finish(self, success: bool, attribution: Attribution | None = None) -> Path:
         recording = self.recording
@@ -160,7 +190,10 @@ class RolloutRecorder:
             step = self.last_step if attribution.step is None else attribution.step
             recording.at(step, self.sim_times.get(step))
             where = "step unknown" if attribution.step is None else f"first at step {attribution.step}"
-            recording.stream.log(layout.FIRST_ERROR, rr.TextLog(f"{attribution.kind} ({where}): {attribution.detail}", level="ERROR"))
+            recording.stream.log(
+                layout.FIRST_ERROR,
+                rr.TextLog(f"{attribution.kind} ({where}): {attribution.detail}", level="ERROR"),
+            )
         return recording.close()
 
     def discard(self) -> None:

@@ -23,7 +23,9 @@ def pixel_boxes(masks: np.ndarray) -> np.ndarray:
     """(N, 4) pixel x1, y1, x2, y2 of non-empty (N, H, W) masks."""
     height, width = masks.shape[1:]
     valid = masks.reshape(len(masks), -1).any(1)
-    return location_features(masks, valid, "bbox") * np.array([width, height, width, height], dtype=np.float32)
+    return location_features(masks, valid, "bbox") * np.array(
+        [width, height, width, height], dtype=np.float32
+    )
 
 
 def _label_map(masks: np.ndarray, indices) -> np.ndarray:
@@ -80,7 +82,9 @@ class Recording:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise UsageError(f"cannot write recordings into {self.path.parent} ({e.strerror}): pass a writable folder") from None
+            raise UsageError(
+                f"cannot write recordings into {self.path.parent} ({e.strerror}): pass a writable folder"
+            ) from None
         self._staging = staging_path(self.path)
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
@@ -88,15 +92,29 @@ class Recording:
         # Every chunk stores its schema (about 2 KB): batch an entity's rows into as few chunks as
         # memory allows rather than flushing on a timer (a slow segmenter would get one per frame).
         batching = rr.ChunkBatcherConfig(flush_tick=3600.0, flush_num_bytes=32 << 20, flush_num_rows=1 << 20)
-        self.stream = rr.RecordingStream(layout.APPLICATION_ID, recording_id=str(uuid.uuid4()), batcher_config=batching)
+        self.stream = rr.RecordingStream(
+            layout.APPLICATION_ID, recording_id=str(uuid.uuid4()), batcher_config=batching
+        )
         self.stream.save(self._staging)
         objects = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
-        objects += [rr.AnnotationInfo(id=int(i), label=name, color=layout.palette(int(i) - 1)) for i, name in self.objects.items()]
+        objects += [
+            rr.AnnotationInfo(id=int(i), label=name, color=layout.palette(int(i) - 1))
+            for i, name in self.objects.items()
+        ]
         self.stream.log(layout.GT_SEG, rr.AnnotationContext(objects), static=True)
-        slot_classes = rr.AnnotationContext([rr.AnnotationInfo(id=i + 1, label=self.slot_name(i), color=layout.palette(i)) for i in range(num_slots)])
+        slot_classes = rr.AnnotationContext(
+            [
+                rr.AnnotationInfo(id=i + 1, label=self.slot_name(i), color=layout.palette(i))
+                for i in range(num_slots)
+            ]
+        )
         for path in (layout.SLOTS, layout.PRED_SEG):
             self.stream.log(path, slot_classes, static=True)
-        self.stream.log(layout.BINDING_ERRORS, rr.AnnotationContext([rr.AnnotationInfo(id=1, label="wrong", color=layout.ERROR_COLOR)]), static=True)
+        self.stream.log(
+            layout.BINDING_ERRORS,
+            rr.AnnotationContext([rr.AnnotationInfo(id=1, label="wrong", color=layout.ERROR_COLOR)]),
+            static=True,
+        )
 
     # ---------------------------------------------------------------------------- lifecycle
     def close(self) -> Path:
@@ -165,7 +183,15 @@ class Recording:
                 continue
             label = self.slot_name(i) + (f" ✗ holds {wrong_slots[i]}" if i in wrong_slots else "")
             self._show(layout.slot_mask(i), overlay_png(binding.masks[i] * (i + 1)))
-            self._show(layout.slot_bbox(i), rr.Boxes2D(array=boxes[i : i + 1], array_format=rr.Box2DFormat.XYXY, class_ids=[i + 1], labels=[label]))
+            self._show(
+                layout.slot_bbox(i),
+                rr.Boxes2D(
+                    array=boxes[i : i + 1],
+                    array_format=rr.Box2DFormat.XYXY,
+                    class_ids=[i + 1],
+                    labels=[label],
+                ),
+            )
         cost = np.where(np.isfinite(binding.cost), binding.cost, np.nan).astype(np.float32)
         if cost.size:
             self._show(layout.COST, rr.Tensor(cost, dim_names=["slot", "candidate"]))
@@ -175,7 +201,11 @@ class Recording:
     def where(self, frame) -> None:
         """What the where pipeline proposed and dropped in one frame (a ``FrameSlots``)."""
         proposals = frame.proposals
-        for path, indices in ((layout.PROPOSALS, range(len(proposals))), (layout.SCREENED_OUT, frame.screened_out), (layout.SUPPRESSED, frame.suppressed)):
+        for path, indices in (
+            (layout.PROPOSALS, range(len(proposals))),
+            (layout.SCREENED_OUT, frame.screened_out),
+            (layout.SUPPRESSED, frame.suppressed),
+        ):
             if len(indices):
                 self._show(path, overlay_png(_label_map(proposals, indices)))
             else:
@@ -191,20 +221,34 @@ class Recording:
             return
         texts = [describe_error(e, self.objects) for e in errors]
         boxes = pixel_boxes(gt_masks(seg, [e.object_id for e in errors]))
-        self._show(layout.BINDING_ERRORS, rr.Boxes2D(array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[1] * len(errors), labels=texts))
+        self._show(
+            layout.BINDING_ERRORS,
+            rr.Boxes2D(
+                array=boxes, array_format=rr.Box2DFormat.XYXY, class_ids=[1] * len(errors), labels=texts
+            ),
+        )
         for error, text in zip(errors, texts):
             self.event(text, "ERROR" if error.kind == SEGMENTATION_MISS else "WARN")
 
     def end_effector(self, position, path=None) -> None:
-        self.stream.log(layout.EE, rr.Points3D([position], radii=0.012, colors=[(240, 240, 240)], labels=["end effector"]))
+        self.stream.log(
+            layout.EE, rr.Points3D([position], radii=0.012, colors=[(240, 240, 240)], labels=["end effector"])
+        )
         if path is not None and len(path) > 1:
-            self.stream.log(layout.EE_PATH, rr.LineStrips3D([np.asarray(path)[:, :3]], radii=0.003, colors=[(200, 200, 200)]))
+            self.stream.log(
+                layout.EE_PATH,
+                rr.LineStrips3D([np.asarray(path)[:, :3]], radii=0.003, colors=[(200, 200, 200)]),
+            )
 
     def object_poses(self, poses: dict[str, np.ndarray]) -> None:
         """``poses`` maps an object name to its pose: xyz and quaternion xyzw (7 numbers)."""
         for name, pose in poses.items():
             pose = np.asarray(pose, dtype=np.float32)
-            self.stream.log(layout.object_entity(name), rr.Transform3D(translation=pose[:3], quaternion=rr.Quaternion(xyzw=pose[3:7])), rr.TransformAxes3D(0.05))
+            self.stream.log(
+                layout.object_entity(name),
+                rr.Transform3D(translation=pose[:3], quaternion=rr.Quaternion(xyzw=pose[3:7])),
+                rr.TransformAxes3D(0.05),
+            )
 
     def action(self, action, ee_position=None, expert: bool = False) -> None:
         """An 8-vector keyframe action (xyz, quaternion xyzw, gripper open) as a target point,
@@ -215,5 +259,11 @@ class Recording:
         label = f"{'expert' if expert else 'action'}: gripper {'open' if action[7] >= 0.5 else 'closed'}"
         parts = [rr.Points3D([action[:3]], radii=0.01, colors=[color], labels=[label])]
         if ee_position is not None:
-            parts.append(rr.Arrows3D(origins=[ee_position], vectors=[action[:3] - np.asarray(ee_position, dtype=np.float32)], colors=[color]))
+            parts.append(
+                rr.Arrows3D(
+                    origins=[ee_position],
+                    vectors=[action[:3] - np.asarray(ee_position, dtype=np.float32)],
+                    colors=[color],
+                )
+            )
         self.stream.log(path, *parts)

@@ -34,7 +34,9 @@ def check_header(path: Path) -> Path:
     except OSError as e:
         raise UsageError(f"recording {path} cannot be read ({e.strerror or e})") from None
     if not head.startswith(RRD_MAGIC):
-        raise UsageError(f"{path} is not a rerun recording (it does not start with an .rrd header): pass a file written by pocr-bench")
+        raise UsageError(
+            f"{path} is not a rerun recording (it does not start with an .rrd header): pass a file written by pocr-bench"
+        )
     return path
 
 
@@ -44,7 +46,9 @@ def recordings(path: str | os.PathLike) -> list[Path]:
     if path.is_dir():
         found = sorted(path.glob("*.rrd"))
         if not found:
-            raise UsageError(f"{path} holds no .rrd recordings: write some with `pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`")
+            raise UsageError(
+                f"{path} holds no .rrd recordings: write some with `pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`"
+            )
         return [check_header(p) for p in found]
     if not path.is_file():
         raise UsageError(f"recording {path} does not exist: pass an .rrd file or a folder of them")
@@ -79,16 +83,27 @@ def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> in
     command = viewer_command(files, web, web_port)
     if web:
         address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{GRPC_PORT}%2Fproxy"
-        print(f"serving {count} recording(s) at {address} (from another machine: "
-              f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it", flush=True)
+        print(
+            f"serving {count} recording(s) at {address} (from another machine: "
+            f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it",
+            flush=True,
+        )
         return subprocess.call(command, env=viewer_environment())
     if not has_display():
         shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
-        print("no display here. Either serve the viewer on localhost and open it in a browser:\n"
-              f"  pocr-bench view {path} --web\n"
-              "or copy the recordings to a machine with a display and run there:\n"
-              f"  rerun {shown}")
+        print(
+            "no display here. Either serve the viewer on localhost and open it in a browser:\n"
+            f"  pocr-bench view {path} --web\n"
+            "or copy the recordings to a machine with a display and run there:\n"
+            f"  rerun {shown}"
+        )
         return 0
-    viewer = subprocess.Popen(command, env=viewer_environment(), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    viewer = subprocess.Popen(
+        command,
+        env=viewer_environment(),
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid})")
     return 0

@@ -21,7 +21,9 @@ TRAINING_ONLY_KEYS = ("mask_token",)
 def vit_small_dinov2():
     import timm
 
-    return timm.create_model("vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=518, dynamic_img_size=True)
+    return timm.create_model(
+        "vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=518, dynamic_img_size=True
+    )
 
 
 class DinoV2Small(Encoder):
@@ -40,7 +42,9 @@ class DinoV2Small(Encoder):
 
     @classmethod
     def from_weights(cls, weights_dir=None) -> "DinoV2Small":
-        return cls(W.load_checkpoint("dinov2_vits14", weights_dir), W.checkpoint_path("dinov2_vits14", weights_dir))
+        return cls(
+            W.load_checkpoint("dinov2_vits14", weights_dir), W.checkpoint_path("dinov2_vits14", weights_dir)
+        )
 
     def preprocess(self, x):
         return normalize(resize(x / 255.0, self.input_size), IMAGENET_MEAN, IMAGENET_STD)
@@ -54,7 +58,7 @@ class DinoV2Small(Encoder):
         side = self.input_size // self.patch
         maps = []
         for x in self._input_batches(images):
-            tokens = self.net.forward_features(x)[:, self.net.num_prefix_tokens:]
+            tokens = self.net.forward_features(x)[:, self.net.num_prefix_tokens :]
             maps.append(tokens.transpose(1, 2).reshape(len(x), self.output_dim, side, side).float().cpu())
         return torch.cat(maps) if maps else torch.zeros(0, self.output_dim, side, side)
 

@@ -75,7 +75,7 @@ class EfficientNetLite0(Encoder):
                 continue
             last, _ = DENSE_BLOCKS[stride]
             x = self._stem(x)
-            for block in self.net._blocks[:last + 1]:
+            for block in self.net._blocks[: last + 1]:
                 x = block(x)  # drop-connect is inactive in eval mode
             maps.append(x.float().cpu())
         if not maps:

@@ -88,7 +88,7 @@ def center_crop(x: torch.Tensor, size: int) -> torch.Tensor:
     h, w = x.shape[-2:]
     top = int(round((h - size) / 2.0))
     left = int(round((w - size) / 2.0))
-    return x[..., top:top + size, left:left + size]
+    return x[..., top : top + size, left : left + size]
 
 
 def normalize(x: torch.Tensor, mean, std) -> torch.Tensor:
@@ -148,7 +148,7 @@ class Encoder(nn.Module):
         device = self.device
         for group in as_uint8_batches(images):
             for start in range(0, group.shape[0], self.batch_size):
-                chunk = group[start:start + self.batch_size].to(device)
+                chunk = group[start : start + self.batch_size].to(device)
                 yield self.preprocess(chunk.permute(0, 3, 1, 2).float())
 
     @torch.no_grad()

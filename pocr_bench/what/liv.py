@@ -46,15 +46,19 @@ class LIVResNet50(Encoder):
     @staticmethod
     def visual_state_dict(checkpoint, path) -> dict:
         if not isinstance(checkpoint, dict) or "liv" not in checkpoint:
-            raise W.wrong_architecture("liv", path, f"expected a dict with key 'liv', found keys {describe_keys(checkpoint)}")
+            raise W.wrong_architecture(
+                "liv", path, f"expected a dict with key 'liv', found keys {describe_keys(checkpoint)}"
+            )
         state = checkpoint["liv"]
         if not isinstance(state, dict):
             raise W.wrong_architecture("liv", path, "checkpoint['liv'] is not a state dict")
         for prefix in VISUAL_PREFIXES:
-            visual = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+            visual = {k[len(prefix) :]: v for k, v in state.items() if k.startswith(prefix)}
             if visual:
                 return visual
-        raise W.wrong_architecture("liv", path, f"no 'module.model.visual.*' keys; found {describe_keys(state)}")
+        raise W.wrong_architecture(
+            "liv", path, f"no 'module.model.visual.*' keys; found {describe_keys(state)}"
+        )
 
     def preprocess(self, x):
         x = center_crop(resize_shorter_side(x / 255.0, 224), 224)

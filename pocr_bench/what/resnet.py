@@ -7,7 +7,16 @@ from pathlib import Path
 from torch import nn
 
 from . import weights as W
-from .encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder, center_crop, normalize, register_encoder, resize, resize_shorter_side
+from .encoder import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    Encoder,
+    center_crop,
+    normalize,
+    register_encoder,
+    resize,
+    resize_shorter_side,
+)
 
 
 def _resnet50():
@@ -68,9 +77,9 @@ class R3MResNet50(Encoder):
         if not isinstance(state, dict):
             raise W.wrong_architecture("r3m", path, "checkpoint['r3m'] is not a state dict")
         for key, value in state.items():
-            bare = key[len("module."):] if key.startswith("module.") else key
+            bare = key[len("module.") :] if key.startswith("module.") else key
             if bare.startswith("convnet."):
-                convnet[bare[len("convnet."):]] = value
+                convnet[bare[len("convnet.") :]] = value
             elif not bare.startswith(cls.IGNORED):
                 unexpected.append(key)
         if unexpected:

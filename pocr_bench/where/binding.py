@@ -43,7 +43,9 @@ def describe(feature_map: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np
     for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
         weights[i, (h // 2) * w + w // 2] = 1.0
     weights /= weights.sum(1, keepdims=True)
-    return weights @ feature_map.reshape(channels, -1).T, _centroids(weights_full.reshape(count, -1), height, width)
+    return weights @ feature_map.reshape(channels, -1).T, _centroids(
+        weights_full.reshape(count, -1), height, width
+    )
 
 
 def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -55,7 +57,9 @@ def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
 def _pixel_centres(height: int, width: int) -> np.ndarray:
     """(H*W, 3): normalised x, y of every pixel centre, and 1 (for the area)."""
     ys, xs = np.mgrid[:height, :width].astype(np.float32)
-    return np.stack([(xs.ravel() + 0.5) / width, (ys.ravel() + 0.5) / height, np.ones(height * width, np.float32)], axis=1)
+    return np.stack(
+        [(xs.ravel() + 0.5) / width, (ys.ravel() + 0.5) / height, np.ones(height * width, np.float32)], axis=1
+    )
 
 
 def _centroids(flat_masks: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -78,17 +82,23 @@ def _unit(x: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Binding:
-    masks: np.ndarray        # (k, H, W) bool, empty where the slot is unmatched
-    valid: np.ndarray        # (k,) bool
-    assignment: np.ndarray   # (k,) index into the candidates, -1 when unmatched
-    cost: np.ndarray         # (k, M) the cost matrix that was matched (inf for slots never bound)
-    features: np.ndarray     # (k, C) each slot's descriptor as last seen in the episode
-    centroids: np.ndarray    # (k, 2) each slot's centroid as last seen
-    seen: np.ndarray         # (k,) bool: the slot has been bound at some frame of the episode
+    masks: np.ndarray  # (k, H, W) bool, empty where the slot is unmatched
+    valid: np.ndarray  # (k,) bool
+    assignment: np.ndarray  # (k,) index into the candidates, -1 when unmatched
+    cost: np.ndarray  # (k, M) the cost matrix that was matched (inf for slots never bound)
+    features: np.ndarray  # (k, C) each slot's descriptor as last seen in the episode
+    centroids: np.ndarray  # (k, 2) each slot's centroid as last seen
+    seen: np.ndarray  # (k,) bool: the slot has been bound at some frame of the episode
 
 
 class SlotBinder:
-    def __init__(self, reference_features: np.ndarray, num_slots: int = 10, position_weight: float = 1.0, max_cost: float = np.inf):
+    def __init__(
+        self,
+        reference_features: np.ndarray,
+        num_slots: int = 10,
+        position_weight: float = 1.0,
+        max_cost: float = np.inf,
+    ):
         if len(reference_features) > num_slots:
             raise ValueError(f"{len(reference_features)} reference slots exceed num_slots={num_slots}")
         reference = np.asarray(reference_features, dtype=np.float32)
@@ -99,7 +109,9 @@ class SlotBinder:
         self.position_weight = position_weight
         self.max_cost = max_cost
 
-    def cost_matrix(self, features: np.ndarray, candidate_centroids: np.ndarray, previous: Binding | None = None) -> np.ndarray:
+    def cost_matrix(
+        self, features: np.ndarray, candidate_centroids: np.ndarray, previous: Binding | None = None
+    ) -> np.ndarray:
         candidates = _unit(np.asarray(features, dtype=np.float32))
         slots = self.reference.copy()
         tracked = np.zeros(self.num_slots, dtype=bool)
@@ -113,11 +125,21 @@ class SlotBinder:
         cost[~(self.has_reference | tracked)] = np.inf
         return cost
 
-    def bind(self, masks: np.ndarray, features: np.ndarray, previous: Binding | None = None, candidate_centroids: np.ndarray | None = None) -> Binding:
+    def bind(
+        self,
+        masks: np.ndarray,
+        features: np.ndarray,
+        previous: Binding | None = None,
+        candidate_centroids: np.ndarray | None = None,
+    ) -> Binding:
         shape = masks.shape[1:]
         if candidate_centroids is None:
             candidate_centroids = centroids(masks)
-        cost = self.cost_matrix(features, candidate_centroids, previous) if len(masks) else np.zeros((self.num_slots, 0), np.float32)
+        cost = (
+            self.cost_matrix(features, candidate_centroids, previous)
+            if len(masks)
+            else np.zeros((self.num_slots, 0), np.float32)
+        )
         assignment = np.full(self.num_slots, -1)
         usable = np.nonzero(np.isfinite(cost).any(1))[0]
         if cost.size and len(usable):
@@ -130,7 +152,11 @@ class SlotBinder:
         slot_masks[valid] = masks[assignment[valid]]
         # Each slot remembers its object as last seen, so an unmatched slot keeps its memory.
         slot_features = previous.features.copy() if previous is not None else np.zeros_like(self.reference)
-        slot_centroids = previous.centroids.copy() if previous is not None else np.zeros((self.num_slots, 2), dtype=np.float32)
+        slot_centroids = (
+            previous.centroids.copy()
+            if previous is not None
+            else np.zeros((self.num_slots, 2), dtype=np.float32)
+        )
         seen = previous.seen | valid if previous is not None else valid.copy()
         slot_features[valid] = np.asarray(features, dtype=np.float32)[assignment[valid]]
         slot_centroids[valid] = candidate_centroids[assignment[valid]]

@@ -19,7 +19,9 @@ def descriptor_name(feature_stride: int = 8, weights_dir=None) -> str:
     return f"effnet_stride{feature_stride}"
 
 
-def dense_featurizer(feature_stride: int = 8, weights_dir=None) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
+def dense_featurizer(
+    feature_stride: int = 8, weights_dir=None
+) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
     """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32."""
     name = descriptor_name(feature_stride, weights_dir)
     if name == "dinov2_vits14":

@@ -61,7 +61,9 @@ def gt_masks(seg: np.ndarray, ids) -> np.ndarray:
     return seg[None] == np.asarray(list(ids))[:, None, None]
 
 
-def best_slots(seg: np.ndarray, slot_masks: np.ndarray, object_ids, min_pixels: int = 1) -> dict[int, tuple[int, float]]:
+def best_slots(
+    seg: np.ndarray, slot_masks: np.ndarray, object_ids, min_pixels: int = 1
+) -> dict[int, tuple[int, float]]:
     """For each object showing at least ``min_pixels`` pixels: (the slot overlapping it most by
     IoU, that IoU); the slot is -1 when no slot overlaps it. Hidden objects are left out."""
     present = visible_objects(seg, object_ids, min_pixels)
@@ -89,13 +91,20 @@ BINDING_ERROR = "binding_error"
 
 @dataclass(frozen=True)
 class SlotError:
-    kind: str            # SEGMENTATION_MISS or BINDING_ERROR
+    kind: str  # SEGMENTATION_MISS or BINDING_ERROR
     object_id: int
-    slot: int            # the slot holding the object (-1 for a miss)
-    expected_slot: int   # the slot whose reference object it is (-1 when it has none)
+    slot: int  # the slot holding the object (-1 for a miss)
+    expected_slot: int  # the slot whose reference object it is (-1 when it has none)
 
 
-def slot_errors(seg: np.ndarray, slot_masks: np.ndarray, slot_objects, object_ids, min_iou: float = 0.5, min_pixels: int = 8) -> list[SlotError]:
+def slot_errors(
+    seg: np.ndarray,
+    slot_masks: np.ndarray,
+    slot_objects,
+    object_ids,
+    min_iou: float = 0.5,
+    min_pixels: int = 8,
+) -> list[SlotError]:
     """The visible objects among ``object_ids`` (at least ``min_pixels`` pixels in ``seg``) that
     are missed or wrongly bound in one frame; every other visible object is fine.
 

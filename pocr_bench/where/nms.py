@@ -14,13 +14,19 @@ import numpy as np
 
 @dataclass
 class NmsResult:
-    kept: list[int] = field(default_factory=list)        # in the order kept
-    screened: list[int] = field(default_factory=list)    # dropped for lying on the background
+    kept: list[int] = field(default_factory=list)  # in the order kept
+    screened: list[int] = field(default_factory=list)  # dropped for lying on the background
     suppressed: list[int] = field(default_factory=list)  # dropped for overlapping a kept mask
     too_small: list[int] = field(default_factory=list)
 
 
-def suppress(masks: np.ndarray, background: np.ndarray | None = None, max_mask_overlap: float = 0.3, max_background_overlap: float = 0.5, min_area: int = 1) -> NmsResult:
+def suppress(
+    masks: np.ndarray,
+    background: np.ndarray | None = None,
+    max_mask_overlap: float = 0.3,
+    max_background_overlap: float = 0.5,
+    min_area: int = 1,
+) -> NmsResult:
     """Greedy NMS, saying why each dropped mask was dropped (the debugger shows it)."""
     result = NmsResult()
     count = len(masks)
@@ -48,6 +54,12 @@ def suppress(masks: np.ndarray, background: np.ndarray | None = None, max_mask_o
     return result
 
 
-def greedy_nms(masks: np.ndarray, background: np.ndarray | None = None, max_mask_overlap: float = 0.3, max_background_overlap: float = 0.5, min_area: int = 1) -> list[int]:
+def greedy_nms(
+    masks: np.ndarray,
+    background: np.ndarray | None = None,
+    max_mask_overlap: float = 0.3,
+    max_background_overlap: float = 0.5,
+    min_area: int = 1,
+) -> list[int]:
     """Indices of the kept masks, in the order kept (largest foreground area first)."""
     return suppress(masks, background, max_mask_overlap, max_background_overlap, min_area).kept

@@ -36,7 +36,9 @@ class WhereConfig:
 
     @property
     def screens(self) -> bool:
-        return SEGMENTERS.get(self.segmenter).proposes_background if self.screening is None else self.screening
+        return (
+            SEGMENTERS.get(self.segmenter).proposes_background if self.screening is None else self.screening
+        )
 
 
 def make_segmenter(config: WhereConfig, robot_id: int | None = None, weights_dir=None):
@@ -48,17 +50,30 @@ class FrameSlots:
     """Everything the where pipeline decided for one frame (what the debugger shows)."""
 
     binding: Binding
-    proposals: np.ndarray             # (M, H, W) all proposed masks
-    background: np.ndarray | None     # (H, W) screened-out pixels
-    screened_out: list[int]           # proposals dropped for lying on the background
-    suppressed: list[int]             # proposals dropped by NMS for overlapping a kept mask (or too small)
-    kept: list[int]                   # proposals that reached binding, in binding order
+    proposals: np.ndarray  # (M, H, W) all proposed masks
+    background: np.ndarray | None  # (H, W) screened-out pixels
+    screened_out: list[int]  # proposals dropped for lying on the background
+    suppressed: list[int]  # proposals dropped by NMS for overlapping a kept mask (or too small)
+    kept: list[int]  # proposals that reached binding, in binding order
     seconds: dict = field(default_factory=dict)
 
 
 class WherePipeline:
-    def __init__(self, config: WhereConfig, segmenter, featurize: Featurizer, background: BackgroundModel | None, reference_rgb: np.ndarray, reference_seg: np.ndarray | None = None):
-        self.config, self.segmenter, self.featurize, self.background = config, segmenter, featurize, background
+    def __init__(
+        self,
+        config: WhereConfig,
+        segmenter,
+        featurize: Featurizer,
+        background: BackgroundModel | None,
+        reference_rgb: np.ndarray,
+        reference_seg: np.ndarray | None = None,
+    ):
+        self.config, self.segmenter, self.featurize, self.background = (
+            config,
+            segmenter,
+            featurize,
+            background,
+        )
         if config.screens and background is None:
             raise ValueError("screening is on but no background model was given")
         reference = self._candidates(reference_rgb, reference_seg)
@@ -67,14 +82,18 @@ class WherePipeline:
         self.num_slots = min(config.num_slots, max(1, len(reference["masks"])))
         self.reference_masks = reference["masks"][: self.num_slots]
         self.reference_seg = reference_seg  # what the reference slots show, for failure attribution
-        self.binder = SlotBinder(reference["features"][: self.num_slots], self.num_slots, config.position_weight)
+        self.binder = SlotBinder(
+            reference["features"][: self.num_slots], self.num_slots, config.position_weight
+        )
         self.previous: Binding | None = None
 
     def new_episode(self) -> None:
         """Forget the previous frame: the next frame is bound to the reference slots afresh."""
         self.previous = None
 
-    def _candidates(self, rgb: np.ndarray, seg: np.ndarray | None, features: np.ndarray | None = None) -> dict:
+    def _candidates(
+        self, rgb: np.ndarray, seg: np.ndarray | None, features: np.ndarray | None = None
+    ) -> dict:
         c = self.config
         seconds = {}
         start = time.perf_counter()
@@ -86,16 +105,33 @@ class WherePipeline:
             seconds["features"] = time.perf_counter() - start
         start = time.perf_counter()
         background = self.background.background_masks(features[None], rgb.shape[:2])[0] if c.screens else None
-        nms = suppress(proposals, background, c.max_mask_overlap, c.max_background_overlap if c.screens else 1.0, c.min_area)
+        nms = suppress(
+            proposals,
+            background,
+            c.max_mask_overlap,
+            c.max_background_overlap if c.screens else 1.0,
+            c.min_area,
+        )
         kept = nms.kept
         seconds["screen_nms"] = time.perf_counter() - start
         masks = proposals[kept]
         start = time.perf_counter()
         pooled, mask_centroids = describe(features, masks)
         seconds["roi_pool"] = time.perf_counter() - start
-        return {"proposals": proposals, "background": background, "nms": nms, "kept": kept, "masks": masks, "features": pooled, "centroids": mask_centroids, "seconds": seconds}
+        return {
+            "proposals": proposals,
+            "background": background,
+            "nms": nms,
+            "kept": kept,
+            "masks": masks,
+            "features": pooled,
+            "centroids": mask_centroids,
+            "seconds": seconds,
+        }
 
-    def __call__(self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None) -> FrameSlots:
+    def __call__(
+        self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None
+    ) -> FrameSlots:
         """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
         found = self._candidates(rgb, seg, features)
         start = time.perf_counter()
@@ -103,4 +139,12 @@ class WherePipeline:
         self.previous = binding
         found["seconds"]["binding"] = time.perf_counter() - start
         nms = found["nms"]
-        return FrameSlots(binding, found["proposals"], found["background"], nms.screened, nms.suppressed + nms.too_small, nms.kept, found["seconds"])
+        return FrameSlots(
+            binding,
+            found["proposals"],
+            found["background"],
+            nms.screened,
+            nms.suppressed + nms.too_small,
+            nms.kept,
+            found["seconds"],
+        )

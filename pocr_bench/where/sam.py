@@ -44,7 +44,9 @@ class SamConfig:
         if self.variant not in VARIANTS:
             raise UsageError(f"unknown SAM variant {self.variant!r}; choose one of: {', '.join(VARIANTS)}")
         if self.output_mode not in OUTPUT_MODES:
-            raise UsageError(f"unknown SAM output_mode {self.output_mode!r}; choose one of: {', '.join(OUTPUT_MODES)}")
+            raise UsageError(
+                f"unknown SAM output_mode {self.output_mode!r}; choose one of: {', '.join(OUTPUT_MODES)}"
+            )
         if (self.points_per_side is None) == (self.point_grids is None):
             raise UsageError("SAM needs exactly one of points_per_side and point_grids")
 

@@ -50,8 +50,8 @@ def elbow(inertias: list[float], ks: list[int], gain: float = 0.15) -> int:
 
 @dataclass
 class BackgroundModel:
-    centroids: np.ndarray      # (K, C) unit vectors
-    foreground: np.ndarray     # (K,) bool
+    centroids: np.ndarray  # (K, C) unit vectors
+    foreground: np.ndarray  # (K,) bool
     fit_seconds: float = 0.0
     inertias: dict = field(default_factory=dict)
 
@@ -63,19 +63,39 @@ class BackgroundModel:
 
     def background_masks(self, features: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         cells = self.background_cells(features).astype(np.float32)
-        return np.stack([cv2.resize(c, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5 for c in cells])
+        return np.stack(
+            [cv2.resize(c, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5 for c in cells]
+        )
 
     def save(self, path: str | os.PathLike) -> None:
         with atomic_path(path, suffix=".npz") as staging:
-            np.savez(staging, centroids=self.centroids, foreground=self.foreground, fit_seconds=self.fit_seconds, inertias=json.dumps(self.inertias))
+            np.savez(
+                staging,
+                centroids=self.centroids,
+                foreground=self.foreground,
+                fit_seconds=self.fit_seconds,
+                inertias=json.dumps(self.inertias),
+            )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "BackgroundModel":
         with np.load(path) as data:
-            return cls(data["centroids"], data["foreground"].astype(bool), float(data["fit_seconds"]), json.loads(str(data["inertias"])))
+            return cls(
+                data["centroids"],
+                data["foreground"].astype(bool),
+                float(data["fit_seconds"]),
+                json.loads(str(data["inertias"])),
+            )
 
 
-def fit_background(images: np.ndarray, featurize: Featurizer, ks=range(2, 9), seed: int = 0, vote: float = 0.5, max_descriptors: int = 40_000) -> BackgroundModel:
+def fit_background(
+    images: np.ndarray,
+    featurize: Featurizer,
+    ks=range(2, 9),
+    seed: int = 0,
+    vote: float = 0.5,
+    max_descriptors: int = 40_000,
+) -> BackgroundModel:
     from sklearn.cluster import KMeans
 
     start = time.perf_counter()
@@ -89,7 +109,9 @@ def fit_background(images: np.ndarray, featurize: Featurizer, ks=range(2, 9), se
     fits = [KMeans(n_clusters=k, n_init=3, random_state=seed).fit(sample) for k in ks]
     inertias = [float(f.inertia_) for f in fits]
     chosen = fits[ks.index(elbow(inertias, ks))]
-    centroids = chosen.cluster_centers_ / np.maximum(np.linalg.norm(chosen.cluster_centers_, axis=1, keepdims=True), 1e-8)
+    centroids = chosen.cluster_centers_ / np.maximum(
+        np.linalg.norm(chosen.cluster_centers_, axis=1, keepdims=True), 1e-8
+    )
     labels = np.argmax(descriptors @ centroids.T, axis=2)  # (N, L)
     votes = np.zeros(len(centroids))
     appearances = np.zeros(len(centroids))
@@ -99,7 +121,12 @@ def fit_background(images: np.ndarray, featurize: Featurizer, ks=range(2, 9), se
             appearances[cluster] += 1
             votes[cluster] += saliency[image][labels[image] == cluster].mean() > image_mean
     foreground = votes > vote * np.maximum(appearances, 1)
-    return BackgroundModel(centroids.astype(np.float32), foreground, time.perf_counter() - start, dict(zip(map(str, ks), inertias)))
+    return BackgroundModel(
+        centroids.astype(np.float32),
+        foreground,
+        time.perf_counter() - start,
+        dict(zip(map(str, ks), inertias)),
+    )
 
 
 REFERENCE_IMAGES = 50  # demos whose first frame the background model is fitted on
