@@ -102,7 +102,8 @@ def main():
             bare_times.append(bare)
     steps = len(arrays["dense/joint_positions"]) * env.record_every
     print(
-        f"task {args.task}, image {args.image_size}², about {steps} sim steps and {len(arrays['frame_index'])} renders per episode"
+        f"task {args.task}, image {args.image_size}², about {steps} sim steps and "
+        f"{len(arrays['frame_index'])} renders per episode"
     )
     print(f"bare PyBullet loop  : {statistics.median(bare_times) * 1000:7.1f} ms / episode")
     print(f"harness (collect)   : {statistics.median(harness_times) * 1000:7.1f} ms / episode")
@@ -128,7 +129,8 @@ def main():
                 )
                 rates[backend] = report.demos_per_minute
                 print(
-                    f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} {report.successes:>7d}/{report.attempts:<7d}"
+                    f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} "
+                    f"{report.successes:>7d}/{report.attempts:<7d}"
                 )
         print(f"ratio sapien/pybullet: {rates['sapien'] / rates['pybullet']:.2f}")
 

@@ -31,7 +31,10 @@ from pocr_bench.where.pipeline import WhereConfig  # noqa: E402
 
 def line(what: str, paths: list[Path], frames: int, seconds: float) -> str:
     size = sum(p.stat().st_size for p in paths)
-    return f"{what:28s} {len(paths):3d} file(s) {frames:5d} frames {size / 1e6:6.2f} MB = {size / frames * 100 / 1e6:5.2f} MB per 100 frames  ({seconds:.1f} s)"
+    return (
+        f"{what:28s} {len(paths):3d} file(s) {frames:5d} frames {size / 1e6:6.2f} MB = "
+        f"{size / frames * 100 / 1e6:5.2f} MB per 100 frames  ({seconds:.1f} s)"
+    )
 
 
 def main() -> None:

@@ -163,7 +163,8 @@ def sweep_seconds(out: Path, workers: int) -> float:
 
 def training_table(steps: int, device: str) -> None:
     print(
-        f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): harness train() vs a bare torch loop"
+        f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): "
+        "harness train() vs a bare torch loop"
     )
     print(f"  {'policy':15s} {'harness':>9s} {'bare':>9s} {'ratio':>6s}   (goal ratio >= 0.9)")
     for kind in POLICIES.names():
@@ -206,7 +207,8 @@ def main():
     print(f"  1 worker : {timings[1]:6.1f} s")
     print(f"  2 workers: {timings[2]:6.1f} s   speed-up {timings[1] / timings[2]:.2f}x (goal >= 1.7x)")
     print(
-        f"  the same sweep again, all rows finished: {again:.2f} s = {100 * again / timings[1]:.1f} % of the first (goal <= 5 %)"
+        f"  the same sweep again, all rows finished: {again:.2f} s = "
+        f"{100 * again / timings[1]:.1f} % of the first (goal <= 5 %)"
     )
 
 

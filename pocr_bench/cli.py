@@ -233,7 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--rerun",
         metavar="DIR",
         type=_rerun_dir,
-        help="also write the check as one rerun recording into DIR, all demos on one step timeline (open with `pocr-bench view DIR`)",
+        help=(
+            "also write the check as one rerun recording into DIR, all demos on one step timeline "
+            "(open with `pocr-bench view DIR`)"
+        ),
     )
 
     run = commands.add_parser(
@@ -251,7 +254,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         action="append",
         default=[],
-        help="override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; the keys are in pocr_bench/bench/config.py)",
+        help=(
+            "override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; "
+            "the keys are in pocr_bench/bench/config.py)"
+        ),
     )
     run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
     run.add_argument(
@@ -474,7 +480,8 @@ def _cmd_methods(args) -> int:
     from .registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
 
     print(
-        f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} {'policy':15s} {'weights':26s} paper row"
+        f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} "
+        f"{'policy':15s} {'weights':26s} paper row"
     )
     for method in METHODS.values():
         slots = method.representation == "slots"
@@ -492,7 +499,8 @@ def _cmd_methods(args) -> int:
             "segmenters",
             SEGMENTERS,
             lambda e: (
-                f"checkpoint {e.weights or 'none'}, {'screened' if e.proposes_background else 'not screened'} by default"
+                f"checkpoint {e.weights or 'none'}, {'screened' if e.proposes_background else 'not screened'} "
+                "by default"
             ),
         ),
         ("policies", POLICIES, lambda e: "inputs " + ", ".join(e.inputs)),

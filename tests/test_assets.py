@@ -19,7 +19,7 @@ def test_every_asset_loads(kind):
         )
         assert pb.getNumJoints(body, physicsClientId=client) == len(model.links) - 1
         low, high = pb.getAABB(body, physicsClientId=client)
-        assert all(h > l for l, h in zip(low, high))
+        assert all(hi > lo for lo, hi in zip(low, high))
     finally:
         pb.disconnect(client)
 

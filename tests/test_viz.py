@@ -431,7 +431,10 @@ def _run_cli(*args, env=None):
 
 
 def test_help_does_not_import_rerun():
-    code = "import sys; from pocr_bench.cli import build_parser; build_parser().format_help(); print('rerun' in sys.modules)"
+    code = (
+        "import sys; from pocr_bench.cli import build_parser; "
+        "build_parser().format_help(); print('rerun' in sys.modules)"
+    )
     assert (
         subprocess.run(
             [sys.executable, "-c", code], capture_output=True, text=True, check=True

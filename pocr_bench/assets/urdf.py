@@ -123,7 +123,8 @@ def render_files(model: AssetModel, name: str) -> dict[str, str]:
                 mesh_file = f"{link.name}_collision_{i}.obj"
                 files[mesh_file] = _obj_text(collision.mesh.convex_hull)
             parts.append(
-                f"<collision>{_origin(collision.xyz, collision.rpy)}<geometry>{_geometry(collision, mesh_file)}</geometry></collision>"
+                f"<collision>{_origin(collision.xyz, collision.rpy)}<geometry>"
+                f"{_geometry(collision, mesh_file)}</geometry></collision>"
             )
         parts.append(_inertia(link))
         links_xml.append(f'<link name="{link.name}">{"".join(parts)}</link>')
@@ -132,7 +133,8 @@ def render_files(model: AssetModel, name: str) -> dict[str, str]:
             joints_xml.append(
                 f'<joint name="{link.name}" type="revolute"><parent link="{j.parent}"/><child link="{link.name}"/>'
                 f'{_origin(j.origin, (0, 0, 0))}<axis xyz="{j.axis[0]} {j.axis[1]} {j.axis[2]}"/>'
-                f'<limit lower="{j.lower}" upper="{j.upper}" effort="0" velocity="10"/><dynamics damping="0.0" friction="0.0"/></joint>'
+                f'<limit lower="{j.lower}" upper="{j.upper}" effort="0" velocity="10"/>'
+                '<dynamics damping="0.0" friction="0.0"/></joint>'
             )
     files["model.urdf"] = (
         f'<?xml version="1.0"?>\n<robot name="{name}">\n' + "\n".join(links_xml + joints_xml) + "\n</robot>\n"

@@ -4,7 +4,8 @@ A claim compares two sides (each a method on the same tasks and training seeds, 
 same rollout seeds). Its verdict, from the paired difference of final success: "holds" when its
 95 % CI lies above zero and every training seed's difference is positive, "does not hold" when
 the CI lies below zero and every seed's difference is negative, "inconclusive" otherwise (the
-CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims whose methods are missing from the rows are left out; the binding
+CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims whose
+methods are missing from the rows are left out; the binding
 accuracy claim reads segcheck reports instead.
 """
 
@@ -177,22 +178,28 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
 
 
 def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
-    """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`) for claim (vii)."""
+    """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`)
+    for claim (vii)."""
     lines = [
         "# The paper's claims, tested",
         "",
-        "Final success (%) of each side, mean ± s.e. over training seeds [95 % stratified-bootstrap CI]; the paired difference",
-        "is taken rollout by rollout (the same evaluation seeds) within each training seed. Verdict: **holds** when the",
-        "difference's CI lies above 0 and every training seed's difference is positive, **does not hold** when the CI lies",
+        "Final success (%) of each side, mean ± s.e. over training seeds [95 % stratified-bootstrap CI]; "
+        "the paired difference",
+        "is taken rollout by rollout (the same evaluation seeds) within each training seed. Verdict: "
+        "**holds** when the",
+        "difference's CI lies above 0 and every training seed's difference is positive, "
+        "**does not hold** when the CI lies",
         "below 0 and every seed's is negative, **inconclusive** otherwise. For (vi) each side is the drop from",
         "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR.",
         "",
-        "| claim | task | the paper's higher side | its success | the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
+        "| claim | task | the paper's higher side | its success | "
+        "the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for v in verdicts(rows):
         lines.append(
-            f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | {v.better.percent()} | `{v.claim.worse}` | "
+            f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | "
+            f"{v.better.percent()} | `{v.claim.worse}` | "
             f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |"
         )
     if binding:
@@ -200,15 +207,18 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
             "",
             "## (vii) Binding accuracy near the paper's 94.4 %",
             "",
-            "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: objects matched to slots by IoU on each",
-            "demo's first frame, then checked in every frame). The paper: 94.4 % overall with SAM, 76.5–99.4 % per task.",
+            "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: "
+            "objects matched to slots by IoU on each",
+            "demo's first frame, then checked in every frame). The paper: "
+            "94.4 % overall with SAM, 76.5–99.4 % per task.",
             "",
             "| task | where | frames | binding accuracy | FG-ARI |",
             "|---|---|---|---|---|",
         ]
         for b in binding:
             lines.append(
-                f"| `{b['task']}` | {b['where']} | {b['frames']} | {100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
+                f"| `{b['task']}` | {b['where']} | {b['frames']} | "
+                f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
             )
         weightfree = [b for b in binding if b["where"] != "gt"]
         if weightfree:
@@ -221,6 +231,7 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
             )
             lines += [
                 "",
-                f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, {verdict} the paper's 94.4 %.",
+                f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, "
+                f"{verdict} the paper's 94.4 %.",
             ]
     return "\n".join(lines) + "\n"

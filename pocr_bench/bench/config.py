@@ -195,7 +195,8 @@ def _replace_leaf(node, path: list[str], text: str, key: str):
     if dataclasses.is_dataclass(child):
         if len(path) == 1:
             raise UsageError(
-                f"--set {key}: {key} is a group; set one of its keys: {', '.join(f.name for f in dataclasses.fields(child))}"
+                f"--set {key}: {key} is a group; "
+                f"set one of its keys: {', '.join(f.name for f in dataclasses.fields(child))}"
             )
         return dataclasses.replace(node, **{head: _replace_leaf(child, path[1:], text, key)})
     if len(path) > 1:

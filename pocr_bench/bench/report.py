@@ -230,7 +230,8 @@ def write_reports(
         f"# {title}",
         "",
         f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
-        f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) [95 % stratified-bootstrap CI]. "
+        f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) "
+        "[95 % stratified-bootstrap CI]. "
         "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
         "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.",
         "",
@@ -248,7 +249,8 @@ def write_reports(
         "",
         "## The maximum during training (the paper's protocol)",
         "",
-        "The maximum each seed reaches over the evaluations during training, mean ± s.e. over seeds. Earlier evaluations "
+        "The maximum each seed reaches over the evaluations during training, mean ± s.e. over seeds. "
+        "Earlier evaluations "
         "may use fewer rollouts than the final one, so this maximum is biased upwards.",
         "",
         markdown(table),
@@ -293,8 +295,10 @@ def write_reports(
             "",
             "## Why the slot policies failed (final evaluation, all seeds)",
             "",
-            "Each failed rollout, classified from ground-truth masks step by step: a task object in no slot (segmentation "
-            "miss), in another object's slot (binding error), or every task object in its own slot throughout (policy error).",
+            "Each failed rollout, classified from ground-truth masks step by step: "
+            "a task object in no slot (segmentation "
+            "miss), in another object's slot (binding error), "
+            "or every task object in its own slot throughout (policy error).",
             "",
             markdown(counts),
         ]

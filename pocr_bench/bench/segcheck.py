@@ -119,6 +119,7 @@ def format_table(reports: list[dict]) -> str:
     lines = [f"{'task':32s} {'where':13s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}"]
     for r in reports:
         lines.append(
-            f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} {r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%"
+            f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} "
+            f"{r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%"
         )
     return "\n".join(lines)

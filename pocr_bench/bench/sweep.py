@@ -366,11 +366,13 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
     for key, value in wanted.items():
         if found[key] is None or str(found[key]) != str(value):
             raise UsageError(
-                f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: delete the file (it is collected again) or use another --out"
+                f"{path} holds {key} = {found[key]!r}, but this run needs {value!r}: "
+                "delete the file (it is collected again) or use another --out"
             )
     if stored < job.demos:
         raise UsageError(
-            f"{path} holds {stored} demos, but this run trains on {job.demos}: delete the file (it is collected again) or use another --out"
+            f"{path} holds {stored} demos, but this run trains on {job.demos}: "
+            "delete the file (it is collected again) or use another --out"
         )
 
 
@@ -589,7 +591,8 @@ def run_sweep(
 
         if not torch.cuda.is_available():
             raise UsageError(
-                "compute.device = cuda, but torch sees no CUDA device here: add --set compute.device=cpu (or run where a GPU is)"
+                "compute.device = cuda, but torch sees no CUDA device here: "
+                "add --set compute.device=cpu (or run where a GPU is)"
             )
     for task in preset.tasks:
         load_task(task)
@@ -612,7 +615,8 @@ def run_sweep(
             )
         if pending:
             print(
-                f"pocr-bench: {len(pending)} of {len(pending) + len(rows)} runs are not finished; the tables show the rest",
+                f"pocr-bench: {len(pending)} of {len(pending) + len(rows)} runs are not finished; "
+                "the tables show the rest",
                 file=sys.stderr,
             )
         pending = []

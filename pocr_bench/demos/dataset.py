@@ -158,7 +158,8 @@ def collect(
             while successes < num_demos:
                 if attempts >= max_attempts:
                     raise RuntimeError(
-                        f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; {num_demos} demos were asked for"
+                        f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; "
+                        f"{num_demos} demos were asked for"
                     )
                 episode = run_expert_episode(env, episode_seed(seed, attempts))
                 attempts += 1

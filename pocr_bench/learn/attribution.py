@@ -92,7 +92,8 @@ def attribute_failure(
     """Classify one failed rollout.
 
     ``step_errors[t]`` is :func:`~pocr_bench.where.metrics.slot_errors` of the task-relevant
-    objects at the policy's step ``t`` (computed once per step, by the rollout loop); ``names`` id -> object name. ``expert_actions[t]`` may be None
+    objects at the policy's step ``t`` (computed once per step, by the rollout loop); ``names`` id ->
+    object name. ``expert_actions[t]`` may be None
     where no expert action exists.
     """
     for step, errors in enumerate(step_errors):
@@ -113,7 +114,8 @@ def attribute_failure(
                 POLICY_ERROR,
                 step,
                 None,
-                f"every task object was in its slot; the action is {100 * gap:.1f} cm from the expert's (gripper open {predicted[7]:.2f} vs {expert[7]:.2f})",
+                f"every task object was in its slot; the action is {100 * gap:.1f} cm from the expert's "
+                f"(gripper open {predicted[7]:.2f} vs {expert[7]:.2f})",
             )
     return Attribution(
         POLICY_ERROR,

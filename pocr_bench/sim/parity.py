@@ -132,15 +132,18 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
 
 def format_table(reports: list[dict]) -> str:
     lines = [
-        "| task | episodes | expert success PyBullet | expert success SAPIEN | keyframes PyBullet / SAPIEN | final object-pose difference | GT-mask IoU per object |",
+        "| task | episodes | expert success PyBullet | expert success SAPIEN | "
+        "keyframes PyBullet / SAPIEN | final object-pose difference | GT-mask IoU per object |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in sorted(reports, key=lambda r: r["task"]):
         ious = ", ".join(f"{name} {iou:.2f}" for name, iou in r["mask_iou"].items() if iou is not None)
         lines.append(
-            f"| `{r['task']}` | {r['episodes']} | {r['pybullet']['successes']}/{r['episodes']} | {r['sapien']['successes']}/{r['episodes']} | "
+            f"| `{r['task']}` | {r['episodes']} | {r['pybullet']['successes']}/{r['episodes']} | "
+            f"{r['sapien']['successes']}/{r['episodes']} | "
             f"{r['pybullet']['mean_keyframes']:.1f} / {r['sapien']['mean_keyframes']:.1f} | "
-            f"{100 * r['mean_final_position_difference_m']:.1f} cm, {r['mean_final_rotation_difference_deg']:.1f}° | {ious} |"
+            f"{100 * r['mean_final_position_difference_m']:.1f} cm, "
+            f"{r['mean_final_rotation_difference_deg']:.1f}° | {ious} |"
         )
     return "\n".join(lines) + "\n"
 

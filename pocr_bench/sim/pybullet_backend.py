@@ -56,7 +56,7 @@ class PyBulletBackend(Backend):
         info = [pb.getJointInfo(self.robot, j, physicsClientId=c) for j in range(ARM_JOINTS)]
         self._lower = [i[8] for i in info]
         self._upper = [i[9] for i in info]
-        self._ranges = [u - l for l, u in zip(self._lower, self._upper)]
+        self._ranges = [u - low for low, u in zip(self._lower, self._upper)]
 
         self.names = list(models)
         self._build_colors = dict(colors)

@@ -26,7 +26,10 @@ from ..errors import UsageError
 BACKPORTED = ("mesa-vulkan-drivers", "libdrm2", "libdrm-amdgpu1")
 LIB_SUBDIR = "usr/lib/x86_64-linux-gnu"
 ICD_NAME = "pocr_lvp_icd.json"
-HOW_TO_INSTALL = "run `pocr-bench setup` to install Mesa's lavapipe into the project cache, or install your GPU's Vulkan driver"
+HOW_TO_INSTALL = (
+    "run `pocr-bench setup` to install Mesa's lavapipe into the project cache, "
+    "or install your GPU's Vulkan driver"
+)
 
 
 def driver_dir() -> Path:
@@ -104,7 +107,8 @@ def _codename() -> str:
     match = re.search(r"^VERSION_CODENAME=\"?([a-z]+)", text, re.M)
     if not match:
         raise UsageError(
-            "cannot tell the Debian release from /etc/os-release: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
+            "cannot tell the Debian release from /etc/os-release: "
+            "install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
         )
     return match.group(1)
 
@@ -132,7 +136,9 @@ def private_sources(codename: str, apt_dir: Path = Path("/etc/apt")) -> str:
                 entries.append(entry)
     if not entries:
         raise UsageError(
-            f"no Debian '{codename}' entry in {apt_dir}/sources.list.d/*.sources or {apt_dir}/sources.list to derive a backports source from; install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
+            f"no Debian '{codename}' entry in {apt_dir}/sources.list.d/*.sources or "
+            f"{apt_dir}/sources.list to derive a backports source from; "
+            "install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
         )
     stanza = entries[0]
     lines = [
@@ -168,7 +174,8 @@ class _Apt:
         if done.returncode != 0:
             detail = (done.stderr.strip().splitlines() or ["no output"])[-1]
             raise UsageError(
-                f"`{tool} {' '.join(args)}` failed ({detail}); check the network, or install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
+                f"`{tool} {' '.join(args)}` failed ({detail}); "
+                "check the network, or install Mesa >= 25 lavapipe (mesa-vulkan-drivers) yourself"
             )
         return done.stdout
 
@@ -194,7 +201,8 @@ def install_lavapipe(force: bool = False) -> Path:
     for tool in ("apt-get", "apt-cache", "dpkg", "dpkg-query"):
         if shutil.which(tool) is None:
             raise UsageError(
-                f"`{tool}` is not available to fetch Mesa's lavapipe: install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
+                f"`{tool}` is not available to fetch Mesa's lavapipe: "
+                "install a Vulkan driver (Mesa >= 25 lavapipe or your GPU's) with your system's package manager"
             )
     codename = _codename()
     driver_dir().parent.mkdir(parents=True, exist_ok=True)

@@ -163,7 +163,8 @@ def generalisation_variant(task: str) -> str | None:
     variants = [name for name in task_names() if load_task(name).generalises == task]
     if len(variants) > 1:
         raise UsageError(
-            f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: a task has at most one generalisation variant"
+            f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: "
+            "a task has at most one generalisation variant"
         )
     return variants[0] if variants else None
 

@@ -35,7 +35,8 @@ def check_header(path: Path) -> Path:
         raise UsageError(f"recording {path} cannot be read ({e.strerror or e})") from None
     if not head.startswith(RRD_MAGIC):
         raise UsageError(
-            f"{path} is not a rerun recording (it does not start with an .rrd header): pass a file written by pocr-bench"
+            f"{path} is not a rerun recording (it does not start with an .rrd header): "
+            "pass a file written by pocr-bench"
         )
     return path
 
@@ -47,7 +48,8 @@ def recordings(path: str | os.PathLike) -> list[Path]:
         found = sorted(path.glob("*.rrd"))
         if not found:
             raise UsageError(
-                f"{path} holds no .rrd recordings: write some with `pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`"
+                f"{path} holds no .rrd recordings: write some with "
+                f"`pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`"
             )
         return [check_header(p) for p in found]
     if not path.is_file():
