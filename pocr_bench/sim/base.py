@@ -18,6 +18,24 @@ ROBOT_DOF = 9
 HOME_ARM = np.array([0.0, -0.5, 0.0, -2.3, 0.0, 1.8, 0.785])
 FINGER_OPEN = 0.04
 
+# The scene every backend builds: a table whose top is the plane z = 0, a floor below it, and a
+# parking row high above and far from the camera for bodies an episode does not use.
+TABLE_HALF = (0.6, 0.7, 0.025)
+TABLE_CENTRE = (0.45, 0.0, -0.025)
+TABLE_RGBA = (0.72, 0.6, 0.45, 1.0)
+FLOOR_Z = -0.75
+PARK_Z = 2.0
+
+
+def object_parking(index: int) -> list[float]:
+    """Where task object ``index`` waits while it is not in the scene."""
+    return [10.0 + index, 0.0, PARK_Z]
+
+
+def drop_parking(index: int) -> list[float]:
+    """Where water drop ``index`` waits until it is poured."""
+    return [10.0 + index, 1.0, PARK_Z]
+
 
 class Backend(ABC):
     sim_hz: int

@@ -118,6 +118,21 @@ def _clear(task: TaskSpec, models, placed, name, x, y, radius) -> bool:
     return True
 
 
+def apply_episode(backend, task: TaskSpec, sample: EpisodeSample, height: float) -> None:
+    """Put a sampled episode into a scene: the drawn colours, every object at its drawn place and
+    heading ``height`` above the table and at rest, and the drawn joint positions. The keyframe
+    env and the ManiSkill3 envs both start their episodes with it."""
+    for name, color in sample.colors.items():
+        backend.set_object_color(name, color)
+    for spec in task.objects:
+        x, y, yaw = sample.placement[spec.name]
+        backend.set_object_pose(spec.name, (x, y, height), quat_from_rpy((0.0, 0.0, yaw)))
+        backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
+        if spec.name in sample.joints:
+            q = sample.joints[spec.name]
+            backend.set_joint_state(spec.name, q, np.zeros(len(q)))
+
+
 class TaskQueries:
     """The questions success conditions and pouring ask of a running task, answered from a
     backend's object poses: shared by the keyframe env and the ManiSkill3 envs.
@@ -274,18 +289,8 @@ class KeyframeEnv(TaskQueries, gym.Env):
 
     def _sample_episode(self, rng: np.random.Generator):
         sample = sample_episode(self.task, self.models, rng)
-        for name, color in sample.colors.items():
-            self._colors[name] = color
-            self.backend.set_object_color(name, color)
-        for spec in self.task.objects:
-            x, y, yaw = sample.placement[spec.name]
-            self.backend.set_object_pose(
-                spec.name, (x, y, self.backend.spawn_height), quat_from_rpy((0.0, 0.0, yaw))
-            )
-            self.backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
-            if spec.name in sample.joints:
-                q = sample.joints[spec.name]
-                self.backend.set_joint_state(spec.name, q, np.zeros(len(q)))
+        self._colors.update(sample.colors)
+        apply_episode(self.backend, self.task, sample, self.backend.spawn_height)
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, action):

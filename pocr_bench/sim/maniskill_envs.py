@@ -24,16 +24,14 @@ import numpy as np
 from ..assets import build_asset
 from ..assets.model import centre_of
 from ..task.spec import load_task, task_names
-from .base import FINGER_OPEN, HOME_ARM
+from .base import FINGER_OPEN, HOME_ARM, drop_parking, object_parking
 from .camera import Camera
-from .env import TaskQueries, sample_episode
-from .geometry import quat_from_rpy
+from .env import TaskQueries, apply_episode, sample_episode
 from .sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
 from .sapien_scene import (
     build_drop,
     build_object,
     build_table,
-    drop_parking,
     import_sapien,
     look_at,
     pose,
@@ -135,7 +133,7 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         self.built, self.primary_materials = {}, {}
         for i, spec in enumerate(self.task.objects):
             built, _, materials = build_object(
-                sapien, self.scene, spec.name, self.models[spec.name], spec.friction, (10.0 + i, 0.0, 2.0)
+                sapien, self.scene, spec.name, self.models[spec.name], spec.friction, object_parking(i)
             )
             self.built[spec.name], self.primary_materials[spec.name] = built, materials
         pouring = self.task.pouring
@@ -161,15 +159,10 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         rng = np.random.default_rng(seed if seed is not None else int(self._episode_rng.randint(2**31)))
         sample = sample_episode(self.task, self.models, rng)
         backend = self.sim
-        for spec in self.task.objects:
-            backend.set_object_color(spec.name, sample.colors.get(spec.name, spec.color))
-            x, y, yaw = sample.placement[spec.name]
-            backend.set_object_pose(spec.name, (x, y, 0.0), quat_from_rpy((0.0, 0.0, yaw)))
-            backend.set_object_velocity(spec.name, (0, 0, 0), (0, 0, 0))
-            if spec.name in sample.joints:
-                q = sample.joints[spec.name]
-                backend.set_joint_state(spec.name, q, np.zeros(len(q)))
-            self._start[spec.name] = np.array([x, y, 0.0])
+        apply_episode(backend, self.task, sample, SapienBackend.spawn_height)
+        # Unlike the keyframe env, no settling and no re-draw of a placement that hides an object
+        # from the camera: ManiSkill's reset renders nothing before the first observation.
+        self._start = {name: self.object_position(name) for name in self.task.object_names}
         for i in range(len(self.drops)):
             backend.set_drop(i, drop_parking(i), (0, 0, 0))
         self.sim_steps, self.drops_spawned, self.last_drop_time = 0, 0, -1e9

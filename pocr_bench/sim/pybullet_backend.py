@@ -8,7 +8,18 @@ import pybullet_data
 
 from ..assets import AssetModel, write_urdf
 from ..registry import BACKENDS
-from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
+from .base import (
+    ARM_JOINTS,
+    FINGER_OPEN,
+    FLOOR_Z,
+    HOME_ARM,
+    TABLE_CENTRE,
+    TABLE_HALF,
+    TABLE_RGBA,
+    Backend,
+    drop_parking,
+    object_parking,
+)
 from .camera import Camera
 
 FINGERS = (9, 10)
@@ -42,12 +53,12 @@ class PyBulletBackend(Backend):
             numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c
         )
         data = pybullet_data.getDataPath()
-        self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, -0.75], physicsClientId=c)
-        table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], physicsClientId=c)
+        self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, FLOOR_Z], physicsClientId=c)
+        table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(TABLE_HALF), physicsClientId=c)
         table_visual = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=[0.6, 0.7, 0.025], rgbaColor=[0.72, 0.6, 0.45, 1], physicsClientId=c
+            pb.GEOM_BOX, halfExtents=list(TABLE_HALF), rgbaColor=list(TABLE_RGBA), physicsClientId=c
         )
-        self.table = pb.createMultiBody(0, table_shape, table_visual, [0.45, 0, -0.025], physicsClientId=c)
+        self.table = pb.createMultiBody(0, table_shape, table_visual, list(TABLE_CENTRE), physicsClientId=c)
         self.robot = pb.loadURDF(
             f"{data}/franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c
         )
@@ -73,7 +84,7 @@ class PyBulletBackend(Backend):
                 flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT
             body = pb.loadURDF(
                 str(write_urdf(model, model.kind)),
-                self._parking(i),
+                object_parking(i),
                 useFixedBase=model.fixed_base,
                 flags=flags,
                 physicsClientId=c,
@@ -145,10 +156,6 @@ class PyBulletBackend(Backend):
                 upper = pb.getJointInfo(self.bodies[name], link, physicsClientId=self.client)[9]
                 pb.resetJointState(self.bodies[name], link, upper, 0.0, physicsClientId=self.client)
 
-    @staticmethod
-    def _parking(index: int) -> list[float]:
-        return [10.0 + index, 0.0, 2.0]
-
     def _primary_shapes(self, body: int, model: AssetModel) -> list[tuple[int, int]]:
         """(link index, shape index) of visuals that take the object's colour."""
         shapes = []
@@ -174,9 +181,9 @@ class PyBulletBackend(Backend):
         # Contact manifolds outlive restoreState and carry warm-start impulses into the next
         # episode; parking every body apart and running collision detection discards them.
         for i, name in enumerate(self.names):
-            self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
+            self.set_object_pose(name, object_parking(i), (0, 0, 0, 1))
         for i in range(len(self.drop_bodies)):
-            self.set_drop(i, [10.0 + i, 1.0, 2.0], (0, 0, 0))
+            self.set_drop(i, drop_parking(i), (0, 0, 0))
         self._open_all_joints()
         pb.performCollisionDetection(physicsClientId=self.client)
         # Saved states hold positions, velocities and contacts, not motor targets or colours.

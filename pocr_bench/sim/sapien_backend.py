@@ -16,14 +16,13 @@ from ..assets import AssetModel
 from ..errors import UsageError
 from ..registry import BACKENDS
 from . import vulkan
-from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend
+from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend, drop_parking, object_parking
 from .camera import Camera
 from .geometry import compose
 from .sapien_scene import (
     build_drop,
     build_object,
     build_table,
-    drop_parking,
     import_sapien,
     look_at,
     pose,
@@ -46,7 +45,6 @@ IK_REST_GAIN = 0.05  # per iteration, in the null space only: never trades off r
 IK_TOLERANCE_M, IK_TOLERANCE_RAD = 1e-4, 1e-3
 CONTACT_IMPULSE = 1e-3 / 240  # PyBullet's 1 mN normal-force threshold over one step
 SOLVER_ITERATIONS = 40
-PARK_Z = 2.0
 
 
 def panda_urdf() -> Path:
@@ -237,7 +235,7 @@ class SapienBackend(SapienObjects, Backend):
         self.handles, self.links, self._materials = {}, {}, {}
         for name, model in self.models.items():
             self.handles[name], self.links[name], self._materials[name] = build_object(
-                sapien, scene, name, model, self._frictions[name], self._parking(len(self.handles))
+                sapien, scene, name, model, self._frictions[name], object_parking(len(self.handles))
             )
         self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
 
@@ -252,10 +250,6 @@ class SapienBackend(SapienObjects, Backend):
             self._seg_lut[entity.per_scene_id] = object_id
         self._cameras: dict[int, object] = {}
 
-    @staticmethod
-    def _parking(index: int) -> list[float]:
-        return [10.0 + index, 0.0, PARK_Z]
-
     # ------------------------------------------------------------------------------- scene
     def restore_pristine(self) -> None:
         # A fresh PhysX scene per episode (about 50 ms): restoring poses and joint states, or
@@ -266,7 +260,7 @@ class SapienBackend(SapienObjects, Backend):
 
     def _park_everything(self) -> None:
         for i, name in enumerate(self.names):
-            self.set_object_pose(name, self._parking(i), (0, 0, 0, 1))
+            self.set_object_pose(name, object_parking(i), (0, 0, 0, 1))
             self.set_object_velocity(name, (0, 0, 0), (0, 0, 0))
             if name in self._articulated:
                 upper = [j.get_limits()[0][1] for j in self.handles[name].get_active_joints()]

@@ -20,12 +20,9 @@ from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
 from ..assets.urdf import cache_dir, link_inertia
 from ..io import atomic_path
+from .base import FLOOR_Z, TABLE_CENTRE, TABLE_HALF, TABLE_RGBA, drop_parking
 from .geometry import quat_from_rpy, quat_multiply
 
-TABLE_HALF = (0.6, 0.7, 0.025)
-TABLE_CENTRE = (0.45, 0.0, -0.025)
-TABLE_RGBA = (0.72, 0.6, 0.45, 1.0)
-FLOOR_Z = -0.75
 FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
 DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
 DROP_MASS = 0.002
@@ -205,10 +202,6 @@ def build_table(sapien, scene):
     )
     floor.set_initial_pose(sapien.Pose())
     return table, floor.build_static(name="floor")
-
-
-def drop_parking(index: int) -> list[float]:
-    return [10.0 + index, 1.0, 2.0]
 
 
 def build_drop(sapien, scene, index: int, radius: float):
