@@ -380,28 +380,13 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     """Train and evaluate one (task, method, seed, demos); returns the result row (also written to
     disk). The final evaluation's first ``rerun_episodes`` rollouts per task are recorded under
     ``out/rerun/<run>/``."""
-    import numpy as np
     import torch
 
-    from .. import make_env
-    from ..demos.reader import read_demos
-    from ..io import package_versions, write_json_atomic
-    from ..learn.evaluate import evaluate, evaluation_seeds
+    from ..io import write_json_atomic
     from ..learn.train import train
-    from ..task.spec import generalisation_variant
 
-    config = preset.config
-    method = get_method(job.method)
-    row = {
-        "task": job.task,
-        "method": method.name,
-        "seed": job.seed,
-        "demos": job.demos,
-        "config": config.to_dict(),
-        "config_hash": config_hash(config, job),
-        "versions": package_versions() | {"torch": torch.__version__},
-        "commit": git_commit(),
-    }
+    config, method = preset.config, get_method(job.method)
+    row = _row_header(config, job, method)
     missing = missing_weights(method, weights_dir)
     if missing:
         row |= {"status": "skipped", "reason": f"weights missing: {missing[0]}"}
@@ -411,68 +396,130 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     # The same thread count however the run was started (in-process, worker, Ray, resumed):
     # it changes the order of floating-point sums, so results depend on it.
     torch.set_num_threads(config.compute.threads)
+    frames, observer, demos, timings = _training_inputs(preset, job, method, out, weights_dir)
+    record_dir = out / "rerun" / row_path(out, job).stem if rerun_episodes else None
+    evaluator = _Evaluator(
+        config, job, observer, keyframe_budget(demos[: job.demos]), record_dir, rerun_episodes
+    )
+    try:
+        _, result = train(
+            method.policy,
+            frames.inputs,
+            frames.actions,
+            config.train,
+            job.seed,
+            evaluator,
+            config.evaluation.every,
+            frames.episodes,
+            frames.is_keyframe,
+            config.policy,
+            method.frozen_dim,
+            config.what.pca_dims,
+            config.compute.device,
+        )
+    finally:
+        evaluator.close()
+    timings["train_eval_s"] = result.seconds
+    row |= _result_fields(method, result, evaluator, len(frames.actions), timings)
+    write_json_atomic(row_path(out, job), row)
+    return row
 
-    timings = {}
+
+def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
+    """What identifies a row and what produced it."""
+    import torch
+
+    from ..io import package_versions
+
+    return {
+        "task": job.task,
+        "method": method.name,
+        "seed": job.seed,
+        "demos": job.demos,
+        "config": config.to_dict(),
+        "config_hash": config_hash(config, job),
+        "versions": package_versions() | {"torch": torch.__version__},
+        "commit": git_commit(),
+    }
+
+
+def _training_inputs(preset: Preset, job: Job, method: Method, out: Path, weights_dir):
+    """The run's demos (collected if missing, checked against the run), their representation
+    (cached) and the training frames; with the online observer and the stages' timings."""
+    from ..demos.reader import read_demos
+
+    config, timings = preset.config, {}
     start = time.perf_counter()
     data = ensure_demos(job.task, preset, out)
     read = read_demos(data)
     check_demo_file(read[0], len(read[1]), data, preset, job)
     timings["demos_s"] = time.perf_counter() - start
-
     start = time.perf_counter()
     arrays, observer = _representation(method, config, job.task, data, read, out / "cache", weights_dir)
     timings["encode_s"] = time.perf_counter() - start
-    frames = TrainingFrames.of(method, config, read[1], arrays, job.demos)
+    return TrainingFrames.of(method, config, read[1], arrays, job.demos), observer, read[1], timings
 
-    steps = keyframe_budget(read[1][: job.demos])  # the demos the policy learnt from
-    variant = generalisation_variant(task_label(job.task))
-    envs = {
-        name: make_env(with_keyframe_budget(name, steps), image_size=config.data.image_size)
-        for name in [job.task] + ([variant] if variant else [])
-    }
-    every, steps = config.evaluation.every, config.train.steps
-    evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
-    evaluated, novel_curve, final = 0, [], {}
 
-    def evaluate_policy(policy):
-        # The last evaluation has the most rollouts (the tables' confidence intervals use them);
-        # its failures are attributed in the row and its first rollouts recorded.
-        nonlocal evaluated
-        evaluated += 1
-        last = evaluated == evaluations
-        seeds = evaluation_seeds(config.evaluation.final_episodes if last else config.evaluation.episodes)
-        record = out / "rerun" / row_path(out, job).stem if last and rerun_episodes else None
+class _Evaluator:
+    """The evaluations during training, called by ``train`` with the policy: rollouts on the task
+    and on its generalisation variant. The last evaluation has the most rollouts (the tables'
+    confidence intervals use them); its failures are attributed in the row and its first
+    rollouts recorded."""
+
+    def __init__(
+        self,
+        config: RunConfig,
+        job: Job,
+        observer,
+        keyframes: int,
+        record_dir: Path | None,
+        record_episodes: int,
+    ):
+        from .. import make_env
+        from ..task.spec import generalisation_variant
+
+        self.config, self.task, self.observer = config, job.task, observer
+        self.record_dir, self.record_episodes = record_dir, record_episodes
+        self.variant = generalisation_variant(task_label(job.task))
+        self.envs = {
+            name: make_env(with_keyframe_budget(name, keyframes), image_size=config.data.image_size)
+            for name in [job.task] + ([self.variant] if self.variant else [])
+        }
+        every, steps = config.evaluation.every, config.train.steps
+        self.evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
+        self.evaluated, self.novel_curve, self.final = 0, [], {}
+
+    def __call__(self, policy) -> float:
+        from ..learn.evaluate import evaluate, evaluation_seeds
+
+        self.evaluated += 1
+        last = self.evaluated == self.evaluations
+        evaluation = self.config.evaluation
+        seeds = evaluation_seeds(evaluation.final_episodes if last else evaluation.episodes)
+        record = self.record_dir if last else None
         success = 0.0
-        for name, env in envs.items():
-            result = evaluate(env, policy, observer, seeds, record, rerun_episodes)
+        for name, env in self.envs.items():
+            result = evaluate(env, policy, self.observer, seeds, record, self.record_episodes)
             if last:
-                final[name] = result
-            if name == job.task:
+                self.final[name] = result
+            if name == self.task:
                 success = result.success_rate
             else:
-                novel_curve.append(result.success_rate)
+                self.novel_curve.append(result.success_rate)
         return success
 
-    _, result = train(
-        method.policy,
-        frames.inputs,
-        frames.actions,
-        config.train,
-        job.seed,
-        evaluate_policy,
-        every,
-        frames.episodes,
-        frames.is_keyframe,
-        config.policy,
-        method.frozen_dim,
-        config.what.pca_dims,
-        config.compute.device,
-    )
-    for env in envs.values():
-        env.close()
-    timings["train_eval_s"] = result.seconds
-    main = final[job.task]
-    row |= {
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+
+
+def _result_fields(method: Method, result, evaluator: _Evaluator, frames: int, timings: dict) -> dict:
+    """A finished run's outcome: the curve, the final rollouts, losses, timings, recordings, the
+    failed rollouts' attribution, and the same on the generalisation variant."""
+    import numpy as np
+
+    main = evaluator.final[evaluator.task]
+    fields = {
         "status": "done",
         "curve": result.curve,
         "max_success": result.max_success,
@@ -481,24 +528,23 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         "first_keyframe_error_m": float(np.mean(main.first_keyframe_errors)),
         "final_loss": float(np.mean(result.losses[-20:])),
         "timings": timings,
-        "frames": len(frames.actions),
-        "recordings": [path for name in envs for path in final[name].recordings],
+        "frames": frames,
+        "recordings": [path for name in evaluator.envs for path in evaluator.final[name].recordings],
     }
     if method.representation == "slots":
-        row["attribution"] = main.attribution_counts()
-    if variant:
-        novel = final[variant]
-        row |= {
-            "novel_task": variant,
-            "novel_curve": novel_curve,
-            "novel_max_success": max(novel_curve),
-            "novel_final_success": novel_curve[-1],
+        fields["attribution"] = main.attribution_counts()
+    if evaluator.variant:
+        novel = evaluator.final[evaluator.variant]
+        fields |= {
+            "novel_task": evaluator.variant,
+            "novel_curve": evaluator.novel_curve,
+            "novel_max_success": max(evaluator.novel_curve),
+            "novel_final_success": evaluator.novel_curve[-1],
             "novel_final_rollouts": [int(s) for s in novel.successes],
         }
         if method.representation == "slots":
-            row["novel_attribution"] = novel.attribution_counts()
-    write_json_atomic(row_path(out, job), row)
-    return row
+            fields["novel_attribution"] = novel.attribution_counts()
+    return fields
 
 
 def _worker(args):
