@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import UsageError
+from . import paper
 from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
 from .methods import Method, get_method
 
@@ -116,15 +117,7 @@ PRESETS = {
         _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
     ),
     "paper": Preset(
-        (
-            "pick_up_cup",
-            "put_rubbish_in_bin",
-            "stack_wine",
-            "phone_on_base",
-            "water_plants",
-            "close_box",
-            "close_laptop_lid",
-        ),
+        paper.TASKS,
         (
             "state",
             "pocr/sam-liv",

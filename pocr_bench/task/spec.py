@@ -431,21 +431,8 @@ def _check_reference(reader: _Reader, key: str, reference: str, objects: dict[st
         )
 
 
-def _validate(path: Path, raw: dict) -> TaskSpec:
-    r = _Reader(path, raw, "")
-    r.get("extends", str, None)
-    generalises = r.get("generalises", str, None)
-    name = r.get("name", str)
-    description = r.get("description", str)
-    randomization = r.get("randomization", str)
-    success_text = r.get("success_text", str)
-    max_keyframes = r.get("max_keyframes", int, 12, within=(1, 100))
-    min_clearance = r.get("min_clearance", float, 0.02, within=(0.0, 0.5))
-    objects = _objects(path, r.get("objects", list))
-    by_name = {o.name: o for o in objects}
-    if not objects:
-        r.fail("objects", "a task needs at least one object")
-
+def _variations(r: _Reader, path: Path, by_name: dict):
+    """The ``[[variations]]``: colour palettes and position-shuffle groups."""
     palettes, shuffles = [], []
     for i, table in enumerate(r.get("variations", list, [])):
         v = _Reader(path, table, f"variations[{i}]")
@@ -473,7 +460,11 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             shuffles.append(tuple(group))
         else:
             v.fail(next(iter(table)), "unknown variation; expected color_palette or shuffle_positions")
+    return palettes, shuffles
 
+
+def _conditions(r: _Reader, path: Path, by_name: dict):
+    """The ``[[success]]`` conditions, each one of the vocabulary with its arguments checked."""
     conditions = []
     for i, table in enumerate(r.get("success", list)):
         c = _Reader(path, table, f"success[{i}]")
@@ -492,9 +483,11 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
         if "joint" in args:
             _check_reference(a, "joint", f"{args['object']}/{args['joint']}", by_name, "frame")
         conditions.append(Condition(kind, args))
-    if not conditions:
-        r.fail("success", "a task needs at least one success condition")
+    return conditions
 
+
+def _waypoints(r: _Reader, path: Path, by_name: dict):
+    """The ``[[expert]]`` waypoints, their frames checked against the objects."""
     waypoints = []
     for i, table in enumerate(r.get("expert", list)):
         w = _Reader(path, table, f"expert[{i}]")
@@ -517,11 +510,11 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             )
         )
         w.done()
-    if not waypoints:
-        r.fail("expert", "a task needs expert waypoints")
-    if len(waypoints) > max_keyframes:
-        r.fail("max_keyframes", f"{max_keyframes} is fewer than the expert's {len(waypoints)} waypoints")
+    return waypoints
 
+
+def _pouring(r: _Reader, path: Path, raw: dict, by_name: dict):
+    """The ``[pouring]`` table, if the task has one."""
     pouring = None
     if "pouring" in raw:
         p = _Reader(path, r.get("pouring", dict), "pouring")
@@ -541,6 +534,34 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
             p.get("drop_radius", float, 0.006, within=(1e-4, 0.1)),
         )
         p.done()
+    return pouring
+
+
+def _validate(path: Path, raw: dict) -> TaskSpec:
+    r = _Reader(path, raw, "")
+    r.get("extends", str, None)
+    generalises = r.get("generalises", str, None)
+    name = r.get("name", str)
+    description = r.get("description", str)
+    randomization = r.get("randomization", str)
+    success_text = r.get("success_text", str)
+    max_keyframes = r.get("max_keyframes", int, 12, within=(1, 100))
+    min_clearance = r.get("min_clearance", float, 0.02, within=(0.0, 0.5))
+    objects = _objects(path, r.get("objects", list))
+    by_name = {o.name: o for o in objects}
+    if not objects:
+        r.fail("objects", "a task needs at least one object")
+
+    palettes, shuffles = _variations(r, path, by_name)
+    conditions = _conditions(r, path, by_name)
+    if not conditions:
+        r.fail("success", "a task needs at least one success condition")
+    waypoints = _waypoints(r, path, by_name)
+    if not waypoints:
+        r.fail("expert", "a task needs expert waypoints")
+    if len(waypoints) > max_keyframes:
+        r.fail("max_keyframes", f"{max_keyframes} is fewer than the expert's {len(waypoints)} waypoints")
+    pouring = _pouring(r, path, raw, by_name)
     if any(c.kind == "poured" for c in conditions) and pouring is None:
         r.fail("pouring", "a 'poured' condition needs a [pouring] table")
     r.done()
