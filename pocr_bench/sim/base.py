@@ -24,6 +24,8 @@ TABLE_HALF = (0.6, 0.7, 0.025)
 TABLE_CENTRE = (0.45, 0.0, -0.025)
 TABLE_RGBA = (0.72, 0.6, 0.45, 1.0)
 FLOOR_Z = -0.75
+DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
+DROP_MASS = 0.002  # kg
 PARK_Z = 2.0
 
 

@@ -10,6 +10,8 @@ from ..assets import AssetModel, write_urdf
 from ..registry import BACKENDS
 from .base import (
     ARM_JOINTS,
+    DROP_MASS,
+    DROP_RGBA,
     FINGER_OPEN,
     FLOOR_Z,
     HOME_ARM,
@@ -45,30 +47,8 @@ class PyBulletBackend(Backend):
     ):
         self.client = pb.connect(pb.DIRECT)
         self.camera = camera
-        c = self.client
-        pb.setTimeStep(1.0 / self.sim_hz, physicsClientId=c)
-        pb.setGravity(0, 0, -9.81, physicsClientId=c)
-        # Sorted contact pairs: the solver order must not depend on what an earlier episode touched.
-        pb.setPhysicsEngineParameter(
-            numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c
-        )
-        data = pybullet_data.getDataPath()
-        self.plane = pb.loadURDF(f"{data}/plane.urdf", [0, 0, FLOOR_Z], physicsClientId=c)
-        table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(TABLE_HALF), physicsClientId=c)
-        table_visual = pb.createVisualShape(
-            pb.GEOM_BOX, halfExtents=list(TABLE_HALF), rgbaColor=list(TABLE_RGBA), physicsClientId=c
-        )
-        self.table = pb.createMultiBody(0, table_shape, table_visual, list(TABLE_CENTRE), physicsClientId=c)
-        self.robot = pb.loadURDF(
-            f"{data}/franka_panda/panda.urdf", [0, 0, 0], useFixedBase=True, physicsClientId=c
-        )
-        for link in FINGERS:
-            pb.changeDynamics(self.robot, link, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=c)
-        info = [pb.getJointInfo(self.robot, j, physicsClientId=c) for j in range(ARM_JOINTS)]
-        self._lower = [i[8] for i in info]
-        self._upper = [i[9] for i in info]
-        self._ranges = [u - low for low, u in zip(self._lower, self._upper)]
-
+        self._build_world()
+        self._load_robot()
         self.names = list(models)
         self._build_colors = dict(colors)
         self.bodies: dict[str, int] = {}
@@ -77,77 +57,124 @@ class PyBulletBackend(Backend):
         self.primary_shapes: dict[str, list[tuple[int, int]]] = {}
         self._inertial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         for i, (name, model) in enumerate(models.items()):
-            # Parked apart in free space until an episode places them: no contacts to carry over.
-            flags = pb.URDF_USE_INERTIA_FROM_FILE
-            if model.joint_names:
-                # A shut lid must rest on its box: PyBullet skips parent-child contacts by default.
-                flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT
-            body = pb.loadURDF(
-                str(write_urdf(model, model.kind)),
-                object_parking(i),
-                useFixedBase=model.fixed_base,
-                flags=flags,
-                physicsClientId=c,
-            )
-            self.bodies[name] = body
-            # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
-            dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
-            self._inertial[name] = (np.array(dynamics[3]), np.array(dynamics[4]))
-            links = {"base": -1}
-            for j in range(pb.getNumJoints(body, physicsClientId=c)):
-                j_info = pb.getJointInfo(body, j, physicsClientId=c)
-                links[j_info[12].decode()] = j
-                # URDF joints come with a velocity motor that holds them; hinges must swing freely.
-                pb.setJointMotorControl2(body, j, pb.VELOCITY_CONTROL, force=0, physicsClientId=c)
-            self.link_index[name] = links
-            self.joint_links[name] = [links[n] for n in model.joint_names]
-            for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
-                pb.changeDynamics(
-                    body,
-                    link,
-                    lateralFriction=frictions[name],
-                    spinningFriction=0.002,
-                    rollingFriction=0.0005,
-                    physicsClientId=c,
-                )
-            # Sleep timers are not part of a saved state; bodies that never sleep replay exactly.
-            pb.changeDynamics(
-                body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
-            )
-            self.primary_shapes[name] = self._primary_shapes(body, model)
-            self.set_object_color(name, colors[name])
-
-        self.drop_bodies = []
-        if drops:
-            shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=drop_radius, physicsClientId=c)
-            visual = pb.createVisualShape(
-                pb.GEOM_SPHERE, radius=drop_radius, rgbaColor=[0.2, 0.45, 0.95, 1], physicsClientId=c
-            )
-            for i in range(drops):
-                drop = pb.createMultiBody(
-                    0.002, shape, visual, PARK + [0.05 * i, 0, drop_radius], physicsClientId=c
-                )
-                pb.changeDynamics(
-                    drop, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
-                )
-                self.drop_bodies.append(drop)
-
-        # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
-        self.robot_id = len(self.names) + 1
-        max_body = pb.getNumBodies(physicsClientId=c) + 1
-        self._seg_lut = np.zeros(max_body + 1, dtype=np.int32)
-        for i, name in enumerate(self.names):
-            self._seg_lut[self.bodies[name] + 1] = i + 1
-        self._seg_lut[self.robot + 1] = self.robot_id
-        self.view_matrix = pb.computeViewMatrix(camera.eye, camera.target, camera.up, physicsClientId=c)
+            self._load_object(i, name, model, frictions[name], colors[name])
+        self.drop_bodies = self._load_drops(drops, drop_radius)
+        self._number_segmentation()
+        self.view_matrix = pb.computeViewMatrix(
+            camera.eye, camera.target, camera.up, physicsClientId=self.client
+        )
         self.projection_matrix = pb.computeProjectionMatrixFOV(
-            camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=c
+            camera.fov_deg, 1.0, camera.near, camera.far, physicsClientId=self.client
         )
         self._open_all_joints()
         self.set_robot_state(np.r_[HOME_ARM, FINGER_OPEN, FINGER_OPEN], np.zeros(9))
         self.command_arm(HOME_ARM)
         self.command_gripper(True)
-        self._pristine = pb.saveState(physicsClientId=c)
+        self._pristine = pb.saveState(physicsClientId=self.client)
+
+    def _build_world(self) -> None:
+        """Physics settings, the floor and the table."""
+        c = self.client
+        pb.setTimeStep(1.0 / self.sim_hz, physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        # Sorted contact pairs: the solver order must not depend on what an earlier episode touched.
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=80, deterministicOverlappingPairs=1, physicsClientId=c
+        )
+        self.plane = pb.loadURDF(
+            f"{pybullet_data.getDataPath()}/plane.urdf", [0, 0, FLOOR_Z], physicsClientId=c
+        )
+        table_shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(TABLE_HALF), physicsClientId=c)
+        table_visual = pb.createVisualShape(
+            pb.GEOM_BOX, halfExtents=list(TABLE_HALF), rgbaColor=list(TABLE_RGBA), physicsClientId=c
+        )
+        self.table = pb.createMultiBody(0, table_shape, table_visual, list(TABLE_CENTRE), physicsClientId=c)
+
+    def _load_robot(self) -> None:
+        """The Franka Panda of pybullet_data, fixed at the origin, with grippy fingers."""
+        c = self.client
+        self.robot = pb.loadURDF(
+            f"{pybullet_data.getDataPath()}/franka_panda/panda.urdf",
+            [0, 0, 0],
+            useFixedBase=True,
+            physicsClientId=c,
+        )
+        for link in FINGERS:
+            pb.changeDynamics(self.robot, link, lateralFriction=1.5, spinningFriction=0.01, physicsClientId=c)
+        info = [pb.getJointInfo(self.robot, j, physicsClientId=c) for j in range(ARM_JOINTS)]
+        self._lower = [i[8] for i in info]
+        self._upper = [i[9] for i in info]
+        self._ranges = [u - low for low, u in zip(self._lower, self._upper)]
+
+    def _load_object(self, index: int, name: str, model: AssetModel, friction: float, color) -> None:
+        """One task object from its URDF, parked apart in free space until an episode places it
+        (no contacts to carry over)."""
+        c = self.client
+        flags = pb.URDF_USE_INERTIA_FROM_FILE
+        if model.joint_names:
+            # A shut lid must rest on its box: PyBullet skips parent-child contacts by default.
+            flags |= pb.URDF_USE_SELF_COLLISION | pb.URDF_USE_SELF_COLLISION_INCLUDE_PARENT
+        body = pb.loadURDF(
+            str(write_urdf(model, model.kind)),
+            object_parking(index),
+            useFixedBase=model.fixed_base,
+            flags=flags,
+            physicsClientId=c,
+        )
+        self.bodies[name] = body
+        # PyBullet poses a base by its centre of mass; task frames are the URDF link frames.
+        dynamics = pb.getDynamicsInfo(body, -1, physicsClientId=c)
+        self._inertial[name] = (np.array(dynamics[3]), np.array(dynamics[4]))
+        links = {"base": -1}
+        for j in range(pb.getNumJoints(body, physicsClientId=c)):
+            j_info = pb.getJointInfo(body, j, physicsClientId=c)
+            links[j_info[12].decode()] = j
+            # URDF joints come with a velocity motor that holds them; hinges must swing freely.
+            pb.setJointMotorControl2(body, j, pb.VELOCITY_CONTROL, force=0, physicsClientId=c)
+        self.link_index[name] = links
+        self.joint_links[name] = [links[n] for n in model.joint_names]
+        for link in [-1] + list(range(pb.getNumJoints(body, physicsClientId=c))):
+            pb.changeDynamics(
+                body,
+                link,
+                lateralFriction=friction,
+                spinningFriction=0.002,
+                rollingFriction=0.0005,
+                physicsClientId=c,
+            )
+        # Sleep timers are not part of a saved state; bodies that never sleep replay exactly.
+        pb.changeDynamics(body, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c)
+        self.primary_shapes[name] = self._primary_shapes(body, model)
+        self.set_object_color(name, color)
+
+    def _load_drops(self, count: int, radius: float) -> list[int]:
+        """The water drops of a pouring task, waiting under the table until they are poured."""
+        if not count:
+            return []
+        c = self.client
+        shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=radius, physicsClientId=c)
+        visual = pb.createVisualShape(
+            pb.GEOM_SPHERE, radius=radius, rgbaColor=list(DROP_RGBA), physicsClientId=c
+        )
+        drops = []
+        for i in range(count):
+            drop = pb.createMultiBody(
+                DROP_MASS, shape, visual, PARK + [0.05 * i, 0, radius], physicsClientId=c
+            )
+            pb.changeDynamics(
+                drop, -1, activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=c
+            )
+            drops.append(drop)
+        return drops
+
+    def _number_segmentation(self) -> None:
+        """Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0."""
+        self.robot_id = len(self.names) + 1
+        max_body = pb.getNumBodies(physicsClientId=self.client) + 1
+        self._seg_lut = np.zeros(max_body + 1, dtype=np.int32)
+        for i, name in enumerate(self.names):
+            self._seg_lut[self.bodies[name] + 1] = i + 1
+        self._seg_lut[self.robot + 1] = self.robot_id
 
     def _open_all_joints(self):
         """Swing every hinge to its upper limit, where no link of an object touches another."""

@@ -20,12 +20,10 @@ from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
 from ..assets.urdf import cache_dir, link_inertia
 from ..io import atomic_path
-from .base import FLOOR_Z, TABLE_CENTRE, TABLE_HALF, TABLE_RGBA, drop_parking
+from .base import DROP_MASS, DROP_RGBA, FLOOR_Z, TABLE_CENTRE, TABLE_HALF, TABLE_RGBA, drop_parking
 from .geometry import quat_from_rpy, quat_multiply
 
 FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
-DROP_RGBA = (0.2, 0.45, 0.95, 1.0)
-DROP_MASS = 0.002
 CYLINDER_SECTORS = 4
 ARC_POINTS = 9  # per sector: 32 around the rim, as the OBJ meshes drawn
 
