@@ -120,6 +120,39 @@ def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
     }
 
 
+def _store_demo(data, name: str, arrays: dict[str, np.ndarray], seed: int, attempt: int) -> None:
+    """One demo's arrays as the group ``data/<name>``."""
+    group = data.create_group(name)
+    for key, value in arrays.items():
+        # Level 1 compresses images 9x at a third of level 4's cost.
+        compressed = {"compression": "gzip", "compression_opts": 1} if key.startswith("obs/") else {}
+        group.create_dataset(key, data=value, track_times=False, **compressed)
+    group.attrs.update({"seed": seed, "attempt": attempt, "num_samples": len(arrays["actions"])})
+
+
+def _file_attributes(env, backend: str, image_size: int, seed: int, attempts: int, frames: int) -> dict:
+    """The file's ``data`` attributes: what was collected, how, and by which versions."""
+    return {
+        "total": frames,
+        "task": env.task.name,
+        "backend": backend,
+        "image_size": image_size,
+        "seed": seed,
+        "attempts": attempts,
+        "record_hz": 20,
+        "versions": json.dumps(package_versions()),
+        "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
+        "state_layout": json.dumps(env.state_layout),
+        "env_args": json.dumps(
+            {
+                "env_name": env.task.name,
+                "type": "pocr_bench",
+                "env_kwargs": {"backend": backend, "image_size": image_size},
+            }
+        ),
+    }
+
+
 def collect(
     task: str,
     num_demos: int,
@@ -176,42 +209,13 @@ def collect(
                 arrays = episode_arrays(env, episode)
                 if recorder is not None:
                     recorder(env, f"demo_{successes}", arrays)
-                group = data.create_group(f"demo_{successes}")
-                for key, value in arrays.items():
-                    # Level 1 compresses images 9x at a third of level 4's cost.
-                    compressed = (
-                        {"compression": "gzip", "compression_opts": 1} if key.startswith("obs/") else {}
-                    )
-                    group.create_dataset(key, data=value, track_times=False, **compressed)
-                group.attrs.update(
-                    {"seed": episode.seed, "attempt": attempts - 1, "num_samples": len(arrays["actions"])}
-                )
+                _store_demo(data, f"demo_{successes}", arrays, episode.seed, attempts - 1)
                 successes += 1
                 frames += len(arrays["actions"])
                 dense_frames += len(episode.dense_states)
                 keyframe_counts.append(len(arrays["keyframes"]))
                 bar.update(1)
-            data.attrs.update(
-                {
-                    "total": frames,
-                    "task": env.task.name,
-                    "backend": backend,
-                    "image_size": image_size,
-                    "seed": seed,
-                    "attempts": attempts,
-                    "record_hz": 20,
-                    "versions": json.dumps(package_versions()),
-                    "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
-                    "state_layout": json.dumps(env.state_layout),
-                    "env_args": json.dumps(
-                        {
-                            "env_name": env.task.name,
-                            "type": "pocr_bench",
-                            "env_kwargs": {"backend": backend, "image_size": image_size},
-                        }
-                    ),
-                }
-            )
+            data.attrs.update(_file_attributes(env, backend, image_size, seed, attempts, frames))
     finally:
         bar.close()
         env.close()
