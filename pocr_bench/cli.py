@@ -451,6 +451,18 @@ def _cmd_diagnose(args) -> int:
     return 0
 
 
+def _weights_users() -> dict[str, list[str]]:
+    """Which registered encoders and segmenters load each weights entry."""
+    from .registry import ENCODERS, SEGMENTERS
+
+    users: dict[str, list[str]] = {}
+    for kind, registry in (("encoder", ENCODERS), ("segmenter", SEGMENTERS)):
+        for entry in registry.entries():
+            if entry.weights:
+                users.setdefault(entry.weights, []).append(f"{kind} {entry.name}")
+    return users
+
+
 def _cmd_weights(args) -> int:
     from .what import weights
 
@@ -462,10 +474,13 @@ def _cmd_weights(args) -> int:
         return 0
     rows = weights.status(root) if args.action == "list" else weights.verify(root)
     print(f"weights folder: {root}")
+    users = _weights_users() if args.action == "list" else {}
     for row in rows:
         print(
             f"  {row['name']:14s} {'present' if row['present'] else 'missing':8s} {row['checksum']:26s} {row['path']}"
         )
+        if row["name"] in users:
+            print(f"  {'':14s} used by: {', '.join(users[row['name']])}")
         if not row["present"]:
             print(f"  {'':14s} get it: {row['how']}")
     failed = [row for row in rows if row.get("ok") is False]
