@@ -6,10 +6,10 @@ carries what the rest of pocr-bench needs to know about the part (an encoder's o
 checkpoint, a policy's input keys), so the CLI's choices, ``Method.weights()`` and the weights
 manager read the registry instead of keeping lists of their own.
 
-The modules of a package (or the one module a registry names) are imported on the first lookup, not
-when the package is, so that
-``pocr-bench --help`` stays fast. Where importing is itself costly (the simulators), the module
-names say which parts exist: ``sim/<name>_backend.py`` holds backend ``<name>``.
+The modules of a package (or the one module a registry names) are imported on the first
+lookup, not when the package is, so that ``pocr-bench --help`` stays fast. Where importing is
+itself costly (the simulators), the module names say which parts exist:
+``sim/<name>_backend.py`` holds backend ``<name>``.
 """
 
 from __future__ import annotations

@@ -4,9 +4,9 @@ A claim compares two sides (each a method on the same tasks and training seeds, 
 same rollout seeds). Its verdict, from the paired difference of final success: "holds" when its
 95 % CI lies above zero and every training seed's difference is positive, "does not hold" when
 the CI lies below zero and every seed's difference is negative, "inconclusive" otherwise (the
-CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims whose
-methods are missing from the rows are left out; the binding
-accuracy claim reads segcheck reports instead.
+CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims
+whose methods are missing from the rows are left out; the binding accuracy claim reads segcheck
+reports instead.
 """
 
 from __future__ import annotations

@@ -92,9 +92,8 @@ def attribute_failure(
     """Classify one failed rollout.
 
     ``step_errors[t]`` is :func:`~pocr_bench.where.metrics.slot_errors` of the task-relevant
-    objects at the policy's step ``t`` (computed once per step, by the rollout loop); ``names`` id ->
-    object name. ``expert_actions[t]`` may be None
-    where no expert action exists.
+    objects at the policy's step ``t`` (computed once per step, by the rollout loop); ``names``
+    maps ids to object names. ``expert_actions[t]`` may be None where no expert action exists.
     """
     for step, errors in enumerate(step_errors):
         if errors:

@@ -15,9 +15,9 @@ Recurrent policies take the same entries with a time axis after the batch axis (
 Policies are built from example inputs (the training frames), which fix their shapes. Frozen
 embeddings (the first ``frozen_dim`` columns of ``slots`` or ``features``) are first projected
 onto their leading principal components, fitted on the examples (shared by all slots); see
-:class:`Reduce`. Float entries are then standardised per feature with statistics of the training set
-(shared by all slots,
-so set policies stay permutation invariant), stored as buffers so a saved policy carries them;
+:class:`Reduce`. Float entries are then standardised per feature with statistics of the
+training set (shared by all slots, so set policies stay permutation invariant), stored as
+buffers so a saved policy carries them;
 constant features (a slot that is always valid) are only centred, and no feature is scaled up
 by more than 1 / MIN_STD.
 

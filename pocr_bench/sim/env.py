@@ -137,9 +137,8 @@ class TaskQueries:
     """The questions success conditions and pouring ask of a running task, answered from a
     backend's object poses: shared by the keyframe env and the ManiSkill3 envs.
 
-    Expects ``task``, ``models``, ``sim`` (object poses, joints, contacts, drops), ``_centres``, ``_start``,
-    ``sim_steps``,
-    ``drops_spawned``, ``last_drop_time`` and ``gripper_open``.
+    Expects ``task``, ``models``, ``sim`` (object poses, joints, contacts, drops), ``_centres``,
+    ``_start``, ``sim_steps``, ``drops_spawned``, ``last_drop_time`` and ``gripper_open``.
     """
 
     # ------------------------------------------------------------------------------ pouring
