@@ -36,6 +36,7 @@ from .sapien_scene import (
     look_at,
     pose,
     principal_point,
+    segmentation_lookup,
 )
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
@@ -199,11 +200,8 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         numbering = {name: i + 1 for i, name in enumerate(self.task.object_names)} | {
             "robot": len(self.task.object_names) + 1
         }
-        seg = np.asarray(segmentation).astype(np.int64)
-        lut = np.zeros(max(self.object_ids) + 2, dtype=np.int32)
-        for scene_id, name in self.object_ids.items():
-            lut[scene_id] = numbering[name]
-        return lut[np.clip(seg, 0, len(lut) - 1)]
+        lut = segmentation_lookup({scene_id: numbering[name] for scene_id, name in self.object_ids.items()})
+        return lut[np.clip(np.asarray(segmentation).astype(np.int64), 0, len(lut) - 1)]
 
     def evaluate(self):
         import torch

@@ -27,6 +27,7 @@ from .sapien_scene import (
     look_at,
     pose,
     principal_point,
+    segmentation_lookup,
     xyzw,
 )
 
@@ -245,9 +246,9 @@ class SapienBackend(SapienObjects, Backend):
             for link in self.links[name].values()
         ]
         entities += [(self.robot_id, link.entity) for link in self.robot.get_links()]
-        self._seg_lut = np.zeros(max(e.per_scene_id for _, e in entities) + 2, dtype=np.int32)
-        for object_id, entity in entities:
-            self._seg_lut[entity.per_scene_id] = object_id
+        self._seg_lut = segmentation_lookup(
+            {entity.per_scene_id: object_id for object_id, entity in entities}
+        )
         self._cameras: dict[int, object] = {}
 
     # ------------------------------------------------------------------------------- scene

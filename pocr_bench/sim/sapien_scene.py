@@ -230,3 +230,13 @@ def look_at(eye, target, up) -> np.ndarray:
     left /= np.linalg.norm(left)
     true_up = np.cross(forward, left)
     return Rotation.from_matrix(np.column_stack([forward, left, true_up])).as_quat()
+
+
+def segmentation_lookup(ids: dict[int, int]) -> np.ndarray:
+    """A table from SAPIEN's per-scene entity ids to the keyframe env's object numbers (task
+    objects 1..n in task order, then the robot; 0 for anything else), and one past the largest
+    id for what falls outside. Index it with ``np.clip(ids, 0, len(table) - 1)``."""
+    table = np.zeros(max(ids, default=0) + 2, dtype=np.int32)
+    for scene_id, number in ids.items():
+        table[scene_id] = number
+    return table
