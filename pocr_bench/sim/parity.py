@@ -51,52 +51,73 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
     """Both backends, seeds 0..episodes-1; returns the per-task report."""
     bullet = KeyframeEnv(task, backend="pybullet", image_size=image_size)
     sapien = KeyframeEnv(task, backend="sapien", image_size=image_size)
-    names = dict(bullet.objects)
-    intersections = {name: 0 for name in names.values()}
-    unions = {name: 0 for name in names.values()}
+    masks = _MaskOverlap(dict(bullet.objects))
     per_episode = []
     seconds = {"pybullet": 0.0, "sapien": 0.0}
-    mask_frames = 0
     try:
         for seed in range(episodes):
-            start = time.perf_counter()
-            ours = run_expert_episode(bullet, seed)
-            seconds["pybullet"] += time.perf_counter() - start
-            start = time.perf_counter()
-            theirs = run_expert_episode(sapien, seed)
-            seconds["sapien"] += time.perf_counter() - start
-            start_distance, _ = _pose_difference(bullet, ours.dense_states[0], theirs.dense_states[0])
-            final_distance, final_angle = _pose_difference(
-                bullet, ours.dense_states[-1], theirs.dense_states[-1]
-            )
-            for frame in _mask_frames(ours):
-                mask_frames += 1
-                state = ours.dense_states[frame]
-                seg_a = bullet.reset_to(state)["seg"]
-                seg_b = sapien.reset_to(state)["seg"]
-                for object_id, name in names.items():
-                    a, b = seg_a == object_id, seg_b == object_id
-                    intersections[name] += int((a & b).sum())
-                    unions[name] += int((a | b).sum())
-            per_episode.append(
-                {
-                    "seed": seed,
-                    "success": {"pybullet": ours.success, "sapien": theirs.success},
-                    "keyframes": {
-                        "pybullet": _keyframe_count(bullet, ours),
-                        "sapien": _keyframe_count(sapien, theirs),
-                    },
-                    "start_position_difference_m": start_distance,
-                    "final_position_difference_m": final_distance,
-                    "final_rotation_difference_deg": final_angle,
-                    "failure": {"pybullet": ours.info.get("failure"), "sapien": theirs.info.get("failure")},
-                }
-            )
+            per_episode.append(_episode_parity(bullet, sapien, seed, seconds, masks))
             if progress:
                 progress(seed + 1)
     finally:
         bullet.close()
         sapien.close()
+    return _report(bullet.task.name, episodes, image_size, per_episode, seconds, masks)
+
+
+class _MaskOverlap:
+    """Per object, the pixels both backends' ground-truth masks share and cover, summed over frames."""
+
+    def __init__(self, names: dict[int, str]):
+        self.names = names
+        self.intersections = {name: 0 for name in names.values()}
+        self.unions = {name: 0 for name in names.values()}
+        self.frames = 0
+
+    def add(self, seg_a: np.ndarray, seg_b: np.ndarray) -> None:
+        self.frames += 1
+        for object_id, name in self.names.items():
+            a, b = seg_a == object_id, seg_b == object_id
+            self.intersections[name] += int((a & b).sum())
+            self.unions[name] += int((a | b).sum())
+
+    def iou(self) -> dict[str, float | None]:
+        return {
+            name: (self.intersections[name] / self.unions[name] if self.unions[name] else None)
+            for name in self.names.values()
+        }
+
+
+def _episode_parity(
+    bullet: KeyframeEnv, sapien: KeyframeEnv, seed: int, seconds: dict, masks: _MaskOverlap
+) -> dict:
+    """One seed on both backends: physics compared episode by episode, rendering with PyBullet's
+    states loaded into the SAPIEN scene."""
+    start = time.perf_counter()
+    ours = run_expert_episode(bullet, seed)
+    seconds["pybullet"] += time.perf_counter() - start
+    start = time.perf_counter()
+    theirs = run_expert_episode(sapien, seed)
+    seconds["sapien"] += time.perf_counter() - start
+    start_distance, _ = _pose_difference(bullet, ours.dense_states[0], theirs.dense_states[0])
+    final_distance, final_angle = _pose_difference(bullet, ours.dense_states[-1], theirs.dense_states[-1])
+    for frame in _mask_frames(ours):
+        state = ours.dense_states[frame]
+        masks.add(bullet.reset_to(state)["seg"], sapien.reset_to(state)["seg"])
+    return {
+        "seed": seed,
+        "success": {"pybullet": ours.success, "sapien": theirs.success},
+        "keyframes": {"pybullet": _keyframe_count(bullet, ours), "sapien": _keyframe_count(sapien, theirs)},
+        "start_position_difference_m": start_distance,
+        "final_position_difference_m": final_distance,
+        "final_rotation_difference_deg": final_angle,
+        "failure": {"pybullet": ours.info.get("failure"), "sapien": theirs.info.get("failure")},
+    }
+
+
+def _report(
+    task: str, episodes: int, image_size: int, per_episode: list[dict], seconds: dict, masks: _MaskOverlap
+) -> dict:
     summary = {}
     for backend in ("pybullet", "sapien"):
         summary[backend] = {
@@ -105,26 +126,22 @@ def task_parity(task: str, episodes: int, image_size: int = 128, progress=None) 
             "mean_keyframes": float(np.mean([e["keyframes"][backend] for e in per_episode])),
             "seconds_per_episode": seconds[backend] / episodes,
         }
+
+    def mean(key: str) -> float:
+        return float(np.mean([e[key] for e in per_episode]))
+
     return {
-        "task": bullet.task.name,
+        "task": task,
         "episodes": episodes,
         "seeds": [0, episodes - 1],
         "image_size": image_size,
-        **{f"{backend}": summary[backend] for backend in summary},
+        **summary,
         "both_succeeded": sum(e["success"]["pybullet"] and e["success"]["sapien"] for e in per_episode),
-        "mean_start_position_difference_m": float(
-            np.mean([e["start_position_difference_m"] for e in per_episode])
-        ),
-        "mean_final_position_difference_m": float(
-            np.mean([e["final_position_difference_m"] for e in per_episode])
-        ),
-        "mean_final_rotation_difference_deg": float(
-            np.mean([e["final_rotation_difference_deg"] for e in per_episode])
-        ),
-        "mask_iou": {
-            name: (intersections[name] / unions[name] if unions[name] else None) for name in names.values()
-        },
-        "mask_frames": mask_frames,
+        "mean_start_position_difference_m": mean("start_position_difference_m"),
+        "mean_final_position_difference_m": mean("final_position_difference_m"),
+        "mean_final_rotation_difference_deg": mean("final_rotation_difference_deg"),
+        "mask_iou": masks.iou(),
+        "mask_frames": masks.frames,
         "versions": package_versions(),
         "per_episode": per_episode,
     }
