@@ -78,16 +78,13 @@ def _registered(registry_name: str, kind: str):
     return _one_of(kind, names)
 
 
-def _preset_names():
-    from .bench.sweep import PRESETS
+def _sweep_names(attribute: str):
+    def names():
+        from .bench import sweep
 
-    return PRESETS
+        return getattr(sweep, attribute)
 
-
-def _executor_names():
-    from .bench.sweep import EXECUTORS
-
-    return EXECUTORS
+    return names
 
 
 def _output(flag: str, contents: str, kind: str = "folder"):
@@ -244,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--preset",
-        type=_one_of("preset", _preset_names),
+        type=_one_of("preset", _sweep_names("PRESETS")),
         default="default",
         help="the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)",
     )
@@ -272,7 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--executor",
-        type=_one_of("executor", _executor_names),
+        type=_one_of("executor", _sweep_names("EXECUTORS")),
         default="local",
         help="local worker processes (default), or a Ray cluster (ray)",
     )
@@ -320,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
     diagnose.add_argument(
         "--preset",
-        type=_one_of("preset", _preset_names),
+        type=_one_of("preset", _sweep_names("PRESETS")),
         default="study",
         help="the configuration to start from (default study)",
     )

@@ -29,6 +29,8 @@ class Entry:
     info: dict = field(default_factory=dict)
 
     def __getattr__(self, key: str):
+        if key == "info":  # not yet set (a copy being built): no lookup through itself
+            raise AttributeError(key)
         try:
             return self.info[key]
         except KeyError:

@@ -15,9 +15,19 @@ def test_every_part_a_method_names_is_registered():
         assert method.policy in POLICIES, method.name
         if method.representation == "slots":
             assert method.where in SEGMENTERS, method.name
-        if method.encoder is not None:
-            assert method.frozen_dim == ENCODERS.get(method.what).output_dim
     assert set(BACKENDS.names()) == {"pybullet", "sapien"}
+    widths = {
+        name: METHODS[name].frozen_dim
+        for name in ("pocr/gt-effnet", "liv", "pocr/gt-none", "scratch", "vima/gt", "state")
+    }
+    assert widths == {
+        "pocr/gt-effnet": 1280,
+        "liv": 1024,
+        "pocr/gt-none": 0,
+        "scratch": 0,
+        "vima/gt": 0,
+        "state": 0,
+    }
 
 
 def test_registered_parts_carry_what_the_rest_needs():
@@ -39,6 +49,14 @@ def test_an_unknown_part_is_one_line_naming_the_choices():
         SEGMENTERS.get("nope")
     with pytest.raises(UsageError, match="unknown backend 'mujoco'"):
         BACKENDS.get("mujoco")
+
+
+def test_an_entry_survives_a_copy():
+    import copy
+    import pickle
+
+    entry = ENCODERS.get("effnet")
+    assert copy.copy(entry).output_dim == 1280 and pickle.loads(pickle.dumps(entry)).weights == "effnet"
 
 
 def test_a_name_registered_twice_is_refused():

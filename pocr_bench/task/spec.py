@@ -160,7 +160,11 @@ def task_names() -> list[str]:
 
 def generalisation_variant(task: str) -> str | None:
     """The task in ``tasks/`` that declares itself a generalisation test of ``task``, if any."""
-    variants = [name for name in task_names() if load_task(name).generalises == task]
+    # The files' own tables suffice (``generalises`` is never inherited): validating every task
+    # file here would build its assets, about a second per run.
+    variants = [
+        name for name in task_names() if _read_toml(tasks_dir() / f"{name}.toml").get("generalises") == task
+    ]
     if len(variants) > 1:
         raise UsageError(
             f"tasks {', '.join(variants)} all declare `generalises = {task!r}`: "
@@ -197,9 +201,8 @@ def load_task(task: str | os.PathLike | TaskSpec) -> TaskSpec:
 # ----------------------------------------------------------------------------- raw TOML + extends
 
 
-def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
-    if path.resolve() in chain:
-        raise TaskFileError(path, "extends", "circular inheritance")
+def _read_toml(path: Path) -> dict:
+    """A task file's own table, before inheritance; unreadable or malformed files are one line."""
     try:
         with open(path, "rb") as f:
             raw = tomllib.loads(f.read().decode("utf-8"))
@@ -213,6 +216,13 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
         ) from None
     except tomllib.TOMLDecodeError as e:
         raise TaskFileError(path, "syntax", str(e)) from None
+    return raw
+
+
+def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
+    if path.resolve() in chain:
+        raise TaskFileError(path, "extends", "circular inheritance")
+    raw = _read_toml(path)
     base_name = raw.get("extends")
     if base_name is None:
         return raw

@@ -18,9 +18,9 @@ RRD_MAGIC = b"RRF"  # every .rrd file starts with it, then its format version
 ANALYTICS_OPT_IN = "POCR_RERUN_ANALYTICS"
 
 
-def viewer_environment(environ=None) -> dict[str, str]:
+def viewer_environment() -> dict[str, str]:
     """The environment for a spawned rerun viewer: analytics off unless the user opted in."""
-    environment = dict(os.environ if environ is None else environ)
+    environment = dict(os.environ)
     if environment.get(ANALYTICS_OPT_IN) != "1":
         environment["CI"] = "1"
     return environment
