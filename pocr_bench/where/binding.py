@@ -31,26 +31,44 @@ def _area_matrix(size_in: int, size_out: int) -> np.ndarray:
 
 
 def describe(feature_map: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ROI-pooled descriptors (M, C) and normalised centroids (M, 2) of masks, from one float copy."""
+    """ROI-pooled descriptors (M, C) and normalised centroids (M, 2) of masks."""
     channels, h, w = feature_map.shape
     count, height, width = masks.shape
     if count == 0:
         return np.zeros((0, channels), dtype=np.float32), np.zeros((0, 2), dtype=np.float32)
-    weights_full = masks.astype(np.float32)
-    # Area-downsample every mask to the feature grid with two small matrix products.
-    coverage = _area_matrix(height, h) @ (weights_full @ _area_matrix(width, w).T)
+    # One product gives, per mask row, its area-downsampled columns, its pixel count and its x
+    # moment; the rows are then downsampled by a second product.
+    per_row = masks.reshape(count * height, width).astype(np.float32) @ _row_reducer(width, w)
+    per_row = per_row.reshape(count, height, w + 2)
+    coverage = _area_matrix(height, h) @ per_row[:, :, :w]
     weights = coverage.reshape(count, h * w)
     for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
         weights[i, (h // 2) * w + w // 2] = 1.0
     weights /= weights.sum(1, keepdims=True)
-    return weights @ feature_map.reshape(channels, -1).T, _centroids(
-        weights_full.reshape(count, -1), height, width
-    )
+    row_counts = per_row[:, :, w + 1]
+    area = row_counts.sum(1)
+    moments = np.stack([per_row[:, :, w].sum(1), row_counts @ _pixel_axis(height)], axis=1)
+    mask_centroids = np.where(area[:, None] > 0, moments / np.maximum(area, 1)[:, None], 0.5)
+    return weights @ feature_map.reshape(channels, -1).T, mask_centroids.astype(np.float32)
 
 
 def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
     return describe(feature_map, masks)[0]
+
+
+@lru_cache(maxsize=16)
+def _row_reducer(width: int, cells: int) -> np.ndarray:
+    """(width, cells + 2): area weights onto ``cells`` columns, then x centres, then ones."""
+    return np.concatenate(
+        [_area_matrix(width, cells).T, _pixel_axis(width)[:, None], np.ones((width, 1), np.float32)], axis=1
+    )
+
+
+@lru_cache(maxsize=16)
+def _pixel_axis(size: int) -> np.ndarray:
+    """Normalised centres of ``size`` pixels along one axis."""
+    return ((np.arange(size, dtype=np.float32) + 0.5) / size).astype(np.float32)
 
 
 @lru_cache(maxsize=16)

@@ -32,26 +32,38 @@ def suppress(
     count = len(masks)
     if count == 0:
         return result
-    # Masks packed 8 pixels to a byte: every overlap test is an AND and a popcount.
-    packed = np.packbits(masks.reshape(count, -1).astype(bool, copy=False), axis=1)
+    # Masks packed 64 pixels to a word: every overlap test is an AND and a popcount.
+    packed = _pack(masks.reshape(count, -1))
     area = np.bitwise_count(packed).sum(1, dtype=np.int64)
     if background is None:
         on_background = np.zeros(count, dtype=np.int64)
     else:
-        on_background = np.bitwise_count(packed & np.packbits(background.reshape(-1))).sum(1, dtype=np.int64)
-    covered = np.zeros(packed.shape[1], dtype=np.uint8)
-    for i in np.argsort(-(area - on_background), kind="stable"):
-        i = int(i)
-        if area[i] < min_area:
+        on_background = np.bitwise_count(packed & _pack(background.reshape(1, -1))).sum(1, dtype=np.int64)
+    # Size and background share do not depend on the visiting order: decided for all at once.
+    small = (area < min_area).tolist()
+    screened = (on_background > max_background_overlap * area).tolist()
+    limits = (max_mask_overlap * area).tolist()
+    covered = np.zeros(packed.shape[1], dtype=packed.dtype)
+    for i in np.argsort(-(area - on_background), kind="stable").tolist():
+        if small[i]:
             result.too_small.append(i)
-        elif on_background[i] > max_background_overlap * area[i]:
+        elif screened[i]:
             result.screened.append(i)
-        elif result.kept and np.bitwise_count(packed[i] & covered).sum() > max_mask_overlap * area[i]:
+        elif result.kept and int(np.bitwise_count(packed[i] & covered).sum()) > limits[i]:
             result.suppressed.append(i)
         else:
             result.kept.append(i)
             covered |= packed[i]
     return result
+
+
+def _pack(flat: np.ndarray) -> np.ndarray:
+    """(N, P) bool -> (N, ceil(P / 64)) uint64 bit planes (zero-padded)."""
+    packed = np.packbits(flat.astype(bool, copy=False), axis=1)
+    padding = -packed.shape[1] % 8
+    if padding:
+        packed = np.pad(packed, ((0, 0), (0, padding)))
+    return packed.view(np.uint64)
 
 
 def greedy_nms(

@@ -57,8 +57,11 @@ class BackgroundModel:
 
     def background_cells(self, features: np.ndarray) -> np.ndarray:
         """(N, C, h, w) features -> (N, h, w) bool, True where the nearest cluster is background."""
-        n, _, h, w = features.shape
-        nearest = np.argmax(_descriptors(features) @ self.centroids.T, axis=2)
+        n, c, h, w = features.shape
+        # The nearest centroid by cosine: dividing a location's scores by its descriptor's norm
+        # does not change their order, so the descriptors are not normalised.
+        locations = features.reshape(n, c, h * w).transpose(1, 0, 2).reshape(c, n * h * w)
+        nearest = np.argmax(self.centroids @ locations, axis=0)
         return ~self.foreground[nearest].reshape(n, h, w)
 
     def background_masks(self, features: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
