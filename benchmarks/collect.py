@@ -1,12 +1,12 @@
-"""Collection speed: the bare PyBullet loop vs the harness, PyBullet vs SAPIEN, and demos per minute per task.
+"""Collection speed: each simulator's bare loop vs the harness, PyBullet vs SAPIEN, demos per minute per task.
 
     python benchmarks/collect.py [--task pick_up_cup] [--repeats 3] [--backend-demos 10] [--demos 5]
 
-For one expert episode the harness (reset with its visibility check, keyframe execution with
-IK, recording, keyframe discovery, rendering the stored frames, HDF5 writing) is timed against a
-bare loop of raw PyBullet calls over the same episode: the same joint trajectory, the same
-number of ``stepSimulation`` calls and the same frames rendered. The ratio bare / harness is the
-share of the harness's time that simulation and rendering need anyway (goal ≥ 0.7).
+For one expert episode on each backend the harness (reset with its visibility check, keyframe
+execution with IK, recording, keyframe discovery, rendering the stored frames, HDF5 writing) is
+timed against a bare loop of the simulator's own calls over the same episode: the same joint
+trajectory, the same number of physics steps and the same frames rendered. The ratio bare /
+harness is the share of the harness's time that simulation and rendering need anyway (goal ≥ 0.7).
 
 Then the same collection (task, demos, collection seed, image size) runs on each backend and
 the demos per minute are printed side by side with the ratio SAPIEN / PyBullet.
@@ -43,36 +43,79 @@ def harness_episode(env: KeyframeEnv, seed: int, out: Path) -> tuple[float, dict
     return time.perf_counter() - start, arrays
 
 
-def bare_loop(env: KeyframeEnv, seed: int, arrays: dict) -> float:
-    """The same episode with raw PyBullet calls only: drive the joints along the recorded
-    trajectory (one motor command per recorded frame), step the same number of times, and
+def bare_loop(env: KeyframeEnv, seed: int, arrays: dict, backend: str) -> float:
+    """The same episode with the simulator's own calls only: drive the joints along the recorded
+    trajectory (one joint command per recorded frame), step the same number of times, and
     render the same frames, so the images have the same content as the harness's."""
     env.reset(seed=seed)
-    backend, client = env.backend, env.backend.client
-    size = env.camera.image_size
-    joints = list(range(7)) + [9, 10]
+    step, command, render = (_pybullet_calls if backend == "pybullet" else _sapien_calls)(env)
     trajectory = arrays["dense/joint_positions"]
     rendered = set(arrays["frame_index"].tolist())
-    settle = int(0.1 * backend.sim_hz)
     start = time.perf_counter()
-    for _ in range(settle):
-        pb.stepSimulation(physicsClientId=client)
+    for _ in range(int(0.1 * env.backend.sim_hz)):
+        step()
     for frame, q in enumerate(trajectory):
         if frame in rendered:
-            pb.getCameraImage(
-                size,
-                size,
-                backend.view_matrix,
-                backend.projection_matrix,
-                renderer=pb.ER_TINY_RENDERER,
-                physicsClientId=client,
-            )
+            render()
+        command(q)
+        for _ in range(env.record_every):
+            step()
+    return time.perf_counter() - start
+
+
+def _pybullet_calls(env):
+    backend, client = env.backend, env.backend.client
+    size, joints = env.camera.image_size, list(range(7)) + [9, 10]
+
+    def render():
+        pb.getCameraImage(
+            size,
+            size,
+            backend.view_matrix,
+            backend.projection_matrix,
+            renderer=pb.ER_TINY_RENDERER,
+            physicsClientId=client,
+        )
+
+    def command(q):
         pb.setJointMotorControlArray(
             backend.robot, joints, pb.POSITION_CONTROL, targetPositions=list(q), physicsClientId=client
         )
-        for _ in range(env.record_every):
-            pb.stepSimulation(physicsClientId=client)
-    return time.perf_counter() - start
+
+    return lambda: pb.stepSimulation(physicsClientId=client), command, render
+
+
+def _sapien_calls(env):
+    backend = env.backend
+    scene, camera = backend.scene, backend._camera(env.camera.image_size)
+
+    def render():
+        scene.update_render()
+        camera.take_picture()
+        camera.get_picture("Color"), camera.get_picture("Segmentation")
+
+    def command(q):
+        for joint, target in zip(backend.joints, q):
+            joint.set_drive_target(float(target))
+
+    return scene.step, command, render
+
+
+def episode_ratio(task: str, backend: str, image_size: int, repeats: int) -> tuple[float, float, float, str]:
+    """Median bare and harness seconds per episode, their ratio, and what an episode holds."""
+    env = KeyframeEnv(task, image_size=image_size, backend=backend)
+    ratios, harness_times, bare_times = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(repeats):
+            harness, arrays = harness_episode(env, seed=r, out=Path(tmp) / f"{r}.h5")
+            bare = bare_loop(env, r, arrays, backend)
+            ratios.append(bare / harness)
+            harness_times.append(harness)
+            bare_times.append(bare)
+    steps = len(arrays["dense/joint_positions"]) * env.record_every
+    env.close()
+    size = f"about {steps} sim steps and {len(arrays['frame_index'])} renders per episode"
+    return statistics.median(bare_times), statistics.median(harness_times), statistics.median(ratios), size
 
 
 def main():
@@ -91,24 +134,11 @@ def main():
     parser.add_argument("--image-size", type=int, default=128)
     args = parser.parse_args()
 
-    env = KeyframeEnv(args.task, image_size=args.image_size)
-    ratios, harness_times, bare_times = [], [], []
-    with tempfile.TemporaryDirectory() as tmp:
-        for r in range(args.repeats):
-            harness, arrays = harness_episode(env, seed=r, out=Path(tmp) / f"{r}.h5")
-            bare = bare_loop(env, r, arrays)
-            ratios.append(bare / harness)
-            harness_times.append(harness)
-            bare_times.append(bare)
-    steps = len(arrays["dense/joint_positions"]) * env.record_every
-    print(
-        f"task {args.task}, image {args.image_size}², about {steps} sim steps and "
-        f"{len(arrays['frame_index'])} renders per episode"
-    )
-    print(f"bare PyBullet loop  : {statistics.median(bare_times) * 1000:7.1f} ms / episode")
-    print(f"harness (collect)   : {statistics.median(harness_times) * 1000:7.1f} ms / episode")
-    print(f"ratio bare/harness  : {statistics.median(ratios):.2f}  (goal >= 0.7)")
-    env.close()
+    print(f"task {args.task}, image {args.image_size}², median of {args.repeats} expert episodes:")
+    print(f"{'backend':10s} {'bare ms':>9s} {'harness ms':>11s} {'bare/harness':>13s}   (goal >= 0.7)")
+    for backend in BACKENDS.names():
+        bare, harness, ratio, size = episode_ratio(args.task, backend, args.image_size, args.repeats)
+        print(f"{backend:10s} {bare * 1000:9.1f} {harness * 1000:11.1f} {ratio:13.2f}   ({size})")
 
     if args.backend_demos:
         rates = {}

@@ -29,4 +29,13 @@ def test_hand_written_quaternion_math_matches_scipy():
             vector,
             atol=1e-12,
         )
+        np.testing.assert_allclose(geometry.quat_to_matrix(a), Rotation.from_quat(a).as_matrix(), atol=1e-12)
+        # Both signs of a quaternion name one rotation: the shorter way round either way.
+        for q in (a, -a):
+            np.testing.assert_allclose(
+                geometry.rotation_vector(q), Rotation.from_quat(a).as_rotvec(), atol=1e-12
+            )
     assert geometry.canonical((0, 0, 0, -1))[3] == 1.0
+    np.testing.assert_allclose(
+        geometry.rotation_vector(Rotation.from_rotvec([1e-13, 0, 0]).as_quat()), [1e-13, 0, 0]
+    )

@@ -39,6 +39,27 @@ def rotate(quat, vector) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
+def quat_to_matrix(quat) -> np.ndarray:
+    """The 3x3 rotation matrix of a unit quaternion."""
+    x, y, z, w = quat
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def rotation_vector(quat) -> np.ndarray:
+    """Axis times angle (the shorter way round) of a unit quaternion."""
+    q = canonical(quat)
+    sine = float(np.linalg.norm(q[:3]))
+    if sine < 1e-12:
+        return 2.0 * q[:3]  # the small-angle limit
+    return q[:3] * (2.0 * np.arctan2(sine, q[3]) / sine)
+
+
 def compose(pos_a, quat_a, pos_b, quat_b) -> tuple[np.ndarray, np.ndarray]:
     """Pose a ∘ b: b expressed in a's frame, returned in the world."""
     return np.asarray(pos_a, dtype=np.float64) + rotate(quat_a, pos_b), quat_multiply(quat_a, quat_b)

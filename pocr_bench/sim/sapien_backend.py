@@ -10,15 +10,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from ..assets import AssetModel
+from ..assets import AssetModel, write_urdf
 from ..errors import UsageError
 from ..registry import BACKENDS
 from . import vulkan
 from .base import ARM_JOINTS, FINGER_OPEN, HOME_ARM, Backend, drop_parking, object_parking
 from .camera import Camera
-from .geometry import compose
+from .geometry import compose, quat_conjugate, quat_multiply, quat_to_matrix, rotation_vector
 from .sapien_scene import (
     build_drop,
     build_object,
@@ -195,8 +194,11 @@ class SapienBackend(SapienObjects, Backend):
         # Segmentation ids: task objects 1..n in task order, then the robot; everything else is 0.
         self.robot_id = len(self.names) + 1
         self._camera_pose = pose(sapien, camera.eye, look_at(camera.eye, camera.target, camera.up))
+        # The models do not change: their mesh files are written (and hashed) once, not per scene.
+        self._mesh_folders = {name: write_urdf(model, model.kind).parent for name, model in models.items()}
         self.scene = None
-        self.restore_pristine()
+        self._build_scene()
+        self._park_everything()
 
     def _build_scene(self) -> None:
         sapien = self.sapien
@@ -208,7 +210,7 @@ class SapienBackend(SapienObjects, Backend):
         scene.set_timestep(1.0 / self.sim_hz)
         scene.set_ambient_light([0.45, 0.45, 0.45])
         scene.add_directional_light([0.3, 0.4, -1.0], [0.7, 0.7, 0.7], shadow=False)
-        self.scene = scene
+        self.scene, self._stepped = scene, False
         self.table, self.floor = build_table(sapien, scene)
 
         loader = scene.create_urdf_loader()
@@ -236,7 +238,13 @@ class SapienBackend(SapienObjects, Backend):
         self.handles, self.links, self._materials = {}, {}, {}
         for name, model in self.models.items():
             self.handles[name], self.links[name], self._materials[name] = build_object(
-                sapien, scene, name, model, self._frictions[name], object_parking(len(self.handles))
+                sapien,
+                scene,
+                name,
+                model,
+                self._frictions[name],
+                object_parking(len(self.handles)),
+                self._mesh_folders[name],
             )
         self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
 
@@ -256,7 +264,11 @@ class SapienBackend(SapienObjects, Backend):
         # A fresh PhysX scene per episode (about 50 ms): restoring poses and joint states, or
         # even PhysX's own packed state, leaves solver and contact-pair history behind, and an
         # episode after another then drifts by ~1e-5 once contacts start, which grasps amplify.
-        self._build_scene()
+        # A scene not stepped since it was built has no such history: parking it again (which
+        # resets everything a setter can change) makes it pristine, so the scene built with the
+        # backend serves the first episode.
+        if self._stepped:
+            self._build_scene()
         self._park_everything()
 
     def _park_everything(self) -> None:
@@ -276,6 +288,7 @@ class SapienBackend(SapienObjects, Backend):
 
     def step_physics(self) -> None:
         self.scene.step()
+        self._stepped = True
 
     # ------------------------------------------------------------------------------- robot
     def get_robot_state(self):
@@ -293,23 +306,27 @@ class SapienBackend(SapienObjects, Backend):
 
     def inverse_kinematics(self, pos, quat):
         """Damped least squares from the current joints, with a null-space pull towards the home
-        posture (as PyBullet's solver's rest pose), on SAPIEN's Pinocchio model of the arm."""
+        posture (as PyBullet's solver's rest pose), on SAPIEN's Pinocchio model of the arm. The
+        rotations are plain quaternion arithmetic: scipy's Rotation objects cost more than the
+        rest of an iteration."""
         hand_pos, hand_quat = compose(pos, quat, [-v for v in GRASP_OFFSET], (0, 0, 0, 1))
-        target_rotation = Rotation.from_quat(hand_quat)
         q = np.asarray(self.robot.get_qpos(), dtype=np.float64)
         lower, upper = self._lower[:ARM_JOINTS], self._upper[:ARM_JOINTS]
+        damping, identity = IK_DAMPING**2 * np.eye(6), np.eye(ARM_JOINTS)
         for _ in range(IK_ITERATIONS):
             self._pinocchio.compute_forward_kinematics(q)
             hand = self._pinocchio.get_link_pose(self._hand_index)
-            rotation = Rotation.from_quat(xyzw(hand.q))
-            error = np.r_[hand_pos - hand.p, (target_rotation * rotation.inv()).as_rotvec()]
+            current = xyzw(hand.q)
+            error = np.concatenate(
+                [hand_pos - hand.p, rotation_vector(quat_multiply(hand_quat, quat_conjugate(current)))]
+            )
             if np.linalg.norm(error[:3]) < IK_TOLERANCE_M and np.linalg.norm(error[3:]) < IK_TOLERANCE_RAD:
                 break
             local = self._pinocchio.compute_single_link_local_jacobian(q, self._hand_index)[:, :ARM_JOINTS]
-            matrix = rotation.as_matrix()
+            matrix = quat_to_matrix(current)
             jacobian = np.vstack([matrix @ local[:3], matrix @ local[3:]])
-            inverse = jacobian.T @ np.linalg.inv(jacobian @ jacobian.T + IK_DAMPING**2 * np.eye(6))
-            null_space = np.eye(ARM_JOINTS) - inverse @ jacobian
+            inverse = jacobian.T @ np.linalg.inv(jacobian @ jacobian.T + damping)
+            null_space = identity - inverse @ jacobian
             step = inverse @ error + null_space @ (IK_REST_GAIN * (HOME_ARM - q[:ARM_JOINTS]))
             q[:ARM_JOINTS] = np.clip(q[:ARM_JOINTS] + step, lower, upper)
         return q[:ARM_JOINTS].copy()

@@ -117,14 +117,21 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
 
 
 def build_object(
-    sapien, scene, name: str, model: AssetModel, friction: float, initial_position=(0.0, 0.0, 0.0)
+    sapien,
+    scene,
+    name: str,
+    model: AssetModel,
+    friction: float,
+    initial_position=(0.0, 0.0, 0.0),
+    folder: Path | None = None,
 ):
-    """One task object as a rigid actor (one link) or an articulation (hinged links).
+    """One task object as a rigid actor (one link) or an articulation (hinged links), from the
+    mesh files in ``folder`` (written for the model when not given).
 
     Returns (what the builder built, {link name: what it built for the link}, primary render
     materials); with ManiSkill's builders these are ManiSkill's wrappers.
     """
-    folder = write_urdf(model, model.kind).parent
+    folder = write_urdf(model, model.kind).parent if folder is None else folder
     material = sapien.physx.PhysxMaterial(friction, friction, 0.0)
     if not model.joint_names:
         builder = scene.create_actor_builder()
