@@ -1,6 +1,6 @@
-"""Training and runner speed.
+"""Training speed.
 
-    python benchmarks/train.py [--steps 1000] [--skip-sweep]
+    python benchmarks/train.py [--steps 1000]
 
 1. Gradient steps per second for each policy at batch 128, measured side by side: the harness's
    `train()` against a bare torch loop over the same model on the same preloaded tensors (the
@@ -9,16 +9,14 @@
    the policy) + bbox + valid flag, a 1280-d flat feature, or 64² frames for the policies that
    learn from pixels (CNN width 8). On the CPU with the run's one thread, and on CUDA when there
    is a GPU.
-2. The `smoke` preset's sweep with 1 and with 2 local workers on four runs (goal >= 1.7x).
-3. A finished sweep started again: its cost as a fraction of the first run (goal <= 5 %).
+
+The sweep's scaling over workers is `benchmarks/sweep.py`.
 """
 
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -29,7 +27,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.bench.config import PolicyConfig, TrainConfig  # noqa: E402
-from pocr_bench.bench.sweep import resolve_preset, run_sweep  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
 from pocr_bench.learn.train import encode_actions, sequences, train  # noqa: E402
 
@@ -150,17 +147,6 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def sweep_seconds(out: Path, workers: int) -> float:
-    start = time.perf_counter()
-    run_sweep(
-        resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[0, 1]),
-        out,
-        workers=workers,
-        progress=False,
-    )
-    return time.perf_counter() - start
-
-
 def training_table(steps: int, device: str) -> None:
     print(
         f"gradient steps per second (batch 128, {device}{', 1 thread' if device == 'cpu' else ''}): "
@@ -178,7 +164,6 @@ def training_table(steps: int, device: str) -> None:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--skip-sweep", action="store_true", help="only the training table")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as every run does (compute.threads)
     training_table(args.steps, "cpu")
@@ -186,30 +171,6 @@ def main():
         training_table(args.steps, "cuda")
     else:
         print("no GPU available here: CUDA figures not measured")
-    if args.skip_sweep:
-        return
-    root = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
-    try:
-        # Demos and encodings are cached per run folder: warm a shared copy so both sweeps only train and evaluate.
-        warm = root / "warm"
-        run_sweep(
-            resolve_preset("smoke", methods=["pocr/gt-effnet", "effnet"], seeds=[9]), warm, progress=False
-        )
-        timings = {}
-        for workers in (1, 2):
-            out = root / f"w{workers}"
-            shutil.copytree(warm, out, ignore=shutil.ignore_patterns("rows", "reports"))
-            timings[workers] = sweep_seconds(out, workers)
-        again = sweep_seconds(root / "w1", 1)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
-    print("smoke sweep, 4 runs (2 methods x 2 seeds), demos and encodings cached:")
-    print(f"  1 worker : {timings[1]:6.1f} s")
-    print(f"  2 workers: {timings[2]:6.1f} s   speed-up {timings[1] / timings[2]:.2f}x (goal >= 1.7x)")
-    print(
-        f"  the same sweep again, all rows finished: {again:.2f} s = "
-        f"{100 * again / timings[1]:.1f} % of the first (goal <= 5 %)"
-    )
 
 
 if __name__ == "__main__":

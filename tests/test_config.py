@@ -100,6 +100,7 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
         config = with_overrides(preset.config, [f"{key}={text}"])
         assert config_hash(config, job) != base, key
     assert config_hash(with_overrides(preset.config, ["policy.proprio=pose+gripper"]), job) != base
+    assert config_hash(with_overrides(preset.config, ["what.precision=bf16"]), job) != base
     # Adding a method or a seed leaves the finished rows' hashes alone.
     wider = resolve_preset("smoke", methods=[*preset.methods, "pocr/gt-none"], seeds=[0, 1])
     assert config_hash(wider.config, job) == base
@@ -114,3 +115,19 @@ def test_resolve_preset_applies_overrides_and_narrows():
     ]  # no demo-count jobs
     with pytest.raises(UsageError, match="unknown preset"):
         resolve_preset("huge")
+
+
+def test_settings_added_later_leave_the_recorded_study_rows_valid():
+    """The committed study's manifest names every run's hash: the code must still agree, or a
+    resumed study would redo runs whose results it already has."""
+    import json
+    from pathlib import Path
+
+    from pocr_bench.bench.sweep import row_path
+
+    manifest = json.loads((Path(__file__).parent.parent / "reports" / "study" / "manifest.json").read_text())
+    preset = PRESETS["study"]
+    recorded = manifest["config_hashes"]
+    for job in jobs_of(preset):
+        assert recorded[row_path(Path("."), job).stem] == config_hash(preset.config, job), job
+    assert manifest["config_digest"] == preset.config.digest()

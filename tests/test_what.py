@@ -15,6 +15,7 @@ from pocr_bench.registry import ENCODERS
 from pocr_bench.what import build_encoder
 from pocr_bench.what import weights as W
 from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
+from pocr_bench.what.encoder import Numerics
 from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD, clip_rn50_visual
 from pocr_bench.what.resnet import IMAGENET_MEAN, IMAGENET_STD
 from pocr_bench.what.scratch import ScratchCNN
@@ -488,3 +489,65 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
         timeout=120,
     )
     assert listed.returncode == 2 and listed.stderr.count("\n") == 1 and "is a file" in listed.stderr
+
+
+def _slot_like_images():
+    """Whole frames, a masked slot (one object on black, as the slot encoder sees it), noise."""
+    golden = _golden_image()
+    slot = golden * (np.abs(np.mgrid[0:96, 0:128][0] - 45) < 15)[..., None].astype(np.uint8)
+    return np.stack([golden, slot, *_batch(4, 96, 128, seed=3)])
+
+
+@pytest.mark.parametrize(
+    "numerics",
+    [
+        Numerics(channels_last=True),
+        Numerics(batch_size=8),
+        Numerics(fold_batchnorm=True),
+        Numerics(channels_last=True, batch_size=8, fold_batchnorm=True),
+    ],
+)
+def test_fp32_numerics_match_the_reference_and_leave_the_shared_encoder_alone(numerics):
+    exact = build_encoder("effnet", device="cpu")
+    other = build_encoder("effnet", device="cpu", numerics=numerics)
+    assert other is not exact and other.numerics == numerics and exact.numerics == Numerics()
+    assert other.batch_size == numerics.batch_size and exact.batch_size == 64
+    images = _slot_like_images()
+    before = exact.encode(images)
+    cosine = torch.nn.functional.cosine_similarity(other.encode(images), before)
+    assert cosine.min().item() >= 0.99999, cosine
+    # The shared reference encoder is untouched by the other one (its layout and its results).
+    assert torch.equal(exact.encode(images), before)
+    assert exact.net._conv_stem.weight.is_contiguous()
+    layout = torch.channels_last if numerics.channels_last else torch.contiguous_format
+    assert other.net._conv_stem.weight.is_contiguous(memory_format=layout)
+    assert isinstance(other.net._bn0, torch.nn.Identity) == numerics.fold_batchnorm
+    assert isinstance(exact.net._bn0, torch.nn.BatchNorm2d)
+
+
+def test_bf16_runs_only_where_it_stays_close_to_fp32():
+    from pocr_bench.errors import UsageError
+    from pocr_bench.what.encoder import native_bf16
+
+    if not native_bf16("cpu"):
+        # Emulated bf16 drifts (cosine 0.994 on masked slots, measured): refused with the fix.
+        with pytest.raises(UsageError, match="no native bfloat16.*--set what.precision=fp32"):
+            build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
+        return
+    images = _slot_like_images()
+    before = build_encoder("effnet", device="cpu").encode(images)
+    reduced = build_encoder("effnet", device="cpu", numerics=Numerics("bf16")).encode(images)
+    cosine = torch.nn.functional.cosine_similarity(reduced, before)
+    assert cosine.min().item() >= 0.999, cosine
+    assert not torch.equal(reduced, before)  # it did run at the lower precision
+
+
+def test_unknown_numerics_are_refused():
+    from pocr_bench.errors import UsageError
+
+    with pytest.raises(UsageError, match="unknown precision 'fp8': choose one of fp32, bf16"):
+        build_encoder("effnet", device="cpu", numerics=Numerics("fp8"))
+    with pytest.raises(UsageError, match="encoder batch size 0: must be at least 1"):
+        build_encoder("effnet", device="cpu", numerics=Numerics(batch_size=0))
+    with pytest.raises(UsageError, match="encoder 'none' cannot fold its BatchNorm"):
+        build_encoder("none", numerics=Numerics(fold_batchnorm=True))

@@ -19,6 +19,22 @@ from dataclasses import asdict, dataclass, field
 from ..errors import UsageError
 from ..where.pipeline import WhereConfig
 
+# A setting added after results were recorded: at its default it is left out of the hash, so the
+# rows recorded before it existed (which ran at that default) stay valid.
+ADDED_LATER = {"hashed_only_when_set": True}
+
+
+def hashed_dict(config) -> dict:
+    """The tree as hashed: every leaf, less those added later that sit at their default."""
+    out = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = hashed_dict(value)
+        elif not (f.metadata.get("hashed_only_when_set") and value == f.default):
+            out[f.name] = value
+    return out
+
 
 @dataclass(frozen=True)
 class DataConfig:
@@ -53,6 +69,19 @@ class WhatConfig:
     # Frozen embeddings (slot and flat alike) are projected onto this many principal components
     # fitted on the training frames, inside the policy; 0 keeps them whole. See the README.
     pca_dims: int = 4
+    # How the frozen encoders do their sums (pocr_bench.what.encoder.Numerics): "fp32" (exact)
+    # or "bf16" (autocast, on devices with native bf16 only), NHWC tensors or not, images per
+    # forward pass, BatchNorm folded or not. Each choice but the reference changes the
+    # floating-point sums slightly; see the README's "Slot encoding speed".
+    precision: str = field(default="fp32", metadata=ADDED_LATER)
+    channels_last: bool = field(default=False, metadata=ADDED_LATER)
+    encoder_batch: int = field(default=64, metadata=ADDED_LATER)
+    fold_batchnorm: bool = field(default=False, metadata=ADDED_LATER)
+
+    def numerics(self):
+        from ..what.encoder import Numerics
+
+        return Numerics(self.precision, self.channels_last, self.encoder_batch, self.fold_batchnorm)
 
 
 @dataclass(frozen=True)
@@ -87,10 +116,14 @@ class RunConfig:
         return asdict(self)
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+        return hashlib.sha256(json.dumps(hashed_dict(self), sort_keys=True).encode()).hexdigest()[:16]
 
 
-CHOICES = {"policy.proprio": ("gripper", "pose+gripper"), "compute.device": ("cpu", "cuda")}
+CHOICES = {
+    "policy.proprio": ("gripper", "pose+gripper"),
+    "compute.device": ("cpu", "cuda"),
+    "what.precision": ("fp32", "bf16"),
+}
 POSITIVE = (
     "data.demos",
     "data.image_size",
@@ -104,6 +137,7 @@ POSITIVE = (
     "evaluation.episodes",
     "evaluation.final_episodes",
     "compute.threads",
+    "what.encoder_batch",
 )
 
 

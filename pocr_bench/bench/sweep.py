@@ -15,15 +15,24 @@ import platform
 import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import UsageError
 from . import paper
-from .config import ComputeConfig, DataConfig, EvaluationConfig, PolicyConfig, RunConfig, TrainConfig
+from .config import (
+    ComputeConfig,
+    DataConfig,
+    EvaluationConfig,
+    PolicyConfig,
+    RunConfig,
+    TrainConfig,
+    hashed_dict,
+)
 from .methods import Method, get_method
+from .schedule import Dispatcher, encoding_key, run_order
 
 if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
     import numpy as np
@@ -180,7 +189,7 @@ def config_hash(config: RunConfig, job: Job) -> str:
     """What a run's result depends on: the whole configuration tree, the job and the method. The
     lists of jobs are left out, so adding a method or a seed redoes no finished run."""
     text = json.dumps(
-        {"config": config.to_dict(), "job": asdict(job), "method": asdict(get_method(job.method))},
+        {"config": hashed_dict(config), "job": asdict(job), "method": asdict(get_method(job.method))},
         sort_keys=True,
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -283,17 +292,21 @@ def _representation(
     if method.representation == "slots":
         where = replace(config.where, segmenter=method.where, screening=method.screening)
         dataset = SlotDataset(
-            data, SlotConfig(where, method.what, method.location), cache, weights_dir, demos
+            data,
+            SlotConfig(where, method.what, method.location, config.what.numerics()),
+            cache,
+            weights_dir,
+            demos,
         )
         return dataset.load(), Observer(method, representation=dataset.representation, proprio_kind=proprio)
     if method.what == "scratch":
         return {}, Observer(method, proprio_kind=proprio)
     from ..what import build_encoder
 
-    encoder = build_encoder(method.what, weights_dir, config.compute.device)
-    return FlatDataset(data, method.what, cache, weights_dir).load(), Observer(
-        method, encoder=encoder, proprio_kind=proprio
-    )
+    numerics = config.what.numerics()
+    encoder = build_encoder(method.what, weights_dir, config.compute.device, numerics)
+    flat = FlatDataset(data, method.what, cache, weights_dir, numerics)
+    return flat.load(), Observer(method, encoder=encoder, proprio_kind=proprio)
 
 
 @dataclass
@@ -373,7 +386,9 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     """Train and evaluate one (task, method, seed, demos); returns the result row (also written to
     disk). The final evaluation's first ``rerun_episodes`` rollouts per task are recorded under
     ``out/rerun/<run>/``."""
+    import cv2
     import torch
+    from threadpoolctl import threadpool_limits
 
     from ..io import write_json_atomic
     from ..learn.train import train
@@ -387,8 +402,12 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         return row
     row["checkpoints"] = checkpoint_digests(method, weights_dir)
     # The same thread count however the run was started (in-process, worker, Ray, resumed):
-    # it changes the order of floating-point sums, so results depend on it.
+    # it changes the order of floating-point sums, so results depend on it. NumPy's BLAS,
+    # scikit-learn's OpenMP and OpenCV get the run's threads too, so that parallel workers do
+    # not each start one thread per core.
     torch.set_num_threads(config.compute.threads)
+    cv2.setNumThreads(config.compute.threads)
+    threadpool_limits(config.compute.threads)
     frames, observer, demos, timings = _training_inputs(preset, job, method, out, weights_dir)
     record_dir = out / "rerun" / row_path(out, job).stem if rerun_episodes else None
     evaluator = _Evaluator(
@@ -633,6 +652,10 @@ def run_sweep(
                 "compute.device = cuda, but torch sees no CUDA device here: "
                 "add --set compute.device=cpu (or run where a GPU is)"
             )
+    if executor == "local":
+        from ..what.encoder import check_precision
+
+        check_precision(preset.config.what.precision, preset.config.compute.device)
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
@@ -672,6 +695,7 @@ def run_sweep(
         unit="run",
         disable=not progress,
     )
+    pending = run_order(pending, lambda args: args[1], get_method, list(preset.seeds))
     for row in _execute(pending, executor, workers, address, preset.gpus_per_job):
         rows.append(row)
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
@@ -754,9 +778,17 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
         yield from _execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
         pool = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+        dispatcher = Dispatcher(pending, lambda args: encoding_key(get_method(args[1].method), args[1].task))
+        running: dict = {}
         try:
-            for future in as_completed([pool.submit(_worker, args) for args in pending]):
-                yield future.result()
+            while dispatcher or running:
+                while dispatcher and len(running) < workers:
+                    args = dispatcher.next()
+                    running[pool.submit(_worker, args)] = args
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    dispatcher.finished(running.pop(future))
+                    yield future.result()
         except BaseException:
             # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
             # wait for them; their rows are not written, so a restart redoes them.

@@ -15,11 +15,15 @@ import os
 import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..io import atomic_path
 from ..where.binding import location_features
+
+if TYPE_CHECKING:
+    from ..what.encoder import Numerics
 from ..where.pipeline import WhereConfig
 
 CACHE_VERSION = 3
@@ -31,14 +35,23 @@ class SlotConfig:
     where: WhereConfig = field(default_factory=WhereConfig)
     what: str = "effnet"
     location: str = "bbox"
+    numerics: "Numerics" = field(default_factory=lambda: _reference_numerics())
 
     def key(self) -> str:
-        # The location is left out: the cache holds every kind (see CACHED_LOCATIONS).
-        text = json.dumps(
-            {"version": CACHE_VERSION, **{k: v for k, v in asdict(self).items() if k != "location"}},
-            sort_keys=True,
-        )
+        # The location is left out: the cache holds every kind (see CACHED_LOCATIONS). The
+        # encoder's numerics are named only when they are not the reference, so the caches made
+        # before they could be chosen stay valid.
+        fields = {k: v for k, v in asdict(self).items() if k not in ("location", "numerics")}
+        if self.numerics.tag():
+            fields["numerics"] = self.numerics.tag()
+        text = json.dumps({"version": CACHE_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _reference_numerics():
+    from ..what.encoder import Numerics
+
+    return Numerics()
 
 
 # "What"s learned with the policy keep a view of each slot instead of a frozen embedding.
@@ -199,11 +212,19 @@ class FlatDataset(_CachedEncoding):
 
     kind = "flat"
 
-    def __init__(self, data_path, what: str, cache_root=None, weights_dir=None):
-        self.what = what
+    def __init__(
+        self,
+        data_path,
+        what: str,
+        cache_root=None,
+        weights_dir=None,
+        numerics=None,
+    ):
+        self.what, self.numerics = what, numerics or _reference_numerics()
+        name = f"{what}-{self.numerics.tag()}" if self.numerics.tag() else what  # as SlotConfig.key
         super().__init__(
             data_path,
-            hashlib.sha256(f"{CACHE_VERSION}-{what}".encode()).hexdigest()[:16],
+            hashlib.sha256(f"{CACHE_VERSION}-{name}".encode()).hexdigest()[:16],
             cache_root,
             weights_dir,
         )
@@ -213,7 +234,7 @@ class FlatDataset(_CachedEncoding):
         from ..what import build_encoder
 
         _, demos = read_demos(self.data_path)
-        encoder = build_encoder(self.what, self.weights_dir)
+        encoder = build_encoder(self.what, self.weights_dir, None, self.numerics)
         return {
             "features": np.concatenate([encoder.encode(d.rgb).numpy() for d in demos]),
             "episode": np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)]),
@@ -327,7 +348,7 @@ class SlotRepresentation:
             demos[0].seg[0],
         )
         view = SLOT_VIEWS.get(config.what)
-        encoder = None if view else build_encoder(config.what, weights_dir)
+        encoder = None if view else build_encoder(config.what, weights_dir, None, config.numerics)
         return cls(pipeline, encoder, config.location, view)
 
     def episode(

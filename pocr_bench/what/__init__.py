@@ -13,16 +13,17 @@ from __future__ import annotations
 from ..registry import ENCODERS
 
 
-def build_encoder(name: str, weights_dir=None, device=None):
-    """The named frozen encoder on `device` (default: cuda when available, else cpu).
+def build_encoder(name: str, weights_dir=None, device=None, numerics=None):
+    """The named frozen encoder on `device` (default: cuda when available, else cpu), doing its
+    sums as ``numerics`` says (a ``pocr_bench.what.encoder.Numerics``; default: the reference).
 
     Weights come from the weights folder (see ``pocr_bench.what.weights``); a missing, corrupt or
     mismatched file raises ``WeightsError``. "effnet" is embedded and shared per process.
     """
     entry = ENCODERS.get(name)
-    from .encoder import default_device
+    from .encoder import Numerics, default_device
 
-    return entry.target.build(weights_dir, default_device(device))
+    return entry.target.build(weights_dir, default_device(device), numerics or Numerics())
 
 
 __all__ = ["ENCODERS", "build_encoder"]

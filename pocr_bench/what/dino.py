@@ -57,9 +57,10 @@ class DinoV2Small(Encoder):
         """(N, H, W, 3) uint8 → float32 (N, 384, 16, 16): the patch tokens as a map."""
         side = self.input_size // self.patch
         maps = []
-        for x in self._input_batches(images):
-            tokens = self.net.forward_features(x)[:, self.net.num_prefix_tokens :]
-            maps.append(tokens.transpose(1, 2).reshape(len(x), self.output_dim, side, side).float().cpu())
+        with self._autocast():
+            for x in self._input_batches(images):
+                tokens = self.net.forward_features(x)[:, self.net.num_prefix_tokens :]
+                maps.append(tokens.transpose(1, 2).reshape(len(x), self.output_dim, side, side).float().cpu())
         return torch.cat(maps) if maps else torch.zeros(0, self.output_dim, side, side)
 
 

@@ -22,7 +22,7 @@ import functools
 import torch
 
 from . import weights as W
-from .encoder import Encoder, default_device, normalize, register_encoder, resize
+from .encoder import Encoder, Numerics, default_device, normalize, register_encoder, resize
 
 DENSE_BLOCKS = {8: (4, 40), 16: (10, 112)}  # stride → (index of the last block at it, channels)
 
@@ -41,6 +41,10 @@ class EfficientNetLite0(Encoder):
         self.net = EfficientNet.from_name("efficientnet-lite0")
         if state_dict is not None:
             W.strict_load(self.net, state_dict, "effnet", path)
+        # In-place ReLU6: the same numbers, one tensor less per activation (faster on a CPU).
+        for module in self.net.modules():
+            if isinstance(module, torch.nn.ReLU6):
+                module.inplace = True
         self.requires_grad_(False)
         self.eval()
 
@@ -49,14 +53,27 @@ class EfficientNetLite0(Encoder):
         return cls(W.load_checkpoint("effnet"), W.checkpoint_path("effnet"))  # embedded: no weights folder
 
     @classmethod
-    def build(cls, weights_dir=None, device=None) -> "EfficientNetLite0":
-        return load_effnet(device)  # shared per process and device
+    def build(cls, weights_dir=None, device=None, numerics: Numerics = Numerics()) -> "EfficientNetLite0":
+        return load_effnet(device, numerics)  # shared per process, device and numerics
 
     def preprocess(self, x):
         return normalize(resize(x / 255.0, self.input_size), (0.5, 0.5, 0.5), (0.5, 0.5, 0.5))
 
     def embed(self, x):
         return self.net.extract_features(x).mean(dim=(2, 3))
+
+    def fold_batchnorm(self) -> None:
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+        net = self.net
+        pairs = [(net, "_conv_stem", "_bn0"), (net, "_conv_head", "_bn1")]
+        for block in net._blocks:
+            if hasattr(block, "_expand_conv"):
+                pairs.append((block, "_expand_conv", "_bn0"))
+            pairs += [(block, "_depthwise_conv", "_bn1"), (block, "_project_conv", "_bn2")]
+        for owner, conv, norm in pairs:
+            setattr(owner, conv, fuse_conv_bn_eval(getattr(owner, conv), getattr(owner, norm)))
+            setattr(owner, norm, torch.nn.Identity())
 
     def _stem(self, x):
         net = self.net
@@ -69,15 +86,16 @@ class EfficientNetLite0(Encoder):
         if stride not in (8, 16, 32):
             raise ValueError(f"dense_features stride must be 8, 16 or 32, got {stride}")
         maps = []
-        for x in self._input_batches(images):
-            if stride == 32:
-                maps.append(self.net.extract_features(x).float().cpu())
-                continue
-            last, _ = DENSE_BLOCKS[stride]
-            x = self._stem(x)
-            for block in self.net._blocks[: last + 1]:
-                x = block(x)  # drop-connect is inactive in eval mode
-            maps.append(x.float().cpu())
+        with self._autocast():
+            for x in self._input_batches(images):
+                if stride == 32:
+                    maps.append(self.net.extract_features(x).float().cpu())
+                    continue
+                last, _ = DENSE_BLOCKS[stride]
+                x = self._stem(x)
+                for block in self.net._blocks[: last + 1]:
+                    x = block(x)  # drop-connect is inactive in eval mode
+                maps.append(x.float().cpu())
         if not maps:
             size = self.input_size // stride
             channels = 1280 if stride == 32 else DENSE_BLOCKS[stride][1]
@@ -86,10 +104,10 @@ class EfficientNetLite0(Encoder):
 
 
 @functools.lru_cache(maxsize=None)
-def _cached(device: str) -> EfficientNetLite0:
-    return EfficientNetLite0.from_weights().to(device)
+def _cached(device: str, numerics: Numerics) -> EfficientNetLite0:
+    return EfficientNetLite0.from_weights().to(device).with_numerics(numerics)
 
 
-def load_effnet(device=None) -> EfficientNetLite0:
-    """The embedded EfficientNet-Lite0, loaded once per process and device."""
-    return _cached(str(default_device(device)))
+def load_effnet(device=None, numerics: Numerics = Numerics()) -> EfficientNetLite0:
+    """The embedded EfficientNet-Lite0, loaded once per process, device and numerics."""
+    return _cached(str(default_device(device)), numerics)

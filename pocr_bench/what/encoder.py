@@ -7,13 +7,65 @@ float32 embeddings (N, output_dim) on the CPU.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import UsageError
 from ..registry import ENCODERS
 from . import weights as W
+
+# Numeric precision of a frozen encoder's forward pass. "fp32": exact, the reference. "bf16":
+# bfloat16 autocast, for devices with native bf16 arithmetic only: there the embeddings keep a
+# cosine similarity of at least 0.999 to fp32 (tested); a CPU without it emulates bf16, and its
+# embeddings of masked slots fell to 0.994 (measured), so it is refused there.
+PRECISIONS = ("fp32", "bf16")
+
+
+@dataclass(frozen=True)
+class Numerics:
+    """How a frozen encoder does its sums. Each setting other than the reference (fp32, NCHW
+    tensors, 64 images a pass, what every cache before these settings was made with) is faster
+    somewhere and gives slightly different numbers, so the slot cache's key names it."""
+
+    precision: str = "fp32"  # one of PRECISIONS
+    channels_last: bool = False  # NHWC tensors: other convolution kernels
+    batch_size: int = 64  # images per forward pass: on a CPU, small batches stay in its caches
+    fold_batchnorm: bool = False  # BatchNorm folded into the convolution before it: one op less
+
+    def tag(self) -> str:
+        """The empty string for the reference, else what differs from it ("channels-last-batch8")."""
+        parts = [self.precision] if self.precision != "fp32" else []
+        parts += ["channels-last"] if self.channels_last else []
+        parts += [f"batch{self.batch_size}"] if self.batch_size != 64 else []
+        parts += ["folded-bn"] if self.fold_batchnorm else []
+        return "-".join(parts)
+
+
+def native_bf16(device) -> bool:
+    """Whether ``device`` computes in bfloat16 natively (a CUDA GPU that supports it; a CPU with
+    AVX512-BF16 or AMX)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+    return any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
+
+
+def check_precision(precision: str, device) -> None:
+    """One line naming the fix when ``precision`` cannot run as documented on ``device``."""
+    if precision not in PRECISIONS:
+        raise UsageError(f"unknown precision {precision!r}: choose one of {', '.join(PRECISIONS)}")
+    if precision == "bf16" and not native_bf16(device):
+        raise UsageError(
+            f"what.precision = bf16, but {torch.device(device).type} here has no native bfloat16 "
+            "(AVX512-BF16 or AMX on a CPU): emulated bf16 embeddings drift from fp32 (cosine 0.994 "
+            "measured); use --set what.precision=fp32"
+        )
+
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -134,9 +186,35 @@ class Encoder(nn.Module):
         """The encoder with its official checkpoint, through the weights manager's checks."""
         return cls(W.load_checkpoint(cls.weights, weights_dir), W.checkpoint_path(cls.weights, weights_dir))
 
+    numerics = Numerics()  # fixed when the encoder is built
+
     @classmethod
-    def build(cls, weights_dir=None, device=None) -> "Encoder":
-        return cls.from_weights(weights_dir).to(device)
+    def build(cls, weights_dir=None, device=None, numerics: Numerics = Numerics()) -> "Encoder":
+        return cls.from_weights(weights_dir).to(device).with_numerics(numerics)
+
+    def with_numerics(self, numerics: Numerics) -> "Encoder":
+        """This encoder, set to do its forward passes as ``numerics`` says."""
+        check_precision(numerics.precision, self.device)
+        if numerics.batch_size < 1:
+            raise UsageError(f"encoder batch size {numerics.batch_size}: must be at least 1")
+        self.numerics, self.batch_size = numerics, numerics.batch_size
+        if numerics.fold_batchnorm:
+            self.fold_batchnorm()
+        if numerics.channels_last:
+            self.to(memory_format=torch.channels_last)
+        return self
+
+    def fold_batchnorm(self) -> None:
+        """Fold every eval-mode BatchNorm into the convolution it follows (encoders that can)."""
+        raise UsageError(
+            f"encoder {self.name!r} cannot fold its BatchNorm layers: "
+            "leave what.fold_batchnorm=false (only effnet folds them)"
+        )
+
+    def _autocast(self):
+        return torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.numerics.precision == "bf16"
+        )
 
     def preprocess(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
@@ -149,12 +227,14 @@ class Encoder(nn.Module):
         for group in as_uint8_batches(images):
             for start in range(0, group.shape[0], self.batch_size):
                 chunk = group[start : start + self.batch_size].to(device)
-                yield self.preprocess(chunk.permute(0, 3, 1, 2).float())
+                x = self.preprocess(chunk.permute(0, 3, 1, 2).float())
+                yield x.contiguous(memory_format=torch.channels_last) if self.numerics.channels_last else x
 
     @torch.no_grad()
     def encode(self, images) -> torch.Tensor:
         """(N, H, W, 3) uint8 images in 0..255 → float32 (N, output_dim) on the CPU."""
-        out = [self.embed(x).float().cpu() for x in self._input_batches(images)]
+        with self._autocast():
+            out = [self.embed(x).float().cpu() for x in self._input_batches(images)]
         if not out:
             return torch.zeros(0, self.output_dim)
         return torch.cat(out)
@@ -168,8 +248,8 @@ class NoEncoder(Encoder):
     output_dim = 0
 
     @classmethod
-    def build(cls, weights_dir=None, device=None) -> "NoEncoder":
-        return cls()
+    def build(cls, weights_dir=None, device=None, numerics: Numerics = Numerics()) -> "NoEncoder":
+        return cls().with_numerics(numerics)
 
     @torch.no_grad()
     def encode(self, images) -> torch.Tensor:

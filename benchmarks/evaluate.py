@@ -1,0 +1,126 @@
+"""Rollout speed: the harness's `evaluate()` against the bare loop of the same episodes.
+
+    python benchmarks/evaluate.py [--rollouts 6] [--methods state pocr/gt-effnet ...]
+
+For one method of each kind (the ceiling, GT slots with a frozen embedding, a flat frozen
+feature, Scratch, VIMA's object crops) a policy is trained for a few steps on `smoke` demos of
+pick_up_cup, then rolled out ``--rollouts`` times by `evaluate()`, the loop every run uses:
+observe, represent, act, classify each step's slot errors, attribute failures. The bare loop
+replays the very keyframe actions that policy took on the same seeds, with the simulation, the
+rendering and the representation of every observation (the where pipeline and the frozen
+encoder) but nothing else. Goal: harness >= 0.8x the bare loop's rollouts/s. One torch thread,
+as every run has; both loops measured side by side, twice in alternation (the best kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pocr_bench import make_env  # noqa: E402
+from pocr_bench.bench import sweep  # noqa: E402
+from pocr_bench.bench.config import TrainConfig  # noqa: E402
+from pocr_bench.bench.methods import get_method  # noqa: E402
+from pocr_bench.learn.evaluate import evaluate, evaluation_seeds  # noqa: E402
+from pocr_bench.learn.train import decode_action, train  # noqa: E402
+
+METHODS = ["state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt"]
+TASK = "pick_up_cup"
+
+
+def trained(preset, name: str, out: Path):
+    """A policy of the method after a few gradient steps, its observer and a rollout env."""
+    method = get_method(name)
+    job = sweep.Job(TASK, name, 0, preset.config.data.demos)
+    frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
+    config = preset.config
+    policy, _ = train(
+        method.policy,
+        frames.inputs,
+        frames.actions,
+        TrainConfig(steps=20),
+        0,
+        episodes=frames.episodes,
+        is_keyframe=frames.is_keyframe,
+        policy_config=config.policy,
+        frozen_dim=method.frozen_dim,
+        pca_dims=config.what.pca_dims,
+    )
+    budget = sweep.keyframe_budget(demos)
+    env = make_env(sweep.with_keyframe_budget(TASK, budget), image_size=config.data.image_size)
+    return policy.eval(), observer, env
+
+
+def harness_seconds(env, policy, observer, seeds) -> tuple[float, list]:
+    """Seconds of `evaluate()` over the seeds, and the actions the policy took, in order."""
+    taken = []
+    act = policy.act
+
+    def recording_act(inputs):
+        out = act(inputs)
+        taken.append(decode_action(out.cpu().numpy()[0]))
+        return out
+
+    policy.act = recording_act
+    try:
+        start = time.perf_counter()
+        evaluate(env, policy, observer, seeds)
+        return time.perf_counter() - start, taken
+    finally:
+        policy.act = act
+
+
+def bare_seconds(env, observer, seeds, actions) -> float:
+    """The same episodes: reset, then per step represent the observation and apply the recorded
+    action, until the episode ends as it did."""
+    queue = list(actions)
+    start = time.perf_counter()
+    with torch.no_grad():
+        for seed in seeds:
+            obs, _ = env.reset(seed=seed)
+            observer.new_episode()
+            for step in range(env.task.max_keyframes):
+                observer(obs, step, env)
+                obs, _, terminated, truncated, _ = env.step(queue.pop(0))
+                if terminated or truncated:
+                    break
+    if queue:
+        raise RuntimeError(f"the bare loop replayed {len(actions) - len(queue)} of {len(actions)} actions")
+    return time.perf_counter() - start
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rollouts", type=int, default=6)
+    parser.add_argument("--methods", nargs="+", default=METHODS)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    preset = sweep.resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
+    out = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
+    seeds = evaluation_seeds(args.rollouts)
+    print(f"rollouts of {TASK}, {args.rollouts} seeds, 1 thread: harness evaluate() vs the bare loop")
+    print(f"  {'method':16s} {'harness':>13s} {'bare':>13s} {'ratio':>6s}   (goal ratio >= 0.8)")
+    for name in args.methods:
+        policy, observer, env = trained(preset, name, out)
+        harness = bare = float("inf")
+        for _ in range(2):
+            seconds, actions = harness_seconds(env, policy, observer, seeds)
+            harness = min(harness, seconds)
+            bare = min(bare, bare_seconds(env, observer, seeds, actions))
+        steps = len(actions)
+        print(
+            f"  {name:16s} {len(seeds) / harness:7.2f} roll/s {len(seeds) / bare:7.2f} roll/s "
+            f"{bare / harness:6.2f}   ({steps} keyframe steps)"
+        )
+        env.close()
+
+
+if __name__ == "__main__":
+    main()
