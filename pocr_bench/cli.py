@@ -353,7 +353,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--web", action="store_true", help="serve the web viewer on localhost instead of opening a window"
     )
     view.add_argument(
-        "--web-port", type=_port, default=9090, help="the web viewer's port on 127.0.0.1 (default 9090)"
+        "--web-port", type=_port, help="the web viewer's port on 127.0.0.1 (default: a free one)"
+    )
+    view.add_argument(
+        "--port",
+        type=_port,
+        help="the viewer's gRPC port on 127.0.0.1, which the web page reads the recordings from (default: a free one)",
     )
 
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
@@ -603,7 +608,7 @@ def _print_recordings(paths, folder: str) -> None:
 def _cmd_view(args) -> int:
     from .viz.view import view
 
-    return view(args.path, args.web, args.web_port)
+    return view(args.path, args.web, args.web_port, args.port)
 
 
 def _cmd_setup(args) -> int:

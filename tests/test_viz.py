@@ -3,6 +3,7 @@ the viewer's localhost binding, and the recordings' size."""
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -555,3 +556,52 @@ def test_the_viewer_sends_no_analytics_unless_the_user_opts_in(collected, tmp_pa
     assert (
         "usage data" in opted_in and (tmp_path / "opted_in" / ".config" / "rerun" / "analytics.json").exists()
     ), opted_in
+
+
+def test_two_viewers_take_free_ports_and_print_the_ones_they_serve(collected):
+    files = sorted((collected / "rerun").glob("*.rrd"))
+    servers = [
+        subprocess.Popen(
+            [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        for _ in range(2)
+    ]
+    try:
+        ports = []
+        for server in servers:
+            line = server.stdout.readline()  # printed once the viewer listens
+            web, grpc = re.search(
+                r"http://127\.0\.0\.1:(\d+)/\?url=rerun%2Bhttp%3A%2F%2F127\.0\.0\.1%3A(\d+)", line
+            ).groups()
+            ports += [int(web), int(grpc)]
+        assert len(set(ports)) == 4, ports
+        for port in ports:
+            assert _listening(port) == {"127.0.0.1"}, (port, ports)
+        # A port that is taken is refused up front, naming the option that sets it.
+        result = _run_cli("view", str(files[0]), "--web", "--port", str(ports[1]))
+        assert result.returncode == 2 and f"port {ports[1]} on 127.0.0.1 is in use" in result.stderr
+        assert "pass another --port" in result.stderr and result.stderr.count("\n") == 1
+    finally:
+        for server in servers:
+            os.killpg(server.pid, 15)
+            server.communicate(timeout=10)
+
+
+def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monkeypatch):
+    from pocr_bench.errors import UsageError
+    from pocr_bench.viz import view as viewer
+
+    dying = [
+        sys.executable,
+        "-c",
+        "import sys; print('Error: no GPU adapter found', file=sys.stderr); sys.exit(1)",
+    ]
+    monkeypatch.setattr(viewer, "viewer_command", lambda *args: dying)
+    with pytest.raises(
+        UsageError, match="the rerun viewer stopped as it started: Error: no GPU adapter found"
+    ):
+        viewer.view(collected / "rerun", web=True)

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import os
+import socket
 import subprocess
 import sys
+import tempfile
+import threading
+import time
 from pathlib import Path
 
 from ..errors import UsageError
 
 LOCALHOST = "127.0.0.1"
 GRPC_PORT = 9876  # rerun's default; the web viewer page fetches the recording from it
+STARTUP_S = 20.0  # how long a starting viewer may take to listen before it is left to itself
 RRD_MAGIC = b"RRF"  # every .rrd file starts with it, then its format version
 # rerun sends usage analytics from its viewer unless told not to. It sends none when ``CI`` is set
 # (its own rule, checked in rerun-sdk 0.46: no notice, no analytics files), so the viewer we spawn
@@ -66,9 +71,11 @@ def layouts(files: list[Path]) -> list[Path]:
     return sorted(found, key=lambda p: int(p.name.split("-")[2]) if p.name.split("-")[2].isdigit() else -1)
 
 
-def viewer_command(files: list[Path], web: bool, web_port: int = 9090) -> list[str]:
+def viewer_command(
+    files: list[Path], web: bool, web_port: int = 9090, grpc_port: int = GRPC_PORT
+) -> list[str]:
     """The rerun command line; its servers listen on localhost only (rerun's default is every interface)."""
-    command = [sys.executable, "-m", "rerun", "--bind", LOCALHOST, "--port", str(GRPC_PORT)]
+    command = [sys.executable, "-m", "rerun", "--bind", LOCALHOST, "--port", str(grpc_port)]
     if web:
         command += ["--serve-web", "--web-viewer-port", str(web_port)]
     return command + [str(f) for f in files]
@@ -78,20 +85,87 @@ def has_display() -> bool:
     return sys.platform != "linux" or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> int:
+def free_port() -> int:
+    """A TCP port on localhost that nothing listens on now."""
+    with socket.socket() as probe:
+        probe.bind((LOCALHOST, 0))
+        return probe.getsockname()[1]
+
+
+def check_free(port: int, option: str) -> int:
+    """``port`` when nothing on localhost holds it; one line naming the fix otherwise (a second
+    viewer on a taken port would hand its recordings to whatever holds it)."""
+    with socket.socket() as probe:
+        try:
+            probe.bind((LOCALHOST, port))
+        except OSError:
+            raise UsageError(
+                f"port {port} on {LOCALHOST} is in use (another viewer?): pass another {option}, "
+                "or leave it out to take a free one"
+            ) from None
+    return port
+
+
+def _accepts(port: int) -> bool:
+    with socket.socket() as probe:
+        probe.settimeout(0.2)
+        return probe.connect_ex((LOCALHOST, port)) == 0
+
+
+def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[subprocess.Popen, str]:
+    """Start the viewer and wait until it listens on ``ports``; a viewer that exits first is one
+    line with its own last error line (exit status 2). A detached viewer's output goes to a log
+    file; a foreground one's is passed through to this process's stderr."""
+    said: list[str] = []
+    if detach:
+        log = tempfile.mkstemp(prefix="pocr-bench-viewer-", suffix=".log")[1]
+        with open(log, "w") as out:
+            viewer = subprocess.Popen(
+                command,
+                env=viewer_environment(),
+                start_new_session=True,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+            )
+    else:
+        log = "shown below"
+        viewer = subprocess.Popen(
+            command, env=viewer_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        echo = threading.Thread(target=_pass_through, args=(viewer.stdout, said), daemon=True)
+        echo.start()
+    deadline = time.monotonic() + STARTUP_S
+    while time.monotonic() < deadline and not all(_accepts(port) for port in ports):
+        if viewer.poll() is not None:
+            if detach:
+                said = Path(log).read_text(errors="replace").splitlines()
+            else:
+                echo.join(timeout=5)
+            lines = [line.strip() for line in said if line.strip()]
+            last = lines[-1] if lines else f"exit status {viewer.returncode}, nothing printed"
+            raise UsageError(f"the rerun viewer stopped as it started: {last}")
+        time.sleep(0.1)
+    return viewer, log
+
+
+def _pass_through(stream, said: list[str]) -> None:
+    for line in stream:
+        said.append(line)
+        sys.stderr.write(line)
+    stream.close()
+
+
+def view(
+    path: str | os.PathLike, web: bool = False, web_port: int | None = None, grpc_port: int | None = None
+) -> int:
     files = recordings(path)
     count = len(files)
     files += layouts(files)
-    command = viewer_command(files, web, web_port)
+    grpc_port = free_port() if grpc_port is None else check_free(grpc_port, "--port")
     if web:
-        address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{GRPC_PORT}%2Fproxy"
-        print(
-            f"serving {count} recording(s) at {address} (from another machine: "
-            f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {GRPC_PORT}:{LOCALHOST}:{GRPC_PORT} HOST`); Ctrl-C stops it",
-            flush=True,
-        )
-        return subprocess.call(command, env=viewer_environment())
-    if not has_display():
+        web_port = free_port() if web_port is None else check_free(web_port, "--web-port")
+    command = viewer_command(files, web, web_port, grpc_port)
+    if not web and not has_display():
         shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
         print(
             "no display here. Either serve the viewer on localhost and open it in a browser:\n"
@@ -100,12 +174,21 @@ def view(path: str | os.PathLike, web: bool = False, web_port: int = 9090) -> in
             f"  rerun {shown}"
         )
         return 0
-    viewer = subprocess.Popen(
-        command,
-        env=viewer_environment(),
-        start_new_session=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+    if not web:
+        viewer, log = start_viewer(command, [grpc_port], detach=True)
+        print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid}, its output: {log})")
+        return 0
+    viewer, _ = start_viewer(command, [grpc_port, web_port], detach=False)
+    address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{grpc_port}%2Fproxy"
+    print(
+        f"serving {count} recording(s) at {address} (from another machine: "
+        f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {grpc_port}:{LOCALHOST}:{grpc_port} HOST`); "
+        "Ctrl-C stops it",
+        flush=True,
     )
-    print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid})")
-    return 0
+    try:
+        return viewer.wait()
+    except KeyboardInterrupt:
+        viewer.terminate()
+        viewer.wait(timeout=10)
+        return 0
