@@ -605,3 +605,36 @@ def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monke
         UsageError, match="the rerun viewer stopped as it started: Error: no GPU adapter found"
     ):
         viewer.view(collected / "rerun", web=True)
+
+
+def test_rollout_recordings_fit_the_size_budget(collected, tmp_path):
+    """A rollout recording of real 128² frames through the GT pipeline, every step logged as the
+    rollout loop logs it: its fixed cost plus 100 frames' worth stays within the same budget as
+    the collect and segcheck recordings."""
+    from pocr_bench.demos.reader import read_demos
+    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
+
+    data = collected / "demos" / "pick_up_cup.h5"
+    attrs, demos = read_demos(data)
+    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+    pipeline = SlotRepresentation.from_demos(data, SlotConfig(WhereConfig("gt", num_slots=4))).pipeline
+    slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, 4)
+    frames = [
+        (rgb, seg, action) for demo in demos for rgb, seg, action in zip(demo.rgb, demo.seg, demo.actions)
+    ]
+    sizes = {}
+    for steps in (len(frames) // 2, len(frames)):
+        path = tmp_path / f"rollout-{steps}.rrd"
+        recorder = RolloutRecorder(path, objects, 4, slot_objects)
+        pipeline.new_episode()
+        for step, (rgb, seg, action) in enumerate(frames[:steps]):
+            frame = pipeline(rgb, seg)
+            errors = slot_errors(seg, frame.binding.masks, slot_objects, [1])
+            obs = {"rgb": rgb, "seg": seg, "proprio": np.r_[action[:7], 0.08].astype(np.float32)}
+            poses = {"target_cup": [0.5, 0.0, 0.0, 0, 0, 0, 1]}
+            recorder.log_step(step, 0.5 * step, obs, frame, action, action, poses, errors)
+        sizes[steps] = recorder.finish(True).stat().st_size
+    (few, small), (many, large) = sorted(sizes.items())
+    per_frame = (large - small) / (many - few)
+    assert per_frame > 0  # the sizes were measured
+    assert small + (100 - few) * per_frame <= MAX_BYTES_PER_100_FRAMES, (small, per_frame)
