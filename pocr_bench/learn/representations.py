@@ -21,13 +21,20 @@ import numpy as np
 
 from ..io import atomic_path
 from ..where.binding import location_features
+from ..where.pipeline import WhereConfig
 
 if TYPE_CHECKING:
     from ..what.encoder import Numerics
-from ..where.pipeline import WhereConfig
 
 CACHE_VERSION = 3
 CACHED_LOCATIONS = ("bbox", "centroid")  # a cached encoding serves every location variant
+
+
+def _reference_numerics() -> "Numerics":
+    """The encoder numerics every earlier cache was made with (torch is imported only here)."""
+    from ..what.encoder import Numerics
+
+    return Numerics()
 
 
 @dataclass(frozen=True)
@@ -35,7 +42,7 @@ class SlotConfig:
     where: WhereConfig = field(default_factory=WhereConfig)
     what: str = "effnet"
     location: str = "bbox"
-    numerics: "Numerics" = field(default_factory=lambda: _reference_numerics())
+    numerics: "Numerics" = field(default_factory=_reference_numerics)
 
     def key(self) -> str:
         # The location is left out: the cache holds every kind (see CACHED_LOCATIONS). The
@@ -46,12 +53,6 @@ class SlotConfig:
             fields["numerics"] = self.numerics.tag()
         text = json.dumps({"version": CACHE_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _reference_numerics():
-    from ..what.encoder import Numerics
-
-    return Numerics()
 
 
 # "What"s learned with the policy keep a view of each slot instead of a frozen embedding.
