@@ -168,7 +168,8 @@ class Encoder(nn.Module):
     output_dim = 0
     weights: str | None = None  # the weights-manager entry of its checkpoint (None: it loads none)
     frozen = True
-    batch_size = 64  # images per forward pass inside `encode`
+    batch_size = 64  # images per forward pass inside `encode` (set from `numerics`)
+    numerics = Numerics()  # how its sums are done, fixed when the encoder is built
 
     def train(self, mode: bool = True):
         return super().train(False if self.frozen else mode)
@@ -185,8 +186,6 @@ class Encoder(nn.Module):
     def from_weights(cls, weights_dir=None) -> "Encoder":
         """The encoder with its official checkpoint, through the weights manager's checks."""
         return cls(W.load_checkpoint(cls.weights, weights_dir), W.checkpoint_path(cls.weights, weights_dir))
-
-    numerics = Numerics()  # fixed when the encoder is built
 
     @classmethod
     def build(cls, weights_dir=None, device=None, numerics: Numerics = Numerics()) -> "Encoder":
