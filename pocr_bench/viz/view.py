@@ -112,10 +112,10 @@ def _accepts(port: int) -> bool:
         return probe.connect_ex((LOCALHOST, port)) == 0
 
 
-def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[subprocess.Popen, str]:
+def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[subprocess.Popen, str | None]:
     """Start the viewer and wait until it listens on ``ports``; a viewer that exits first is one
     line with its own last error line (exit status 2). A detached viewer's output goes to a log
-    file; a foreground one's is passed through to this process's stderr."""
+    file (returned with it); a foreground one's is passed through to this process's stderr."""
     said: list[str] = []
     if detach:
         log = tempfile.mkstemp(prefix="pocr-bench-viewer-", suffix=".log")[1]
@@ -128,7 +128,7 @@ def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[su
                 stderr=subprocess.STDOUT,
             )
     else:
-        log = "shown below"
+        log = None
         viewer = subprocess.Popen(
             command, env=viewer_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
         )
