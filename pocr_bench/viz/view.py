@@ -161,10 +161,6 @@ def view(
     files = recordings(path)
     count = len(files)
     files += layouts(files)
-    grpc_port = free_port() if grpc_port is None else check_free(grpc_port, "--port")
-    if web:
-        web_port = free_port() if web_port is None else check_free(web_port, "--web-port")
-    command = viewer_command(files, web, web_port, grpc_port)
     if not web and not has_display():
         shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
         print(
@@ -174,6 +170,10 @@ def view(
             f"  rerun {shown}"
         )
         return 0
+    grpc_port = free_port() if grpc_port is None else check_free(grpc_port, "--port")
+    if web:
+        web_port = free_port() if web_port is None else check_free(web_port, "--web-port")
+    command = viewer_command(files, web, web_port, grpc_port)
     if not web:
         viewer, log = start_viewer(command, [grpc_port], detach=True)
         print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid}, its output: {log})")
