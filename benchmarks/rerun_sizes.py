@@ -26,6 +26,7 @@ from pocr_bench.demos.reader import read_demos  # noqa: E402
 from pocr_bench.learn.attribution import reference_slot_objects, task_relevant_objects  # noqa: E402
 from pocr_bench.learn.representations import SlotConfig, SlotRepresentation  # noqa: E402
 from pocr_bench.viz.recorders import DemoRecorder, RolloutRecorder, SegcheckRecorder  # noqa: E402
+from pocr_bench.where.metrics import slot_errors  # noqa: E402
 from pocr_bench.where.pipeline import WhereConfig  # noqa: E402
 
 
@@ -67,12 +68,12 @@ def main() -> None:
     num_slots = pipeline.num_slots  # as the runner records rollouts
     relevant = [i for i, name in objects.items() if name in task_relevant_objects(attrs["task"])]
     slot_objects = reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, num_slots)
-    rollout = RolloutRecorder(root / "rollout.rrd", objects, num_slots, slot_objects, relevant)
+    rollout = RolloutRecorder(root / "rollout" / "rollout.rrd", objects, num_slots, slot_objects)
     for step, (rgb, seg, proprio, action) in enumerate(zip(demo.rgb, demo.seg, demo.proprio, demo.actions)):
-        slots = representation.step(rgb, seg)
-        rollout.log_step(
-            step, 0.5 * step, {"rgb": rgb, "seg": seg, "proprio": proprio}, slots["frame"], action, action
-        )
+        frame = representation.step(rgb, seg)["frame"]
+        errors = slot_errors(seg, frame.binding.masks, slot_objects, relevant)
+        obs = {"rgb": rgb, "seg": seg, "proprio": proprio}
+        rollout.log_step(step, 0.5 * step, obs, frame, action, action, errors=errors)
     print(line("rollout (per episode)", [rollout.finish(True)], len(demo.rgb), time.perf_counter() - start))
     layouts = sorted(root.glob("*/*.rbl"))
     print(

@@ -19,7 +19,7 @@ from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import reference_assignment, slot_errors, slot_objects_of, visible_objects
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
-from .planted import slot_masks_for
+from .planted import replay_rollout, slot_masks_for
 
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -107,7 +107,7 @@ def test_collect_records_every_demo_with_the_documented_layout(collected):
         "pick_up_cup-demo_0.rrd",
         "pick_up_cup-demo_1.rrd",
     ]
-    assert layout.blueprint_path(folder, 0).is_file()
+    assert layout.blueprint_path(folder, "collect", 0).is_file()
     assert_no_staging_files(folder)
     for demo, count in frames.items():
         entities = read_entities(folder / f"pick_up_cup-{demo}.rrd")
@@ -251,6 +251,12 @@ def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(co
 # ------------------------------------------------------------------ planted errors
 
 
+def _rgba(colour) -> int:
+    """A colour as rerun stores it: one 0xRRGGBBAA integer."""
+    red, green, blue = colour
+    return (red << 24) | (green << 16) | (blue << 8) | 255
+
+
 def _disc(shape, cy, cx, r):
     ys, xs = np.mgrid[: shape[0], : shape[1]]
     return (ys - cy) ** 2 + (xs - cx) ** 2 <= r * r
@@ -317,6 +323,7 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
                 1.0,
                 errors,
                 len(visible_objects(seg, OBJECTS, 1)),
+                expected,
             )
     entities = read_entities(tmp_path / "synthetic-gt.rrd")
     screened = timed(entities["where/screened_out"], "EncodedImage:blob")
@@ -341,8 +348,18 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     ]
     accuracy = [v[0] for v in timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()]
     assert accuracy == pytest.approx([1.0, 1.0, 1 / 3, 1.0, 2 / 3])
-    labels = timed(entities["slots/0/bbox"], "Boxes2D:labels")
-    assert "✗" in labels[2][0] and all("✗" not in labels[s][0] for s in (0, 1, 3))
+    # Each slot says what it should hold and what it holds now; a wrong one says so in red, on
+    # the camera and on its tile alike.
+    for path in ("slots/0/bbox", "slots/0/input/label"):
+        labels = timed(entities[path], "Boxes2D:labels")
+        colours = timed(entities[path], "Boxes2D:colors")
+        assert labels[2] == ["slot 0: reference target_cup, now distractor_cup ✗"], path
+        assert [labels[s] for s in (0, 1, 3)] == [["slot 0: target_cup"]] * 3, path
+        red = _rgba(layout.ERROR_COLOR)
+        assert colours[2] == [red] and all(colours[s] != [red] for s in (0, 1, 3)), path
+    assert timed(entities["slots/1/bbox"], "Boxes2D:labels")[2] == [
+        "slot 1: reference distractor_cup, now target_cup ✗"
+    ]
     for slot in range(3):
         assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {
             (slot + 1,)
@@ -466,7 +483,7 @@ def test_view_without_a_display_says_what_to_run(collected):
     result = _run_cli("view", str(collected / "rerun"), env=env)
     assert result.returncode == 0, result.stderr
     assert (
-        "--web" in result.stdout and "rerun " in result.stdout and "pocr-bench-0-slots.rbl" in result.stdout
+        "--web" in result.stdout and "rerun " in result.stdout and "pocr-bench-collect.rbl" in result.stdout
     )
 
 
@@ -591,6 +608,27 @@ def test_two_viewers_take_free_ports_and_print_the_ones_they_serve(collected):
             server.communicate(timeout=10)
 
 
+def test_a_stopped_view_leaves_no_viewer_behind(collected):
+    """`kill` on `pocr-bench view --web` alone (not its process group) stops the viewer it serves,
+    and the viewer binary that `python -m rerun` runs as a child."""
+    files = sorted((collected / "rerun").glob("*.rrd"))
+    server = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    line = server.stdout.readline()
+    web, grpc = map(int, re.search(r"127\.0\.0\.1:(\d+)/\?url=.*%3A(\d+)%2Fproxy", line).groups())
+    assert _listening(web) and _listening(grpc)
+    server.terminate()
+    server.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and (_listening(web) or _listening(grpc)):
+        time.sleep(0.2)
+    assert not _listening(web) and not _listening(grpc), "the viewer outlived `pocr-bench view`"
+
+
 def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monkeypatch):
     from pocr_bench.errors import UsageError
     from pocr_bench.viz import view as viewer
@@ -638,3 +676,53 @@ def test_rollout_recordings_fit_the_size_budget(collected, tmp_path):
     per_frame = (large - small) / (many - few)
     assert per_frame > 0  # the sizes were measured
     assert small + (100 - few) * per_frame <= MAX_BYTES_PER_100_FRAMES, (small, per_frame)
+
+
+def _shown_by(pattern: str, entity: str) -> bool:
+    if pattern.endswith("/**"):
+        return entity == pattern[:-3] or entity.startswith(pattern[:-2])
+    return entity == pattern
+
+
+def test_each_kind_has_a_layout_that_shows_what_it_logs_and_nothing_else(collected, tmp_path):
+    """Every panel of a kind's layout shows something its recordings log, and everything they log
+    is in some panel. The segmenter's slots also label each tile and mark the chosen cost cells."""
+    from pocr_bench.bench.segcheck import run_segcheck
+    from pocr_bench.demos.reader import read_demos
+
+    data = collected / "demos" / "pick_up_cup.h5"
+    attrs, _ = read_demos(data, 1)
+    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+    with SegcheckRecorder(tmp_path / "segcheck", "pick_up_cup", "felzenszwalb", objects) as checker:
+        run_segcheck(data, "felzenszwalb", recorder=checker)
+    rollout, _ = replay_rollout(data, "felzenszwalb", tmp_path / "rollout" / "pick_up_cup-seed0.rrd")
+    recordings = {
+        "collect": sorted((collected / "rerun").glob("*.rrd"))[0],
+        "segcheck": checker.written[0],
+        "rollout": rollout,
+    }
+    for kind, path in recordings.items():
+        (layout_file,) = path.parent.glob("*.rbl")
+        num_slots = int(layout_file.stem.split("-")[3]) if layout_file.stem.endswith("-slots") else 0
+        assert layout_file.name == layout.blueprint_path(path.parent, kind, num_slots).name
+        entities = read_entities(path)
+        logged = {e for e, rows in entities.items() if any(row.get("step") is not None for row in rows)}
+        views = layout.views(kind, num_slots)
+        for name, view in views.items():
+            assert any(_shown_by(p, e) for p in view.contents for e in logged), (kind, name)
+        hidden = {e for e in logged if not any(_shown_by(p, e) for v in views.values() for p in v.contents)}
+        assert not hidden, (kind, hidden)
+        assert ("scene" in views) == (kind != "segcheck") and ("slot 0" in views) == bool(num_slots)
+    # The tiles are the slots' encoder inputs, cropped: black outside the mask, the object inside.
+    entities = read_entities(recordings["segcheck"])
+    for blob in timed(entities["slots/0/input"], "EncodedImage:blob").values():
+        tile = cv2.imdecode(np.frombuffer(bytes(blob[0]), np.uint8), cv2.IMREAD_COLOR)
+        assert tile.shape == (layout.TILE_SIZE, layout.TILE_SIZE, 3)
+        assert (tile.max(-1) < 16).mean() > 0.2 and tile.max() > 60
+    # One box per bound slot on its chosen cost cell, labelled with the cost the matrix holds.
+    costs = timed(entities["binding/cost"], "Tensor:data")
+    for step, labels in timed(entities["binding/assignment"], "Boxes2D:labels").items():
+        tensor = costs[step][0]
+        values = np.array(tensor["buffer"], np.float32).reshape(tensor["shape"])
+        assert len(labels) == int(np.isfinite(values).any(1).sum())
+        assert {float(x) for x in labels} <= {round(float(v), 2) + 0.0 for v in values[np.isfinite(values)]}

@@ -31,8 +31,9 @@ def run_segcheck(
     data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None
 ) -> dict:
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
-    errors, visible)`` sees every frame, with the frame's
-    :func:`~pocr_bench.where.metrics.slot_errors` and how many counted objects were visible.
+    errors, visible, slot_objects)`` sees every frame, with the frame's
+    :func:`~pocr_bench.where.metrics.slot_errors`, how many counted objects were visible and
+    each slot's object as the demo's first frame assigned them.
 
     Binding accuracy is the paper's: the demo's first frame assigns objects to slots by IoU, and
     an object is correctly bound in a frame when the slot overlapping it most is its own; an
@@ -77,7 +78,7 @@ def run_segcheck(
             for key, value in frame.seconds.items():
                 seconds.setdefault(key, []).append(value)
             if recorder is not None:
-                recorder(demo.name, index, rgb, seg, frame, ari, errors, visible)
+                recorder(demo.name, index, rgb, seg, frame, ari, errors, visible, expected)
     return {
         "task": task,
         "where": where,

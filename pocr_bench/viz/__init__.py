@@ -2,26 +2,39 @@
 
 One ``.rrd`` file per demo (``collect --rerun``), per check (``segcheck --rerun``: ``step``
 runs on across its demos) and per rollout (:class:`~pocr_bench.viz.recorders.RolloutRecorder`),
-written headless to a hidden name and renamed into place when complete. The default layout goes
-once per folder into ``pocr-bench-<k>-slots.rbl`` (inside every recording it would outweigh the
-recording); ``pocr-bench view`` loads it with the recordings. Nothing here is imported unless a
-recording is asked for, so the command line stays light. Timelines: ``step`` (the stored frame
-or rollout keyframe index) and ``sim_time`` (simulated seconds).
+written headless to a hidden name and renamed into place when complete. Each kind has its own
+application id (``pocr-bench-<kind>``, plus ``-<k>-slots`` when it has slots) and its own layout
+(:func:`~pocr_bench.viz.layout.views`: only the panels its recordings fill), written once per
+folder into ``<application id>.rbl`` (inside every recording it would outweigh the recording);
+``pocr-bench view`` loads them with the recordings, and the viewer applies each to its own kind.
+Nothing here is imported unless a recording is asked for, so the command line stays light.
+Timelines: ``step`` (the stored frame or rollout keyframe index) and ``sim_time`` (simulated
+seconds).
 
 Entity layout (stable; tests and users rely on it):
 
 =============================  ==================================================================
 ``camera/rgb``                 the observation, JPEG-compressed
 ``camera/gt_seg``              ground-truth segmentation; an annotation context names and colours
-                               every object (object id ``j`` has palette colour ``j - 1``)
-``camera/pred_seg``            the bound slots as one label map (slot ``i`` is class ``i + 1``)
-``slots/<i>/mask``             slot ``i``'s mask, a PNG overlay in the slot's palette colour
-                               (cleared while the slot is empty)
+                               every object (object id ``j`` has palette colour ``j - 1``), the
+                               background transparent
+``camera/pred_seg``            the bound slots as one label map (slot ``i`` is class ``i + 1``,
+                               no slot transparent)
+``slots/<i>/mask``             slot ``i``'s mask, a translucent PNG overlay in the slot's palette
+                               colour (cleared while the slot is empty)
 ``slots/<i>/bbox``             slot ``i``'s box, class ``i + 1``: every slot keeps one colour and
-                               id across frames; the label names its reference object and gets a
-                               ``✗`` when the slot holds another object
+                               id across frames. Its label: ``slot 1: distractor_cup`` when the
+                               slot holds its reference object, ``slot 1: reference
+                               distractor_cup, now banana ✗`` (in red) when it holds another
+``slots/<i>/input``            the slot's encoder input (the frame masked to the slot), cropped to
+                               the slot and magnified to 48², JPEG; ``/outline`` the mask's
+                               outline, ``/label`` the tile's frame with the slot's label
 ``binding/cost``               the matched (slot x candidate) cost matrix; NaN for slots with no
                                reference
+``binding/cost_map``           the same matrix as an image (one pixel a cell, low cost bright; the
+                               first column is each slot's colour)
+``binding/assignment``         the chosen cell of every bound slot, boxed and labelled with its
+                               cost (red for a wrongly bound slot)
 ``binding/errors``             red boxes on objects that are missed or in the wrong slot
 ``where/proposals``            every proposed mask, a PNG overlay (proposal ``j`` in palette colour
                                ``j``, so the next two show the same masks in the same colours)

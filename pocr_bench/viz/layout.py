@@ -1,16 +1,22 @@
-"""Entity paths, slot colours and the default blueprint (see the package docstring)."""
+"""Entity paths, slot colours and the layout of each recording kind (see the package docstring)."""
 
 from __future__ import annotations
 
 import colorsys
+import math
+from dataclasses import dataclass
+from pathlib import Path
 
-APPLICATION_ID = "pocr-bench"
+APPLICATION_ID = "pocr-bench"  # the prefix of every kind's application id
+KINDS = ("collect", "segcheck", "rollout")
 
 RGB = "camera/rgb"
 GT_SEG = "camera/gt_seg"
 PRED_SEG = "camera/pred_seg"
 SLOTS = "slots"
 COST = "binding/cost"
+COST_MAP = "binding/cost_map"
+ASSIGNMENT = "binding/assignment"
 BINDING_ERRORS = "binding/errors"
 PROPOSALS = "where/proposals"
 SCREENED_OUT = "where/screened_out"
@@ -24,6 +30,8 @@ EXPERT_ACTION = "policy/expert_action"
 EVENTS = "events"
 FIRST_ERROR = "attribution/first_error"
 ERROR_COLOR = (255, 30, 30)
+TRANSPARENT = (0, 0, 0, 0)
+TILE_SIZE = 48  # pixels of a slot's tile: large enough to read in a panel, under 1 KB as a JPEG
 
 
 def slot_mask(slot: int) -> str:
@@ -32,6 +40,12 @@ def slot_mask(slot: int) -> str:
 
 def slot_bbox(slot: int) -> str:
     return f"{SLOTS}/{slot}/bbox"
+
+
+def slot_input(slot: int) -> str:
+    """The slot's encoder input (its masked frame) cropped to the slot; ``/outline`` below it is
+    the mask's outline and ``/label`` the tile's frame with the slot's label."""
+    return f"{SLOTS}/{slot}/input"
 
 
 def object_entity(name: str) -> str:
@@ -49,49 +63,115 @@ def palette(index: int) -> tuple[int, int, int]:
     return int(255 * red), int(255 * green), int(255 * blue)
 
 
-def blueprint_path(folder, num_slots: int):
-    """The layout file beside a folder's recordings (one per slot count)."""
-    from pathlib import Path
+def application_id(kind: str, num_slots: int) -> str:
+    """One application id per recording kind and slot count: the viewer applies a layout to the
+    recordings of its application id, so recordings of every kind can be opened together, each in
+    its own layout."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown recording kind {kind!r}: one of {', '.join(KINDS)}")
+    return f"{APPLICATION_ID}-{kind}" + (f"-{num_slots}-slots" if num_slots else "")
 
-    return Path(folder) / f"pocr-bench-{num_slots}-slots.rbl"
+
+def blueprint_path(folder, kind: str, num_slots: int) -> Path:
+    """The layout file beside a folder's recordings of one kind and slot count."""
+    return Path(folder) / f"{application_id(kind, num_slots)}.rbl"
 
 
-def default_blueprint(num_slots: int):
-    """Image with overlays and ground truth; a grid of slot views; the 3D scene, time series,
-    cost matrix and events."""
+@dataclass(frozen=True)
+class View:
+    """One panel: a title, what it draws (``2d``, ``3d``, ``series``, ``text`` or ``tensor``), its
+    origin and the entities it shows."""
+
+    name: str
+    space: str
+    contents: tuple[str, ...]
+    origin: str = "/"
+    bounds: tuple[tuple[float, float], tuple[float, float]] | None = None  # x and y range shown
+
+
+def views(kind: str, num_slots: int) -> dict[str, View]:
+    """Every panel of a kind's layout, by name: only what that kind logs."""
+    application_id(kind, num_slots)  # checks the kind
+    found = [View("ground truth", "2d", (RGB, GT_SEG))]
+    if num_slots:
+        boxes = tuple(p for i in range(num_slots) for p in (slot_mask(i), slot_bbox(i)))
+        found.insert(0, View("camera: slots", "2d", (RGB, *boxes, BINDING_ERRORS)))
+        found.append(View("predicted", "2d", (RGB, PRED_SEG)))
+        found += [
+            View(path.split("/")[1].replace("_", " "), "2d", (RGB, path))
+            for path in (PROPOSALS, SCREENED_OUT, SUPPRESSED, BACKGROUND)
+        ]
+        found.append(View("binding cost", "2d", (COST_MAP, ASSIGNMENT), origin="binding"))
+        found.append(View("cost numbers", "tensor", (COST,), origin=COST))
+        # A tile's label sits below its frame: the fixed bounds leave room for it.
+        tile = ((-1.0, TILE_SIZE + 1.0), (-1.0, TILE_SIZE + 10.0))
+        found += [
+            View(f"slot {i}", "2d", (f"{slot_input(i)}/**",), origin=slot_input(i), bounds=tile)
+            for i in range(num_slots)
+        ]
+    else:
+        found.insert(0, View("camera", "2d", (RGB,)))
+    if kind != "segcheck":
+        found.append(View("scene", "3d", ("robot/**", "objects/**", "policy/**")))
+    found.append(View("metrics", "series", ("metrics/**",), origin="metrics"))
+    found.append(View("events", "text", (EVENTS, FIRST_ERROR) if kind == "rollout" else (EVENTS,)))
+    return {view.name: view for view in found}
+
+
+def _rerun_view(view: View):
     import rerun.blueprint as rrb
 
-    overlay = rrb.Spatial2DView(
-        name="camera: slots",
-        origin="/",
-        contents=[RGB, PRED_SEG, BINDING_ERRORS] + [slot_bbox(i) for i in range(num_slots)],
+    make = {
+        "2d": rrb.Spatial2DView,
+        "3d": rrb.Spatial3DView,
+        "series": rrb.TimeSeriesView,
+        "text": rrb.TextLogView,
+        "tensor": rrb.TensorView,
+    }[view.space]
+    extra = {}
+    if view.bounds is not None:
+        extra["visual_bounds"] = rrb.VisualBounds2D(x_range=view.bounds[0], y_range=view.bounds[1])
+    return make(name=view.name, origin=view.origin, contents=list(view.contents), **extra)
+
+
+def default_blueprint(kind: str, num_slots: int):
+    """The camera with slot overlays beside the binding cost, the ground truth and predicted
+    segmentations in their own panels, one tile per slot; the scene, metrics and events at the
+    side."""
+    import rerun.blueprint as rrb
+
+    panels = {name: _rerun_view(view) for name, view in views(kind, num_slots).items()}
+    side = [panels[name] for name in ("scene", "metrics", "events") if name in panels]
+    if not num_slots:
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Horizontal(panels["camera"], panels["ground truth"]),
+                rrb.Vertical(*side),
+                column_shares=[3, 2],
+            ),
+            collapse_panels=True,
+        )
+    segmentations = rrb.Vertical(
+        panels["ground truth"],
+        rrb.Tabs(
+            *(panels[n] for n in ("predicted", "proposals", "screened out", "suppressed", "background"))
+        ),
     )
-    truth = rrb.Spatial2DView(name="ground truth", origin="/", contents=[RGB, GT_SEG, BINDING_ERRORS])
-    where = [
-        rrb.Spatial2DView(name=path.split("/")[1].replace("_", " "), origin="/", contents=[RGB, path])
-        for path in (PROPOSALS, SCREENED_OUT, SUPPRESSED, BACKGROUND)
-    ]
-    slots = rrb.Grid(
-        *[
-            rrb.Spatial2DView(name=f"slot {i}", origin="/", contents=[RGB, f"{SLOTS}/{i}/**"])
-            for i in range(num_slots)
-        ],
-        grid_columns=5,
+    rows = math.ceil(num_slots / 5)
+    tiles = rrb.Grid(
+        *(panels[f"slot {i}"] for i in range(num_slots)),
+        grid_columns=math.ceil(num_slots / rows),
         name="slots",
     )
-    scene = rrb.Spatial3DView(name="scene", origin="/", contents=["robot/**", "objects/**", "policy/**"])
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(rrb.Horizontal(overlay, rrb.Tabs(truth, *where)), slots, row_shares=[3, 2]),
             rrb.Vertical(
-                scene,
-                rrb.TimeSeriesView(name="metrics", origin="metrics"),
-                rrb.Tabs(
-                    rrb.TextLogView(name="events", origin="/", contents=[EVENTS, FIRST_ERROR]),
-                    rrb.TensorView(name="binding cost", origin=COST),
-                ),
+                rrb.Horizontal(panels["camera: slots"], segmentations, column_shares=[3, 2]),
+                tiles,
+                row_shares=[3, 2] if rows == 1 else [1, 1],
             ),
-            column_shares=[3, 2],
+            rrb.Vertical(rrb.Tabs(panels["binding cost"], panels["cost numbers"]), *side),
+            column_shares=[3, 1],
         ),
         collapse_panels=True,
     )

@@ -30,7 +30,9 @@ class DemoRecorder:
         frames = arrays["frame_index"]
         ee = arrays["dense/ee_pose"][:, :3]
         keyframes = arrays["keyframes"]
-        with Recording(self.out_dir / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0) as recording:
+        with Recording(
+            self.out_dir / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0, kind="collect"
+        ) as recording:
             stream = recording.stream
             stream.log(
                 layout.KEYFRAMES,
@@ -77,10 +79,21 @@ class SegcheckRecorder:
         self.written: list[Path] = []
 
     def __call__(
-        self, demo: str, index: int, rgb, seg, frame, ari: float, errors: list, visible: int
+        self,
+        demo: str,
+        index: int,
+        rgb,
+        seg,
+        frame,
+        ari: float,
+        errors: list,
+        visible: int,
+        slot_objects=None,
     ) -> None:
+        """One frame; ``slot_objects``: each slot's reference object id, as the demo's first
+        frame assigned them (for the slot labels)."""
         if self.recording is None:
-            self.recording = Recording(self.path, self.objects, len(frame.binding.valid))
+            self.recording = Recording(self.path, self.objects, len(frame.binding.valid), kind="segcheck")
         recording = self.recording
         recording.at(self.step)
         if demo != self.demo:
@@ -88,7 +101,7 @@ class SegcheckRecorder:
             self.demo = demo
         recording.camera(rgb, seg)
         recording.where(frame)
-        recording.slots(frame.binding, errors)
+        recording.slots(frame.binding, errors, rgb, seg, slot_objects)
         recording.binding_errors(seg, errors)
         recording.scalar("fg_ari", ari)
         recording.scalar("binding_accuracy", (visible - len(errors)) / visible if visible else 1.0)
@@ -138,7 +151,7 @@ class RolloutRecorder:
     def __init__(
         self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None
     ):
-        self.recording = Recording(path, objects, num_slots, slot_objects)
+        self.recording = Recording(path, objects, num_slots, slot_objects, kind="rollout")
         self.ee_path: list[np.ndarray] = []
         self.sim_times: dict[int, float] = {}  # so the outcome and first error sit right on both timelines
         self.last_step = 0
@@ -169,7 +182,7 @@ class RolloutRecorder:
             if errors is not None and seg is not None:
                 recording.binding_errors(seg, errors)
             recording.where(frame_slots)
-            recording.slots(frame_slots.binding, errors or [])
+            recording.slots(frame_slots.binding, errors or [], obs["rgb"], seg)
         if predicted_action is not None:
             recording.action(predicted_action, ee)
             recording.scalar("gripper_open", predicted_action[7])

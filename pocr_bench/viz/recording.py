@@ -17,6 +17,8 @@ from ..where.metrics import SEGMENTATION_MISS, SlotError, gt_masks, labels_from_
 from . import layout
 
 JPEG_QUALITY = 80  # at 128² about 2 KB a frame, with no artefacts that hide a small object
+MASK_OPACITY = 110  # of 255: the object under a slot's mask stays visible
+OUTLINE = rr.components.Radius.ui_points(1.5)  # thin at any zoom: the mask's edge, not a stroke over it
 
 
 def pixel_boxes(masks: np.ndarray) -> np.ndarray:
@@ -37,7 +39,7 @@ def _label_map(masks: np.ndarray, indices) -> np.ndarray:
     return labels
 
 
-def overlay_png(labels: np.ndarray, opacity: int = 150):
+def overlay_png(labels: np.ndarray, opacity: int = MASK_OPACITY):
     """A label map as a PNG overlay, class ``c`` in :func:`layout.palette` colour ``c - 1`` and
     class 0 transparent. A PNG of a mask is about a fifth of the same mask stored raw."""
     import cv2
@@ -55,14 +57,57 @@ def overlay_png(labels: np.ndarray, opacity: int = 150):
     return rr.EncodedImage(contents=png.tobytes(), media_type="image/png", draw_order=-5.0)
 
 
-def save_blueprint(folder: Path, num_slots: int) -> Path:
-    """Write the default layout once per folder: inside every recording it would cost more than
-    the recording itself (about 5 KB a view)."""
-    path = layout.blueprint_path(folder, num_slots)
+def save_blueprint(folder: Path, kind: str, num_slots: int) -> Path:
+    """Write a kind's layout once per folder: inside every recording it would cost more than the
+    recording itself (about 5 KB a view)."""
+    path = layout.blueprint_path(folder, kind, num_slots)
     if not path.is_file():
         with atomic_path(path) as staging:
-            layout.default_blueprint(num_slots).save(layout.APPLICATION_ID, staging)
+            layout.default_blueprint(kind, num_slots).save(layout.application_id(kind, num_slots), staging)
     return path
+
+
+def slot_tile(rgb: np.ndarray, mask: np.ndarray, size: int = layout.TILE_SIZE):
+    """What the encoder saw of one slot (the frame with everything outside the mask black),
+    cropped to the square around the mask with a margin and magnified to ``size`` pixels without
+    smoothing; and the mask's outline in the tile's pixels."""
+    import cv2
+
+    ys, xs = np.nonzero(mask)
+    side = int(max(ys.max() - ys.min(), xs.max() - xs.min()) * 1.25) + 4
+    height, width = mask.shape
+    side = min(side, height, width)
+    top = int(np.clip((ys.max() + ys.min() - side) // 2, 0, height - side))
+    left = int(np.clip((xs.max() + xs.min() - side) // 2, 0, width - side))
+    window = (slice(top, top + side), slice(left, left + side))
+    masked = rgb[window] * mask[window][..., None].astype(rgb.dtype)
+    tile = cv2.resize(masked, (size, size), interpolation=cv2.INTER_NEAREST)
+    outline = cv2.resize(mask[window].astype(np.uint8), (size, size), interpolation=cv2.INTER_NEAREST)
+    contours, _ = cv2.findContours(outline, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    strips = [np.vstack([c[:, 0], c[:1, 0]]).astype(np.float32) + 0.5 for c in contours if len(c) > 1]
+    return tile, strips
+
+
+def cost_image(cost: np.ndarray, num_slots: int) -> np.ndarray:
+    """The (slot x candidate) cost matrix as an RGB image, one pixel a cell, low cost bright; a
+    first column in each slot's colour names the rows; cells never matched are dark grey."""
+    import cv2
+
+    finite = np.isfinite(cost)
+    image = np.full((num_slots, cost.shape[1] + 1, 3), 40, dtype=np.uint8)
+    image[:, 0] = [layout.palette(i) for i in range(num_slots)]
+    if finite.any():
+        low, high = cost[finite].min(), cost[finite].max()
+        scaled = np.where(finite, (high - cost) / max(high - low, 1e-6), 0.0)
+        colours = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)[..., ::-1]
+        image[: len(cost), 1:][finite] = colours[finite]
+    return image
+
+
+def _object_under(mask: np.ndarray, seg: np.ndarray) -> int:
+    """The segmentation id under most of ``mask`` (0, the background, if nothing else)."""
+    ids, counts = np.unique(seg[mask], return_counts=True)
+    return int(ids[np.argmax(counts)]) if len(ids) else 0
 
 
 def _segmentation(labels: np.ndarray):
@@ -71,13 +116,23 @@ def _segmentation(labels: np.ndarray):
 
 
 class Recording:
-    """An ``.rrd`` file written to a hidden name beside ``path`` and renamed there by :meth:`close`.
+    """An ``.rrd`` file of one ``kind`` (``collect``, ``segcheck`` or ``rollout``) written to a
+    hidden name beside ``path`` and renamed there by :meth:`close`.
 
     ``objects`` maps segmentation ids to names; ``slot_objects`` (optional) the reference
     object id of every slot, for slot labels.
     """
 
-    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int, slot_objects=None):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        objects: dict[int, str],
+        num_slots: int,
+        slot_objects=None,
+        *,
+        kind: str,
+    ):
+        self.kind = kind
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -93,18 +148,20 @@ class Recording:
         # memory allows rather than flushing on a timer (a slow segmenter would get one per frame).
         batching = rr.ChunkBatcherConfig(flush_tick=3600.0, flush_num_bytes=32 << 20, flush_num_rows=1 << 20)
         self.stream = rr.RecordingStream(
-            layout.APPLICATION_ID, recording_id=str(uuid.uuid4()), batcher_config=batching
+            layout.application_id(kind, num_slots), recording_id=str(uuid.uuid4()), batcher_config=batching
         )
         self.stream.save(self._staging)
-        objects = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
+        # The background is transparent: a segmentation drawn over the camera tints the objects only.
+        objects = [rr.AnnotationInfo(id=0, label="background", color=layout.TRANSPARENT)]
         objects += [
             rr.AnnotationInfo(id=int(i), label=name, color=layout.palette(int(i) - 1))
             for i, name in self.objects.items()
         ]
         self.stream.log(layout.GT_SEG, rr.AnnotationContext(objects), static=True)
         slot_classes = rr.AnnotationContext(
-            [
-                rr.AnnotationInfo(id=i + 1, label=self.slot_name(i), color=layout.palette(i))
+            [rr.AnnotationInfo(id=0, label="no slot", color=layout.TRANSPARENT)]
+            + [
+                rr.AnnotationInfo(id=i + 1, label=f"slot {i}", color=layout.palette(i))
                 for i in range(num_slots)
             ]
         )
@@ -120,7 +177,7 @@ class Recording:
     def close(self) -> Path:
         self.stream.flush()
         self.stream.disconnect()
-        save_blueprint(self.path.parent, self.num_slots)
+        save_blueprint(self.path.parent, self.kind, self.num_slots)
         os.replace(self._staging, self.path)
         return self.path
 
@@ -149,9 +206,18 @@ class Recording:
             self.stream.log(path, rr.Clear(recursive=False))
             self._shown.discard(path)
 
-    def slot_name(self, slot: int) -> str:
-        owner = None if self.slot_objects is None else int(self.slot_objects[slot])
-        return f"slot {slot}" + (f" ({self.objects.get(owner, owner)})" if owner else "")
+    def object_name(self, object_id: int) -> str:
+        return "background" if object_id == 0 else self.objects.get(object_id, f"object {object_id}")
+
+    def slot_label(self, slot: int, reference: int, now: int) -> tuple[str, bool]:
+        """``slot 1: distractor_cup`` when the slot holds its reference object; ``slot 1:
+        reference distractor_cup, now banana ✗`` (wrong: True) when it holds another; ``slot 1:
+        now banana`` when it has no reference."""
+        if not reference:
+            return f"slot {slot}: now {self.object_name(now)}", False
+        if now == reference:
+            return f"slot {slot}: {self.object_name(now)}", False
+        return f"slot {slot}: reference {self.object_name(reference)}, now {self.object_name(now)} ✗", True
 
     def at(self, step: int, sim_time: float | None = None) -> None:
         self.stream.set_time("step", sequence=int(step))
@@ -170,18 +236,29 @@ class Recording:
             return
         self.stream.log(layout.GT_SEG, _segmentation(seg))
 
-    def slots(self, binding, errors: list[SlotError] = ()) -> None:
-        """The bound slots' masks, boxes and label map, and the cost matrix that bound them; a
-        slot holding an object of another slot (in ``errors``) is labelled so."""
-        wrong_slots = {e.slot: self.objects.get(e.object_id, str(e.object_id)) for e in errors if e.slot >= 0}
+    def slots(self, binding, errors: list[SlotError] = (), rgb=None, seg=None, slot_objects=None) -> None:
+        """The bound slots' masks, boxes and label map, and the cost matrix that bound them.
+
+        Each slot is labelled with its reference object (``slot_objects``, else the recording's)
+        and the object it holds now: the one ``errors`` says it holds, else the object under most
+        of its mask in ``seg``; a slot holding another object than its reference is marked ``✗``
+        in red. With ``rgb``, each slot's tile shows its encoder input.
+        """
+        references = self.slot_objects if slot_objects is None else np.asarray(slot_objects)
+        held = {e.slot: e.object_id for e in errors if e.slot >= 0}
         self.stream.log(layout.PRED_SEG, _segmentation(labels_from_masks(binding.masks)))
         boxes = pixel_boxes(binding.masks)
+        marks = {}
         for i in range(len(binding.valid)):  # the pipeline may bind fewer slots than the layout shows
             if not binding.valid[i]:
-                self._hide(layout.slot_mask(i))
-                self._hide(layout.slot_bbox(i))
+                for path in (layout.slot_mask(i), layout.slot_bbox(i), layout.slot_input(i)):
+                    self._hide(path)
                 continue
-            label = self.slot_name(i) + (f" ✗ holds {wrong_slots[i]}" if i in wrong_slots else "")
+            reference = 0 if references is None or i >= len(references) else int(references[i])
+            now = held.get(i, _object_under(binding.masks[i], seg) if seg is not None else reference)
+            label, wrong = self.slot_label(i, reference, now)
+            marks[i] = wrong
+            colour = layout.ERROR_COLOR if wrong else layout.palette(i)
             self._show(layout.slot_mask(i), overlay_png(binding.masks[i] * (i + 1)))
             self._show(
                 layout.slot_bbox(i),
@@ -189,14 +266,55 @@ class Recording:
                     array=boxes[i : i + 1],
                     array_format=rr.Box2DFormat.XYXY,
                     class_ids=[i + 1],
+                    colors=[colour],
                     labels=[label],
+                    radii=1.0 if wrong else 0.5,
                 ),
             )
+            if rgb is not None:
+                self._tile(i, rgb, binding.masks[i], label, colour)
+        self._cost(binding, marks)
+
+    def _tile(self, slot: int, rgb: np.ndarray, mask: np.ndarray, label: str, colour) -> None:
+        tile, outline = slot_tile(rgb, mask)
+        path = layout.slot_input(slot)
+        self._show(path, rr.Image(tile).compress(jpeg_quality=JPEG_QUALITY))
+        self._show(f"{path}/outline", rr.LineStrips2D(outline, colors=[layout.palette(slot)], radii=OUTLINE))
+        self._show(
+            f"{path}/label",
+            rr.Boxes2D(
+                array=[[0, 0, layout.TILE_SIZE, layout.TILE_SIZE]],
+                array_format=rr.Box2DFormat.XYXY,
+                colors=[colour],
+                labels=[label],
+                radii=rr.components.Radius.ui_points(3.0 if colour == layout.ERROR_COLOR else 1.5),
+            ),
+        )
+
+    def _cost(self, binding, marks: dict[int, bool]) -> None:
+        """The cost matrix as numbers (``binding/cost``) and as an image with the chosen cell of
+        every bound slot boxed and labelled with its cost, red for a wrongly bound slot."""
         cost = np.where(np.isfinite(binding.cost), binding.cost, np.nan).astype(np.float32)
-        if cost.size:
-            self._show(layout.COST, rr.Tensor(cost, dim_names=["slot", "candidate"]))
+        if not cost.size:
+            for path in (layout.COST, layout.COST_MAP, layout.ASSIGNMENT):
+                self._hide(path)
+            return
+        self._show(layout.COST, rr.Tensor(cost, dim_names=["slot", "candidate"]))
+        self._show(layout.COST_MAP, rr.Image(cost_image(binding.cost, len(binding.valid))))
+        chosen = [(i, int(j)) for i, j in enumerate(binding.assignment) if j >= 0 and i in marks]
+        if chosen:
+            self._show(
+                layout.ASSIGNMENT,
+                rr.Boxes2D(
+                    array=[[j + 1, i, 1, 1] for i, j in chosen],
+                    array_format=rr.Box2DFormat.XYWH,
+                    colors=[layout.ERROR_COLOR if marks[i] else (255, 255, 255) for i, _ in chosen],
+                    labels=[f"{round(float(cost[i, j]), 2) + 0.0:.2f}" for i, j in chosen],  # no "-0.00"
+                    radii=0.05,
+                ),
+            )
         else:
-            self._hide(layout.COST)
+            self._hide(layout.ASSIGNMENT)
 
     def where(self, frame) -> None:
         """What the where pipeline proposed and dropped in one frame (a ``FrameSlots``)."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -65,10 +66,9 @@ def recordings(path: str | os.PathLike) -> list[Path]:
 
 
 def layouts(files: list[Path]) -> list[Path]:
-    """The layout files beside the recordings, the one with most slots last (the viewer makes the
-    last one active)."""
-    found = {p for f in files for p in f.parent.glob("pocr-bench-*-slots.rbl")}
-    return sorted(found, key=lambda p: int(p.name.split("-")[2]) if p.name.split("-")[2].isdigit() else -1)
+    """The layout files beside the recordings (one per recording kind and slot count; each applies
+    to its own kind's recordings)."""
+    return sorted({p for f in files for p in f.parent.glob("pocr-bench-*.rbl")})
 
 
 def viewer_command(
@@ -129,23 +129,52 @@ def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[su
             )
     else:
         log = None
+        # Its own process group: `python -m rerun` runs the viewer binary as a child, and both must
+        # go when this process stops (see stop_viewer).
         viewer = subprocess.Popen(
-            command, env=viewer_environment(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            command,
+            env=viewer_environment(),
+            start_new_session=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         )
         echo = threading.Thread(target=_pass_through, args=(viewer.stdout, said), daemon=True)
         echo.start()
     deadline = time.monotonic() + STARTUP_S
-    while time.monotonic() < deadline and not all(_accepts(port) for port in ports):
-        if viewer.poll() is not None:
-            if detach:
-                said = Path(log).read_text(errors="replace").splitlines()
-            else:
-                echo.join(timeout=5)
-            lines = [line.strip() for line in said if line.strip()]
-            last = lines[-1] if lines else f"exit status {viewer.returncode}, nothing printed"
-            raise UsageError(f"the rerun viewer stopped as it started: {last}")
-        time.sleep(0.1)
+    try:
+        while time.monotonic() < deadline and not all(_accepts(port) for port in ports):
+            if viewer.poll() is not None:
+                if detach:
+                    said = Path(log).read_text(errors="replace").splitlines()
+                else:
+                    echo.join(timeout=5)
+                lines = [line.strip() for line in said if line.strip()]
+                last = lines[-1] if lines else f"exit status {viewer.returncode}, nothing printed"
+                raise UsageError(f"the rerun viewer stopped as it started: {last}")
+            time.sleep(0.1)
+    except BaseException:  # interrupted while it starts: leave no viewer behind
+        stop_viewer(viewer)
+        raise
     return viewer, log
+
+
+def stop_viewer(viewer: subprocess.Popen) -> None:
+    """Stop a viewer and every process it started (its process group)."""
+    for sig, wait_s in ((signal.SIGTERM, 10), (signal.SIGKILL, None)):
+        try:
+            os.killpg(viewer.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            viewer.wait(timeout=wait_s)
+            break
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _pass_through(stream, said: list[str]) -> None:
@@ -178,17 +207,22 @@ def view(
         viewer, log = start_viewer(command, [grpc_port], detach=True)
         print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid}, its output: {log})")
         return 0
-    viewer, _ = start_viewer(command, [grpc_port, web_port], detach=False)
-    address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{grpc_port}%2Fproxy"
-    print(
-        f"serving {count} recording(s) at {address} (from another machine: "
-        f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {grpc_port}:{LOCALHOST}:{grpc_port} HOST`); "
-        "Ctrl-C stops it",
-        flush=True,
-    )
+    # Stopped by Ctrl-C or by a plain `kill`, the served viewer goes with this process.
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    viewer = None
     try:
+        viewer, _ = start_viewer(command, [grpc_port, web_port], detach=False)
+        address = f"http://{LOCALHOST}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{LOCALHOST}%3A{grpc_port}%2Fproxy"
+        print(
+            f"serving {count} recording(s) at {address} (from another machine: "
+            f"`ssh -L {web_port}:{LOCALHOST}:{web_port} -L {grpc_port}:{LOCALHOST}:{grpc_port} HOST`); "
+            "Ctrl-C stops it",
+            flush=True,
+        )
         return viewer.wait()
     except KeyboardInterrupt:
-        viewer.terminate()
-        viewer.wait(timeout=10)
         return 0
+    finally:
+        if viewer is not None:
+            stop_viewer(viewer)
+        signal.signal(signal.SIGTERM, previous)
