@@ -287,6 +287,43 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     assert damaged.rebuilt
 
 
+def test_the_slot_pipeline_and_its_cache_follow_the_configured_device(demos, tmp_path, monkeypatch):
+    """compute.device reaches the segmenter's features and the frozen encoder (a CUDA run encodes
+    on the GPU, not wherever torch finds one), and a cache made on another device than the CPU is
+    another file. Checked on the CPU: the calls are recorded, then served by the CPU."""
+    import pocr_bench.what as what
+    import pocr_bench.where.features as features
+    from pocr_bench.learn.representations import FlatDataset, SlotConfig, SlotDataset, SlotRepresentation
+    from pocr_bench.where.pipeline import WhereConfig
+
+    seen = []
+    build_encoder, dense_featurizer = what.build_encoder, features.dense_featurizer
+
+    def encoder_on(name, weights_dir=None, device=None, numerics=None):
+        seen.append(("encoder", device))
+        return build_encoder(name, weights_dir, "cpu", numerics)
+
+    def features_on(stride=8, weights_dir=None, device=None):
+        seen.append(("features", device))
+        return dense_featurizer(stride, weights_dir, "cpu")
+
+    monkeypatch.setattr(what, "build_encoder", encoder_on)
+    monkeypatch.setattr(features, "dense_featurizer", features_on)
+    config = SlotConfig(WhereConfig("felzenszwalb", num_slots=4), device="cuda")
+    SlotRepresentation.from_demos(demos, config)
+    assert seen == [("features", "cuda"), ("encoder", "cuda")]
+    cpu = SlotConfig(WhereConfig("felzenszwalb", num_slots=4))
+    assert config.key() != cpu.key()
+    assert (
+        SlotDataset(demos, config, cache_root=tmp_path).path
+        != SlotDataset(demos, cpu, cache_root=tmp_path).path
+    )
+    assert (
+        FlatDataset(demos, "effnet", tmp_path, device="cuda").path
+        != FlatDataset(demos, "effnet", tmp_path).path
+    )
+
+
 def test_nms_says_why_each_mask_was_dropped():
     from pocr_bench.where.nms import suppress
 

@@ -293,7 +293,7 @@ def _representation(
         where = replace(config.where, segmenter=method.where, screening=method.screening)
         dataset = SlotDataset(
             data,
-            SlotConfig(where, method.what, method.location, config.what.numerics()),
+            SlotConfig(where, method.what, method.location, config.what.numerics(), config.compute.device),
             cache,
             weights_dir,
             demos,
@@ -305,7 +305,7 @@ def _representation(
 
     numerics = config.what.numerics()
     encoder = build_encoder(method.what, weights_dir, config.compute.device, numerics)
-    flat = FlatDataset(data, method.what, cache, weights_dir, numerics)
+    flat = FlatDataset(data, method.what, cache, weights_dir, numerics, config.compute.device)
     return flat.load(), Observer(method, encoder=encoder, proprio_kind=proprio)
 
 

@@ -43,14 +43,17 @@ class SlotConfig:
     what: str = "effnet"
     location: str = "bbox"
     numerics: "Numerics" = field(default_factory=_reference_numerics)
+    device: str = "cpu"  # where the segmenter's features and the encoder run (compute.device)
 
     def key(self) -> str:
         # The location is left out: the cache holds every kind (see CACHED_LOCATIONS). The
-        # encoder's numerics are named only when they are not the reference, so the caches made
-        # before they could be chosen stay valid.
-        fields = {k: v for k, v in asdict(self).items() if k not in ("location", "numerics")}
+        # encoder's numerics and the device are named only when they are not the reference (a
+        # GPU's sums differ from a CPU's), so the caches made before they could be chosen stay valid.
+        fields = {k: v for k, v in asdict(self).items() if k not in ("location", "numerics", "device")}
         if self.numerics.tag():
             fields["numerics"] = self.numerics.tag()
+        if self.device != "cpu":
+            fields["device"] = self.device
         text = json.dumps({"version": CACHE_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -220,9 +223,13 @@ class FlatDataset(_CachedEncoding):
         cache_root=None,
         weights_dir=None,
         numerics=None,
+        device: str = "cpu",
     ):
-        self.what, self.numerics = what, numerics or _reference_numerics()
-        name = f"{what}-{self.numerics.tag()}" if self.numerics.tag() else what  # as SlotConfig.key
+        self.what, self.numerics, self.device = what, numerics or _reference_numerics(), device
+        # Named as SlotConfig.key names them: only what is not the reference.
+        name = "-".join(
+            part for part in (what, self.numerics.tag(), "" if device == "cpu" else device) if part
+        )
         super().__init__(
             data_path,
             hashlib.sha256(f"{CACHE_VERSION}-{name}".encode()).hexdigest()[:16],
@@ -235,7 +242,7 @@ class FlatDataset(_CachedEncoding):
         from ..what import build_encoder
 
         _, demos = read_demos(self.data_path)
-        encoder = build_encoder(self.what, self.weights_dir, None, self.numerics)
+        encoder = build_encoder(self.what, self.weights_dir, self.device, self.numerics)
         return {
             "features": np.concatenate([encoder.encode(d.rgb).numpy() for d in demos]),
             "episode": np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)]),
@@ -330,7 +337,7 @@ class SlotRepresentation:
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
         where = config.where
-        descriptor, featurize = dense_featurizer(where.feature_stride, weights_dir)
+        descriptor, featurize = dense_featurizer(where.feature_stride, weights_dir, config.device)
         background = None
         if where.screens:
             background = background_model_for(
@@ -349,7 +356,7 @@ class SlotRepresentation:
             demos[0].seg[0],
         )
         view = SLOT_VIEWS.get(config.what)
-        encoder = None if view else build_encoder(config.what, weights_dir, None, config.numerics)
+        encoder = None if view else build_encoder(config.what, weights_dir, config.device, config.numerics)
         return cls(pipeline, encoder, config.location, view)
 
     def episode(

@@ -20,16 +20,17 @@ def descriptor_name(feature_stride: int = 8, weights_dir=None) -> str:
 
 
 def dense_featurizer(
-    feature_stride: int = 8, weights_dir=None
+    feature_stride: int = 8, weights_dir=None, device=None
 ) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
-    """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32."""
+    """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32, running
+    on ``device`` (default: CUDA when present)."""
     name = descriptor_name(feature_stride, weights_dir)
     if name == "dinov2_vits14":
         from ..what.dino import load_dino
 
-        model = load_dino(weights_dir)
+        model = load_dino(weights_dir, device)
         return name, lambda images: model.dense_features(images).numpy()
     from ..what.efficientnet import load_effnet
 
-    model = load_effnet()
+    model = load_effnet(device)
     return name, lambda images: model.dense_features(images, stride=feature_stride).cpu().numpy()
