@@ -336,9 +336,16 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     assert sorted(timed(entities["binding/errors"], "Clear:is_recursive")) == [
         3
     ]  # the marks go when the binding is right again
-    assert sorted(timed(entities["slots/0/mask"], "Clear:is_recursive")) == [
-        4
-    ]  # an emptied slot shows nothing stale
+    for path in (
+        "slots/0/mask",
+        "slots/0/bbox",
+        "slots/0/input",
+        "slots/0/input/outline",
+        "slots/0/input/label",
+    ):
+        assert sorted(timed(entities[path], "Clear:is_recursive")) == [4], (
+            path
+        )  # an emptied slot shows nothing stale
     assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [
         [0.0],
         [0.0],

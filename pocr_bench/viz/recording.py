@@ -251,7 +251,14 @@ class Recording:
         marks = {}
         for i in range(len(binding.valid)):  # the pipeline may bind fewer slots than the layout shows
             if not binding.valid[i]:
-                for path in (layout.slot_mask(i), layout.slot_bbox(i), layout.slot_input(i)):
+                tile = layout.slot_input(i)
+                for path in (
+                    layout.slot_mask(i),
+                    layout.slot_bbox(i),
+                    tile,
+                    f"{tile}/outline",
+                    f"{tile}/label",
+                ):
                     self._hide(path)
                 continue
             reference = 0 if references is None or i >= len(references) else int(references[i])
@@ -272,10 +279,10 @@ class Recording:
                 ),
             )
             if rgb is not None:
-                self._tile(i, rgb, binding.masks[i], label, colour)
+                self._tile(i, rgb, binding.masks[i], label, wrong)
         self._cost(binding, marks)
 
-    def _tile(self, slot: int, rgb: np.ndarray, mask: np.ndarray, label: str, colour) -> None:
+    def _tile(self, slot: int, rgb: np.ndarray, mask: np.ndarray, label: str, wrong: bool) -> None:
         tile, outline = slot_tile(rgb, mask)
         path = layout.slot_input(slot)
         self._show(path, rr.Image(tile).compress(jpeg_quality=JPEG_QUALITY))
@@ -285,9 +292,9 @@ class Recording:
             rr.Boxes2D(
                 array=[[0, 0, layout.TILE_SIZE, layout.TILE_SIZE]],
                 array_format=rr.Box2DFormat.XYXY,
-                colors=[colour],
+                colors=[layout.ERROR_COLOR if wrong else layout.palette(slot)],
                 labels=[label],
-                radii=rr.components.Radius.ui_points(3.0 if colour == layout.ERROR_COLOR else 1.5),
+                radii=rr.components.Radius.ui_points(3.0 if wrong else 1.5),
             ),
         )
 
