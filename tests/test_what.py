@@ -549,5 +549,22 @@ def test_unknown_numerics_are_refused():
         build_encoder("effnet", device="cpu", numerics=Numerics("fp8"))
     with pytest.raises(UsageError, match="encoder batch size 0: must be at least 1"):
         build_encoder("effnet", device="cpu", numerics=Numerics(batch_size=0))
-    with pytest.raises(UsageError, match="encoder 'none' cannot fold its BatchNorm"):
-        build_encoder("none", numerics=Numerics(fold_batchnorm=True))
+
+
+def test_a_sweep_wide_numerics_setting_applies_where_it_means_something():
+    """Folding BatchNorm applies to the encoders that fold theirs; an encoder without output has
+    nothing to compute. So `--set what.fold_batchnorm=true` runs on a sweep with `none` and
+    ResNet "what"s, and their caches are those of the reference."""
+    from pocr_bench.learn.representations import SlotConfig
+    from pocr_bench.what import effective_numerics
+    from pocr_bench.where.pipeline import WhereConfig
+
+    fast = Numerics(batch_size=4, fold_batchnorm=True)
+    assert build_encoder("none", numerics=fast).numerics == Numerics()
+    assert effective_numerics("effnet", fast) == fast
+    assert effective_numerics("r3m", fast) == Numerics(batch_size=4)
+    assert effective_numerics("none", fast) == Numerics()
+    where = WhereConfig("gt")
+    assert SlotConfig(where, "none", numerics=fast).key() == SlotConfig(where, "none").key()
+    assert SlotConfig(where, "scratch", numerics=fast).key() == SlotConfig(where, "scratch").key()
+    assert SlotConfig(where, "effnet", numerics=fast).key() != SlotConfig(where, "effnet").key()

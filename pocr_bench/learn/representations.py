@@ -50,8 +50,11 @@ class SlotConfig:
         # encoder's numerics and the device are named only when they are not the reference (a
         # GPU's sums differ from a CPU's), so the caches made before they could be chosen stay valid.
         fields = {k: v for k, v in asdict(self).items() if k not in ("location", "numerics", "device")}
-        if self.numerics.tag():
-            fields["numerics"] = self.numerics.tag()
+        if self.what not in SLOT_VIEWS:  # a view has no frozen encoder whose sums could differ
+            from ..what import effective_numerics
+
+            if tag := effective_numerics(self.what, self.numerics).tag():
+                fields["numerics"] = tag
         if self.device != "cpu":
             fields["device"] = self.device
         text = json.dumps({"version": CACHE_VERSION, **fields}, sort_keys=True)
@@ -225,11 +228,12 @@ class FlatDataset(_CachedEncoding):
         numerics=None,
         device: str = "cpu",
     ):
+        from ..what import effective_numerics
+
         self.what, self.numerics, self.device = what, numerics or _reference_numerics(), device
         # Named as SlotConfig.key names them: only what is not the reference.
-        name = "-".join(
-            part for part in (what, self.numerics.tag(), "" if device == "cpu" else device) if part
-        )
+        tag = effective_numerics(what, self.numerics).tag()
+        name = "-".join(part for part in (what, tag, "" if device == "cpu" else device) if part)
         super().__init__(
             data_path,
             hashlib.sha256(f"{CACHE_VERSION}-{name}".encode()).hexdigest()[:16],

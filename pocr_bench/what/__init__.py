@@ -27,3 +27,9 @@ def build_encoder(name: str, weights_dir=None, device=None, numerics=None):
 
 
 __all__ = ["ENCODERS", "build_encoder"]
+
+
+def effective_numerics(name: str, numerics):
+    """What ``numerics`` (a ``pocr_bench.what.encoder.Numerics``) changes for the named encoder:
+    what its caches are keyed by (see ``Encoder.effective``)."""
+    return ENCODERS.get(name).target.effective(numerics)

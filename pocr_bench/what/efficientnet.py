@@ -62,6 +62,8 @@ class EfficientNetLite0(Encoder):
     def embed(self, x):
         return self.net.extract_features(x).mean(dim=(2, 3))
 
+    folds_batchnorm = True
+
     def fold_batchnorm(self) -> None:
         from torch.nn.utils.fusion import fuse_conv_bn_eval
 

@@ -7,6 +7,7 @@ float32 embeddings (N, output_dim) on the CPU.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,6 +171,7 @@ class Encoder(nn.Module):
     frozen = True
     batch_size = 64  # images per forward pass inside `encode` (set from `numerics`)
     numerics = Numerics()  # how its sums are done, fixed when the encoder is built
+    folds_batchnorm = False  # implements fold_batchnorm(); the others keep their BatchNorm layers
 
     def train(self, mode: bool = True):
         return super().train(False if self.frozen else mode)
@@ -191,24 +193,29 @@ class Encoder(nn.Module):
     def build(cls, weights_dir=None, device=None, numerics: Numerics = Numerics()) -> "Encoder":
         return cls.from_weights(weights_dir).to(device).with_numerics(numerics)
 
+    @classmethod
+    def effective(cls, numerics: Numerics) -> Numerics:
+        """What ``numerics`` changes for this encoder: folding applies to encoders that fold their
+        BatchNorm (the others keep theirs), and an encoder with no output has nothing to compute.
+        A sweep-wide setting thus never fails on one method, and caches are keyed by this."""
+        if not cls.output_dim:
+            return Numerics()
+        if numerics.fold_batchnorm and not cls.folds_batchnorm:
+            return dataclasses.replace(numerics, fold_batchnorm=False)
+        return numerics
+
     def with_numerics(self, numerics: Numerics) -> "Encoder":
-        """This encoder, set to do its forward passes as ``numerics`` says."""
+        """This encoder, set to do its forward passes as ``numerics`` says (see :meth:`effective`)."""
         check_precision(numerics.precision, self.device)
         if numerics.batch_size < 1:
             raise UsageError(f"encoder batch size {numerics.batch_size}: must be at least 1")
+        numerics = self.effective(numerics)
         self.numerics, self.batch_size = numerics, numerics.batch_size
         if numerics.fold_batchnorm:
             self.fold_batchnorm()
         if numerics.channels_last:
             self.to(memory_format=torch.channels_last)
         return self
-
-    def fold_batchnorm(self) -> None:
-        """Fold every eval-mode BatchNorm into the convolution it follows (encoders that can)."""
-        raise UsageError(
-            f"encoder {self.name!r} cannot fold its BatchNorm layers: "
-            "leave what.fold_batchnorm=false (only effnet folds them)"
-        )
 
     def _autocast(self):
         return torch.autocast(
