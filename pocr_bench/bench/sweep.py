@@ -563,12 +563,16 @@ def _worker(args):
     return run_one(*args)
 
 
-def _die_with_parent(parent: int) -> None:
-    """Worker initialiser: the kernel kills this worker when the runner dies, even by SIGKILL, so
-    no orphan keeps computing (or writes a row) for a sweep that is gone."""
+def _init_worker(parent: int) -> None:
+    """Worker initialiser. The runner alone answers Ctrl-C and SIGTERM (it stops the workers and
+    says so in one line), so a worker ignores Ctrl-C and dies quietly on SIGTERM instead of
+    printing the runner's handler's traceback. And the kernel kills this worker when the runner
+    dies, even by SIGKILL, so no orphan keeps computing (or writes a row) for a sweep that is gone."""
     import ctypes
     import signal
 
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG (Linux)
     except (OSError, AttributeError):
@@ -777,7 +781,7 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
     if executor == "ray":
         yield from _execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_die_with_parent, initargs=(os.getpid(),))
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),))
         dispatcher = Dispatcher(pending, lambda args: encoding_key(get_method(args[1].method), args[1].task))
         running: dict = {}
         try:
