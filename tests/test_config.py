@@ -117,16 +117,18 @@ def test_resolve_preset_applies_overrides_and_narrows():
         resolve_preset("huge")
 
 
-def test_settings_added_later_leave_the_recorded_study_rows_valid():
-    """The committed study's manifest names every run's hash: the code must still agree, or a
-    resumed study would redo runs whose results it already has."""
+@pytest.mark.parametrize("name", ["study", "default"])
+def test_the_committed_reports_were_made_by_this_code_s_presets(name):
+    """A committed run's manifest names every run's hash: the code must still agree, or a resumed
+    run would redo runs whose results it already has (and the committed tables would not be what
+    the preset gives). Settings added later leave the recorded rows valid."""
     import json
     from pathlib import Path
 
     from pocr_bench.bench.sweep import row_path
 
-    manifest = json.loads((Path(__file__).parent.parent / "reports" / "study" / "manifest.json").read_text())
-    preset = PRESETS["study"]
+    manifest = json.loads((Path(__file__).parent.parent / "reports" / name / "manifest.json").read_text())
+    preset = PRESETS[name]
     recorded = manifest["config_hashes"]
     for job in jobs_of(preset):
         assert recorded[row_path(Path("."), job).stem] == config_hash(preset.config, job), job

@@ -29,6 +29,7 @@ from .config import (
     PolicyConfig,
     RunConfig,
     TrainConfig,
+    WhatConfig,
     hashed_dict,
 )
 from .methods import Method, get_method
@@ -58,15 +59,30 @@ class Preset:
 
 
 def _config(
-    demos, steps, every, episodes, final_episodes, scratch_image_size=128, scratch_width=32, device="cpu"
+    demos,
+    steps,
+    every,
+    episodes,
+    final_episodes,
+    scratch_image_size=128,
+    scratch_width=32,
+    device="cpu",
+    what=WhatConfig(),
 ) -> RunConfig:
     return RunConfig(
         data=DataConfig(demos=demos),
         train=TrainConfig(steps=steps),
         policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
+        what=what,
         evaluation=EvaluationConfig(every=every, episodes=episodes, final_episodes=final_episodes),
         compute=ComputeConfig(device=device),
     )
+
+
+# The encoder settings `benchmarks/encode.py` measured fastest on a CPU: 4 images a pass and
+# BatchNorm folded (2.0x the slot encoding; embeddings within 1.4e-5 of the reference). The
+# study keeps the reference its committed rows were computed with.
+FAST_CPU_ENCODER = WhatConfig(encoder_batch=4, fold_batchnorm=True)
 
 
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
@@ -94,7 +110,7 @@ PRESETS = {
             *PAPER_ROWS,
         ),
         (0,),
-        _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8),
+        _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
         demo_counts=(10,),
         demo_methods=("state", "pocr/gt-effnet"),
         demo_tasks=("pick_up_cup",),
