@@ -109,3 +109,25 @@ def test_a_partial_mask_below_the_iou_threshold_is_a_miss():
 )
 def test_task_relevant_objects_come_from_success_and_expert(task, relevant):
     assert task_relevant_objects(task) == relevant
+
+
+def test_reference_slots_are_named_in_the_rollout_task_s_ids():
+    """The reference frame is a training demo's, numbered as the training task numbers its
+    objects; a variant numbers them otherwise (with the carrot and the banana, pick_up_cup's robot
+    is 5 and 3 is the carrot), so the slots' objects are carried over by name."""
+    from types import SimpleNamespace
+
+    from pocr_bench.learn.evaluate import SlotTruth
+
+    seg = np.zeros((32, 32), np.int64)
+    seg[4:10, 4:10], seg[4:10, 20:26], seg[20:30, 10:20] = 1, 2, 3
+    pipeline = SimpleNamespace(
+        num_slots=4, reference_masks=slot_masks_for(seg, (1, 2, 3), 4), reference_seg=seg
+    )
+    training = {1: "target_cup", 2: "distractor_cup", 3: "robot"}
+    observer = SimpleNamespace(representation=SimpleNamespace(pipeline=pipeline, objects=training))
+    novel = {1: "target_cup", 2: "distractor_cup", 3: "carrot", 4: "banana", 5: "robot"}
+    env = SimpleNamespace(task="pick_up_cup_novel_distractors", objects=novel)
+    truth = SlotTruth.of(env, observer)
+    assert list(truth.slot_objects) == [1, 2, 5, 0]
+    assert truth.relevant_ids == [1]

@@ -67,6 +67,15 @@ def reference_slot_objects(
     return owners
 
 
+def same_objects_in(ids: np.ndarray, source: dict[int, str], target: dict[int, str]) -> np.ndarray:
+    """Object ids of the ``source`` id map (id -> name) as the ``target`` map numbers the same
+    objects, by name; 0 stays 0, and so becomes an object the target does not have. A task's
+    variant numbers its objects otherwise: pick_up_cup's robot is 3, with the carrot and the
+    banana added it is 5 and 3 is the carrot."""
+    by_name = {name: i for i, name in target.items()}
+    return np.array([by_name.get(source.get(int(i)), 0) if i else 0 for i in ids], dtype=np.int64)
+
+
 def action_differs(predicted: np.ndarray, expert: np.ndarray, position_tolerance: float = 0.03) -> bool:
     """Whether a keyframe action (xyz, quaternion, gripper open) strays from the expert's."""
     predicted, expert = np.asarray(predicted, dtype=np.float64), np.asarray(expert, dtype=np.float64)

@@ -101,13 +101,18 @@ class SlotTruth:
 
     @classmethod
     def of(cls, env, observer: Observer) -> "SlotTruth":
-        from .attribution import reference_slot_objects, task_relevant_objects
+        from .attribution import reference_slot_objects, same_objects_in, task_relevant_objects
 
-        pipeline = observer.representation.pipeline
+        representation = observer.representation
+        pipeline = representation.pipeline
         relevant = set(task_relevant_objects(env.task))
+        # The reference frame is a training demo's: its ids are the training task's, not this env's.
+        reference = reference_slot_objects(
+            pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots
+        )
         return cls(
             pipeline.num_slots,
-            reference_slot_objects(pipeline.reference_masks, pipeline.reference_seg, pipeline.num_slots),
+            same_objects_in(reference, representation.objects, env.objects),
             [i for i, name in env.objects.items() if name in relevant],
         )
 

@@ -316,8 +316,11 @@ class SlotDataset(_CachedEncoding):
 class SlotRepresentation:
     """The where + what pipeline of one task, fitted from its demos; also used online in rollouts."""
 
-    def __init__(self, pipeline, encoder, location: str, view: str | None = None):
+    def __init__(self, pipeline, encoder, location: str, view: str | None = None, objects=None):
+        """``objects``: the demo file's segmentation id -> object name, the ids the pipeline's
+        reference frame uses (a variant of the task numbers its objects otherwise)."""
         self.pipeline, self.encoder, self.location, self.view = pipeline, encoder, location, view
+        self.objects = dict(objects or {})
 
     @classmethod
     def from_demos(
@@ -361,7 +364,7 @@ class SlotRepresentation:
         )
         view = SLOT_VIEWS.get(config.what)
         encoder = None if view else build_encoder(config.what, weights_dir, config.device, config.numerics)
-        return cls(pipeline, encoder, config.location, view)
+        return cls(pipeline, encoder, config.location, view, objects)
 
     def episode(
         self, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...] | None = None
