@@ -4,9 +4,10 @@ One ``.rrd`` file per demo (``collect --rerun``), per check (``segcheck --rerun`
 runs on across its demos) and per rollout (:class:`~pocr_bench.viz.recorders.RolloutRecorder`),
 written headless to a hidden name and renamed into place when complete. Each kind has its own
 application id (``pocr-bench-<kind>``, plus ``-<k>-slots`` when it has slots) and its own layout
-(:func:`~pocr_bench.viz.layout.views`: only the panels its recordings fill), written once per
-folder into ``<application id>.rbl`` (inside every recording it would outweigh the recording);
-``pocr-bench view`` loads them with the recordings, and the viewer applies each to its own kind.
+(:func:`~pocr_bench.viz.layout.views`: only the panels its recordings fill), written beside
+them into ``<application id>.rbl`` with each recording (inside every recording it would outweigh
+the recording); ``pocr-bench view`` loads them with the recordings, and the viewer applies each
+to its own kind.
 Nothing here is imported unless a recording is asked for, so the command line stays light.
 Timelines: ``step`` (the stored frame or rollout keyframe index) and ``sim_time`` (simulated
 seconds).

@@ -58,12 +58,12 @@ def overlay_png(labels: np.ndarray, opacity: int = MASK_OPACITY):
 
 
 def save_blueprint(folder: Path, kind: str, num_slots: int) -> Path:
-    """Write a kind's layout once per folder: inside every recording it would cost more than the
-    recording itself (about 5 KB a view)."""
+    """Write a kind's layout beside its recordings (inside every recording it would cost more than
+    the recording itself, about 5 KB a view). Written again with each recording, so a folder
+    recorded into by a newer version gets that version's layout."""
     path = layout.blueprint_path(folder, kind, num_slots)
-    if not path.is_file():
-        with atomic_path(path) as staging:
-            layout.default_blueprint(kind, num_slots).save(layout.application_id(kind, num_slots), staging)
+    with atomic_path(path) as staging:
+        layout.default_blueprint(kind, num_slots).save(layout.application_id(kind, num_slots), staging)
     return path
 
 
