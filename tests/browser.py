@@ -168,7 +168,19 @@ def screenshot(driver) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
 
 
-def shoot(driver, folder, frames: list[np.ndarray], count: int, timeout_s: float = 120.0):
+def _look(driver, frames: list[np.ndarray], count: int):
+    """A screenshot and its camera panels; None while the page's renderer is too busy to answer
+    (chromedriver gives up after 10 s when SwiftShader shares a loaded CPU)."""
+    from selenium.common.exceptions import TimeoutException
+
+    try:
+        image = screenshot(driver)
+    except TimeoutException:
+        return None
+    return image, camera_panels(image, frames, count)
+
+
+def shoot(driver, folder, frames: list[np.ndarray], count: int, timeout_s: float = 180.0):
     """Serve ``folder``, open it in ``driver``, and wait until ``count`` camera panels show one of
     ``frames`` (or ``timeout_s`` passes). Returns the last screenshot, its panels and the console's
     errors since the page was opened."""
@@ -177,16 +189,17 @@ def shoot(driver, folder, frames: list[np.ndarray], count: int, timeout_s: float
         driver.get_log("browser")  # what an earlier page logged is not this one's
         driver.get(url)
         deadline = time.monotonic() + timeout_s
-        while True:
+        seen = None
+        while time.monotonic() < deadline:
             time.sleep(2)
-            image = screenshot(driver)
-            panels = camera_panels(image, frames, count)
-            settled = len(panels) == count and all(p.problem() is None for p in panels)
-            if settled or time.monotonic() > deadline:
+            seen = _look(driver, frames, count) or seen
+            if seen and len(seen[1]) == count and all(p.problem() is None for p in seen[1]):
                 time.sleep(2)  # let the last textures arrive, then judge what the user sees
-                image = screenshot(driver)
-                panels = camera_panels(image, frames, count)
-                return image, panels, console_errors(driver.get_log("browser"))
+                seen = _look(driver, frames, count) or seen
+                break
+        if seen is None:
+            raise RuntimeError(f"the browser's renderer answered no screenshot in {timeout_s:.0f} s")
+        return seen[0], seen[1], console_errors(driver.get_log("browser"))
     finally:
         viewer.terminate()
         viewer.wait(timeout=30)
