@@ -37,9 +37,11 @@ def describe(feature_map: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np
     if count == 0:
         return np.zeros((0, channels), dtype=np.float32), np.zeros((0, 2), dtype=np.float32)
     # One product gives, per mask row, its area-downsampled columns, its pixel count and its x
-    # moment; the rows are then downsampled by a second product.
-    per_row = masks.reshape(count * height, width).astype(np.float32) @ _row_reducer(width, w)
-    per_row = per_row.reshape(count, height, w + 2)
+    # moment; the rows are then downsampled by a second product. Only rows with pixels enter the
+    # first (a mask covers a few of the frame's rows; an empty row's results are zeros anyway).
+    which, rows = np.nonzero(masks.any(2))
+    per_row = np.zeros((count, height, w + 2), dtype=np.float32)
+    per_row[which, rows] = masks[which, rows].astype(np.float32) @ _row_reducer(width, w)
     coverage = _area_matrix(height, h) @ per_row[:, :, :w]
     weights = coverage.reshape(count, h * w)
     for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
