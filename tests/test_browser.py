@@ -92,7 +92,7 @@ def test_each_recording_kind_opens_readable_in_a_real_browser(recordings, driver
         driver, folder, [np.asarray(f) for f in last_frames[kind]], expected
     )
     shot = tmp_path / f"{kind}.png"
-    cv2.imwrite(str(shot), image[..., ::-1])
+    cv2.imwrite(str(shot), image[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if os.environ.get("POCR_SCREENSHOTS"):
         Path(os.environ["POCR_SCREENSHOTS"]).mkdir(parents=True, exist_ok=True)
         shutil.copy(shot, Path(os.environ["POCR_SCREENSHOTS"]) / shot.name)
