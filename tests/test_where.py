@@ -322,6 +322,10 @@ def test_the_slot_pipeline_and_its_cache_follow_the_configured_device(demos, tmp
         FlatDataset(demos, "effnet", tmp_path, device="cuda").path
         != FlatDataset(demos, "effnet", tmp_path).path
     )
+    # What is fitted on the features (screening) is keyed by their name: it names the device.
+    monkeypatch.undo()
+    assert features.dense_featurizer(8, None, "meta")[0] == "effnet_stride8-meta"
+    assert features.dense_featurizer(8, None, "cpu")[0] == "effnet_stride8"
 
 
 def test_nms_says_why_each_mask_was_dropped():

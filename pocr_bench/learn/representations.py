@@ -50,15 +50,23 @@ class SlotConfig:
         # encoder's numerics and the device are named only when they are not the reference (a
         # GPU's sums differ from a CPU's), so the caches made before they could be chosen stay valid.
         fields = {k: v for k, v in asdict(self).items() if k not in ("location", "numerics", "device")}
-        if self.what not in SLOT_VIEWS:  # a view has no frozen encoder whose sums could differ
-            from ..what import effective_numerics
-
-            if tag := effective_numerics(self.what, self.numerics).tag():
-                fields["numerics"] = tag
-        if self.device != "cpu":
-            fields["device"] = self.device
+        fields |= _not_reference(self.what, self.numerics, self.device)
         text = json.dumps({"version": CACHE_VERSION, **fields}, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _not_reference(what: str, numerics: "Numerics", device: str) -> dict[str, str]:
+    """How an encoding's sums differ from the reference every earlier cache was made with: the
+    numerics that apply to ``what``'s encoder and a device other than the CPU. Empty for the
+    reference, so the keys of those caches stay as they were."""
+    from ..what import effective_numerics
+
+    differs = {}
+    if what not in SLOT_VIEWS and (tag := effective_numerics(what, numerics).tag()):
+        differs["numerics"] = tag  # a view has no frozen encoder whose sums could differ
+    if device != "cpu":
+        differs["device"] = device
+    return differs
 
 
 # "What"s learned with the policy keep a view of each slot instead of a frozen embedding.
@@ -228,12 +236,8 @@ class FlatDataset(_CachedEncoding):
         numerics=None,
         device: str = "cpu",
     ):
-        from ..what import effective_numerics
-
         self.what, self.numerics, self.device = what, numerics or _reference_numerics(), device
-        # Named as SlotConfig.key names them: only what is not the reference.
-        tag = effective_numerics(what, self.numerics).tag()
-        name = "-".join(part for part in (what, tag, "" if device == "cpu" else device) if part)
+        name = "-".join((what, *_not_reference(what, self.numerics, device).values()))
         super().__init__(
             data_path,
             hashlib.sha256(f"{CACHE_VERSION}-{name}".encode()).hexdigest()[:16],
@@ -316,11 +320,11 @@ class SlotDataset(_CachedEncoding):
 class SlotRepresentation:
     """The where + what pipeline of one task, fitted from its demos; also used online in rollouts."""
 
-    def __init__(self, pipeline, encoder, location: str, view: str | None = None, objects=None):
+    def __init__(self, pipeline, encoder, location: str, view: str | None, objects: dict[int, str]):
         """``objects``: the demo file's segmentation id -> object name, the ids the pipeline's
         reference frame uses (a variant of the task numbers its objects otherwise)."""
         self.pipeline, self.encoder, self.location, self.view = pipeline, encoder, location, view
-        self.objects = dict(objects or {})
+        self.objects = dict(objects)
 
     @classmethod
     def from_demos(

@@ -262,7 +262,10 @@ class Recording:
                     self._hide(path)
                 continue
             reference = 0 if references is None or i >= len(references) else int(references[i])
-            now = held.get(i, _object_under(binding.masks[i], seg) if seg is not None else reference)
+            if i in held:
+                now = held[i]
+            else:
+                now = reference if seg is None else _object_under(binding.masks[i], seg)
             label, wrong = self.slot_label(i, reference, now)
             marks[i] = wrong
             colour = layout.ERROR_COLOR if wrong else layout.palette(i)

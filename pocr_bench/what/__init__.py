@@ -26,10 +26,10 @@ def build_encoder(name: str, weights_dir=None, device=None, numerics=None):
     return entry.target.build(weights_dir, default_device(device), numerics or Numerics())
 
 
-__all__ = ["ENCODERS", "build_encoder"]
-
-
 def effective_numerics(name: str, numerics):
     """What ``numerics`` (a ``pocr_bench.what.encoder.Numerics``) changes for the named encoder:
     what its caches are keyed by (see ``Encoder.effective``)."""
     return ENCODERS.get(name).target.effective(numerics)
+
+
+__all__ = ["ENCODERS", "build_encoder", "effective_numerics"]

@@ -33,6 +33,7 @@ class EfficientNetLite0(Encoder):
     output_dim = 1280
     weights = "effnet"  # embedded: the file ships inside a Python package, nothing to download
     input_size = 224
+    folds_batchnorm = True
 
     def __init__(self, state_dict=None, path="<state dict>"):
         super().__init__()
@@ -61,8 +62,6 @@ class EfficientNetLite0(Encoder):
 
     def embed(self, x):
         return self.net.extract_features(x).mean(dim=(2, 3))
-
-    folds_batchnorm = True
 
     def fold_batchnorm(self) -> None:
         from torch.nn.utils.fusion import fuse_conv_bn_eval

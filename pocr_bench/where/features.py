@@ -23,9 +23,14 @@ def dense_featurizer(
     feature_stride: int = 8, weights_dir=None, device=None
 ) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
     """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32, running
-    on ``device`` (default: CUDA when present)."""
-    name = descriptor_name(feature_stride, weights_dir)
-    if name == "dinov2_vits14":
+    on ``device`` (default: CUDA when present). The name keys what is fitted on the features
+    (screening), so it names a device other than the CPU: a GPU's sums differ."""
+    from ..what.encoder import default_device
+
+    device = default_device(device)
+    descriptor = descriptor_name(feature_stride, weights_dir)
+    name = descriptor if device.type == "cpu" else f"{descriptor}-{device}"
+    if descriptor == "dinov2_vits14":
         from ..what.dino import load_dino
 
         model = load_dino(weights_dir, device)
