@@ -3,8 +3,8 @@ headless Chromium through selenium, and read the screenshot back.
 
 What a screenshot must show is checked against the recording's own camera frames: each panel
 that draws the camera is found by matching the frames into the screenshot at every scale, and
-is then judged by how much of it still looks like the frame (an opaque overlay, a coloured
-background class or a blank panel leaves little that does).
+is then judged by how much of it still looks like the frame (an opaque overlay or a coloured
+background class leaves little that does); a blank panel is not found at all.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ MATCH_SCALE = 4  # the first search runs on a screenshot shrunk this much
 MIN_MATCH = 0.6  # normalised correlation of a panel with a camera frame, in grey
 SAME_PIXEL = 16  # a pixel looks like the frame's when no channel is further off than this
 MIN_LIKE_FRAME = 0.5  # share of a camera panel's pixels that must look like the frame
-MAX_ONE_COLOUR = 0.9  # a panel mostly one colour is blank
 
 
 def chromium_driver_path() -> str | None:
@@ -40,18 +39,16 @@ def chromium_driver_path() -> str | None:
 
 @dataclass
 class Panel:
-    """Where a camera frame was found in a screenshot, and how much of it looks like the frame."""
+    """Where a camera frame was found in a screenshot, and how much of it looks like the frame.
+    A blank or one-colour panel is never found: the match needs the frame's structure."""
 
     x: int
     y: int
     size: int
     correlation: float
     like_frame: float
-    one_colour: float
 
     def problem(self) -> str | None:
-        if self.one_colour > MAX_ONE_COLOUR:
-            return f"the panel at ({self.x}, {self.y}) is {self.one_colour:.0%} one colour"
         if self.like_frame < MIN_LIKE_FRAME:
             return (
                 f"the camera panel at ({self.x}, {self.y}) is washed out: {self.like_frame:.0%} of its "
@@ -100,9 +97,7 @@ def camera_panels(screenshot: np.ndarray, frames: list[np.ndarray], count: int) 
         shown = screenshot[y : y + side, x : x + side].astype(np.int16)
         frame = cv2.resize(frames[index], (side, side), interpolation=cv2.INTER_NEAREST).astype(np.int16)
         like = float((np.abs(shown - frame).max(-1) <= SAME_PIXEL).mean())
-        quantised = (shown // 16).reshape(-1, 3)
-        _, counts = np.unique(quantised, axis=0, return_counts=True)
-        panels.append(Panel(x, y, side, score, like, float(counts.max() / counts.sum())))
+        panels.append(Panel(x, y, side, score, like))
         screen[y : y + side, x : x + side] = 0  # the next search finds another panel
     return panels
 

@@ -76,7 +76,7 @@ def camera_views(kind: str, num_slots: int) -> int:
     from pocr_bench.viz import layout
 
     views = layout.views(kind, num_slots)
-    tabbed = {"predicted", "proposals", "screened out", "suppressed", "background"}
+    tabbed = set(layout.SEGMENTATION_TABS)
     shown = [v for name, v in views.items() if layout.RGB in v.contents and name not in tabbed]
     return len(shown) + bool(tabbed & set(views))
 
@@ -85,9 +85,9 @@ def camera_views(kind: str, num_slots: int) -> int:
 def test_each_recording_kind_opens_readable_in_a_real_browser(recordings, driver, kind, tmp_path):
     root, last_frames = recordings
     folder = root / kind
-    layout_file = next(folder.glob("*.rbl"))
-    num_slots = int(layout_file.stem.split("-")[3]) if layout_file.stem.endswith("-slots") else 0
-    expected = camera_views(kind, num_slots)
+    from pocr_bench.viz import layout
+
+    expected = camera_views(kind, layout.layout_slots(next(folder.glob("*.rbl"))))
     image, panels, errors = browser.shoot(
         driver, folder, [np.asarray(f) for f in last_frames[kind]], expected
     )

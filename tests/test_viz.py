@@ -710,7 +710,7 @@ def test_each_kind_has_a_layout_that_shows_what_it_logs_and_nothing_else(collect
     }
     for kind, path in recordings.items():
         (layout_file,) = path.parent.glob("*.rbl")
-        num_slots = int(layout_file.stem.split("-")[3]) if layout_file.stem.endswith("-slots") else 0
+        num_slots = layout.layout_slots(layout_file)
         assert layout_file.name == layout.blueprint_path(path.parent, kind, num_slots).name
         entities = read_entities(path)
         logged = {e for e, rows in entities.items() if any(row.get("step") is not None for row in rows)}

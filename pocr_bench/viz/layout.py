@@ -89,6 +89,17 @@ class View:
     bounds: tuple[tuple[float, float], tuple[float, float]] | None = None  # x and y range shown
 
 
+# Tabbed in one panel, beside the ground truth: the predicted slots, then what the segmenter
+# proposed and what screening and NMS dropped.
+SEGMENTATION_TABS = ("predicted", "proposals", "screened out", "suppressed", "background")
+
+
+def layout_slots(path) -> int:
+    """The slot count a layout file (``blueprint_path``) was written for."""
+    stem = Path(path).stem
+    return int(stem.split("-")[-2]) if stem.endswith("-slots") else 0
+
+
 def views(kind: str, num_slots: int) -> dict[str, View]:
     """Every panel of a kind's layout, by name: only what that kind logs."""
     application_id(kind, num_slots)  # checks the kind
@@ -153,9 +164,7 @@ def default_blueprint(kind: str, num_slots: int):
         )
     segmentations = rrb.Vertical(
         panels["ground truth"],
-        rrb.Tabs(
-            *(panels[n] for n in ("predicted", "proposals", "screened out", "suppressed", "background"))
-        ),
+        rrb.Tabs(*(panels[name] for name in SEGMENTATION_TABS)),
     )
     rows = math.ceil(num_slots / 5)
     tiles = rrb.Grid(
