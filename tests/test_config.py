@@ -107,6 +107,32 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
     assert config_hash(preset.config, Job(job.task, job.method, 1, job.demos)) != base
 
 
+def test_the_task_s_definition_and_the_keyframe_rule_are_hashed(tmp_path, monkeypatch):
+    from pocr_bench.bench import sweep
+    from pocr_bench.demos import keyframes
+    from pocr_bench.task.spec import tasks_dir
+
+    text = (tasks_dir() / "close_box.toml").read_text()
+    here, there = tmp_path / "a" / "close_box.toml", tmp_path / "b" / "close_box.toml"
+    for path in (here, there):
+        path.parent.mkdir()
+        path.write_text(text)
+    config = PRESETS["smoke"].config
+    job = Job(str(here), "state", 0, 2)
+    base = config_hash(config, job)
+    # Where the file lies and how it is laid out do not matter; what it says does.
+    assert sweep.task_definition(str(there)) == sweep.task_definition(str(here))
+    here.write_text("# a comment\n\n" + text)
+    assert config_hash(config, job) == base
+    assert "max_keyframes = 7" in text
+    here.write_text(text.replace("max_keyframes = 7", "max_keyframes = 8"))
+    assert config_hash(config, job) != base
+    here.write_text(text)
+    assert config_hash(config, job) == base
+    monkeypatch.setattr(keyframes, "KEYFRAME_RULE", "another rule")
+    assert config_hash(config, job) != base
+
+
 def test_resolve_preset_applies_overrides_and_narrows():
     preset = resolve_preset("default", tasks=["close_box"], methods=["state"], overrides=["train.steps=10"])
     assert preset.tasks == ("close_box",) and preset.methods == ("state",) and preset.config.train.steps == 10

@@ -305,9 +305,13 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
 
     preset = PRESETS["smoke"]
     job = Job("pick_up_cup", "effnet", 0, 4)
-    good = {"task": "pick_up_cup", "seed": 0, "image_size": 128}
+    from pocr_bench.demos.keyframes import KEYFRAME_RULE
+
+    good = {"task": "pick_up_cup", "seed": 0, "image_size": 128, "keyframe_rule": KEYFRAME_RULE}
     check_demo_file(good, 4, tmp_path / "d.h5", preset, job)
+    older = {k: v for k, v in good.items() if k != "keyframe_rule"}  # collected before the rule
     for attrs, count, needle in [
+        (older, 4, "keyframe_rule = None"),
         (good, 1, "holds 1 demos, but this run trains on 4"),
         (good | {"seed": 3}, 4, "seed = 3"),
         (good | {"image_size": 64}, 4, "image_size = 64"),

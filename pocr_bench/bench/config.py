@@ -48,6 +48,11 @@ class TrainConfig:
     steps: int = 2000
     batch_size: int = 128
     learning_rate: float = 5e-4
+    # Decoupled weight decay (AdamW), for every method; not in the paper. Without it the MLP
+    # fitted the 90 training demos' irrelevant inputs (the tomatoes' positions): the `state`
+    # ceiling on put_rubbish_in_bin reached 84-94 % of 50 rollouts, with it 100 % on 3 seeds
+    # (see the README's "Learning stack").
+    weight_decay: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -152,6 +157,8 @@ def check_config(config: RunConfig) -> None:
             raise UsageError(f"{key} = {flat[key]!r}: must be at least 1")
     if not (math.isfinite(config.train.learning_rate) and config.train.learning_rate > 0):
         raise UsageError(f"train.learning_rate = {config.train.learning_rate!r}: must be a positive number")
+    if not (math.isfinite(config.train.weight_decay) and config.train.weight_decay >= 0):
+        raise UsageError(f"train.weight_decay = {config.train.weight_decay!r}: must be a number >= 0")
     if config.what.pca_dims < 0:
         raise UsageError(f"what.pca_dims = {config.what.pca_dims}: must be 0 (keep whole) or more")
     if not config.policy.hidden or min(config.policy.hidden) < 1:

@@ -80,8 +80,7 @@ def _config(
 
 
 # The encoder settings `benchmarks/encode.py` measured fastest on a CPU: 4 images a pass and
-# BatchNorm folded (2.0x the slot encoding; embeddings within 1.4e-5 of the reference). The
-# study keeps the reference its committed rows were computed with.
+# BatchNorm folded (2.0x the slot encoding; embeddings within 1.4e-5 of the reference).
 FAST_CPU_ENCODER = WhatConfig(encoder_batch=4, fold_batchnorm=True)
 
 
@@ -116,8 +115,6 @@ PRESETS = {
         demo_tasks=("pick_up_cup",),
     ),
     # The comparison at this machine's scale: the paper's 100 demos, 3 seeds, 50 final rollouts.
-    # VIMA-GT is left out to fit 2 hours on 2 cores (its crop CNN trains at about 12 steps/s on
-    # one thread); the `default` run has it.
     "study": Preset(
         ("pick_up_cup", "put_rubbish_in_bin", "close_box"),
         (
@@ -131,6 +128,7 @@ PRESETS = {
             "pocr/gt-none",
             "effnet",
             "scratch",
+            "vima/gt",
             "pocr/sam-liv",
             "pocr/sam-none",
             "pocr/gt-liv",
@@ -139,7 +137,7 @@ PRESETS = {
             "imagenet",
         ),
         (0, 1, 2),
-        _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8),
+        _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
     ),
     "paper": Preset(
         paper.TASKS,
@@ -202,13 +200,47 @@ def jobs_of(preset: Preset) -> list[Job]:
 
 
 def config_hash(config: RunConfig, job: Job) -> str:
-    """What a run's result depends on: the whole configuration tree, the job and the method. The
+    """What a run's result depends on: the whole configuration tree, the job, the method, the
+    task as its files define it (with its generalisation variant) and the keyframe rule. The
     lists of jobs are left out, so adding a method or a seed redoes no finished run."""
+    from ..demos.keyframes import KEYFRAME_RULE
+
     text = json.dumps(
-        {"config": hashed_dict(config), "job": asdict(job), "method": asdict(get_method(job.method))},
+        {
+            "config": hashed_dict(config),
+            "job": asdict(job),
+            "method": asdict(get_method(job.method)),
+            "task": task_definition(job.task),
+            "keyframe_rule": KEYFRAME_RULE,
+        },
         sort_keys=True,
     )
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def task_definition(task: str) -> str:
+    """The task and its generalisation variant as parsed (inherited fields included), so an edit
+    of a task file changes the hash of every run of the task, and a reformatting changes none."""
+    from ..task.spec import resolve_task_path, tasks_dir
+
+    files = sorted({*tasks_dir().glob("*.toml"), resolve_task_path(task)})
+    key = (task, tuple((str(f), hashlib.sha256(f.read_bytes()).hexdigest()) for f in files))
+    if key not in _TASK_DEFINITIONS:  # parsing a task builds its assets: once per process
+        _TASK_DEFINITIONS[key] = _parsed_task_definition(task)
+    return _TASK_DEFINITIONS[key]
+
+
+_TASK_DEFINITIONS: dict[tuple, str] = {}
+
+
+def _parsed_task_definition(task: str) -> str:
+    from ..task.spec import generalisation_variant, load_task
+
+    variant = generalisation_variant(task_label(task))
+    specs = [asdict(load_task(name)) for name in [task] + ([variant] if variant else [])]
+    for spec in specs:
+        spec.pop("path")  # where the clone lies is not part of the task
+    return json.dumps(specs, sort_keys=True, default=str)
 
 
 def git_commit() -> str:
@@ -381,10 +413,13 @@ def with_keyframe_budget(task: str, steps: int):
 
 def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: Job) -> None:
     """A reused demo file must be the one this configuration collects: same task, collection
-    seed and image size, and at least as many demos as the run trains on."""
+    seed, image size and keyframe rule, and at least as many demos as the run trains on."""
+    from ..demos.keyframes import KEYFRAME_RULE
+
     data = preset.config.data
-    found = {"task": attrs.get("task"), "seed": attrs.get("seed"), "image_size": attrs.get("image_size")}
-    wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
+    keys = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
+    wanted = keys | {"keyframe_rule": KEYFRAME_RULE}
+    found = {key: attrs.get(key) for key in wanted}
     for key, value in wanted.items():
         if found[key] is None or str(found[key]) != str(value):
             raise UsageError(

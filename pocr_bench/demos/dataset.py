@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..io import atomic_path, package_versions, remove_stale_staging
-from .keyframes import discover_keyframes, next_keyframe_targets
+from .keyframes import KEYFRAME_RULE, discover_keyframes, next_keyframe_targets
 
 AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
 SEED_STRIDE = 100_000  # attempt j of collection seed S resets with seed S * SEED_STRIDE + j
@@ -87,7 +87,7 @@ def episode_arrays(env, episode: Episode) -> dict[str, np.ndarray]:
     dense = episode.dense_states
     gripper = dense[:, env.state_slice("scalars")][:, 1]
     qd = dense[:, env.state_slice("robot_qd")]
-    keyframes = discover_keyframes(qd[:, :7], gripper)
+    keyframes = discover_keyframes(qd[:, :7], gripper, episode.ee_poses)
     stored = sorted(set(range(0, keyframes[-1], AUGMENT_EVERY)) | set(keyframes[:-1]))
     targets = next_keyframe_targets(np.array(stored), keyframes)
     actions = np.hstack([episode.ee_poses[targets], gripper[targets, None]]).astype(np.float32)
@@ -140,6 +140,7 @@ def _file_attributes(env, backend: str, image_size: int, seed: int, attempts: in
         "seed": seed,
         "attempts": attempts,
         "record_hz": 20,
+        "keyframe_rule": KEYFRAME_RULE,
         "versions": json.dumps(package_versions()),
         "objects": json.dumps({str(k): v for k, v in env.objects.items()}),
         "state_layout": json.dumps(env.state_layout),

@@ -101,7 +101,7 @@ def train(
     """
     torch.manual_seed(seed)
     policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
-    optimiser = torch.optim.Adam(policy.parameters(), lr=config.learning_rate)
+    optimiser = torch.optim.AdamW(parameter_groups(policy, config.weight_decay), lr=config.learning_rate)
     tensors = {
         key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()
     }
@@ -138,6 +138,18 @@ def train(
     result.losses = losses.cpu().tolist()
     result.seconds = time.perf_counter() - start
     return policy, result
+
+
+def parameter_groups(policy: torch.nn.Module, weight_decay: float) -> list[dict]:
+    """Weight decay for every parameter but the convolutions' (Scratch's and VIMA's image CNNs):
+    they have no normalisation layers, so decay shrinks their activations layer by layer, and
+    Scratch on pick_up_cup fell from 46 to 28 % of 50 rollouts with it."""
+    convolutions = {id(p) for m in policy.modules() if isinstance(m, torch.nn.Conv2d) for p in m.parameters()}
+    parameters = list(policy.parameters())
+    return [
+        {"params": [p for p in parameters if id(p) not in convolutions], "weight_decay": weight_decay},
+        {"params": [p for p in parameters if id(p) in convolutions], "weight_decay": 0.0},
+    ]
 
 
 def validation_loss(

@@ -27,7 +27,9 @@ def _keyframe_count(env: KeyframeEnv, episode) -> int:
     dense = episode.dense_states
     return len(
         discover_keyframes(
-            dense[:, env.state_slice("robot_qd")][:, :7], dense[:, env.state_slice("scalars")][:, 1]
+            dense[:, env.state_slice("robot_qd")][:, :7],
+            dense[:, env.state_slice("scalars")][:, 1],
+            episode.ee_poses,
         )
     )
 
