@@ -9,7 +9,10 @@ trajectory, the same number of physics steps and the same frames rendered. The r
 harness is the share of the harness's time that simulation and rendering need anyway (goal ≥ 0.7).
 
 Then the same collection (task, demos, collection seed, image size) runs on each backend and
-the demos per minute are printed side by side with the ratio SAPIEN / PyBullet.
+the demos per minute are printed side by side with the ratio SAPIEN / PyBullet. A collection's
+start (building the simulator, and for SAPIEN the renderer's first picture: several seconds of
+pipeline set-up on lavapipe) is timed apart, from a collection of one demo, so the demos per
+minute are the rate of a long collection and not of a 10-demo one.
 """
 
 from __future__ import annotations
@@ -143,26 +146,32 @@ def main():
     if args.backend_demos:
         rates = {}
         print(
-            f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend:"
+            f"\n{args.backend_demos} demos of {args.task} at {args.image_size}², collection seed 0, on each backend"
+            " (a collection's start, the simulator's and renderer's set-up, is timed apart: one demo"
+            " collected alone, and the per-demo cost from the difference):"
         )
-        print(f"{'backend':10s} {'demos/min':>9s} {'s/demo':>7s} {'expert success':>15s}")
+        print(f"{'backend':10s} {'demos/min':>9s} {'s/demo':>7s} {'start s':>8s} {'expert success':>15s}")
         with tempfile.TemporaryDirectory() as tmp:
             for backend in BACKENDS.names():
-                report = collect(
-                    args.task,
-                    args.backend_demos,
-                    seed=0,
-                    out_dir=Path(tmp) / backend,
-                    image_size=args.image_size,
-                    backend=backend,
-                    progress=False,
+                one, many = (
+                    collect(
+                        args.task,
+                        count,
+                        seed=0,
+                        out_dir=Path(tmp) / f"{backend}-{count}",
+                        image_size=args.image_size,
+                        backend=backend,
+                        progress=False,
+                    )
+                    for count in (1, args.backend_demos)
                 )
-                rates[backend] = report.demos_per_minute
+                per_demo = (many.seconds - one.seconds) / max(args.backend_demos - 1, 1)
+                rates[backend] = 60.0 / per_demo
                 print(
-                    f"{backend:10s} {report.demos_per_minute:9.1f} {report.seconds / report.demos:7.2f} "
-                    f"{report.successes:>7d}/{report.attempts:<7d}"
+                    f"{backend:10s} {rates[backend]:9.1f} {per_demo:7.2f} {one.seconds - per_demo:8.1f} "
+                    f"{many.successes:>7d}/{many.attempts:<7d}"
                 )
-        print(f"ratio sapien/pybullet: {rates['sapien'] / rates['pybullet']:.2f}")
+        print(f"ratio sapien/pybullet (demos/min once started): {rates['sapien'] / rates['pybullet']:.2f}")
 
     if args.demos:
         print(f"\n{'task':32s} {'demos/min':>9s} {'expert success':>15s}")

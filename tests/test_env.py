@@ -255,3 +255,24 @@ def test_unknown_backend_is_a_usage_error():
 
     with pytest.raises(UsageError, match="unknown backend 'mujoco': choose one of pybullet, sapien"):
         pocr_bench.make_env("close_box", backend="mujoco")
+
+
+def test_inverse_kinematics_reaches_the_pose_from_the_current_joints(env_factory):
+    """Each backend's IK, from the posture the arm is in, for targets up to 1 cm away (the
+    min-jerk motions ask for about 5 mm every 4 physics steps): the returned joints put the
+    grasp point within 2 mm and 0.6° of the target."""
+    from pocr_bench.sim.geometry import angle_between
+
+    env = env_factory("pick_up_cup")
+    env.reset(seed=0)
+    start_pos, start_quat = env.backend.ee_pose()
+    rng = np.random.default_rng(0)
+    q0, qd0 = env.backend.get_robot_state()
+    for offset in rng.uniform(-0.01, 0.01, (6, 3)) / np.sqrt(3):
+        env.backend.set_robot_state(q0, qd0)
+        target = np.asarray(start_pos) + offset
+        arm = env.backend.inverse_kinematics(target, start_quat)
+        env.backend.set_robot_state(np.concatenate([arm, q0[7:]]), np.zeros_like(qd0))
+        reached_pos, reached_quat = env.backend.ee_pose()
+        assert np.linalg.norm(np.asarray(reached_pos) - target) < 2e-3, (offset, reached_pos)
+        assert angle_between(reached_quat, start_quat) < np.radians(0.6), offset

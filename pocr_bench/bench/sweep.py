@@ -397,14 +397,14 @@ class TrainingFrames:
 
 def keyframe_budget(demos: list) -> int:
     """Rollout steps the longest demo needed: one per keyframe it reached, as discovered (the
-    policy imitates the discovered keyframes, up to 1.5 more per waypoint than the task file's)."""
+    policy imitates the discovered keyframes, not the task file's waypoints)."""
     return max(int(d.is_keyframe.sum()) + 1 for d in demos)
 
 
 def with_keyframe_budget(task: str, steps: int):
     """The task with its episode limit raised to ``steps`` keyframes where that is more: a rollout
-    cut off before the demos' own number of keyframes could not succeed (on put_rubbish_in_bin the
-    demos reach 8–10 keyframes, the task file allows 7)."""
+    cut off before the demos' own number of keyframes could not succeed (with the ARM heuristic
+    alone, put_rubbish_in_bin's demos reached 8–10 keyframes and the task file allows 7)."""
     from ..task.spec import load_task
 
     spec = load_task(task)
