@@ -781,3 +781,14 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
     assert set(report) >= {"rollouts/pick_up_cup", "rollouts/pick_up_cup_novel_distractors"}
     with pytest.raises(UsageError, match="held-out 4 leaves none"):
         diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=4, rollouts=0, cache=tmp_path)
+    # A file whose keyframes another rule found (an older collection) is refused, not trained on.
+    import shutil
+
+    import h5py
+
+    older = tmp_path / "older.h5"
+    shutil.copy(out / "demos" / "pick_up_cup.h5", older)
+    with h5py.File(older, "r+") as f:
+        del f["data"].attrs["keyframe_rule"]
+    with pytest.raises(UsageError, match="keyframes found by the rule None.*collect the demos again"):
+        diagnose(older, "state", config, held_out=1, rollouts=0, cache=tmp_path)
