@@ -13,7 +13,7 @@ the last frame while the gripper is in each new state. A visit that changes noth
 last frame. Why: the heuristic finds a visit as one, two or three keyframes, and which depends
 on a race of a frame or two (whether the arm counts as stopped before the gripper starts to
 move, whether it settles once or twice), so the same keyframe count meant different next
-targets in different demos. On ``put_rubbish_in_bin``, 100 expert demos had 7, 8 or 9 keyframes
+targets in different demos. On ``put_rubbish_in_bin``, 100 expert demos had 8, 9 or 10 keyframes
 for the expert's 4 waypoints, and the ``state`` ceiling's held-out error after five keyframes
 was 13-16 cm. Executing a keyframe moves to its pose first and then sets the gripper, so the
 dropped keyframes command nothing the kept one does not. On every task's expert demos the
