@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.bench.config import PolicyConfig, TrainConfig  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
-from pocr_bench.learn.train import encode_actions, sequences, train  # noqa: E402
+from pocr_bench.learn.train import encode_actions, parameter_groups, sequences, train  # noqa: E402
 
 WIDTH = 8  # the study's CNN width
 SLOTS = 3  # GT slots on pick_up_cup
@@ -112,7 +112,8 @@ def bare_rate(kind: str, steps: int, device: str) -> float:
     model = build_policy(
         kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS
     ).to(device)
-    optimiser = torch.optim.Adam(model.parameters(), lr=5e-4)
+    config = TrainConfig()
+    optimiser = torch.optim.AdamW(parameter_groups(model, config.weight_decay), lr=config.learning_rate)
     tensors = {k: torch.from_numpy(v).to(device) for k, v in inputs.items()}
     y = torch.from_numpy(encode_actions(actions)).to(device)
     index = torch.from_numpy(
