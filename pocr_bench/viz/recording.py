@@ -16,7 +16,7 @@ from ..where.binding import location_features
 from ..where.metrics import SEGMENTATION_MISS, SlotError, gt_masks, labels_from_masks
 from . import layout
 
-JPEG_QUALITY = 80  # at 128² about 2 KB a frame, with no artefacts that hide a small object
+JPEG_QUALITY = 75  # at 128² under 2 KB a frame, with no artefacts that hide a small object
 MASK_OPACITY = 110  # of 255: the object under a slot's mask stays visible
 OUTLINE = rr.components.Radius.ui_points(1.5)  # thin at any zoom: the mask's edge, not a stroke over it
 
@@ -158,6 +158,8 @@ class Recording:
             for i, name in self.objects.items()
         ]
         self.stream.log(layout.GT_SEG, rr.AnnotationContext(objects), static=True)
+        if num_slots == 0:
+            return  # a demo has no slots, no binding: their classes would only cost space
         slot_classes = rr.AnnotationContext(
             [rr.AnnotationInfo(id=0, label="no slot", color=layout.TRANSPARENT)]
             + [
