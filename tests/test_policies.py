@@ -310,8 +310,9 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
     good = {"task": "pick_up_cup", "seed": 0, "image_size": 128, "keyframe_rule": KEYFRAME_RULE}
     check_demo_file(good, 4, tmp_path / "d.h5", preset, job)
     older = {k: v for k, v in good.items() if k != "keyframe_rule"}  # collected before the rule
+    with pytest.raises(UsageError, match="keyframes found by the rule None.*delete the file"):
+        check_demo_file(older, 4, tmp_path / "d.h5", preset, job)
     for attrs, count, needle in [
-        (older, 4, "keyframe_rule = None"),
         (good, 1, "holds 1 demos, but this run trains on 4"),
         (good | {"seed": 3}, 4, "seed = 3"),
         (good | {"image_size": 64}, 4, "image_size = 64"),

@@ -414,11 +414,10 @@ def with_keyframe_budget(task: str, steps: int):
 def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: Job) -> None:
     """A reused demo file must be the one this configuration collects: same task, collection
     seed, image size and keyframe rule, and at least as many demos as the run trains on."""
-    from ..demos.keyframes import KEYFRAME_RULE
+    from ..demos.keyframes import check_keyframe_rule
 
     data = preset.config.data
-    keys = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
-    wanted = keys | {"keyframe_rule": KEYFRAME_RULE}
+    wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
     found = {key: attrs.get(key) for key in wanted}
     for key, value in wanted.items():
         if found[key] is None or str(found[key]) != str(value):
@@ -431,6 +430,7 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
             f"{path} holds {stored} demos, but this run trains on {job.demos}: "
             "delete the file (it is collected again) or use another --out"
         )
+    check_keyframe_rule(attrs, path)
 
 
 def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:

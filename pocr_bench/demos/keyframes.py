@@ -79,15 +79,12 @@ def arm_keyframes(
 def one_per_visit(keyframes: list[int], gripper: np.ndarray, ee_poses: np.ndarray) -> list[int]:
     """``keyframes`` with each visit of a pose reduced to the last frame of each gripper state it
     holds there (see the module's docstring); frame 0 opens the first visit, unkept."""
-    from scipy.spatial.transform import Rotation
+    from ..sim.geometry import angle_between
 
     def same_pose(a: int, b: int) -> bool:
-        turned = (
-            Rotation.from_quat(ee_poses[a, 3:7]) * Rotation.from_quat(ee_poses[b, 3:7]).inv()
-        ).magnitude()
         return bool(
             np.linalg.norm(ee_poses[a, :3] - ee_poses[b, :3]) <= VISIT_DISTANCE_M
-            and np.degrees(turned) <= VISIT_ANGLE_DEG
+            and np.degrees(angle_between(ee_poses[a, 3:7], ee_poses[b, 3:7])) <= VISIT_ANGLE_DEG
         )
 
     visits: list[list[int]] = []
@@ -110,6 +107,17 @@ def one_per_visit(keyframes: list[int], gripper: np.ndarray, ee_poses: np.ndarra
         kept += ends
         state_before = gripper[visit[-1]]
     return kept or keyframes[-1:]
+
+
+def check_keyframe_rule(attrs: dict, path) -> None:
+    """A demo file's keyframes must be found by this code's rule: one line naming both, else."""
+    from ..errors import UsageError
+
+    if attrs.get("keyframe_rule") != KEYFRAME_RULE:
+        raise UsageError(
+            f"{path} holds keyframes found by the rule {attrs.get('keyframe_rule')!r}, but this code "
+            f"trains on {KEYFRAME_RULE!r}: delete the file and collect the demos again"
+        )
 
 
 def next_keyframe_targets(frames: np.ndarray, keyframes: list[int]) -> np.ndarray:

@@ -55,7 +55,7 @@ def diagnose(
     from .. import make_env
     from ..bench.methods import get_method
     from ..bench.sweep import TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
-    from ..demos.keyframes import KEYFRAME_RULE
+    from ..demos.keyframes import check_keyframe_rule
     from ..demos.reader import read_demos
     from ..task.spec import generalisation_variant
     from .evaluate import evaluate, evaluation_seeds
@@ -69,11 +69,7 @@ def diagnose(
     torch.set_num_threads(config.compute.threads)
     read = read_demos(data)
     attrs, demos = read
-    if attrs.get("keyframe_rule") != KEYFRAME_RULE:
-        raise UsageError(
-            f"{data} holds keyframes found by the rule {attrs.get('keyframe_rule')!r}, but this code "
-            f"trains on {KEYFRAME_RULE!r}: collect the demos again with `pocr-bench collect`"
-        )
+    check_keyframe_rule(attrs, data)
     if len(demos) <= held_out:
         raise UsageError(f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on")
     count = min(config.data.demos, len(demos) - held_out)
