@@ -1,6 +1,6 @@
 """Collection speed: each simulator's bare loop vs the harness, PyBullet vs SAPIEN, demos per minute per task.
 
-    python benchmarks/collect.py [--task pick_up_cup] [--repeats 3] [--backend-demos 10] [--demos 5]
+    python benchmarks/collect.py [--task pick_up_cup] [--repeats 5] [--backend-demos 10] [--demos 5]
 
 For one expert episode on each backend the harness (reset with its visibility check, keyframe
 execution with IK, recording, keyframe discovery, rendering the stored frames, HDF5 writing) is
@@ -109,6 +109,9 @@ def episode_ratio(task: str, backend: str, image_size: int, repeats: int) -> tup
     env = KeyframeEnv(task, image_size=image_size, backend=backend)
     ratios, harness_times, bare_times = [], [], []
     with tempfile.TemporaryDirectory() as tmp:
+        # One episode first, untimed: a backend's start (for SAPIEN the renderer's first picture,
+        # seconds on lavapipe) is timed apart below and is not part of an episode's cost.
+        bare_loop(env, 0, harness_episode(env, seed=0, out=Path(tmp) / "warm-up.h5")[1], backend)
         for r in range(repeats):
             harness, arrays = harness_episode(env, seed=r, out=Path(tmp) / f"{r}.h5")
             bare = bare_loop(env, r, arrays, backend)
@@ -124,7 +127,7 @@ def episode_ratio(task: str, backend: str, image_size: int, repeats: int) -> tup
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="pick_up_cup")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument(
         "--demos", type=int, default=5, help="demos per task for the demos/minute table (0 skips it)"
     )

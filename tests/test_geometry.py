@@ -39,3 +39,9 @@ def test_hand_written_quaternion_math_matches_scipy():
     np.testing.assert_allclose(
         geometry.rotation_vector(Rotation.from_rotvec([1e-13, 0, 0]).as_quat()), [1e-13, 0, 0]
     )
+
+
+def test_hand_written_cross_product_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(1)
+    for a, b in rng.normal(size=(2000, 2, 3)) * 10.0 ** rng.integers(-6, 6, size=(2000, 2, 1)):
+        assert np.array_equal(geometry._cross(a, b), np.cross(a, b))

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..assets import AssetModel, write_urdf
+from ..assets.urdf import link_inertia
 from ..errors import UsageError
 from ..registry import BACKENDS
 from . import vulkan
@@ -196,6 +197,12 @@ class SapienBackend(SapienObjects, Backend):
         self._camera_pose = pose(sapien, camera.eye, look_at(camera.eye, camera.target, camera.up))
         # The models do not change: their mesh files are written (and hashed) once, not per scene.
         self._mesh_folders = {name: write_urdf(model, model.kind).parent for name, model in models.items()}
+        # Nor do their inertias, or the robot: a scene is built per episode, and parsing the
+        # Panda's URDF and fitting the objects' inertia boxes were two thirds of a build.
+        self._inertias = {
+            name: {link.name: link_inertia(link) for link in model.links} for name, model in models.items()
+        }
+        self._robot_builder = None
         self.scene = None
         self._build_scene()
         self._park_everything()
@@ -213,9 +220,11 @@ class SapienBackend(SapienObjects, Backend):
         self.scene, self._stepped = scene, False
         self.table, self.floor = build_table(sapien, scene)
 
-        loader = scene.create_urdf_loader()
-        loader.fix_root_link = True
-        self.robot = loader.load(str(panda_urdf()))
+        if self._robot_builder is None:
+            loader = scene.create_urdf_loader()
+            loader.fix_root_link = True
+            self._robot_builder = loader.load_file_as_articulation_builder(str(panda_urdf()))
+        self.robot = self._robot_builder.set_scene(scene).build()
         self.robot.set_root_pose(sapien.Pose())
         self.joints = self.robot.get_active_joints()
         finger_material = scene.create_physical_material(1.5, 1.5, 0.0)
@@ -245,6 +254,7 @@ class SapienBackend(SapienObjects, Backend):
                 self._frictions[name],
                 object_parking(len(self.handles)),
                 self._mesh_folders[name],
+                self._inertias[name],
             )
         self.drops = [build_drop(sapien, scene, i, self._drop_radius) for i in range(self._drop_count)]
 

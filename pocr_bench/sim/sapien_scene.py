@@ -71,8 +71,9 @@ def unit_sector_file() -> Path:
     return path
 
 
-def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> list:
-    """Collisions, visuals and inertia of one link; returns the render materials of its primary visuals."""
+def add_link_geometry(sapien, builder, link: Link, folder: Path, material, inertia=None) -> list:
+    """Collisions, visuals and inertia (``link_inertia``'s, unless given) of one link; returns
+    the render materials of its primary visuals."""
     for i, collision in enumerate(link.collisions):
         quat = quat_from_rpy(collision.rpy)
         if collision.kind == "box":
@@ -111,7 +112,7 @@ def add_link_geometry(sapien, builder, link: Link, folder: Path, material) -> li
         builder.add_visual_from_file(str(folder / f"{link.name}_visual_{i}.obj"), material=render_material)
         if visual.primary:
             primary.append(render_material)
-    mass, centre, inertia = link_inertia(link)
+    mass, centre, inertia = link_inertia(link) if inertia is None else inertia
     builder.set_mass_and_inertia(mass, sapien.Pose([float(c) for c in centre]), [float(v) for v in inertia])
     return primary
 
@@ -124,9 +125,11 @@ def build_object(
     friction: float,
     initial_position=(0.0, 0.0, 0.0),
     folder: Path | None = None,
+    inertias: dict | None = None,
 ):
     """One task object as a rigid actor (one link) or an articulation (hinged links), from the
-    mesh files in ``folder`` (written for the model when not given).
+    mesh files in ``folder`` (written for the model when not given) and the links' inertias
+    (``link_inertia``'s of each link, computed when not given).
 
     Returns (what the builder built, {link name: what it built for the link}, primary render
     materials); with ManiSkill's builders these are ManiSkill's wrappers.
@@ -135,7 +138,8 @@ def build_object(
     material = sapien.physx.PhysxMaterial(friction, friction, 0.0)
     if not model.joint_names:
         builder = scene.create_actor_builder()
-        primary = add_link_geometry(sapien, builder, model.links[0], folder, material)
+        link = model.links[0]
+        primary = add_link_geometry(sapien, builder, link, folder, material, (inertias or {}).get(link.name))
         builder.set_name(name)
         builder.set_initial_pose(sapien.Pose([float(v) for v in initial_position]))
         actor = builder.build_kinematic(name=name) if model.fixed_base else builder.build(name=name)
@@ -147,7 +151,9 @@ def build_object(
         parent = link_builders[link.joint.parent] if link.joint else None
         link_builder = builder.create_link_builder(parent)
         link_builder.set_name(link.name)
-        primary += add_link_geometry(sapien, link_builder, link, folder, material)
+        primary += add_link_geometry(
+            sapien, link_builder, link, folder, material, (inertias or {}).get(link.name)
+        )
         if link.joint is not None:
             # A revolute joint turns about its frame's x axis: align x with the model's axis.
             frame = _axis_frame(link.joint.axis)
