@@ -482,6 +482,7 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     )
     # The headline: final rollouts, mean ± s.e. over seeds with the bootstrap CI.
     assert "| pocr/gt-effnet " in headline and "30.0 ± 10.0 [" in headline
+    assert "mean ± s.e. over 2 seeds [" in headline
     assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
     assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
     assert "skipped — weights missing: /w/liv/model.pt" in headline

@@ -64,6 +64,13 @@ def test_claim_verdicts_follow_the_interval():
     assert verdicts[("pocr/gt-effnet", "pocr/gt-none")].verdict == "inconclusive"
     # (vi): flat drops by about 8 of 50, POCR by 1: the claim holds.
     assert verdicts[("effnet", "pocr/gt-effnet")].verdict == "holds"
+    # Flat at 4 % in distribution cannot drop by more than 4 points: untestable, said so.
+    floored = _rows("pocr/gt-effnet", [45, 44, 46], novel=[40, 39, 41]) + _rows(
+        "effnet", [2, 2, 2], novel=[2, 2, 2]
+    )
+    (drop,) = [v for v in claim_verdicts(floored) if v.claim.novel]
+    assert drop.verdict == "untestable"
+    assert "**untestable** (`effnet` at 4 % in distribution)" in claims_markdown(floored)
     reversed_rows = _rows("pocr/gt-effnet", [5, 6, 4]) + _rows("effnet", [40, 41, 42])
     assert {v.verdict for v in claim_verdicts(reversed_rows)} == {"does not hold"}
     # A clear pooled difference that one seed contradicts is not a verdict.

@@ -135,6 +135,11 @@ def _drops(rows, task, method) -> dict[int, list[int]]:
     return {s: [a - b for a, b in zip(ins[s], novel[s])] for s in ins if s in novel}
 
 
+# A drop is bounded by the success it drops from: a side below this in distribution cannot show
+# that it degrades more, so a claim about its drop is untestable rather than inconclusive.
+DROP_FLOOR = 0.10
+
+
 @dataclass(frozen=True)
 class Verdict:
     claim: Claim
@@ -142,9 +147,13 @@ class Verdict:
     better: Estimate
     worse: Estimate
     difference: Estimate
+    # For a drop claim: the in-distribution success of the side said to drop more.
+    headroom: Estimate | None = None
 
     @property
     def verdict(self) -> str:
+        if self.headroom is not None and self.headroom.mean < DROP_FLOOR:
+            return "untestable"
         seeds = self.difference.seed_means
         if self.difference.low > 0 and all(m > 0 for m in seeds):
             return "holds"
@@ -169,12 +178,26 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
             difference = paired_difference(better, worse)
             if difference is None:
                 continue
+            headroom = (
+                estimate(list(rollouts_by_seed(rows, task, claim.better).values())) if claim.novel else None
+            )
             out.append(
                 Verdict(
-                    claim, task, estimate(list(better.values())), estimate(list(worse.values())), difference
+                    claim,
+                    task,
+                    estimate(list(better.values())),
+                    estimate(list(worse.values())),
+                    difference,
+                    headroom,
                 )
             )
     return out
+
+
+def _why(v: Verdict) -> str:
+    if v.verdict != "untestable":
+        return ""
+    return f" (`{v.claim.better}` at {100 * v.headroom.mean:.0f} % in distribution)"
 
 
 def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
@@ -190,7 +213,9 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         "difference's CI lies above 0 and every training seed's difference is positive, "
         "**does not hold** when the CI lies",
         "below 0 and every seed's is negative, **inconclusive** otherwise. For (vi) each side is the drop from",
-        "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR.",
+        "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR; it is",
+        f"**untestable** when flat succeeds in under {100 * DROP_FLOOR:.0f} % of in-distribution rollouts, "
+        "too few to drop from.",
         "",
         "| claim | task | the paper's higher side | its success | "
         "the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
@@ -200,7 +225,7 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         lines.append(
             f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | "
             f"{v.better.percent()} | `{v.claim.worse}` | "
-            f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}** | {v.claim.paper} |"
+            f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)} | {v.claim.paper} |"
         )
     if binding:
         lines += [

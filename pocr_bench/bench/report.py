@@ -198,6 +198,16 @@ def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
     plt.close(fig)
 
 
+def _seeds_per_cell(frame: pd.DataFrame) -> str:
+    """'3 seeds', or for a run still under way '1–2 seeds (a cell without ± has one)'."""
+    done = frame[frame.status == "done"]
+    counts = done.groupby(["task", "method"]).seed.nunique() if len(done) else pd.Series([0])
+    low, high = int(counts.min()), int(counts.max())
+    if low == high:
+        return f"{high} seed{'s' if high != 1 else ''}"
+    return f"{low}–{high} seeds (a cell without ± has one)" if low == 1 else f"{low}–{high} seeds"
+
+
 def write_reports(
     rows: list[dict],
     directory: str | os.PathLike,
@@ -230,7 +240,7 @@ def write_reports(
         f"# {title}",
         "",
         f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
-        f"the same evaluation seeds for every method), mean ± s.e. over {main.seed.nunique()} seed(s) "
+        f"the same evaluation seeds for every method), mean ± s.e. over {_seeds_per_cell(main)} "
         "[95 % stratified-bootstrap CI]. "
         "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
         "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.",
