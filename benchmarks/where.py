@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -109,11 +110,13 @@ def main():
     parser.add_argument("--frames", type=int, default=16)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    print("screening + NMS + ROI pooling + binding, per 128² frame (10 slots):")
-    for count in (5, 10, 20):
-        print(
-            f"  {count:2d} masks: {time_where(count, args.repeats, rng):6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)"
-        )
+    print("screening + NMS + ROI pooling + binding, per 128² frame (10 slots), BLAS on one thread:")
+    # A run's workers limit BLAS to their thread count (compute.threads): on a busy machine its
+    # threads otherwise wait on each other, and these small products take ten times as long.
+    with threadpool_limits(1):
+        for count in (5, 10, 20):
+            milliseconds = time_where(count, args.repeats, rng)
+            print(f"  {count:2d} masks: {milliseconds:6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)")
     torch.set_num_threads(max(1, torch.get_num_threads()))
     pipeline_rate, bare_rate = time_encoding(args.frames, 8)
     print(f"slot encoding, EfficientNet-Lite0, {args.frames} frames x 8 slots:")

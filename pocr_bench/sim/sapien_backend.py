@@ -271,7 +271,7 @@ class SapienBackend(SapienObjects, Backend):
 
     # ------------------------------------------------------------------------------- scene
     def restore_pristine(self) -> None:
-        # A fresh PhysX scene per episode (about 50 ms): restoring poses and joint states, or
+        # A fresh PhysX scene per episode (10-15 ms): restoring poses and joint states, or
         # even PhysX's own packed state, leaves solver and contact-pair history behind, and an
         # episode after another then drifts by ~1e-5 once contacts start, which grasps amplify.
         # A scene not stepped since it was built has no such history: parking it again (which
