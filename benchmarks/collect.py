@@ -169,9 +169,12 @@ def main():
                     for count in (1, args.backend_demos)
                 )
                 per_demo = (many.seconds - one.seconds) / max(args.backend_demos - 1, 1)
+                # PyBullet's start is shorter than the spread of a demo's time: the estimate
+                # can come out a few hundredths below zero, which no start is.
+                start = max(one.seconds - per_demo, 0.0)
                 rates[backend] = 60.0 / per_demo
                 print(
-                    f"{backend:10s} {rates[backend]:9.1f} {per_demo:7.2f} {one.seconds - per_demo:8.1f} "
+                    f"{backend:10s} {rates[backend]:9.1f} {per_demo:7.2f} {start:8.1f} "
                     f"{many.successes:>7d}/{many.attempts:<7d}"
                 )
         print(f"ratio sapien/pybullet (demos/min once started): {rates['sapien'] / rates['pybullet']:.2f}")
