@@ -413,6 +413,10 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
     assert result.returncode == 0, result.stderr
     expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
     assert _rows_of(victim) == expected and len(expected) == 4
+    # The killed invocation stays on record, unfinished; the one that resumed it says what it did.
+    killed, resumed = json.loads((victim / "manifest.json").read_text())["invocations"]
+    assert killed["finished"] is None and killed["to_run"] == 4 and killed["sweep_s"] is None
+    assert resumed["finished"] is not None and resumed["ran"] + resumed["read_back"] == 4
 
 
 def test_bad_run_arguments_are_one_line():

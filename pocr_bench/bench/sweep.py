@@ -737,12 +737,27 @@ def run_sweep(
                 file=sys.stderr,
             )
         pending = []
+    started = time.time()
+    invocation = {
+        "id": f"{started:.6f}-{os.getpid()}",
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
+        "finished": None,  # stays None for an invocation that was stopped
+        "sweep_s": None,
+        "to_run": len(pending),
+        "ran": 0,
+        "read_back": len(rows),
+        "executor": executor,
+        "workers": workers,
+        "commit": git_commit(),
+    }
+    if pending:  # on record from its start: a sweep stopped halfway stays listed
+        _write_manifest(out / "manifest.json", preset, rows, invocation)
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(
         sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress
     ):
         ensure_demos(task, preset, out)
-    start, started = time.perf_counter(), time.time()
+    start = time.perf_counter()
     bar = tqdm(
         total=len(pending) + len(rows),
         initial=len(rows),
@@ -756,28 +771,31 @@ def run_sweep(
         bar.set_postfix_str(f"{row['task']} {row['method']} seed {row['seed']}: {row['status']}")
         bar.update(1)
     bar.close()
+    invocation.update(
+        finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        sweep_s=round(time.perf_counter() - start, 1),
+        ran=len(pending),
+    )
+    _write_manifest(out / "manifest.json", preset, rows, invocation)
+    return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
+
+
+def _write_manifest(path: Path, preset: Preset, rows: list[dict], invocation: dict) -> None:
+    """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
+    checkpoints, and every invocation so far, this one (by its id) in its latest state."""
     from ..io import package_versions, write_json_atomic
 
     stages: dict[str, float] = {}
     for row in rows:
         for stage, seconds in (row.get("timings") or {}).items():
             stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
-    invocation = {
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
-        "sweep_s": round(time.perf_counter() - start, 1),
-        "ran": len(pending),
-        "read_back": len(rows) - len(pending),
-        "executor": executor,
-        "workers": workers,
-        "commit": git_commit(),
-    }
-    path = out / "manifest.json"
+    history = [i for i in _manifest_history(path) if i.get("id") != invocation["id"]]
     manifest = {
         "preset": asdict(preset),
         "config": preset.config.to_dict(),
         "config_digest": preset.config.digest(),
         "config_hashes": {
-            row_path(out, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)
+            row_path(path.parent, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)
         },
         "versions": package_versions(),
         "runs": len(rows),
@@ -790,11 +808,9 @@ def run_sweep(
             "processor": platform.processor(),
             "cpus": os.cpu_count(),
         },
-        "invocations": _manifest_history(path)
-        + [invocation],  # every start of this sweep, the first one did the work
+        "invocations": history + [invocation],
     }
     write_json_atomic(path, manifest)
-    return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
 
 
 def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
