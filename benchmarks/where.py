@@ -117,7 +117,6 @@ def main():
         for count in (5, 10, 20):
             milliseconds = time_where(count, args.repeats, rng)
             print(f"  {count:2d} masks: {milliseconds:6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)")
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     pipeline_rate, bare_rate = time_encoding(args.frames, 8)
     print(f"slot encoding, EfficientNet-Lite0, {args.frames} frames x 8 slots:")
     print(

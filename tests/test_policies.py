@@ -415,7 +415,7 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
     assert _rows_of(victim) == expected and len(expected) == 4
     # The killed invocation stays on record, unfinished; the one that resumed it says what it did.
     killed, resumed = json.loads((victim / "manifest.json").read_text())["invocations"]
-    assert killed["finished"] is None and killed["to_run"] == 4 and killed["sweep_s"] is None
+    assert killed["finished"] is None and killed["to_run"] == 4 and killed["ran"] is None
     assert resumed["finished"] is not None and resumed["ran"] + resumed["read_back"] == 4
 
 

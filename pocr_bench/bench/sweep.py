@@ -717,10 +717,10 @@ def run_sweep(
         get_method(name)
     out = Path(out)
     pending, rows = [], []
-    for job in jobs_of(preset):
-        row = finished_row(
-            row_path(out, job), config_hash(preset.config, job), get_method(job.method), weights_dir
-        )
+    # Hashing reads every task's definition: once per sweep, for the rows and the manifest.
+    hashes = {job: config_hash(preset.config, job) for job in jobs_of(preset)}
+    for job, digest in hashes.items():
+        row = finished_row(row_path(out, job), digest, get_method(job.method), weights_dir)
         if row is not None:
             rows.append(row)
         else:
@@ -744,14 +744,14 @@ def run_sweep(
         "finished": None,  # stays None for an invocation that was stopped
         "sweep_s": None,
         "to_run": len(pending),
-        "ran": 0,
+        "ran": None,  # known when it finishes; a stopped one's finished rows are in rows/
         "read_back": len(rows),
         "executor": executor,
         "workers": workers,
         "commit": git_commit(),
     }
     if pending:  # on record from its start: a sweep stopped halfway stays listed
-        _write_manifest(out / "manifest.json", preset, rows, invocation)
+        _write_manifest(out / "manifest.json", preset, hashes, rows, invocation)
     # Demos first, once per task, so parallel workers never collect the same file twice.
     for task in tqdm(
         sorted({args[1].task for args in pending}), desc="stage 1/2: demos", unit="task", disable=not progress
@@ -776,11 +776,11 @@ def run_sweep(
         sweep_s=round(time.perf_counter() - start, 1),
         ran=len(pending),
     )
-    _write_manifest(out / "manifest.json", preset, rows, invocation)
+    _write_manifest(out / "manifest.json", preset, hashes, rows, invocation)
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
 
 
-def _write_manifest(path: Path, preset: Preset, rows: list[dict], invocation: dict) -> None:
+def _write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], invocation: dict) -> None:
     """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
     checkpoints, and every invocation so far, this one (by its id) in its latest state."""
     from ..io import package_versions, write_json_atomic
@@ -794,9 +794,7 @@ def _write_manifest(path: Path, preset: Preset, rows: list[dict], invocation: di
         "preset": asdict(preset),
         "config": preset.config.to_dict(),
         "config_digest": preset.config.digest(),
-        "config_hashes": {
-            row_path(path.parent, job).stem: config_hash(preset.config, job) for job in jobs_of(preset)
-        },
+        "config_hashes": {row_path(path.parent, job).stem: digest for job, digest in hashes.items()},
         "versions": package_versions(),
         "runs": len(rows),
         "stage_s_summed_over_runs": stages,
