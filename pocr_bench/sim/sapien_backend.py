@@ -42,7 +42,7 @@ ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE = 4.0e4, 400.0, 200.0
 FINGER_STIFFNESS, FINGER_DAMPING = 2000.0, 20.0
 IK_ITERATIONS = 20
 IK_DAMPING = 0.05
-IK_REST_GAIN = 0.5  # per solve, in the null space only: never trades off reaching the target
+IK_REST_GAIN = 0.2  # per iteration, in the exact null space: never moves the hand (to first order)
 IK_TOLERANCE_M, IK_TOLERANCE_RAD = 1e-4, 1e-3
 CONTACT_IMPULSE = 1e-3 / 240  # PyBullet's 1 mN normal-force threshold over one step
 SOLVER_ITERATIONS = 40
@@ -315,19 +315,21 @@ class SapienBackend(SapienObjects, Backend):
         return compose(hand.p, xyzw(hand.q), GRASP_OFFSET, (0, 0, 0, 1))
 
     def inverse_kinematics(self, pos, quat):
-        """Damped least squares from the current joints on SAPIEN's Pinocchio model of the arm;
-        the first step also pulls towards the home posture in the null space (as PyBullet's
+        """Damped least squares from the current joints on SAPIEN's Pinocchio model of the arm,
+        with a pull towards the home posture in the null space at every iteration (as PyBullet's
         solver's rest pose).
 
-        Why the pull comes once: in every iteration it held the hand 0.5 mm off the target (its
-        second-order effect), so 83 % of solves ran all 20 iterations; pulled once, they
-        converge in about 2. The rotations are plain quaternion arithmetic: scipy's Rotation
-        objects cost more than the rest of an iteration."""
+        Why the projector is the exact one, ``I - pinv(J) J``, and not the damped inverse's:
+        the damped projector leaks the pull into the hand's motion, so pulled at every iteration
+        it held the hand 0.5 mm off the target and 83 % of solves ran all 20 iterations; pulled
+        only once, the arm's posture drifted from PyBullet's over an episode (a watering can
+        poured 35-82 degrees apart). The rotations are plain quaternion arithmetic: scipy's
+        Rotation objects cost more than the rest of an iteration."""
         hand_pos, hand_quat = compose(pos, quat, [-v for v in GRASP_OFFSET], (0, 0, 0, 1))
         q = np.asarray(self.robot.get_qpos(), dtype=np.float64)
         lower, upper = self._lower[:ARM_JOINTS], self._upper[:ARM_JOINTS]
         damping = IK_DAMPING**2 * np.eye(6)
-        for iteration in range(IK_ITERATIONS):
+        for _ in range(IK_ITERATIONS):
             self._pinocchio.compute_forward_kinematics(q)
             hand = self._pinocchio.get_link_pose(self._hand_index)
             current = xyzw(hand.q)
@@ -339,11 +341,9 @@ class SapienBackend(SapienObjects, Backend):
             local = self._pinocchio.compute_single_link_local_jacobian(q, self._hand_index)[:, :ARM_JOINTS]
             matrix = quat_to_matrix(current)
             jacobian = np.vstack([matrix @ local[:3], matrix @ local[3:]])
-            inverse = jacobian.T @ np.linalg.inv(jacobian @ jacobian.T + damping)
-            step = inverse @ error
-            if iteration == 0:
-                null_space = np.eye(ARM_JOINTS) - inverse @ jacobian
-                step += null_space @ (IK_REST_GAIN * (HOME_ARM - q[:ARM_JOINTS]))
+            step = jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping, error)
+            null_space = np.eye(ARM_JOINTS) - np.linalg.pinv(jacobian) @ jacobian
+            step += null_space @ (IK_REST_GAIN * (HOME_ARM - q[:ARM_JOINTS]))
             q[:ARM_JOINTS] = np.clip(q[:ARM_JOINTS] + step, lower, upper)
         return q[:ARM_JOINTS].copy()
 
