@@ -26,7 +26,8 @@ from threadpoolctl import threadpool_limits
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.where.binding import SlotBinder, describe, roi_pool  # noqa: E402
-from pocr_bench.where.nms import greedy_nms  # noqa: E402
+from pocr_bench.where.kernels import compile_kernels  # noqa: E402
+from pocr_bench.where.nms import suppress  # noqa: E402
 from pocr_bench.where.screening import BackgroundModel  # noqa: E402
 
 
@@ -39,7 +40,11 @@ def random_masks(rng, count, size=128):
     return np.stack(masks)
 
 
-def time_where(count: int, repeats: int, rng) -> float:
+STAGES = ("screening", "NMS", "ROI pooling", "binding")
+
+
+def time_where(count: int, repeats: int, rng) -> dict[str, float]:
+    """Median milliseconds per frame of each stage and of the whole (``total``)."""
     channels, cells = 40, 28
     centroids = rng.normal(size=(4, channels)).astype(np.float32)
     model = BackgroundModel(
@@ -49,16 +54,21 @@ def time_where(count: int, repeats: int, rng) -> float:
     masks = random_masks(rng, count)
     binder = SlotBinder(roi_pool(features, masks[:10]), num_slots=10)
     previous = None
-    times = []
+    times = {stage: [] for stage in STAGES + ("total",)}
     for _ in range(repeats):
-        start = time.perf_counter()
+        marks = [time.perf_counter()]
         background = model.background_masks(features[None], (128, 128))[0]
-        kept = greedy_nms(masks, background, 0.3, 0.5, 8)
-        candidates = masks[kept]
-        pooled, mask_centroids = describe(features, candidates)
-        previous = binder.bind(candidates, pooled, previous, mask_centroids)
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+        marks.append(time.perf_counter())
+        nms = suppress(masks, background, 0.3, 0.5, 8)
+        marks.append(time.perf_counter())
+        pooled, mask_centroids = describe(features, masks, nms.boxes, nms.kept)
+        marks.append(time.perf_counter())
+        previous = binder.bind(masks, pooled, previous, mask_centroids, nms.kept)
+        marks.append(time.perf_counter())
+        for stage, start, end in zip(STAGES, marks, marks[1:]):
+            times[stage].append(end - start)
+        times["total"].append(marks[-1] - marks[0])
+    return {stage: 1000 * statistics.median(values) for stage, values in times.items()}
 
 
 def time_encoding(frames: int, slots: int) -> tuple[float, float]:
@@ -110,13 +120,17 @@ def main():
     parser.add_argument("--frames", type=int, default=16)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
+    compile_kernels()  # numba's compilation (or cache load) is not the pipeline's cost
     print("screening + NMS + ROI pooling + binding, per 128² frame (10 slots), BLAS on one thread:")
     # A run's workers limit BLAS to their thread count (compute.threads): on a busy machine its
     # threads otherwise wait on each other, and these small products take ten times as long.
     with threadpool_limits(1):
         for count in (5, 10, 20):
-            milliseconds = time_where(count, args.repeats, rng)
-            print(f"  {count:2d} masks: {milliseconds:6.3f} ms   (goal <= 0.5 ms at 20; paper 3.9 ms)")
+            medians = time_where(count, args.repeats, rng)
+            stages = ", ".join(f"{stage} {medians[stage]:.3f}" for stage in STAGES)
+            print(
+                f"  {count:2d} masks: {medians['total']:6.3f} ms   ({stages}; goal <= 0.5 ms at 20, paper 3.9 ms)"
+            )
     pipeline_rate, bare_rate = time_encoding(args.frames, 8)
     print(f"slot encoding, EfficientNet-Lite0, {args.frames} frames x 8 slots:")
     print(

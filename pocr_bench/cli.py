@@ -6,6 +6,7 @@ import argparse
 import json
 import os
 import sys
+import time
 
 from .errors import UsageError
 
@@ -613,12 +614,18 @@ def _cmd_view(args) -> int:
 
 def _cmd_setup(args) -> int:
     from .sim import vulkan
+    from .where import kernels
 
     if vulkan.vendor_driver_present():
         print("a GPU vendor's Vulkan driver is installed: SAPIEN renders with it")
     icd = vulkan.install_lavapipe(force=args.force)
     print(f"Mesa lavapipe (software Vulkan) ready for machines without a GPU: {icd}")
     print(f"ManiSkill asset folder: {vulkan.asset_dir()}")
+    start = time.perf_counter()
+    kernels.compile_kernels()
+    print(
+        f"where-pipeline kernels compiled or loaded from numba's cache in {time.perf_counter() - start:.1f} s"
+    )
     return 0
 
 

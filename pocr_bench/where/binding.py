@@ -20,57 +20,34 @@ from functools import lru_cache
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-
-@lru_cache(maxsize=16)
-def _area_matrix(size_in: int, size_out: int) -> np.ndarray:
-    """(size_out, size_in) weights averaging input pixels over each output cell's span."""
-    edges = np.linspace(0, size_in, size_out + 1)
-    pixels = np.arange(size_in)
-    overlap = np.clip(np.minimum(edges[1:, None], pixels + 1) - np.maximum(edges[:-1, None], pixels), 0, None)
-    return (overlap / overlap.sum(1, keepdims=True)).astype(np.float32)
+from . import kernels
 
 
-def describe(feature_map: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ROI-pooled descriptors (M, C) and normalised centroids (M, 2) of masks."""
+def describe(
+    feature_map: np.ndarray, masks: np.ndarray, boxes: np.ndarray | None = None, which=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """ROI-pooled descriptors (N, C) and normalised centroids (N, 2) of the (M, H, W) masks
+    ``which`` (indices, default all): the (C, h, w) features averaged inside each mask, each
+    cell weighted by how much of it the mask covers. ``boxes``: the (M, 4) masks' bounding
+    boxes when known (:func:`kernels.mask_statistics`). Indices rather than ``masks[which]``:
+    copying a frame's masks cost more than describing them."""
     channels, h, w = feature_map.shape
     count, height, width = masks.shape
-    if count == 0:
-        return np.zeros((0, channels), dtype=np.float32), np.zeros((0, 2), dtype=np.float32)
-    # One product gives, per mask row, its area-downsampled columns, its pixel count and its x
-    # moment; the rows are then downsampled by a second product. Only rows with pixels enter the
-    # first (a mask covers a few of the frame's rows; an empty row's results are zeros anyway).
-    which, rows = np.nonzero(masks.any(2))
-    per_row = np.zeros((count, height, w + 2), dtype=np.float32)
-    per_row[which, rows] = masks[which, rows].astype(np.float32) @ _row_reducer(width, w)
-    coverage = _area_matrix(height, h) @ per_row[:, :, :w]
-    weights = coverage.reshape(count, h * w)
-    for i in np.nonzero(weights.sum(1) <= 1e-6)[0]:  # an empty mask: take the cell at its centre
-        weights[i, (h // 2) * w + w // 2] = 1.0
-    weights /= weights.sum(1, keepdims=True)
-    row_counts = per_row[:, :, w + 1]
-    area = row_counts.sum(1)
-    moments = np.stack([per_row[:, :, w].sum(1), row_counts @ _pixel_axis(height)], axis=1)
-    mask_centroids = np.where(area[:, None] > 0, moments / np.maximum(area, 1)[:, None], 0.5)
-    return weights @ feature_map.reshape(channels, -1).T, mask_centroids.astype(np.float32)
+    if boxes is None:
+        boxes = kernels.mask_statistics(masks)[2]
+    return kernels.pool_inside(
+        kernels.as_bytes(masks),
+        np.arange(count) if which is None else np.asarray(which, dtype=np.int64),
+        boxes,
+        feature_map.astype(np.float32, copy=False),  # any memory layout (the encoders give channels-last)
+        *kernels.area_taps(height, h),
+        *kernels.cell_shares(width, w),
+    )
 
 
 def roi_pool(feature_map: np.ndarray, masks: np.ndarray) -> np.ndarray:
     """(C, h, w) features averaged inside each (H, W) mask, weighted by pixel coverage: (M, C)."""
     return describe(feature_map, masks)[0]
-
-
-@lru_cache(maxsize=16)
-def _row_reducer(width: int, cells: int) -> np.ndarray:
-    """(width, cells + 2): area weights onto ``cells`` columns, then x centres, then ones."""
-    return np.concatenate(
-        [_area_matrix(width, cells).T, _pixel_axis(width)[:, None], np.ones((width, 1), np.float32)], axis=1
-    )
-
-
-@lru_cache(maxsize=16)
-def _pixel_axis(size: int) -> np.ndarray:
-    """Normalised centres of ``size`` pixels along one axis."""
-    return ((np.arange(size, dtype=np.float32) + 0.5) / size).astype(np.float32)
 
 
 @lru_cache(maxsize=16)
@@ -128,22 +105,27 @@ class SlotBinder:
         self.num_slots = num_slots
         self.position_weight = position_weight
         self.max_cost = max_cost
+        self._no_features = np.zeros_like(self.reference)
+        self._no_centroids = np.zeros((num_slots, 2), dtype=np.float32)
+        self._unseen = np.zeros(num_slots, dtype=bool)
+
+    def _last_seen(self, previous: Binding | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each slot's descriptor, centroid and whether it was seen, as of the previous frame."""
+        if previous is None:  # an episode's first frame: appearance alone, against the references
+            return self._no_features, self._no_centroids, self._unseen
+        return previous.features, previous.centroids, previous.seen
 
     def cost_matrix(
         self, features: np.ndarray, candidate_centroids: np.ndarray, previous: Binding | None = None
     ) -> np.ndarray:
-        candidates = _unit(np.asarray(features, dtype=np.float32))
-        slots = self.reference.copy()
-        tracked = np.zeros(self.num_slots, dtype=bool)
-        if previous is not None:
-            tracked = previous.seen
-            slots[tracked] = _unit(previous.features[tracked])
-        cost = 1.0 - slots @ candidates.T
-        if previous is not None and self.position_weight:
-            distance = np.linalg.norm(previous.centroids[:, None] - candidate_centroids[None], axis=-1)
-            cost[tracked] += self.position_weight * distance[tracked]
-        cost[~(self.has_reference | tracked)] = np.inf
-        return cost
+        return kernels.binding_costs(
+            self.reference,
+            self.has_reference,
+            *self._last_seen(previous),
+            np.ascontiguousarray(features, dtype=np.float32),
+            np.ascontiguousarray(candidate_centroids, dtype=np.float32),
+            float(self.position_weight),
+        )
 
     def bind(
         self,
@@ -151,36 +133,33 @@ class SlotBinder:
         features: np.ndarray,
         previous: Binding | None = None,
         candidate_centroids: np.ndarray | None = None,
+        candidates=None,
     ) -> Binding:
-        shape = masks.shape[1:]
+        """Match the candidates, ``masks[candidates]`` (default all) described by ``features``
+        and ``candidate_centroids``, to the slots; ``assignment`` indexes the candidates."""
+        candidates = np.arange(len(masks)) if candidates is None else np.asarray(candidates, dtype=np.int64)
         if candidate_centroids is None:
-            candidate_centroids = centroids(masks)
-        cost = (
-            self.cost_matrix(features, candidate_centroids, previous)
-            if len(masks)
-            else np.zeros((self.num_slots, 0), np.float32)
-        )
-        assignment = np.full(self.num_slots, -1)
-        usable = np.nonzero(np.isfinite(cost).any(1))[0]
-        if cost.size and len(usable):
+            candidate_centroids = centroids(masks[candidates])
+        features = np.ascontiguousarray(features, dtype=np.float32)
+        candidate_centroids = np.ascontiguousarray(candidate_centroids, dtype=np.float32)
+        cost = self.cost_matrix(features, candidate_centroids, previous)
+        rows = cols = np.zeros(0, np.int64)
+        usable = np.flatnonzero(np.isfinite(cost).any(1))
+        if len(usable):
             rows, cols = linear_sum_assignment(cost[usable])
-            for r, c in zip(usable[rows], cols):
-                if cost[r, c] <= self.max_cost:
-                    assignment[r] = c
-        valid = assignment >= 0
-        slot_masks = np.zeros((self.num_slots,) + shape, dtype=bool)
-        slot_masks[valid] = masks[assignment[valid]]
-        # Each slot remembers its object as last seen, so an unmatched slot keeps its memory.
-        slot_features = previous.features.copy() if previous is not None else np.zeros_like(self.reference)
-        slot_centroids = (
-            previous.centroids.copy()
-            if previous is not None
-            else np.zeros((self.num_slots, 2), dtype=np.float32)
+            rows = usable[rows]
+        slot_bytes, valid, assignment, slot_features, slot_centroids, seen = kernels.assemble_binding(
+            kernels.as_bytes(masks),
+            candidates,
+            rows,
+            cols,
+            cost,
+            self.max_cost,
+            features,
+            candidate_centroids,
+            *self._last_seen(previous),
         )
-        seen = previous.seen | valid if previous is not None else valid.copy()
-        slot_features[valid] = np.asarray(features, dtype=np.float32)[assignment[valid]]
-        slot_centroids[valid] = candidate_centroids[assignment[valid]]
-        return Binding(slot_masks, valid, assignment, cost, slot_features, slot_centroids, seen)
+        return Binding(slot_bytes.view(bool), valid, assignment, cost, slot_features, slot_centroids, seen)
 
 
 def location_features(masks: np.ndarray, valid: np.ndarray, kind: str) -> np.ndarray:

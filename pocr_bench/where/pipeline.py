@@ -79,8 +79,8 @@ class WherePipeline:
         reference = self._candidates(reference_rgb, reference_seg)
         # A slot is only ever bound if it has a reference mask, so slots beyond the reference
         # frame's masks would stay empty in every frame: they are left out (k <= num_slots).
-        self.num_slots = min(config.num_slots, max(1, len(reference["masks"])))
-        self.reference_masks = reference["masks"][: self.num_slots]
+        self.num_slots = min(config.num_slots, max(1, len(reference["kept"])))
+        self.reference_masks = reference["proposals"][reference["kept"][: self.num_slots]]
         self.reference_seg = reference_seg  # what the reference slots show, for failure attribution
         self.binder = SlotBinder(
             reference["features"][: self.num_slots], self.num_slots, config.position_weight
@@ -112,18 +112,16 @@ class WherePipeline:
             c.max_background_overlap if c.screens else 1.0,
             c.min_area,
         )
-        kept = nms.kept
+        kept = np.asarray(nms.kept, dtype=np.int64)
         seconds["screen_nms"] = time.perf_counter() - start
-        masks = proposals[kept]
         start = time.perf_counter()
-        pooled, mask_centroids = describe(features, masks)
+        pooled, mask_centroids = describe(features, proposals, nms.boxes, kept)
         seconds["roi_pool"] = time.perf_counter() - start
         return {
             "proposals": proposals,
             "background": background,
             "nms": nms,
             "kept": kept,
-            "masks": masks,
             "features": pooled,
             "centroids": mask_centroids,
             "seconds": seconds,
@@ -135,7 +133,9 @@ class WherePipeline:
         """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
         found = self._candidates(rgb, seg, features)
         start = time.perf_counter()
-        binding = self.binder.bind(found["masks"], found["features"], self.previous, found["centroids"])
+        binding = self.binder.bind(
+            found["proposals"], found["features"], self.previous, found["centroids"], found["kept"]
+        )
         self.previous = binding
         found["seconds"]["binding"] = time.perf_counter() - start
         nms = found["nms"]

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from ..io import atomic_path
+from . import kernels
 
 Featurizer = Callable[[np.ndarray], np.ndarray]  # (N, H, W, 3) uint8 -> (N, C, h, w) float32
 
@@ -55,20 +56,19 @@ class BackgroundModel:
     fit_seconds: float = 0.0
     inertias: dict = field(default_factory=dict)
 
-    def background_cells(self, features: np.ndarray) -> np.ndarray:
-        """(N, C, h, w) features -> (N, h, w) bool, True where the nearest cluster is background."""
+    def background_masks(self, features: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """(N, C, h, w) features -> (N, H, W) bool: the cells whose nearest cluster is background,
+        resized bilinearly to the frame and kept above one half."""
         n, c, h, w = features.shape
         # The nearest centroid by cosine: dividing a location's scores by its descriptor's norm
         # does not change their order, so the descriptors are not normalised.
         locations = features.reshape(n, c, h * w).transpose(1, 0, 2).reshape(c, n * h * w)
-        nearest = np.argmax(self.centroids @ locations, axis=0)
-        return ~self.foreground[nearest].reshape(n, h, w)
-
-    def background_masks(self, features: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        cells = self.background_cells(features).astype(np.float32)
-        return np.stack(
-            [cv2.resize(c, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR) > 0.5 for c in cells]
-        )
+        cells = kernels.nearest_is_background(self.centroids @ locations, self.foreground).reshape(n, h, w)
+        masks = np.empty((n,) + tuple(shape), dtype=bool)
+        for frame, frame_cells in enumerate(cells):
+            resized = cv2.resize(frame_cells, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
+            np.greater(resized, 0.5, out=masks[frame])
+        return masks
 
     def save(self, path: str | os.PathLike) -> None:
         with atomic_path(path, suffix=".npz") as staging:
