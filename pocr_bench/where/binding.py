@@ -40,7 +40,7 @@ def describe(
         np.arange(count) if which is None else np.asarray(which, dtype=np.int64),
         boxes,
         feature_map.astype(np.float32, copy=False),  # any memory layout (the encoders give channels-last)
-        *kernels.area_taps(height, h),
+        *kernels.cell_shares(height, h),
         *kernels.cell_shares(width, w),
     )
 

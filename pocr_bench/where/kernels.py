@@ -140,23 +140,33 @@ def _suppression(masks, background, max_mask_overlap, max_background_overlap, mi
 
 
 @numba.njit(cache=True, nogil=True)
+def _cells_meeting(spans: np.ndarray, start: int, end: int) -> tuple[int, int]:
+    """The first and last cells whose pixel spans meet pixels [start, end)."""
+    first = 0
+    while spans[first, 1] <= start:
+        first += 1
+    last = len(spans) - 1
+    while spans[last, 0] >= end:
+        last -= 1
+    return first, last
+
+
+@numba.njit(cache=True, nogil=True)
 def pool_inside(
     masks: np.ndarray,
     which: np.ndarray,
     boxes: np.ndarray,
     feature_map: np.ndarray,
-    row_cells: np.ndarray,
-    row_weights: np.ndarray,
+    row_shares: np.ndarray,
+    row_spans: np.ndarray,
     column_shares: np.ndarray,
     column_spans: np.ndarray,
 ):
     """Each of ``masks[which]``'s descriptors: the (C, h, w) feature map averaged over the
     cells the mask covers, each cell weighted by the share of its area the mask's pixels fill;
-    and the mask's normalised (x, y) centroid. ``row_cells[y]``, ``row_weights[y]`` list the
-    cells pixel row y overlaps and by how much of each cell's height; ``column_shares[j, x]``
-    is how much of cell column j's width pixel column x covers, nonzero for x in
-    ``column_spans[j]`` (see :func:`area_taps`, :func:`cell_shares`). A mask with no pixels
-    takes the centre cell and centroid (0.5, 0.5)."""
+    and the mask's normalised (x, y) centroid. ``row_shares[i, y]`` is how much of cell row i's
+    height pixel row y covers, nonzero for y in ``row_spans[i]`` (likewise for columns; see
+    :func:`cell_shares`). A mask with no pixels takes the centre cell and centroid (0.5, 0.5)."""
     height, width = masks.shape[1:]
     channels, cells_down, cells_across = feature_map.shape
     count = len(which)
@@ -170,15 +180,8 @@ def pool_inside(
         if bottom <= top:
             pooled[out] = feature_map[:, cells_down // 2, cells_across // 2]
             continue
-        # The cells this box can touch: the first and last taps of its edge rows, and the
-        # column cells whose spans meet [left, right).
-        first_row, last_row = row_cells[top, 0], row_cells[bottom - 1, row_cells.shape[1] - 1]
-        first_column = 0
-        while column_spans[first_column, 1] <= left:
-            first_column += 1
-        last_column = cells_across - 1
-        while column_spans[last_column, 0] >= right:
-            last_column -= 1
+        first_row, last_row = _cells_meeting(row_spans, top, bottom)
+        first_column, last_column = _cells_meeting(column_spans, left, right)
         # Plain loops throughout: numba's slice assignment and reductions are several times slower.
         for i in range(first_row, last_row + 1):
             for j in range(first_column, last_column + 1):
@@ -205,10 +208,11 @@ def pool_inside(
                 for x in range(max(left, column_spans[j, 0]), min(right, column_spans[j, 1])):
                     share += row[x] * column_shares[j, x]
                 row_cover[j] = share
-            for tap in range(row_cells.shape[1]):
-                cell, weight = row_cells[y, tap], row_weights[y, tap]
-                for j in range(first_column, last_column + 1):
-                    coverage[cell, j] += weight * row_cover[j]
+            for i in range(first_row, last_row + 1):
+                weight = row_shares[i, y]
+                if weight > 0:
+                    for j in range(first_column, last_column + 1):
+                        coverage[i, j] += weight * row_cover[j]
         total = 0.0
         for i in range(first_row, last_row + 1):
             for j in range(first_column, last_column + 1):
@@ -323,39 +327,17 @@ def nearest_is_background(scores: np.ndarray, foreground: np.ndarray) -> np.ndar
 
 @lru_cache(maxsize=16)
 def cell_shares(size_in: int, size_out: int) -> tuple[np.ndarray, np.ndarray]:
-    """(size_out, size_in) how much of each cell's span each pixel covers, and each cell's
-    pixels as [first, end): an area-averaging resize's matrix and where it is nonzero."""
-    cells, weights = area_taps(size_in, size_out)
-    shares = np.zeros((size_out, size_in))
-    for tap in range(cells.shape[1]):
-        np.add.at(shares, (cells[:, tap], np.arange(size_in)), weights[:, tap])
+    """(size_out, size_in) how much of each cell's span each pixel covers (an area-averaging
+    resize's matrix), and each cell's pixels as [first, end), where that matrix is nonzero."""
+    edges = np.linspace(0, size_in, size_out + 1)
+    pixels = np.arange(size_in)
+    overlap = np.clip(np.minimum(edges[1:, None], pixels + 1) - np.maximum(edges[:-1, None], pixels), 0, None)
+    shares = overlap / overlap.sum(1, keepdims=True)
     touched = shares > 0
     spans = np.stack([touched.argmax(1), size_in - touched[:, ::-1].argmax(1)], axis=1).astype(np.int64)
     shares.setflags(write=False)
     spans.setflags(write=False)
     return shares, spans
-
-
-@lru_cache(maxsize=16)
-def area_taps(size_in: int, size_out: int) -> tuple[np.ndarray, np.ndarray]:
-    """For each of ``size_in`` pixels along an axis, the ``size_out`` cells it overlaps (in
-    increasing order, padded by repeating the last) and the share of each cell's span it
-    covers: the nonzero entries of an area-averaging resize's columns."""
-    edges = np.linspace(0, size_in, size_out + 1)
-    pixels = np.arange(size_in)
-    overlap = np.clip(np.minimum(edges[1:, None], pixels + 1) - np.maximum(edges[:-1, None], pixels), 0, None)
-    shares = overlap / overlap.sum(1, keepdims=True)  # (size_out, size_in)
-    taps = int((shares > 0).sum(0).max())
-    cells = np.zeros((size_in, taps), np.int64)
-    weights = np.zeros((size_in, taps))
-    for pixel in range(size_in):
-        touched = np.nonzero(shares[:, pixel] > 0)[0]
-        cells[pixel, : len(touched)] = touched
-        cells[pixel, len(touched) :] = touched[-1]  # weight 0: adds nothing
-        weights[pixel, : len(touched)] = shares[touched, pixel]
-    cells.setflags(write=False)
-    weights.setflags(write=False)
-    return cells, weights
 
 
 def as_bytes(masks: np.ndarray) -> np.ndarray:
