@@ -1,6 +1,6 @@
 """Rollout speed: the harness's `evaluate()` against the bare loop of the same episodes.
 
-    python benchmarks/evaluate.py [--rollouts 6] [--methods state pocr/gt-effnet ...]
+    python benchmarks/evaluate.py [--rollouts 6] [--methods state pocr/gt-effnet ...] [--parallel 3]
 
 For one method of each kind (the ceiling, GT slots with a frozen embedding, a flat frozen
 feature, Scratch, VIMA's object crops) a policy is trained for a few steps on `smoke` demos of
@@ -10,6 +10,10 @@ replays the very keyframe actions that policy took on the same seeds, with the s
 rendering and the representation of every observation (the where pipeline and the frozen
 encoder) but nothing else. Goal: harness >= 0.8x the bare loop's rollouts/s. One torch thread,
 as every run has; both loops measured side by side, twice in alternation (the best kept).
+
+A second table sets ``--parallel`` episodes side by side (`evaluation.parallel_episodes`: one
+env each, their frames encoded in one call) against one after another, and says whether the
+rollouts came out the same (their successes and their first keyframes' errors, to the bit).
 """
 
 from __future__ import annotations
@@ -35,8 +39,8 @@ METHODS = ["state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt"]
 TASK = "pick_up_cup"
 
 
-def trained(preset, name: str, out: Path):
-    """A policy of the method after a few gradient steps, its observer and a rollout env."""
+def trained(preset, name: str, out: Path, envs: int):
+    """A policy of the method after a few gradient steps, its observer and ``envs`` rollout envs."""
     method = get_method(name)
     job = sweep.Job(TASK, name, 0, preset.config.data.demos)
     frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
@@ -53,26 +57,26 @@ def trained(preset, name: str, out: Path):
         frozen_dim=method.frozen_dim,
         pca_dims=config.what.pca_dims,
     )
-    budget = sweep.keyframe_budget(demos)
-    env = make_env(sweep.with_keyframe_budget(TASK, budget), image_size=config.data.image_size)
-    return policy.eval(), observer, env
+    task = sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
+    return policy.eval(), observer, [make_env(task, image_size=config.data.image_size) for _ in range(envs)]
 
 
-def harness_seconds(env, policy, observer, seeds) -> tuple[float, list]:
-    """Seconds of `evaluate()` over the seeds, and the actions the policy took, in order."""
+def harness_seconds(envs, policy, observer, seeds) -> tuple[float, list, list]:
+    """Seconds of `evaluate()` over the seeds in ``envs``, its outcomes (successes and first
+    keyframe errors), and (with one env) the actions the policy took, in order."""
     taken = []
     act = policy.act
 
-    def recording_act(inputs):
-        out = act(inputs)
+    def recording_act(inputs, state=None):
+        out, state = act(inputs, state)
         taken.append(decode_action(out.cpu().numpy()[0]))
-        return out
+        return out, state
 
     policy.act = recording_act
     try:
         start = time.perf_counter()
-        evaluate(env, policy, observer, seeds)
-        return time.perf_counter() - start, taken
+        result = evaluate(envs, policy, observer, seeds)
+        return time.perf_counter() - start, (result.successes, result.first_keyframe_errors), taken
     finally:
         policy.act = act
 
@@ -85,9 +89,10 @@ def bare_seconds(env, observer, seeds, actions) -> float:
     with torch.no_grad():
         for seed in seeds:
             obs, _ = env.reset(seed=seed)
-            observer.new_episode()
+            binding = None
             for step in range(env.task.max_keyframes):
-                observer(obs, step, env)
+                frames = observer([obs], [step], [env], [binding])[1]
+                binding = frames[0].binding if frames[0] is not None else None
                 obs, _, terminated, truncated, _ = env.step(queue.pop(0))
                 if terminated or truncated:
                     break
@@ -100,26 +105,37 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rollouts", type=int, default=6)
     parser.add_argument("--methods", nargs="+", default=METHODS)
+    parser.add_argument(
+        "--parallel", type=int, default=3, help="episodes stepped side by side in the second table"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     preset = sweep.resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
     out = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
     seeds = evaluation_seeds(args.rollouts)
+    one, side_by_side = {}, {}
     print(f"rollouts of {TASK}, {args.rollouts} seeds, 1 thread: harness evaluate() vs the bare loop")
     print(f"  {'method':16s} {'harness':>13s} {'bare':>13s} {'ratio':>6s}   (goal ratio >= 0.8)")
     for name in args.methods:
-        policy, observer, env = trained(preset, name, out)
-        harness = bare = float("inf")
-        for _ in range(2):
-            seconds, actions = harness_seconds(env, policy, observer, seeds)
+        policy, observer, envs = trained(preset, name, out, args.parallel)
+        harness = bare = parallel = float("inf")
+        for _ in range(2):  # alternating, the best of each kept
+            seconds, one[name], actions = harness_seconds(envs[:1], policy, observer, seeds)
             harness = min(harness, seconds)
-            bare = min(bare, bare_seconds(env, observer, seeds, actions))
-        steps = len(actions)
+            bare = min(bare, bare_seconds(envs[0], observer, seeds, actions))
+            seconds, side_by_side[name], _ = harness_seconds(envs, policy, observer, seeds)
+            parallel = min(parallel, seconds)
         print(
             f"  {name:16s} {len(seeds) / harness:7.2f} roll/s {len(seeds) / bare:7.2f} roll/s "
-            f"{bare / harness:6.2f}   ({steps} keyframe steps)"
+            f"{bare / harness:6.2f}   ({len(actions)} keyframe steps)"
         )
-        env.close()
+        side_by_side[name] = (harness / parallel, side_by_side[name] == one[name])
+        for env in envs:
+            env.close()
+    print(f"\n{args.parallel} episodes side by side (evaluation.parallel_episodes) vs one after another:")
+    print(f"  {'method':16s} {'speed ratio':>11s}   same outcomes (successes, first keyframes' errors)")
+    for name, (ratio, same) in side_by_side.items():
+        print(f"  {name:16s} {ratio:11.2f}   {'yes' if same else 'no'}")
 
 
 if __name__ == "__main__":

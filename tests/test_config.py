@@ -39,6 +39,7 @@ def test_overrides_reach_any_leaf_with_its_type():
         ("trian.steps=1", "unknown setting 'trian' in the run configuration"),
         ("train.steps=many", "train.steps=many: expected an int"),
         ("train.steps=0", "train.steps = 0: must be at least 1"),
+        ("evaluation.parallel_episodes=0", "evaluation.parallel_episodes = 0: must be at least 1"),
         ("train.learning_rate=nan", "expected a float"),
         ("train.learning_rate=-1", "must be a positive number"),
         ("policy.proprio=joints", "choose one of gripper, pose+gripper"),

@@ -62,7 +62,8 @@ def test_policy_shapes(kind):
         assert policy(batch).shape == (2, 6, ACTION_DIM)
     else:
         assert policy(batch).shape == (6, ACTION_DIM)
-    assert policy.act({k: v[:1] for k, v in _batch(examples, kind).items()}).shape == (1, ACTION_DIM)
+    actions, _ = policy.act({k: v[:1] for k, v in _batch(examples, kind).items()})
+    assert actions.shape == (1, ACTION_DIM)
 
 
 @pytest.mark.parametrize("kind", ["slot_attention", "vima"])
@@ -84,11 +85,14 @@ def test_recurrent_policy_steps_match_the_whole_sequence():
     policy = build_policy("rnn", _only(examples, "rnn")).eval()
     batch = {k: torch.from_numpy(examples[k])[None] for k in ("proprio", "slots")}  # one sequence of 6 steps
     whole = policy(batch)[0]
-    policy.reset()
-    stepped = torch.cat([policy.act({k: v[:, t] for k, v in batch.items()}) for t in range(6)])
-    torch.testing.assert_close(whole, stepped, atol=1e-5, rtol=1e-5)
-    policy.reset()
-    assert torch.allclose(policy.act({k: v[:, 0] for k, v in batch.items()}), whole[:1], atol=1e-5)
+    stepped, state = [], None
+    for t in range(6):
+        actions, state = policy.act({k: v[:, t] for k, v in batch.items()}, state)
+        stepped.append(actions)
+    torch.testing.assert_close(whole, torch.cat(stepped), atol=1e-5, rtol=1e-5)
+    first, _ = policy.act({k: v[:, 0] for k, v in batch.items()})  # no state: an episode's start
+    assert torch.allclose(first, whole[:1], atol=1e-5)
+    assert not torch.allclose(policy.act({k: v[:, 0] for k, v in batch.items()}, state)[0], first, atol=1e-3)
 
 
 def test_inputs_are_standardised_inside_the_policy():

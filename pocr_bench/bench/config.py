@@ -94,6 +94,11 @@ class EvaluationConfig:
     every: int = 500  # evaluate every this many gradient steps, and at the end
     episodes: int = 10  # rollouts of an intermediate evaluation
     final_episodes: int = 10  # rollouts of the last evaluation (the one the tables' CIs use)
+    # Rollouts stepped side by side, each in its own env, their frames encoded in one call per
+    # encoder (the slots of all of them together): on a GPU one large batch instead of many
+    # small ones. A batch of another size may round the encoders' sums differently, so the
+    # choice is hashed; on this project's CPU it buys no speed (see the README's "Rollouts").
+    parallel_episodes: int = field(default=1, metadata=ADDED_LATER)
 
 
 @dataclass(frozen=True)
@@ -141,6 +146,7 @@ POSITIVE = (
     "evaluation.every",
     "evaluation.episodes",
     "evaluation.final_episodes",
+    "evaluation.parallel_episodes",
     "compute.threads",
     "what.encoder_batch",
 )

@@ -68,13 +68,16 @@ def _config(
     scratch_width=32,
     device="cpu",
     what=WhatConfig(),
+    parallel_episodes=1,
 ) -> RunConfig:
     return RunConfig(
         data=DataConfig(demos=demos),
         train=TrainConfig(steps=steps),
         policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
         what=what,
-        evaluation=EvaluationConfig(every=every, episodes=episodes, final_episodes=final_episodes),
+        evaluation=EvaluationConfig(
+            every=every, episodes=episodes, final_episodes=final_episodes, parallel_episodes=parallel_episodes
+        ),
         compute=ComputeConfig(device=device),
     )
 
@@ -167,7 +170,8 @@ PRESETS = {
             "imagenet/rnn",
         ),
         (0, 1, 2),
-        _config(100, 250_000, 25_000, 100, 100, device="cuda"),
+        # On a GPU the encoders take 10 rollouts' slots in one batch, not 10 small ones.
+        _config(100, 250_000, 25_000, 100, 100, device="cuda", parallel_episodes=10),
         demo_counts=(10, 25, 50),
         demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"),
         demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
@@ -544,8 +548,11 @@ class _Evaluator:
         self.config, self.task, self.observer = config, job.task, observer
         self.record_dir, self.record_episodes = record_dir, record_episodes
         self.variant = generalisation_variant(task_label(job.task))
-        self.envs = {
-            name: make_env(with_keyframe_budget(name, keyframes), image_size=config.data.image_size)
+        self.envs = {  # task -> the envs its rollouts step side by side in
+            name: [
+                make_env(with_keyframe_budget(name, keyframes), image_size=config.data.image_size)
+                for _ in range(config.evaluation.parallel_episodes)
+            ]
             for name in [job.task] + ([self.variant] if self.variant else [])
         }
         every, steps = config.evaluation.every, config.train.steps
@@ -561,8 +568,8 @@ class _Evaluator:
         seeds = evaluation_seeds(evaluation.final_episodes if last else evaluation.episodes)
         record = self.record_dir if last else None
         success = 0.0
-        for name, env in self.envs.items():
-            result = evaluate(env, policy, self.observer, seeds, record, self.record_episodes)
+        for name, envs in self.envs.items():
+            result = evaluate(envs, policy, self.observer, seeds, record, self.record_episodes)
             if last:
                 self.final[name] = result
             if name == self.task:
@@ -572,8 +579,9 @@ class _Evaluator:
         return success
 
     def close(self) -> None:
-        for env in self.envs.values():
-            env.close()
+        for envs in self.envs.values():
+            for env in envs:
+                env.close()
 
 
 def _result_fields(method: Method, result, evaluator: _Evaluator, frames: int, timings: dict) -> dict:

@@ -140,11 +140,16 @@ def diagnose(
     variant = generalisation_variant(attrs["task"])
     tasks = [attrs["task"]] + ([variant] if variant else [])
     for name in tasks if rollouts else []:
-        env = make_env(
-            with_keyframe_budget(name, keyframe_budget(demos[:count])), image_size=int(attrs["image_size"])
-        )
-        outcome = evaluate(env, policy, observer, evaluation_seeds(rollouts))
-        env.close()
+        task = with_keyframe_budget(name, keyframe_budget(demos[:count]))
+        envs = [
+            make_env(task, image_size=int(attrs["image_size"]))
+            for _ in range(config.evaluation.parallel_episodes)
+        ]
+        try:
+            outcome = evaluate(envs, policy, observer, evaluation_seeds(rollouts))
+        finally:
+            for env in envs:
+                env.close()
         report[f"rollouts/{name}"] = {
             "success": outcome.success_rate,
             "episodes": rollouts,

@@ -25,12 +25,14 @@ def evaluation_seeds(count: int) -> list[int]:
 
 
 class Observer:
-    """Turns an observation into a method's policy input (a batch of one).
+    """Turns the observations of episodes stepped side by side into a method's policy inputs,
+    one row per episode.
 
-    Slot methods go through the task's fitted where + what pipeline with binding carried from
-    step to step; flat methods through their frozen encoder; Scratch sees the raw frame; the
-    ``state`` ceiling reads the poses of ``state_task``'s objects (the training task's, so
-    distractors added by a variant stay unseen) from the simulator.
+    Slot methods go through the task's fitted where + what pipeline, each episode's binding
+    carried from its previous step; flat methods through their frozen encoder; Scratch sees the
+    raw frame; the ``state`` ceiling reads the poses of ``state_task``'s objects (the training
+    task's, so distractors added by a variant stay unseen) from the simulator. The frames of all
+    the episodes are encoded together, in one call per encoder.
     """
 
     def __init__(
@@ -41,32 +43,34 @@ class Observer:
         self.method, self.representation, self.encoder = method, representation, encoder
         self.proprio_kind, self.state_task = proprio_kind, state_task
         self.headings = randomised_headings(state_task) if state_task is not None else ()
-        self.last_frame = None  # the where pipeline's decisions for the latest observation
 
-    def new_episode(self):
-        if self.representation is not None:
-            self.representation.new_episode()
-
-    def __call__(self, obs, keyframes_done: int, env=None) -> dict[str, np.ndarray]:
-        rgb = obs["rgb"][None]
+    def __call__(
+        self, observations: list[dict], keyframes_done: list[int], envs: list, bindings: list
+    ) -> tuple[dict[str, np.ndarray], list]:
+        """Observation i is of the episode in ``envs[i]``, which has reached ``keyframes_done[i]``
+        keyframes and bound its previous frame as ``bindings[i]`` (None at its start). Returns
+        the policy inputs, row i for episode i, and each frame's where decisions (None for
+        methods without slots)."""
+        rgb = np.stack([obs["rgb"] for obs in observations])
+        frames = [None] * len(observations)
         if self.method.representation == "state":
             from .inputs import state_features
 
+            names = self.state_task.object_names
             poses = np.stack(
-                [np.concatenate(env.get_object_pose(name)) for name in self.state_task.object_names]
+                [np.stack([np.concatenate(env.get_object_pose(name)) for name in names]) for env in envs]
             )
-            arrays = {"features": state_features(poses[None], self.headings)}
+            arrays = {"features": state_features(poses, self.headings)}
         elif self.method.representation == "slots":
-            slots = self.representation.step(obs["rgb"], obs["seg"])
-            self.last_frame = slots.pop("frame")
-            arrays = {key: value[None] for key, value in slots.items()}
+            seg = np.stack([obs["seg"] for obs in observations])
+            arrays, frames = self.representation.observe(rgb, seg, bindings)
         elif self.encoder is not None:
             arrays = {"features": self.encoder.encode(rgb).numpy()}
         else:
             arrays = {}
-        return policy_inputs(
-            self.method, arrays, rgb, obs["proprio"][None], np.array([keyframes_done]), self.proprio_kind
-        )
+        proprio = np.stack([obs["proprio"] for obs in observations])
+        inputs = policy_inputs(self.method, arrays, rgb, proprio, np.array(keyframes_done), self.proprio_kind)
+        return inputs, frames
 
 
 @dataclass
@@ -117,87 +121,138 @@ class SlotTruth:
         )
 
 
+@dataclass
+class _Episode:
+    """One rollout under way: its latest observation, and what it carries from step to step."""
+
+    index: int  # its seed's place among the evaluation's seeds
+    obs: dict
+    seen: dict  # the policy's actions, the expert's first action, each step's slot errors
+    recorder: object | None
+    binding: object | None = None  # the where pipeline's binding of the previous frame
+    policy_state: object | None = None  # a recurrent policy's memory
+    step: int = 0
+    success: bool = False
+
+
 @torch.no_grad()
 def evaluate(
-    env,
+    envs: list,
     policy,
     observer: Observer,
     seeds: list[int],
     record_dir: Path | None = None,
     record_episodes: int = 0,
 ) -> Evaluation:
-    """Roll the policy out once per seed; the first ``record_episodes`` rollouts are written as
-    rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`)."""
-    from .attribution import attribute_failure
+    """Roll the policy out once per seed, as many episodes at a time as there are ``envs`` (all
+    of one task): they step side by side, their observations are encoded together, and an env
+    whose episode ends takes the next seed. The first ``record_episodes`` seeds' rollouts are
+    written as rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`).
 
-    truth = SlotTruth.of(env, observer) if observer.method.representation == "slots" else None
-    result = Evaluation()
-    for episode, seed in enumerate(seeds):
-        recorder = None
-        if record_dir is not None and episode < record_episodes:
-            from ..viz.recorders import RolloutRecorder
-
-            path = record_dir / f"{env.task.name}-seed{seed}.rrd"
-            recorder = (
-                RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects)
-                if truth
-                else RolloutRecorder(path, env.objects, 0)
+    Each episode's actions depend on its seed only, except through the encoders' sums: a batch
+    of another size may round differently (hence ``evaluation.parallel_episodes`` in a run's
+    configuration). With one env the episodes run one after another.
+    """
+    truth = SlotTruth.of(envs[0], observer) if observer.method.representation == "slots" else None
+    device = next(policy.buffers()).device  # inputs go where the policy is
+    queue = list(enumerate(seeds))[::-1]
+    outcomes: dict[int, tuple] = {}  # seed index -> what the evaluation keeps of its rollout
+    running: dict[int, _Episode] = {}  # env index -> its episode
+    try:
+        while queue or running:
+            for lane in range(len(envs)):
+                if lane not in running and queue:
+                    running[lane] = _start(envs[lane], *queue.pop(), truth, record_dir, record_episodes)
+            lanes = sorted(running)
+            episodes = [running[lane] for lane in lanes]
+            inputs, frames = observer(
+                [e.obs for e in episodes],
+                [e.step for e in episodes],
+                [envs[lane] for lane in lanes],
+                [e.binding for e in episodes],
             )
-        try:
-            success, seen = _rollout(env, policy, observer, seed, truth, recorder)
-        except BaseException:
-            if recorder is not None:
-                recorder.discard()  # no half-written recording
-            raise
+            for row, (lane, episode, frame) in enumerate(zip(lanes, episodes, frames)):
+                mine = {
+                    key: torch.from_numpy(np.ascontiguousarray(value[row : row + 1])).to(device)
+                    for key, value in inputs.items()
+                }
+                actions, episode.policy_state = policy.act(mine, episode.policy_state)
+                if _advance(envs[lane], episode, decode_action(actions.cpu().numpy()[0]), frame, truth):
+                    outcomes[episode.index] = _finish(episode, envs[lane], truth)
+                    del running[lane]
+    except BaseException:
+        for episode in running.values():
+            if episode.recorder is not None:
+                episode.recorder.discard()  # no half-written recording
+        raise
+    result = Evaluation()
+    for index in range(len(seeds)):  # in seed order, however the episodes interleaved
+        success, first_keyframe_error, attribution, recording = outcomes[index]
         result.successes.append(success)
-        result.first_keyframe_errors.append(
-            float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3]))
-        )
-        attribution = None
-        if truth is not None and not success:
-            attribution = attribute_failure(seen["errors"], env.objects, seen["actions"], seen["expert"])
+        result.first_keyframe_errors.append(first_keyframe_error)
+        if attribution is not None:
             result.attributions.append(attribution)
-        if recorder is not None:
-            result.recordings.append(str(recorder.finish(success, attribution)))
+        if recording is not None:
+            result.recordings.append(recording)
     return result
 
 
-def _rollout(
-    env, policy, observer: Observer, seed: int, truth: SlotTruth | None = None, recorder=None
-) -> tuple[bool, dict[str, list]]:
-    """One episode; returns success and what the policy saw and did at every step (with
-    ``truth``, a slot method's: the slot errors of every step, classified once)."""
+def _start(env, index: int, seed: int, truth, record_dir, record_episodes: int) -> _Episode:
     from ..demos.expert import expert_actions
-    from ..where.metrics import slot_errors
 
-    obs, info = env.reset(seed=seed)
-    observer.new_episode()
-    policy.reset()
+    obs, _ = env.reset(seed=seed)
     # The expert's action exists for the first state only: after that the states differ.
     seen = {"errors": [], "actions": [], "expert": [expert_actions(env)[0]]}
-    device = next(policy.buffers()).device  # inputs go where the policy is
-    for step in range(env.task.max_keyframes):
-        inputs = {
-            key: torch.from_numpy(np.ascontiguousarray(value)).to(device)
-            for key, value in observer(obs, step, env).items()
-        }
-        action = decode_action(policy.act(inputs).cpu().numpy()[0])
-        frame = observer.last_frame if observer.method.representation == "slots" else None
-        errors = (
-            slot_errors(obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids)
-            if truth is not None
-            else None
+    recorder = None
+    if record_dir is not None and index < record_episodes:
+        from ..viz.recorders import RolloutRecorder
+
+        path = record_dir / f"{env.task.name}-seed{seed}.rrd"
+        recorder = (
+            RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects)
+            if truth
+            else RolloutRecorder(path, env.objects, 0)
         )
-        if errors is not None:
-            seen["errors"].append(errors)
-        seen["actions"].append(action)
-        if recorder is not None:
-            poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
-            expert = seen["expert"][step] if step < len(seen["expert"]) else None
-            recorder.log_step(
-                step, env.sim_steps / env.backend.sim_hz, obs, frame, action, expert, poses, errors
-            )
-        obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            break
-    return bool(info["success"]), seen
+    return _Episode(index, obs, seen, recorder)
+
+
+def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth | None) -> bool:
+    """Take the episode's next action (with ``truth``, a slot method's: its slot errors classified
+    once); True when the episode has ended."""
+    from ..where.metrics import slot_errors
+
+    errors = None
+    if truth is not None:
+        errors = slot_errors(episode.obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids)
+        episode.seen["errors"].append(errors)
+        episode.binding = frame.binding
+    episode.seen["actions"].append(action)
+    step = episode.step
+    if episode.recorder is not None:
+        poses = {name: np.concatenate(env.get_object_pose(name)) for name in env.task.object_names}
+        expert = episode.seen["expert"][step] if step < len(episode.seen["expert"]) else None
+        episode.recorder.log_step(
+            step, env.sim_steps / env.backend.sim_hz, episode.obs, frame, action, expert, poses, errors
+        )
+    episode.obs, _, terminated, truncated, info = env.step(action)
+    episode.step += 1
+    if terminated or truncated or episode.step == env.task.max_keyframes:
+        episode.success = bool(info["success"])
+        return True
+    return False
+
+
+def _finish(episode: _Episode, env, truth: SlotTruth | None) -> tuple:
+    """An ended rollout -> its success, its first keyframe's error (m, against the expert's), a
+    failed slot rollout's attribution, and its recording (finished with the outcome it shows)."""
+    from .attribution import attribute_failure
+
+    seen = episode.seen
+    attribution = None
+    if truth is not None and not episode.success:
+        attribution = attribute_failure(seen["errors"], env.objects, seen["actions"], seen["expert"])
+    recording = None
+    if episode.recorder is not None:
+        recording = str(episode.recorder.finish(episode.success, attribution))
+    first_keyframe_error = float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3]))
+    return episode.success, first_keyframe_error, attribution, recording

@@ -156,12 +156,11 @@ class Policy(nn.Module):
     def predict(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
         raise NotImplementedError
 
-    def reset(self) -> None:
-        """Start of an episode (recurrent policies forget their history)."""
-
-    def act(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
-        """One rollout step: a batch of one observation -> (1, ACTION_DIM)."""
-        return self(inputs)
+    def act(self, inputs: dict[str, torch.Tensor], state=None) -> tuple[torch.Tensor, object]:
+        """One rollout step: a batch of observations and the episodes' memory of their earlier
+        steps (None at their start) -> (B, ACTION_DIM) and the memory to pass with the next step.
+        The policy itself keeps nothing, so episodes stepped side by side can share it."""
+        return self(inputs), None
 
 
 @POLICIES.register("slot_mlp", inputs=("slots", "proprio"))
@@ -291,7 +290,7 @@ class VimaTokens(Policy):
 
 @POLICIES.register("rnn", inputs=("slots|features", "proprio"))
 class RecurrentPolicy(Policy):
-    """BC-RNN: inputs (B, T, ...) -> (B, T, ACTION_DIM); ``act`` carries the LSTM state across steps."""
+    """BC-RNN: inputs (B, T, ...) -> (B, T, ACTION_DIM); ``act`` passes the LSTM state from step to step."""
 
     recurrent = True
 
@@ -315,7 +314,6 @@ class RecurrentPolicy(Policy):
         self.encode = nn.Sequential(nn.Linear(width, embedding), nn.LeakyReLU())
         self.lstm = nn.LSTM(embedding, hidden, layers, batch_first=True)
         self.head = nn.Linear(hidden, ACTION_DIM)
-        self.state = None
 
     def predict(self, x, state=None):
         steps = torch.cat([x[k].flatten(2) for k in self.keys] + [x["proprio"]], dim=2)
@@ -325,13 +323,10 @@ class RecurrentPolicy(Policy):
     def forward(self, inputs):
         return self.predict(self.prepare(inputs))[0]
 
-    def reset(self) -> None:
-        self.state = None
-
-    def act(self, inputs):
+    def act(self, inputs, state=None):
         step = {k: v[:, None] for k, v in inputs.items()}
-        out, self.state = self.predict(self.prepare(step), self.state)
-        return out[:, -1]
+        out, state = self.predict(self.prepare(step), state)
+        return out[:, -1], state
 
 
 def build_policy(

@@ -375,14 +375,18 @@ class SlotRepresentation:
     ) -> dict[str, np.ndarray]:
         return encode_episode(self.pipeline, self.encoder, rgb, seg, location or self.location, self.view)
 
-    def new_episode(self) -> None:
-        self.pipeline.new_episode()
-
-    def step(self, rgb: np.ndarray, seg: np.ndarray | None) -> dict[str, np.ndarray]:
-        """One frame of the current episode (binding continues from the previous frame)."""
-        frame = self.pipeline(rgb, seg)
-        binding = frame.binding
-        arrays = slot_arrays(
-            self.encoder, rgb[None], binding.masks[None], binding.valid[None], self.location, self.view
-        )
-        return {key: value[0] for key, value in arrays.items()} | {"frame": frame}
+    def observe(
+        self, rgb: np.ndarray, seg: np.ndarray | None, previous: list
+    ) -> tuple[dict[str, np.ndarray], list]:
+        """The slots of N frames of N episodes stepped side by side: (N, H, W, 3) frames, their
+        segmentation, and each episode's previous binding (None at its start) -> the slot arrays
+        (leading N) and each frame's where decisions. The frames' dense features are computed in
+        one call and all their slots encoded in another, as training encodes an episode's frames."""
+        features = self.pipeline.featurize(rgb)
+        frames = [
+            self.pipeline.frame(rgb[i], None if seg is None else seg[i], previous[i], features[i])
+            for i in range(len(rgb))
+        ]
+        masks = np.stack([f.binding.masks for f in frames])
+        valid = np.stack([f.binding.valid for f in frames])
+        return slot_arrays(self.encoder, rgb, masks, valid, self.location, self.view), frames

@@ -131,12 +131,25 @@ class WherePipeline:
         self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None
     ) -> FrameSlots:
         """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
+        frame = self.frame(rgb, seg, self.previous, features)
+        self.previous = frame.binding
+        return frame
+
+    def frame(
+        self,
+        rgb: np.ndarray,
+        seg: np.ndarray | None,
+        previous: Binding | None,
+        features: np.ndarray | None = None,
+    ) -> FrameSlots:
+        """Slots for a frame whose episode's previous frame was bound as ``previous`` (None: the
+        episode's first frame); the pipeline itself is left as it was, so episodes stepped
+        side by side can share it."""
         found = self._candidates(rgb, seg, features)
         start = time.perf_counter()
         binding = self.binder.bind(
-            found["proposals"], found["features"], self.previous, found["centroids"], found["kept"]
+            found["proposals"], found["features"], previous, found["centroids"], found["kept"]
         )
-        self.previous = binding
         found["seconds"]["binding"] = time.perf_counter() - start
         nms = found["nms"]
         return FrameSlots(
