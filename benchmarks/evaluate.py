@@ -22,6 +22,7 @@ import argparse
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -33,7 +34,7 @@ from pocr_bench.bench import sweep  # noqa: E402
 from pocr_bench.bench.config import TrainConfig  # noqa: E402
 from pocr_bench.bench.methods import get_method  # noqa: E402
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds  # noqa: E402
-from pocr_bench.learn.train import decode_action, train  # noqa: E402
+from pocr_bench.learn.train import decode_action  # noqa: E402
 
 METHODS = ["state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt"]
 TASK = "pick_up_cup"
@@ -45,18 +46,7 @@ def trained(preset, name: str, out: Path, envs: int):
     job = sweep.Job(TASK, name, 0, preset.config.data.demos)
     frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
     config = preset.config
-    policy, _ = train(
-        method.policy,
-        frames.inputs,
-        frames.actions,
-        TrainConfig(steps=20),
-        0,
-        episodes=frames.episodes,
-        is_keyframe=frames.is_keyframe,
-        policy_config=config.policy,
-        frozen_dim=method.frozen_dim,
-        pca_dims=config.what.pca_dims,
-    )
+    policy, _ = frames.train(method, replace(config, train=TrainConfig(steps=20)), 0)
     task = sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
     return policy.eval(), observer, [make_env(task, image_size=config.data.image_size) for _ in range(envs)]
 

@@ -11,7 +11,6 @@ from pocr_bench.bench import sweep
 from pocr_bench.bench.config import TrainConfig
 from pocr_bench.bench.methods import get_method
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
-from pocr_bench.learn.train import train
 
 TASK = "pick_up_cup"
 
@@ -31,18 +30,7 @@ def _trained(smoke, method):
     job = sweep.Job(TASK, method.name, 0, preset.config.data.demos)
     frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
     torch.manual_seed(0)
-    policy, _ = train(
-        method.policy,
-        frames.inputs,
-        frames.actions,
-        TrainConfig(steps=40),
-        0,
-        episodes=frames.episodes,
-        is_keyframe=frames.is_keyframe,
-        policy_config=preset.config.policy,
-        frozen_dim=method.frozen_dim,
-        pca_dims=preset.config.what.pca_dims,
-    )
+    policy, _ = frames.train(method, dataclasses.replace(preset.config, train=TrainConfig(steps=40)), 0)
     return policy.eval(), observer, sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
 
 

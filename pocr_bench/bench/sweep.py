@@ -398,6 +398,28 @@ class TrainingFrames:
         )
         return cls(inputs, stored("actions"), episode[keep], is_keyframe)
 
+    def train(self, method: Method, config: RunConfig, seed: int, evaluate=None, every: int | None = None):
+        """``method``'s policy trained on these frames as ``config`` says, calling
+        ``evaluate(policy)`` every ``every`` steps (default: ``config.evaluation.every``);
+        returns the policy and its :class:`~pocr_bench.learn.train.TrainResult`."""
+        from ..learn.train import train
+
+        return train(
+            method.policy,
+            self.inputs,
+            self.actions,
+            config.train,
+            seed,
+            evaluate,
+            every or config.evaluation.every,
+            self.episodes,
+            self.is_keyframe,
+            config.policy,
+            method.frozen_dim,
+            config.what.pca_dims,
+            config.compute.device,
+        )
+
 
 def keyframe_budget(demos: list) -> int:
     """Rollout steps the longest demo needed: one per keyframe it reached, as discovered (the
@@ -446,7 +468,6 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     from threadpoolctl import threadpool_limits
 
     from ..io import write_json_atomic
-    from ..learn.train import train
 
     config, method = preset.config, get_method(job.method)
     row = _row_header(config, job, method)
@@ -469,21 +490,7 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         config, job, observer, keyframe_budget(demos[: job.demos]), record_dir, rerun_episodes
     )
     try:
-        _, result = train(
-            method.policy,
-            frames.inputs,
-            frames.actions,
-            config.train,
-            job.seed,
-            evaluator,
-            config.evaluation.every,
-            frames.episodes,
-            frames.is_keyframe,
-            config.policy,
-            method.frozen_dim,
-            config.what.pca_dims,
-            config.compute.device,
-        )
+        _, result = frames.train(method, config, job.seed, evaluator)
     finally:
         evaluator.close()
     timings["train_eval_s"] = result.seconds

@@ -59,7 +59,7 @@ def diagnose(
     from ..demos.reader import read_demos
     from ..task.spec import generalisation_variant
     from .evaluate import evaluate, evaluation_seeds
-    from .train import train, validation_loss
+    from .train import validation_loss
 
     method = get_method(method_name)
     if method.policy == "rnn":
@@ -105,21 +105,7 @@ def diagnose(
         )
         return 0.0
 
-    policy, result = train(
-        method.policy,
-        training.inputs,
-        training.actions,
-        config.train,
-        seed,
-        checkpoint,
-        every,
-        training.episodes,
-        training.is_keyframe,
-        config.policy,
-        method.frozen_dim,
-        config.what.pca_dims,
-        config.compute.device,
-    )
+    policy, result = training.train(method, config, seed, checkpoint, every)
     report = {
         "task": attrs["task"],
         "method": method.name,

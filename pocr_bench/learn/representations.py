@@ -334,8 +334,10 @@ class SlotRepresentation:
         weights_dir=None,
         digest: str | None = None,
         demos: tuple | None = None,
+        segmenter=None,
     ) -> "SlotRepresentation":
-        """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
+        """``demos``: ``read_demos(data_path)`` when the caller has already read the file;
+        ``segmenter``: one already built for ``config.where`` (default: built here)."""
         from ..assets import cache_dir
         from ..demos.reader import read_demos
         from ..io import file_digest
@@ -360,7 +362,7 @@ class SlotRepresentation:
             )[0]
         pipeline = WherePipeline(
             where,
-            make_segmenter(where, robot_id, weights_dir),
+            segmenter or make_segmenter(where, robot_id, weights_dir),
             featurize,
             background,
             demos[0].rgb[0],
