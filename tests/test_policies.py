@@ -245,6 +245,22 @@ def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
     assert _rows_of(tmp_path / "one") == two and len(two) == 3
 
 
+def test_rollouts_side_by_side_give_the_rows_of_one_after_another(smoke_run, tmp_path):
+    out, result, _ = smoke_run
+    assert result.returncode == 0, result.stderr
+    side = _run(tmp_path / "side", "--methods", "state", "--set", "evaluation.parallel_episodes=2")
+    assert side.returncode == 0, side.stderr
+    [row] = [json.loads(p.read_text()) for p in (tmp_path / "side" / "rows").glob("*.json")]
+    alone = json.loads((out / "rows" / "pick_up_cup__state__seed0__demos4.json").read_text())
+    assert row["config_hash"] != alone["config_hash"]  # the setting is hashed
+    # Everything the run measured is the same, to the bit (what differs: where, when and how it ran).
+    made_here = {"config", "config_hash", "versions", "commit", "timings", "recordings"}
+    assert {k: v for k, v in row.items() if k not in made_here} == {
+        k: v for k, v in alone.items() if k not in made_here
+    }
+    assert len(row["final_rollouts"]) == len(row["novel_final_rollouts"]) == 2
+
+
 def test_a_damaged_row_is_redone_with_a_warning(smoke_run, tmp_path):
     import shutil
 

@@ -555,10 +555,12 @@ class _Evaluator:
         self.config, self.task, self.observer = config, job.task, observer
         self.record_dir, self.record_episodes = record_dir, record_episodes
         self.variant = generalisation_variant(task_label(job.task))
-        self.envs = {  # task -> the envs its rollouts step side by side in
+        evaluation = config.evaluation
+        lanes = min(evaluation.parallel_episodes, max(evaluation.episodes, evaluation.final_episodes))
+        self.envs = {  # task -> the envs its rollouts step side by side in (no more than it has rollouts)
             name: [
                 make_env(with_keyframe_budget(name, keyframes), image_size=config.data.image_size)
-                for _ in range(config.evaluation.parallel_episodes)
+                for _ in range(lanes)
             ]
             for name in [job.task] + ([self.variant] if self.variant else [])
         }

@@ -129,7 +129,7 @@ def diagnose(
         task = with_keyframe_budget(name, keyframe_budget(demos[:count]))
         envs = [
             make_env(task, image_size=int(attrs["image_size"]))
-            for _ in range(config.evaluation.parallel_episodes)
+            for _ in range(min(config.evaluation.parallel_episodes, rollouts))
         ]
         try:
             outcome = evaluate(envs, policy, observer, evaluation_seeds(rollouts))
