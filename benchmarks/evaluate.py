@@ -103,23 +103,23 @@ def main():
     preset = sweep.resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
     out = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
     seeds = evaluation_seeds(args.rollouts)
-    one, side_by_side = {}, {}
+    side_by_side = {}  # method -> (speed ratio, same outcomes)
     print(f"rollouts of {TASK}, {args.rollouts} seeds, 1 thread: harness evaluate() vs the bare loop")
     print(f"  {'method':16s} {'harness':>13s} {'bare':>13s} {'ratio':>6s}   (goal ratio >= 0.8)")
     for name in args.methods:
         policy, observer, envs = trained(preset, name, out, args.parallel)
         harness = bare = parallel = float("inf")
         for _ in range(2):  # alternating, the best of each kept
-            seconds, one[name], actions = harness_seconds(envs[:1], policy, observer, seeds)
+            seconds, alone, actions = harness_seconds(envs[:1], policy, observer, seeds)
             harness = min(harness, seconds)
             bare = min(bare, bare_seconds(envs[0], observer, seeds, actions))
-            seconds, side_by_side[name], _ = harness_seconds(envs, policy, observer, seeds)
+            seconds, together, _ = harness_seconds(envs, policy, observer, seeds)
             parallel = min(parallel, seconds)
         print(
             f"  {name:16s} {len(seeds) / harness:7.2f} roll/s {len(seeds) / bare:7.2f} roll/s "
             f"{bare / harness:6.2f}   ({len(actions)} keyframe steps)"
         )
-        side_by_side[name] = (harness / parallel, side_by_side[name] == one[name])
+        side_by_side[name] = (harness / parallel, together == alone)
         for env in envs:
             env.close()
     print(f"\n{args.parallel} episodes side by side (evaluation.parallel_episodes) vs one after another:")

@@ -221,11 +221,12 @@ def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth
     once); True when the episode has ended."""
     from ..where.metrics import slot_errors
 
+    if frame is not None:  # a slot method's: the next frame is bound from this one
+        episode.binding = frame.binding
     errors = None
     if truth is not None:
         errors = slot_errors(episode.obs["seg"], frame.binding.masks, truth.slot_objects, truth.relevant_ids)
         episode.seen["errors"].append(errors)
-        episode.binding = frame.binding
     episode.seen["actions"].append(action)
     step = episode.step
     if episode.recorder is not None:
