@@ -90,7 +90,7 @@ def _pybullet_calls(env):
 
 def _sapien_calls(env):
     backend = env.backend
-    scene, camera = backend.scene, backend._camera(env.camera.image_size)
+    scene, camera = backend.scene, backend.render_camera(env.camera.image_size)
 
     def render():
         scene.update_render()
@@ -139,6 +139,10 @@ def main():
     )
     parser.add_argument("--image-size", type=int, default=128)
     args = parser.parse_args()
+    if args.backend_demos == 1 or args.backend_demos < 0:
+        parser.error("--backend-demos: 0 (skip) or at least 2 (the per-demo cost is the difference from 1)")
+    if args.repeats < 1 or args.demos < 0:
+        parser.error("--repeats must be at least 1 and --demos at least 0")
 
     print(f"task {args.task}, image {args.image_size}², median of {args.repeats} expert episodes:")
     print(f"{'backend':10s} {'bare ms':>9s} {'harness ms':>11s} {'bare/harness':>13s}   (goal >= 0.7)")

@@ -44,7 +44,7 @@ def trained(preset, name: str, out: Path, envs: int):
     """A policy of the method after a few gradient steps, its observer and ``envs`` rollout envs."""
     method = get_method(name)
     job = sweep.Job(TASK, name, 0, preset.config.data.demos)
-    frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
+    frames, observer, demos, _ = sweep.training_inputs(preset, job, method, out, None)
     config = preset.config
     policy, _ = frames.train(method, replace(config, train=TrainConfig(steps=20)), 0)
     task = sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
@@ -99,6 +99,8 @@ def main():
         "--parallel", type=int, default=3, help="episodes stepped side by side in the second table"
     )
     args = parser.parse_args()
+    if args.rollouts < 1 or args.parallel < 1:
+        parser.error("--rollouts and --parallel must be at least 1")
     torch.set_num_threads(1)
     preset = sweep.resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
     out = Path(tempfile.mkdtemp(prefix="pocr-bench-"))

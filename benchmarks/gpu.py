@@ -87,6 +87,10 @@ def main():
     parser.add_argument("--points-per-side", type=int, default=32)
     parser.add_argument("--episodes", type=int, default=10, help="frames whose slots share a pass in 3.")
     args = parser.parse_args()
+    if min(args.frames, args.points_per_side, args.episodes) < 1:
+        parser.error("--frames, --points-per-side and --episodes must be at least 1")
+    if not args.demos.is_file():
+        parser.error(f"{args.demos} is not a demo file: pass one `pocr-bench collect` wrote")
     device = torch.device(args.device)
     _, demos = read_demos(args.demos)
     stored = [(rgb, seg) for demo in demos for rgb, seg in zip(demo.rgb, demo.seg)]

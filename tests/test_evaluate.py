@@ -28,7 +28,7 @@ def _trained(smoke, method):
     """A policy of ``method`` after a few gradient steps, its observer, and the rollouts' task."""
     preset, out = smoke
     job = sweep.Job(TASK, method.name, 0, preset.config.data.demos)
-    frames, observer, demos, _ = sweep._training_inputs(preset, job, method, out, None)
+    frames, observer, demos, _ = sweep.training_inputs(preset, job, method, out, None)
     torch.manual_seed(0)
     policy, _ = frames.train(method, dataclasses.replace(preset.config, train=TrainConfig(steps=40)), 0)
     return policy.eval(), observer, sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))

@@ -484,7 +484,7 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     torch.set_num_threads(config.compute.threads)
     cv2.setNumThreads(config.compute.threads)
     threadpool_limits(config.compute.threads)
-    frames, observer, demos, timings = _training_inputs(preset, job, method, out, weights_dir)
+    frames, observer, demos, timings = training_inputs(preset, job, method, out, weights_dir)
     record_dir = out / "rerun" / row_path(out, job).stem if rerun_episodes else None
     evaluator = _Evaluator(
         config, job, observer, keyframe_budget(demos[: job.demos]), record_dir, rerun_episodes
@@ -517,7 +517,7 @@ def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
     }
 
 
-def _training_inputs(preset: Preset, job: Job, method: Method, out: Path, weights_dir):
+def training_inputs(preset: Preset, job: Job, method: Method, out: Path, weights_dir):
     """The run's demos (collected if missing, checked against the run), their representation
     (cached) and the training frames; with the online observer and the stages' timings."""
     from ..demos.reader import read_demos

@@ -357,7 +357,8 @@ class SapienBackend(SapienObjects, Backend):
             joint.set_drive_target(target)
 
     # ------------------------------------------------------------------------------- camera
-    def _camera(self, size: int):
+    def render_camera(self, size: int):
+        """The scene's camera component for ``size``² pictures (made on first use)."""
         if size not in self._cameras:
             sapien = self.sapien
             # The shader pack is global and ManiSkill switches it: ask for the one whose
@@ -376,7 +377,7 @@ class SapienBackend(SapienObjects, Backend):
         return self._cameras[size]
 
     def render(self, size: int | None = None):
-        camera = self._camera(size or self.camera.image_size)
+        camera = self.render_camera(size or self.camera.image_size)
         self.scene.update_render()
         camera.take_picture()
         rgb = (np.clip(camera.get_picture("Color")[:, :, :3], 0, 1) * 255 + 0.5).astype(np.uint8)
