@@ -140,6 +140,9 @@ def encoder_table(device, frames, episodes: int) -> None:
     rgb = np.stack([f[0] for f in frames])
     ids = [np.unique(seg)[1:] for _, seg in frames]  # every object but the background (id 0)
     k = min(len(i) for i in ids)
+    if k == 0:
+        print("3. slot encoding: a frame shows no object, not measured")
+        return
     masks = np.stack(
         [np.stack([seg == i for i in frame_ids[:k]]) for (_, seg), frame_ids in zip(frames, ids)]
     )

@@ -102,11 +102,13 @@ def test_a_failing_rollout_leaves_no_recording_of_any_episode_under_way(smoke, t
         raise RuntimeError("simulator lost")
 
     envs[1].step = failing_step
-    with pytest.raises(RuntimeError, match="simulator lost"):
-        evaluate(envs, policy, observer, evaluation_seeds(2), tmp_path, record_episodes=2)
+    try:
+        with pytest.raises(RuntimeError, match="simulator lost"):
+            evaluate(envs, policy, observer, evaluation_seeds(2), tmp_path, record_episodes=2)
+    finally:
+        for env in envs:
+            env.close()
     assert list(tmp_path.iterdir()) == []
-    for env in envs:
-        env.close()
 
 
 def test_side_by_side_frames_get_the_slots_each_gets_alone(smoke):

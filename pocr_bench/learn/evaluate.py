@@ -149,9 +149,10 @@ def evaluate(
     whose episode ends takes the next seed. The first ``record_episodes`` seeds' rollouts are
     written as rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`).
 
-    Each episode's actions depend on its seed only, except through the encoders' sums: a batch
-    of another size may round differently (hence ``evaluation.parallel_episodes`` in a run's
-    configuration). With one env the episodes run one after another.
+    Each episode's actions depend on its seed only, except through the encoders' sums (the
+    segmenter's dense features and the slot or frame embeddings): a batch of another size may
+    round them differently (hence ``evaluation.parallel_episodes`` in a run's configuration).
+    With one env the episodes run one after another.
     """
     truth = SlotTruth.of(envs[0], observer) if observer.method.representation == "slots" else None
     device = next(policy.buffers()).device  # inputs go where the policy is
