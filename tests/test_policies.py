@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -326,9 +327,34 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
     preset = PRESETS["smoke"]
     job = Job("pick_up_cup", "effnet", 0, 4)
     from pocr_bench.demos.keyframes import KEYFRAME_RULE
+    from pocr_bench.task.spec import task_digest
 
-    good = {"task": "pick_up_cup", "seed": 0, "image_size": 128, "keyframe_rule": KEYFRAME_RULE}
+    good = {
+        "task": "pick_up_cup",
+        "seed": 0,
+        "image_size": 128,
+        "keyframe_rule": KEYFRAME_RULE,
+        "task_digest": task_digest("pick_up_cup"),
+    }
     check_demo_file(good, 4, tmp_path / "d.h5", preset, job)
+    # Demos of the task before an edit of its file (or of a file that recorded no digest) are
+    # refused: the run's hash names the task as it is now, so old demos would train it silently.
+    edited = tmp_path / "tasks" / "pick_up_cup.toml"
+    edited.parent.mkdir()
+    edited.write_text(
+        (Path(__file__).parent.parent / "tasks" / "pick_up_cup.toml")
+        .read_text()
+        .replace("max_keyframes", "max_keyframes = 9\n#", 1)
+    )
+    assert task_digest(edited) != good["task_digest"]
+    for attrs in (
+        good | {"task_digest": task_digest(edited)},
+        {k: v for k, v in good.items() if k != "task_digest"},
+    ):
+        with pytest.raises(
+            UsageError, match="collected from .*version of task 'pick_up_cup'.*collect the demos again"
+        ):
+            check_demo_file(attrs, 4, tmp_path / "d.h5", preset, job)
     older = {k: v for k, v in good.items() if k != "keyframe_rule"}  # collected before the rule
     with pytest.raises(UsageError, match="keyframes found by the rule None.*delete the file"):
         check_demo_file(older, 4, tmp_path / "d.h5", preset, job)

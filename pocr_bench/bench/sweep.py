@@ -438,9 +438,10 @@ def with_keyframe_budget(task: str, steps: int):
 
 
 def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: Job) -> None:
-    """A reused demo file must be the one this configuration collects: same task, collection
-    seed, image size and keyframe rule, and at least as many demos as the run trains on."""
-    from ..demos.keyframes import check_keyframe_rule
+    """A reused demo file must be the one this configuration collects: same task (as its file
+    defines it now), collection seed, image size and keyframe rule, and at least as many demos as
+    the run trains on."""
+    from ..demos.keyframes import check_keyframe_rule, check_task_digest
 
     data = preset.config.data
     wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
@@ -457,6 +458,7 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
             "delete the file (it is collected again) or use another --out"
         )
     check_keyframe_rule(attrs, path)
+    check_task_digest(attrs, path, job.task)
 
 
 def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:

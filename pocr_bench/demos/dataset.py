@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import UsageError
 from ..io import atomic_path, package_versions, remove_stale_staging
+from ..task.spec import task_digest
 from .keyframes import KEYFRAME_RULE, discover_keyframes, next_keyframe_targets
 
 AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
@@ -135,6 +136,7 @@ def _file_attributes(env, backend: str, image_size: int, seed: int, attempts: in
     return {
         "total": frames,
         "task": env.task.name,
+        "task_digest": task_digest(env.task),
         "backend": backend,
         "image_size": image_size,
         "seed": seed,

@@ -120,6 +120,20 @@ def check_keyframe_rule(attrs: dict, path) -> None:
         )
 
 
+def check_task_digest(attrs: dict, path, task) -> None:
+    """A demo file must have been collected from the task as its file defines it now."""
+    from ..errors import UsageError
+    from ..task.spec import task_digest
+
+    if attrs.get("task_digest") != task_digest(task):
+        found = attrs.get("task_digest")
+        raise UsageError(
+            f"{path} was collected from {'another version of' if found else 'an unrecorded version of'} "
+            f"task {attrs.get('task')!r} (task digest {found!r}, the task file now gives "
+            f"{task_digest(task)!r}): delete the file and collect the demos again"
+        )
+
+
 def next_keyframe_targets(frames: np.ndarray, keyframes: list[int]) -> np.ndarray:
     """For each frame index, the first keyframe strictly after it (-1 if none)."""
     keys = np.asarray(keyframes)

@@ -55,7 +55,7 @@ def diagnose(
     from .. import make_env
     from ..bench.methods import get_method
     from ..bench.sweep import TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
-    from ..demos.keyframes import check_keyframe_rule
+    from ..demos.keyframes import check_keyframe_rule, check_task_digest
     from ..demos.reader import read_demos
     from ..task.spec import generalisation_variant
     from .evaluate import evaluate, evaluation_seeds
@@ -70,6 +70,7 @@ def diagnose(
     read = read_demos(data)
     attrs, demos = read
     check_keyframe_rule(attrs, data)
+    check_task_digest(attrs, data, attrs["task"])
     if len(demos) <= held_out:
         raise UsageError(f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on")
     count = min(config.data.demos, len(demos) - held_out)
