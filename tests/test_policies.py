@@ -533,6 +533,13 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     # The headline: final rollouts, mean ± s.e. over seeds with the bootstrap CI.
     assert "| pocr/gt-effnet " in headline and "30.0 ± 10.0 [" in headline
     assert "mean ± s.e. over 2 seeds [" in headline
+    # In Table II's shape: the task under its family, the mean over the tasks, the paper's number
+    # in parentheses in the cell of a row it reports (Scratch), and none where it has no row.
+    assert "multi-object: pick_up_cup" in headline and "mean over 1 tasks" in headline
+    (scratch,) = [line for line in headline.splitlines() if line.startswith("| scratch ")]
+    assert "(15.9)" in scratch
+    (pocr,) = [line for line in headline.splitlines() if line.startswith("| pocr/gt-effnet ")]
+    assert "(" not in pocr.replace("(paper", "")
     assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
     assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
     assert "skipped — weights missing: /w/liv/model.pt" in headline
@@ -844,3 +851,29 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
         del f["data"].attrs["keyframe_rule"]
     with pytest.raises(UsageError, match="keyframes found by the rule None.*collect the demos again"):
         diagnose(older, "state", config, held_out=1, rollouts=0, cache=tmp_path)
+
+
+@pytest.mark.parametrize("kind", ["scratch_flat", "vima"])
+def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bit_for_bit(kind):
+    """The BC loop converts and resizes a pixel policy's images once for the whole training set;
+    a batch drawn from that gives exactly what converting the batch's own images gives."""
+    from pocr_bench.bench.config import PolicyConfig
+    from pocr_bench.learn.policies import build_policy
+
+    rng = np.random.default_rng(0)
+    examples = {"proprio": rng.normal(size=(12, 2)).astype(np.float32)}
+    if kind == "scratch_flat":
+        examples["rgb"] = rng.integers(0, 256, (12, 128, 128, 3), dtype=np.uint8)
+    else:
+        examples["crops"] = rng.integers(0, 256, (12, 3, 32, 32, 3), dtype=np.uint8)
+        examples["crops"][:, 2] = 0  # an empty slot
+        examples["slots"] = rng.normal(size=(12, 3, 5)).astype(np.float32)
+    torch.manual_seed(0)
+    policy = build_policy(kind, examples, PolicyConfig(scratch_image_size=64, scratch_width=8))
+    tensors = {k: torch.from_numpy(v) for k, v in examples.items()}
+    prepared = policy.pixels(tensors)
+    rows = torch.tensor([7, 2, 2, 11])
+    with torch.no_grad():
+        once = policy.predict_pixels({k: v[rows] for k, v in prepared.items()})
+        per_batch = policy({k: v[rows] for k, v in tensors.items()})
+    assert torch.equal(once, per_batch)

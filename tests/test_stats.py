@@ -5,7 +5,7 @@ import pytest
 
 from pocr_bench.bench.claims import claims_markdown
 from pocr_bench.bench.claims import verdicts as claim_verdicts
-from pocr_bench.bench.stats import estimate, paired_difference
+from pocr_bench.bench.stats import estimate, paired_difference, pooled_estimate
 
 
 def test_estimate_is_the_mean_of_seed_means_with_its_standard_error():
@@ -90,3 +90,40 @@ def test_claim_verdicts_follow_the_interval():
         ],
     )
     assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text
+
+
+def test_the_pooled_estimate_weighs_tasks_equally_and_on_one_task_is_the_task_s():
+    rng = np.random.default_rng(0)
+    one = [rng.integers(0, 2, 50) for _ in range(3)]
+    alone, pooled = estimate(one), pooled_estimate({"a": one})
+    assert (pooled.mean, pooled.low, pooled.high) == pytest.approx((alone.mean, alone.low, alone.high))
+    # A task with one seed weighs as much as a task with three.
+    mixed = pooled_estimate({"a": [[1] * 10] * 3, "b": [[0] * 10]})
+    assert mixed.mean == pytest.approx(0.5) and mixed.seed_means == (1.0, 0.0)
+    # More tasks of the same noise narrow the interval.
+    many = pooled_estimate({t: [rng.integers(0, 2, 50) for _ in range(3)] for t in "abcdefg"})
+    assert many.high - many.low < pooled.high - pooled.low
+
+
+def test_pooled_verdicts_name_the_tasks_that_disagree():
+    from pocr_bench.bench.claims import pooled_verdicts
+
+    rows = []
+    for task, (better, worse) in {"t1": (45, 10), "t2": (44, 12), "t3": (20, 21)}.items():
+        rows += _rows("pocr/gt-effnet", [better] * 3, task=task) + _rows("effnet", [worse] * 3, task=task)
+    (pooled,) = [p for p in pooled_verdicts(rows) if p.claim.worse == "effnet" and not p.claim.novel]
+    assert pooled.verdict == "holds" and pooled.pooled_tasks == ("t1", "t2", "t3")
+    assert [v.task for v in pooled.disagreeing] == ["t3"]
+    text = claims_markdown(rows)
+    assert "## Pooled over tasks" in text and "`t3` (inconclusive)" in text
+
+
+def test_the_drop_claim_is_untestable_only_when_every_flat_side_is_on_the_floor():
+    gt = _rows("pocr/gt-effnet", [45, 44, 46], novel=[44, 43, 45])
+    floor = _rows("effnet", [2, 2, 2], novel=[2, 2, 2])
+    text = claims_markdown(gt + floor)
+    assert "(vi) over its flat sides: untestable: every flat side (`effnet`)" in text
+    # Scratch off the floor, dropping by 10 of 50 against POCR's 1: the claim is tested on it.
+    scratch = _rows("scratch", [30, 31, 29], novel=[20, 21, 19])
+    text = claims_markdown(gt + floor + scratch)
+    assert "(vi) over its flat sides: **holds** against `scratch` for `pocr/gt-effnet`" in text

@@ -287,6 +287,45 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     assert damaged.rebuilt
 
 
+def test_every_what_and_screening_over_one_segmenter_encodes_from_one_set_of_its_masks(
+    demos, tmp_path, monkeypatch
+):
+    """The segmenter's masks are computed once per demo file and segmenter: the slot arrays of
+    every "what" and screening setting are what segmenting every frame again gives, bit for bit."""
+    from pocr_bench.learn.representations import SlotConfig, SlotDataset
+    from pocr_bench.where.pipeline import WhereConfig
+    from pocr_bench.where.weightfree import FelzenszwalbSegmenter
+
+    calls = []
+    propose = FelzenszwalbSegmenter.propose
+    monkeypatch.setattr(
+        FelzenszwalbSegmenter,
+        "propose",
+        lambda self, rgb, seg=None: calls.append(1) or propose(self, rgb, seg),
+    )
+    configs = [
+        SlotConfig(WhereConfig("felzenszwalb", num_slots=6), what="none"),
+        SlotConfig(WhereConfig("felzenszwalb", num_slots=6, screening=False), what="none"),
+        SlotConfig(WhereConfig("felzenszwalb", num_slots=6), what="scratch"),
+    ]
+    fresh = [
+        SlotDataset(demos, c, cache_root=tmp_path / "fresh", share_proposals=False).load() for c in configs
+    ]
+    segmented_each_time = len(calls)
+    calls.clear()
+    shared = [SlotDataset(demos, c, cache_root=tmp_path / "shared").load() for c in configs]
+    frames = len(fresh[0]["episode"])
+    # Once per stored frame (plus each pipeline's reference frame), not once per configuration.
+    assert segmented_each_time >= 3 * frames and len(calls) <= frames + len(configs)
+    for a, b in zip(fresh, shared):
+        assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    assert len(list((tmp_path / "shared").glob("*.npz"))) == len(configs) + 1  # + the one set of masks
+    # Ground truth's masks are the segmentation itself: nothing to keep.
+    gt = SlotDataset(demos, SlotConfig(WhereConfig("gt")), cache_root=tmp_path / "gt")
+    gt.load()
+    assert len(list((tmp_path / "gt").glob("*.npz"))) == 1
+
+
 def test_the_slot_pipeline_and_its_cache_follow_the_configured_device(demos, tmp_path, monkeypatch):
     """compute.device reaches the segmenter's features and the frozen encoder (a CUDA run encodes
     on the GPU, not wherever torch finds one), and a cache made on another device than the CPU is

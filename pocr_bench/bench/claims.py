@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .stats import Estimate, estimate, paired_difference
+from .stats import Estimate, estimate, paired_difference, paired_outcomes, pooled_estimate
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,24 @@ CLAIMS = (
         "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
         novel=True,
     ),
+    # The same with a flat policy that learns its own image features: off the floor where the
+    # frozen flat feature is not.
+    Claim(
+        "vi",
+        "POCR degrades less than flat Scratch under unseen distractors",
+        "scratch",
+        "pocr/gt-effnet",
+        "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
+        novel=True,
+    ),
+    Claim(
+        "vi",
+        "POCR (segmenter masks) degrades less than flat Scratch under unseen distractors",
+        "scratch",
+        "pocr/felzenszwalb-effnet",
+        "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
+        novel=True,
+    ),
 )
 
 
@@ -162,17 +180,19 @@ class Verdict:
         return "inconclusive"
 
 
+def _sides(rows: list[dict], claim: Claim, task: str) -> tuple[dict, dict]:
+    """Each side's outcomes per training seed on ``task``: success, or for a drop claim the drop."""
+    if claim.novel:
+        return _drops(rows, task, claim.better), _drops(rows, task, claim.worse)
+    return rollouts_by_seed(rows, task, claim.better), rollouts_by_seed(rows, task, claim.worse)
+
+
 def verdicts(rows: list[dict]) -> list[Verdict]:
     """Every claim on every task where both sides have rows."""
     out = []
     for claim in CLAIMS:
         for task in sorted({r["task"] for r in rows}):
-            side = (
-                (lambda m: _drops(rows, task, m))
-                if claim.novel
-                else (lambda m: rollouts_by_seed(rows, task, m))
-            )
-            better, worse = side(claim.better), side(claim.worse)
+            better, worse = _sides(rows, claim, task)
             if not better or not worse:
                 continue
             difference = paired_difference(better, worse)
@@ -194,10 +214,100 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
     return out
 
 
+@dataclass(frozen=True)
+class PooledVerdict:
+    """One claim over every task where it is testable: the mean over tasks of the paired
+    difference, its CI from the bootstrap stratified by task and training seed
+    (:func:`~pocr_bench.bench.stats.pooled_estimate`), and the per-task verdicts beside it."""
+
+    claim: Claim
+    per_task: tuple[Verdict, ...]
+    difference: Estimate | None  # None when no task is testable
+
+    @property
+    def pooled_tasks(self) -> tuple[str, ...]:
+        return tuple(v.task for v in self.per_task if v.verdict != "untestable")
+
+    @property
+    def verdict(self) -> str:
+        if self.difference is None:
+            return "untestable"
+        if self.difference.low > 0:
+            return "holds"
+        if self.difference.high < 0:
+            return "does not hold"
+        return "inconclusive"
+
+    @property
+    def disagreeing(self) -> tuple[Verdict, ...]:
+        """The testable tasks whose own verdict differs from the pooled one."""
+        return tuple(v for v in self.per_task if v.verdict not in ("untestable", self.verdict))
+
+
+def pooled_verdicts(rows: list[dict], per_task: list[Verdict] | None = None) -> list[PooledVerdict]:
+    """Every claim with rows on at least one task, pooled over its testable tasks."""
+    per_task = verdicts(rows) if per_task is None else per_task
+    out = []
+    for claim in CLAIMS:
+        mine = tuple(v for v in per_task if v.claim == claim)
+        if not mine:
+            continue
+        testable = {
+            v.task: paired_outcomes(*_sides(rows, claim, v.task)) for v in mine if v.verdict != "untestable"
+        }
+        out.append(PooledVerdict(claim, mine, pooled_estimate(testable) if testable else None))
+    return out
+
+
 def _why(v: Verdict) -> str:
     if v.verdict != "untestable":
         return ""
     return f" (`{v.claim.better}` at {100 * v.headroom.mean:.0f} % in distribution)"
+
+
+def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
+    """The pooled verdicts, where each per-task verdict disagrees, and (vi) over its flat sides."""
+    pooled = pooled_verdicts(rows, per_task)
+    if not pooled:
+        return []
+    lines = [
+        "",
+        "## Pooled over tasks",
+        "",
+        "The mean over tasks of the paired difference (each task weighs the same; a drop claim pools the tasks "
+        "where it is testable), with a 95 % CI from the bootstrap stratified by task and training seed "
+        "(rollouts resampled within each). **holds** when the CI lies above 0, **does not hold** when below, "
+        "**inconclusive** otherwise. The last column names the tasks whose own verdict differs.",
+        "",
+        "| claim | the paper's higher side | lower side | tasks pooled | mean difference (higher − lower) "
+        "| verdict | per-task verdicts | disagreeing tasks |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for p in pooled:
+        counts = {}
+        for v in p.per_task:
+            counts[v.verdict] = counts.get(v.verdict, 0) + 1
+        tally = ", ".join(f"{n} {kind}" for kind, n in counts.items())
+        disagreeing = ", ".join(f"`{v.task}` ({v.verdict})" for v in p.disagreeing) or "none"
+        lines.append(
+            f"| ({p.claim.key}) {p.claim.text} | `{p.claim.better}` | `{p.claim.worse}` | "
+            f"{len(p.pooled_tasks)} of {len(p.per_task)} | "
+            f"{p.difference.percent() if p.difference else '—'} | **{p.verdict}** | {tally} | {disagreeing} |"
+        )
+    drops = [p for p in pooled if p.claim.novel]
+    if drops:
+        testable = [p for p in drops if p.verdict != "untestable"]
+        flat = sorted({p.claim.better for p in drops})
+        summary = (
+            "untestable: every flat side (" + ", ".join(f"`{m}`" for m in flat) + ") succeeds in under "
+            f"{100 * DROP_FLOOR:.0f} % of in-distribution rollouts on every task"
+            if not testable
+            else "; ".join(
+                f"**{p.verdict}** against `{p.claim.better}` for `{p.claim.worse}`" for p in testable
+            )
+        )
+        lines += ["", f"(vi) over its flat sides: {summary}."]
+    return lines
 
 
 def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
@@ -216,12 +326,18 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
         "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR; it is",
         f"**untestable** when flat succeeds in under {100 * DROP_FLOOR:.0f} % of in-distribution rollouts, "
         "too few to drop from.",
+    ]
+    per_task = verdicts(rows)
+    lines += _pooled_section(rows, per_task)
+    lines += [
+        "",
+        "## Per task",
         "",
         "| claim | task | the paper's higher side | its success | "
         "the paper's lower side | its success | difference (higher − lower) | verdict | the paper's figures |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
-    for v in verdicts(rows):
+    for v in per_task:
         lines.append(
             f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | "
             f"{v.better.percent()} | `{v.claim.worse}` | "

@@ -18,6 +18,14 @@ TASKS = (
 )
 
 
+# Table II's three families of tasks.
+FAMILIES = {
+    "multi-object": ("pick_up_cup", "put_rubbish_in_bin"),
+    "geometric": ("stack_wine", "phone_on_base", "water_plants"),
+    "articulated": ("close_box", "close_laptop_lid"),
+}
+
+
 def _row(*cells: tuple[float, float]) -> dict[str, tuple[float, float]]:
     return dict(zip(TASKS, cells))
 
@@ -55,3 +63,11 @@ def cell(row: str, task: str) -> str:
     """'79.3 ± 0.7', or '' where the paper reports no number."""
     value = RESULTS.get(row, {}).get(task)
     return "" if value is None else f"{value[0]:.1f} ± {value[1]:.1f}"
+
+
+def mean_over_tasks(row: str, tasks=TASKS) -> float | None:
+    """The mean of the paper's numbers for ``row`` over ``tasks``, where it reports them all."""
+    values = RESULTS.get(row, {})
+    return (
+        sum(values[t][0] for t in tasks) / len(tasks) if tasks and all(t in values for t in tasks) else None
+    )

@@ -113,6 +113,56 @@ def success_table(
     return table
 
 
+def table_ii(frame: pd.DataFrame, novel_task: str = "pick_up_cup_novel_distractors") -> pd.DataFrame:
+    """The headline in the shape of the paper's Table II: a column per task, in its three
+    families, the mean over the tasks, and the unseen-distractor evaluation. A cell is our final
+    success, mean ± s.e. over seeds [95 % CI], with the paper's number after it in parentheses
+    where the paper has the row; the mean's CI is the bootstrap stratified by task and seed."""
+    from .stats import pooled_estimate
+
+    methods = _ordered(frame.method, list(METHODS))
+    done = frame[frame.status == "done"]
+    present = set(done.task)
+    tasks = [t for family in paper.FAMILIES.values() for t in family if t in present]
+    family_of = {t: name for name, family in paper.FAMILIES.items() for t in family}
+    rollouts = {
+        key: [list(r) for r in group.final_rollouts if isinstance(r, list) and r]
+        for key, group in done.groupby(["method", "task"])
+    }
+    skipped = frame[frame.status == "skipped"].drop_duplicates("method").set_index("method").reason
+
+    def with_paper(ours: str, number: float | None) -> str:
+        if number is None:
+            return ours
+        return f"{ours} ({number:.1f})" if ours else f"({number:.1f})"
+
+    table = pd.DataFrame(index=pd.Index(methods, name="method"))
+    for task in tasks:
+        cells = []
+        for m in methods:
+            ours = _estimate_cell(rollouts.get((m, task), []))
+            if not ours and m in skipped.index:
+                ours = "skipped"
+            paper_value = paper.RESULTS.get(get_method(m).paper_row, {}).get(task)
+            cells.append(with_paper(ours, paper_value[0] if paper_value else None))
+        table[f"{family_of[task]}: {task}"] = cells
+    means = []
+    for m in methods:
+        mine = {t: rollouts[(m, t)] for t in tasks if rollouts.get((m, t))}
+        ours = pooled_estimate(mine).percent() if mine else ""
+        if mine and len(mine) < len(tasks):
+            ours += f" ({len(mine)} of {len(tasks)} tasks)"
+        means.append(with_paper(ours, paper.mean_over_tasks(get_method(m).paper_row, tasks)))
+    table[f"mean over {len(tasks)} tasks"] = means
+    if novel_task in set(frame.task) or done.novel_final_rollouts.notna().any():
+        novel = {
+            m: [list(r) for r in group.novel_final_rollouts if isinstance(r, list) and r]
+            for m, group in done[done.task == paper.TASKS[0]].groupby("method")
+        }
+        table["pick_up_cup, unseen distractors"] = [_estimate_cell(novel.get(m, [])) for m in methods]
+    return table
+
+
 def skipped_notes(frame: pd.DataFrame) -> list[str]:
     """One line per skipped method: which file is missing and how to get it."""
     skipped = frame[frame.status == "skipped"].drop_duplicates("method")
@@ -223,7 +273,7 @@ def write_reports(
     demos = frame.demos.dropna()
     main_demos = demos.mode().iloc[0] if len(demos) else None
     main = frame if main_demos is None else frame[frame.demos.isna() | (frame.demos == main_demos)]
-    headline = success_table(main, "final_rollouts")
+    headline = table_ii(main)
     table = success_table(main)
     paths = {
         "csv": directory / "results.csv",
@@ -241,9 +291,12 @@ def write_reports(
         "",
         f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
         f"the same evaluation seeds for every method), mean ± s.e. over {_seeds_per_cell(main)} "
-        "[95 % stratified-bootstrap CI]. "
+        "[95 % stratified-bootstrap CI], in the shape of the paper's Table II: the tasks in its three families "
+        "(multi-object with distractors, geometric reasoning, articulated objects), their mean (CI stratified by "
+        "task and seed) and the unseen-distractor evaluation. "
         "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
-        "Columns marked (paper) are the paper's published numbers (RLBench, 100 demos, 250k steps), not measured here.",
+        "A number in parentheses is the paper's published one for that row and task (RLBench, 100 demos, 250k "
+        "steps; its mean over the same tasks), not measured here.",
         "",
         markdown(headline),
     ]

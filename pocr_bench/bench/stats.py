@@ -70,12 +70,58 @@ def estimate(per_seed: list[list[float]]) -> Estimate:
     )
 
 
+def paired_outcomes(a: dict[int, list[int]], b: dict[int, list[int]]) -> list[np.ndarray]:
+    """a − b rollout by rollout for each training seed both have (the common prefix of the same
+    evaluation seeds); empty when they share no seed."""
+    pairs = [(np.asarray(a[s], float), np.asarray(b[s], float)) for s in sorted(set(a) & set(b))]
+    return [x[: len(y)] - y[: len(x)] for x, y in pairs]
+
+
 def paired_difference(a: dict[int, list[int]], b: dict[int, list[int]]) -> Estimate | None:
     """a − b over the training seeds both have, rollout by rollout (the same evaluation seeds);
     None when they share no seed."""
-    shared = sorted(set(a) & set(b))
-    pairs = [(np.asarray(a[s], float), np.asarray(b[s], float)) for s in shared]
-    pairs = [(x[: len(y)], y[: len(x)]) for x, y in pairs]  # the common prefix of the same rollout seeds
-    if not pairs:
-        return None
-    return estimate([x - y for x, y in pairs])
+    differences = paired_outcomes(a, b)
+    return estimate(differences) if differences else None
+
+
+def pooled_estimate(per_task: dict[str, list[list[float]]]) -> Estimate:
+    """The mean over tasks of each task's mean over its training seeds, with a 95 % CI from the
+    stratified bootstrap: every (task, training seed) is a stratum whose rollouts are resampled
+    within it, as :func:`estimate` does for one task. Each task weighs the same whatever its seed
+    count. ``seed_means`` are the tasks' means; ``seeds`` the strata."""
+    from scipy.stats import bootstrap
+
+    tasks = [t for t, seeds in per_task.items() if any(len(s) for s in seeds)]
+    if not tasks:
+        raise ValueError("no rollouts to estimate from")
+    samples, owner = [], []
+    for i, task in enumerate(tasks):
+        for outcomes in per_task[task]:
+            if len(outcomes):
+                samples.append(np.asarray(outcomes, dtype=np.float64))
+                owner.append(i)
+    owner = np.array(owner)
+
+    def statistic(*resampled, axis=-1):
+        means = np.stack([np.mean(s, axis=axis) for s in resampled])  # (strata, ...)
+        return np.mean([means[owner == i].mean(axis=0) for i in range(len(tasks))], axis=0)
+
+    task_means = tuple(
+        float(np.mean([s.mean() for s, o in zip(samples, owner) if o == i])) for i in range(len(tasks))
+    )
+    mean = float(np.mean(task_means))
+    se = float(np.std(task_means, ddof=1) / np.sqrt(len(tasks))) if len(tasks) > 1 else 0.0
+    if all(np.all(s == s[0]) for s in samples):
+        low = high = mean
+    else:
+        result = bootstrap(
+            samples,
+            statistic,
+            n_resamples=RESAMPLES,
+            confidence_level=CONFIDENCE,
+            method="percentile",
+            vectorized=True,
+            rng=np.random.default_rng(0),
+        )
+        low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
+    return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples), task_means)

@@ -117,9 +117,10 @@ PRESETS = {
         demo_methods=("state", "pocr/gt-effnet"),
         demo_tasks=("pick_up_cup",),
     ),
-    # The comparison at this machine's scale: the paper's 100 demos, 3 seeds, 50 final rollouts.
+    # The comparison at this machine's scale: the paper's seven tasks (and pick_up_cup's
+    # unseen-distractor variant), 100 demos, 3 seeds, 50 final rollouts.
     "study": Preset(
-        ("pick_up_cup", "put_rubbish_in_bin", "close_box"),
+        paper.TASKS,
         (
             "state",
             "pocr/gt-effnet",

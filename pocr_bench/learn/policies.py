@@ -47,6 +47,7 @@ from torch import nn
 
 from ..bench.config import PolicyConfig
 from ..registry import POLICIES
+from ..what.encoder import resize
 
 ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
@@ -147,10 +148,19 @@ class Policy(nn.Module):
         self.slot_dim = examples["slots"].shape[-1] if "slots" in examples else 0
         self.feature_dim = examples["features"].shape[-1] if "features" in examples else 0
 
+    def pixels(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Each example's images as the CNN takes them (float, resized): a function of the example
+        alone, so the BC loop applies it to the training set once rather than to every batch."""
+        return inputs
+
     def prepare(self, inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return self.standardize(self.reduce(inputs))
 
     def forward(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.predict_pixels(self.pixels(inputs))
+
+    def predict_pixels(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The prediction for inputs that went through :meth:`pixels` already."""
         return self.predict(self.prepare(inputs))
 
     def predict(self, inputs: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -213,8 +223,11 @@ class ScratchFlat(Policy):
         self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
         self.head = mlp(embedding + self.proprio_dim, config.hidden)
 
+    def pixels(self, inputs):
+        return inputs | {"rgb": resize(images_to_float(inputs["rgb"]), self.encoder.image_size)}
+
     def predict(self, x):
-        return self.head(torch.cat([self.encoder(images_to_float(x["rgb"])), x["proprio"]], dim=1))
+        return self.head(torch.cat([self.encoder(x["rgb"]), x["proprio"]], dim=1))
 
 
 @POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"))
@@ -273,14 +286,20 @@ class VimaTokens(Policy):
         self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
         self.head = mlp(width, config.hidden)
 
+    def pixels(self, inputs):
+        crops = inputs["crops"]
+        return inputs | {
+            "crops": images_to_float(crops).reshape(*crops.shape[:2], *crops.shape[-1:], *crops.shape[-3:-1])
+        }
+
     def predict(self, x):
-        crops, slots = x["crops"], x["slots"]
+        crops, slots = x["crops"], x["slots"]  # crops: (B, k, 3, h, w) floats, black where no object
         valid = (crops.flatten(2) != 0).any(-1)  # (B, k)
         batch, slot = torch.nonzero(valid, as_tuple=True)
         tokens = self.box(slots)
         crop_tokens = tokens.new_zeros(tokens.shape)
         if len(batch):
-            crop_tokens[batch, slot] = self.crop(images_to_float(crops[batch, slot]))
+            crop_tokens[batch, slot] = self.crop(crops[batch, slot])
         tokens = torch.cat([self.proprio(x["proprio"])[:, None], tokens + crop_tokens], dim=1)
         keep = torch.cat([valid.new_ones(len(valid), 1), valid], dim=1)
         mixed = self.transformer(tokens, src_key_padding_mask=~keep)
@@ -320,7 +339,7 @@ class RecurrentPolicy(Policy):
         out, state = self.lstm(self.encode(steps), state)
         return self.head(out), state
 
-    def forward(self, inputs):
+    def predict_pixels(self, inputs):
         return self.predict(self.prepare(inputs))[0]
 
     def act(self, inputs, state=None):

@@ -9,6 +9,7 @@ a checksum when read back (a damaged file is rebuilt).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -81,11 +82,18 @@ def encode_episode(
     seg: np.ndarray | None,
     location: str | tuple[str, ...],
     view: str | None = None,
+    proposals: list[np.ndarray] | None = None,
 ) -> dict[str, np.ndarray]:
     """Bind and encode one episode's frames in order (binding tracks objects through time);
-    ``location`` may name several kinds (then ``locations_<kind>`` for each)."""
+    ``location`` may name several kinds (then ``locations_<kind>`` for each); ``proposals``: the
+    segmenter's masks of each frame, when already known (see :class:`ProposalCache`)."""
     pipeline.new_episode()
-    bindings = [pipeline(frame, None if seg is None else seg[t]) for t, frame in enumerate(rgb)]
+    bindings = [
+        pipeline(
+            frame, None if seg is None else seg[t], proposals=None if proposals is None else proposals[t]
+        )
+        for t, frame in enumerate(rgb)
+    ]
     masks = np.stack([b.binding.masks for b in bindings])  # (T, k, H, W)
     valid = np.stack([b.binding.valid for b in bindings])  # (T, k)
     return slot_arrays(encoder, rgb, masks, valid, location, view)
@@ -257,18 +265,109 @@ class FlatDataset(_CachedEncoding):
         }
 
 
+class ProposalCache(_CachedEncoding):
+    """A segmenter's masks for every stored frame of a demo file, computed once and shared.
+
+    The segmenter is the costly part of the where step (the weight-free one: about 170 ms a
+    frame, against 2 ms for screening, NMS and binding together), and its masks depend on
+    nothing but the frame and the segmenter itself. So every "what" and every screening setting
+    over the same segmenter encodes from this one set; their slot caches are bit for bit what
+    segmenting each frame again gives. Ground truth is not cached: its masks are the
+    segmentation image itself.
+    """
+
+    kind = "proposals"
+
+    def __init__(
+        self, data_path, segmenter_name: str, segmenter, cache_root=None, weights_dir=None, demos=None
+    ):
+        self.segmenter, self._demos = segmenter, demos
+        super().__init__(
+            data_path, proposal_key(segmenter_name, segmenter, weights_dir), cache_root, weights_dir
+        )
+
+    def _compute(self) -> dict[str, np.ndarray]:
+        from ..demos.reader import read_demos
+
+        _, demos = self._demos or read_demos(self.data_path)
+        counts, packed = [], []
+        for demo in demos:
+            for t, frame in enumerate(demo.rgb):
+                masks = self.segmenter.propose(frame, demo.seg[t])
+                counts.append(len(masks))
+                packed.append(np.packbits(masks, axis=-1))
+        height, width = demos[0].rgb.shape[1:3]
+        return {
+            "counts": np.array(counts, dtype=np.int64),
+            "masks": np.concatenate(packed) if packed else np.zeros((0, height, (width + 7) // 8), np.uint8),
+            "mask_width": np.array(width),
+        }
+
+    def episodes(self, lengths: list[int]) -> list[list[np.ndarray]]:
+        """The masks of each frame, episode by episode (``lengths``: each episode's frame count)."""
+        arrays = self.load()
+        counts, packed, width = arrays["counts"], arrays["masks"], int(arrays["mask_width"])
+        if counts.sum() != len(packed) or len(counts) != sum(lengths):
+            raise ValueError(f"{self.path} does not match its demo file")
+        ends = np.cumsum(counts)
+        frames = [
+            np.unpackbits(packed[end - count : end], axis=-1, count=width).astype(bool)
+            for count, end in zip(counts, ends)
+        ]
+        starts = np.cumsum([0, *lengths])
+        return [frames[a:b] for a, b in zip(starts[:-1], starts[1:])]
+
+
+def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None:
+    """What a segmenter's masks depend on besides the frame: its name, its settings and its
+    checkpoint's bytes. None for a segmenter that cannot be named so (no ``config``) or that
+    reads the ground truth (nothing to save)."""
+    from ..registry import SEGMENTERS
+
+    settings = getattr(segmenter, "config", None)
+    if segmenter_name == "gt" or settings is None or not dataclasses.is_dataclass(settings):
+        return None
+    weights = SEGMENTERS.get(segmenter_name).weights
+    checkpoints = {}
+    if weights:
+        from ..what import weights as W
+
+        checkpoints = W.checkpoint_digests(weights, weights_dir)
+    text = json.dumps(
+        {
+            "version": CACHE_VERSION,
+            "kind": "proposals",
+            "segmenter": segmenter_name,
+            "settings": asdict(settings),
+            "checkpoints": checkpoints,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
 class SlotDataset(_CachedEncoding):
     """Slot tensors for every stored frame of a demo file, computed once and cached."""
 
     kind = "slots"
 
     def __init__(
-        self, data_path, config: SlotConfig, cache_root=None, weights_dir=None, demos: tuple | None = None
+        self,
+        data_path,
+        config: SlotConfig,
+        cache_root=None,
+        weights_dir=None,
+        demos: tuple | None = None,
+        share_proposals: bool = True,
     ):
-        """``demos``: ``read_demos(data_path)`` when the caller has already read the file."""
+        """``demos``: ``read_demos(data_path)`` when the caller has already read the file.
+        ``share_proposals``: take the segmenter's masks from the shared :class:`ProposalCache`
+        (False segments every frame again, as before it existed; the benchmark's baseline)."""
         from ..where.features import descriptor_name
 
         self.config, self._demos, self._representation = config, demos, None
+        self.share_proposals = share_proposals
         # The descriptor depends on which checkpoints are present, so it is part of the key.
         key = hashlib.sha256(
             f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()
@@ -293,13 +392,32 @@ class SlotDataset(_CachedEncoding):
 
     def _compute(self) -> dict[str, np.ndarray]:
         _, demos = self._read()
-        parts = [self.representation.episode(d.rgb, d.seg, CACHED_LOCATIONS) for d in demos]
+        proposals = self._proposals(demos)
+        parts = [
+            self.representation.episode(
+                d.rgb, d.seg, CACHED_LOCATIONS, None if proposals is None else proposals[i]
+            )
+            for i, d in enumerate(demos)
+        ]
         out = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
         out["episode"] = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         if "masks" in out:  # a bit per pixel on disk
             out["mask_width"] = np.array(out["masks"].shape[-1])
             out["masks"] = np.packbits(out["masks"], axis=-1)
         return out
+
+    def _proposals(self, demos: list) -> list[list[np.ndarray]] | None:
+        """The segmenter's masks of every frame from the shared :class:`ProposalCache` (None
+        when the segmenter's are not cached)."""
+        if not self.share_proposals:
+            return None
+        name, segmenter = self.config.where.segmenter, self.representation.pipeline.segmenter
+        if proposal_key(name, segmenter, self.weights_dir) is None:
+            return None
+        cache = ProposalCache(
+            self.data_path, name, segmenter, self.path.parent, self.weights_dir, self._read()
+        )
+        return cache.episodes([len(d.rgb) for d in demos])
 
     def load(self) -> dict[str, np.ndarray]:
         arrays = super().load()
@@ -373,9 +491,15 @@ class SlotRepresentation:
         return cls(pipeline, encoder, config.location, view, objects)
 
     def episode(
-        self, rgb: np.ndarray, seg: np.ndarray | None, location: str | tuple[str, ...] | None = None
+        self,
+        rgb: np.ndarray,
+        seg: np.ndarray | None,
+        location: str | tuple[str, ...] | None = None,
+        proposals: list[np.ndarray] | None = None,
     ) -> dict[str, np.ndarray]:
-        return encode_episode(self.pipeline, self.encoder, rgb, seg, location or self.location, self.view)
+        return encode_episode(
+            self.pipeline, self.encoder, rgb, seg, location or self.location, self.view, proposals
+        )
 
     def observe(
         self, rgb: np.ndarray, seg: np.ndarray | None, previous: list

@@ -102,9 +102,9 @@ def train(
     torch.manual_seed(seed)
     policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
     optimiser = torch.optim.AdamW(parameter_groups(policy, config.weight_decay), lr=config.learning_rate)
-    tensors = {
-        key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()
-    }
+    tensors = policy.pixels(
+        {key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()}
+    )
     y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64))).to(device)
     index = torch.from_numpy(
         sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
@@ -120,7 +120,7 @@ def train(
         rows = index[torch.randint(len(index), (batch_size,), device=device, generator=generator)]
         frames = rows.clamp(min=0) if policy.recurrent else rows[:, 0]
         batch = {key: values[frames] for key, values in tensors.items()}
-        error = (policy(batch) - y[frames]).pow(2).mean(-1)
+        error = (policy.predict_pixels(batch) - y[frames]).pow(2).mean(-1)
         if policy.recurrent:
             present = (rows >= 0).float()
             loss = (error * present).sum() / present.sum()

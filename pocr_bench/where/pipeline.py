@@ -92,13 +92,18 @@ class WherePipeline:
         self.previous = None
 
     def _candidates(
-        self, rgb: np.ndarray, seg: np.ndarray | None, features: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        seg: np.ndarray | None,
+        features: np.ndarray | None = None,
+        proposals: np.ndarray | None = None,
     ) -> dict:
         c = self.config
         seconds = {}
-        start = time.perf_counter()
-        proposals = self.segmenter.propose(rgb, seg)
-        seconds["segment"] = time.perf_counter() - start
+        if proposals is None:
+            start = time.perf_counter()
+            proposals = self.segmenter.propose(rgb, seg)
+            seconds["segment"] = time.perf_counter() - start
         if features is None:
             start = time.perf_counter()
             features = self.featurize(rgb[None])[0]
@@ -128,10 +133,15 @@ class WherePipeline:
         }
 
     def __call__(
-        self, rgb: np.ndarray, seg: np.ndarray | None = None, features: np.ndarray | None = None
+        self,
+        rgb: np.ndarray,
+        seg: np.ndarray | None = None,
+        features: np.ndarray | None = None,
+        proposals: np.ndarray | None = None,
     ) -> FrameSlots:
-        """Slots for the next frame of the current episode (call :meth:`new_episode` between episodes)."""
-        frame = self.frame(rgb, seg, self.previous, features)
+        """Slots for the next frame of the current episode (call :meth:`new_episode` between
+        episodes); ``proposals``: the segmenter's masks for this frame, when already known."""
+        frame = self.frame(rgb, seg, self.previous, features, proposals)
         self.previous = frame.binding
         return frame
 
@@ -141,11 +151,12 @@ class WherePipeline:
         seg: np.ndarray | None,
         previous: Binding | None,
         features: np.ndarray | None = None,
+        proposals: np.ndarray | None = None,
     ) -> FrameSlots:
         """Slots for a frame whose episode's previous frame was bound as ``previous`` (None: the
         episode's first frame); the pipeline itself is left as it was, so episodes stepped
         side by side can share it."""
-        found = self._candidates(rgb, seg, features)
+        found = self._candidates(rgb, seg, features, proposals)
         start = time.perf_counter()
         binding = self.binder.bind(
             found["proposals"], found["features"], previous, found["centroids"], found["kept"]
