@@ -88,6 +88,17 @@ def _sweep_names(attribute: str):
     return names
 
 
+def _run_folder(text: str) -> str:
+    """A finished run's folder: one that holds result rows."""
+    from pathlib import Path
+
+    if not (Path(text) / "rows").is_dir() or not any((Path(text) / "rows").glob("*.json")):
+        raise argparse.ArgumentTypeError(
+            f"--sensitivity {text}: no result rows in {text}/rows: pass the --out folder of a finished run"
+        )
+    return text
+
+
 def _output(flag: str, contents: str, kind: str = "folder"):
     """An output path argument (``kind`` "folder" or "file"), checked when parsed rather than
     after the work that fills it: the path is of the right kind, and the nearest existing folder
@@ -301,6 +312,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run nothing: write the tables from the runs already finished in --out",
     )
+    run.add_argument(
+        "--sensitivity",
+        nargs="+",
+        metavar="DIR",
+        type=_run_folder,
+        default=[],
+        help="run folders of some of the same methods under another --set; the claims are tested again "
+        "with their rows in place of this run's (claims.md, 'Sensitivity to settings')",
+    )
 
     diagnose = commands.add_parser(
         "diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts"
@@ -421,12 +441,43 @@ def _cmd_run(args) -> int:
     )
     manifest = json.loads((out / "manifest.json").read_text())
     binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir)
+    sensitivity = _sensitivity_rows(args.sensitivity, rows)
     paths = write_reports(
-        rows, args.report_dir or out / "reports", f"pocr-bench `{args.preset}` run", manifest, binding
+        rows,
+        args.report_dir or out / "reports",
+        f"pocr-bench `{args.preset}` run",
+        manifest,
+        binding,
+        sensitivity,
     )
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0
+
+
+def _sensitivity_rows(folders: list[str], rows: list[dict]) -> dict[str, list[dict]]:
+    """The finished rows of each ``--sensitivity`` folder, by what sets its configuration apart
+    from this run's; a folder whose rows were run under several configurations is refused."""
+    from pathlib import Path
+
+    from .bench.claims import setting_label
+    from .errors import UsageError
+
+    out = {}
+    done = [r for r in rows if r.get("status") == "done"]
+    for folder in folders:
+        found = [json.loads(p.read_text()) for p in sorted((Path(folder) / "rows").glob("*.json"))]
+        found = [r for r in found if r.get("status") == "done"]
+        configs = {json.dumps(r["config"], sort_keys=True) for r in found}
+        if not found or not done:
+            raise UsageError(f"--sensitivity {folder}: no finished rows to compare (here or there)")
+        if len(configs) > 1:
+            raise UsageError(
+                f"--sensitivity {folder}: its rows were run under {len(configs)} configurations; "
+                "give each setting its own folder"
+            )
+        out[setting_label(found, done)] = found
+    return out
 
 
 def _cmd_diagnose(args) -> int:

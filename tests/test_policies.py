@@ -819,6 +819,18 @@ def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path)
     assert "| state " in table and "| effnet " in table and "pocr/gt-none" not in table
     empty = _run(tmp_path / "empty", "--report-only")
     assert empty.returncode == 2 and "holds no finished rows" in empty.stderr
+    # The same runs under another setting, compared claim by claim beside this run's.
+    variant = tmp_path / "variant"
+    (variant / "rows").mkdir(parents=True)
+    for path in (copy / "rows").glob("*effnet*.json"):
+        row = json.loads(path.read_text())
+        row["config"]["what"]["pca_dims"] = 16
+        (variant / "rows" / path.name).write_text(json.dumps(row))
+    compared = _run(copy, "--report-only", "--sensitivity", str(variant))
+    assert compared.returncode == 0, compared.stderr
+    assert "what.pca_dims = 16 (4 in the study)" in (copy / "reports" / "claims.md").read_text()
+    bad = _run(copy, "--report-only", "--sensitivity", str(tmp_path / "empty"))
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no result rows in" in bad.stderr
 
 
 def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, tmp_path):

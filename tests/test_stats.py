@@ -127,3 +127,25 @@ def test_the_drop_claim_is_untestable_only_when_every_flat_side_is_on_the_floor(
     scratch = _rows("scratch", [30, 31, 29], novel=[20, 21, 19])
     text = claims_markdown(gt + floor + scratch)
     assert "(vi) over its flat sides: **holds** against `scratch` for `pocr/gt-effnet`" in text
+
+
+def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
+    from pocr_bench.bench.claims import setting_label
+
+    study = {"what": {"pca_dims": 4}, "train": {"steps": 3000}}
+    rows = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-none", [45, 46, 44])
+    for row in rows:
+        row["config"] = study
+    whole = _rows("pocr/gt-effnet", [30, 31, 29])  # the whole embedding, say: 15 points lower
+    for row in whole:
+        row["config"] = {"what": {"pca_dims": 0}, "train": {"steps": 3000}}
+    label = setting_label(whole, rows)
+    assert label == "what.pca_dims = 0 (4 in the study)"
+    text = claims_markdown(rows, sensitivity={label: whole})
+    section = text.split("## Sensitivity to settings")[1]
+    lines = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/gt-none`" in line]
+    assert len(lines) == 2
+    assert "| the study's |" in lines[0] and "**inconclusive** |" in lines[0]
+    assert f"| {label} |" in lines[1] and "**does not hold** |" in lines[1]
+    # Claims that no variant's method takes part in are not repeated.
+    assert "effnet` − `effnet" not in section and "(iii)" not in section

@@ -310,9 +310,66 @@ def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
     return lines
 
 
-def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
+def setting_label(rows: list[dict], base: list[dict]) -> str:
+    """What sets ``rows`` apart from ``base``: the configuration leaves that differ, e.g.
+    'what.pca_dims = 16 (4 in the study)'."""
+
+    def leaves(tree, prefix=""):
+        out = {}
+        for key, value in tree.items():
+            if isinstance(value, dict):
+                out |= leaves(value, f"{prefix}{key}.")
+            else:
+                out[f"{prefix}{key}"] = value
+        return out
+
+    mine, theirs = leaves(rows[0]["config"]), leaves(base[0]["config"])
+    differs = [
+        f"{k} = {mine[k]} ({theirs.get(k)} in the study)" for k in sorted(mine) if mine[k] != theirs.get(k)
+    ]
+    return ", ".join(differs) or "the same configuration"
+
+
+def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> list[str]:
+    """Each claim that a variant's methods take part in, tested again with the variant's rows in
+    place of the study's (the other side keeps the study's rows), per task and pooled."""
+    lines = [
+        "",
+        "## Sensitivity to settings",
+        "",
+        "The claims again with some methods' rows from runs under another setting, in place of the study's; "
+        "the other side of each claim keeps the study's rows (the same evaluation seeds, so the difference "
+        "stays paired). The first line of each claim is the study's own setting.",
+        "",
+        "| claim | setting | per-task differences and verdicts | pooled difference | pooled verdict |",
+        "|---|---|---|---|---|",
+    ]
+    base_pooled = {p.claim: p for p in pooled_verdicts(rows)}
+    for label, variant in variants.items():
+        replaced = {(r["task"], r["method"], r["seed"]) for r in variant}
+        merged = [r for r in rows if (r["task"], r["method"], r["seed"]) not in replaced] + variant
+        methods = {r["method"] for r in variant}
+        for pooled in pooled_verdicts(merged):
+            if not {pooled.claim.better, pooled.claim.worse} & methods:
+                continue
+            for name, p in (("the study's", base_pooled.get(pooled.claim)), (label, pooled)):
+                if p is None:
+                    continue
+                per_task = "; ".join(
+                    f"`{v.task}` {v.difference.percent()} **{v.verdict}**" for v in p.per_task
+                )
+                lines.append(
+                    f"| ({p.claim.key}) {p.claim.text}: `{p.claim.better}` − `{p.claim.worse}` | {name} | "
+                    f"{per_task} | {p.difference.percent() if p.difference else '—'} | **{p.verdict}** |"
+                )
+    return lines
+
+
+def claims_markdown(
+    rows: list[dict], binding: list[dict] | None = None, sensitivity: dict[str, list[dict]] | None = None
+) -> str:
     """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`)
-    for claim (vii)."""
+    for claim (vii); ``sensitivity``: rows of runs under another setting, by its label."""
     lines = [
         "# The paper's claims, tested",
         "",
@@ -343,6 +400,8 @@ def claims_markdown(rows: list[dict], binding: list[dict] | None = None) -> str:
             f"{v.better.percent()} | `{v.claim.worse}` | "
             f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)} | {v.claim.paper} |"
         )
+    if sensitivity:
+        lines += _sensitivity_section(rows, sensitivity)
     if binding:
         lines += [
             "",

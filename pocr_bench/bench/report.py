@@ -264,8 +264,11 @@ def write_reports(
     title: str,
     manifest: dict | None = None,
     binding: list[dict] | None = None,
+    sensitivity: dict[str, list[dict]] | None = None,
 ) -> dict[str, Path]:
-    """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims table."""
+    """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims
+    table; ``sensitivity``: rows of the same methods under other settings, by the setting's label
+    (the claims are tested again with them, and they are kept in ``sensitivity/``)."""
     from .claims import claims_markdown, verdicts
 
     directory = Path(directory)
@@ -389,7 +392,13 @@ def write_reports(
         ]
     if verdicts(rows) or binding:
         paths["claims"] = directory / "claims.md"
-        write_text_atomic(paths["claims"], claims_markdown(rows, binding))
+        write_text_atomic(paths["claims"], claims_markdown(rows, binding, sensitivity))
+    for index, (label, variant) in enumerate((sensitivity or {}).items()):
+        paths[f"sensitivity_{index}"] = directory / "sensitivity" / f"{index}.json"
+        write_text_atomic(
+            paths[f"sensitivity_{index}"],
+            json.dumps({"setting": label, "rows": variant}, indent=1, default=float) + "\n",
+        )
         text += [
             "",
             f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
