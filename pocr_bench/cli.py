@@ -636,8 +636,10 @@ def _cmd_collect(args) -> int:
         )
     except BaseException:
         if recorder is not None:
-            recorder.remove_written()
+            recorder.discard()
         raise
+    if recorder is not None:
+        recorder.publish()
     print(
         f"{report.task}: expert success {report.successes}/{report.attempts} = {report.expert_success_rate:.1%}; "
         f"{report.demos} demos, {report.frames} stored frames, {report.mean_keyframes:.1f} keyframes per demo, "

@@ -58,13 +58,18 @@ def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
 
 
 def remove_stale_staging(folder: Path, name: str) -> list[Path]:
-    """Staging files of ``name`` left in ``folder`` by processes that died (SIGKILL); those of
-    live processes are kept. Returns what was removed."""
+    """Staging files (or folders) of ``name`` left in ``folder`` by processes that died
+    (SIGKILL); those of live processes are kept. Returns what was removed."""
+    import shutil
+
     removed = []
     for staging in Path(folder).glob(f".{name}.tmp-*"):
         pid = staging.name.rsplit("-", 1)[-1].split(".")[0]
         if pid.isdigit() and not _alive(int(pid)):
-            staging.unlink(missing_ok=True)
+            if staging.is_dir():
+                shutil.rmtree(staging, ignore_errors=True)
+            else:
+                staging.unlink(missing_ok=True)
             removed.append(staging)
     return removed
 

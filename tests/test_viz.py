@@ -97,6 +97,47 @@ def collected(tmp_path_factory):
     return root
 
 
+def test_an_interrupted_recollection_leaves_the_previous_recordings_in_place(
+    collected, tmp_path, monkeypatch
+):
+    """Collecting again into a folder of complete recordings and stopping halfway loses none of
+    them: the new set is written beside the old and moved in only with its demo file."""
+    import shutil
+
+    from pocr_bench import cli
+    from pocr_bench.demos import dataset
+
+    folder = tmp_path / "rerun"
+    shutil.copytree(collected / "rerun", folder)
+    shutil.copytree(collected / "demos", tmp_path / "demos")
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    real, calls = dataset.run_expert_episode, []
+
+    def stopped_during_the_second_demo(env, seed):
+        calls.append(seed)
+        if len(calls) == 2:  # demo 0 is recorded by now
+            raise KeyboardInterrupt
+        return real(env, seed)
+
+    monkeypatch.setattr(dataset, "run_expert_episode", stopped_during_the_second_demo)
+    arguments = ["collect", "--task", "pick_up_cup", "--num-demos", "2", "--seed", "3", "--image-size", "128"]
+    arguments += ["--out", str(tmp_path / "demos"), "--rerun", str(folder), "--no-progress"]
+    assert cli.main(arguments) == 130 and len(calls) == 2
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+    assert_no_staging_files(folder)
+    # A collection killed outright (no clean-up) leaves its staging folder; the next one removes it.
+    dead = folder / ".collect.tmp-999999999"
+    dead.mkdir()
+    (dead / "pick_up_cup-demo_0.rrd").write_bytes(b"half")
+    monkeypatch.setattr(dataset, "run_expert_episode", real)
+    assert cli.main(arguments) == 0
+    assert_no_staging_files(folder)
+    assert sorted(p.name for p in folder.glob("*.rrd")) == [
+        "pick_up_cup-demo_0.rrd",
+        "pick_up_cup-demo_1.rrd",
+    ]
+
+
 def test_collect_records_every_demo_with_the_documented_layout(collected):
     folder = collected / "rerun"
     with h5py.File(collected / "demos" / "pick_up_cup.h5") as f:

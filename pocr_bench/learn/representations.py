@@ -306,9 +306,10 @@ class ProposalCache(_CachedEncoding):
     def episodes(self, lengths: list[int]) -> list[list[np.ndarray]]:
         """The masks of each frame, episode by episode (``lengths``: each episode's frame count)."""
         arrays = self.load()
+        if arrays["counts"].sum() != len(arrays["masks"]) or len(arrays["counts"]) != sum(lengths):
+            arrays = self._compute()  # a file that does not fit its key's demo file: made again
+            save_cache(self.path, arrays)
         counts, packed, width = arrays["counts"], arrays["masks"], int(arrays["mask_width"])
-        if counts.sum() != len(packed) or len(counts) != sum(lengths):
-            raise ValueError(f"{self.path} does not match its demo file")
         ends = np.cumsum(counts)
         frames = [
             np.unpackbits(packed[end - count : end], axis=-1, count=width).astype(bool)
@@ -363,7 +364,7 @@ class SlotDataset(_CachedEncoding):
     ):
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file.
         ``share_proposals``: take the segmenter's masks from the shared :class:`ProposalCache`
-        (False segments every frame again, as before it existed; the benchmark's baseline)."""
+        (False segments every frame again: what the shared masks must reproduce, tested)."""
         from ..where.features import descriptor_name
 
         self.config, self._demos, self._representation = config, demos, None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,23 +16,39 @@ from .recording import Recording
 
 class DemoRecorder:
     """``collect``'s per-demo hook: writes ``<out_dir>/<task>-<demo>.rrd`` from the arrays stored
-    for the demo (see :func:`pocr_bench.demos.dataset.episode_arrays`)."""
+    for the demo (see :func:`pocr_bench.demos.dataset.episode_arrays`).
+
+    The recordings of one collection are written into a staging folder beside ``out_dir`` and
+    moved into place together by :meth:`publish`, once the demo file is written, as the demo
+    file itself is: an interrupted collection leaves the previous complete set where it was."""
 
     def __init__(self, out_dir: str | os.PathLike):
-        self.out_dir = Path(out_dir)
-        self.written: list[Path] = []
+        from ..io import remove_stale_staging, staging_path
 
-    def remove_written(self) -> None:
-        """Remove this collection's recordings (its demo file was not written)."""
-        for path in self.written:
-            path.unlink(missing_ok=True)
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(self.out_dir, STAGING_NAME)  # left by a collection that was killed
+        self.staging = staging_path(self.out_dir / STAGING_NAME)
+        self.written: list[Path] = []  # where each recording will be once published
+
+    def publish(self) -> list[Path]:
+        """Move this collection's recordings (and their layout) into ``out_dir``."""
+        if self.staging.is_dir():
+            for staged in sorted(self.staging.iterdir()):
+                os.replace(staged, self.out_dir / staged.name)
+            self.staging.rmdir()
+        return self.written
+
+    def discard(self) -> None:
+        """Drop this collection's recordings (its demo file was not written)."""
+        shutil.rmtree(self.staging, ignore_errors=True)
 
     def __call__(self, env, demo: str, arrays: dict[str, np.ndarray]) -> Path:
         frames = arrays["frame_index"]
         ee = arrays["dense/ee_pose"][:, :3]
         keyframes = arrays["keyframes"]
         with Recording(
-            self.out_dir / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0, kind="collect"
+            self.staging / f"{env.task.name}-{demo}.rrd", env.objects, num_slots=0, kind="collect"
         ) as recording:
             stream = recording.stream
             stream.log(
@@ -59,8 +76,12 @@ class DemoRecorder:
                     recording.event(
                         f"keyframe {int(np.searchsorted(keyframes, frame))} reached (dense frame {frame})"
                     )
-        self.written.append(recording.path)
-        return recording.path
+        self.written.append(self.out_dir / recording.path.name)
+        return self.written[-1]
+
+
+# The staging folder of a collection's recordings (``.collect.tmp-<pid>`` inside their folder).
+STAGING_NAME = "collect"
 
 
 class SegcheckRecorder:
