@@ -535,7 +535,7 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     assert "mean ± s.e. over 2 seeds [" in headline
     # In Table II's shape: the task under its family, the mean over the tasks, the paper's number
     # in parentheses in the cell of a row it reports (Scratch), and none where it has no row.
-    assert "multi-object: pick_up_cup" in headline and "mean over 1 tasks" in headline
+    assert "multi-object: pick_up_cup" in headline and "mean over 1" not in headline  # one task: no mean
     (scratch,) = [line for line in headline.splitlines() if line.startswith("| scratch ")]
     assert "(15.9)" in scratch
     (pocr,) = [line for line in headline.splitlines() if line.startswith("| pocr/gt-effnet ")]
@@ -552,6 +552,32 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
     assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
     assert "\\begin{tabular}" in paths["latex"].read_text()
+
+
+def test_the_headline_has_the_mean_over_the_tasks_with_the_paper_s_over_the_same_tasks():
+    from pocr_bench.bench.report import markdown, results_frame, table_ii
+
+    rows = [
+        _row(t, m, s, v)
+        for t, v in [("pick_up_cup", 0.5), ("close_box", 0.9)]
+        for m in ("scratch", "effnet")
+        for s in (0, 1)
+    ]
+    rows += [_row("put_rubbish_in_bin", "effnet", 0, 0.1)]
+    text = markdown(table_ii(results_frame(rows)))
+    header = text.splitlines()[0]
+    # The families in the paper's order, then the mean.
+    assert (
+        header.index("multi-object: pick_up_cup")
+        < header.index("articulated: close_box")
+        < header.index("mean over 3 tasks")
+    )
+    (scratch,) = [line for line in text.splitlines() if line.startswith("| scratch ")]
+    # Scratch has 2 of the 3 tasks: its mean says so, and the paper's mean is over the same tasks
+    # only where the paper has them all (it has all three: (15.9 + 2.7 + 86.7) / 3 = 35.1).
+    assert "(2 of 3 tasks) (35.1)" in scratch
+    (effnet,) = [line for line in text.splitlines() if line.startswith("| effnet ")]
+    assert "(" not in effnet.split("|")[4]  # no paper row for the embedded flat encoder
 
 
 def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):

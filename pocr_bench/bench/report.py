@@ -113,54 +113,64 @@ def success_table(
     return table
 
 
-def table_ii(frame: pd.DataFrame, novel_task: str = "pick_up_cup_novel_distractors") -> pd.DataFrame:
-    """The headline in the shape of the paper's Table II: a column per task, in its three
-    families, the mean over the tasks, and the unseen-distractor evaluation. A cell is our final
-    success, mean ± s.e. over seeds [95 % CI], with the paper's number after it in parentheses
-    where the paper has the row; the mean's CI is the bootstrap stratified by task and seed."""
-    from .stats import pooled_estimate
+def _with_paper(ours: str, number: float | None) -> str:
+    """Our cell with the paper's number after it in parentheses, where the paper has one."""
+    if number is None:
+        return ours
+    return f"{ours} ({number:.1f})" if ours else f"({number:.1f})"
 
+
+def table_ii(frame: pd.DataFrame) -> pd.DataFrame:
+    """The headline in the shape of the paper's Table II: a column per task, in its three
+    families, the mean over the tasks, and each task's generalisation variant (unseen
+    distractors). A cell is our final success, mean ± s.e. over seeds [95 % CI], with the paper's
+    number after it in parentheses where the paper has the row; the mean's CI is the bootstrap
+    stratified by task and seed."""
     methods = _ordered(frame.method, list(METHODS))
     done = frame[frame.status == "done"]
     present = set(done.task)
     tasks = [t for family in paper.FAMILIES.values() for t in family if t in present]
+    tasks += sorted(present - set(tasks))  # a task of the user's own, after the paper's
     family_of = {t: name for name, family in paper.FAMILIES.items() for t in family}
-    rollouts = {
-        key: [list(r) for r in group.final_rollouts if isinstance(r, list) and r]
-        for key, group in done.groupby(["method", "task"])
-    }
-    skipped = frame[frame.status == "skipped"].drop_duplicates("method").set_index("method").reason
 
-    def with_paper(ours: str, number: float | None) -> str:
-        if number is None:
-            return ours
-        return f"{ours} ({number:.1f})" if ours else f"({number:.1f})"
+    def per_seed(column: str) -> dict:
+        return {
+            key: [list(r) for r in group[column] if isinstance(r, list) and r]
+            for key, group in done.groupby(["method", "task"])
+        }
 
+    rollouts, novel = per_seed("final_rollouts"), per_seed("novel_final_rollouts")
+    skipped = set(frame[frame.status == "skipped"].method) - set(done.method)
     table = pd.DataFrame(index=pd.Index(methods, name="method"))
     for task in tasks:
         cells = []
         for m in methods:
-            ours = _estimate_cell(rollouts.get((m, task), []))
-            if not ours and m in skipped.index:
-                ours = "skipped"
+            ours = _estimate_cell(rollouts.get((m, task), [])) or ("skipped" if m in skipped else "")
             paper_value = paper.RESULTS.get(get_method(m).paper_row, {}).get(task)
-            cells.append(with_paper(ours, paper_value[0] if paper_value else None))
-        table[f"{family_of[task]}: {task}"] = cells
+            cells.append(_with_paper(ours, paper_value[0] if paper_value else None))
+        label = f"{family_of[task]}: {task}" if task in family_of else task
+        table[label] = cells
+    if len(tasks) > 1:
+        table[f"mean over {len(tasks)} tasks"] = _means(methods, tasks, rollouts)
+    for task in tasks:
+        if any(novel.get((m, task)) for m in methods):
+            table[f"{task}, unseen distractors"] = [_estimate_cell(novel.get((m, task), [])) for m in methods]
+    return table
+
+
+def _means(methods: list[str], tasks: list[str], rollouts: dict) -> list[str]:
+    """Each method's mean over the tasks it has rows on (saying so when that is not all of
+    them), with the paper's mean over the same tasks."""
+    from .stats import pooled_estimate
+
     means = []
     for m in methods:
         mine = {t: rollouts[(m, t)] for t in tasks if rollouts.get((m, t))}
         ours = pooled_estimate(mine).percent() if mine else ""
         if mine and len(mine) < len(tasks):
             ours += f" ({len(mine)} of {len(tasks)} tasks)"
-        means.append(with_paper(ours, paper.mean_over_tasks(get_method(m).paper_row, tasks)))
-    table[f"mean over {len(tasks)} tasks"] = means
-    if novel_task in set(frame.task) or done.novel_final_rollouts.notna().any():
-        novel = {
-            m: [list(r) for r in group.novel_final_rollouts if isinstance(r, list) and r]
-            for m, group in done[done.task == paper.TASKS[0]].groupby("method")
-        }
-        table["pick_up_cup, unseen distractors"] = [_estimate_cell(novel.get(m, [])) for m in methods]
-    return table
+        means.append(_with_paper(ours, paper.mean_over_tasks(get_method(m).paper_row, tasks)))
+    return means
 
 
 def skipped_notes(frame: pd.DataFrame) -> list[str]:
