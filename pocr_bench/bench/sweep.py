@@ -898,7 +898,12 @@ def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: fl
         raise UsageError("--executor ray needs Ray: pip install 'pocr-bench[ray]'") from None
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    else:  # a private local cluster, reachable from this machine only
+    else:  # a private local cluster: it advertises 127.0.0.1, but Ray's servers listen on every interface
+        print(
+            "pocr-bench: warning: a private Ray cluster listens on every network interface (Ray's own "
+            "servers ignore the 127.0.0.1 they are given); on a shared network use --executor local",
+            file=sys.stderr,
+        )
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
     try:
         import torch
