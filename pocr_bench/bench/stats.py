@@ -50,24 +50,29 @@ def estimate(per_seed: list[list[float]]) -> Estimate:
     means = np.array([s.mean() for s in samples])
     mean = float(means.mean())
     se = float(means.std(ddof=1) / np.sqrt(len(means))) if len(means) > 1 else 0.0
-    if all(np.all(s == s[0]) for s in samples):
-        low = high = mean  # no variation within any seed: every resample gives the same mean
-    else:
-        from scipy.stats import bootstrap
-
-        result = bootstrap(
-            samples,
-            _mean_of_means,
-            n_resamples=RESAMPLES,
-            confidence_level=CONFIDENCE,
-            method="percentile",
-            vectorized=True,
-            rng=np.random.default_rng(0),
-        )
-        low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
+    low, high = _interval(samples, _mean_of_means, mean)
     return Estimate(
         mean, se, low, high, len(samples), min(len(s) for s in samples), tuple(float(m) for m in means)
     )
+
+
+def _interval(samples: list[np.ndarray], statistic, mean: float) -> tuple[float, float]:
+    """The 95 % percentile interval of ``statistic`` under resampling every sample (stratum)
+    within itself, seeded; none when no stratum varies (every resample gives ``mean``)."""
+    if all(np.all(s == s[0]) for s in samples):
+        return mean, mean
+    from scipy.stats import bootstrap
+
+    result = bootstrap(
+        samples,
+        statistic,
+        n_resamples=RESAMPLES,
+        confidence_level=CONFIDENCE,
+        method="percentile",
+        vectorized=True,
+        rng=np.random.default_rng(0),
+    )
+    return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
 def paired_outcomes(a: dict[int, list[int]], b: dict[int, list[int]]) -> list[np.ndarray]:
@@ -89,8 +94,6 @@ def pooled_estimate(per_task: dict[str, list[list[float]]]) -> Estimate:
     stratified bootstrap: every (task, training seed) is a stratum whose rollouts are resampled
     within it, as :func:`estimate` does for one task. Each task weighs the same whatever its seed
     count. ``seed_means`` are the tasks' means; ``seeds`` the strata."""
-    from scipy.stats import bootstrap
-
     tasks = [t for t, seeds in per_task.items() if any(len(s) for s in seeds)]
     if not tasks:
         raise ValueError("no rollouts to estimate from")
@@ -111,17 +114,5 @@ def pooled_estimate(per_task: dict[str, list[list[float]]]) -> Estimate:
     )
     mean = float(np.mean(task_means))
     se = float(np.std(task_means, ddof=1) / np.sqrt(len(tasks))) if len(tasks) > 1 else 0.0
-    if all(np.all(s == s[0]) for s in samples):
-        low = high = mean
-    else:
-        result = bootstrap(
-            samples,
-            statistic,
-            n_resamples=RESAMPLES,
-            confidence_level=CONFIDENCE,
-            method="percentile",
-            vectorized=True,
-            rng=np.random.default_rng(0),
-        )
-        low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
+    low, high = _interval(samples, statistic, mean)
     return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples), task_means)
