@@ -270,6 +270,8 @@ def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
     pooled = pooled_verdicts(rows, per_task)
     if not pooled:
         return []
+    if all(len(p.per_task) < 2 for p in pooled):
+        return _vi_summary(pooled)  # one task: the per-task table says the rest
     lines = [
         "",
         "## Pooled over tasks",
@@ -294,20 +296,23 @@ def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
             f"{len(p.pooled_tasks)} of {len(p.per_task)} | "
             f"{p.difference.percent() if p.difference else '—'} | **{p.verdict}** | {tally} | {disagreeing} |"
         )
+    return lines + _vi_summary(pooled)
+
+
+def _vi_summary(pooled: list[PooledVerdict]) -> list[str]:
+    """(vi) over all its flat sides: untestable only when every one of them is on the floor."""
     drops = [p for p in pooled if p.claim.novel]
-    if drops:
-        testable = [p for p in drops if p.verdict != "untestable"]
-        flat = sorted({p.claim.better for p in drops})
-        summary = (
-            "untestable: every flat side (" + ", ".join(f"`{m}`" for m in flat) + ") succeeds in under "
-            f"{100 * DROP_FLOOR:.0f} % of in-distribution rollouts on every task"
-            if not testable
-            else "; ".join(
-                f"**{p.verdict}** against `{p.claim.better}` for `{p.claim.worse}`" for p in testable
-            )
-        )
-        lines += ["", f"(vi) over its flat sides: {summary}."]
-    return lines
+    if not drops:
+        return []
+    testable = [p for p in drops if p.verdict != "untestable"]
+    flat = sorted({p.claim.better for p in drops})
+    summary = (
+        "untestable: every flat side (" + ", ".join(f"`{m}`" for m in flat) + ") succeeds in under "
+        f"{100 * DROP_FLOOR:.0f} % of in-distribution rollouts on every task"
+        if not testable
+        else "; ".join(f"**{p.verdict}** against `{p.claim.better}` for `{p.claim.worse}`" for p in testable)
+    )
+    return ["", f"(vi) over its flat sides: {summary}."]
 
 
 def setting_label(rows: list[dict], base: list[dict]) -> str:
