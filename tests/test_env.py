@@ -41,7 +41,9 @@ def test_seeded_reset_repeats_exactly(env_factory, task):
 def _expert_episode(env, seed):
     env.reset(seed=seed)
     for action in pocr_bench.expert_actions(env):
-        env.step(action)
+        *_, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            break
     return env.get_state()
 
 
@@ -139,10 +141,66 @@ def test_physics_blow_up_ends_the_episode_without_success(env_factory):
 def test_malformed_action_is_rejected(env_factory):
     env = env_factory("close_box")
     env.reset(seed=0)
-    with pytest.raises(ValueError):
-        env.step(np.zeros(5))
-    with pytest.raises(ValueError):
-        env.step(np.full(8, np.nan))
+    for action in (np.zeros(5), np.full(8, np.nan), np.zeros((2, 4)), np.zeros((1, 8))):
+        with pytest.raises(ValueError, match="action: 8 finite numbers"):
+            env.step(action)
+
+
+def test_bad_poses_and_states_are_refused_naming_the_argument(env_factory):
+    env = env_factory("pick_up_cup")
+    env.reset(seed=0)
+    state = env.get_state()
+    for xyz, quat, needle in [
+        ((np.nan, 0, 0.1), (0, 0, 0, 1), "xyz: every entry must be finite"),
+        ((0.5, 0, 0.1), (0, 0, 0, 0), "quat_xyzw: a rotation needs a nonzero quaternion"),
+        ((0.5, 0, 0.1), (0, 0, np.inf, 1), "quat_xyzw: every entry must be finite"),
+        ((0.5, 0), (0, 0, 0, 1), "xyz: expected shape (3,)"),
+    ]:
+        with pytest.raises(ValueError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+            env.set_object_pose("target_cup", xyz, quat)
+    broken = state.copy()
+    broken[env.state_slice("robot_q").start] = np.inf
+    with pytest.raises(ValueError, match="state: every entry must be finite"):
+        env.reset_to(broken)
+    np.testing.assert_array_equal(env.get_state(), state)  # nothing was half-applied
+    env.set_object_pose("target_cup", (0.5, 0.0, 0.06), (0, 0, 0, 2))  # scaled: normalised, accepted
+    np.testing.assert_allclose(np.linalg.norm(env.get_object_pose("target_cup")[1]), 1.0, atol=1e-6)
+
+
+def test_stepping_follows_gymnasium_s_rules(env_factory):
+    import gymnasium as gym
+
+    fresh = pocr_bench.make_env("close_box", backend=env_factory("close_box").backend_name, image_size=32)
+    try:
+        with pytest.raises(gym.error.ResetNeeded, match="call reset"):
+            fresh.step(np.zeros(8))
+    finally:
+        fresh.close()
+    env = env_factory("close_box")
+    obs, _ = env.reset(seed=0)
+    hold = np.r_[obs["proprio"][:7], 1.0]
+    for _ in range(env.task.max_keyframes):
+        *_, terminated, truncated, _ = env.step(hold)
+        if terminated or truncated:
+            break
+    assert truncated and env.keyframes_done == env.task.max_keyframes
+    with pytest.raises(gym.error.ResetNeeded, match="episode has ended"):
+        env.step(hold)
+    env.reset_to(env.get_state())  # a restored state is an episode under way again
+    env.reset(seed=0)
+    env.step(hold)
+
+
+def test_an_integer_like_image_size_is_accepted_and_a_closed_env_refuses_to_step():
+    import gymnasium as gym
+
+    env = pocr_bench.make_env("close_box", image_size=np.int64(32))
+    obs, _ = env.reset(seed=0)
+    assert obs["rgb"].shape == (32, 32, 3)
+    env.close()
+    env.close()  # twice is harmless
+    with pytest.raises(gym.error.ClosedEnvironmentError):
+        env.step(np.r_[obs["proprio"][:7], 1.0])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import gymnasium as gym
@@ -203,10 +204,11 @@ class KeyframeEnv(TaskQueries, gym.Env):
         camera: Camera | None = None,
     ):
         backend_class = BACKENDS.get(backend).target  # imported on demand: each simulator is a heavy import
-        if not isinstance(image_size, int) or not 16 <= image_size <= 1024:
+        if not _is_integer(image_size) or not 16 <= image_size <= 1024:
             raise UsageError(
                 f"image size {image_size!r} is out of range: use an integer in 16..1024 (e.g. 128)"
             )
+        image_size = int(image_size)
         self.task = load_task(task)
         self.backend_name = backend
         self.models: dict[str, AssetModel] = {
@@ -237,6 +239,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
         self._layout = self._state_layout()
         self._recording: DenseTrajectory | None = None
         self._reset_bookkeeping()
+        # Where the episode stands, for gymnasium's rules: no step before a reset, after the
+        # episode has ended, or after close.
+        self._phase = "not reset"
 
     @property
     def sim(self) -> Backend:
@@ -274,6 +279,7 @@ class KeyframeEnv(TaskQueries, gym.Env):
         self._start = {name: self.object_position(name) for name in self.task.object_names}
         self.sim_steps = 0
         self._recording = None
+        self._phase = "running"
         if self.camera.image_size == VISIBILITY_IMAGE_SIZE:  # the check's frame is this observation
             return {"rgb": frame[0], "seg": frame[1], "proprio": self.proprio()}, self._info()
         return self.observe(), self._info()
@@ -293,17 +299,30 @@ class KeyframeEnv(TaskQueries, gym.Env):
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, action):
+        if self._phase == "ended":
+            raise gym.error.ResetNeeded(
+                "the episode has ended (terminated or truncated): call reset() before step()"
+            )
         info = self.execute(action)
         terminated = info["success"] or info["failure"] is not None
         truncated = not terminated and self.keyframes_done >= self.task.max_keyframes
+        if terminated or truncated:
+            self._phase = "ended"
         return self.observe(), float(info["success"]), terminated, truncated, info
+
+    def _check_running(self) -> None:
+        if self._phase == "closed":
+            raise gym.error.ClosedEnvironmentError("the environment is closed: make a new one")
+        if self._phase == "not reset":
+            raise gym.error.ResetNeeded("call reset() (or reset_to()) before step()")
 
     def execute(self, action) -> dict:
         """Run one keyframe without rendering (collection renders afterwards, from states)."""
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        self._check_running()
+        action = np.asarray(action, dtype=np.float64)
         if action.shape != (8,) or not np.all(np.isfinite(action)):
             raise ValueError(
-                f"an action is 8 finite numbers (xyz, quaternion xyzw, gripper_open), got {action!r}"
+                f"action: 8 finite numbers (xyz, quaternion xyzw, gripper_open), got shape {action.shape}: {action!r}"
             )
         goal_pos = np.clip(action[:3], ACTION_LOW[:3], ACTION_HIGH[:3])
         norm = np.linalg.norm(action[3:7])
@@ -374,7 +393,10 @@ class KeyframeEnv(TaskQueries, gym.Env):
 
     def set_object_pose(self, name: str, xyz, quat_xyzw) -> None:
         self._known(name)
-        self.backend.set_object_pose(name, xyz, quat_xyzw)
+        xyz, quat_xyzw = _finite("xyz", xyz, (3,)), _finite("quat_xyzw", quat_xyzw, (4,))
+        if np.linalg.norm(quat_xyzw) < 1e-6:
+            raise ValueError(f"quat_xyzw: a rotation needs a nonzero quaternion, got {quat_xyzw!r}")
+        self.backend.set_object_pose(name, xyz, quat_xyzw / np.linalg.norm(quat_xyzw))
         self.backend.set_object_velocity(name, (0, 0, 0), (0, 0, 0))
 
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -486,9 +508,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
 
     def reset_to(self, state) -> dict[str, np.ndarray]:
         """Put the simulation in a state from :meth:`get_state`; returns the observation there."""
-        state = np.asarray(state, dtype=np.float64)
-        if state.shape != (self.state_size,):
-            raise ValueError(f"state has shape {state.shape}, this task's states have ({self.state_size},)")
+        if self._phase == "closed":
+            raise gym.error.ClosedEnvironmentError("the environment is closed: make a new one")
+        state = _finite("state", state, (self.state_size,))
         L = self._layout
         steps, gripper_open, keyframes, drops, last_drop = state[L["scalars"]]
         self.sim_steps, self.gripper_open, self.keyframes_done = (
@@ -518,6 +540,7 @@ class KeyframeEnv(TaskQueries, gym.Env):
         if self.task.pouring:
             for i, row in enumerate(state[L["drops"]].reshape(-1, 6)):
                 self.backend.set_drop(i, row[:3], row[3:])
+        self._phase = "running"
         return self.observe()
 
     # ------------------------------------------------------------------------------ recording
@@ -544,4 +567,21 @@ class KeyframeEnv(TaskQueries, gym.Env):
             self._recording.gripper_changes.append(len(self._recording.states))
 
     def close(self):
-        self.backend.close()
+        if self._phase != "closed":  # a second close is harmless, as in gymnasium
+            self._phase = "closed"
+            self.backend.close()
+
+
+def _is_integer(value) -> bool:
+    """An int or an integer-like value such as numpy's (not a bool)."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _finite(argument: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """``value`` as float64 of ``shape`` with every entry finite, else a ValueError naming it."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != shape:
+        raise ValueError(f"{argument}: expected shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{argument}: every entry must be finite, got {array!r}")
+    return array
