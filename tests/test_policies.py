@@ -915,3 +915,23 @@ def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bi
         once = policy.predict_pixels({k: v[rows] for k, v in prepared.items()})
         per_batch = policy({k: v[rows] for k, v in tensors.items()})
     assert torch.equal(once, per_batch)
+
+
+def test_a_second_run_on_a_folder_in_use_is_refused_naming_the_first(tmp_path):
+    from pocr_bench.bench.sweep import hold_run_folder
+
+    out = tmp_path / "out"
+    with hold_run_folder(out):
+        second = _run(out, "--methods", "state")
+        assert second.returncode == 2 and second.stderr.count("\n") == 1
+        assert f"another run (pid {os.getpid()}) is working in {out}" in second.stderr
+        assert sorted(p.name for p in out.iterdir()) == [".lock"]  # the refused run wrote nothing
+        # Reading the tables of a run under way is not working in it.
+        report = _run(out, "--methods", "state", "--report-only")
+        assert "another run" not in report.stderr and "holds no finished rows" in report.stderr
+    with hold_run_folder(out):  # released when its holder is done with it
+        pass
+    # Bad input is refused before the folder is touched.
+    fresh = tmp_path / "fresh"
+    refused = _run(fresh, "--methods", "nonsense")
+    assert refused.returncode == 2 and not fresh.exists()

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -712,9 +713,21 @@ def run_sweep(
 ) -> list[dict]:
     """Every job of the preset that has no finished row yet, on local worker processes or a Ray
     cluster; returns all rows, finished before or now. ``report_only``: run nothing, return the
-    finished rows (the tables of a sweep still under way, or stopped early)."""
-    from tqdm import tqdm
+    finished rows (the tables of a sweep still under way, or stopped early). One run at a time
+    holds a run folder: a second one is refused, naming the first (a report-only one is not)."""
+    _check_sweep(preset, executor)
+    if report_only:
+        return _sweep(
+            preset, Path(out), workers, weights_dir, progress, executor, address, rerun_episodes, True
+        )
+    with hold_run_folder(Path(out)):
+        return _sweep(
+            preset, Path(out), workers, weights_dir, progress, executor, address, rerun_episodes, False
+        )
 
+
+def _check_sweep(preset: Preset, executor: str) -> None:
+    """What a sweep can be refused for before it touches its folder."""
     from ..task.spec import load_task
 
     if executor not in EXECUTORS:
@@ -735,6 +748,53 @@ def run_sweep(
         load_task(task)
     for name in preset.methods:
         get_method(name)
+
+
+@contextmanager
+def hold_run_folder(out: Path):
+    """An exclusive lock on ``out/.lock`` (with the holder's pid in it) for as long as a run
+    works in the folder; the kernel releases it when the holder dies, however it dies. A POSIX
+    record lock, which forked workers do not inherit: a killed runner's workers, dying a moment
+    after it, never hold the folder against the run that resumes it."""
+    import errno
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "a+") as lock:
+        try:
+            fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno not in (errno.EACCES, errno.EAGAIN):
+                raise
+            lock.seek(0)
+            holder = lock.read().strip() or "unknown"
+            raise UsageError(
+                f"another run (pid {holder}) is working in {out}: wait for it to finish, or use another --out"
+            ) from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.lockf(lock, fcntl.LOCK_UN)
+
+
+def _sweep(
+    preset: Preset,
+    out: Path,
+    workers: int,
+    weights_dir,
+    progress: bool,
+    executor: str,
+    address: str | None,
+    rerun_episodes: int,
+    report_only: bool,
+) -> list[dict]:
+    """:func:`run_sweep`'s work, once its folder is held (or only read)."""
+    from tqdm import tqdm
+
     out = Path(out)
     pending, rows = [], []
     # Hashing reads every task's definition: once per sweep, for the rows and the manifest.
