@@ -876,6 +876,12 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
         report["held_out_per_keyframe"][0]["keyframes_reached"] == 0 and report["held_out"]["position_m"] > 0
     )
     assert set(report) >= {"rollouts/pick_up_cup", "rollouts/pick_up_cup_novel_distractors"}
+    rollouts = report["rollouts/pick_up_cup"]
+    # A policy of 40 steps fails: its rollout is set beside the expert's on the same seed.
+    assert rollouts["success"] == 0 and len(rollouts["failures"]) == 1
+    (failure,) = rollouts["failures"]
+    assert failure["seed"] == 1_000_000 and failure["expert_success"] and failure["steps"]
+    assert {"position_cm", "rotation_deg", "gripper_agrees"} <= set(failure["steps"][0])
     with pytest.raises(UsageError, match="held-out 4 leaves none"):
         diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=4, rollouts=0, cache=tmp_path)
     # A file whose keyframes another rule found (an older collection) is refused, not trained on.
@@ -935,3 +941,25 @@ def test_a_second_run_on_a_folder_in_use_is_refused_naming_the_first(tmp_path):
     fresh = tmp_path / "fresh"
     refused = _run(fresh, "--methods", "nonsense")
     assert refused.returncode == 2 and not fresh.exists()
+
+
+def test_the_expert_s_own_reached_poses_are_no_distance_from_the_expert():
+    import pocr_bench
+    from pocr_bench.demos.expert import expert_rollout
+    from pocr_bench.learn.diagnose import failure_against_expert
+
+    env = pocr_bench.make_env("close_box", image_size=32)
+    try:
+        reached, success = expert_rollout(env, 7)
+        assert success and len(reached) == 3  # close_box's three keyframes
+        same = failure_against_expert(env, 7, reached)
+        assert same["expert_success"] and all(
+            s["position_cm"] == 0 and s["rotation_deg"] == 0 and s["gripper_agrees"] for s in same["steps"]
+        )
+        moved = [a.copy() for a in reached]
+        moved[1][0] += 0.02
+        moved[2][7] = 1 - moved[2][7]
+        steps = failure_against_expert(env, 7, moved)["steps"]
+        assert steps[1]["position_cm"] == pytest.approx(2.0, abs=1e-3) and not steps[2]["gripper_agrees"]
+    finally:
+        env.close()

@@ -28,3 +28,18 @@ def resolve_waypoint(env, waypoint) -> np.ndarray:
 def expert_actions(env) -> list[np.ndarray]:
     """The expert's keyframe actions for the current episode, planned from the poses at this moment."""
     return [resolve_waypoint(env, waypoint) for waypoint in env.task.expert]
+
+
+def expert_rollout(env, seed: int) -> tuple[list[np.ndarray], bool]:
+    """The expert's episode on ``seed`` through ``env.step``: the keyframe poses it reached (xyz,
+    quaternion from the proprioception, the commanded gripper) and whether it succeeded. What the
+    demos teach is the reached pose, which differs from the commanded one where a target is out
+    of reach."""
+    env.reset(seed=seed)
+    reached, info = [], {"success": False}
+    for action in expert_actions(env):
+        obs, _, terminated, truncated, info = env.step(action)
+        reached.append(np.concatenate([obs["proprio"][:7], action[7:8]]).astype(np.float32))
+        if terminated or truncated:
+            break
+    return reached, bool(info["success"])

@@ -133,7 +133,13 @@ def diagnose(
             for _ in range(min(config.evaluation.parallel_episodes, rollouts))
         ]
         try:
-            outcome = evaluate(envs, policy, observer, evaluation_seeds(rollouts))
+            seeds = evaluation_seeds(rollouts)
+            outcome = evaluate(envs, policy, observer, seeds)
+            failures = [
+                failure_against_expert(envs[0], seed, actions)
+                for seed, actions, success in zip(seeds, outcome.actions, outcome.successes)
+                if not success
+            ]
         finally:
             for env in envs:
                 env.close()
@@ -141,5 +147,29 @@ def diagnose(
             "success": outcome.success_rate,
             "episodes": rollouts,
             "first_keyframe_error_m": round(float(np.mean(outcome.first_keyframe_errors)), 4),
+            "expert_success_on_failed_seeds": sum(f["expert_success"] for f in failures),
+            "failures": failures,
         }
     return report
+
+
+def failure_against_expert(env, seed: int, actions: list[np.ndarray]) -> dict:
+    """A failed rollout beside the expert's episode on the same seed, keyframe by keyframe: how
+    far each of the policy's keyframes was from the pose the expert reached at that step (cm,
+    degrees, gripper), and whether the expert succeeded. A policy close to the expert that still
+    fails points at the task's tolerance rather than at the learner (this found the two task
+    mends in the README's "Learning stack")."""
+    from ..demos.expert import expert_rollout
+    from ..sim.geometry import angle_between
+
+    reached, expert_success = expert_rollout(env, seed)
+    steps = [
+        {
+            "step": step,
+            "position_cm": round(100 * float(np.linalg.norm(action[:3] - pose[:3])), 2),
+            "rotation_deg": round(float(np.degrees(angle_between(action[3:7], pose[3:7]))), 2),
+            "gripper_agrees": bool((action[7] >= 0.5) == (pose[7] >= 0.5)),
+        }
+        for step, (action, pose) in enumerate(zip(actions, reached))
+    ]
+    return {"seed": seed, "expert_success": expert_success, "steps": steps}

@@ -83,6 +83,7 @@ class Evaluation:
     )  # m, the first predicted keyframe vs the expert's
     attributions: list = field(default_factory=list)  # an Attribution per failed rollout of a slot method
     recordings: list[str] = field(default_factory=list)
+    actions: list[list[np.ndarray]] = field(default_factory=list)  # every rollout's keyframe actions
 
     @property
     def success_rate(self) -> float:
@@ -188,8 +189,9 @@ def evaluate(
         raise
     result = Evaluation()
     for index in range(len(seeds)):  # in seed order, however the episodes interleaved
-        success, first_keyframe_error, attribution, recording = outcomes[index]
+        success, first_keyframe_error, attribution, recording, actions = outcomes[index]
         result.successes.append(success)
+        result.actions.append(actions)
         result.first_keyframe_errors.append(first_keyframe_error)
         if attribution is not None:
             result.attributions.append(attribution)
@@ -246,7 +248,8 @@ def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth
 
 def _finish(episode: _Episode, env, truth: SlotTruth | None) -> tuple:
     """An ended rollout -> its success, its first keyframe's error (m, against the expert's), a
-    failed slot rollout's attribution, and its recording (finished with the outcome it shows)."""
+    failed slot rollout's attribution, its recording (finished with the outcome it shows) and
+    its actions."""
     from .attribution import attribute_failure
 
     seen = episode.seen
@@ -257,4 +260,4 @@ def _finish(episode: _Episode, env, truth: SlotTruth | None) -> tuple:
     if episode.recorder is not None:
         recording = str(episode.recorder.finish(episode.success, attribution))
     first_keyframe_error = float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3]))
-    return episode.success, first_keyframe_error, attribution, recording
+    return episode.success, first_keyframe_error, attribution, recording, seen["actions"]
