@@ -31,10 +31,11 @@ def _int_at_least(minimum: int, what: str):
 
 _positive_int = _int_at_least(1, "positive")
 _nonnegative_int = _int_at_least(0, "non-negative")
-MAX_SEED = 10**9  # attempt seeds S * 100000 + j stay within int64, which HDF5 attributes hold
 
 
 def _seed(text: str) -> int:
+    from .bench.config import MAX_SEED
+
     value = _nonnegative_int(text)
     if value > MAX_SEED:
         raise argparse.ArgumentTypeError(f"a seed is in 0..{MAX_SEED}, got {text}")
@@ -335,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     diagnose.add_argument(
         "--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)"
     )
-    diagnose.add_argument("--seed", type=_nonnegative_int, default=0, help="training seed (default 0)")
+    diagnose.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
     diagnose.add_argument(
         "--preset",
         type=_one_of("preset", _sweep_names("PRESETS")),

@@ -1,5 +1,6 @@
 """The run configuration tree: overrides, validation and what the row hash depends on."""
 
+import re
 import subprocess
 import sys
 
@@ -96,7 +97,12 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
         }
         if isinstance(value, str) or value is None:
             continue  # choices are covered below
-        new = changed[type(value)](value)
+        # The attention's width stays a multiple of its heads.
+        keeps_heads_dividing = {
+            "policy.attention_width": lambda v: v + 4,
+            "policy.attention_heads": lambda v: 2 * v,
+        }
+        new = keeps_heads_dividing.get(key, changed[type(value)])(value)
         text = ",".join(map(str, new)) if isinstance(new, tuple) else str(new)
         config = with_overrides(preset.config, [f"{key}={text}"])
         assert config_hash(config, job) != base, key
@@ -160,3 +166,19 @@ def test_the_committed_reports_were_made_by_this_code_s_presets(name):
     for job in jobs_of(preset):
         assert recorded[row_path(Path("."), job).stem] == config_hash(preset.config, job), job
     assert manifest["config_digest"] == preset.config.digest()
+
+
+@pytest.mark.parametrize(
+    "assignment, needle",
+    [
+        ("data.collection_seed=-1", "data.collection_seed = -1: must be in 0..1000000000"),
+        ("data.collection_seed=100000000000000000", "must be in 0..1000000000"),
+        (
+            "policy.attention_width=250",
+            "policy.attention_width = 250 is not a multiple of policy.attention_heads = 4",
+        ),
+    ],
+)
+def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):
+    with pytest.raises(UsageError, match=re.escape(needle)):
+        with_overrides(PRESETS["smoke"].config, [assignment])

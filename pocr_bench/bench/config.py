@@ -129,6 +129,10 @@ class RunConfig:
         return hashlib.sha256(json.dumps(hashed_dict(self), sort_keys=True).encode()).hexdigest()[:16]
 
 
+# Seeds (training and collection) stay in 0..MAX_SEED: a collection's attempt seeds S * 100000 + j
+# must fit the int64 that HDF5 attributes hold.
+MAX_SEED = 10**9
+
 CHOICES = {
     "policy.proprio": ("gripper", "pose+gripper"),
     "compute.device": ("cpu", "cuda"),
@@ -171,6 +175,14 @@ def check_config(config: RunConfig) -> None:
         raise UsageError(f"policy.hidden = {config.policy.hidden!r}: needs at least one positive width")
     if not 16 <= config.data.image_size <= 1024:
         raise UsageError(f"data.image_size = {config.data.image_size}: must be in 16..1024")
+    if not 0 <= config.data.collection_seed <= MAX_SEED:
+        raise UsageError(f"data.collection_seed = {config.data.collection_seed}: must be in 0..{MAX_SEED}")
+    width, heads = config.policy.attention_width, config.policy.attention_heads
+    if width % heads:
+        raise UsageError(
+            f"policy.attention_width = {width} is not a multiple of policy.attention_heads = {heads}: "
+            "each head takes an equal share of the width"
+        )
 
 
 def flatten(config, prefix: str = "") -> dict[str, typing.Any]:

@@ -817,6 +817,12 @@ def _sweep(
                 file=sys.stderr,
             )
         pending = []
+    if pending and workers > len(pending):  # a worker more than there are runs would only idle
+        print(
+            f"pocr-bench: {workers} workers for {len(pending)} run(s) to do: starting {len(pending)}",
+            file=sys.stderr,
+        )
+        workers = len(pending)
     started = time.time()
     invocation = {
         "id": f"{started:.6f}-{os.getpid()}",
