@@ -535,6 +535,31 @@ def test_view_without_a_display_says_what_to_run(collected):
     )
 
 
+def test_view_names_a_damaged_recording_and_serves_the_rest(collected, tmp_path):
+    """Rerun's own reader takes every recording whole before it is served: a truncated one and
+    one of junk after a real header are each named in one line."""
+    import shutil
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    folder = tmp_path / "rerun"
+    shutil.copytree(collected / "rerun", folder)
+    good = sorted(folder.glob("*.rrd"))
+    data = good[0].read_bytes()
+    (folder / "truncated.rrd").write_bytes(data[: len(data) // 2])
+    (folder / "junk.rrd").write_bytes(data[:16] + b"x" * 4096)
+    result = _run_cli("view", str(folder), env=env)
+    assert result.returncode == 0, result.stderr
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("pocr-bench: warning:")]
+    assert len(warnings) == 2 and all("is damaged" in w and "not served" in w for w in warnings)
+    assert any("truncated.rrd" in w and "footer" in w for w in warnings)
+    assert any("junk.rrd" in w and "cannot be decoded" in w for w in warnings)
+    assert all(p.name in result.stdout for p in good)  # the command it says to run serves the rest
+    assert "truncated.rrd" not in result.stdout and "junk.rrd" not in result.stdout
+    for name in ("truncated.rrd", "junk.rrd"):
+        alone = _run_cli("view", str(folder / name), env=env)
+        assert alone.returncode == 2 and "is damaged" in alone.stderr.splitlines()[-1]
+
+
 def test_viewer_binds_to_localhost_only(collected):
     from pocr_bench.viz.view import viewer_command
 

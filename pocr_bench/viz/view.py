@@ -47,8 +47,28 @@ def check_header(path: Path) -> Path:
     return path
 
 
+def damage(path: Path) -> str | None:
+    """Why rerun's own reader cannot take the recording at ``path`` whole, or None: it is
+    decoded to its last chunk, and a complete one ends with the footer rerun writes last."""
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            for _ in RrdReader(path).stream().to_chunks():
+                pass
+        except (RuntimeError, ValueError, OSError) as e:
+            return f"it cannot be decoded: {str(e).splitlines()[0]}"
+    if any("no footer" in str(w.message) for w in caught):
+        return "it ends before rerun's footer: truncated, or still being written"
+    return None
+
+
 def recordings(path: str | os.PathLike) -> list[Path]:
-    """The ``.rrd`` file at ``path``, or every one in the folder ``path``."""
+    """The ``.rrd`` file at ``path``, or every one in the folder ``path`` that rerun can read
+    whole (a damaged one in a folder is named in a warning and left out)."""
     path = Path(path)
     if path.is_dir():
         found = sorted(path.glob("*.rrd"))
@@ -57,12 +77,24 @@ def recordings(path: str | os.PathLike) -> list[Path]:
                 f"{path} holds no .rrd recordings: write some with "
                 f"`pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`"
             )
-        return [check_header(p) for p in found]
+        good = []
+        for file in found:
+            why = damage(check_header(file))
+            if why is None:
+                good.append(file)
+            else:
+                print(f"pocr-bench: warning: {file} is damaged ({why}); it is not served", file=sys.stderr)
+        if not good:
+            raise UsageError(f"every recording in {path} is damaged: write them again")
+        return good
     if not path.is_file():
         raise UsageError(f"recording {path} does not exist: pass an .rrd file or a folder of them")
     if path.suffix != ".rrd":
         raise UsageError(f"{path} is not a rerun recording: pass an .rrd file or a folder of them")
-    return [check_header(path)]
+    why = damage(check_header(path))
+    if why is not None:
+        raise UsageError(f"{path} is damaged ({why}): write it again")
+    return [path]
 
 
 def layouts(files: list[Path]) -> list[Path]:
