@@ -700,6 +700,22 @@ def test_a_stopped_view_leaves_no_viewer_behind(collected):
     while time.monotonic() < deadline and (_listening(web) or _listening(grpc)):
         time.sleep(0.2)
     assert not _listening(web) and not _listening(grpc), "the viewer outlived `pocr-bench view`"
+    # Killed outright, with no chance to stop anything, `view` still takes its viewer along.
+    server = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    web, grpc = map(
+        int, re.search(r"127\.0\.0\.1:(\d+)/\?url=.*%3A(\d+)%2Fproxy", server.stdout.readline()).groups()
+    )
+    server.kill()
+    server.communicate(timeout=30)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and (_listening(web) or _listening(grpc)):
+        time.sleep(0.2)
+    assert not _listening(web) and not _listening(grpc), "the viewer outlived a SIGKILLed `pocr-bench view`"
 
 
 def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monkeypatch):
@@ -711,7 +727,7 @@ def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monke
         "-c",
         "import sys; print('Error: no GPU adapter found', file=sys.stderr); sys.exit(1)",
     ]
-    monkeypatch.setattr(viewer, "viewer_command", lambda *args: dying)
+    monkeypatch.setattr(viewer, "viewer_command", lambda *args, **kwargs: dying)
     with pytest.raises(
         UsageError, match="the rerun viewer stopped as it started: Error: no GPU adapter found"
     ):

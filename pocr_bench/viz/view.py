@@ -104,13 +104,35 @@ def layouts(files: list[Path]) -> list[Path]:
 
 
 def viewer_command(
-    files: list[Path], web: bool, web_port: int = 9090, grpc_port: int = GRPC_PORT
+    files: list[Path], web: bool, web_port: int = 9090, grpc_port: int = GRPC_PORT, launcher=None
 ) -> list[str]:
-    """The rerun command line; its servers listen on localhost only (rerun's default is every interface)."""
-    command = [sys.executable, "-m", "rerun", "--bind", LOCALHOST, "--port", str(grpc_port)]
+    """The rerun command line; its servers listen on localhost only (rerun's default is every
+    interface). ``launcher``: what starts rerun (default ``python -m rerun``)."""
+    command = [*(launcher or [sys.executable, "-m", "rerun"]), "--bind", LOCALHOST, "--port", str(grpc_port)]
     if web:
         command += ["--serve-web", "--web-viewer-port", str(web_port)]
     return command + [str(f) for f in files]
+
+
+def rerun_binary() -> list[str]:
+    """The viewer binary itself, which `python -m rerun` would run as its child: started directly,
+    it is the one process to stop, and it dies with this one (see :func:`_die_with_parent`)."""
+    import rerun_cli
+
+    override = os.environ.get("RERUN_CLI_PATH")  # rerun's own switch for another binary
+    binary = Path(override) if override else Path(rerun_cli.__file__).parent / "rerun"
+    return [str(binary)] if binary.is_file() else [sys.executable, "-m", "rerun"]
+
+
+def _die_with_parent() -> None:
+    """In the served viewer, before it runs: the kernel sends it SIGTERM when `view` dies, even by
+    SIGKILL, so no viewer keeps serving for a `view` that is gone (Linux; elsewhere a no-op)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
 
 
 def has_display() -> bool:
@@ -167,6 +189,7 @@ def start_viewer(command: list[str], ports: list[int], detach: bool) -> tuple[su
             command,
             env=viewer_environment(),
             start_new_session=True,
+            preexec_fn=_die_with_parent,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -234,7 +257,7 @@ def view(
     grpc_port = free_port() if grpc_port is None else check_free(grpc_port, "--port")
     if web:
         web_port = free_port() if web_port is None else check_free(web_port, "--web-port")
-    command = viewer_command(files, web, web_port, grpc_port)
+    command = viewer_command(files, web, web_port, grpc_port, launcher=rerun_binary() if web else None)
     if not web:
         viewer, log = start_viewer(command, [grpc_port], detach=True)
         print(f"opened {count} recording(s) in the rerun viewer (pid {viewer.pid}, its output: {log})")
