@@ -207,6 +207,9 @@ def test_recordings_fit_the_size_budget(collected, tmp_path):
 
 
 def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path):
+    # A segcheck killed before it finished (no clean-up ran) left its staging file: the next one
+    # writing the same recording removes it.
+    (tmp_path / ".pick_up_cup-gt.rrd.tmp-999999999").write_bytes(b"half a recording")
     result = subprocess.run(
         [
             sys.executable,

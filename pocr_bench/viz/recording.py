@@ -10,7 +10,7 @@ import numpy as np
 import rerun as rr
 
 from ..errors import UsageError
-from ..io import atomic_path, staging_path
+from ..io import atomic_path, remove_stale_staging, staging_path
 from ..learn.attribution import describe_error
 from ..where.binding import location_features
 from ..where.metrics import SEGMENTATION_MISS, SlotError, gt_masks, labels_from_masks
@@ -140,6 +140,9 @@ class Recording:
             raise UsageError(
                 f"cannot write recordings into {self.path.parent} ({e.strerror}): pass a writable folder"
             ) from None
+        # A writer of this recording that was killed (SIGKILL, a worker's plain SIGTERM) left its
+        # staging file; whoever writes the recording next removes it.
+        remove_stale_staging(self.path.parent, self.path.name)
         self._staging = staging_path(self.path)
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
