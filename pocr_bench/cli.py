@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
@@ -744,6 +745,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pocr-bench: interrupted", file=sys.stderr)
         return 130
+    except OSError as error:  # a full disk, a read-only folder, ... met while working
+        where = f"{error.filename}: " if error.filename else ""
+        name = errno.errorcode.get(error.errno, "") if error.errno else ""
+        print(
+            f"pocr-bench: error: {where}{error.strerror or error}{f' ({name})' if name else ''}: "
+            "free the space or choose a writable place, then run the command again",
+            file=sys.stderr,
+        )
+        return 2
     finally:
         signal.signal(signal.SIGTERM, previous)
 
