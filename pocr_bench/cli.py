@@ -315,6 +315,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="run nothing: write the tables from the runs already finished in --out",
     )
     run.add_argument(
+        "--rows-from",
+        metavar="ROWS_JSON",
+        help="start from the finished rows of a committed report (its rows.json, e.g. reports/study/rows.json): "
+        "those this configuration would compute are put into --out and read back, not run again",
+    )
+    run.add_argument(
         "--sensitivity",
         nargs="+",
         metavar="DIR",
@@ -430,6 +436,11 @@ def _cmd_run(args) -> int:
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out or f"runs/{args.preset}")
+    if args.rows_from:
+        from .bench.sweep import seed_rows
+
+        seeded = seed_rows(preset, out, Path(args.rows_from))
+        print(f"{seeded} finished row(s) of this sweep taken from {args.rows_from}", file=sys.stderr)
     rows = run_sweep(
         preset,
         out,

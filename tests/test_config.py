@@ -182,3 +182,32 @@ def test_the_committed_reports_were_made_by_this_code_s_presets(name):
 def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):
     with pytest.raises(UsageError, match=re.escape(needle)):
         with_overrides(PRESETS["smoke"].config, [assignment])
+
+
+def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path):
+    """--rows-from: the committed study's finished rows are put where the sweep reads them back
+    (its hashes hold, so none would run again); a row of another configuration is not."""
+    import json
+    from pathlib import Path
+
+    from pocr_bench.bench.methods import get_method
+    from pocr_bench.bench.sweep import finished_row, row_path, seed_rows
+
+    committed = Path(__file__).parent.parent / "reports" / "study" / "rows.json"
+    rows = json.loads(committed.read_text())
+    done = [r for r in rows if r["status"] == "done"]
+    preset = PRESETS["study"]
+    assert seed_rows(preset, tmp_path, committed) == len(done) > 0
+    assert seed_rows(preset, tmp_path, committed) == 0  # already there
+    hashes = {
+        (j.task, j.method, j.seed, j.demos): (j, config_hash(preset.config, j)) for j in jobs_of(preset)
+    }
+    for row in done[:5]:
+        job, digest = hashes[(row["task"], row["method"], row["seed"], row["demos"])]
+        assert finished_row(row_path(tmp_path, job), digest, get_method(job.method)) == row
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps([done[0] | {"config_hash": "0" * 16}]))
+    assert seed_rows(preset, tmp_path / "fresh", other) == 0
+    other.write_text("{}")
+    with pytest.raises(UsageError, match="not a report's rows.json"):
+        seed_rows(preset, tmp_path, other)

@@ -680,6 +680,33 @@ def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overr
     return preset
 
 
+def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
+    """Put the finished rows of a report's ``rows.json`` that this sweep would compute (the same
+    job and configuration hash) into ``out/rows``, where the sweep reads them back instead of
+    running them; a row already there is kept. Returns how many were put there."""
+    from ..io import write_json_atomic
+
+    try:
+        rows = json.loads(Path(rows_json).read_text())
+        if not isinstance(rows, list):
+            raise ValueError("not a list of rows")
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--rows-from {rows_json}: not a report's rows.json ({e})") from None
+    wanted = {
+        (j.task, j.method, j.seed, j.demos): (j, config_hash(preset.config, j)) for j in jobs_of(preset)
+    }
+    seeded = 0
+    for row in rows:
+        key = (row.get("task"), row.get("method"), row.get("seed"), row.get("demos"))
+        if key not in wanted or row.get("status") != "done" or row.get("config_hash") != wanted[key][1]:
+            continue
+        path = row_path(out, wanted[key][0])
+        if not path.exists():
+            write_json_atomic(path, row)
+            seeded += 1
+    return seeded
+
+
 def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=None) -> dict | None:
     """The row at ``path`` if it is a finished run of this configuration; None when it must be
     (re)done: missing, damaged (with a warning), of another configuration, or skipped for a
