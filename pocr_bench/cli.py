@@ -9,7 +9,7 @@ import os
 import sys
 import time
 
-from .errors import UsageError
+from .errors import Terminated, UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -727,10 +727,6 @@ COMMANDS = {
     "view": _cmd_view,
     "weights": _cmd_weights,
 }
-
-
-class Terminated(Exception):
-    """SIGTERM, raised in the main thread so that every ``finally`` cleans up as on Ctrl-C."""
 
 
 def _terminate(signum, frame):

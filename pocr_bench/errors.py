@@ -1,5 +1,9 @@
-"""Errors that reach the user as one line and exit status 2."""
+"""Errors that reach the user as one line: bad input (exit status 2), and SIGTERM (143)."""
 
 
 class UsageError(Exception):
     """Bad input: the message names the problem and the fix."""
+
+
+class Terminated(Exception):
+    """SIGTERM, raised in the main thread so that every ``finally`` cleans up as on Ctrl-C."""

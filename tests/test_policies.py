@@ -819,6 +819,35 @@ def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
     assert not list((tmp_path / "run").rglob(".*.tmp-*"))  # no staging file left behind
 
 
+def test_a_terminated_ray_sweep_stops_with_the_runner_s_one_line(tmp_path):
+    """Ray replaces the SIGTERM handler as it starts; the runner puts its own back, so a Ray sweep
+    stops as a local one does (one line, 143), not with Ray's stack dump and SIGABRT."""
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
+    process = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run")]
+        + ["--no-progress", "--workers", "1", "--methods", "state", "--executor", "ray"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    psutil = pytest.importorskip("psutil", reason="Ray installs psutil")
+
+    def running_a_run() -> bool:  # a Ray worker names itself after the function it runs
+        try:
+            return any(
+                c.name() == "ray::_worker" for c in psutil.Process(process.pid).children(recursive=True)
+            )
+        except psutil.Error:
+            return False
+
+    deadline = time.time() + 300  # until the cluster has started and runs the job
+    while time.time() < deadline and process.poll() is None and not running_a_run():
+        time.sleep(0.2)
+    process.terminate()
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 143 and stderr.strip().splitlines()[-1] == "pocr-bench: terminated", stderr
+
+
 def test_rollouts_get_as_many_keyframes_as_the_demos_reached():
     from types import SimpleNamespace
 

@@ -21,7 +21,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..errors import UsageError
+from ..errors import Terminated, UsageError
 from . import paper
 from .config import (
     ComputeConfig,
@@ -989,6 +989,12 @@ def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: fl
         import ray
     except ImportError:
         raise UsageError("--executor ray needs Ray: pip install 'pocr-bench[ray]'") from None
+    import signal
+    import threading
+
+    # Ray puts its own SIGTERM handler in place (a stack dump, then SIGABRT); the runner's own
+    # goes back, so SIGTERM stops a Ray sweep with the one line and exit status 143 of local workers.
+    handler = signal.getsignal(signal.SIGTERM)
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     else:  # a private local cluster: it advertises 127.0.0.1, but Ray's servers listen on every interface
@@ -998,6 +1004,8 @@ def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: fl
             file=sys.stderr,
         )
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
     try:
         import torch
 
@@ -1005,7 +1013,17 @@ def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: fl
         remote = ray.remote(num_cpus=1, num_gpus=gpus)(_worker)
         waiting = [remote.remote(args) for args in pending]
         while waiting:
-            done, waiting = ray.wait(waiting, num_returns=1)
-            yield ray.get(done[0])
+            # A second at a time: a signal's handler runs only between the waits (ray.wait blocks
+            # in Ray's own code), so SIGTERM and Ctrl-C stop the sweep at once.
+            try:
+                done, waiting = ray.wait(waiting, num_returns=1, timeout=1.0)
+            except SystemError as e:
+                # Ray runs the handler inside its own call and wraps what it raised (the runner's
+                # SIGTERM, a Ctrl-C): that, not the wrapper, is what stops the sweep.
+                if isinstance(e.__cause__, (KeyboardInterrupt, Terminated)):
+                    raise e.__cause__ from None
+                raise
+            if done:
+                yield ray.get(done[0])
     finally:
         ray.shutdown()
