@@ -883,7 +883,7 @@ def test_report_only_writes_the_tables_of_the_finished_runs(smoke_run, tmp_path)
         (variant / "rows" / path.name).write_text(json.dumps(row))
     compared = _run(copy, "--report-only", "--sensitivity", str(variant))
     assert compared.returncode == 0, compared.stderr
-    assert "what.pca_dims = 16 (4 in the study)" in (copy / "reports" / "claims.md").read_text()
+    assert "what.pca_dims = 16 (4 in this run)" in (copy / "reports" / "claims.md").read_text()
     bad = _run(copy, "--report-only", "--sensitivity", str(tmp_path / "empty"))
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no result rows in" in bad.stderr
 

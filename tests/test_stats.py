@@ -140,12 +140,12 @@ def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
     for row in whole:
         row["config"] = {"what": {"pca_dims": 0}, "train": {"steps": 3000}}
     label = setting_label(whole, rows)
-    assert label == "what.pca_dims = 0 (4 in the study)"
+    assert label == "what.pca_dims = 0 (4 in this run)"
     text = claims_markdown(rows, sensitivity={label: whole})
     section = text.split("## Sensitivity to settings")[1]
     lines = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/gt-none`" in line]
     assert len(lines) == 2
-    assert "| the study's |" in lines[0] and "**inconclusive** |" in lines[0]
+    assert "| this run's |" in lines[0] and "**inconclusive** |" in lines[0]
     assert f"| {label} |" in lines[1] and "**does not hold** |" in lines[1]
     # Claims that no variant's method takes part in are not repeated.
     assert "effnet` − `effnet" not in section and "(iii)" not in section

@@ -317,7 +317,7 @@ def _vi_summary(pooled: list[PooledVerdict]) -> list[str]:
 
 def setting_label(rows: list[dict], base: list[dict]) -> str:
     """What sets ``rows`` apart from ``base``: the configuration leaves that differ, e.g.
-    'what.pca_dims = 16 (4 in the study)'."""
+    'what.pca_dims = 16 (4 in this run)'."""
 
     def leaves(tree, prefix=""):
         out = {}
@@ -330,21 +330,21 @@ def setting_label(rows: list[dict], base: list[dict]) -> str:
 
     mine, theirs = leaves(rows[0]["config"]), leaves(base[0]["config"])
     differs = [
-        f"{k} = {mine[k]} ({theirs.get(k)} in the study)" for k in sorted(mine) if mine[k] != theirs.get(k)
+        f"{k} = {mine[k]} ({theirs.get(k)} in this run)" for k in sorted(mine) if mine[k] != theirs.get(k)
     ]
     return ", ".join(differs) or "the same configuration"
 
 
 def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> list[str]:
     """Each claim that a variant's methods take part in, tested again with the variant's rows in
-    place of the study's (the other side keeps the study's rows), per task and pooled."""
+    place of this run's (the other side keeps this run's rows), per task and pooled."""
     lines = [
         "",
         "## Sensitivity to settings",
         "",
-        "The claims again with some methods' rows from runs under another setting, in place of the study's; "
-        "the other side of each claim keeps the study's rows (the same evaluation seeds, so the difference "
-        "stays paired). The first line of each claim is the study's own setting.",
+        "The claims again with some methods' rows from runs under another setting, in place of this run's; "
+        "the other side of each claim keeps this run's rows (the same evaluation seeds, so the difference "
+        "stays paired). The first line of each claim is this run's own setting.",
         "",
         "| claim | setting | per-task differences and verdicts | pooled difference | pooled verdict |",
         "|---|---|---|---|---|",
@@ -357,7 +357,7 @@ def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> l
         for pooled in pooled_verdicts(merged):
             if not {pooled.claim.better, pooled.claim.worse} & methods:
                 continue
-            for name, p in (("the study's", base_pooled.get(pooled.claim)), (label, pooled)):
+            for name, p in (("this run's", base_pooled.get(pooled.claim)), (label, pooled)):
                 if p is None:
                     continue
                 per_task = "; ".join(
