@@ -320,6 +320,15 @@ def test_every_what_and_screening_over_one_segmenter_encodes_from_one_set_of_its
     for a, b in zip(fresh, shared):
         assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
     assert len(list((tmp_path / "shared").glob("*.npz"))) == len(configs) + 1  # + the one set of masks
+    # The run folder's segmenter check reads the same masks and scores them the same.
+    from pocr_bench.bench.segcheck import run_segcheck
+
+    scored = ["frames", "fg_ari_mean", "fg_ari_min", "binding_accuracy", "bindings_counted", "num_slots"]
+    calls.clear()
+    cached = run_segcheck(demos, "felzenszwalb", proposals_from=tmp_path / "shared")
+    assert len(calls) <= 1  # the reference frame alone
+    fresh_check = run_segcheck(demos, "felzenszwalb")
+    assert [cached[k] for k in scored] == [fresh_check[k] for k in scored]
     # Ground truth's masks are the segmentation itself: nothing to keep.
     gt = SlotDataset(demos, SlotConfig(WhereConfig("gt")), cache_root=tmp_path / "gt")
     gt.load()

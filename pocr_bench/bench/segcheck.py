@@ -28,12 +28,19 @@ from ..where.screening import background_model_for
 
 
 def run_segcheck(
-    data: str | Path, where: str, max_demos: int | None = None, weights_dir=None, recorder=None
+    data: str | Path,
+    where: str,
+    max_demos: int | None = None,
+    weights_dir=None,
+    recorder=None,
+    proposals_from: Path | None = None,
 ) -> dict:
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
     errors, visible, slot_objects)`` sees every frame, with the frame's
     :func:`~pocr_bench.where.metrics.slot_errors`, how many counted objects were visible and
-    each slot's object as the demo's first frame assigned them.
+    each slot's object as the demo's first frame assigned them. ``proposals_from``: a run's
+    cache folder, whose segmenter masks of the file (:class:`~pocr_bench.learn.representations.
+    ProposalCache`) are read rather than made again (then no segmentation time is reported).
 
     Binding accuracy is the paper's: the demo's first frame assigns objects to slots by IoU, and
     an object is correctly bound in a frame when the slot overlapping it most is its own; an
@@ -55,14 +62,21 @@ def run_segcheck(
     segmenter = make_segmenter(config, robot_id, weights_dir)
     pipeline = WherePipeline(config, segmenter, featurize, background, demos[0].rgb[0], demos[0].seg[0])
     counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
+    proposals = None
+    if proposals_from is not None and max_demos is None:
+        from ..learn.representations import ProposalCache, proposal_key
+
+        if proposal_key(where, segmenter, weights_dir) is not None:
+            cache = ProposalCache(data, where, segmenter, proposals_from, weights_dir, (attrs, demos))
+            proposals = cache.episodes([len(d.rgb) for d in demos])
 
     aris, seconds = [], {}
     correct = counted = 0
     start = time.perf_counter()
-    for demo in demos:
+    for number, demo in enumerate(demos):
         pipeline.new_episode()
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
-            frame = pipeline(rgb, seg)
+            frame = pipeline(rgb, seg, proposals=None if proposals is None else proposals[number][index])
             if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
                 expected = slot_objects_of(
                     reference_assignment(seg, frame.binding.masks, counted_ids), pipeline.num_slots
@@ -110,7 +124,12 @@ def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None)
         try:
             report = json.loads(path.read_text())
         except (OSError, ValueError):
-            report = run_segcheck(Path(out) / "demos" / f"{task}.h5", where, weights_dir=weights_dir)
+            report = run_segcheck(
+                Path(out) / "demos" / f"{task}.h5",
+                where,
+                weights_dir=weights_dir,
+                proposals_from=Path(out) / "cache",
+            )
             write_json_atomic(path, report)
         reports.append(report)
     return reports
