@@ -453,7 +453,7 @@ def _cmd_run(args) -> int:
         report_only=args.report_only,
     )
     manifest = json.loads((out / "manifest.json").read_text())
-    binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir)
+    binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir, preset.config.compute.threads)
     sensitivity = _sensitivity_rows(args.sensitivity, rows)
     paths = write_reports(
         rows,

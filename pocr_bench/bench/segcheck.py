@@ -112,10 +112,24 @@ def run_segcheck(
     }
 
 
-def run_folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir=None) -> list[dict]:
+def run_folder_checks(
+    out: Path, pairs: list[tuple[str, str]], weights_dir=None, threads: int = 1
+) -> list[dict]:
     """Segcheck of each (task, segmenter) on a run folder's own demo files, kept in
     ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
-    of the masks its slot methods were trained and evaluated on."""
+    of the masks its slot methods were trained and evaluated on. With the runs' thread count
+    (``compute.threads``), so the dense features and the cached masks are the runs' own."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        return _folder_checks(out, pairs, weights_dir)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir) -> list[dict]:
     from ..io import write_json_atomic
 
     reports = []
