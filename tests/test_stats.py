@@ -145,7 +145,14 @@ def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
     section = text.split("## Sensitivity to settings")[1]
     lines = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/gt-none`" in line]
     assert len(lines) == 2
-    assert "| this run's |" in lines[0] and "**inconclusive** |" in lines[0]
-    assert f"| {label} |" in lines[1] and "**does not hold** |" in lines[1]
+    assert "| this run's (1 × 3) |" in lines[0] and "**inconclusive** |" in lines[0]
+    assert f"| {label} (1 × 3) |" in lines[1] and "**does not hold** |" in lines[1]
+    # Another setting run on fewer seeds is compared with this run's on those seeds alone, and a
+    # setting added after this run's rows were recorded (absent from them) is no difference.
+    one_seed = [whole[0] | {"config": whole[0]["config"] | {"evaluation": {"parallel_episodes": 1}}}]
+    assert setting_label(one_seed, rows) == label
+    section = claims_markdown(rows, sensitivity={label: one_seed}).split("## Sensitivity to settings")[1]
+    lines = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/gt-none`" in line]
+    assert "| this run's (1 × 1) |" in lines[0] and "0.0 [" in lines[0]  # seed 0: 45 − 45 of 50
     # Claims that no variant's method takes part in are not repeated.
     assert "effnet` − `effnet" not in section and "(iii)" not in section

@@ -329,35 +329,46 @@ def setting_label(rows: list[dict], base: list[dict]) -> str:
         return out
 
     mine, theirs = leaves(rows[0]["config"]), leaves(base[0]["config"])
+    # A key one side lacks is a setting added after its rows were recorded, at its default then.
     differs = [
-        f"{k} = {mine[k]} ({theirs.get(k)} in this run)" for k in sorted(mine) if mine[k] != theirs.get(k)
+        f"{k} = {mine[k]} ({theirs[k]} in this run)"
+        for k in sorted(mine)
+        if k in theirs and mine[k] != theirs[k]
     ]
     return ", ".join(differs) or "the same configuration"
 
 
 def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> list[str]:
     """Each claim that a variant's methods take part in, tested again with the variant's rows in
-    place of this run's (the other side keeps this run's rows), per task and pooled."""
+    place of this run's rows of those methods, beside this run's own verdict on the same tasks
+    and seeds (a variant run on fewer of them is compared on those alone)."""
     lines = [
         "",
         "## Sensitivity to settings",
         "",
-        "The claims again with some methods' rows from runs under another setting, in place of this run's; "
-        "the other side of each claim keeps this run's rows (the same evaluation seeds, so the difference "
-        "stays paired). The first line of each claim is this run's own setting.",
+        "The claims again with some methods' rows from runs under another setting in place of this run's rows "
+        "of those methods; the other side of each claim keeps this run's rows (the same evaluation seeds, so the "
+        "difference stays paired). Each pair of lines compares the two settings on the same tasks and training "
+        "seeds: those the other setting's runs have.",
         "",
-        "| claim | setting | per-task differences and verdicts | pooled difference | pooled verdict |",
+        "| claim | setting (tasks × seeds) | per-task differences and verdicts | pooled difference | pooled verdict |",
         "|---|---|---|---|---|",
     ]
-    base_pooled = {p.claim: p for p in pooled_verdicts(rows)}
     for label, variant in variants.items():
-        replaced = {(r["task"], r["method"], r["seed"]) for r in variant}
-        merged = [r for r in rows if (r["task"], r["method"], r["seed"]) not in replaced] + variant
+        covered = {(r["task"], r["seed"]) for r in variant}
+        base = [r for r in rows if (r["task"], r["seed"]) in covered]
+        swapped = {(r["task"], r["method"]) for r in variant}
+        merged = [r for r in base if (r["task"], r["method"]) not in swapped] + variant
         methods = {r["method"] for r in variant}
-        for pooled in pooled_verdicts(merged):
-            if not {pooled.claim.better, pooled.claim.worse} & methods:
+        extent = f"{len({t for t, _ in covered})} × {len({s for _, s in covered})}"
+        before = {p.claim: p for p in pooled_verdicts(base)}
+        for after in pooled_verdicts(merged):
+            if not {after.claim.better, after.claim.worse} & methods:
                 continue
-            for name, p in (("this run's", base_pooled.get(pooled.claim)), (label, pooled)):
+            for name, p in (
+                (f"this run's ({extent})", before.get(after.claim)),
+                (f"{label} ({extent})", after),
+            ):
                 if p is None:
                     continue
                 per_task = "; ".join(
