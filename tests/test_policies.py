@@ -551,6 +551,7 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
     assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
     assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
+    assert text.count("tested with paired differences: [claims.md](claims.md)") == 1
     assert "\\begin{tabular}" in paths["latex"].read_text()
 
 

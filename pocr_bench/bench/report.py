@@ -403,16 +403,16 @@ def write_reports(
     if verdicts(rows) or binding:
         paths["claims"] = directory / "claims.md"
         write_text_atomic(paths["claims"], claims_markdown(rows, binding, sensitivity))
+        text += [
+            "",
+            f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
+        ]
     for index, (label, variant) in enumerate((sensitivity or {}).items()):
         paths[f"sensitivity_{index}"] = directory / "sensitivity" / f"{index}.json"
         write_text_atomic(
             paths[f"sensitivity_{index}"],
             json.dumps({"setting": label, "rows": variant}, indent=1, default=float) + "\n",
         )
-        text += [
-            "",
-            f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
-        ]
     if manifest is not None:
         paths["manifest"] = directory / "manifest.json"
         write_text_atomic(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
