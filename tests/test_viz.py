@@ -684,9 +684,10 @@ def test_two_viewers_take_free_ports_and_print_the_ones_they_serve(collected):
             server.communicate(timeout=10)
 
 
-def test_a_stopped_view_leaves_no_viewer_behind(collected):
-    """`kill` on `pocr-bench view --web` alone (not its process group) stops the viewer it serves,
-    and the viewer binary that `python -m rerun` runs as a child."""
+@pytest.mark.parametrize("stop", ["terminate", "kill"])
+def test_a_stopped_view_leaves_no_viewer_behind(collected, stop):
+    """`kill` on `pocr-bench view --web` alone (not its process group) stops the viewer it serves;
+    so does `kill -9`, which gives `view` no chance to stop anything (a parent-death signal)."""
     files = sorted((collected / "rerun").glob("*.rrd"))
     server = subprocess.Popen(
         [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
@@ -697,28 +698,12 @@ def test_a_stopped_view_leaves_no_viewer_behind(collected):
     line = server.stdout.readline()
     web, grpc = map(int, re.search(r"127\.0\.0\.1:(\d+)/\?url=.*%3A(\d+)%2Fproxy", line).groups())
     assert _listening(web) and _listening(grpc)
-    server.terminate()
+    getattr(server, stop)()
     server.communicate(timeout=30)
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and (_listening(web) or _listening(grpc)):
         time.sleep(0.2)
-    assert not _listening(web) and not _listening(grpc), "the viewer outlived `pocr-bench view`"
-    # Killed outright, with no chance to stop anything, `view` still takes its viewer along.
-    server = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    web, grpc = map(
-        int, re.search(r"127\.0\.0\.1:(\d+)/\?url=.*%3A(\d+)%2Fproxy", server.stdout.readline()).groups()
-    )
-    server.kill()
-    server.communicate(timeout=30)
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and (_listening(web) or _listening(grpc)):
-        time.sleep(0.2)
-    assert not _listening(web) and not _listening(grpc), "the viewer outlived a SIGKILLed `pocr-bench view`"
+    assert not _listening(web) and not _listening(grpc), f"the viewer outlived `pocr-bench view` ({stop})"
 
 
 def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monkeypatch):
