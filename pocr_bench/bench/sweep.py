@@ -240,12 +240,10 @@ _TASK_DEFINITIONS: dict[tuple, str] = {}
 
 
 def _parsed_task_definition(task: str) -> str:
-    from ..task.spec import generalisation_variant, load_task
+    from ..task.spec import generalisation_variant, task_dict
 
     variant = generalisation_variant(task_label(task))
-    specs = [asdict(load_task(name)) for name in [task] + ([variant] if variant else [])]
-    for spec in specs:
-        spec.pop("path")  # where the clone lies is not part of the task
+    specs = [task_dict(name) for name in [task] + ([variant] if variant else [])]
     return json.dumps(specs, sort_keys=True, default=str)
 
 

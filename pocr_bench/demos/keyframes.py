@@ -125,12 +125,12 @@ def check_task_digest(attrs: dict, path, task) -> None:
     from ..errors import UsageError
     from ..task.spec import task_digest
 
-    if attrs.get("task_digest") != task_digest(task):
-        found = attrs.get("task_digest")
+    found, now = attrs.get("task_digest"), task_digest(task)
+    if found != now:
         raise UsageError(
             f"{path} was collected from {'another version of' if found else 'an unrecorded version of'} "
             f"task {attrs.get('task')!r} (task digest {found!r}, the task file now gives "
-            f"{task_digest(task)!r}): delete the file and collect the demos again"
+            f"{now!r}): delete the file and collect the demos again"
         )
 
 

@@ -198,16 +198,23 @@ def load_task(task: str | os.PathLike | TaskSpec) -> TaskSpec:
     return _validate(path, _load_raw(path, chain=()))
 
 
-def task_digest(task: str | os.PathLike | TaskSpec) -> str:
-    """The task as parsed (inherited fields included, where its file lies left out): a demo file
-    names it, so demos collected before an edit of the task file are never reused after it."""
-    import hashlib
-    import json
+def task_dict(task: str | os.PathLike | TaskSpec) -> dict:
+    """The task as parsed (inherited fields included), without where its file lies: what a
+    run's hash and a demo file's digest name."""
     from dataclasses import asdict
 
     spec = asdict(load_task(task))
     spec.pop("path")
-    return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return spec
+
+
+def task_digest(task: str | os.PathLike | TaskSpec) -> str:
+    """A digest of :func:`task_dict`: a demo file names it, so demos collected before an edit of
+    the task file are never reused after it."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(json.dumps(task_dict(task), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 # ----------------------------------------------------------------------------- raw TOML + extends
