@@ -64,11 +64,9 @@ def run_segcheck(
     counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
     proposals = None
     if proposals_from is not None and max_demos is None:
-        from ..learn.representations import ProposalCache, proposal_key
+        from ..learn.representations import shared_proposals
 
-        if proposal_key(where, segmenter, weights_dir) is not None:
-            cache = ProposalCache(data, where, segmenter, proposals_from, weights_dir, (attrs, demos))
-            proposals = cache.episodes([len(d.rgb) for d in demos])
+        proposals = shared_proposals(data, where, segmenter, proposals_from, weights_dir, (attrs, demos))
 
     aris, seconds = [], {}
     correct = counted = 0

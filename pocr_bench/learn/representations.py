@@ -278,13 +278,10 @@ class ProposalCache(_CachedEncoding):
 
     kind = "proposals"
 
-    def __init__(
-        self, data_path, segmenter_name: str, segmenter, cache_root=None, weights_dir=None, demos=None
-    ):
+    def __init__(self, data_path, key: str, segmenter, cache_root=None, weights_dir=None, demos=None):
+        """``key``: :func:`proposal_key` of the segmenter."""
         self.segmenter, self._demos = segmenter, demos
-        super().__init__(
-            data_path, proposal_key(segmenter_name, segmenter, weights_dir), cache_root, weights_dir
-        )
+        super().__init__(data_path, key, cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
         from ..demos.reader import read_demos
@@ -317,6 +314,19 @@ class ProposalCache(_CachedEncoding):
         ]
         starts = np.cumsum([0, *lengths])
         return [frames[a:b] for a, b in zip(starts[:-1], starts[1:])]
+
+
+def shared_proposals(
+    data_path, segmenter_name: str, segmenter, cache_root, weights_dir, demos: tuple
+) -> list[list[np.ndarray]] | None:
+    """The segmenter's masks of every frame of the demo file, episode by episode, from the
+    :class:`ProposalCache` under ``cache_root`` (made there if missing); None for a segmenter
+    whose masks are not cached. ``demos``: the file, already read."""
+    key = proposal_key(segmenter_name, segmenter, weights_dir)
+    if key is None:
+        return None
+    cache = ProposalCache(data_path, key, segmenter, cache_root, weights_dir, demos)
+    return cache.episodes([len(d.rgb) for d in demos[1]])
 
 
 def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None:
@@ -393,7 +403,7 @@ class SlotDataset(_CachedEncoding):
 
     def _compute(self) -> dict[str, np.ndarray]:
         _, demos = self._read()
-        proposals = self._proposals(demos)
+        proposals = self._proposals()
         parts = [
             self.representation.episode(
                 d.rgb, d.seg, CACHED_LOCATIONS, None if proposals is None else proposals[i]
@@ -407,18 +417,20 @@ class SlotDataset(_CachedEncoding):
             out["masks"] = np.packbits(out["masks"], axis=-1)
         return out
 
-    def _proposals(self, demos: list) -> list[list[np.ndarray]] | None:
+    def _proposals(self) -> list[list[np.ndarray]] | None:
         """The segmenter's masks of every frame from the shared :class:`ProposalCache` (None
         when the segmenter's are not cached)."""
         if not self.share_proposals:
             return None
-        name, segmenter = self.config.where.segmenter, self.representation.pipeline.segmenter
-        if proposal_key(name, segmenter, self.weights_dir) is None:
-            return None
-        cache = ProposalCache(
-            self.data_path, name, segmenter, self.path.parent, self.weights_dir, self._read()
+        segmenter = self.representation.pipeline.segmenter
+        return shared_proposals(
+            self.data_path,
+            self.config.where.segmenter,
+            segmenter,
+            self.path.parent,
+            self.weights_dir,
+            self._read(),
         )
-        return cache.episodes([len(d.rgb) for d in demos])
 
     def load(self) -> dict[str, np.ndarray]:
         arrays = super().load()

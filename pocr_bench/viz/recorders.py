@@ -13,6 +13,9 @@ from ..learn.attribution import Attribution
 from . import layout
 from .recording import Recording
 
+# The staging folder of a collection's recordings (``.collect.tmp-<pid>`` inside their folder).
+STAGING_NAME = "collect"
+
 
 class DemoRecorder:
     """``collect``'s per-demo hook: writes ``<out_dir>/<task>-<demo>.rrd`` from the arrays stored
@@ -78,10 +81,6 @@ class DemoRecorder:
                     )
         self.written.append(self.out_dir / recording.path.name)
         return self.written[-1]
-
-
-# The staging folder of a collection's recordings (``.collect.tmp-<pid>`` inside their folder).
-STAGING_NAME = "collect"
 
 
 class SegcheckRecorder:
