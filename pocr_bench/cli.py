@@ -101,41 +101,25 @@ def _run_folder(text: str) -> str:
     return text
 
 
-def _output(flag: str, contents: str, kind: str = "folder"):
+def _output(flag: str, contents: str, kind: str = "folder", subfolders: tuple = ()):
     """An output path argument (``kind`` "folder" or "file"), checked when parsed rather than
-    after the work that fills it: the path is of the right kind, and the nearest existing folder
-    it would be created in takes a file."""
+    after the work that fills it (:func:`pocr_bench.io.unwritable_reason`)."""
 
     def parse(text: str) -> str:
-        import tempfile
-        from pathlib import Path
+        from .io import unwritable_reason
 
-        path = Path(text)
-        if kind == "folder" and path.exists() and not path.is_dir():
-            raise argparse.ArgumentTypeError(f"{flag} needs a folder for {contents}, but {text} is a file")
-        if kind == "file" and path.is_dir():
+        reason = unwritable_reason(text, kind, subfolders)
+        if reason:
             raise argparse.ArgumentTypeError(
-                f"{flag} needs a file name for {contents}, but {text} is a folder"
+                f"{flag} {text} cannot hold {contents}: {reason}: choose another place"
             )
-        ancestor = path if kind == "folder" else path.parent
-        ancestor = ancestor.absolute()
-        while not ancestor.exists():
-            ancestor = ancestor.parent
-        if not ancestor.is_dir():
-            raise argparse.ArgumentTypeError(
-                f"{flag} {text}: {ancestor} is a file, so no folder can be made under it"
-            )
-        try:
-            tempfile.TemporaryFile(dir=ancestor).close()
-        except OSError as e:
-            raise argparse.ArgumentTypeError(
-                f"{flag} {text}: cannot write in {ancestor} ({e.strerror or e}): choose a writable place"
-            ) from None
         return text
 
     return parse
 
 
+# What a run writes in its folder, each checked before the work when it exists already.
+RUN_SUBFOLDERS = ("rows", "cache", "demos", "rerun", "reports")
 _rerun_dir = _output("--rerun", "the .rrd recordings")
 
 
@@ -293,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--out",
-        type=_output("--out", "the run"),
+        type=_output("--out", "the run", subfolders=RUN_SUBFOLDERS),
         help="run folder with demos, caches and result rows (default runs/<preset>)",
     )
     run.add_argument(
@@ -429,12 +413,15 @@ def _cmd_run(args) -> int:
     import time
     from pathlib import Path
 
+    from .bench import loopback
     from .bench.report import write_reports
     from .bench.segcheck import run_folder_checks
     from .bench.sweep import resolve_preset, run_sweep, segmenters_used
 
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
+    if args.executor == "ray" and not (args.address or args.report_only or loopback.inside()):
+        return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
     out = Path(args.out or f"runs/{args.preset}")
     if args.rows_from:
         from .bench.sweep import seed_rows
@@ -729,6 +716,22 @@ COMMANDS = {
 }
 
 
+WRITES_THE_CACHE = ("setup", "parity", "collect", "segcheck", "run", "diagnose")
+
+
+def _check_the_cache() -> None:
+    """The shared cache (meshes, Vulkan, screening models) is written by every command that builds
+    a scene; a place that cannot take it fails now, not inside the first scene."""
+    from .assets import cache_dir
+    from .io import unwritable_reason
+
+    reason = unwritable_reason(cache_dir())
+    if reason:
+        raise UsageError(
+            f"the cache folder {cache_dir()} cannot be used: {reason}: set POCR_CACHE_DIR to a writable folder"
+        )
+
+
 def _terminate(signum, frame):
     raise Terminated()
 
@@ -736,9 +739,16 @@ def _terminate(signum, frame):
 def main(argv: list[str] | None = None) -> int:
     import signal
 
+    from .bench import loopback
+
+    if os.environ.get(loopback.ENTERED) == "1" and os.getpid() == 1:
+        loopback.bring_up_loopback()  # the first process of the runner's namespace: see bench/loopback.py
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         args = build_parser().parse_args(argv)
+        args.argv = list(sys.argv[1:] if argv is None else argv)
+        if args.command in WRITES_THE_CACHE:
+            _check_the_cache()
         return COMMANDS[args.command](args)
     except Terminated:
         print("pocr-bench: terminated", file=sys.stderr)

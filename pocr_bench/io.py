@@ -33,6 +33,51 @@ def staging_path(path: str | os.PathLike, suffix: str = "") -> Path:
     return path.with_name(f".{path.name}.tmp-{os.getpid()}{suffix}")
 
 
+STAGING_ROOM = len(".") + len(".tmp-") + 7 + len(".npz")  # a pid has at most 7 digits on Linux
+
+
+def unwritable_reason(path: str | os.PathLike, kind: str = "folder", subfolders: tuple = ()) -> str | None:
+    """Why nothing could be written at ``path`` (``kind`` "folder" or "file"), or None: checked
+    before any work, so that a bad place fails in one line rather than after hours. The path is of
+    the right kind; no part of it is a symlink to nowhere; each name leaves room for its staging
+    name; and the nearest existing folder it would be made in, and each of the ``subfolders`` of
+    it that exist (a run's ``rows``, ``cache``, ...), takes a file."""
+    import tempfile
+
+    path = Path(path).absolute()
+    if kind == "folder" and path.exists() and not path.is_dir():
+        return f"{path} is a file, not a folder"
+    if kind == "file" and path.is_dir():
+        return f"{path} is a folder, not a file name"
+    for part in (path, *path.parents):
+        if part.is_symlink() and not part.exists():
+            return f"{part} is a symlink to {os.readlink(part)}, which does not exist"
+    ancestor = path if kind == "folder" else path.parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"{ancestor} is a file, so no folder can be made under it"
+    longest = os.pathconf(ancestor, "PC_NAME_MAX") - STAGING_ROOM
+    for part in path.relative_to(ancestor).parts or (path.name,):
+        if len(os.fsencode(part)) > longest:
+            return (
+                f"the name {part[:40]}... is over {longest} bytes, which leaves no room for its staging name"
+            )
+    places = [ancestor]
+    for sub in (path / name for name in subfolders):  # the ones that exist, and every folder in them
+        if sub.is_symlink() and not sub.exists():
+            return f"{sub} is a symlink to {os.readlink(sub)}, which does not exist"
+        if sub.exists() and not sub.is_dir():
+            return f"{sub} is a file, not a folder"
+        places += [Path(top) for top, _, _ in os.walk(sub)]
+    for place in places:
+        try:
+            tempfile.TemporaryFile(dir=place).close()
+        except OSError as e:
+            return f"cannot write in {place} ({e.strerror or e})"
+    return None
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     """Yield a staging path for ``path``; when the block ends without an error it replaces

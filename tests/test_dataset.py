@@ -223,3 +223,27 @@ def test_an_os_error_met_while_working_is_one_line(tmp_path, monkeypatch, capsys
     assert cli.main(["collect", "--task", "close_box", "--out", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "close_box.h5: No space left on device (ENOSPC)" in err
+
+
+def test_a_full_disk_stops_collection_at_the_first_failed_write(tmp_path):
+    """A file-size limit fails HDF5's writes as a full disk does (EFBIG for ENOSPC): the first
+    failure ends the collection with one line, and nothing is left; before, HDF5 met it in its
+    destructors, printed a traceback per object, wrote on and could segfault."""
+    import resource
+
+    def limit_file_size():  # Python ignores SIGXFSZ, so a write past the limit fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
+
+    out = tmp_path / "demos"
+    result = subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "40"]
+        + ["--out", str(out), "--image-size", "64", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=limit_file_size,
+    )
+    assert result.returncode == 2, result.stderr[-2000:]
+    (line,) = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]
+    assert f"{out / 'close_box.h5'}: File too large (EFBIG)" in line
+    assert list(out.iterdir()) == []

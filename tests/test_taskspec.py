@@ -1,3 +1,4 @@
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -200,7 +201,15 @@ def _cli(*args):
         (["collect", "--task", "close_box", "--report-json", "/tmp"], "is a folder"),
         (["collect", "--task", "close_box", "--out", "/etc/hostname/demos"], "is a file, so no folder"),
         (["run", "--preset", "smoke", "--out", "/proc/pocr-bench-run"], "cannot write in /proc"),
-        (["run", "--preset", "smoke", "--report-dir", "/etc/hostname"], "--report-dir needs a folder"),
+        (
+            ["run", "--preset", "smoke", "--report-dir", "/etc/hostname"],
+            "/etc/hostname is a file, not a folder",
+        ),
+        (["run", "--preset", "smoke", "--out", "/tmp/" + "r" * 240], "leaves no room for its staging name"),
+        (
+            ["collect", "--task", "close_box", "--report-json", "/tmp/" + "j" * 240 + ".json"],
+            "no room for its staging",
+        ),
         (
             ["segcheck", "--data", "x.h5", "--where", "gt", "--report-json", "/proc/1/report.json"],
             "cannot write in /proc/1",
@@ -215,6 +224,44 @@ def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_output_places_are_checked_below_the_folder_and_through_symlinks(tmp_path):
+    """Before any work: a run folder's existing sub-folders, a symlink to nowhere as the cache or
+    as an output, each one line and exit 2 (before, they failed after training, or in the middle)."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "rows").symlink_to("/proc/self")  # a folder that takes no file, as a read-only one
+    result = _cli("run", "--preset", "smoke", "--out", str(out))
+    assert result.returncode == 2 and result.stderr.count("\n") == 1
+    assert f"cannot write in {out / 'rows'}" in result.stderr
+    (out / "rows").unlink()
+    (out / "cache").symlink_to(tmp_path / "gone")
+    result = _cli("run", "--preset", "smoke", "--out", str(out))
+    assert result.returncode == 2 and "is a symlink to" in result.stderr and "does not exist" in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["cache"]  # no lock, no manifest, no demos
+
+    dangling = tmp_path / "cache-link"
+    dangling.symlink_to(tmp_path / "nowhere")
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pocr_bench.cli",
+            "collect",
+            "--task",
+            "close_box",
+            "--out",
+            str(tmp_path / "d"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "POCR_CACHE_DIR": str(dangling)},
+    )
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert "set POCR_CACHE_DIR to a writable folder" in result.stderr
+    assert not (tmp_path / "d").exists()
 
 
 def test_bad_output_paths_write_nothing(tmp_path):

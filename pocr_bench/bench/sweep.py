@@ -995,12 +995,14 @@ def _execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: fl
     handler = signal.getsignal(signal.SIGTERM)
     if address:
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
-    else:  # a private local cluster: it advertises 127.0.0.1, but Ray's servers listen on every interface
-        print(
-            "pocr-bench: warning: a private Ray cluster listens on every network interface (Ray's own "
-            "servers ignore the 127.0.0.1 they are given); on a shared network use --executor local",
-            file=sys.stderr,
-        )
+    else:
+        from .loopback import inside
+
+        if not inside():  # Ray's servers would listen on every interface (bench/loopback.py)
+            raise UsageError(
+                "a private Ray cluster starts only inside the runner's loopback-only namespace: "
+                "start the sweep with `pocr-bench run --executor ray`, or pass the address of a Ray cluster you run"
+            )
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, handler)

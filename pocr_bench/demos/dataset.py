@@ -9,9 +9,11 @@ low-dimensional trajectory under ``dense/``.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -156,6 +158,42 @@ def _file_attributes(env, backend: str, image_size: int, seed: int, attempts: in
     }
 
 
+@contextmanager
+def _staged_hdf5(path: Path):
+    """An HDF5 file written beside ``path`` and renamed onto it when the block ends without an
+    error. A failed write (a full disk) stops the block where it happens, as one ``OSError`` naming
+    ``path``: the file has no raw-data caches and is flushed after every demo, because HDF5 meets
+    a failure met in a cache only in destructors, which print it and carry on writing (and can
+    crash the interpreter later)."""
+    import h5py
+
+    access = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    access.set_fclose_degree(h5py.h5f.CLOSE_STRONG)  # closing the file closes what is open in it
+    nelements, slots, _, preemption = access.get_cache()
+    access.set_cache(nelements, slots, 0, preemption)  # no chunk cache
+    access.set_sieve_buf_size(0)  # nor a buffer for small unchunked datasets
+    with atomic_path(path) as staging:
+        f = h5py.File(h5py.h5f.create(os.fsencode(staging), h5py.h5f.ACC_TRUNC, fapl=access))
+        try:
+            yield f
+        except OSError as failure:
+            _close_failed(f, failure)
+            raise OSError(failure.errno, os.strerror(failure.errno or errno.EIO), str(path)) from failure
+        try:
+            f.close()
+        except (OSError, RuntimeError) as failure:  # HDF5 reports a failed last flush as either
+            raise OSError(errno.EIO, "HDF5 could not finish writing the file", str(path)) from failure
+
+
+def _close_failed(f, failure: OSError) -> None:
+    """Close a file whose write failed; its staging copy is removed next, so the close's own
+    complaint (the same failure again, as HDF5 unwinds) only goes with the first one."""
+    try:
+        f.close()
+    except (OSError, RuntimeError) as closing:
+        failure.add_note(f"closing the file failed too: {closing}")
+
+
 def collect(
     task: str,
     num_demos: int,
@@ -169,7 +207,6 @@ def collect(
 ) -> CollectReport:
     """Collect ``num_demos`` successful expert demos; ``recorder(env, demo_name, arrays)``, when
     given, sees every stored demo's arrays (see :func:`episode_arrays`)."""
-    import h5py
     from tqdm import tqdm
 
     from ..sim.env import KeyframeEnv
@@ -189,7 +226,7 @@ def collect(
         total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False
     )
     try:
-        with atomic_path(path) as staging, h5py.File(staging, "w") as f:
+        with _staged_hdf5(path) as f:
             data = f.create_group("data")
             while successes < num_demos:
                 if attempts >= max_attempts:
@@ -213,6 +250,7 @@ def collect(
                 if recorder is not None:
                     recorder(env, f"demo_{successes}", arrays)
                 _store_demo(data, f"demo_{successes}", arrays, episode.seed, attempts - 1)
+                f.flush()
                 successes += 1
                 frames += len(arrays["actions"])
                 dense_frames += len(episode.dense_states)
