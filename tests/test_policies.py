@@ -581,8 +581,17 @@ def test_the_headline_has_the_mean_over_the_tasks_with_the_paper_s_over_the_same
     assert "(" not in effnet.split("|")[4]  # no paper row for the embedded flat encoder
 
 
-def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
+def _needs_a_private_ray_cluster():
+    from pocr_bench.bench.loopback import why_unavailable
+
     pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
+    reason = why_unavailable()
+    if reason:
+        pytest.skip(f"a private Ray cluster needs a loopback-only namespace: {reason}")
+
+
+def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
+    _needs_a_private_ray_cluster()
     import pandas as pd
 
     out, _, _ = smoke_run
@@ -823,7 +832,7 @@ def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
 def test_a_terminated_ray_sweep_stops_with_the_runner_s_one_line(tmp_path):
     """Ray replaces the SIGTERM handler as it starts; the runner puts its own back, so a Ray sweep
     stops as a local one does (one line, 143), not with Ray's stack dump and SIGABRT."""
-    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
+    _needs_a_private_ray_cluster()
     process = subprocess.Popen(
         [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run")]
         + ["--no-progress", "--workers", "1", "--methods", "state", "--executor", "ray"],
