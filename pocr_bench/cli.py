@@ -6,6 +6,7 @@ import argparse
 import errno
 import json
 import os
+import shlex
 import sys
 import time
 
@@ -44,9 +45,13 @@ def _seed(text: str) -> int:
 
 
 def _image_size(text: str) -> int:
+    from .bench.config import IMAGE_SIZES
+
     value = _positive_int(text)
-    if not 16 <= value <= 1024:
-        raise argparse.ArgumentTypeError(f"image size must be in 16..1024, got {value}")
+    if not IMAGE_SIZES[0] <= value <= IMAGE_SIZES[1]:
+        raise argparse.ArgumentTypeError(
+            f"image size must be in {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}, got {value}"
+        )
     return value
 
 
@@ -655,7 +660,8 @@ def _cmd_collect(args) -> int:
 def _print_recordings(paths, folder: str) -> None:
     megabytes = sum(p.stat().st_size for p in paths) / 1e6
     print(
-        f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); open with `pocr-bench view {folder}`"
+        f"{len(paths)} rerun recording(s) in {folder} ({megabytes:.2f} MB); "
+        f"open with `pocr-bench view {shlex.quote(str(folder))}`"
     )
 
 

@@ -14,6 +14,7 @@ import torch
 
 from pocr_bench.bench.config import PolicyConfig, TrainConfig
 from pocr_bench.bench.methods import METHODS, get_method
+from pocr_bench.errors import UsageError
 from pocr_bench.learn.policies import ACTION_DIM, POLICIES, build_policy
 from pocr_bench.learn.train import decode_action, encode_actions, sequences, train
 
@@ -170,6 +171,29 @@ def test_training_is_deterministic_and_learns():
     assert curves[0] == curves[1]
     assert curves[0][0] == [(30, 0.1), (60, 0.2)]
     assert np.mean(curves[0][1][-10:]) < np.mean(curves[0][1][:10])
+
+
+def test_training_refuses_what_would_train_a_policy_that_predicts_nan():
+    """Frames too small for any mask (no valid slot), a NaN input, a diverging loss: each named in
+    one line, where before a rollout failed in an SVD of a NaN rotation."""
+    import torch
+
+    from pocr_bench.learn.policies import Reduce
+    from pocr_bench.learn.train import _check_converging
+
+    rng = np.random.default_rng(0)
+    slots = rng.normal(size=(16, 3, 9)).astype(np.float32)
+    slots[..., -1] = 0.0  # not one valid slot
+    with pytest.raises(UsageError, match=r"valid slots, and they hold 0: raise data.image_size"):
+        Reduce({"slots": slots}, frozen_dim=6, dims=4)
+    inputs = {"slots": rng.normal(size=(16, 3, 9)).astype(np.float32)}
+    inputs["slots"][2, 1, 0] = np.nan
+    actions = np.hstack([np.full((16, 3), 0.5), np.tile([1.0, 0, 0, 0], (16, 1)), np.ones((16, 1))])
+    with pytest.raises(UsageError, match=r"slots hold 1 non-finite value\(s\) of 432"):
+        train("slot_attention", inputs, actions, TrainConfig(steps=2, batch_size=4), seed=0)
+    with pytest.raises(UsageError, match="not finite from step 3: lower train.learning_rate"):
+        _check_converging(torch.tensor([1.0, 0.5, float("nan"), float("inf")]))
+    _check_converging(torch.tensor([1.0, 0.5]))
 
 
 def test_every_method_is_well_formed():
@@ -367,6 +391,20 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
         with pytest.raises(UsageError, match="delete the file") as error:
             check_demo_file(attrs, count, tmp_path / "d.h5", preset, job)
         assert needle in str(error.value)
+
+
+def test_a_refused_demo_file_is_refused_before_anything_is_written(tmp_path):
+    from pocr_bench.demos.dataset import collect
+
+    out = tmp_path / "run"
+    collect("pick_up_cup", 1, seed=5, out_dir=out / "demos", image_size=32, progress=False)
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    result = _run(out, "--methods", "state", "--tasks", "pick_up_cup")
+    assert result.returncode == 2, result.stderr
+    (line,) = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]
+    assert "holds seed = 5, but this run needs 0" in line and "delete the file" in line
+    assert not (out / "manifest.json").exists() and not (out / "rows").exists()
+    assert sorted(p.relative_to(out) for p in out.rglob("*") if p.name != ".lock") == before
 
 
 def test_smoke_run_end_to_end(smoke_run):

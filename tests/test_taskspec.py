@@ -216,6 +216,11 @@ def _cli(*args):
         ),
         (["diagnose", "--data", "x.h5", "--method", "state", "--report-json", "/tmp"], "is a folder"),
         (["run", "--preset", "smoke", "--set", "train.steps=-3"], "train.steps = -3: must be at least 1"),
+        (
+            ["run", "--preset", "smoke", "--set", "data.image_size=16"],
+            "data.image_size = 16: must be in 32..1024",
+        ),
+        (["collect", "--task", "close_box", "--image-size", "16"], "image size must be in 32..1024"),
     ],
 )
 def test_bad_cli_input_is_one_line_and_exit_2(args, needle):

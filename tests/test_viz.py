@@ -803,3 +803,17 @@ def test_each_kind_has_a_layout_that_shows_what_it_logs_and_nothing_else(collect
         values = np.array(tensor["buffer"], np.float32).reshape(tensor["shape"])
         assert len(labels) == int(np.isfinite(values).any(1).sum())
         assert {float(x) for x in labels} <= {round(float(v), 2) + 0.0 for v in values[np.isfinite(values)]}
+
+
+def test_a_printed_hint_quotes_a_path_with_spaces(tmp_path, capsys):
+    """The command a hint prints runs as printed, whatever the path holds."""
+    import shlex
+
+    from pocr_bench.cli import main
+
+    folder = tmp_path / "my recordings"
+    folder.mkdir()
+    assert main(["view", str(folder)]) == 2
+    line = capsys.readouterr().err.strip()
+    command = line.split("`")[1]
+    assert shlex.split(command) == ["pocr-bench", "collect", "--rerun", str(folder)]

@@ -132,6 +132,9 @@ class RunConfig:
 # Seeds (training and collection) stay in 0..MAX_SEED: a collection's attempt seeds S * 100000 + j
 # must fit the int64 that HDF5 attributes hold.
 MAX_SEED = 10**9
+# Below 32 pixels the objects' masks vanish (at 16, no training frame of pick_up_cup kept one
+# valid slot), so no slot method can train on the frames.
+IMAGE_SIZES = (32, 1024)
 
 CHOICES = {
     "policy.proprio": ("gripper", "pose+gripper"),
@@ -173,8 +176,10 @@ def check_config(config: RunConfig) -> None:
         raise UsageError(f"what.pca_dims = {config.what.pca_dims}: must be 0 (keep whole) or more")
     if not config.policy.hidden or min(config.policy.hidden) < 1:
         raise UsageError(f"policy.hidden = {config.policy.hidden!r}: needs at least one positive width")
-    if not 16 <= config.data.image_size <= 1024:
-        raise UsageError(f"data.image_size = {config.data.image_size}: must be in 16..1024")
+    if not IMAGE_SIZES[0] <= config.data.image_size <= IMAGE_SIZES[1]:
+        raise UsageError(
+            f"data.image_size = {config.data.image_size}: must be in {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}"
+        )
     if not 0 <= config.data.collection_seed <= MAX_SEED:
         raise UsageError(f"data.collection_seed = {config.data.collection_seed}: must be in 0..{MAX_SEED}")
     width, heads = config.policy.attention_width, config.policy.attention_heads

@@ -445,7 +445,8 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
 
     data = preset.config.data
     wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
-    found = {key: attrs.get(key) for key in wanted}
+    # Read as plain values, so that a refusal says "seed = 5", not "seed = np.int64(5)".
+    found = {key: value.item() if hasattr(value := attrs.get(key), "item") else value for key in wanted}
     for key, value in wanted.items():
         if found[key] is None or str(found[key]) != str(value):
             raise UsageError(
@@ -459,6 +460,19 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
         )
     check_keyframe_rule(attrs, path)
     check_task_digest(attrs, path, job.task)
+
+
+def _check_reused_demos(jobs: list[Job], preset: Preset, out: Path) -> None:
+    """The demo files already in the run folder, against the pending run of each task that needs
+    the most demos: a file no run could use is refused before the manifest or a row is written."""
+    from ..demos.reader import read_demo_attributes
+
+    for task in sorted({job.task for job in jobs}):
+        path = out / "demos" / f"{task_label(task)}.h5"
+        if path.is_file():
+            attrs, stored = read_demo_attributes(path)
+            most = max((job for job in jobs if job.task == task), key=lambda job: job.demos)
+            check_demo_file(attrs, stored, path, preset, most)
 
 
 def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:
@@ -842,6 +856,7 @@ def _sweep(
                 file=sys.stderr,
             )
         pending = []
+    _check_reused_demos([args[1] for args in pending], preset, out)  # before anything is written
     if pending and workers > len(pending):  # a worker more than there are runs would only idle
         print(
             f"pocr-bench: {workers} workers for {len(pending)} run(s) to do: starting {len(pending)}",

@@ -4,6 +4,7 @@ read, and a problem is one line naming the file, the field and what was expected
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,9 +41,23 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
     """A demo file written by ``pocr-bench collect``, checked as it is read: its attributes, the
     demo groups' names, and every array's dtype and shape. Any problem is one line naming the
     file, the field and what was expected."""
+    path = Path(path)
+    with _demo_groups(path) as (attrs, data, names):
+        demos = [_read_demo(path, data[name], name) for name in names[:max_demos]]
+    return attrs, demos
+
+
+def read_demo_attributes(path: str | Path) -> tuple[dict, int]:
+    """A demo file's checked attributes and how many demos it holds, without reading the demos."""
+    with _demo_groups(Path(path)) as (attrs, _, names):
+        return attrs, len(names)
+
+
+@contextmanager
+def _demo_groups(path: Path):
+    """The open file's checked attributes, its ``data`` group and the demo groups' names in order."""
     import h5py
 
-    path = Path(path)
     if not path.is_file():
         raise UsageError(
             f"demo file {path} does not exist: collect one with `pocr-bench collect --task T --out DIR`"
@@ -58,15 +73,13 @@ def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, li
             for name in names:
                 if not (name.startswith("demo_") and name[5:].isdigit()):
                     _bad(path, f"data/{name}", "unexpected group: demo groups are named demo_<index>")
-            names = sorted(names, key=lambda n: int(n[5:]))[:max_demos]
-            demos = [_read_demo(path, data[name], name) for name in names]
+            if not names:
+                raise UsageError(f"{path} holds no demos: collect some with `pocr-bench collect`")
+            yield attrs, data, sorted(names, key=lambda n: int(n[5:]))
     except OSError as e:
         raise UsageError(
             f"{path} is not a readable HDF5 demo file ({e}): collect one with `pocr-bench collect`"
         ) from None
-    if not demos:
-        raise UsageError(f"{path} holds no demos: collect some with `pocr-bench collect`")
-    return attrs, demos
 
 
 def _bad(path: Path, field: str, problem: str):

@@ -46,6 +46,7 @@ import torch
 from torch import nn
 
 from ..bench.config import PolicyConfig
+from ..errors import UsageError
 from ..registry import POLICIES
 from ..what.encoder import resize
 
@@ -83,6 +84,12 @@ class Reduce(nn.Module):
         if self.key == "slots":
             values = values[values[..., -1] > 0.5]  # valid slots only: empty ones are all zero
         values = torch.from_numpy(values.reshape(-1, values.shape[-1])[:, :frozen_dim])
+        if len(values) < 2:
+            raise UsageError(
+                f"the embedding reduction (what.pca_dims = {dims}) is fitted on the training frames' "
+                f"valid slots, and they hold {len(values)}: raise data.image_size (objects' masks "
+                "vanish in small images) or set what.pca_dims=0"
+            )
         mean = values.mean(0)
         # Eigenvectors of the covariance, largest first, each signed so its largest entry is
         # positive (eigh's signs are arbitrary): the same examples give the same projection.

@@ -21,6 +21,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from ..bench.config import PolicyConfig, TrainConfig
+from ..errors import UsageError
 from .policies import build_policy
 
 WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
@@ -33,6 +34,29 @@ def encode_actions(actions: np.ndarray) -> np.ndarray:
     matrix = Rotation.from_quat(actions[:, 3:7]).as_matrix()
     rotation = matrix[:, :, :2].transpose(0, 2, 1).reshape(len(actions), 6)
     return np.hstack([position, rotation, actions[:, 7:8]]).astype(np.float32)
+
+
+def _check_finite(inputs: dict[str, np.ndarray], actions: np.ndarray) -> None:
+    """A NaN in the training inputs would train a policy that predicts NaN, found only when a
+    rollout turns its rotation into a matrix; it is named here instead."""
+    for key, values in {**inputs, "actions": actions}.items():
+        values = np.asarray(values)
+        if np.issubdtype(values.dtype, np.floating) and not np.isfinite(values).all():
+            bad = int((~np.isfinite(values)).sum())
+            raise UsageError(
+                f"the training inputs' {key} hold {bad} non-finite value(s) of {values.size}: "
+                "the frames give the representation nothing to measure (are the images too small "
+                "for the objects' masks? raise data.image_size)"
+            )
+
+
+def _check_converging(losses: torch.Tensor) -> None:
+    finite = torch.isfinite(losses)
+    if not finite.all():
+        step = int((~finite).nonzero()[0]) + 1
+        raise UsageError(
+            f"training diverged: the loss is not finite from step {step}: lower train.learning_rate"
+        )
 
 
 def decode_action(prediction: np.ndarray) -> np.ndarray:
@@ -99,6 +123,7 @@ def train(
     ``episodes`` index and ``is_keyframe`` flag. ``frozen_dim`` / ``pca_dims``: see
     :func:`pocr_bench.learn.policies.build_policy`.
     """
+    _check_finite(inputs, actions)
     torch.manual_seed(seed)
     policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
     optimiser = torch.optim.AdamW(parameter_groups(policy, config.weight_decay), lr=config.learning_rate)
@@ -131,9 +156,11 @@ def train(
         optimiser.step()
         losses[step - 1] = loss.detach()
         if evaluate is not None and (step % eval_every == 0 or step == config.steps):
+            _check_converging(losses[:step])
             policy.eval()
             result.curve.append((step, float(evaluate(policy))))
             policy.train()
+    _check_converging(losses)
     policy.eval()
     result.losses = losses.cpu().tolist()
     result.seconds = time.perf_counter() - start

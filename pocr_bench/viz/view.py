@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import signal
 import socket
 import subprocess
@@ -75,7 +76,8 @@ def recordings(path: str | os.PathLike) -> list[Path]:
         if not found:
             raise UsageError(
                 f"{path} holds no .rrd recordings: write some with "
-                f"`pocr-bench collect --rerun {path}` or `pocr-bench segcheck --rerun {path}`"
+                f"`pocr-bench collect --rerun {shlex.quote(str(path))}` or "
+                f"`pocr-bench segcheck --rerun {shlex.quote(str(path))}`"
             )
         good = []
         for file in found:
@@ -246,10 +248,10 @@ def view(
     count = len(files)
     files += layouts(files)
     if not web and not has_display():
-        shown = " ".join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
+        shown = shlex.join(str(f) for f in files)  # the layout files too, or the viewer lays out on its own
         print(
             "no display here. Either serve the viewer on localhost and open it in a browser:\n"
-            f"  pocr-bench view {path} --web\n"
+            f"  pocr-bench view {shlex.quote(str(path))} --web\n"
             "or copy the recordings to a machine with a display and run there:\n"
             f"  rerun {shown}"
         )
