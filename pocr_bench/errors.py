@@ -5,5 +5,7 @@ class UsageError(Exception):
     """Bad input: the message names the problem and the fix."""
 
 
-class Terminated(Exception):
-    """SIGTERM, raised in the main thread so that every ``finally`` cleans up as on Ctrl-C."""
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that every ``finally`` cleans up as on Ctrl-C. Like
+    ``KeyboardInterrupt`` it is no ``Exception``: libraries that catch those (rerun turns them
+    into warnings while logging) let it pass."""

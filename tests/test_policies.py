@@ -867,6 +867,28 @@ def test_a_terminated_runner_stops_its_workers_at_once(tmp_path):
     assert not list((tmp_path / "run").rglob(".*.tmp-*"))  # no staging file left behind
 
 
+def test_terminated_workers_remove_the_recordings_they_were_writing(tmp_path):
+    """SIGTERM while local workers record rollouts: each worker unwinds its run, so no staging
+    recording is left (before, the workers died at once and left ``.<name>.rrd.tmp-PID``)."""
+    out = tmp_path / "run"
+    process = subprocess.Popen(
+        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(out)]
+        + ["--no-progress", "--workers", "2", "--methods", "state", "pocr/gt-none", "--rerun-episodes", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 400  # until a worker is writing a recording
+    while time.time() < deadline and process.poll() is None and not list(out.rglob(".*.rrd.tmp-*")):
+        time.sleep(0.05)
+    assert process.poll() is None, process.stderr.read()
+    process.terminate()
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 143 and stderr.strip().splitlines()[-1] == "pocr-bench: terminated", stderr
+    assert "Traceback" not in stderr
+    assert not list(out.rglob(".*.tmp-*"))
+
+
 def test_a_terminated_ray_sweep_stops_with_the_runner_s_one_line(tmp_path):
     """Ray replaces the SIGTERM handler as it starts; the runner puts its own back, so a Ray sweep
     stops as a local one does (one line, 143), not with Ray's stack dump and SIGABRT."""

@@ -817,3 +817,18 @@ def test_a_printed_hint_quotes_a_path_with_spaces(tmp_path, capsys):
     line = capsys.readouterr().err.strip()
     command = line.split("`")[1]
     assert shlex.split(command) == ["pocr-bench", "collect", "--rerun", str(folder)]
+
+
+def test_a_recording_that_fails_to_close_leaves_no_staging_file(tmp_path, monkeypatch):
+    import errno
+
+    from pocr_bench.viz import recording
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    rec = recording.Recording(tmp_path / "demo.rrd", {1: "cup"}, 2, kind="rollout")
+    monkeypatch.setattr(recording, "save_blueprint", full_disk)
+    with pytest.raises(OSError, match="No space left"):
+        rec.close()
+    assert list(tmp_path.iterdir()) == []

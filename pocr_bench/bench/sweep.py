@@ -643,20 +643,38 @@ def _result_fields(method: Method, result, evaluator: _Evaluator, frames: int, t
     return fields
 
 
+_IN_A_RUN = False  # in a local worker: whether SIGTERM finds it in a run, with files to clean up
+
+
 def _worker(args):
-    return run_one(*args)
+    global _IN_A_RUN
+    _IN_A_RUN = True
+    try:
+        return run_one(*args)
+    except Terminated:
+        os._exit(143)  # its staging files and recordings removed on the way here; nothing to report
+    finally:
+        _IN_A_RUN = False
+
+
+def _stop_worker(signum, frame):
+    """SIGTERM in a local worker: in a run, unwind it so that every ``finally`` removes what it
+    was writing (a row, a cache, a recording); idle, exit at once and quietly."""
+    if _IN_A_RUN:
+        raise Terminated()
+    os._exit(143)
 
 
 def _init_worker(parent: int) -> None:
     """Worker initialiser. The runner alone answers Ctrl-C and SIGTERM (it stops the workers and
-    says so in one line), so a worker ignores Ctrl-C and dies quietly on SIGTERM instead of
-    printing the runner's handler's traceback. And the kernel kills this worker when the runner
-    dies, even by SIGKILL, so no orphan keeps computing (or writes a row) for a sweep that is gone."""
+    says so in one line), so a worker ignores Ctrl-C, and on SIGTERM cleans up and exits quietly
+    (:func:`_stop_worker`). And the kernel kills this worker when the runner dies, even by
+    SIGKILL, so no orphan keeps computing (or writes a row) for a sweep that is gone."""
     import ctypes
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, _stop_worker)
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG (Linux)
     except (OSError, AttributeError):

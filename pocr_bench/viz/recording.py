@@ -180,10 +180,14 @@ class Recording:
 
     # ---------------------------------------------------------------------------- lifecycle
     def close(self) -> Path:
-        self.stream.flush()
-        self.stream.disconnect()
-        save_blueprint(self.path.parent, self.kind, self.num_slots)
-        os.replace(self._staging, self.path)
+        try:
+            self.stream.flush()
+            self.stream.disconnect()
+            save_blueprint(self.path.parent, self.kind, self.num_slots)
+            os.replace(self._staging, self.path)
+        except BaseException:  # a full disk, an interrupt: no staging file outlives the attempt
+            self._staging.unlink(missing_ok=True)
+            raise
         return self.path
 
     def discard(self) -> None:
