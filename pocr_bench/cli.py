@@ -549,7 +549,7 @@ def _cmd_weights(args) -> int:
 
 
 def _cmd_methods(args) -> int:
-    from .bench.methods import METHODS
+    from .bench.methods import all_methods
     from .bench.sweep import PRESETS, missing_weights
     from .registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
 
@@ -557,7 +557,7 @@ def _cmd_methods(args) -> int:
         f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} "
         f"{'policy':15s} {'weights':26s} paper row"
     )
-    for method in METHODS.values():
+    for method in all_methods().values():
         slots = method.representation == "slots"
         missing = missing_weights(method, args.weights_dir)
         needed = ", ".join(method.weights()) or "none needed"

@@ -8,10 +8,12 @@ runner, never dropped or faked.
 
 from __future__ import annotations
 
+import functools
+import sys
 from dataclasses import dataclass
 
 from ..errors import UsageError
-from ..registry import ENCODERS, SEGMENTERS
+from ..registry import ENCODERS, POLICIES, SEGMENTERS, plugin_label, plugins
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
 
@@ -120,6 +122,59 @@ METHODS: dict[str, Method] = {
 
 
 def get_method(name: str) -> Method:
-    if name not in METHODS:
-        raise UsageError(f"unknown method {name!r}: choose from {', '.join(METHODS)}")
-    return METHODS[name]
+    methods = all_methods()
+    if name not in methods:
+        raise UsageError(f"unknown method {name!r}: choose from {', '.join(methods)}")
+    return methods[name]
+
+
+@functools.cache
+def all_methods() -> dict[str, Method]:
+    """The built-in methods, then the installed plugins' (``registry.plugins``). A plugin's method
+    that is malformed or takes a built-in name is named in a warning and left out."""
+    methods = dict(METHODS)
+    for plugin in plugins():
+        for method in plugin.methods:
+            problem = _malformed(method, methods)
+            if problem:
+                print(
+                    f"pocr-bench: warning: plugin {plugin.name} ({plugin.label}): {problem}; left out",
+                    file=sys.stderr,
+                )
+                continue
+            methods[method.name] = method
+            _FROM_PLUGIN[method.name] = plugin.label
+    return methods
+
+
+_FROM_PLUGIN: dict[str, str] = {}  # a plugin's method → the plugin's label
+
+
+def _malformed(method, taken: dict) -> str | None:
+    if not isinstance(method, Method):
+        return f"{method!r} in its METHODS is not a pocr_bench.bench.methods.Method"
+    if method.name in taken:
+        return f"its method {method.name!r} clashes with a built-in one"
+    if method.representation not in ("slots", "flat", "state"):
+        return (
+            f"method {method.name!r} has representation {method.representation!r}: use slots, flat or state"
+        )
+    if method.policy not in POLICIES:
+        return f"method {method.name!r} asks for policy {method.policy!r}, which is not registered"
+    if method.representation != "state" and method.what not in (*ENCODERS.names(), *TRAINED_WHATS):
+        return f"method {method.name!r} asks for encoder {method.what!r}, which is not registered"
+    if method.representation == "slots" and method.where not in SEGMENTERS:
+        return f"method {method.name!r} asks for segmenter {method.where!r}, which is not registered"
+    return None
+
+
+def plugins_of(method: Method) -> list[str]:
+    """The plugins a method's parts come from (its own entry, encoder, segmenter, policy): in its
+    runs' hashes and rows, so a new version of one redoes them. Empty for built-in parts."""
+    found = {_FROM_PLUGIN.get(method.name)}
+    if method.encoder is not None:
+        found.add(plugin_label(ENCODERS, method.what))
+    if method.representation == "slots":
+        found.add(plugin_label(SEGMENTERS, method.where))
+    found.add(plugin_label(POLICIES, method.policy))
+    return sorted(label for label in found if label)

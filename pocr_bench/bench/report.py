@@ -28,7 +28,7 @@ import pandas as pd
 from ..io import atomic_path, write_text_atomic
 from ..learn.attribution import KINDS
 from . import paper
-from .methods import METHODS, get_method
+from .methods import all_methods, get_method
 
 ABLATIONS = {
     "what": '"what" encoder',
@@ -94,7 +94,7 @@ def success_table(
 ) -> pd.DataFrame:
     """Methods x tasks, mean ± s.e. (of a ``*_rollouts`` column: with its bootstrap CI); skipped
     methods say why; the paper's numbers beside ours."""
-    methods = _ordered(frame.method if methods is None else methods, list(METHODS))
+    methods = _ordered(frame.method if methods is None else methods, list(all_methods()))
     tasks = _ordered(frame.task, [*paper.TASKS, "pick_up_cup_novel_distractors"])
     done = frame[frame.status == "done"]
     cells = done.groupby(["method", "task"])[column].apply(
@@ -126,7 +126,7 @@ def table_ii(frame: pd.DataFrame) -> pd.DataFrame:
     distractors). A cell is our final success, mean ± s.e. over seeds [95 % CI], with the paper's
     number after it in parentheses where the paper has the row; the mean's CI is the bootstrap
     stratified by task and seed."""
-    methods = _ordered(frame.method, list(METHODS))
+    methods = _ordered(frame.method, list(all_methods()))
     done = frame[frame.status == "done"]
     present = set(done.task)
     tasks = [t for family in paper.FAMILIES.values() for t in family if t in present]

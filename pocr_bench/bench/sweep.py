@@ -33,7 +33,7 @@ from .config import (
     WhatConfig,
     hashed_dict,
 )
-from .methods import Method, get_method
+from .methods import Method, get_method, plugins_of
 from .schedule import Dispatcher, encoding_key, run_order
 
 if TYPE_CHECKING:  # numpy is imported by the functions that need it, so `--help` stays light
@@ -211,13 +211,16 @@ def config_hash(config: RunConfig, job: Job) -> str:
     lists of jobs are left out, so adding a method or a seed redoes no finished run."""
     from ..demos.keyframes import KEYFRAME_RULE
 
+    method = get_method(job.method)
+    plugins = plugins_of(method)
     text = json.dumps(
         {
             "config": hashed_dict(config),
             "job": asdict(job),
-            "method": asdict(get_method(job.method)),
+            "method": asdict(method),
             "task": task_definition(job.task),
             "keyframe_rule": KEYFRAME_RULE,
+            **({"plugins": plugins} if plugins else {}),  # named only when there are, so built-in hashes stay
         },
         sort_keys=True,
     )
@@ -528,9 +531,13 @@ def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
         "demos": job.demos,
         "config": config.to_dict(),
         "config_hash": config_hash(config, job),
-        "versions": package_versions() | {"torch": torch.__version__},
+        "versions": package_versions() | {"torch": torch.__version__} | _plugin_versions(method),
         "commit": git_commit(),
     }
+
+
+def _plugin_versions(method: Method) -> dict[str, str]:
+    return dict(label.rsplit(" ", 1) for label in plugins_of(method))
 
 
 def training_inputs(preset: Preset, job: Job, method: Method, out: Path, weights_dir):

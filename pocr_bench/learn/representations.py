@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ..io import atomic_path
+from ..registry import ENCODERS, SEGMENTERS, plugin_label
 from ..where.binding import location_features
 from ..where.pipeline import WhereConfig
 
@@ -67,6 +68,8 @@ def _not_reference(what: str, numerics: "Numerics", device: str) -> dict[str, st
         differs["numerics"] = tag  # a view has no frozen encoder whose sums could differ
     if device != "cpu":
         differs["device"] = device
+    if what not in SLOT_VIEWS and (plugin := plugin_label(ENCODERS, what)):
+        differs["plugin"] = plugin  # a plugin's new version may embed otherwise
     return differs
 
 
@@ -333,8 +336,6 @@ def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None
     """What a segmenter's masks depend on besides the frame: its name, its settings and its
     checkpoint's bytes. None for a segmenter that cannot be named so (no ``config``) or that
     reads the ground truth (nothing to save)."""
-    from ..registry import SEGMENTERS
-
     settings = getattr(segmenter, "config", None)
     if segmenter_name == "gt" or settings is None or not dataclasses.is_dataclass(settings):
         return None
@@ -351,6 +352,7 @@ def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None
             "segmenter": segmenter_name,
             "settings": asdict(settings),
             "checkpoints": checkpoints,
+            **({"plugin": plugin} if (plugin := plugin_label(SEGMENTERS, segmenter_name)) else {}),
         },
         sort_keys=True,
         default=str,

@@ -8,8 +8,10 @@ no torch, so ``pocr-bench tasks`` stays fast.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
+import sys
 
 try:
     import tomllib
@@ -155,7 +157,28 @@ def tasks_dir() -> Path:
 
 
 def task_names() -> list[str]:
-    return sorted(p.stem for p in tasks_dir().glob("*.toml"))
+    return sorted([*(p.stem for p in tasks_dir().glob("*.toml")), *plugin_task_files()])
+
+
+@functools.cache
+def plugin_task_files() -> dict[str, Path]:
+    """The installed plugins' task files by name (``registry.plugins``); one named like a task
+    of ``tasks/`` (or of a plugin before it) is named in a warning and left out."""
+    from ..registry import plugins
+
+    taken = {p.stem for p in tasks_dir().glob("*.toml")}
+    found: dict[str, Path] = {}
+    for plugin in plugins():
+        for path in sorted(plugin.tasks.glob("*.toml")) if plugin.tasks else ():
+            if path.stem in taken or path.stem in found:
+                print(
+                    f"pocr-bench: warning: plugin {plugin.name} ({plugin.label}): its task {path.stem!r} "
+                    "clashes with one already defined; left out",
+                    file=sys.stderr,
+                )
+                continue
+            found[path.stem] = path
+    return found
 
 
 def generalisation_variant(task: str) -> str | None:
@@ -163,7 +186,7 @@ def generalisation_variant(task: str) -> str | None:
     # The files' own tables suffice (``generalises`` is never inherited): validating every task
     # file here would build its assets, about a second per run.
     variants = [
-        name for name in task_names() if _read_toml(tasks_dir() / f"{name}.toml").get("generalises") == task
+        name for name in task_names() if _read_toml(resolve_task_path(name)).get("generalises") == task
     ]
     if len(variants) > 1:
         raise UsageError(
@@ -184,6 +207,8 @@ def resolve_task_path(task: str | os.PathLike) -> Path:
             )
         return path
     path = tasks_dir() / f"{text}.toml"
+    if not path.is_file() and text in plugin_task_files():
+        return plugin_task_files()[text]
     if not path.is_file():
         raise UsageError(
             f"unknown task {text!r}: choose one of {', '.join(task_names())} or pass a path to a .toml file"
@@ -247,11 +272,14 @@ def _load_raw(path: Path, chain: tuple[Path, ...]) -> dict:
         return raw
     if not isinstance(base_name, str):
         raise TaskFileError(path, "extends", "expected the name of a task file")
-    base_path = (
-        path.parent / f"{base_name}.toml" if not base_name.endswith(".toml") else path.parent / base_name
-    )
+    file_name = base_name if base_name.endswith(".toml") else f"{base_name}.toml"
+    base_path = path.parent / file_name
+    if not base_path.is_file() and (tasks_dir() / file_name).is_file():
+        base_path = tasks_dir() / file_name  # a task elsewhere (a plugin's) extending one of tasks/
     if not base_path.is_file():
-        raise TaskFileError(path, "extends", f"base task {base_name!r} not found beside the file")
+        raise TaskFileError(
+            path, "extends", f"base task {base_name!r} not found beside the file or in tasks/"
+        )
     try:
         base = _load_raw(base_path, chain + (path.resolve(),))
         # Validated on its own first, so a broken base is reported as the base's problem.

@@ -1,0 +1,154 @@
+"""A user's own parts, from a package of their own: found through entry points, run in a sweep,
+hashed with their version; a broken or clashing plugin is named and left out."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).parent / "plugin_package"
+
+
+def _package(root: Path, name: str, module: str) -> Path:
+    """A one-module plugin package ``name`` whose module body is ``module``."""
+    folder = root / name
+    (folder / name).mkdir(parents=True)
+    (folder / name / "__init__.py").write_text(textwrap.dedent(module))
+    (folder / "pyproject.toml").write_text(
+        textwrap.dedent(
+            f"""
+            [build-system]
+            requires = ["setuptools>=61"]
+            build-backend = "setuptools.build_meta"
+            [project]
+            name = "{name.replace("_", "-")}"
+            version = "1.0"
+            [project.entry-points."pocr_bench.plugins"]
+            {name} = "{name}"
+            [tool.setuptools]
+            packages = ["{name}"]
+            """
+        )
+    )
+    return folder
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory):
+    """The toy plugin, a plugin that fails to import and one that takes a built-in name, installed
+    by pip into a folder of their own (the project's environment is left as it was)."""
+    root = tmp_path_factory.mktemp("plugins")
+    sources = [shutil.copytree(PACKAGE, root / "toy")]  # pip builds in the tree: a copy keeps tests/ clean
+    sources.append(_package(root, "broken_plugin", "import a_module_nobody_has\n"))
+    sources.append(
+        _package(
+            root,
+            "clashing_plugin",
+            """
+            from pocr_bench.registry import ENCODERS
+
+            @ENCODERS.register("toy-unique-name", output_dim=1, weights=None)
+            class First:  # registered, then taken back when the next one is refused
+                pass
+
+            @ENCODERS.register("effnet", output_dim=1, weights=None)
+            class Impostor:
+                pass
+            """,
+        )
+    )
+    target = root / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation"]
+        + ["--target", str(target), *map(str, sources)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")])}
+
+
+def _cli(env, *args, timeout=600):
+    return subprocess.run(
+        [sys.executable, "-m", "pocr_bench.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=timeout,
+    )
+
+
+def _warnings(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if line.startswith("pocr-bench: warning: plugin")]
+
+
+def test_a_plugin_s_parts_are_listed_beside_the_built_in_ones(installed):
+    result = _cli(installed, "methods")
+    assert result.returncode == 0, result.stderr
+    assert "toy/gt-colour" in result.stdout and "toy_mean_slots" in result.stdout
+    assert "toy-colour" in result.stdout and "effnet" in result.stdout
+    assert "toy-unique-name" not in result.stdout  # the clashing plugin is left out whole
+    broken, clashing = _warnings(result.stderr)
+    assert "plugin broken_plugin (broken-plugin 1.0) left out: ModuleNotFoundError" in broken
+    assert "a_module_nobody_has" in broken
+    assert "plugin clashing_plugin (clashing-plugin 1.0) left out" in clashing
+    assert "encoder 'effnet' clashes with one already registered" in clashing
+    tasks = _cli(installed, "tasks")
+    assert tasks.returncode == 0 and "toy_close_box" in tasks.stdout, tasks.stderr
+
+
+def test_a_plugin_s_method_runs_in_a_sweep_and_shows_in_the_table(installed, tmp_path):
+    out = tmp_path / "run"
+    result = _cli(
+        installed,
+        "run",
+        "--preset",
+        "smoke",
+        "--tasks",
+        "toy_close_box",
+        "--methods",
+        "state",
+        "toy/gt-colour",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--workers",
+        "1",
+        "--rerun-episodes",
+        "1",
+    )
+    assert result.returncode == 0, result.stderr
+    rows = {row["method"]: row for row in map(json.loads, map(Path.read_text, (out / "rows").glob("*.json")))}
+    toy = rows["toy/gt-colour"]
+    assert toy["status"] == "done" and toy["task"] == "toy_close_box"
+    assert (
+        toy["versions"]["pocr-toy-plugin"] == "0.3.1" and "pocr-toy-plugin" not in rows["state"]["versions"]
+    )
+    results = (out / "reports" / "results.md").read_text()
+    assert "toy/gt-colour" in results
+    assert list((out / "rerun").glob("toy_close_box__toy_gt-colour*/*.rrd"))
+
+    # The plugin's version is part of its runs' hashes (and only theirs): a new release redoes them.
+    code = textwrap.dedent(
+        """
+        from pocr_bench.bench import methods, sweep
+        from pocr_bench.registry import plugins
+        preset = sweep.resolve_preset("smoke", ["toy_close_box"], ["state", "toy/gt-colour"])
+        jobs = sweep.jobs_of(preset)
+        before = [sweep.config_hash(preset.config, job) for job in jobs]
+        for name in list(methods._FROM_PLUGIN):
+            methods._FROM_PLUGIN[name] = "pocr-toy-plugin 0.4.0"
+        after = [sweep.config_hash(preset.config, job) for job in jobs]
+        print([job.method for job, b, a in zip(jobs, before, after) if b != a])
+        """
+    )
+    changed = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=installed)
+    assert changed.returncode == 0, changed.stderr
+    assert changed.stdout.strip() == "['toy/gt-colour']"
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert toy["config_hash"] in manifest["config_hashes"].values()
