@@ -379,11 +379,60 @@ def build_parser() -> argparse.ArgumentParser:
         help="the viewer's gRPC port on 127.0.0.1, which the web page reads the recordings from (default: a free one)",
     )
 
+    export = commands.add_parser(
+        "export", help="write a demo file as another toolkit's dataset (a LeRobotDataset, format v3.0)"
+    )
+    export.add_argument("data", help="a demo file written by `pocr-bench collect`")
+    export.add_argument(
+        "out", type=_output("OUT", "the dataset"), help="a new (or empty) folder for the dataset"
+    )
+    export.add_argument(
+        "--format", choices=["lerobot"], default="lerobot", help="the dataset format (lerobot)"
+    )
+    export.add_argument(
+        "--lerobot-python",
+        help="the Python of an environment with LeRobot 0.4.4 (default: the one `pocr-bench lerobot-env` made)",
+    )
+    lerobot_env = commands.add_parser(
+        "lerobot-env",
+        help="make an environment with LeRobot 0.4.4 for `export` (its pins conflict with ours)",
+    )
+    lerobot_env.add_argument(
+        "folder",
+        nargs="?",
+        type=_output("FOLDER", "the environment"),
+        help="where (default $POCR_LEROBOT_ENV or ~/.cache/pocr-bench/lerobot-env)",
+    )
+
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
     weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
     weights.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     return parser
+
+
+def _cmd_export(args) -> int:
+    from pathlib import Path
+
+    from .demos.export import export_lerobot
+
+    summary = export_lerobot(Path(args.data), Path(args.out), args.lerobot_python)
+    print(
+        f"{summary['episodes']} episodes, {summary['frames']} frames -> {summary['out']} "
+        f"(LeRobotDataset v3.0, repo id {summary['repo_id']}; load it with "
+        f"LeRobotDataset({summary['repo_id']!r}, root={summary['out']!r}))"
+    )
+    return 0
+
+
+def _cmd_lerobot_env(args) -> int:
+    from pathlib import Path
+
+    from .demos.export import default_lerobot_environment, make_lerobot_environment
+
+    folder = make_lerobot_environment(Path(args.folder) if args.folder else default_lerobot_environment())
+    print(f"LeRobot environment in {folder}; `pocr-bench export` uses it by default")
+    return 0
 
 
 def _cmd_segcheck(args) -> int:
@@ -718,6 +767,8 @@ COMMANDS = {
     "run": _cmd_run,
     "diagnose": _cmd_diagnose,
     "view": _cmd_view,
+    "export": _cmd_export,
+    "lerobot-env": _cmd_lerobot_env,
     "weights": _cmd_weights,
 }
 
