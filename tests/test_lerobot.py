@@ -69,7 +69,10 @@ def test_an_export_refuses_a_used_folder_and_a_damaged_file(tmp_path):
         ([str(damaged), str(tmp_path / "new")], "is not a readable HDF5 demo file"),
     ):
         result = subprocess.run(
-            [sys.executable, "-m", "pocr_bench.cli", "export", *args], capture_output=True, text=True, timeout=120
+            [sys.executable, "-m", "pocr_bench.cli", "export", *args],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr
     assert [p.name for p in used.iterdir()] == ["keep.txt"] and not (tmp_path / "new").exists()
