@@ -45,12 +45,13 @@ class Observer:
         self.headings = randomised_headings(state_task) if state_task is not None else ()
 
     def __call__(
-        self, observations: list[dict], keyframes_done: list[int], envs: list, bindings: list
+        self, observations: list[dict], keyframes_done: list[int], envs: list, bindings: list, oracle=None
     ) -> tuple[dict[str, np.ndarray], list]:
         """Observation i is of the episode in ``envs[i]``, which has reached ``keyframes_done[i]``
         keyframes and bound its previous frame as ``bindings[i]`` (None at its start). Returns
         the policy inputs, row i for episode i, and each frame's where decisions (None for
-        methods without slots)."""
+        methods without slots). ``oracle``: a replay's part of the where pipeline replaced by the
+        ground truth (:class:`pocr_bench.learn.replay.Oracle`), for every frame."""
         rgb = np.stack([obs["rgb"] for obs in observations])
         frames = [None] * len(observations)
         if self.method.representation == "state":
@@ -63,7 +64,8 @@ class Observer:
             arrays = {"features": state_features(poses, self.headings)}
         elif self.method.representation == "slots":
             seg = np.stack([obs["seg"] for obs in observations])
-            arrays, frames = self.representation.observe(rgb, seg, bindings)
+            swapped = oracle.where_inputs(self.representation, seg, envs) if oracle is not None else {}
+            arrays, frames = self.representation.observe(rgb, seg, bindings, **swapped)
         elif self.encoder is not None:
             arrays = {"features": self.encoder.encode(rgb).numpy()}
         else:
@@ -144,6 +146,7 @@ def evaluate(
     seeds: list[int],
     record_dir: Path | None = None,
     record_episodes: int = 0,
+    intervention=None,
 ) -> Evaluation:
     """Roll the policy out once per seed, as many episodes at a time as there are ``envs`` (all
     of one task): they step side by side, their observations are encoded together, and an env
@@ -154,7 +157,12 @@ def evaluate(
     segmenter's dense features and the slot or frame embeddings): a batch of another size may
     round them differently (hence ``evaluation.parallel_episodes`` in a run's configuration).
     With one env the episodes run one after another.
+
+    ``intervention`` (:class:`pocr_bench.learn.replay.Intervention`, one env only): from its step
+    on, one part of each rollout is replaced by its oracle, everything else as it was.
     """
+    if intervention is not None and len(envs) != 1:
+        raise ValueError("an intervention replays episodes one at a time: give one env")
     truth = SlotTruth.of(envs[0], observer) if observer.method.representation == "slots" else None
     device = next(policy.buffers()).device  # inputs go where the policy is
     queue = list(enumerate(seeds))[::-1]
@@ -167,11 +175,13 @@ def evaluate(
                     running[lane] = _start(envs[lane], *queue.pop(), truth, record_dir, record_episodes)
             lanes = sorted(running)
             episodes = [running[lane] for lane in lanes]
+            oracle = intervention.oracle_at(episodes[0].step) if intervention is not None else None
             inputs, frames = observer(
                 [e.obs for e in episodes],
                 [e.step for e in episodes],
                 [envs[lane] for lane in lanes],
                 [e.binding for e in episodes],
+                oracle,
             )
             for row, (lane, episode, frame) in enumerate(zip(lanes, episodes, frames)):
                 mine = {
@@ -179,7 +189,10 @@ def evaluate(
                     for key, value in inputs.items()
                 }
                 actions, episode.policy_state = policy.act(mine, episode.policy_state)
-                if _advance(envs[lane], episode, decode_action(actions.cpu().numpy()[0]), frame, truth):
+                action = decode_action(actions.cpu().numpy()[0])
+                if intervention is not None:
+                    action = intervention.action_at(episode.step, envs[lane], action)
+                if _advance(envs[lane], episode, action, frame, truth):
                     outcomes[episode.index] = _finish(episode, envs[lane], truth)
                     del running[lane]
     except BaseException:

@@ -517,17 +517,27 @@ class SlotRepresentation:
         )
 
     def observe(
-        self, rgb: np.ndarray, seg: np.ndarray | None, previous: list
+        self, rgb: np.ndarray, seg: np.ndarray | None, previous: list, proposals=None, rebind=None
     ) -> tuple[dict[str, np.ndarray], list]:
         """The slots of N frames of N episodes stepped side by side: (N, H, W, 3) frames, their
         segmentation, and each episode's previous binding (None at its start) -> the slot arrays
         (leading N) and each frame's where decisions. The frames' dense features are computed in
-        one call and all their slots encoded in another, as training encodes an episode's frames."""
+        one call and all their slots encoded in another, as training encodes an episode's frames.
+        A counterfactual replay (:mod:`pocr_bench.learn.replay`) gives each frame's ``proposals``
+        instead of the segmenter's, or ``rebind(frame, seg)`` to replace the binding."""
         features = self.pipeline.featurize(rgb)
         frames = [
-            self.pipeline.frame(rgb[i], None if seg is None else seg[i], previous[i], features[i])
+            self.pipeline.frame(
+                rgb[i],
+                None if seg is None else seg[i],
+                previous[i],
+                features[i],
+                None if proposals is None else proposals[i],
+            )
             for i in range(len(rgb))
         ]
+        if rebind is not None:
+            frames = [rebind(frame, seg[i]) for i, frame in enumerate(frames)]
         masks = np.stack([f.binding.masks for f in frames])
         valid = np.stack([f.binding.valid for f in frames])
         return slot_arrays(self.encoder, rgb, masks, valid, self.location, self.view), frames
