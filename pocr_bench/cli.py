@@ -95,15 +95,22 @@ def _sweep_names(attribute: str):
     return names
 
 
-def _run_folder(text: str) -> str:
+def _run_folder_of(flag: str):
     """A finished run's folder: one that holds result rows."""
-    from pathlib import Path
 
-    if not (Path(text) / "rows").is_dir() or not any((Path(text) / "rows").glob("*.json")):
-        raise argparse.ArgumentTypeError(
-            f"--sensitivity {text}: no result rows in {text}/rows: pass the --out folder of a finished run"
-        )
-    return text
+    def parse(text: str) -> str:
+        from pathlib import Path
+
+        if not (Path(text) / "rows").is_dir() or not any((Path(text) / "rows").glob("*.json")):
+            raise argparse.ArgumentTypeError(
+                f"{flag} {text}: no result rows in {text}/rows: pass the --out folder of a finished run"
+            )
+        return text
+
+    return parse
+
+
+_run_folder = _run_folder_of("--sensitivity")
 
 
 def _output(flag: str, contents: str, kind: str = "folder", subfolders: tuple = ()):
@@ -379,6 +386,35 @@ def build_parser() -> argparse.ArgumentParser:
         help="the viewer's gRPC port on 127.0.0.1, which the web page reads the recordings from (default: a free one)",
     )
 
+    explain = commands.add_parser(
+        "explain", help="replay a finished run's failed rollouts with one part swapped for its oracle"
+    )
+    explain.add_argument(
+        "--out", required=True, type=_run_folder_of("--out"), help="the run folder (`run --out`)"
+    )
+    explain.add_argument(
+        "--preset",
+        type=_one_of("preset", _sweep_names("PRESETS")),
+        default="default",
+        help="the run's preset",
+    )
+    explain.add_argument("--tasks", nargs="+", help="only these tasks")
+    explain.add_argument("--methods", nargs="+", help="only these methods")
+    explain.add_argument("--seeds", nargs="+", type=_seed, help="only these seeds")
+    explain.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="the run's, as in `run`",
+    )
+    explain.add_argument(
+        "--report-dir", type=_output("--report-dir", "the tables"), help="default <out>/reports"
+    )
+    explain.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    explain.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
     export = commands.add_parser(
         "export", help="write a demo file as another toolkit's dataset (a LeRobotDataset, format v3.0)"
     )
@@ -409,6 +445,20 @@ def build_parser() -> argparse.ArgumentParser:
     weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
     weights.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
     return parser
+
+
+def _cmd_explain(args) -> int:
+    from pathlib import Path
+
+    from .bench.explain import explain, write_explain_reports
+    from .bench.sweep import resolve_preset
+
+    preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
+    out = Path(args.out)
+    explained = explain(preset, out, args.weights_dir, progress=not args.no_progress)
+    paths = write_explain_reports(explained, Path(args.report_dir) if args.report_dir else out / "reports")
+    print(paths["markdown"].read_text())
+    return 0
 
 
 def _cmd_export(args) -> int:
@@ -767,13 +817,14 @@ COMMANDS = {
     "run": _cmd_run,
     "diagnose": _cmd_diagnose,
     "view": _cmd_view,
+    "explain": _cmd_explain,
     "export": _cmd_export,
     "lerobot-env": _cmd_lerobot_env,
     "weights": _cmd_weights,
 }
 
 
-WRITES_THE_CACHE = ("setup", "parity", "collect", "segcheck", "run", "diagnose")
+WRITES_THE_CACHE = ("setup", "parity", "collect", "segcheck", "run", "diagnose", "explain")
 
 
 def _check_the_cache() -> None:
