@@ -642,9 +642,9 @@ def _cmd_weights(args) -> int:
         if not row["present"]:
             print(f"  {'':14s} get it: {row['how']}")
     failed = [row for row in rows if row.get("ok") is False]
-    for row in failed:
-        print(f"pocr-bench: {row['name']} {row['file']}: {row['problem']}", file=sys.stderr)
-    return 1 if failed else 0
+    for row in failed:  # a wrong checkpoint is bad input: one line each, exit status 2
+        print(f"pocr-bench: error: {row['name']} {row['file']}: {row['problem']}", file=sys.stderr)
+    return 2 if failed else 0
 
 
 def _cmd_methods(args) -> int:

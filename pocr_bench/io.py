@@ -88,6 +88,10 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
     try:
         yield staging
         os.replace(staging, path)
+    except OSError as error:
+        if error.filename is None and error.errno:  # a bare write error (a full disk): name the file
+            raise OSError(error.errno, os.strerror(error.errno), str(path)) from error
+        raise
     finally:
         staging.unlink(missing_ok=True)
 

@@ -247,3 +247,18 @@ def test_a_full_disk_stops_collection_at_the_first_failed_write(tmp_path):
     (line,) = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]
     assert f"{out / 'close_box.h5'}: File too large (EFBIG)" in line
     assert list(out.iterdir()) == []
+
+
+def test_a_bare_write_error_names_the_file_it_was_writing(tmp_path, monkeypatch):
+    """A full disk met in a plain write (a report) names the file, as the one line must."""
+    import errno
+    from pathlib import Path
+
+    def full_disk(self, *args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "write_text", full_disk)
+    with pytest.raises(OSError) as error:
+        write_json_atomic(tmp_path / "report.json", {"a": 1})
+    assert error.value.filename == str(tmp_path / "report.json") and error.value.errno == errno.ENOSPC
+    assert list(tmp_path.iterdir()) == []

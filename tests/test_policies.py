@@ -1062,3 +1062,23 @@ def test_the_expert_s_own_reached_poses_are_no_distance_from_the_expert():
         assert steps[1]["position_cm"] == pytest.approx(2.0, abs=1e-3) and not steps[2]["gripper_agrees"]
     finally:
         env.close()
+
+
+def test_rows_from_a_file_of_malformed_rows_is_one_line(tmp_path):
+    for name, rows, needle in (
+        ("not-rows.json", [1, "x"], "row 0 is not a JSON object"),
+        (
+            "stripped.json",
+            [{"task": "close_box", "method": "state", "seed": 0, "demos": 4, "status": "done"}],
+            "row 0 lacks",
+        ),
+    ):
+        path = tmp_path / name
+        path.write_text(json.dumps(rows))
+        result = _run(
+            tmp_path / "run", "--methods", "state", "--tasks", "close_box", "--rows-from", str(path)
+        )
+        assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr, (
+            result.stderr
+        )
+    assert not (tmp_path / "run" / "rows").exists()

@@ -128,6 +128,11 @@ MALFORMED += [
         "objects[0].params.radius",
     ),
     ("negative lift", CUP.replace("height = 0.05", "height = -0.05"), "success[1].lifted.height"),
+    # The name is a file name's stem: none that leaves the demo folder, hides a file or holds a NUL.
+    ("name with a parent", BASE.replace('name = "close_box"', 'name = "../escaped"'), "not a plain name"),
+    ("name with a folder", BASE.replace('name = "close_box"', 'name = "sub/dir"'), "not a plain name"),
+    ("empty name", BASE.replace('name = "close_box"', 'name = ""'), "not a plain name"),
+    ("name with a NUL", BASE.replace('name = "close_box"', 'name = "a\\u0000b"'), "not a plain name"),
 ]
 
 
@@ -221,6 +226,9 @@ def _cli(*args):
             "data.image_size = 16: must be in 32..1024",
         ),
         (["collect", "--task", "close_box", "--image-size", "16"], "image size must be in 32..1024"),
+        (["run", "--preset", "smoke", "--set", "where.feature_stride=7"], "must be 8, 16 or 32"),
+        (["run", "--preset", "smoke", "--set", "where.max_mask_overlap=-1"], "must be a fraction in 0..1"),
+        (["run", "--preset", "smoke", "--set", "compute.threads=99999999999999999999"], "compute.threads = "),
     ],
 )
 def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
@@ -316,3 +324,40 @@ def test_tasks_command_lists_everything_without_torch():
     for name in task_names():
         assert name in result.stdout
     assert "randomization:" in result.stdout and "success:" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "edit,needle",
+    [
+        # Objects spawned out of the camera's view: no placement shows them all.
+        (lambda t: t.replace("x = [0.48, 0.58]", "x = [1.9, 1.95]"), "keep the spawn regions in view"),
+        # A success the expert can never meet.
+        (
+            lambda t: t.replace("tolerance_deg = 10", "tolerance_deg = 0.001").replace(
+                "target_deg = 0", "target_deg = 60"
+            ),
+            "check the task's success conditions and expert waypoints",
+        ),
+    ],
+    ids=["out of view", "expert never succeeds"],
+)
+def test_a_task_that_no_episode_can_use_is_one_line_naming_the_file(tmp_path, edit, needle):
+    """Found only when episodes run, but still the task file's problem: one line naming it, exit 2."""
+    path = tmp_path / "broken_box.toml"
+    path.write_text(edit((Path(__file__).parents[1] / "tasks" / "close_box.toml").read_text()))
+    result = _cli(
+        "collect",
+        "--task",
+        str(path),
+        "--num-demos",
+        "1",
+        "--image-size",
+        "32",
+        "--out",
+        str(tmp_path / "d"),
+        "--no-progress",
+    )
+    assert result.returncode == 2, result.stderr[-1500:]
+    lines = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]
+    assert len(lines) == 1 and str(path) in lines[0] and needle in lines[0], result.stderr
+    assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())

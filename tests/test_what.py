@@ -481,7 +481,9 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
         text=True,
         timeout=120,
     )
-    assert result.returncode == 1 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
+    # A wrong checkpoint is bad input: exit status 2, one line naming it.
+    assert result.returncode == 2 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
+    assert result.stderr.count("\n") == 1
     listed = subprocess.run(
         [sys.executable, "-m", "pocr_bench.cli", "weights", "list", "--weights-dir", "/etc/passwd"],
         capture_output=True,

@@ -135,6 +135,7 @@ MAX_SEED = 10**9
 # Below 32 pixels the objects' masks vanish (at 16, no training frame of pick_up_cup kept one
 # valid slot), so no slot method can train on the frames.
 IMAGE_SIZES = (32, 1024)
+MAX_THREADS = 256  # torch's per-run threads; far beyond any machine's cores is a typo
 
 CHOICES = {
     "policy.proprio": ("gripper", "pose+gripper"),
@@ -182,6 +183,20 @@ def check_config(config: RunConfig) -> None:
         )
     if not 0 <= config.data.collection_seed <= MAX_SEED:
         raise UsageError(f"data.collection_seed = {config.data.collection_seed}: must be in 0..{MAX_SEED}")
+    where = config.where
+    if where.feature_stride not in (8, 16, 32):
+        raise UsageError(
+            f"where.feature_stride = {where.feature_stride}: must be 8, 16 or 32 (the encoder's feature maps)"
+        )
+    for key in ("max_mask_overlap", "max_background_overlap"):
+        if not 0 <= getattr(where, key) <= 1:
+            raise UsageError(f"where.{key} = {getattr(where, key)!r}: must be a fraction in 0..1")
+    if where.min_area < 0 or not (math.isfinite(where.position_weight) and where.position_weight >= 0):
+        raise UsageError(
+            f"where.min_area = {where.min_area}, where.position_weight = {where.position_weight!r}: must be >= 0"
+        )
+    if not 1 <= config.compute.threads <= MAX_THREADS:
+        raise UsageError(f"compute.threads = {config.compute.threads}: must be in 1..{MAX_THREADS}")
     width, heads = config.policy.attention_width, config.policy.attention_heads
     if width % heads:
         raise UsageError(

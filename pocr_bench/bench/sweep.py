@@ -732,6 +732,10 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     wanted = {
         (j.task, j.method, j.seed, j.demos): (j, config_hash(preset.config, j)) for j in jobs_of(preset)
     }
+    for index, row in enumerate(rows):
+        problem = row_problem(row)
+        if problem:
+            raise UsageError(f"--rows-from {rows_json}: row {index} {problem}: pass a report's rows.json")
     seeded = 0
     for row in rows:
         key = (row.get("task"), row.get("method"), row.get("seed"), row.get("demos"))
@@ -744,6 +748,30 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     return seeded
 
 
+# What the tables read of a finished row (a row without them is no finished run).
+FINISHED_FIELDS = (
+    "task",
+    "method",
+    "seed",
+    "demos",
+    "config_hash",
+    "status",
+    "final_success",
+    "max_success",
+    "final_rollouts",
+    "curve",
+)
+
+
+def row_problem(row) -> str | None:
+    """What keeps ``row`` from being a result row, or None."""
+    if not isinstance(row, dict):
+        return "is not a JSON object"
+    needed = FINISHED_FIELDS if row.get("status") == "done" else ("task", "method", "seed", "demos", "status")
+    missing = [key for key in needed if key not in row]
+    return f"lacks {', '.join(missing)}" if missing else None
+
+
 def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=None) -> dict | None:
     """The row at ``path`` if it is a finished run of this configuration; None when it must be
     (re)done: missing, damaged (with a warning), of another configuration, or skipped for a
@@ -752,8 +780,9 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
         return None
     try:
         row = json.loads(path.read_text())
-        if not isinstance(row, dict):
-            raise ValueError("not a JSON object")
+        problem = row_problem(row)
+        if problem:
+            raise ValueError(f"it {problem}")
     except (OSError, ValueError) as e:
         print(f"pocr-bench: warning: {path} is damaged ({e}); the run is redone", file=sys.stderr)
         return None

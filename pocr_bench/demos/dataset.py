@@ -178,6 +178,8 @@ def _staged_hdf5(path: Path):
             yield f
         except OSError as failure:
             _close_failed(f, failure)
+            if failure.filename is not None:  # another file's (a recording's): it names itself
+                raise
             raise OSError(failure.errno, os.strerror(failure.errno or errno.EIO), str(path)) from failure
         try:
             f.close()
@@ -230,9 +232,10 @@ def collect(
             data = f.create_group("data")
             while successes < num_demos:
                 if attempts >= max_attempts:
-                    raise RuntimeError(
-                        f"the expert succeeded {successes} times in {attempts} attempts on {env.task.name}; "
-                        f"{num_demos} demos were asked for"
+                    raise UsageError(
+                        f"{env.task.path or env.task.name}: the expert succeeded {successes} times in "
+                        f"{attempts} attempts, and {num_demos} demos were asked for: check the task's "
+                        "success conditions and expert waypoints (`pocr-bench tasks` lists what it read)"
                     )
                 episode = run_expert_episode(env, episode_seed(seed, attempts))
                 attempts += 1

@@ -19,7 +19,7 @@ from ..assets import AssetModel, build_asset
 from ..assets.model import centre_of
 from ..errors import UsageError
 from ..registry import BACKENDS
-from ..task.spec import TaskSpec, load_task
+from ..task.spec import TaskFileError, TaskSpec, load_task
 from ..task.success import evaluate
 from .base import ARM_JOINTS, ROBOT_DOF, Backend
 from .camera import Camera
@@ -74,8 +74,11 @@ def sample_episode(task: TaskSpec, models: dict[str, AssetModel], rng: np.random
         if placement is not None:
             break
     else:
-        raise RuntimeError(
-            f"{task.path}: could not place the objects without overlap; widen the spawn regions or lower min_clearance"
+        raise TaskFileError(
+            task.path or task.name,
+            "spawn",
+            "100 samples placed no objects without overlap: widen the spawn regions, shrink the objects "
+            "or lower min_clearance",
         )
     joints = {}
     for spec in task.objects:
@@ -273,8 +276,11 @@ class KeyframeEnv(TaskQueries, gym.Env):
                 break
             self.backend.restore_pristine()
         else:
-            raise RuntimeError(
-                f"{self.task.path}: no placement in {VISIBILITY_TRIES} tries showed every object to the camera"
+            raise TaskFileError(
+                self.task.path or self.task.name,
+                "spawn",
+                f"no placement in {VISIBILITY_TRIES} tries showed every object to the camera: "
+                "keep the spawn regions in view of the camera",
             )
         self._start = {name: self.object_position(name) for name in self.task.object_names}
         self.sim_steps = 0

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import math
 import os
+import re
 import sys
 
 try:
@@ -47,6 +48,10 @@ CONDITION_RANGES: dict[str, tuple[float, float]] = {
     "tolerance_deg": (1e-3, 180.0),
     "at_least": (1, 1000),
 }
+
+
+# A task's name is a file name's stem (demo files, rows, recordings): nothing that leaves a folder.
+PLAIN_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
 
 class TaskFileError(UsageError):
@@ -599,6 +604,11 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
     r.get("extends", str, None)
     generalises = r.get("generalises", str, None)
     name = r.get("name", str)
+    if not PLAIN_NAME.fullmatch(name) or ".." in name:
+        r.fail(
+            "name",
+            f"{name!r} is not a plain name (letters, digits, '_', '-', '.'): it names the demo file and rows",
+        )
     description = r.get("description", str)
     randomization = r.get("randomization", str)
     success_text = r.get("success_text", str)

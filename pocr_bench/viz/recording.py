@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import uuid
 from pathlib import Path
@@ -55,6 +56,19 @@ def overlay_png(labels: np.ndarray, opacity: int = MASK_OPACITY):
         raise RuntimeError("OpenCV could not encode a PNG overlay")
     # Above the camera image (both would default to -10 and flicker), below label maps and boxes.
     return rr.EncodedImage(contents=png.tobytes(), media_type="image/png", draw_order=-5.0)
+
+
+FULL_BELOW = 1 << 20  # free bytes under which a disk counts as full for a recording's close
+
+
+def _write_errno(folder: Path) -> int:
+    """ENOSPC when ``folder``'s disk is (all but) full, EIO otherwise: what a failed write met."""
+    import shutil
+
+    try:
+        return errno.ENOSPC if shutil.disk_usage(folder).free < FULL_BELOW else errno.EIO
+    except OSError:
+        return errno.EIO
 
 
 def save_blueprint(folder: Path, kind: str, num_slots: int) -> Path:
@@ -181,8 +195,17 @@ class Recording:
     # ---------------------------------------------------------------------------- lifecycle
     def close(self) -> Path:
         try:
-            self.stream.flush()
+            try:
+                self.stream.flush()
+            except RuntimeError as error:  # rerun's file writer stopped (a full disk, a removed folder)
+                raise OSError(
+                    _write_errno(self.path.parent), f"rerun could not write it ({error})", str(self.path)
+                ) from error
             self.stream.disconnect()
+            # rerun's blueprint writer waits forever on a disk its file sink found full, deaf to
+            # signals (rerun 0.2x); a full disk is told here instead.
+            if _write_errno(self.path.parent) == errno.ENOSPC:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(self.path))
             save_blueprint(self.path.parent, self.kind, self.num_slots)
             os.replace(self._staging, self.path)
         except BaseException:  # a full disk, an interrupt: no staging file outlives the attempt
