@@ -97,12 +97,16 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
         }
         if isinstance(value, str) or value is None:
             continue  # choices are covered below
-        # The attention's width stays a multiple of its heads.
-        keeps_heads_dividing = {
+        # Each change stays valid: the attention's width a multiple of its heads, the overlaps
+        # fractions, the feature stride one the encoder has.
+        stays_valid = {
             "policy.attention_width": lambda v: v + 4,
             "policy.attention_heads": lambda v: 2 * v,
+            "where.max_mask_overlap": lambda v: v / 2,
+            "where.max_background_overlap": lambda v: v / 2,
+            "where.feature_stride": lambda v: 2 * v,
         }
-        new = keeps_heads_dividing.get(key, changed[type(value)])(value)
+        new = stays_valid.get(key, changed[type(value)])(value)
         text = ",".join(map(str, new)) if isinstance(new, tuple) else str(new)
         config = with_overrides(preset.config, [f"{key}={text}"])
         assert config_hash(config, job) != base, key

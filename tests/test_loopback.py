@@ -1,8 +1,6 @@
 """The private Ray cluster's own network: nothing off the machine can reach it, nothing outlives it."""
 
 import ipaddress
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -10,6 +8,8 @@ import pytest
 
 from pocr_bench.bench import loopback
 from pocr_bench.errors import UsageError
+
+from .runs import start_smoke_run
 
 
 def _listening(pid: int) -> list:
@@ -38,13 +38,7 @@ def test_a_private_ray_cluster_listens_on_loopback_only_and_dies_with_the_runner
     reason = loopback.why_unavailable()
     if reason:
         pytest.skip(f"no loopback-only namespace here: {reason}")
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run")]
-        + ["--no-progress", "--workers", "1", "--methods", "state", "--executor", "ray"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = start_smoke_run(tmp_path / "run", "--workers", "1", "--methods", "state", "--executor", "ray")
     try:
         deadline = time.time() + 300  # until the cluster has started and runs the job
         cluster: list = []

@@ -18,6 +18,8 @@ from pocr_bench.errors import UsageError
 from pocr_bench.learn.policies import ACTION_DIM, POLICIES, build_policy
 from pocr_bench.learn.train import decode_action, encode_actions, sequences, train
 
+from .runs import run_smoke, start_smoke_run
+
 
 def _examples(n=6, k=5, d=12, size=32, seed=0):
     rng = np.random.default_rng(seed)
@@ -208,24 +210,7 @@ def test_every_method_is_well_formed():
     assert get_method("pocr/gt-effnet").weights() == []
 
 
-def _run(out, *extra, timeout=600):
-    return subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "run",
-            "--preset",
-            "smoke",
-            "--out",
-            str(out),
-            "--no-progress",
-            *extra,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+_run = run_smoke
 
 
 @pytest.fixture(scope="module")
@@ -893,13 +878,7 @@ def test_a_terminated_ray_sweep_stops_with_the_runner_s_one_line(tmp_path):
     """Ray replaces the SIGTERM handler as it starts; the runner puts its own back, so a Ray sweep
     stops as a local one does (one line, 143), not with Ray's stack dump and SIGABRT."""
     _needs_a_private_ray_cluster()
-    process = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(tmp_path / "run")]
-        + ["--no-progress", "--workers", "1", "--methods", "state", "--executor", "ray"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    process = start_smoke_run(tmp_path / "run", "--workers", "1", "--methods", "state", "--executor", "ray")
     psutil = pytest.importorskip("psutil", reason="Ray installs psutil")
 
     def running_a_run() -> bool:  # a Ray worker names itself after the function it runs

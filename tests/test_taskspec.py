@@ -186,9 +186,9 @@ def test_a_missing_tasks_folder_is_one_line(tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "POCR_TASKS_DIR" in result.stderr
 
 
-def _cli(*args):
+def _cli(*args, env=None):
     return subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120
+        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120, env=env
     )
 
 
@@ -256,20 +256,12 @@ def test_output_places_are_checked_below_the_folder_and_through_symlinks(tmp_pat
 
     dangling = tmp_path / "cache-link"
     dangling.symlink_to(tmp_path / "nowhere")
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "collect",
-            "--task",
-            "close_box",
-            "--out",
-            str(tmp_path / "d"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
+    result = _cli(
+        "collect",
+        "--task",
+        "close_box",
+        "--out",
+        str(tmp_path / "d"),
         env={**os.environ, "POCR_CACHE_DIR": str(dangling)},
     )
     assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr

@@ -1,0 +1,31 @@
+"""Starting the CLI's smoke runs from tests."""
+
+import subprocess
+import sys
+
+
+def smoke_command(out, *extra) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "pocr_bench.cli",
+        "run",
+        "--preset",
+        "smoke",
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
+
+
+def run_smoke(out, *extra, timeout=600) -> subprocess.CompletedProcess:
+    """A `run --preset smoke` to its end."""
+    return subprocess.run(smoke_command(out, *extra), capture_output=True, text=True, timeout=timeout)
+
+
+def start_smoke_run(out, *extra) -> subprocess.Popen:
+    """A `run --preset smoke` in the background, its stderr kept for the test to read."""
+    return subprocess.Popen(
+        smoke_command(out, *extra), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
