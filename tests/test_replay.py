@@ -106,3 +106,26 @@ def test_a_planted_segmentation_fault_is_fixed_by_gt_masks_and_not_by_the_expert
         assert not outcomes["gt_binding"].success  # no proposal covers the box: nothing to bind
     finally:
         pipeline.segmenter = honest
+
+
+def test_explain_refuses_a_folder_without_rows_and_a_row_of_other_code(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from pocr_bench.bench.sweep import jobs_of, resolve_preset, row_path
+
+    def explain(out):
+        command = [sys.executable, "-m", "pocr_bench.cli", "explain", "--out", str(out), "--preset", "smoke"]
+        return subprocess.run(command + ["--methods", "state"], capture_output=True, text=True, timeout=120)
+
+    empty = explain(tmp_path / "nothing")
+    assert empty.returncode == 2 and empty.stderr.count("\n") == 1 and "no result rows" in empty.stderr
+    job = jobs_of(resolve_preset("smoke", methods=["state"]))[0]
+    path = row_path(tmp_path / "run", job)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps({"status": "done", "config_hash": "0123456789abcdef"}))
+    other = explain(tmp_path / "run")
+    assert other.returncode == 2 and other.stderr.count("\n") == 1, other.stderr
+    assert "was made by other code or settings" in other.stderr
+    assert not (tmp_path / "run" / "explain").exists()
