@@ -767,7 +767,7 @@ def row_problem(row) -> str | None:
     """What keeps ``row`` from being a result row, or None."""
     if not isinstance(row, dict):
         return "is not a JSON object"
-    needed = FINISHED_FIELDS if row.get("status") == "done" else ("task", "method", "seed", "demos", "status")
+    needed = FINISHED_FIELDS if row.get("status") == "done" else ("status",)  # a skipped one: why it was
     missing = [key for key in needed if key not in row]
     return f"lacks {', '.join(missing)}" if missing else None
 
