@@ -62,18 +62,19 @@ def _worker_signals() -> tuple:
 
 
 def test_workers_leave_ctrl_c_and_sigterm_to_the_runner():
-    """A forked worker inherits the runner's SIGTERM handler (which raises to clean up); a worker
-    stopped by the runner must die quietly instead of printing that handler's traceback."""
+    """A forked worker inherits the runner's SIGTERM handler (which raises to clean up and says so);
+    a worker stopped by the runner must clean up and exit quietly with a handler of its own
+    instead of printing the runner's line and traceback."""
     import os
     import signal
     from concurrent.futures import ProcessPoolExecutor
 
-    from pocr_bench.bench.sweep import _init_worker
+    from pocr_bench.bench.sweep import _init_worker, _stop_worker
     from pocr_bench.cli import _terminate
 
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         with ProcessPoolExecutor(1, initializer=_init_worker, initargs=(os.getpid(),)) as pool:
-            assert pool.submit(_worker_signals).result() == (signal.SIG_IGN, signal.SIG_DFL)
+            assert pool.submit(_worker_signals).result() == (signal.SIG_IGN, _stop_worker)
     finally:
         signal.signal(signal.SIGTERM, previous)

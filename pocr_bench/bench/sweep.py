@@ -650,6 +650,7 @@ def _result_fields(method: Method, result, evaluator: _Evaluator, frames: int, t
     return fields
 
 
+WORKER_CLEAN_UP_S = 30.0  # how long a stopped runner waits for its workers to clean up
 _IN_A_RUN = False  # in a local worker: whether SIGTERM finds it in a run, with files to clean up
 
 
@@ -1041,8 +1042,14 @@ def _execute(pending: list[tuple], executor: str, workers: int, address: str | N
         except BaseException:
             # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
             # wait for them; their rows are not written, so a restart redoes them.
-            for process in list(getattr(pool, "_processes", {}).values()):
+            workers = list(getattr(pool, "_processes", {}).values())
+            for process in workers:
                 process.terminate()
+            # Each unwinds its run and removes what it was writing; the runner waits for that
+            # (a while at most), since its own exit kills them (their parent-death signal).
+            deadline = time.monotonic() + WORKER_CLEAN_UP_S
+            for process in workers:
+                process.join(max(0.0, deadline - time.monotonic()))
             raise
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
