@@ -660,7 +660,12 @@ def _worker(args):
     try:
         return run_one(*args)
     except Terminated:
-        os._exit(143)  # its staging files and recordings removed on the way here; nothing to report
+        # Its staging files were removed on the way here, and the recordings it had started,
+        # even one the signal caught before its owner held it, are removed now.
+        recording = sys.modules.get("pocr_bench.viz.recording")
+        if recording is not None:
+            recording.remove_open_staging()
+        os._exit(143)
     finally:
         _IN_A_RUN = False
 

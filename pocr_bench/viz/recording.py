@@ -58,6 +58,17 @@ def overlay_png(labels: np.ndarray, opacity: int = MASK_OPACITY):
     return rr.EncodedImage(contents=png.tobytes(), media_type="image/png", draw_order=-5.0)
 
 
+# The staging files of this process's recordings still being written: what a worker stopped
+# between creating a recording and handing it to its owner removes on its way out.
+OPEN_STAGING: set[Path] = set()
+
+
+def remove_open_staging() -> None:
+    for staging in list(OPEN_STAGING):
+        staging.unlink(missing_ok=True)
+        OPEN_STAGING.discard(staging)
+
+
 FULL_BELOW = 1 << 20  # free bytes under which a disk counts as full for a recording's close
 
 
@@ -158,6 +169,7 @@ class Recording:
         # staging file; whoever writes the recording next removes it.
         remove_stale_staging(self.path.parent, self.path.name)
         self._staging = staging_path(self.path)
+        OPEN_STAGING.add(self._staging)  # before the file exists: an interrupt may come at any point
         self.objects, self.num_slots = dict(objects), num_slots
         self.slot_objects = None if slot_objects is None else np.asarray(slot_objects)
         self._shown: set[str] = set()
@@ -211,11 +223,14 @@ class Recording:
         except BaseException:  # a full disk, an interrupt: no staging file outlives the attempt
             self._staging.unlink(missing_ok=True)
             raise
+        finally:
+            OPEN_STAGING.discard(self._staging)
         return self.path
 
     def discard(self) -> None:
         self.stream.disconnect()
         self._staging.unlink(missing_ok=True)
+        OPEN_STAGING.discard(self._staging)
 
     def __enter__(self):
         return self
