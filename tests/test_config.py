@@ -1,14 +1,14 @@
 """The run configuration tree: overrides, validation and what the row hash depends on."""
 
 import re
-import subprocess
-import sys
 
 import pytest
 
 from pocr_bench.bench.config import RunConfig, flatten, with_overrides
 from pocr_bench.bench.sweep import PRESETS, Job, config_hash, jobs_of, resolve_preset
 from pocr_bench.errors import UsageError
+
+from .runs import run_smoke
 
 
 def test_overrides_reach_any_leaf_with_its_type():
@@ -58,23 +58,7 @@ def test_bad_overrides_name_the_key(assignment, needle):
 
 def test_bad_set_on_the_command_line_is_one_line_and_writes_nothing(tmp_path):
     out = tmp_path / "never"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "run",
-            "--preset",
-            "smoke",
-            "--set",
-            "train.stepz=3",
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = run_smoke(out, "--set", "train.stepz=3", timeout=120)
     assert (
         result.returncode == 2
         and result.stderr.count("\n") == 1

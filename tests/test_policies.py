@@ -18,7 +18,7 @@ from pocr_bench.errors import UsageError
 from pocr_bench.learn.policies import ACTION_DIM, POLICIES, build_policy
 from pocr_bench.learn.train import decode_action, encode_actions, sequences, train
 
-from .runs import run_smoke, start_smoke_run
+from .runs import run_smoke, smoke_command, start_smoke_run
 
 
 def _examples(n=6, k=5, d=12, size=32, seed=0):
@@ -447,20 +447,7 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
         "pocr/sam-liv",
     ]  # trained slot, flat, state and skipped rows
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "run",
-            "--preset",
-            "smoke",
-            "--out",
-            str(victim),
-            "--no-progress",
-            "--workers",
-            "2",
-            *methods,
-        ],
+        smoke_command(victim, "--workers", "2", *methods),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
