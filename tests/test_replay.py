@@ -128,4 +128,7 @@ def test_explain_refuses_a_folder_without_rows_and_a_row_of_other_code(tmp_path)
     other = explain(tmp_path / "run")
     assert other.returncode == 2 and other.stderr.count("\n") == 1, other.stderr
     assert "was made by other code or settings" in other.stderr
+    path.write_text('{"status": "do')  # a write cut short
+    damaged = explain(tmp_path / "run")
+    assert damaged.returncode == 2 and damaged.stderr.count("\n") == 1 and "cannot be read" in damaged.stderr
     assert not (tmp_path / "run" / "explain").exists()

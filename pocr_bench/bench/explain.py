@@ -24,7 +24,16 @@ from ..errors import UsageError
 from ..io import write_json_atomic
 from ..learn.replay import SWAPS, WHERE_SWAPS
 from .methods import get_method
-from .sweep import Job, Preset, config_hash, keyframe_budget, row_path, training_inputs, with_keyframe_budget
+from .sweep import (
+    Job,
+    Preset,
+    config_hash,
+    keyframe_budget,
+    row_path,
+    row_problem,
+    training_inputs,
+    with_keyframe_budget,
+)
 
 FIXES = (*SWAPS, "none", "more_than_one")
 
@@ -39,14 +48,19 @@ def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
         path = row_path(out, job)
         if not path.is_file():
             continue
-        row = json.loads(path.read_text())
-        if row.get("status") != "done":
-            continue
+        try:
+            row = json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise UsageError(f"{path} cannot be read ({error}): run the sweep again to redo it") from None
+        if not isinstance(row, dict) or row.get("status") != "done":
+            continue  # skipped, or damaged: `run` redoes it, and nothing of it can be explained
         if row.get("config_hash") != config_hash(preset.config, job):
             raise UsageError(
                 f"{path} was made by other code or settings (its hash {row.get('config_hash')} is not "
                 f"{config_hash(preset.config, job)}): explain it with the code and --preset that made it"
             )
+        if row_problem(row):
+            raise UsageError(f"{path} {row_problem(row)}: run the sweep again to redo it (`pocr-bench run`)")
         found.append((job, row))
     if not found:
         raise UsageError(f"{out} holds no finished rows of this preset: run it first (`pocr-bench run`)")
