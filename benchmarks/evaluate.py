@@ -30,9 +30,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench import make_env  # noqa: E402
-from pocr_bench.bench import sweep  # noqa: E402
-from pocr_bench.bench.config import TrainConfig  # noqa: E402
 from pocr_bench.bench.methods import get_method  # noqa: E402
+from pocr_bench.bench.presets import Job, resolve_preset  # noqa: E402
+from pocr_bench.bench.run import keyframe_budget, training_inputs, with_keyframe_budget  # noqa: E402
+from pocr_bench.config import TrainConfig  # noqa: E402
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds  # noqa: E402
 from pocr_bench.learn.train import decode_action  # noqa: E402
 
@@ -43,11 +44,12 @@ TASK = "pick_up_cup"
 def trained(preset, name: str, out: Path, envs: int):
     """A policy of the method after a few gradient steps, its observer and ``envs`` rollout envs."""
     method = get_method(name)
-    job = sweep.Job(TASK, name, 0, preset.config.data.demos)
-    frames, observer, demos, _ = sweep.training_inputs(preset, job, method, out, None)
+    job = Job(TASK, name, 0, preset.config.data.demos)
+    inputs = training_inputs(preset, job, method, out, None)
+    frames, observer, demos = inputs.frames, inputs.observer, inputs.demos
     config = preset.config
     policy, _ = frames.train(method, replace(config, train=TrainConfig(steps=20)), 0)
-    task = sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
+    task = with_keyframe_budget(TASK, keyframe_budget(demos))
     return policy.eval(), observer, [make_env(task, image_size=config.data.image_size) for _ in range(envs)]
 
 
@@ -102,7 +104,7 @@ def main():
     if args.rollouts < 1 or args.parallel < 1:
         parser.error("--rollouts and --parallel must be at least 1")
     torch.set_num_threads(1)
-    preset = sweep.resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
+    preset = resolve_preset("smoke", tasks=[TASK], methods=args.methods, seeds=[0])
     out = Path(tempfile.mkdtemp(prefix="pocr-bench-"))
     seeds = evaluation_seeds(args.rollouts)
     side_by_side = {}  # method -> (speed ratio, same outcomes)

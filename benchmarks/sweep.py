@@ -37,6 +37,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.bench import sweep  # noqa: E402
+from pocr_bench.bench.presets import resolve_preset  # noqa: E402
 
 METHODS = ["scratch", "pocr/gt-effnet", "effnet", "state"]
 STAGE_METHODS = [
@@ -109,7 +110,7 @@ def print_stage_costs(before: Path | None, demos: int, repeats: int) -> None:
 def sweep_seconds(out: Path, workers: int, seeds: list[int]) -> float:
     start = time.perf_counter()
     sweep.run_sweep(
-        sweep.resolve_preset("smoke", methods=METHODS, seeds=seeds), out, workers=workers, progress=False
+        resolve_preset("smoke", methods=METHODS, seeds=seeds), out, workers=workers, progress=False
     )
     return time.perf_counter() - start
 
@@ -134,7 +135,7 @@ def main():
     scheduled = sweep.run_order
     try:
         warm = root / "warm"
-        sweep.run_sweep(sweep.resolve_preset("smoke", methods=METHODS, seeds=[99]), warm, progress=False)
+        sweep.run_sweep(resolve_preset("smoke", methods=METHODS, seeds=[99]), warm, progress=False)
         timings = {}
         for label, workers, order in (
             ("1 worker", 1, scheduled),

@@ -26,9 +26,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pocr_bench.bench.config import PolicyConfig, TrainConfig  # noqa: E402
+from pocr_bench.config import ComputeConfig, PolicyConfig, RunConfig, TrainConfig, WhatConfig  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
-from pocr_bench.learn.train import encode_actions, parameter_groups, sequences, train  # noqa: E402
+from pocr_bench.learn.train import TrainingFrames, encode_actions, parameter_groups, sequences, train  # noqa: E402
 
 WIDTH = 8  # the study's CNN width
 SLOTS = 3  # GT slots on pick_up_cup
@@ -77,31 +77,15 @@ def _problem(kind: str):
 
 def harness_rate(kind: str, steps: int, device: str) -> float:
     inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
-    config, policy = TrainConfig(steps=steps), PolicyConfig(scratch_image_size=64, scratch_width=WIDTH)
-    train(
-        kind,
-        inputs,
-        actions,
-        replace(config, steps=5),
-        episodes=episodes,
-        is_keyframe=is_keyframe,
-        policy_config=policy,
-        frozen_dim=frozen,
-        pca_dims=PCA_DIMS,
-        device=device,
-    )  # warm-up
-    _, result = train(
-        kind,
-        inputs,
-        actions,
-        config,
-        episodes=episodes,
-        is_keyframe=is_keyframe,
-        policy_config=policy,
-        frozen_dim=frozen,
-        pca_dims=PCA_DIMS,
-        device=device,
+    frames = TrainingFrames(inputs, actions, episodes, is_keyframe)
+    config = RunConfig(
+        train=TrainConfig(steps=steps),
+        policy=PolicyConfig(scratch_image_size=64, scratch_width=WIDTH),
+        what=WhatConfig(pca_dims=PCA_DIMS),
+        compute=ComputeConfig(device=device),
     )
+    train(kind, frames, replace(config, train=TrainConfig(steps=5)), frozen_dim=frozen)  # warm-up
+    _, result = train(kind, frames, config, frozen_dim=frozen)
     return steps / result.seconds
 
 

@@ -26,8 +26,8 @@ from threadpoolctl import threadpool_limits
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.where.binding import SlotBinder, describe, roi_pool  # noqa: E402
-from pocr_bench.where.kernels import compile_kernels  # noqa: E402
 from pocr_bench.where.nms import suppress  # noqa: E402
+from pocr_bench.where.pipeline import compile_kernels  # noqa: E402
 from pocr_bench.where.screening import BackgroundModel  # noqa: E402
 
 

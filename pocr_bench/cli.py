@@ -36,7 +36,7 @@ _nonnegative_int = _int_at_least(0, "non-negative")
 
 
 def _seed(text: str) -> int:
-    from .bench.config import MAX_SEED
+    from .config import MAX_SEED
 
     value = _nonnegative_int(text)
     if value > MAX_SEED:
@@ -45,7 +45,7 @@ def _seed(text: str) -> int:
 
 
 def _image_size(text: str) -> int:
-    from .bench.config import IMAGE_SIZES
+    from .config import IMAGE_SIZES
 
     value = _positive_int(text)
     if not IMAGE_SIZES[0] <= value <= IMAGE_SIZES[1]:
@@ -86,11 +86,13 @@ def _registered(registry_name: str, kind: str):
     return _one_of(kind, names)
 
 
-def _sweep_names(attribute: str):
-    def names():
-        from .bench import sweep
+def _bench_names(module: str, attribute: str):
+    """Names a bench module defines, read when a command needs them (so `--help` stays light)."""
 
-        return getattr(sweep, attribute)
+    def names():
+        import importlib
+
+        return getattr(importlib.import_module(f".bench.{module}", __package__), attribute)
 
     return names
 
@@ -141,12 +143,92 @@ def build_parser() -> argparse.ArgumentParser:
         description="Pre-trained object-centric representations for robot manipulation, benchmarked.",
     )
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for add in (
+        _add_tasks,
+        _add_collect,
+        _add_setup,
+        _add_parity,
+        _add_segcheck,
+        _add_run,
+        _add_diagnose,
+        _add_methods,
+        _add_view,
+        _add_explain,
+        _add_export,
+        _add_lerobot_env,
+        _add_weights,
+    ):
+        add(commands)
+    return parser
 
+
+# ---------------------------------------------------------------- arguments several commands share
+
+
+def _weights_dir_arg(command) -> None:
+    command.add_argument(
+        "--weights-dir",
+        help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)",
+    )
+
+
+def _no_progress_arg(command) -> None:
+    command.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _report_json_arg(command, what: str = "the report") -> None:
+    command.add_argument(
+        "--report-json",
+        type=_output("--report-json", "the report", "file"),
+        help=f"also write {what} to this JSON file",
+    )
+
+
+def _preset_arg(command, default: str, help: str) -> None:
+    command.add_argument(
+        "--preset", type=_one_of("preset", _bench_names("presets", "PRESETS")), default=default, help=help
+    )
+
+
+def _overrides_arg(command, help: str) -> None:
+    command.add_argument(
+        "--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[], help=help
+    )
+
+
+def _selection_args(command, tasks: str, methods: str, seeds: str) -> None:
+    command.add_argument("--tasks", nargs="+", help=tasks)
+    command.add_argument("--methods", nargs="+", help=methods)
+    command.add_argument("--seeds", nargs="+", type=_seed, help=seeds)
+
+
+def _report_dir_arg(command, help: str) -> None:
+    command.add_argument("--report-dir", type=_output("--report-dir", "the tables"), help=help)
+
+
+def _rerun_episodes_arg(command, help: str) -> None:
+    command.add_argument("--rerun-episodes", type=_nonnegative_int, default=0, help=help)
+
+
+def _rerun_arg(command, help: str) -> None:
+    command.add_argument("--rerun", metavar="DIR", type=_rerun_dir, help=help)
+
+
+def _image_size_arg(command, help: str) -> None:
+    command.add_argument("--image-size", type=_image_size, default=128, help=help)
+
+
+# ---------------------------------------------------------------- one function per command
+
+
+def _add_tasks(commands) -> None:
     tasks = commands.add_parser(
         "tasks", help="list every task with its objects, randomization and success condition"
     )
     tasks.add_argument("--json", action="store_true", help="print the list as JSON")
 
+
+def _add_collect(commands) -> None:
     collect = commands.add_parser(
         "collect", help="collect scripted-expert demos for one task into an HDF5 file"
     )
@@ -168,33 +250,27 @@ def build_parser() -> argparse.ArgumentParser:
         type=_output("--out", "the demo file"),
         help="output folder; the file is <task>.h5 (default data/demos)",
     )
-    collect.add_argument(
-        "--image-size", type=_image_size, default=128, help="camera image side in pixels (default 128)"
-    )
+    _image_size_arg(collect, "camera image side in pixels (default 128)")
     collect.add_argument(
         "--backend",
         type=_registered("BACKENDS", "backend"),
         default="pybullet",
         help="simulator: pybullet (default) or sapien",
     )
-    collect.add_argument(
-        "--report-json",
-        type=_output("--report-json", "the report", "file"),
-        help="also write the collection report to this JSON file",
-    )
-    collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    collect.add_argument(
-        "--rerun",
-        metavar="DIR",
-        type=_rerun_dir,
-        help="also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)",
-    )
+    _report_json_arg(collect, "the collection report")
+    _no_progress_arg(collect)
+    _rerun_arg(collect, "also write one rerun recording per demo into DIR (open with `pocr-bench view DIR`)")
+
+
+def _add_setup(commands) -> None:
     setup = commands.add_parser(
         "setup",
         help="install what SAPIEN needs to render without a GPU (Mesa's lavapipe) into the project cache",
     )
     setup.add_argument("--force", action="store_true", help="download and unpack the driver again")
 
+
+def _add_parity(commands) -> None:
     parity = commands.add_parser(
         "parity", help="run the expert on PyBullet and SAPIEN with the same seeds and compare"
     )
@@ -202,20 +278,17 @@ def build_parser() -> argparse.ArgumentParser:
     parity.add_argument(
         "--episodes", type=_positive_int, default=100, help="seeded episodes per task (default 100)"
     )
-    parity.add_argument(
-        "--image-size",
-        type=_image_size,
-        default=128,
-        help="camera image side for the mask comparison (default 128)",
-    )
+    _image_size_arg(parity, "camera image side for the mask comparison (default 128)")
     parity.add_argument(
         "--out",
         default="reports/parity",
         type=_output("--out", "the reports"),
         help="report folder: <task>.json, summary.json, parity.md (default reports/parity)",
     )
-    parity.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _no_progress_arg(parity)
 
+
+def _add_segcheck(commands) -> None:
     segcheck = commands.add_parser(
         "segcheck", help="score a segmenter's masks and slot binding against ground truth on a demo file"
     )
@@ -227,50 +300,53 @@ def build_parser() -> argparse.ArgumentParser:
         help="the segmenter, e.g. gt, felzenszwalb, sam (`pocr-bench methods` lists them)",
     )
     segcheck.add_argument("--max-demos", type=_positive_int, help="use only the first N demos")
-    segcheck.add_argument(
-        "--weights-dir",
-        help="where official checkpoints live (default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights)",
-    )
-    segcheck.add_argument(
-        "--report-json",
-        type=_output("--report-json", "the report", "file"),
-        help="also write the report to this JSON file",
-    )
-    segcheck.add_argument(
-        "--rerun",
-        metavar="DIR",
-        type=_rerun_dir,
-        help=(
-            "also write the check as one rerun recording into DIR, all demos on one step timeline "
-            "(open with `pocr-bench view DIR`)"
-        ),
+    _weights_dir_arg(segcheck)
+    _report_json_arg(segcheck)
+    _rerun_arg(
+        segcheck,
+        "also write the check as one rerun recording into DIR, all demos on one step timeline "
+        "(open with `pocr-bench view DIR`)",
     )
 
+
+def _add_run(commands) -> None:
     run = commands.add_parser(
         "run", help="sweep tasks x methods x seeds: collect, encode, train, evaluate, report"
     )
-    run.add_argument(
-        "--preset",
-        type=_one_of("preset", _sweep_names("PRESETS")),
-        default="default",
-        help="the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)",
+    _preset_arg(
+        run,
+        "default",
+        "the sweep and its configuration (default: default; `pocr-bench methods` lists the presets)",
     )
-    run.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help=(
-            "override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; "
-            "the keys are in pocr_bench/bench/config.py)"
-        ),
+    _overrides_arg(
+        run,
+        "override one setting of the run configuration, e.g. --set train.learning_rate=1e-3 (repeatable; "
+        "the keys are in pocr_bench/config.py)",
     )
-    run.add_argument("--tasks", nargs="+", help="override the preset's tasks")
-    run.add_argument(
-        "--methods", nargs="+", help="override the preset's methods (`pocr-bench methods` lists them)"
+    _selection_args(
+        run,
+        "override the preset's tasks",
+        "override the preset's methods (`pocr-bench methods` lists them)",
+        "override the preset's training seeds",
     )
-    run.add_argument("--seeds", nargs="+", type=_seed, help="override the preset's training seeds")
+    _execution_args(run)
+    run.add_argument(
+        "--out",
+        type=_output("--out", "the run", subfolders=RUN_SUBFOLDERS),
+        help="run folder with demos, caches and result rows (default runs/<preset>)",
+    )
+    _report_dir_arg(run, "where the tables go (default <out>/reports)")
+    _weights_dir_arg(run)
+    _rerun_episodes_arg(
+        run,
+        "record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)",
+    )
+    _no_progress_arg(run)
+    _report_args(run)
+
+
+def _execution_args(run) -> None:
+    """Where a sweep's runs execute."""
     run.add_argument(
         "--workers",
         type=_positive_int,
@@ -279,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--executor",
-        type=_one_of("executor", _sweep_names("EXECUTORS")),
+        type=_one_of("executor", _bench_names("executors", "EXECUTORS")),
         default="local",
         help="local worker processes (default), or a Ray cluster (ray)",
     )
@@ -287,24 +363,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--address",
         help="with --executor ray: the cluster to join, e.g. 'auto' (default: start a private local one)",
     )
-    run.add_argument(
-        "--out",
-        type=_output("--out", "the run", subfolders=RUN_SUBFOLDERS),
-        help="run folder with demos, caches and result rows (default runs/<preset>)",
-    )
-    run.add_argument(
-        "--report-dir",
-        type=_output("--report-dir", "the tables"),
-        help="where the tables go (default <out>/reports)",
-    )
-    run.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    run.add_argument(
-        "--rerun-episodes",
-        type=_nonnegative_int,
-        default=0,
-        help="record the final evaluation's first N rollouts per run as rerun recordings in <out>/rerun (default 0)",
-    )
-    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _report_args(run) -> None:
+    """What a sweep's tables are made from."""
     run.add_argument(
         "--report-only",
         action="store_true",
@@ -326,6 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
         "with their rows in place of this run's (claims.md, 'Sensitivity to settings')",
     )
 
+
+def _add_diagnose(commands) -> None:
     diagnose = commands.add_parser(
         "diagnose", help="train one method with held-out demos: losses, per-keyframe errors, rollouts"
     )
@@ -340,38 +404,26 @@ def build_parser() -> argparse.ArgumentParser:
         "--rollouts", type=_nonnegative_int, default=20, help="evaluation rollouts per task (default 20)"
     )
     diagnose.add_argument("--seed", type=_seed, default=0, help="training seed (default 0)")
-    diagnose.add_argument(
-        "--preset",
-        type=_one_of("preset", _sweep_names("PRESETS")),
-        default="study",
-        help="the configuration to start from (default study)",
-    )
-    diagnose.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override a setting, as for `run`",
-    )
+    _preset_arg(diagnose, "study", "the configuration to start from (default study)")
+    _overrides_arg(diagnose, "override a setting, as for `run`")
     diagnose.add_argument(
         "--cache",
         type=_output("--cache", "the encodings"),
         help="encoding cache folder, shareable with a run's <out>/cache (default: <data folder>/cache)",
     )
-    diagnose.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    diagnose.add_argument(
-        "--report-json",
-        type=_output("--report-json", "the report", "file"),
-        help="also write the report to this JSON file",
-    )
+    _weights_dir_arg(diagnose)
+    _report_json_arg(diagnose)
 
+
+def _add_methods(commands) -> None:
     methods = commands.add_parser(
         "methods",
         help="list every method (where, what, location, policy, paper row, weights) and the registered parts",
     )
-    methods.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
+    _weights_dir_arg(methods)
 
+
+def _add_view(commands) -> None:
     view = commands.add_parser("view", help="open rerun recordings (.rrd) in the rerun viewer")
     view.add_argument("path", help="an .rrd file or a folder of them")
     view.add_argument(
@@ -386,35 +438,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="the viewer's gRPC port on 127.0.0.1, which the web page reads the recordings from (default: a free one)",
     )
 
+
+def _add_explain(commands) -> None:
     explain = commands.add_parser(
         "explain", help="replay a finished run's failed rollouts with one part swapped for its oracle"
     )
     explain.add_argument(
         "--out", required=True, type=_run_folder_of("--out"), help="the run folder (`run --out`)"
     )
-    explain.add_argument(
-        "--preset",
-        type=_one_of("preset", _sweep_names("PRESETS")),
-        default="default",
-        help="the run's preset",
+    _preset_arg(explain, "default", "the run's preset")
+    _selection_args(explain, "only these tasks", "only these methods", "only these seeds")
+    _overrides_arg(explain, "the run's, as in `run`")
+    _report_dir_arg(explain, "default <out>/reports")
+    _weights_dir_arg(explain)
+    _rerun_episodes_arg(
+        explain, "record each run's first N failures with their replays in <out>/rerun/explain (default 0)"
     )
-    explain.add_argument("--tasks", nargs="+", help="only these tasks")
-    explain.add_argument("--methods", nargs="+", help="only these methods")
-    explain.add_argument("--seeds", nargs="+", type=_seed, help="only these seeds")
+    _no_progress_arg(explain)
     explain.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="the run's, as in `run`",
+        "--report-only",
+        action="store_true",
+        help="replay nothing: write the tables from the runs already explained in --out",
     )
-    explain.add_argument(
-        "--report-dir", type=_output("--report-dir", "the tables"), help="default <out>/reports"
-    )
-    explain.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    explain.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
+
+def _add_export(commands) -> None:
     export = commands.add_parser(
         "export", help="write a demo file as another toolkit's dataset (a LeRobotDataset, format v3.0)"
     )
@@ -429,6 +477,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--lerobot-python",
         help="the Python of an environment with LeRobot 0.4.4 (default: the one `pocr-bench lerobot-env` made)",
     )
+
+
+def _add_lerobot_env(commands) -> None:
     lerobot_env = commands.add_parser(
         "lerobot-env",
         help="make an environment with LeRobot 0.4.4 for `export` (its pins conflict with ours)",
@@ -440,22 +491,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="where (default $POCR_LEROBOT_ENV or ~/.cache/pocr-bench/lerobot-env)",
     )
 
+
+def _add_weights(commands) -> None:
     weights = commands.add_parser("weights", help="list, download or verify model checkpoints")
     weights.add_argument("action", choices=["list", "download", "verify"])
     weights.add_argument("name", nargs="?", help="the model to download (see `weights list`)")
-    weights.add_argument("--weights-dir", help="default $POCR_WEIGHTS_DIR or ~/.cache/pocr-bench/weights")
-    return parser
+    _weights_dir_arg(weights)
 
 
 def _cmd_explain(args) -> int:
     from pathlib import Path
 
     from .bench.explain import explain, write_explain_reports
-    from .bench.sweep import resolve_preset
+    from .bench.presets import resolve_preset
 
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out)
-    explained = explain(preset, out, args.weights_dir, progress=not args.no_progress)
+    explained = explain(
+        preset, out, args.weights_dir, not args.no_progress, args.rerun_episodes, args.report_only
+    )
     paths = write_explain_reports(explained, Path(args.report_dir) if args.report_dir else out / "reports")
     print(paths["markdown"].read_text())
     return 0
@@ -518,9 +572,12 @@ def _cmd_run(args) -> int:
     from pathlib import Path
 
     from .bench import loopback
+    from .bench.explain import read_explanations
+    from .bench.presets import resolve_preset
     from .bench.report import write_reports
+    from .bench.rows import segmenters_used
     from .bench.segcheck import run_folder_checks
-    from .bench.sweep import resolve_preset, run_sweep, segmenters_used
+    from .bench.sweep import run_sweep
 
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
@@ -528,7 +585,7 @@ def _cmd_run(args) -> int:
         return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
     out = Path(args.out or f"runs/{args.preset}")
     if args.rows_from:
-        from .bench.sweep import seed_rows
+        from .bench.rows import seed_rows
 
         seeded = seed_rows(preset, out, Path(args.rows_from))
         print(f"{seeded} finished row(s) of this sweep taken from {args.rows_from}", file=sys.stderr)
@@ -546,13 +603,10 @@ def _cmd_run(args) -> int:
     manifest = json.loads((out / "manifest.json").read_text())
     binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir, preset.config.compute.threads)
     sensitivity = _sensitivity_rows(args.sensitivity, rows)
+    explained = read_explanations(out, rows)
+    title = f"pocr-bench `{args.preset}` run"
     paths = write_reports(
-        rows,
-        args.report_dir or out / "reports",
-        f"pocr-bench `{args.preset}` run",
-        manifest,
-        binding,
-        sensitivity,
+        rows, args.report_dir or out / "reports", title, manifest, binding, sensitivity, explained
     )
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
@@ -585,10 +639,10 @@ def _sensitivity_rows(folders: list[str], rows: list[dict]) -> dict[str, list[di
 
 
 def _cmd_diagnose(args) -> int:
-    from .bench.config import with_overrides
-    from .bench.sweep import PRESETS
+    from .bench.diagnose import diagnose
+    from .bench.presets import PRESETS
+    from .config import with_overrides
     from .io import write_json_atomic
-    from .learn.diagnose import diagnose
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
     report = diagnose(
@@ -649,7 +703,8 @@ def _cmd_weights(args) -> int:
 
 def _cmd_methods(args) -> int:
     from .bench.methods import all_methods
-    from .bench.sweep import PRESETS, missing_weights
+    from .bench.presets import PRESETS
+    from .bench.rows import missing_weights
     from .registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
 
     print(
@@ -657,7 +712,7 @@ def _cmd_methods(args) -> int:
         f"{'policy':15s} {'weights':26s} paper row"
     )
     for method in all_methods().values():
-        slots = method.representation == "slots"
+        slots = method.kind.has_slots
         missing = missing_weights(method, args.weights_dir)
         needed = ", ".join(method.weights()) or "none needed"
         state = f"{needed} ({'missing' if missing else 'present'})" if method.weights() else needed
@@ -772,7 +827,7 @@ def _cmd_view(args) -> int:
 
 def _cmd_setup(args) -> int:
     from .sim import vulkan
-    from .where import kernels
+    from .where.pipeline import compile_kernels
 
     if vulkan.vendor_driver_present():
         print("a GPU vendor's Vulkan driver is installed: SAPIEN renders with it")
@@ -780,7 +835,7 @@ def _cmd_setup(args) -> int:
     print(f"Mesa lavapipe (software Vulkan) ready for machines without a GPU: {icd}")
     print(f"ManiSkill asset folder: {vulkan.asset_dir()}")
     start = time.perf_counter()
-    kernels.compile_kernels()
+    compile_kernels()
     print(
         f"where-pipeline kernels compiled or loaded from numba's cache in {time.perf_counter() - start:.1f} s"
     )
@@ -790,7 +845,7 @@ def _cmd_setup(args) -> int:
 def _cmd_parity(args) -> int:
     from tqdm import tqdm
 
-    from .sim.parity import format_table, task_parity, write_reports
+    from .bench.parity import format_table, task_parity, write_reports
     from .task.spec import load_task, task_names
 
     tasks = task_names() if args.task == "all" else [args.task]

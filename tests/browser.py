@@ -72,7 +72,8 @@ def _best_match(screen_grey: np.ndarray, frame_grey: np.ndarray, sizes) -> tuple
 
 def camera_panels(screenshot: np.ndarray, frames: list[np.ndarray], count: int) -> list[Panel]:
     """The ``count`` best places where one of the square RGB ``frames`` is drawn in an RGB
-    ``screenshot``, best first; a place found with too low a correlation ends the list."""
+    ``screenshot``, best first; a place found with too low a correlation ends the list. Panels
+    may show different frames (a replay recording's trees end at different steps)."""
     screen = screenshot.copy()
     panels = []
     greys = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
@@ -85,7 +86,6 @@ def camera_panels(screenshot: np.ndarray, frames: list[np.ndarray], count: int) 
         (score, x, y, size), index = max(coarse, key=lambda c: c[0][0])
         if score < MIN_MATCH:
             break
-        greys, frames, index = [greys[index]], [frames[index]], 0  # the frame shown: look for it only
         # Refine at full resolution around the coarse match.
         pad = 3 * MATCH_SCALE
         x0, y0 = max(x * MATCH_SCALE - pad, 0), max(y * MATCH_SCALE - pad, 0)

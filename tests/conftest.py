@@ -57,3 +57,27 @@ def env_factory(backend):
     yield make
     for env in made.values():
         env.close()
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+    """One `run --preset smoke` on two workers, shared by the tests that read its folder (they
+    copy it before changing anything): its folder, the finished process, and its wall time."""
+    import time
+
+    from .runs import run_smoke
+
+    out = tmp_path_factory.mktemp("smoke")
+    start = time.perf_counter()
+    result = run_smoke(out, "--workers", "2")
+    return out, result, time.perf_counter() - start
+
+
+@pytest.fixture(scope="session")
+def official_dir(tmp_path_factory):
+    """A weights folder holding every official checkpoint's format with random weights, and the
+    state dict each encoder's network must load."""
+    from .checkpoints import OFFICIAL, save_official
+
+    root = tmp_path_factory.mktemp("weights")
+    return root, {name: save_official(name, root) for name in OFFICIAL}

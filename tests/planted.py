@@ -1,6 +1,12 @@
-"""Planted slot bindings for the attribution and recording tests."""
+"""Planted slot bindings, policies and segmenter faults for the attribution, replay and recording
+tests."""
 
 import numpy as np
+import torch
+
+from pocr_bench.demos.expert import resolve_waypoint
+from pocr_bench.learn.train import encode_actions
+from pocr_bench.where.gt import GroundTruthSegmenter
 
 
 def slot_masks_for(seg: np.ndarray, order, num_slots: int) -> np.ndarray:
@@ -42,3 +48,85 @@ def replay_rollout(data, where: str, path, demo_index: int = 0, num_slots: int |
         obs = {"rgb": rgb, "seg": seg, "proprio": proprio}
         recorder.log_step(step, 0.5 * step, obs, frame, action, action, errors=errors)
     return recorder.finish(True), demo
+
+
+class ReadsTheBoxSlot(torch.nn.Module):
+    """A stand-in for a trained slot policy, through the same interface: the expert's keyframe for
+    the step while the box's slot holds a mask, and 30 cm above it when the slot is empty."""
+
+    recurrent = False
+
+    def __init__(self, env, slot: int):
+        super().__init__()
+        self.env, self.slot = env, slot
+        self.register_buffer("device_marker", torch.zeros(1))
+
+    def act(self, inputs, state=None):
+        step = state or 0
+        action = resolve_waypoint(self.env, self.env.task.expert[min(step, len(self.env.task.expert) - 1)])
+        if inputs["slots"][0, self.slot, -1] < 0.5:  # the box is in no slot: the policy is lost
+            action = action.copy()
+            action[2] += 0.3
+        return torch.from_numpy(encode_actions(action[None].astype(np.float64))), step + 1
+
+
+class DropsTheBox:
+    """The ground-truth segmenter, except that the box is missing from every frame after the
+    first of an episode (``reset`` starts the next)."""
+
+    def __init__(self, robot: int, box: int):
+        self.truth, self.box, self.frames = GroundTruthSegmenter(robot), box, 0
+
+    def reset(self):
+        self.frames = 0
+
+    def propose(self, rgb, seg):
+        self.frames += 1
+        return self.truth.propose(rgb, np.where(seg == self.box, 0, seg) if self.frames > 1 else seg)
+
+
+def close_box_observer(folder):
+    """A GT-mask slot observer of close_box (2 demos at 64²), its env, and the box's id and slot."""
+    from pocr_bench.bench.methods import get_method
+    from pocr_bench.demos.dataset import collect
+    from pocr_bench.learn.evaluate import Observer, SlotTruth
+    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
+    from pocr_bench.sim.env import KeyframeEnv
+    from pocr_bench.where.pipeline import WhereConfig
+
+    collect("close_box", 2, seed=0, out_dir=folder, image_size=64, progress=False)
+    representation = SlotRepresentation.from_demos(
+        folder / "close_box.h5", SlotConfig(WhereConfig("gt"), what="none")
+    )
+    observer = Observer(get_method("pocr/gt-none"), representation=representation)
+    env = KeyframeEnv("close_box", image_size=64)
+    box = next(i for i, name in env.objects.items() if name == "box")
+    slot = int(np.nonzero(SlotTruth.of(env, observer).slot_objects == box)[0][0])
+    return observer, env, box, slot
+
+
+def planted_replay_recording(observer, env, box: int, slot: int, path):
+    """The planted fault's failed rollout explained (``DropsTheBox`` as the segmenter, each
+    episode starting with a fresh count) and recorded with its replays. Returns the failure and
+    the recording's path; the observer's segmenter and the env are left as they were."""
+    from pocr_bench.bench.explain import record_failure, replay_failures
+    from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
+
+    policy = ReadsTheBoxSlot(env, slot)
+    robot = next(i for i, name in env.objects.items() if name == "robot")
+    pipeline = observer.representation.pipeline
+    honest, pipeline.segmenter = pipeline.segmenter, DropsTheBox(robot, box)
+    reset = env.reset
+
+    def reset_counting(*args, **kwargs):
+        pipeline.segmenter.reset()
+        return reset(*args, **kwargs)
+
+    env.reset = reset_counting
+    try:
+        seeds = evaluation_seeds(1)
+        (failure,) = replay_failures(env, policy, observer, seeds, evaluate([env], policy, observer, seeds))
+        return failure, record_failure(env, policy, observer, failure, path)
+    finally:
+        pipeline.segmenter = honest
+        del env.reset

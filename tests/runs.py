@@ -29,3 +29,16 @@ def start_smoke_run(out, *extra) -> subprocess.Popen:
     return subprocess.Popen(
         smoke_command(out, *extra), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
+
+
+def needs_a_private_ray_cluster():
+    """Skip, saying why, where Ray is missing or the machine refuses the loopback-only namespace
+    a private cluster runs in."""
+    import pytest
+
+    from pocr_bench.bench.loopback import why_unavailable
+
+    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
+    reason = why_unavailable()
+    if reason:
+        pytest.skip(f"a private Ray cluster needs a loopback-only namespace: {reason}")

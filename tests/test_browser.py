@@ -21,7 +21,7 @@ pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 pytest.importorskip("selenium", reason="selenium is not installed (it is in the dev extra)")
 
 from . import browser  # noqa: E402
-from .planted import replay_rollout  # noqa: E402
+from .planted import close_box_observer, planted_replay_recording, replay_rollout  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -57,11 +57,33 @@ def recordings(tmp_path_factory):
     _, replayed = replay_rollout(
         data, "felzenszwalb", root / "rollout" / "pick_up_cup-seed0.rrd", demo_index=1
     )
+    observer, env, box, slot = close_box_observer(root / "close_box")
+    try:
+        _, replay = planted_replay_recording(
+            observer, env, box, slot, root / "replay" / "close_box-seed1000000.rrd"
+        )
+    finally:
+        env.close()
     return root, {
         "collect": demos[0].rgb[-2:],
         "segcheck": demos[-1].rgb[-2:],
         "rollout": replayed.rgb[-2:],
+        "replay": last_frames_of_trees(replay),
     }
+
+
+def last_frames_of_trees(path) -> list[np.ndarray]:
+    """The camera frame each tree of a replay recording ends on (what the viewer shows at the end)."""
+    from pocr_bench.viz import layout
+
+    from .test_viz import decode_png, read_entities, timed
+
+    rows = read_entities(path)
+    frames = []
+    for tree in layout.replay_trees(layout.layout_slots(next(Path(path).parent.glob("*.rbl")))):
+        blobs = timed(rows[f"{tree}/camera/rgb"], "EncodedImage:blob")
+        frames.append(cv2.cvtColor(decode_png(blobs[max(blobs)][0]), cv2.COLOR_BGR2RGB))
+    return frames
 
 
 @pytest.fixture(scope="module")
@@ -72,16 +94,22 @@ def driver():
 
 
 def camera_views(kind: str, num_slots: int) -> int:
-    """How many panels of a kind's layout draw the camera and are shown at once (one per tab set)."""
+    """How many panels of a kind's layout draw the camera and are shown at once (one per tab set;
+    a replay recording has a tab set per tree)."""
     from pocr_bench.viz import layout
 
     views = layout.views(kind, num_slots)
+    if kind == "replay":
+        trees = layout.replay_trees(num_slots)
+        tabbed = {f"{tree}: {name}" for tree in trees for name in layout.REPLAY_TABS}
+        shown = [v for name, v in views.items() if any(p.endswith(layout.RGB) for p in v.contents)]
+        return len([v for v in shown if v.name not in tabbed]) + len(trees)
     tabbed = set(layout.SEGMENTATION_TABS)
     shown = [v for name, v in views.items() if layout.RGB in v.contents and name not in tabbed]
     return len(shown) + bool(tabbed & set(views))
 
 
-@pytest.mark.parametrize("kind", ["collect", "segcheck", "rollout"])
+@pytest.mark.parametrize("kind", ["collect", "segcheck", "rollout", "replay"])
 def test_each_recording_kind_opens_readable_in_a_real_browser(recordings, driver, kind, tmp_path):
     root, last_frames = recordings
     folder = root / kind

@@ -4,8 +4,9 @@ import re
 
 import pytest
 
-from pocr_bench.bench.config import RunConfig, flatten, with_overrides
-from pocr_bench.bench.sweep import PRESETS, Job, config_hash, jobs_of, resolve_preset
+from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
+from pocr_bench.bench.rows import config_hash
+from pocr_bench.config import RunConfig, flatten, with_overrides
 from pocr_bench.errors import UsageError
 
 from .runs import run_smoke
@@ -103,7 +104,7 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
 
 
 def test_the_task_s_definition_and_the_keyframe_rule_are_hashed(tmp_path, monkeypatch):
-    from pocr_bench.bench import sweep
+    from pocr_bench.bench.rows import task_definition
     from pocr_bench.demos import keyframes
     from pocr_bench.task.spec import tasks_dir
 
@@ -116,7 +117,7 @@ def test_the_task_s_definition_and_the_keyframe_rule_are_hashed(tmp_path, monkey
     job = Job(str(here), "state", 0, 2)
     base = config_hash(config, job)
     # Where the file lies and how it is laid out do not matter; what it says does.
-    assert sweep.task_definition(str(there)) == sweep.task_definition(str(here))
+    assert task_definition(str(there)) == task_definition(str(here))
     here.write_text("# a comment\n\n" + text)
     assert config_hash(config, job) == base
     assert "max_keyframes = 7" in text
@@ -146,7 +147,7 @@ def test_the_committed_reports_were_made_by_this_code_s_presets(name):
     import json
     from pathlib import Path
 
-    from pocr_bench.bench.sweep import row_path
+    from pocr_bench.bench.rows import row_path
 
     manifest = json.loads((Path(__file__).parent.parent / "reports" / name / "manifest.json").read_text())
     preset = PRESETS[name]
@@ -179,7 +180,7 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path):
     from pathlib import Path
 
     from pocr_bench.bench.methods import get_method
-    from pocr_bench.bench.sweep import finished_row, row_path, seed_rows
+    from pocr_bench.bench.rows import finished_row, row_path, seed_rows
 
     committed = Path(__file__).parent.parent / "reports" / "study" / "rows.json"
     rows = json.loads(committed.read_text())

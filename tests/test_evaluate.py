@@ -7,10 +7,12 @@ import pytest
 import torch
 
 from pocr_bench import make_env
-from pocr_bench.bench import sweep
-from pocr_bench.bench.config import TrainConfig
 from pocr_bench.bench.methods import get_method
+from pocr_bench.bench.presets import Job, resolve_preset
+from pocr_bench.bench.run import ensure_demos, keyframe_budget, training_inputs, with_keyframe_budget
+from pocr_bench.config import TrainConfig
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
+from pocr_bench.viz.recorders import rollout_recorders
 
 TASK = "pick_up_cup"
 
@@ -18,20 +20,21 @@ TASK = "pick_up_cup"
 @pytest.fixture(scope="module")
 def smoke(tmp_path_factory):
     """The smoke preset's demos of the task, in a run folder of their own."""
-    preset = sweep.resolve_preset("smoke", tasks=[TASK], seeds=[0])
+    preset = resolve_preset("smoke", tasks=[TASK], seeds=[0])
     out = tmp_path_factory.mktemp("rollouts")
-    sweep.ensure_demos(TASK, preset, out)
+    ensure_demos(TASK, preset, out)
     return preset, out
 
 
 def _trained(smoke, method):
     """A policy of ``method`` after a few gradient steps, its observer, and the rollouts' task."""
     preset, out = smoke
-    job = sweep.Job(TASK, method.name, 0, preset.config.data.demos)
-    frames, observer, demos, _ = sweep.training_inputs(preset, job, method, out, None)
+    job = Job(TASK, method.name, 0, preset.config.data.demos)
+    inputs = training_inputs(preset, job, method, out, None)
+    frames, observer, demos = inputs.frames, inputs.observer, inputs.demos
     torch.manual_seed(0)
     policy, _ = frames.train(method, dataclasses.replace(preset.config, train=TrainConfig(steps=40)), 0)
-    return policy.eval(), observer, sweep.with_keyframe_budget(TASK, sweep.keyframe_budget(demos))
+    return policy.eval(), observer, with_keyframe_budget(TASK, keyframe_budget(demos))
 
 
 def _rollouts(task, lanes: int, policy, observer, seeds, record_dir):
@@ -54,7 +57,8 @@ def _rollouts(task, lanes: int, policy, observer, seeds, record_dir):
         env.reset, env.step = logged_reset, logged_step
         envs.append(env)
     try:
-        return evaluate(envs, policy, observer, seeds, record_dir, record_episodes=2), actions
+        recorders = rollout_recorders(record_dir, 2) if record_dir is not None else None
+        return evaluate(envs, policy, observer, seeds, recorders), actions
     finally:
         for env in envs:
             env.close()
@@ -104,7 +108,7 @@ def test_a_failing_rollout_leaves_no_recording_of_any_episode_under_way(smoke, t
     envs[1].step = failing_step
     try:
         with pytest.raises(RuntimeError, match="simulator lost"):
-            evaluate(envs, policy, observer, evaluation_seeds(2), tmp_path, record_episodes=2)
+            evaluate(envs, policy, observer, evaluation_seeds(2), rollout_recorders(tmp_path, 2))
     finally:
         for env in envs:
             env.close()

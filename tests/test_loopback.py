@@ -88,11 +88,11 @@ def _alive(psutil, pid: int) -> bool:
 
 def test_a_private_ray_cluster_is_refused_outside_the_namespace(monkeypatch):
     pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
-    from pocr_bench.bench.sweep import _execute_on_ray
+    from pocr_bench.bench.executors import execute_on_ray
 
     monkeypatch.delenv(loopback.ENTERED, raising=False)
     with pytest.raises(UsageError, match="loopback-only namespace"):
-        next(_execute_on_ray([], workers=1, address=None, gpus_per_job=0))
+        next(execute_on_ray([], workers=1, address=None, gpus_per_job=0))
 
 
 def test_a_machine_without_the_namespace_gets_one_line_naming_the_ways_out(monkeypatch, capsys, tmp_path):

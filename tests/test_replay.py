@@ -3,69 +3,19 @@ planted fault by the swap of the part that has it, not by another."""
 
 import numpy as np
 import pytest
-import torch
 
-from pocr_bench.bench.methods import get_method
-from pocr_bench.demos.dataset import collect
-from pocr_bench.demos.expert import resolve_waypoint
-from pocr_bench.learn.evaluate import Observer, SlotTruth, evaluate, evaluation_seeds
+from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
 from pocr_bench.learn.replay import replay, rerun_original
-from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
-from pocr_bench.learn.train import encode_actions
-from pocr_bench.sim.env import KeyframeEnv
-from pocr_bench.where.gt import GroundTruthSegmenter
-from pocr_bench.where.pipeline import WhereConfig
+
+from .planted import DropsTheBox, ReadsTheBoxSlot, close_box_observer, planted_replay_recording
 
 
 @pytest.fixture(scope="module")
 def close_box(tmp_path_factory):
     """A GT-mask slot observer of close_box, its env, and the box's slot."""
-    folder = tmp_path_factory.mktemp("demos")
-    collect("close_box", 2, seed=0, out_dir=folder, image_size=64, progress=False)
-    representation = SlotRepresentation.from_demos(
-        folder / "close_box.h5", SlotConfig(WhereConfig("gt"), what="none")
-    )
-    observer = Observer(get_method("pocr/gt-none"), representation=representation)
-    env = KeyframeEnv("close_box", image_size=64)
-    box = next(i for i, name in env.objects.items() if name == "box")
-    slot = int(np.nonzero(SlotTruth.of(env, observer).slot_objects == box)[0][0])
+    observer, env, box, slot = close_box_observer(tmp_path_factory.mktemp("demos"))
     yield observer, env, box, slot
     env.close()
-
-
-class ReadsTheBoxSlot(torch.nn.Module):
-    """A stand-in for a trained slot policy, through the same interface: the expert's keyframe for
-    the step while the box's slot holds a mask, and 30 cm above it when the slot is empty."""
-
-    recurrent = False
-
-    def __init__(self, env, slot: int):
-        super().__init__()
-        self.env, self.slot = env, slot
-        self.register_buffer("device_marker", torch.zeros(1))
-
-    def act(self, inputs, state=None):
-        step = state or 0
-        action = resolve_waypoint(self.env, self.env.task.expert[min(step, len(self.env.task.expert) - 1)])
-        if inputs["slots"][0, self.slot, -1] < 0.5:  # the box is in no slot: the policy is lost
-            action = action.copy()
-            action[2] += 0.3
-        return torch.from_numpy(encode_actions(action[None].astype(np.float64))), step + 1
-
-
-class DropsTheBox:
-    """The ground-truth segmenter, except that the box is missing from every frame after the
-    first of an episode (``reset`` starts the next)."""
-
-    def __init__(self, robot: int, box: int):
-        self.truth, self.box, self.frames = GroundTruthSegmenter(robot), box, 0
-
-    def reset(self):
-        self.frames = 0
-
-    def propose(self, rgb, seg):
-        self.frames += 1
-        return self.truth.propose(rgb, np.where(seg == self.box, 0, seg) if self.frames > 1 else seg)
 
 
 def test_a_replay_without_a_swap_and_a_gt_mask_swap_of_a_gt_method_change_nothing(close_box):
@@ -113,7 +63,8 @@ def test_explain_refuses_a_folder_without_rows_and_a_row_of_other_code(tmp_path)
     import subprocess
     import sys
 
-    from pocr_bench.bench.sweep import jobs_of, resolve_preset, row_path
+    from pocr_bench.bench.presets import jobs_of, resolve_preset
+    from pocr_bench.bench.rows import row_path
 
     def explain(out):
         command = [sys.executable, "-m", "pocr_bench.cli", "explain", "--out", str(out), "--preset", "smoke"]
@@ -132,3 +83,86 @@ def test_explain_refuses_a_folder_without_rows_and_a_row_of_other_code(tmp_path)
     damaged = explain(tmp_path / "run")
     assert damaged.returncode == 2 and damaged.stderr.count("\n") == 1 and "cannot be read" in damaged.stderr
     assert not (tmp_path / "run" / "explain").exists()
+
+
+def test_a_replay_recording_shows_the_original_and_each_swap_from_its_branching_step(close_box, tmp_path):
+    pytest.importorskip("rerun", reason="rerun-sdk is not installed")
+    from pocr_bench.viz import layout
+
+    from .test_viz import read_entities, timed
+
+    failure, path = planted_replay_recording(*close_box, tmp_path / "close_box-seed1000000.rrd")
+    assert failure["fixed_by"] == ["gt_masks"]
+    rows = read_entities(path)
+    frames = {tree: sorted(timed(rows[f"{tree}/camera/rgb"], "step")) for tree in layout.replay_trees(2)}
+    chosen = {
+        swap: min(
+            r["start"]
+            for r in failure["replays"]
+            if r["swap"] == swap and r["success"] == (swap == "gt_masks")
+        )
+        for swap in ("gt_masks", "gt_binding", "expert_keyframe")
+    }
+    assert frames["original"][0] == 0
+    for swap, start in chosen.items():
+        assert frames[swap][0] == start, f"{swap} is drawn before it branches (from step {frames[swap][0]})"
+    # The fixed replay ends in success, sooner than the original's failure; the others fail.
+    successes = {tree: timed(rows[f"{tree}/metrics/success"], "Scalars:scalars") for tree in frames}
+    assert [v for (v,) in successes["gt_masks"].values()] == [1.0]
+    assert all(
+        [v for (v,) in successes[t].values()] == [0.0] for t in ("original", "gt_binding", "expert_keyframe")
+    )
+    assert frames["gt_masks"][-1] < frames["original"][-1]
+    # Where each replay parts is marked in its tree and in the log beside the trees, at that step.
+    parts = sorted((row["step"], row["TextLog:text"][0]) for row in rows[layout.REPLAYS])
+    assert parts == [
+        (0, "gt_binding from step 0: acts as the original throughout, and fails"),
+        (1, "expert_keyframe from step 1: parts from the original at step 1, and fails"),
+        (1, "gt_masks from step 0: parts from the original at step 1, and succeeds"),
+    ]
+    texts = {(row["step"], row["TextLog:text"][0]) for row in rows["gt_masks/events"]}
+    assert (1, "gt_masks from step 0: parts from the original at step 1, and succeeds") in texts
+    assert (tmp_path / f"{layout.application_id('replay', 2)}.rbl").is_file()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+@pytest.mark.slow
+def test_explain_replays_a_finished_run_records_its_failures_and_resumes(tmp_path):
+    """A smoke run's slot rows explained end to end: the report, a replay recording per failure
+    asked for, and a second invocation that reads everything back instead of training again."""
+    import json
+    import subprocess
+    import sys
+
+    from .runs import run_smoke
+
+    out = tmp_path / "run"
+    ran = run_smoke(out, "--methods", "pocr/gt-effnet", "state")
+    assert ran.returncode == 0, ran.stderr
+    command = [sys.executable, "-m", "pocr_bench.cli", "explain", "--out", str(out), "--preset", "smoke"]
+    command += ["--methods", "pocr/gt-effnet", "state", "--rerun-episodes", "1", "--no-progress"]
+    nothing_yet = subprocess.run(command + ["--report-only"], capture_output=True, text=True, timeout=300)
+    assert nothing_yet.returncode == 2 and nothing_yet.stderr.count("\n") == 1, nothing_yet.stderr
+    assert "no explanations of these runs yet" in nothing_yet.stderr
+    first = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert first.returncode == 0, first.stderr
+    report = json.loads((out / "reports" / "explain.json").read_text())
+    runs = {run["method"]: run for run in report["runs"]}
+    assert runs["state"]["swaps"] == ["expert_keyframe"] and "no slots" in runs["state"]["note"]
+    assert runs["pocr/gt-effnet"]["swaps"] == ["gt_masks", "gt_binding", "expert_keyframe"]
+    for run in runs.values():
+        assert len(run["failures"]) == round((1 - run["final_success"]) * 2)  # the smoke's 2 final rollouts
+    recorded = sorted((out / "rerun" / "explain").rglob("*.rrd"))
+    assert len(recorded) == sum(min(len(run["failures"]), 1) for run in runs.values())
+    written = {path: path.stat().st_mtime_ns for path in recorded}
+    assert "explain: 2 run(s) replayed, 0 read back" in first.stderr
+    again = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stderr
+    assert json.loads((out / "reports" / "explain.json").read_text())["runs"] == report["runs"]
+    assert {path: path.stat().st_mtime_ns for path in recorded} == written
+    assert "explain: 0 run(s) replayed, 2 read back, 0 replay recording(s) written" in again.stderr
+    tables = subprocess.run(command + ["--report-only"], capture_output=True, text=True, timeout=300)
+    assert (
+        tables.returncode == 0
+        and json.loads((out / "reports" / "explain.json").read_text())["runs"] == report["runs"]
+    )

@@ -208,7 +208,7 @@ def test_maniskill_success_is_the_task_files_condition(maniskill):
 
 def test_parity_report_compares_both_backends(tmp_path):
     require_sapien()
-    from pocr_bench.sim.parity import task_parity, write_reports
+    from pocr_bench.bench.parity import task_parity, write_reports
 
     report = task_parity("pick_up_cup", episodes=2, image_size=64)
     assert report["episodes"] == 2 and len(report["per_episode"]) == 2

@@ -1,8 +1,8 @@
 """The sweep's start order: seed by seed, longest first, no two runs of one encoding at once."""
 
 from pocr_bench.bench.methods import get_method
+from pocr_bench.bench.presets import PRESETS, Job, jobs_of
 from pocr_bench.bench.schedule import Dispatcher, encoding_key, run_order
-from pocr_bench.bench.sweep import PRESETS, Job, jobs_of
 
 
 def _key(job):
@@ -69,7 +69,7 @@ def test_workers_leave_ctrl_c_and_sigterm_to_the_runner():
     import signal
     from concurrent.futures import ProcessPoolExecutor
 
-    from pocr_bench.bench.sweep import _init_worker, _stop_worker
+    from pocr_bench.bench.executors import _init_worker, _stop_worker
     from pocr_bench.cli import _terminate
 
     previous = signal.signal(signal.SIGTERM, _terminate)

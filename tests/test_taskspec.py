@@ -288,7 +288,8 @@ def test_view_refuses_a_file_that_is_no_recording(tmp_path):
 
 
 def test_a_task_file_outside_the_tasks_folder_keeps_its_demos_in_the_run_folder(tmp_path):
-    from pocr_bench.bench.sweep import Job, row_path, task_label
+    from pocr_bench.bench.presets import Job
+    from pocr_bench.bench.rows import row_path, task_label
 
     path = tmp_path / "elsewhere" / "my_box.toml"
     path.parent.mkdir()

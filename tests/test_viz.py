@@ -206,33 +206,34 @@ def test_recordings_fit_the_size_budget(collected, tmp_path):
     assert small + (100 - few) * per_frame <= MAX_BYTES_PER_100_FRAMES
 
 
-def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path):
-    # A segcheck killed before it finished (no clean-up ran) left its staging file: the next one
-    # writing the same recording removes it.
-    (tmp_path / ".pick_up_cup-gt.rrd.tmp-999999999").write_bytes(b"half a recording")
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "segcheck",
-            "--data",
-            str(collected / "demos" / "pick_up_cup.h5"),
-            "--where",
-            "gt",
-            "--rerun",
-            str(tmp_path),
-            "--report-json",
-            str(tmp_path / "report.json"),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+@pytest.fixture(scope="module")
+def gt_segcheck(collected, tmp_path_factory):
+    """`segcheck --where gt --rerun` on the collected demos, into a folder where a segcheck killed
+    before it finished (no clean-up ran) left its staging file: the folder, the report and the
+    recording's entities."""
+    folder = tmp_path_factory.mktemp("segcheck")
+    (folder / ".pick_up_cup-gt.rrd.tmp-999999999").write_bytes(b"half a recording")
+    command = [
+        sys.executable,
+        "-m",
+        "pocr_bench.cli",
+        "segcheck",
+        "--data",
+        str(collected / "demos" / "pick_up_cup.h5"),
+    ]
+    command += ["--where", "gt", "--rerun", str(folder), "--report-json", str(folder / "report.json")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
-    report = json.loads((tmp_path / "report.json").read_text())
-    entities = read_entities(tmp_path / "pick_up_cup-gt.rrd")
-    assert_no_staging_files(tmp_path)
+    return (
+        folder,
+        json.loads((folder / "report.json").read_text()),
+        read_entities(folder / "pick_up_cup-gt.rrd"),
+    )
+
+
+def test_a_segcheck_recording_replaces_a_stale_staging_file_and_scores_every_frame(gt_segcheck):
+    folder, report, entities = gt_segcheck
+    assert_no_staging_files(folder)  # the next writer of the same recording removed it
     expected = {
         "camera/rgb",
         "camera/gt_seg",
@@ -244,17 +245,22 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
         "metrics/binding_errors",
     }
     assert expected <= set(entities)
-    # Ground truth proposes no background and binds every object: nothing to drop or mark.
-    assert not {"where/screened_out", "where/suppressed"} & set(entities)
-    assert not timed(entities["binding/errors"], "Boxes2D:labels")
     frames = report["frames"]
     assert len(timed(entities["camera/rgb"], "log_time")) == frames
     assert list(timed(entities["metrics/fg_ari"], "Scalars:scalars").values()) == [[1.0]] * frames
     assert list(timed(entities["metrics/binding_errors"], "Scalars:scalars").values()) == [[0.0]] * frames
+
+
+def test_ground_truth_proposes_no_background_and_binds_every_object(gt_segcheck):
+    _, report, entities = gt_segcheck
+    assert not {"where/screened_out", "where/suppressed"} & set(entities)  # nothing to drop
+    assert not timed(entities["binding/errors"], "Boxes2D:labels")  # nothing to mark
     shapes = [t[0]["shape"] for t in timed(entities["binding/cost"], "Tensor:data").values()]
-    assert len(shapes) == frames and all(
-        shape == [3, 3] for shape in shapes
-    )  # slots x candidates: two cups and the robot
+    assert len(shapes) == report["frames"] and all(shape == [3, 3] for shape in shapes)  # two cups, the robot
+
+
+def test_a_segcheck_slot_keeps_its_class_and_colour_in_every_frame(gt_segcheck):
+    _, report, entities = gt_segcheck
     bound = [i for i in range(10) if timed(entities.get(f"slots/{i}/bbox", []), "Boxes2D:class_ids")]
     assert len(bound) == 3  # two cups and the robot
     assert not {f"slots/{i}/mask" for i in range(10) if i not in bound} & set(
@@ -262,7 +268,7 @@ def test_segcheck_recording_keeps_slots_and_scores_per_frame(collected, tmp_path
     )  # never bound, never logged
     for slot in bound:
         class_ids = timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids")
-        assert len(class_ids) == frames and set(map(tuple, class_ids.values())) == {(slot + 1,)}
+        assert len(class_ids) == report["frames"] and set(map(tuple, class_ids.values())) == {(slot + 1,)}
         colours = set()
         for blob in timed(entities[f"slots/{slot}/mask"], "EncodedImage:blob").values():
             mask = decode_png(blob[0])
@@ -348,10 +354,14 @@ def frame_slots(masks, screened_out: bool = False) -> FrameSlots:
 GOOD, SWAPPED, WITHOUT_TARGET = (1, 2, 3), (2, 1, 3), (0, 2, 3)
 
 
-def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_path):
+@pytest.fixture(scope="module")
+def planted_binding(tmp_path_factory):
+    """A segcheck recording of five planted frames: right, right with a proposal screened out,
+    two slots swapped, right again, the target missing. Its entities."""
+    folder = tmp_path_factory.mktemp("planted")
     seg = scene()
     orders = [GOOD, GOOD, SWAPPED, GOOD, WITHOUT_TARGET]
-    with SegcheckRecorder(tmp_path, "synthetic", "gt", OBJECTS) as recorder:
+    with SegcheckRecorder(folder, "synthetic", "gt", OBJECTS) as recorder:
         for index, order in enumerate(orders):
             masks = slots_of(seg, order)
             if index == 0:
@@ -369,7 +379,11 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
                 len(visible_objects(seg, OBJECTS, 1)),
                 expected,
             )
-    entities = read_entities(tmp_path / "synthetic-gt.rrd")
+    return read_entities(folder / "synthetic-gt.rrd")
+
+
+def test_a_planted_wrong_binding_and_a_screened_proposal_are_marked_where_they_happen(planted_binding):
+    entities = planted_binding
     screened = timed(entities["where/screened_out"], "EncodedImage:blob")
     assert list(screened) == [1] and (decode_png(screened[1][0])[..., 3] > 0).sum() == 9 * 64
     assert sorted(timed(entities["where/screened_out"], "Clear:is_recursive")) == [2]
@@ -380,6 +394,10 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     assert sorted(timed(entities["binding/errors"], "Clear:is_recursive")) == [
         3
     ]  # the marks go when the binding is right again
+
+
+def test_an_emptied_slot_shows_nothing_stale_and_the_scores_follow_the_errors(planted_binding):
+    entities = planted_binding
     for path in (
         "slots/0/mask",
         "slots/0/bbox",
@@ -399,6 +417,10 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     ]
     accuracy = [v[0] for v in timed(entities["metrics/binding_accuracy"], "Scalars:scalars").values()]
     assert accuracy == pytest.approx([1.0, 1.0, 1 / 3, 1.0, 2 / 3])
+
+
+def test_a_wrong_slot_says_what_it_should_hold_in_red_while_every_slot_keeps_its_class(planted_binding):
+    entities = planted_binding
     # Each slot says what it should hold and what it holds now; a wrong one says so in red, on
     # the camera and on its tile alike.
     for path in ("slots/0/bbox", "slots/0/input/label"):
@@ -415,6 +437,10 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
         assert set(map(tuple, timed(entities[f"slots/{slot}/bbox"], "Boxes2D:class_ids").values())) == {
             (slot + 1,)
         }
+
+
+def test_a_wrong_binding_is_a_warning_and_a_miss_an_error_in_the_events(planted_binding):
+    entities = planted_binding
     levels = [
         (row["step"], row["TextLog:level"][0])
         for row in entities["events"]
@@ -423,12 +449,17 @@ def test_a_planted_wrong_binding_is_marked_while_slots_keep_their_colour(tmp_pat
     assert levels == [(2, "WARN"), (2, "WARN"), (4, "ERROR")]
 
 
-def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
+@pytest.fixture(scope="module")
+def planted_rollout(tmp_path_factory):
+    """A rollout recording of three planted steps, the binding right and then swapped, finished
+    as a failure with its attribution: the folder, the path finish returned, the attribution and
+    the entities."""
+    folder = tmp_path_factory.mktemp("rollout")
     seg = scene()
     slot_objects = reference_slot_objects(slots_of(seg, GOOD), seg, 4)
     orders = [GOOD, SWAPPED, SWAPPED]
     expert = np.array([0.5, 0.0, 0.2, 1, 0, 0, 0, 1], np.float32)
-    path = tmp_path / "rollout.rrd"
+    path = folder / "rollout.rrd"
     recorder = RolloutRecorder(path, OBJECTS, num_slots=4, slot_objects=slot_objects)
     errors_seen = []
     for step, order in enumerate(orders):
@@ -451,11 +482,15 @@ def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
             errors=errors,
         )
     attribution = attribute_failure(errors_seen, OBJECTS)
+    written = recorder.finish(False, attribution)
+    return folder, path, written, attribution, read_entities(path)
+
+
+def test_a_failed_rollout_is_attributed_to_its_first_wrong_step_and_written_whole(planted_rollout):
+    folder, path, written, attribution, entities = planted_rollout
     assert attribution.kind == BINDING_ERROR and attribution.step == 1
-    assert recorder.finish(False, attribution) == path
-    assert path.is_file()
-    assert_no_staging_files(tmp_path)
-    entities = read_entities(path)
+    assert written == path and path.is_file()
+    assert_no_staging_files(folder)
     assert {
         "camera/rgb",
         "camera/gt_seg",
@@ -470,6 +505,10 @@ def test_rollout_recording_marks_the_first_wrong_step(tmp_path):
         "policy/expert_action",
         "metrics/action_error_m",
     } <= set(entities)
+
+
+def test_a_rollout_recording_marks_the_first_error_on_both_timelines(planted_rollout):
+    *_, entities = planted_rollout
     assert len(timed(entities["policy/action"], "Points3D:positions")) == 3
     first = timed(entities["attribution/first_error"], "TextLog:text")
     assert list(first) == [1] and first[1][0].startswith("binding_error")

@@ -166,7 +166,8 @@ from pocr_bench.where import kernels
 from pocr_bench.where.binding import SlotBinder, describe
 from pocr_bench.where.nms import suppress
 from pocr_bench.where.screening import BackgroundModel
-kernels.compile_kernels()
+from pocr_bench.where.pipeline import compile_kernels
+compile_kernels()
 def compiled():
     kinds = numba.core.registry.CPUDispatcher
     return {n: len(f.signatures) for n, f in vars(kernels).items() if isinstance(f, kinds)}

@@ -382,10 +382,14 @@ def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> l
 
 
 def claims_markdown(
-    rows: list[dict], binding: list[dict] | None = None, sensitivity: dict[str, list[dict]] | None = None
+    rows: list[dict],
+    binding: list[dict] | None = None,
+    sensitivity: dict[str, list[dict]] | None = None,
+    explained: list[dict] | None = None,
 ) -> str:
     """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`)
-    for claim (vii); ``sensitivity``: rows of runs under another setting, by its label."""
+    for claim (vii); ``sensitivity``: rows of runs under another setting, by its label;
+    ``explained``: ``pocr-bench explain``'s explanations, a sentence per segmenter row for (iv)."""
     lines = [
         "# The paper's claims, tested",
         "",
@@ -416,38 +420,74 @@ def claims_markdown(
             f"{v.better.percent()} | `{v.claim.worse}` | "
             f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)} | {v.claim.paper} |"
         )
+    if explained:
+        lines += _explained_section(explained)
     if sensitivity:
         lines += _sensitivity_section(rows, sensitivity)
     if binding:
+        lines += _binding_section(binding)
+    return "\n".join(lines) + "\n"
+
+
+def _binding_section(binding: list[dict]) -> list[str]:
+    """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %."""
+    lines = [
+        "",
+        "## (vii) Binding accuracy near the paper's 94.4 %",
+        "",
+        "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: "
+        "objects matched to slots by IoU on each",
+        "demo's first frame, then checked in every frame). The paper: "
+        "94.4 % overall with SAM, 76.5–99.4 % per task.",
+        "",
+        "| task | where | frames | binding accuracy | FG-ARI |",
+        "|---|---|---|---|---|",
+    ]
+    for b in binding:
+        lines.append(
+            f"| `{b['task']}` | {b['where']} | {b['frames']} | "
+            f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
+        )
+    weightfree = [b for b in binding if b["where"] != "gt"]
+    if weightfree:
+        frames = sum(b["frames"] for b in weightfree)
+        overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames
+        verdict = (
+            "near (within 5 points)"
+            if abs(overall - 0.944) <= 0.05
+            else ("below" if overall < 0.944 else "above")
+        )
         lines += [
             "",
-            "## (vii) Binding accuracy near the paper's 94.4 %",
-            "",
-            "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: "
-            "objects matched to slots by IoU on each",
-            "demo's first frame, then checked in every frame). The paper: "
-            "94.4 % overall with SAM, 76.5–99.4 % per task.",
-            "",
-            "| task | where | frames | binding accuracy | FG-ARI |",
-            "|---|---|---|---|---|",
+            f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, "
+            f"{verdict} the paper's 94.4 %.",
         ]
-        for b in binding:
-            lines.append(
-                f"| `{b['task']}` | {b['where']} | {b['frames']} | "
-                f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
-            )
-        weightfree = [b for b in binding if b["where"] != "gt"]
-        if weightfree:
-            frames = sum(b["frames"] for b in weightfree)
-            overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames
-            verdict = (
-                "near (within 5 points)"
-                if abs(overall - 0.944) <= 0.05
-                else ("below" if overall < 0.944 else "above")
-            )
-            lines += [
-                "",
-                f"Weight-free segmenter, all tasks above: **{100 * overall:.1f} %** over {frames} frames, "
-                f"{verdict} the paper's 94.4 %.",
-            ]
-    return "\n".join(lines) + "\n"
+    return lines
+
+
+def _explained_section(explained: list[dict]) -> list[str]:
+    """Claim (iv), caused rather than correlated: what would have fixed each segmenter row's failures."""
+    from .explain import cell_table, sentence
+    from .methods import get_method
+
+    segmenter_rows = [run for run in explained if get_method(run["method"]).where != "gt"]
+    if not segmenter_rows:
+        return []
+    lines = [
+        "",
+        "## (iv) What would have fixed the segmenter rows' failures",
+        "",
+        "`pocr-bench explain` replayed each failed rollout of these runs with one part swapped for its",
+        "oracle (`explain.md` beside this file has every cell):",
+        "",
+    ]
+    for entry in cell_table(segmenter_rows):
+        seeds = len(
+            {
+                run["seed"]
+                for run in segmenter_rows
+                if (run["task"], run["method"]) == (entry["task"], entry["method"])
+            }
+        )
+        lines.append(f"- {sentence(entry, seeds)}")
+    return lines

@@ -24,16 +24,9 @@ from ..errors import UsageError
 from ..io import write_json_atomic
 from ..learn.replay import SWAPS, WHERE_SWAPS
 from .methods import get_method
-from .sweep import (
-    Job,
-    Preset,
-    config_hash,
-    keyframe_budget,
-    row_path,
-    row_problem,
-    training_inputs,
-    with_keyframe_budget,
-)
+from .presets import Job, Preset
+from .rows import config_hash, row_path, row_problem
+from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
 
 FIXES = (*SWAPS, "none", "more_than_one")
 
@@ -41,7 +34,7 @@ FIXES = (*SWAPS, "none", "more_than_one")
 def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
     """The run folder's finished rows of ``preset``'s jobs; a row whose hash this code does not
     give is refused (it was made by other code or settings, and its policy cannot be retrained)."""
-    from .sweep import jobs_of
+    from .presets import jobs_of
 
     found = []
     for job in jobs_of(preset):
@@ -67,81 +60,218 @@ def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
     return found
 
 
-def explain_run(preset: Preset, job: Job, row: dict, out: Path, weights_dir=None) -> dict:
-    """One run's failures, each replayed with every swap that applies."""
-    from .. import make_env
-    from ..learn.evaluate import evaluate, evaluation_seeds
+class _Replaying:
+    """A finished run's policy trained again, its env and observer, and its final evaluation
+    rolled out again and checked against the row: what every replay of the run starts from."""
+
+    def __init__(self, preset: Preset, job: Job, row: dict, out: Path, weights_dir=None):
+        from .. import make_env
+        from ..learn.evaluate import evaluate, evaluation_seeds
+
+        method = get_method(job.method)
+        config = preset.config
+        use_threads(config.compute.threads)  # as the run did: its sums, so its policy
+        inputs = training_inputs(preset, job, method, out, weights_dir)
+        self.observer, demos = inputs.observer, inputs.demos
+        self.policy, _ = inputs.frames.train(method, config, job.seed)
+        self.env = make_env(
+            with_keyframe_budget(job.task, keyframe_budget(demos[: job.demos])),
+            image_size=config.data.image_size,
+        )
+        try:
+            self.seeds = evaluation_seeds(config.evaluation.final_episodes)
+            self.original = evaluate([self.env], self.policy, self.observer, self.seeds)
+        except BaseException:
+            self.env.close()
+            raise
+        replayed = [int(success) for success in self.original.successes]
+        if replayed != row["final_rollouts"]:
+            self.env.close()
+            differing = sum(a != b for a, b in zip(replayed, row["final_rollouts"]))
+            raise UsageError(
+                f"{row_path(out, job).name}: its final evaluation replayed ends otherwise in {differing} of "
+                f"{len(replayed)} rollouts (success {self.original.success_rate:.3f}, the row's "
+                f"{row['final_success']:.3f}): the policy was not reproduced (another machine's sums?); "
+                "explain runs on the machine that made them"
+            )
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.env.close()
+
+    @property
+    def swaps(self) -> tuple[str, ...]:
+        return swaps_of(self.observer)
+
+    def failures(self) -> list[dict]:
+        return replay_failures(self.env, self.policy, self.observer, self.seeds, self.original)
+
+    def record(self, failure: dict, path: Path) -> Path:
+        return record_failure(self.env, self.policy, self.observer, failure, path)
+
+
+def swaps_of(observer) -> tuple[str, ...]:
+    """The swaps that apply to a method: a method without slots has no masks or binding."""
+    return SWAPS if observer.method.kind.has_slots else ("expert_keyframe",)
+
+
+def replay_failures(env, policy, observer, seeds: list[int], original) -> list[dict]:
+    """Every failed rollout of ``original`` (the evaluation of ``seeds``) replayed with each swap
+    that applies, from the step of its first error and (the where swaps) from step 0."""
     from ..learn.replay import replay
 
-    method = get_method(job.method)
-    config = preset.config
-    frames, observer, demos, _ = training_inputs(preset, job, method, out, weights_dir)
-    policy, _ = frames.train(method, config, job.seed)
-    env = make_env(
-        with_keyframe_budget(job.task, keyframe_budget(demos[: job.demos])), image_size=config.data.image_size
-    )
-    try:
-        seeds = evaluation_seeds(config.evaluation.final_episodes)
-        original = evaluate([env], policy, observer, seeds)
-        if not np.isclose(original.success_rate, row["final_success"]):
-            raise UsageError(
-                f"{row_path(out, job).name}: its final evaluation replayed gives {original.success_rate:.3f}, "
-                f"the row {row['final_success']:.3f}: the policy was not reproduced (another machine's "
-                "sums?); explain runs on the machine that made them"
-            )
-        slots = method.representation == "slots"
-        labels = iter(original.attributions)
-        failures = []
-        for seed, success in zip(seeds, original.successes):
-            if success:
-                continue
-            label = next(labels) if slots else None
-            first = label.step if label is not None and label.step is not None else 0
-            starts = {(swap, first) for swap in (SWAPS if slots else ("expert_keyframe",))}
-            starts |= {(swap, 0) for swap in WHERE_SWAPS} if slots else set()
-            replays = [replay(env, policy, observer, seed, swap, start) for swap, start in sorted(starts)]
-            fixed_by = sorted({r.swap for r in replays if r.made and r.success})
-            failures.append(
-                {
-                    "seed": seed,
-                    "label": label.kind if label is not None else None,
-                    "label_step": label.step if label is not None else None,
-                    "replays": [
-                        {"swap": r.swap, "start": r.start, "made": r.made, "success": r.success}
-                        for r in replays
-                    ],
-                    "fixed_by": fixed_by,
-                }
-            )
-    finally:
-        env.close()
+    swaps = swaps_of(observer)
+    labels = iter(original.attributions)
+    failures = []
+    for seed, success in zip(seeds, original.successes):
+        if success:
+            continue
+        label = next(labels) if "gt_masks" in swaps else None
+        first = label.step if label is not None and label.step is not None else 0
+        starts = {(swap, first) for swap in swaps}
+        starts |= {(swap, 0) for swap in WHERE_SWAPS if swap in swaps}
+        replays = [replay(env, policy, observer, seed, *start) for start in sorted(starts)]
+        failures.append(
+            {
+                "seed": seed,
+                "label": label.kind if label is not None else None,
+                "label_step": label.step if label is not None else None,
+                "replays": [
+                    {"swap": r.swap, "start": r.start, "made": r.made, "success": r.success} for r in replays
+                ],
+                "fixed_by": sorted({r.swap for r in replays if r.made and r.success}),
+            }
+        )
+    return failures
+
+
+def record_failure(env, policy, observer, failure: dict, path: Path) -> Path:
+    """A failure of :func:`replay_failures` and one replay per swap as a replay recording
+    (:class:`~pocr_bench.viz.recorders.ReplayRecorder`): the replay that fixed it where one did,
+    else the one from the earliest step. Replays are deterministic, so each recorded outcome must
+    be the explained one."""
+    from ..learn.evaluate import SlotTruth
+    from ..learn.replay import parting_step, replay, rerun_original
+    from ..viz.recorders import ReplayRecorder
+
+    swaps = swaps_of(observer)
+    truth = SlotTruth.of(env, observer) if "gt_masks" in swaps else None
+    num_slots, slot_objects = (truth.num_slots, truth.slot_objects) if truth else (0, None)
+    seed = failure["seed"]
+    with ReplayRecorder(path, env.objects, num_slots, slot_objects) as recording:
+        _, original = rerun_original(env, policy, observer, seed, recording.original())
+        for swap in swaps:
+            chosen = _recorded_replay(failure["replays"], swap)
+            branch = recording.branch(swap, chosen["start"])
+            replayed = replay(env, policy, observer, seed, swap, chosen["start"], branch)
+            if replayed.success != chosen["success"]:
+                raise RuntimeError(
+                    f"the {swap} replay of seed {seed} from step {chosen['start']} ended otherwise when "
+                    "recorded: replays are not deterministic here"
+                )
+            parted = parting_step(original, replayed.actions)
+            recording.parting(branch, swap, chosen["start"], parted, replayed.success)
+    return path
+
+
+def _recorded_replay(replays: list[dict], swap: str) -> dict:
+    mine = sorted((r for r in replays if r["swap"] == swap), key=lambda r: r["start"])
+    return next((r for r in mine if r["made"] and r["success"]), mine[0])
+
+
+def explain_run(preset: Preset, job: Job, row: dict, out: Path, weights_dir=None) -> dict:
+    """One run's failures, each replayed with every swap that applies."""
+    with _Replaying(preset, job, row, out, weights_dir) as replaying:
+        return _explanation(job, row, replaying.swaps, replaying.failures())
+
+
+def _explanation(job: Job, row: dict, swaps: tuple[str, ...], failures: list[dict]) -> dict:
     return {
         "task": job.task,
         "method": job.method,
         "seed": job.seed,
         "config_hash": row["config_hash"],
         "final_success": row["final_success"],
-        "swaps": list(SWAPS if slots else ("expert_keyframe",)),
-        "note": None if slots else "no slots: only the expert's keyframe can be swapped",
+        "swaps": list(swaps),
+        "note": None if "gt_masks" in swaps else "no slots: only the expert's keyframe can be swapped",
         "failures": failures,
     }
 
 
-def explain(preset: Preset, out: Path, weights_dir=None, progress: bool = True) -> list[dict]:
-    """Every finished run's explanation, resuming from those already written."""
+def recording_paths(out: Path, job: Job, explanation: dict, count: int) -> list[Path]:
+    """Where the replay recordings of a run's first ``count`` failures go."""
+    folder = out / "rerun" / "explain" / row_path(out, job).stem
+    return [folder / f"{job.task}-seed{f['seed']}.rrd" for f in explanation["failures"][:count]]
+
+
+def explain(
+    preset: Preset,
+    out: Path,
+    weights_dir=None,
+    progress: bool = True,
+    rerun_episodes: int = 0,
+    report_only: bool = False,
+) -> list[dict]:
+    """Every finished run's explanation, resuming from those already written; with
+    ``rerun_episodes``, its first failures' replays recorded too (:func:`recording_paths`).
+    ``report_only``: replay nothing, return the explanations written so far (of an ``explain``
+    still under way, or stopped early)."""
     from tqdm import tqdm
 
     rows = finished_rows(preset, out)
-    explained = []
+    if report_only:
+        return _explained_only(out, rows)
+    explained, read_back, recorded = [], 0, 0
     for job, row in tqdm(rows, desc="explain", unit="run", disable=not progress):
         path = out / "explain" / f"{row_path(out, job).stem}.json"
-        previous = json.loads(path.read_text()) if path.is_file() else None
-        if previous is not None and previous.get("config_hash") == row["config_hash"]:
+        previous = _previous(path, row)
+        missing = [] if previous is None else recording_paths(out, job, previous, rerun_episodes)
+        missing = [p for p in missing if not p.is_file()]
+        if previous is not None and not missing:
             explained.append(previous)
+            read_back += 1
             continue
-        result = explain_run(preset, job, row, out, weights_dir)
-        write_json_atomic(path, result)
+        with _Replaying(preset, job, row, out, weights_dir) as replaying:
+            result = previous or _explanation(job, row, replaying.swaps, replaying.failures())
+            if previous is None:
+                write_json_atomic(path, result)
+            read_back += previous is not None
+            for failure, recording in zip(
+                result["failures"], recording_paths(out, job, result, rerun_episodes)
+            ):
+                if not recording.is_file():
+                    replaying.record(failure, recording)
+                    recorded += 1
         explained.append(result)
+    print(
+        f"explain: {len(rows) - read_back} run(s) replayed, {read_back} read back, "
+        f"{recorded} replay recording(s) written",
+        file=sys.stderr,
+    )
+    return explained
+
+
+def _previous(path: Path, row: dict) -> dict | None:
+    """The explanation at ``path`` if it is one of this row (its hash)."""
+    previous = json.loads(path.read_text()) if path.is_file() else None
+    return previous if previous is not None and previous.get("config_hash") == row["config_hash"] else None
+
+
+def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:
+    found = [_previous(out / "explain" / f"{row_path(out, job).stem}.json", row) for job, row in rows]
+    explained = [explanation for explanation in found if explanation is not None]
+    if not explained:
+        raise UsageError(
+            f"{out} holds no explanations of these runs yet: run `pocr-bench explain` without --report-only"
+        )
+    if len(explained) < len(rows):
+        print(
+            f"pocr-bench: {len(rows) - len(explained)} of {len(rows)} runs are not explained yet; "
+            "the tables show the rest",
+            file=sys.stderr,
+        )
     return explained
 
 
@@ -206,6 +336,40 @@ def markdown(table: list[dict]) -> str:
             f"| {miss['count']} of {miss['of']} | {bound['count']} of {bound['of']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def read_explanations(out: Path, rows: list[dict]) -> list[dict]:
+    """The explanations ``explain`` wrote into ``out`` for these finished rows (those of their
+    configuration: an explanation of another hash is left out)."""
+    found = []
+    for row in rows:
+        if row.get("status") != "done":
+            continue
+        job = Job(row["task"], row["method"], row["seed"], row["demos"])
+        path = out / "explain" / f"{row_path(out, job).stem}.json"
+        if path.is_file():
+            explanation = json.loads(path.read_text())
+            if explanation.get("config_hash") == row["config_hash"]:
+                found.append(explanation)
+    return found
+
+
+def sentence(entry: dict, seeds: int) -> str:
+    """One cell of :func:`cell_table` in words: what would have fixed its failures."""
+
+    def share(fix: str) -> str:
+        value = entry[fix]
+        low, high = value["ci95"]
+        return f"{100 * value['share']:.0f} % [{100 * low:.0f}, {100 * high:.0f}]"
+
+    if not entry["failures"]:
+        return f"`{entry['task']}`, `{entry['method']}`: no failure to explain ({seeds} seed(s))."
+    return (
+        f"`{entry['task']}`, `{entry['method']}` ({entry['failures']} failed rollouts, {seeds} seed(s)): "
+        f"GT masks would have fixed {share('gt_masks')} of them, GT binding {share('gt_binding')}, "
+        f"the expert's keyframe at the first error {share('expert_keyframe')}; none of the three "
+        f"{share('none')}."
+    )
 
 
 def write_explain_reports(explained: list[dict], folder: Path) -> dict[str, Path]:

@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass
 
 from ..errors import UsageError
+from ..learn.kinds import REPRESENTATIONS
 from ..registry import ENCODERS, POLICIES, SEGMENTERS, plugin_label, plugins
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
@@ -30,13 +31,17 @@ class Method:
     paper_row: str = ""  # the row of the paper's tables this method reproduces
 
     @property
+    def kind(self):
+        """Its :class:`~pocr_bench.learn.kinds.RepresentationKind`: how its frames are encoded,
+        observed and given to the policy."""
+        from ..learn.kinds import kind_of
+
+        return kind_of(self)
+
+    @property
     def encoder(self):
         """The registry entry of its frozen encoder; None for a learned "what" or the ceiling."""
-        return (
-            ENCODERS.get(self.what)
-            if self.representation in ("slots", "flat") and self.what not in TRAINED_WHATS
-            else None
-        )
+        return ENCODERS.get(self.what) if self.kind.uses_encoder and self.what not in TRAINED_WHATS else None
 
     def weights(self) -> list[str]:
         """Official checkpoints this method needs, from the registries of its encoder and its
@@ -46,7 +51,7 @@ class Method:
         needed = []
         if self.encoder is not None and self.encoder.weights:
             needed.append(self.encoder.weights)
-        if self.representation == "slots" and SEGMENTERS.get(self.where).weights:
+        if self.kind.has_slots and SEGMENTERS.get(self.where).weights:
             needed.append(SEGMENTERS.get(self.where).weights)
         return [name for name in needed if W.get(name).package is None]
 
@@ -155,15 +160,13 @@ def _malformed(method, taken: dict) -> str | None:
         return f"{method!r} in its METHODS is not a pocr_bench.bench.methods.Method"
     if method.name in taken:
         return f"its method {method.name!r} clashes with a built-in one"
-    if method.representation not in ("slots", "flat", "state"):
-        return (
-            f"method {method.name!r} has representation {method.representation!r}: use slots, flat or state"
-        )
+    if method.representation not in REPRESENTATIONS:
+        return f"method {method.name!r} has representation {method.representation!r}: use {', '.join(REPRESENTATIONS)}"
     if method.policy not in POLICIES:
         return f"method {method.name!r} asks for policy {method.policy!r}, which is not registered"
-    if method.representation != "state" and method.what not in (*ENCODERS.names(), *TRAINED_WHATS):
+    if method.kind.uses_encoder and method.what not in (*ENCODERS.names(), *TRAINED_WHATS):
         return f"method {method.name!r} asks for encoder {method.what!r}, which is not registered"
-    if method.representation == "slots" and method.where not in SEGMENTERS:
+    if method.kind.has_slots and method.where not in SEGMENTERS:
         return f"method {method.name!r} asks for segmenter {method.where!r}, which is not registered"
     return None
 
@@ -174,7 +177,7 @@ def plugins_of(method: Method) -> list[str]:
     found = {_FROM_PLUGIN.get(method.name)}
     if method.encoder is not None:
         found.add(plugin_label(ENCODERS, method.what))
-    if method.representation == "slots":
+    if method.kind.has_slots:
         found.add(plugin_label(SEGMENTERS, method.where))
     found.add(plugin_label(POLICIES, method.policy))
     return sorted(label for label in found if label)

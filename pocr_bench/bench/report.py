@@ -195,7 +195,7 @@ def _group_name(attribute: str, names: list[str]) -> str:
         "screening": f"screening {method.screening}",
         "policy": method.policy,
     }
-    if method.representation != "slots":
+    if not method.kind.has_slots:
         shared = {
             "what": f'{method.representation} "what" {method.what}',
             "representation": method.representation,
@@ -275,19 +275,18 @@ def write_reports(
     manifest: dict | None = None,
     binding: list[dict] | None = None,
     sensitivity: dict[str, list[dict]] | None = None,
+    explained: list[dict] | None = None,
 ) -> dict[str, Path]:
     """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims
     table; ``sensitivity``: rows of the same methods under other settings, by the setting's label
-    (the claims are tested again with them, and they are kept in ``sensitivity/``)."""
-    from .claims import claims_markdown, verdicts
-
+    (the claims are tested again with them, and they are kept in ``sensitivity/``); ``explained``:
+    ``pocr-bench explain``'s explanations of some of the rows (a table of what would have fixed
+    their failures, and a sentence per segmenter row under claim (iv))."""
     directory = Path(directory)
     frame = results_frame(rows)
     demos = frame.demos.dropna()
     main_demos = demos.mode().iloc[0] if len(demos) else None
     main = frame if main_demos is None else frame[frame.demos.isna() | (frame.demos == main_demos)]
-    headline = table_ii(main)
-    table = success_table(main)
     paths = {
         "csv": directory / "results.csv",
         "markdown": directory / "results.md",
@@ -297,10 +296,41 @@ def write_reports(
     write_text_atomic(
         paths["csv"], frame.drop(columns=["final_rollouts", "novel_final_rollouts"]).to_csv(index=False)
     )
+    text, latex = [f"# {title}"], []
+    for section in (
+        _headline_section,
+        _maximum_section,
+        _ablation_sections,
+        _novel_sections,
+        _failure_section,
+    ):
+        lines, tables = section(main, main_demos)
+        text += lines
+        latex += tables
+    text += _demo_count_section(frame, directory, paths)
+    text += _explained_section(explained)
+    text += _claims_section(rows, binding, sensitivity, explained, directory, paths)
+    for index, (label, variant) in enumerate((sensitivity or {}).items()):
+        paths[f"sensitivity_{index}"] = directory / "sensitivity" / f"{index}.json"
+        write_text_atomic(
+            paths[f"sensitivity_{index}"],
+            json.dumps({"setting": label, "rows": variant}, indent=1, default=float) + "\n",
+        )
+    if manifest is not None:
+        paths["manifest"] = directory / "manifest.json"
+        write_text_atomic(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
+    write_text_atomic(paths["markdown"], "\n".join(text) + "\n")
+    write_text_atomic(paths["latex"], "\n\n".join(latex))
+    write_text_atomic(paths["rows"], json.dumps(rows, indent=1, default=float) + "\n")
+    return paths
+
+
+def _headline_section(main, main_demos) -> tuple[list[str], list[str]]:
+    """Table II's shape: the final success of every method on every task, with the paper's."""
+    headline = table_ii(main)
     demo_note = f" with {int(main_demos)} demos" if main_demos is not None else ""
     rollouts = sorted({len(r) for r in main.final_rollouts if isinstance(r, list)})
     text = [
-        f"# {title}",
         "",
         f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
         f"the same evaluation seeds for every method), mean ± s.e. over {_seeds_per_cell(main)} "
@@ -321,7 +351,12 @@ def write_reports(
             "",
             *notes,
         ]
-    text += [
+    return text, [headline.to_latex(escape=True)]
+
+
+def _maximum_section(main, main_demos) -> tuple[list[str], list[str]]:
+    table = success_table(main)
+    text = [
         "",
         "## The maximum during training (the paper's protocol)",
         "",
@@ -331,7 +366,12 @@ def write_reports(
         "",
         markdown(table),
     ]
-    latex = [headline.to_latex(escape=True), table.to_latex(escape=True)]
+    return text, [table.to_latex(escape=True)]
+
+
+def _ablation_sections(main, main_demos) -> tuple[list[str], list[str]]:
+    """One table per group of methods that differ in one attribute, where any has a number."""
+    text, latex = [], []
     for attribute, groups in ablation_groups(list(dict.fromkeys(main.method))).items():
         for names in groups:
             ablation = success_table(main, "final_rollouts", methods=names)
@@ -346,77 +386,108 @@ def write_reports(
                 markdown(ablation),
             ]
             latex.append(ablation.to_latex(escape=True))
-    if main.novel_max_success.notna().any():
-        done = main[(main.status == "done") & main.novel_max_success.notna()]
-        for task, part in done.groupby("task"):
-            pairs = part.groupby("method", sort=False).agg(
-                in_distribution=("final_rollouts", _estimate_cell),
-                novel_distractors=("novel_final_rollouts", _estimate_cell),
-            )
-            text += [
-                "",
-                f"## {task}: in distribution vs unseen carrot and banana distractors",
-                "",
-                markdown(pairs),
-            ]
+    return text, latex
+
+
+def _novel_sections(main, main_demos) -> tuple[list[str], list[str]]:
+    """Each task with an unseen-distractor variant: in distribution beside the variant."""
+    text = []
+    if not main.novel_max_success.notna().any():
+        return text, []
+    done = main[(main.status == "done") & main.novel_max_success.notna()]
+    for task, part in done.groupby("task"):
+        pairs = part.groupby("method", sort=False).agg(
+            in_distribution=("final_rollouts", _estimate_cell),
+            novel_distractors=("novel_final_rollouts", _estimate_cell),
+        )
+        text += [
+            "",
+            f"## {task}: in distribution vs unseen carrot and banana distractors",
+            "",
+            markdown(pairs),
+        ]
+    return text, []
+
+
+def _failure_section(main, main_demos) -> tuple[list[str], list[str]]:
+    """The slot policies' failed rollouts by their first error."""
     attributed = main[(main.status == "done") & main[f"failures_{KINDS[0]}"].notna()]
-    if len(attributed):
-        counts = (
-            attributed.groupby(["task", "method"], sort=False)[[f"failures_{k}" for k in KINDS]]
-            .sum()
-            .astype(int)
-        )
-        counts.columns = [k.replace("_", " ") for k in KINDS]
-        text += [
-            "",
-            "## Why the slot policies failed (final evaluation, all seeds)",
-            "",
-            "Each failed rollout, classified from ground-truth masks step by step: "
-            "a task object in no slot (segmentation "
-            "miss), in another object's slot (binding error), "
-            "or every task object in its own slot throughout (policy error).",
-            "",
-            markdown(counts),
-        ]
+    if not len(attributed):
+        return [], []
+    counts = (
+        attributed.groupby(["task", "method"], sort=False)[[f"failures_{k}" for k in KINDS]].sum().astype(int)
+    )
+    counts.columns = [k.replace("_", " ") for k in KINDS]
+    text = [
+        "",
+        "## Why the slot policies failed (final evaluation, all seeds)",
+        "",
+        "Each failed rollout, classified from ground-truth masks step by step: "
+        "a task object in no slot (segmentation "
+        "miss), in another object's slot (binding error), "
+        "or every task object in its own slot throughout (policy error).",
+        "",
+        markdown(counts),
+    ]
+    return text, []
+
+
+def _demo_count_section(frame, directory: Path, paths: dict) -> list[str]:
+    """Success against the number of demos, plotted, where the rows have several counts."""
     curve = demo_curve(frame)
+    if not len(curve):
+        return []
     done_rows = frame[frame.status == "done"].dropna(subset=["demos"])
-    if len(curve):
-        paths["demos_plot"] = directory / "success_vs_demos.png"
-        directory.mkdir(parents=True, exist_ok=True)
-        plot_demo_curve(curve, paths["demos_plot"])
-        cells = done_rows.groupby(["task", "method", "demos"]).max_success.apply(_mean_se).reset_index()
-        cells = (
-            cells.set_index(["task", "method"])
-            .loc[curve.set_index(["task", "method"]).index.unique()]
-            .reset_index()
-        )
-        shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
-        shown.columns = [f"{int(c)} demos" for c in shown.columns]
-        text += [
-            "",
-            "## Success vs number of demos",
-            "",
-            f"![success vs demos]({paths['demos_plot'].name})",
-            "",
-            markdown(shown),
-        ]
-    if verdicts(rows) or binding:
-        paths["claims"] = directory / "claims.md"
-        write_text_atomic(paths["claims"], claims_markdown(rows, binding, sensitivity))
-        text += [
-            "",
-            f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
-        ]
-    for index, (label, variant) in enumerate((sensitivity or {}).items()):
-        paths[f"sensitivity_{index}"] = directory / "sensitivity" / f"{index}.json"
-        write_text_atomic(
-            paths[f"sensitivity_{index}"],
-            json.dumps({"setting": label, "rows": variant}, indent=1, default=float) + "\n",
-        )
-    if manifest is not None:
-        paths["manifest"] = directory / "manifest.json"
-        write_text_atomic(paths["manifest"], json.dumps(manifest, indent=2, default=str) + "\n")
-    write_text_atomic(paths["markdown"], "\n".join(text) + "\n")
-    write_text_atomic(paths["latex"], "\n\n".join(latex))
-    write_text_atomic(paths["rows"], json.dumps(rows, indent=1, default=float) + "\n")
-    return paths
+    paths["demos_plot"] = directory / "success_vs_demos.png"
+    directory.mkdir(parents=True, exist_ok=True)
+    plot_demo_curve(curve, paths["demos_plot"])
+    cells = done_rows.groupby(["task", "method", "demos"]).max_success.apply(_mean_se).reset_index()
+    cells = (
+        cells.set_index(["task", "method"])
+        .loc[curve.set_index(["task", "method"]).index.unique()]
+        .reset_index()
+    )
+    shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
+    shown.columns = [f"{int(c)} demos" for c in shown.columns]
+    return [
+        "",
+        "## Success vs number of demos",
+        "",
+        f"![success vs demos]({paths['demos_plot'].name})",
+        "",
+        markdown(shown),
+    ]
+
+
+def _explained_section(explained: list[dict] | None) -> list[str]:
+    """What would have fixed the explained runs' failures, per task and method."""
+    from .explain import cell_table
+    from .explain import markdown as explain_markdown
+
+    if not explained:
+        return []
+    return [
+        "",
+        "## What would have fixed the failures (`pocr-bench explain`)",
+        "",
+        f"The final evaluation's failed rollouts of {len(explained)} run(s), each replayed with one part "
+        "swapped for its oracle (GT masks or GT binding from step 0 or from the first error; the "
+        "expert's keyframe at the first error); a share is of the cell's failures over its explained "
+        "seeds, with a 95 % Wilson interval.",
+        "",
+        explain_markdown(cell_table(explained)).rstrip(),
+    ]
+
+
+def _claims_section(rows, binding, sensitivity, explained, directory: Path, paths: dict) -> list[str]:
+    """claims.md, where any claim can be tested, and the line linking it."""
+    from .claims import claims_markdown, verdicts
+
+    if not (verdicts(rows) or binding):
+        return []
+    paths["claims"] = directory / "claims.md"
+    write_text_atomic(paths["claims"], claims_markdown(rows, binding, sensitivity, explained))
+    return [
+        "",
+        f"The paper's claims, tested with paired differences: [{paths['claims'].name}]({paths['claims'].name}).",
+    ]

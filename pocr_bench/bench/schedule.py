@@ -36,18 +36,17 @@ PIXEL_POLICIES = ("scratch_flat", "scratch_slots", "vima")  # train a CNN on ima
 def encoding_key(method: Method, task: str) -> Hashable | None:
     """What the run's encoded frames are cached under, shared by every run that reads them; None
     where the run encodes nothing (the ceiling, and policies that learn from the pixels)."""
-    if method.policy in PIXEL_POLICIES or method.representation == "state":
+    if method.policy in PIXEL_POLICIES or not method.kind.uses_encoder:
         return None
-    if method.representation == "slots":
+    if method.kind.has_slots:
         return (task, "slots", method.where, method.screening, method.what)
     return (task, "flat", method.what)
 
 
 def _kind(method: Method) -> str:
-    if method.representation == "state":
-        return "state"
-    if method.representation == "flat":
-        return "flat"
+    """The cost class of a method's runs (the keys of the costs above)."""
+    if not method.kind.has_slots:
+        return method.representation
     kind = "gt" if method.where == "gt" else "segmenter"
     return f"{kind}-none" if method.what == "none" else kind
 

@@ -45,36 +45,68 @@ def run_segcheck(
     Binding accuracy is the paper's: the demo's first frame assigns objects to slots by IoU, and
     an object is correctly bound in a frame when the slot overlapping it most is its own; an
     object no slot overlaps at all is a miss."""
-    from ..assets import cache_dir
-    from ..where.features import dense_featurizer
-
-    attrs, demos = read_demos(data, max_demos)
-    task = attrs["task"]
-    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
-    robot_id = next(k for k, v in objects.items() if v == "robot")
-    config = WhereConfig(segmenter=where)
-    descriptor, featurize = dense_featurizer(config.feature_stride, weights_dir)
-    background, background_path = (None, None)
-    if config.screens:
-        background, background_path = background_model_for(
-            task, demos, featurize, cache_dir(), f"{descriptor}-{file_digest(data)}"
-        )
-    segmenter = make_segmenter(config, robot_id, weights_dir)
-    pipeline = WherePipeline(config, segmenter, featurize, background, demos[0].rgb[0], demos[0].seg[0])
-    counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
+    read = read_demos(data, max_demos)
+    check = _Check(data, read, where, weights_dir)
     proposals = None
     if proposals_from is not None and max_demos is None:
         from ..learn.representations import shared_proposals
 
-        proposals = shared_proposals(data, where, segmenter, proposals_from, weights_dir, (attrs, demos))
-
-    aris, seconds = [], {}
-    correct = counted = 0
+        proposals = shared_proposals(data, where, check.segmenter, proposals_from, weights_dir, read)
     start = time.perf_counter()
-    for number, demo in enumerate(demos):
+    for number, demo in enumerate(read.demos):
+        check.demo(demo, None if proposals is None else proposals[number], recorder)
+    background = check.background
+    return {
+        "task": read.attrs["task"],
+        "where": where,
+        "demos": len(read.demos),
+        "frames": len(check.aris),
+        "fg_ari_mean": float(np.mean(check.aris)),
+        "fg_ari_min": float(np.min(check.aris)),
+        "binding_accuracy": check.correct / check.counted if check.counted else 1.0,
+        "bindings_counted": check.counted,
+        "num_slots": check.pipeline.num_slots,
+        "descriptor": check.descriptor,
+        "screening": check.config.screens,
+        "screening_fit_seconds": background.fit_seconds if background is not None else None,
+        "screening_artifact": str(check.background_path) if check.background_path else None,
+        "ms_per_frame": {k: 1000 * float(np.mean(v)) for k, v in check.seconds.items()},
+        "seconds": time.perf_counter() - start,
+    }
+
+
+class _Check:
+    """A segmenter's where pipeline for a demo file, and its scores so far."""
+
+    def __init__(self, data, read, where: str, weights_dir):
+        from ..assets import cache_dir
+        from ..where.features import dense_featurizer
+
+        attrs, demos = read
+        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        robot_id = next(k for k, v in objects.items() if v == "robot")
+        self.config = config = WhereConfig(segmenter=where)
+        self.descriptor, featurize = dense_featurizer(config.feature_stride, weights_dir)
+        self.background, self.background_path = (None, None)
+        if config.screens:
+            digest = f"{self.descriptor}-{file_digest(data)}"
+            self.background, self.background_path = background_model_for(
+                attrs["task"], demos, featurize, cache_dir(), digest
+            )
+        self.segmenter = make_segmenter(config, robot_id, weights_dir)
+        first = demos[0]
+        self.pipeline = WherePipeline(
+            config, self.segmenter, featurize, self.background, first.rgb[0], first.seg[0]
+        )
+        self.counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
+        self.aris, self.seconds, self.correct, self.counted = [], {}, 0, 0
+
+    def demo(self, demo, proposals, recorder) -> None:
+        """Score every frame of one demo (``proposals``: its frames' cached masks, or None)."""
+        pipeline, config, counted_ids = self.pipeline, self.config, self.counted_ids
         pipeline.new_episode()
         for index, (rgb, seg) in enumerate(zip(demo.rgb, demo.seg)):
-            frame = pipeline(rgb, seg, proposals=None if proposals is None else proposals[number][index])
+            frame = pipeline(rgb, seg, proposals=None if proposals is None else proposals[index])
             if index == 0:  # the paper's procedure: the demo's first frame assigns objects to slots
                 expected = slot_objects_of(
                     reference_assignment(seg, frame.binding.masks, counted_ids), pipeline.num_slots
@@ -83,31 +115,14 @@ def run_segcheck(
                 seg, frame.binding.masks, expected, counted_ids, min_iou=0.0, min_pixels=config.min_area
             )
             visible = len(visible_objects(seg, counted_ids, config.min_area))
-            counted += visible
-            correct += visible - len(errors)
+            self.counted += visible
+            self.correct += visible - len(errors)
             ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
-            aris.append(ari)
+            self.aris.append(ari)
             for key, value in frame.seconds.items():
-                seconds.setdefault(key, []).append(value)
+                self.seconds.setdefault(key, []).append(value)
             if recorder is not None:
                 recorder(demo.name, index, rgb, seg, frame, ari, errors, visible, expected)
-    return {
-        "task": task,
-        "where": where,
-        "demos": len(demos),
-        "frames": len(aris),
-        "fg_ari_mean": float(np.mean(aris)),
-        "fg_ari_min": float(np.min(aris)),
-        "binding_accuracy": correct / counted if counted else 1.0,
-        "bindings_counted": counted,
-        "num_slots": pipeline.num_slots,
-        "descriptor": descriptor,
-        "screening": config.screens,
-        "screening_fit_seconds": background.fit_seconds if background is not None else None,
-        "screening_artifact": str(background_path) if background_path else None,
-        "ms_per_frame": {k: 1000 * float(np.mean(v)) for k, v in seconds.items()},
-        "seconds": time.perf_counter() - start,
-    }
 
 
 def run_folder_checks(

@@ -14,7 +14,7 @@ import json
 import os
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -220,65 +220,86 @@ def collect(
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{env.task.name}.h5"
     remove_stale_staging(out_dir, path.name)
-    max_attempts = max_attempts or max(10, 3 * num_demos)
+    tally = _Tally(num_demos, max_attempts or max(10, 3 * num_demos))
     start = time.perf_counter()
-    attempts = successes = frames = dense_frames = 0
-    keyframe_counts, failures = [], []
     bar = tqdm(
         total=num_demos, desc=f"collect {env.task.name}", unit="demo", disable=not progress, leave=False
     )
     try:
         with _staged_hdf5(path) as f:
             data = f.create_group("data")
-            while successes < num_demos:
-                if attempts >= max_attempts:
-                    raise UsageError(
-                        f"{env.task.path or env.task.name}: the expert succeeded {successes} times in "
-                        f"{attempts} attempts, and {num_demos} demos were asked for: check the task's "
-                        "success conditions and expert waypoints (`pocr-bench tasks` lists what it read)"
-                    )
-                episode = run_expert_episode(env, episode_seed(seed, attempts))
-                attempts += 1
+            while tally.successes < num_demos:
+                tally.check(env)
+                episode = run_expert_episode(env, episode_seed(seed, tally.attempts))
+                tally.attempts += 1
                 if not episode.success:
-                    failures.append(
-                        {
-                            "seed": episode.seed,
-                            "failure": episode.info.get("failure"),
-                            "conditions": episode.info.get("conditions"),
-                        }
-                    )
-                    bar.set_postfix(attempts=attempts, failed=len(failures))
+                    tally.failed(episode)
+                    bar.set_postfix(attempts=tally.attempts, failed=len(tally.failures))
                     continue
+                name = f"demo_{tally.successes}"
                 arrays = episode_arrays(env, episode)
                 if recorder is not None:
-                    recorder(env, f"demo_{successes}", arrays)
-                _store_demo(data, f"demo_{successes}", arrays, episode.seed, attempts - 1)
+                    recorder(env, name, arrays)
+                _store_demo(data, name, arrays, episode.seed, tally.attempts - 1)
                 f.flush()
-                successes += 1
-                frames += len(arrays["actions"])
-                dense_frames += len(episode.dense_states)
-                keyframe_counts.append(len(arrays["keyframes"]))
+                tally.stored(arrays, episode)
                 bar.update(1)
-            data.attrs.update(_file_attributes(env, backend, image_size, seed, attempts, frames))
+            data.attrs.update(_file_attributes(env, backend, image_size, seed, tally.attempts, tally.frames))
     finally:
         bar.close()
         env.close()
-    seconds = time.perf_counter() - start
-    return CollectReport(
-        env.task.name,
-        backend,
-        attempts,
-        successes,
-        successes,
-        successes / attempts,
-        round(seconds, 3),
-        frames,
-        dense_frames,
-        float(np.mean(keyframe_counts)),
-        round(60 * successes / seconds, 2),
-        failures,
-        str(path),
-    )
+    return tally.report(env.task.name, backend, time.perf_counter() - start, path)
+
+
+@dataclass
+class _Tally:
+    """A collection's count of attempts, stored demos and failures, as it goes."""
+
+    wanted: int
+    max_attempts: int
+    attempts: int = 0
+    successes: int = 0
+    frames: int = 0
+    dense_frames: int = 0
+    keyframe_counts: list = field(default_factory=list)
+    failures: list = field(default_factory=list)
+
+    def check(self, env) -> None:
+        if self.attempts >= self.max_attempts:
+            raise UsageError(
+                f"{env.task.path or env.task.name}: the expert succeeded {self.successes} times in "
+                f"{self.attempts} attempts, and {self.wanted} demos were asked for: check the task's "
+                "success conditions and expert waypoints (`pocr-bench tasks` lists what it read)"
+            )
+
+    def failed(self, episode) -> None:
+        info = episode.info
+        self.failures.append(
+            {"seed": episode.seed, "failure": info.get("failure"), "conditions": info.get("conditions")}
+        )
+
+    def stored(self, arrays: dict, episode) -> None:
+        self.successes += 1
+        self.frames += len(arrays["actions"])
+        self.dense_frames += len(episode.dense_states)
+        self.keyframe_counts.append(len(arrays["keyframes"]))
+
+    def report(self, task: str, backend: str, seconds: float, path: Path) -> CollectReport:
+        return CollectReport(
+            task,
+            backend,
+            self.attempts,
+            self.successes,
+            self.successes,
+            self.successes / self.attempts,
+            round(seconds, 3),
+            self.frames,
+            self.dense_frames,
+            float(np.mean(self.keyframe_counts)),
+            round(60 * self.successes / seconds, 2),
+            self.failures,
+            str(path),
+        )
 
 
 def report_dict(report: CollectReport) -> dict:

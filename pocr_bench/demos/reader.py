@@ -7,6 +7,7 @@ import json
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,14 +38,21 @@ DEMO_FIELDS = (
 )
 
 
-def read_demos(path: str | Path, max_demos: int | None = None) -> tuple[dict, list[Demo]]:
+class DemoFile(NamedTuple):
+    """A demo file as read: its attributes and its demos, in order."""
+
+    attrs: dict
+    demos: list[Demo]
+
+
+def read_demos(path: str | Path, max_demos: int | None = None) -> DemoFile:
     """A demo file written by ``pocr-bench collect``, checked as it is read: its attributes, the
     demo groups' names, and every array's dtype and shape. Any problem is one line naming the
     file, the field and what was expected."""
     path = Path(path)
     with _demo_groups(path) as (attrs, data, names):
         demos = [_read_demo(path, data[name], name) for name in names[:max_demos]]
-    return attrs, demos
+    return DemoFile(attrs, demos)
 
 
 def read_demo_attributes(path: str | Path) -> tuple[dict, int]:

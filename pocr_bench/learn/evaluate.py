@@ -9,7 +9,6 @@ attributed to the segmenter, the binding or the policy (:mod:`pocr_bench.learn.a
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -53,23 +52,7 @@ class Observer:
         methods without slots). ``oracle``: a replay's part of the where pipeline replaced by the
         ground truth (:class:`pocr_bench.learn.replay.Oracle`), for every frame."""
         rgb = np.stack([obs["rgb"] for obs in observations])
-        frames = [None] * len(observations)
-        if self.method.representation == "state":
-            from .inputs import state_features
-
-            names = self.state_task.object_names
-            poses = np.stack(
-                [np.stack([np.concatenate(env.get_object_pose(name)) for name in names]) for env in envs]
-            )
-            arrays = {"features": state_features(poses, self.headings)}
-        elif self.method.representation == "slots":
-            seg = np.stack([obs["seg"] for obs in observations])
-            swapped = oracle.where_inputs(self.representation, seg, envs) if oracle is not None else {}
-            arrays, frames = self.representation.observe(rgb, seg, bindings, **swapped)
-        elif self.encoder is not None:
-            arrays = {"features": self.encoder.encode(rgb).numpy()}
-        else:
-            arrays = {}
+        arrays, frames = self.method.kind.observe(self, rgb, observations, envs, bindings, oracle)
         proprio = np.stack([obs["proprio"] for obs in observations])
         inputs = policy_inputs(self.method, arrays, rgb, proprio, np.array(keyframes_done), self.proprio_kind)
         return inputs, frames
@@ -144,26 +127,29 @@ def evaluate(
     policy,
     observer: Observer,
     seeds: list[int],
-    record_dir: Path | None = None,
-    record_episodes: int = 0,
+    recorders=None,
     intervention=None,
 ) -> Evaluation:
     """Roll the policy out once per seed, as many episodes at a time as there are ``envs`` (all
     of one task): they step side by side, their observations are encoded together, and an env
-    whose episode ends takes the next seed. The first ``record_episodes`` seeds' rollouts are
-    written as rerun recordings into ``record_dir`` (see :mod:`pocr_bench.viz`).
+    whose episode ends takes the next seed.
 
     Each episode's actions depend on its seed only, except through the encoders' sums (the
     segmenter's dense features and the slot or frame embeddings): a batch of another size may
     round them differently (hence ``evaluation.parallel_episodes`` in a run's configuration).
     With one env the episodes run one after another.
 
+    ``recorders(env, index, seed, truth)`` gives the recorder of the rollout of ``seeds[index]``
+    (a :class:`~pocr_bench.viz.recorders.RolloutRecorder`, or None to record nothing), ``truth``
+    being the method's :class:`SlotTruth` (None without slots); see
+    :func:`~pocr_bench.viz.recorders.rollout_recorders`.
+
     ``intervention`` (:class:`pocr_bench.learn.replay.Intervention`, one env only): from its step
     on, one part of each rollout is replaced by its oracle, everything else as it was.
     """
     if intervention is not None and len(envs) != 1:
         raise ValueError("an intervention replays episodes one at a time: give one env")
-    truth = SlotTruth.of(envs[0], observer) if observer.method.representation == "slots" else None
+    truth = SlotTruth.of(envs[0], observer) if observer.method.kind.has_slots else None
     device = next(policy.buffers()).device  # inputs go where the policy is
     queue = list(enumerate(seeds))[::-1]
     outcomes: dict[int, tuple] = {}  # seed index -> what the evaluation keeps of its rollout
@@ -172,29 +158,8 @@ def evaluate(
         while queue or running:
             for lane in range(len(envs)):
                 if lane not in running and queue:
-                    running[lane] = _start(envs[lane], *queue.pop(), truth, record_dir, record_episodes)
-            lanes = sorted(running)
-            episodes = [running[lane] for lane in lanes]
-            oracle = intervention.oracle_at(episodes[0].step) if intervention is not None else None
-            inputs, frames = observer(
-                [e.obs for e in episodes],
-                [e.step for e in episodes],
-                [envs[lane] for lane in lanes],
-                [e.binding for e in episodes],
-                oracle,
-            )
-            for row, (lane, episode, frame) in enumerate(zip(lanes, episodes, frames)):
-                mine = {
-                    key: torch.from_numpy(np.ascontiguousarray(value[row : row + 1])).to(device)
-                    for key, value in inputs.items()
-                }
-                actions, episode.policy_state = policy.act(mine, episode.policy_state)
-                action = decode_action(actions.cpu().numpy()[0])
-                if intervention is not None:
-                    action = intervention.action_at(episode.step, envs[lane], action)
-                if _advance(envs[lane], episode, action, frame, truth):
-                    outcomes[episode.index] = _finish(episode, envs[lane], truth)
-                    del running[lane]
+                    running[lane] = _start(envs[lane], *queue.pop(), recorders, truth)
+            outcomes |= _step_episodes(envs, running, policy, observer, truth, device, intervention)
     except BaseException:
         for episode in running.values():
             if episode.recorder is not None:
@@ -213,22 +178,38 @@ def evaluate(
     return result
 
 
-def _start(env, index: int, seed: int, truth, record_dir, record_episodes: int) -> _Episode:
+def _step_episodes(envs, running: dict, policy, observer, truth, device, intervention) -> dict[int, tuple]:
+    """One step of every running episode, observed together, each acting on its own row of the
+    inputs. An episode that ends leaves ``running``; returns the outcomes of those that ended, by
+    their seed's index (see :func:`_finish`)."""
+    lanes = sorted(running)
+    episodes = [running[lane] for lane in lanes]
+    oracle = intervention.oracle_at(episodes[0].step) if intervention is not None else None
+    observed = [e.obs for e in episodes], [e.step for e in episodes], [envs[lane] for lane in lanes]
+    inputs, frames = observer(*observed, [e.binding for e in episodes], oracle)
+    ended = {}
+    for row, (lane, episode, frame) in enumerate(zip(lanes, episodes, frames)):
+        mine = {
+            key: torch.from_numpy(np.ascontiguousarray(value[row : row + 1])).to(device)
+            for key, value in inputs.items()
+        }
+        actions, episode.policy_state = policy.act(mine, episode.policy_state)
+        action = decode_action(actions.cpu().numpy()[0])
+        if intervention is not None:
+            action = intervention.action_at(episode.step, envs[lane], action)
+        if _advance(envs[lane], episode, action, frame, truth):
+            ended[episode.index] = _finish(episode, envs[lane], truth)
+            del running[lane]
+    return ended
+
+
+def _start(env, index: int, seed: int, recorders, truth: SlotTruth | None) -> _Episode:
     from ..demos.expert import expert_actions
 
     obs, _ = env.reset(seed=seed)
     # The expert's action exists for the first state only: after that the states differ.
     seen = {"errors": [], "actions": [], "expert": [expert_actions(env)[0]]}
-    recorder = None
-    if record_dir is not None and index < record_episodes:
-        from ..viz.recorders import RolloutRecorder
-
-        path = record_dir / f"{env.task.name}-seed{seed}.rrd"
-        recorder = (
-            RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects)
-            if truth
-            else RolloutRecorder(path, env.objects, 0)
-        )
+    recorder = recorders(env, index, seed, truth) if recorders is not None else None
     return _Episode(index, obs, seen, recorder)
 
 

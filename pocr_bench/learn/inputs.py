@@ -39,8 +39,7 @@ def state_features(object_poses: np.ndarray, headings: tuple[bool, ...]) -> np.n
     randomises it.
 
     Why not the whole rotation: the headings the task never varies stay within a wobble of a
-    constant, which standardisation magnifies; with all of them on pick_up_cup the ceiling fell
-    from 100 % to 40 % of 20 rollouts (see the README's "Learning stack").
+    constant, which standardisation magnifies (measured in reports/learning-stack.md).
     """
     from scipy.spatial.transform import Rotation
 
@@ -78,18 +77,6 @@ def policy_inputs(
     the moment the arm stops on a keyframe the frame looks just like the frames before it, which
     lead to that keyframe, and only the count tells the next one apart.
     """
-    out = {"proprio": proprioception(proprio, keyframes, proprio_kind)}
-    if method.representation in ("flat", "state"):
-        if method.what == "scratch":
-            out["rgb"] = rgb
-        else:
-            out["features"] = representation["features"]
-        return out
-    out["slots"] = slot_vectors(
-        representation["embeddings"], representation["locations"], representation["valid"]
+    return {"proprio": proprioception(proprio, keyframes, proprio_kind)} | method.kind.policy_arrays(
+        representation, rgb
     )
-    if "masks" in representation:
-        out["rgb"], out["masks"] = rgb, representation["masks"]
-    if "crops" in representation:
-        out["crops"] = representation["crops"]
-    return out

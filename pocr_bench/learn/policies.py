@@ -45,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..bench.config import PolicyConfig
+from ..config import PolicyConfig
 from ..errors import UsageError
 from ..registry import POLICIES
 from ..what.encoder import resize

@@ -108,19 +108,38 @@ class Replay:
     actions: list
 
 
-def replay(env, policy, observer, seed: int, swap: str, start: int) -> Replay:
-    """The rollout of ``seed`` again, with ``swap`` from step ``start``."""
+def replay(env, policy, observer, seed: int, swap: str, start: int, recorder=None) -> Replay:
+    """The rollout of ``seed`` again, with ``swap`` from step ``start`` (recorded by ``recorder``,
+    a :class:`~pocr_bench.viz.recorders.RolloutRecorder`, when given)."""
     from .evaluate import SlotTruth, evaluate
 
     slot_objects = SlotTruth.of(env, observer).slot_objects if swap in WHERE_SWAPS else None
     intervention = Intervention(swap, start, slot_objects)
-    result = evaluate([env], policy, observer, [seed], intervention=intervention)
+    result = evaluate([env], policy, observer, [seed], _only(recorder), intervention)
     return Replay(swap, start, intervention.made, result.successes[0], result.actions[0])
 
 
-def rerun_original(env, policy, observer, seed: int) -> tuple[bool, list]:
+def rerun_original(env, policy, observer, seed: int, recorder=None) -> tuple[bool, list]:
     """The rollout of ``seed`` as the evaluation ran it: what every replay branches from."""
     from .evaluate import evaluate
 
-    result = evaluate([env], policy, observer, [seed])
+    result = evaluate([env], policy, observer, [seed], _only(recorder))
     return result.successes[0], result.actions[0]
+
+
+def _only(recorder):
+    """``evaluate``'s recorders for one rollout recorded by ``recorder`` (None: not recorded)."""
+    return None if recorder is None else lambda *_: recorder
+
+
+def parting_step(original: list, replayed: list) -> int | None:
+    """The first step whose keyframe action differs between two rollouts of one seed (one ending
+    before the other counts), None when they act alike throughout."""
+    for step in range(max(len(original), len(replayed))):
+        if (
+            step >= len(original)
+            or step >= len(replayed)
+            or not np.array_equal(original[step], replayed[step])
+        ):
+            return step
+    return None

@@ -329,7 +329,7 @@ def shared_proposals(
     if key is None:
         return None
     cache = ProposalCache(data_path, key, segmenter, cache_root, weights_dir, demos)
-    return cache.episodes([len(d.rgb) for d in demos[1]])
+    return cache.episodes([len(d.rgb) for d in demos.demos])
 
 
 def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None:

@@ -3,12 +3,12 @@
 Targets: position normalised to the workspace, rotation as the first two columns of its matrix
 (a continuous representation), and the gripper's open flag, all regressed with MSE. Frozen
 representations train from the cache, Scratch and VIMA from the stored frames; every
-``eval_every`` steps the policy is rolled out on the fixed evaluation seeds and the success rate
+``evaluation.every`` steps the policy is rolled out on the fixed evaluation seeds and the success rate
 is added to the curve.
 
 Deviation from the paper: inputs are standardised with training-set statistics (inside the
-policy, see :mod:`pocr_bench.learn.policies`). Without it, on 20 pick_up_cup demos the 1280-d
-embeddings drowned the 4 bounding-box numbers and no policy succeeded.
+policy, see :mod:`pocr_bench.learn.policies`): without it a 1280-d embedding drowns the four
+numbers of a bounding box (reports/learning-stack.md).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from ..bench.config import PolicyConfig, TrainConfig
+from ..config import RunConfig
 from ..errors import UsageError
 from .policies import build_policy
 
@@ -100,52 +100,79 @@ def sequences(episodes: np.ndarray, is_keyframe: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass
+class TrainingFrames:
+    """A training set: per-frame policy inputs (see :mod:`pocr_bench.learn.inputs`), the next
+    keyframe of each, and for recurrent policies each frame's episode and keyframe flag."""
+
+    inputs: dict
+    actions: np.ndarray
+    episodes: np.ndarray | None = None
+    is_keyframe: np.ndarray | None = None
+
+    @classmethod
+    def of(
+        cls, method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0
+    ) -> "TrainingFrames":
+        """Episodes ``first`` .. ``first + count - 1`` of a demo file (``arrays``: its encoded
+        frames) as ``method``'s policy sees them."""
+        from .inputs import keyframes_done, policy_inputs
+
+        episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
+        keep = (episode >= first) & (episode < first + count)
+
+        def stored(key: str):
+            return np.concatenate([getattr(d, key) for d in demos])[keep]
+
+        arrays = {key: value[keep] for key, value in arrays.items() if key != "episode"}
+        is_keyframe = stored("is_keyframe")
+        done = keyframes_done(episode[keep], is_keyframe)
+        inputs = policy_inputs(method, arrays, stored("rgb"), stored("proprio"), done, config.policy.proprio)
+        return cls(inputs, stored("actions"), episode[keep], is_keyframe)
+
+    def train(self, method, config: RunConfig, seed: int, evaluate=None, every: int | None = None):
+        """``method``'s policy trained on these frames (see :func:`train`)."""
+        return train(
+            method.policy, self, config, seed, evaluate=evaluate, every=every, frozen_dim=method.frozen_dim
+        )
+
+
 def train(
     policy_kind: str,
-    inputs: dict[str, np.ndarray],
-    actions: np.ndarray,
-    config: TrainConfig,
+    frames: TrainingFrames,
+    config: RunConfig,
     seed: int = 0,
+    *,
     evaluate=None,
-    eval_every: int | None = None,
-    episodes: np.ndarray | None = None,
-    is_keyframe: np.ndarray | None = None,
-    policy_config: PolicyConfig | None = None,
+    every: int | None = None,
     frozen_dim: int = 0,
-    pca_dims: int = 0,
-    device: str = "cpu",
 ) -> tuple[torch.nn.Module, TrainResult]:
-    """Fit a policy on per-frame ``inputs`` (see :mod:`pocr_bench.learn.inputs`) -> next keyframe.
+    """Fit a ``policy_kind`` policy on ``frames`` as ``config`` says (its ``train`` settings, the
+    ``policy``'s shape, ``what.pca_dims``, ``compute.device``) -> next keyframe.
 
-    Inputs and targets are moved to ``device`` once; every batch is drawn there by a seeded
+    Inputs and targets are moved to the device once; every batch is drawn there by a seeded
     generator, so a step costs only the model. ``evaluate(policy) -> success rate`` is called
-    every ``eval_every`` steps and at the end. Recurrent policies also need each frame's
-    ``episodes`` index and ``is_keyframe`` flag. ``frozen_dim`` / ``pca_dims``: see
-    :func:`pocr_bench.learn.policies.build_policy`.
+    every ``every`` steps (default ``evaluation.every``) and at the end. ``frozen_dim``: how many
+    leading input columns are a frozen embedding (see :func:`pocr_bench.learn.policies.build_policy`).
     """
+    inputs, actions, settings, device = frames.inputs, frames.actions, config.train, config.compute.device
     _check_finite(inputs, actions)
     torch.manual_seed(seed)
-    policy = build_policy(policy_kind, inputs, policy_config, frozen_dim, pca_dims).to(device)
-    optimiser = torch.optim.AdamW(parameter_groups(policy, config.weight_decay), lr=config.learning_rate)
-    tensors = policy.pixels(
-        {key: torch.from_numpy(np.ascontiguousarray(values)).to(device) for key, values in inputs.items()}
-    )
-    y = torch.from_numpy(encode_actions(np.asarray(actions, dtype=np.float64))).to(device)
-    index = torch.from_numpy(
-        sequences(episodes, is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
-    ).to(device)
+    policy = build_policy(policy_kind, inputs, config.policy, frozen_dim, config.what.pca_dims).to(device)
+    optimiser = torch.optim.AdamW(parameter_groups(policy, settings.weight_decay), lr=settings.learning_rate)
+    tensors, y, index = _on_device(policy, frames, device)
     generator = torch.Generator(device=device).manual_seed(seed)
-    batch_size = min(config.batch_size, len(index))
-    eval_every = eval_every or config.steps
+    batch_size = min(settings.batch_size, len(index))
+    every = every or config.evaluation.every
     result = TrainResult()
-    losses = torch.zeros(config.steps, device=device)
+    losses = torch.zeros(settings.steps, device=device)
     start = time.perf_counter()
     policy.train()
-    for step in range(1, config.steps + 1):
+    for step in range(1, settings.steps + 1):
         rows = index[torch.randint(len(index), (batch_size,), device=device, generator=generator)]
-        frames = rows.clamp(min=0) if policy.recurrent else rows[:, 0]
-        batch = {key: values[frames] for key, values in tensors.items()}
-        error = (policy.predict_pixels(batch) - y[frames]).pow(2).mean(-1)
+        drawn = rows.clamp(min=0) if policy.recurrent else rows[:, 0]
+        batch = {key: values[drawn] for key, values in tensors.items()}
+        error = (policy.predict_pixels(batch) - y[drawn]).pow(2).mean(-1)
         if policy.recurrent:
             present = (rows >= 0).float()
             loss = (error * present).sum() / present.sum()
@@ -155,7 +182,7 @@ def train(
         loss.backward()
         optimiser.step()
         losses[step - 1] = loss.detach()
-        if evaluate is not None and (step % eval_every == 0 or step == config.steps):
+        if evaluate is not None and (step % every == 0 or step == settings.steps):
             _check_converging(losses[:step])
             policy.eval()
             result.curve.append((step, float(evaluate(policy))))
@@ -167,10 +194,24 @@ def train(
     return policy, result
 
 
+def _on_device(policy, frames: TrainingFrames, device: str):
+    """The inputs (as the policy's pixels want them), the encoded targets, and the rows a batch is
+    drawn from (a frame each, or a recurrent policy's sequences), moved to ``device`` once."""
+    tensors = policy.pixels(
+        {
+            key: torch.from_numpy(np.ascontiguousarray(values)).to(device)
+            for key, values in frames.inputs.items()
+        }
+    )
+    y = torch.from_numpy(encode_actions(np.asarray(frames.actions, dtype=np.float64))).to(device)
+    rows = sequences(frames.episodes, frames.is_keyframe) if policy.recurrent else np.arange(len(y))[:, None]
+    return tensors, y, torch.from_numpy(rows).to(device)
+
+
 def parameter_groups(policy: torch.nn.Module, weight_decay: float) -> list[dict]:
     """Weight decay for every parameter but the convolutions' (Scratch's and VIMA's image CNNs):
-    they have no normalisation layers, so decay shrinks their activations layer by layer, and
-    Scratch on pick_up_cup fell from 46 to 28 % of 50 rollouts with it."""
+    they have no normalisation layers, so decay shrinks their activations layer by layer
+    (measured in reports/learning-stack.md)."""
     convolutions = {id(p) for m in policy.modules() if isinstance(m, torch.nn.Conv2d) for p in m.parameters()}
     parameters = list(policy.parameters())
     return [

@@ -21,9 +21,10 @@ from ..errors import UsageError
 from ..registry import BACKENDS
 from ..task.spec import TaskFileError, TaskSpec, load_task
 from ..task.success import evaluate
-from .base import ARM_JOINTS, ROBOT_DOF, Backend
+from .base import ARM_JOINTS, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
+from .state import StateCodec
 
 RECORD_HZ = 20  # dense trajectory rate, as RLBench's demos
 IK_EVERY = 4  # sim steps between IK solves (60 Hz at 240 Hz physics)
@@ -239,7 +240,7 @@ class KeyframeEnv(TaskQueries, gym.Env):
             }
         )
         self.action_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
-        self._layout = self._state_layout()
+        self._codec = StateCodec(self.task, self.models)
         self._recording: DenseTrajectory | None = None
         self._reset_bookkeeping()
         # Where the episode stands, for gymnasium's rules: no step before a reset, after the
@@ -447,104 +448,74 @@ class KeyframeEnv(TaskQueries, gym.Env):
         return self.backend.render()[0]
 
     # ------------------------------------------------------------------------------ state
-    def _state_layout(self) -> dict[str, slice]:
-        """Named slices of the flat float64 state vector."""
-        layout, offset = {}, 0
-
-        def add(key, size):
-            nonlocal offset
-            layout[key] = slice(offset, offset + size)
-            offset += size
-
-        add("scalars", 5)  # sim_steps, gripper_open, keyframes_done, drops_spawned, last_drop_time
-        add("robot_q", ROBOT_DOF)
-        add("robot_qd", ROBOT_DOF)
-        add("arm_target", ARM_JOINTS)
-        add("target_pose", 7)
-        for name in self.task.object_names:
-            joints = len(self.models[name].joint_names)
-            add(f"{name}/pose", 7)
-            add(f"{name}/velocity", 6)
-            add(f"{name}/joint_q", joints)
-            add(f"{name}/joint_qd", joints)
-            add(f"{name}/start", 3)
-            add(f"{name}/rgba", 4)
-        drops = self.task.pouring.drops if self.task.pouring else 0
-        add("drops", drops * 6)
-        layout["size"] = slice(0, offset)
-        return layout
-
     @property
     def state_size(self) -> int:
-        return self._layout["size"].stop
+        return self._codec.size
 
     def state_slice(self, key: str) -> slice:
-        return self._layout[key]
+        return self._codec.slices[key]
 
     @property
     def state_layout(self) -> dict[str, tuple[int, int]]:
         """Where each named part sits in the state vector: {name: (start, stop)}."""
-        return {k: (s.start, s.stop) for k, s in self._layout.items()}
+        return self._codec.layout
 
     def get_state(self) -> np.ndarray:
-        state = np.zeros(self.state_size)
-        L = self._layout
-        state[L["scalars"]] = [
+        """The whole simulation as one vector (:class:`~pocr_bench.sim.state.StateCodec`)."""
+        backend = self.backend
+        scalars = [
             self.sim_steps,
             self.gripper_open,
             self.keyframes_done,
             self.drops_spawned,
             self.last_drop_time,
         ]
-        state[L["robot_q"]], state[L["robot_qd"]] = self.backend.get_robot_state()
-        state[L["arm_target"]] = self._arm_target
-        state[L["target_pose"]] = np.r_[self._target_pos, self._target_quat]
+        robot_q, robot_qd = backend.get_robot_state()
+        parts = {
+            "scalars": scalars,
+            "robot_q": robot_q,
+            "robot_qd": robot_qd,
+            "arm_target": self._arm_target,
+            "target_pose": np.r_[self._target_pos, self._target_quat],
+        }
         for name in self.task.object_names:
-            pos, quat = self.backend.get_object_pose(name)
-            state[L[f"{name}/pose"]] = np.r_[pos, quat]
-            state[L[f"{name}/velocity"]] = np.r_[self.backend.get_object_velocity(name)]
-            state[L[f"{name}/joint_q"]], state[L[f"{name}/joint_qd"]] = self.backend.get_joint_state(name)
-            state[L[f"{name}/start"]] = self._start[name]
-            state[L[f"{name}/rgba"]] = self._colors[name]
+            pos, quat = backend.get_object_pose(name)
+            joint_q, joint_qd = backend.get_joint_state(name)
+            parts |= {
+                f"{name}/pose": np.r_[pos, quat],
+                f"{name}/velocity": np.r_[backend.get_object_velocity(name)],
+                f"{name}/joint_q": joint_q,
+                f"{name}/joint_qd": joint_qd,
+                f"{name}/start": self._start[name],
+                f"{name}/rgba": self._colors[name],
+            }
         if self.task.pouring:
-            state[L["drops"]] = np.hstack(
-                [self.backend.get_drop_positions(), self.backend.get_drop_velocities()]
-            ).ravel()
-        return state
+            parts["drops"] = np.hstack([backend.get_drop_positions(), backend.get_drop_velocities()]).ravel()
+        return self._codec.pack(parts)
 
     def reset_to(self, state) -> dict[str, np.ndarray]:
         """Put the simulation in a state from :meth:`get_state`; returns the observation there."""
         if self._phase == "closed":
             raise gym.error.ClosedEnvironmentError("the environment is closed: make a new one")
-        state = _finite("state", state, (self.state_size,))
-        L = self._layout
-        steps, gripper_open, keyframes, drops, last_drop = state[L["scalars"]]
-        self.sim_steps, self.gripper_open, self.keyframes_done = (
-            int(steps),
-            bool(gripper_open),
-            int(keyframes),
-        )
-        self.drops_spawned, self.last_drop_time, self.failure = int(drops), float(last_drop), None
-        self.backend.set_robot_state(state[L["robot_q"]], state[L["robot_qd"]])
-        self._arm_target = state[L["arm_target"]].copy()
+        parts = self._codec.unpack(_finite("state", state, (self.state_size,)))
+        self.sim_steps, self.gripper_open = int(parts["sim_steps"]), bool(parts["gripper_open"])
+        self.keyframes_done, self.drops_spawned = int(parts["keyframes_done"]), int(parts["drops_spawned"])
+        self.last_drop_time, self.failure = float(parts["last_drop_time"]), None
+        self.backend.set_robot_state(parts["robot_q"], parts["robot_qd"])
+        self._arm_target = parts["arm_target"]
         self.backend.command_arm(self._arm_target)
         self.backend.command_gripper(self.gripper_open)
-        self._target_pos, self._target_quat = (
-            state[L["target_pose"]][:3].copy(),
-            state[L["target_pose"]][3:].copy(),
-        )
+        self._target_pos, self._target_quat = parts["target_pose"][:3], parts["target_pose"][3:]
         for name in self.task.object_names:
-            pose = state[L[f"{name}/pose"]]
+            pose, velocity = parts[f"{name}/pose"], parts[f"{name}/velocity"]
             self.backend.set_object_pose(name, pose[:3], pose[3:])
-            velocity = state[L[f"{name}/velocity"]]
             self.backend.set_object_velocity(name, velocity[:3], velocity[3:])
             if self.models[name].joint_names:
-                self.backend.set_joint_state(name, state[L[f"{name}/joint_q"]], state[L[f"{name}/joint_qd"]])
-            self._start[name] = state[L[f"{name}/start"]].copy()
-            self._colors[name] = state[L[f"{name}/rgba"]].copy()
+                self.backend.set_joint_state(name, parts[f"{name}/joint_q"], parts[f"{name}/joint_qd"])
+            self._start[name], self._colors[name] = parts[f"{name}/start"], parts[f"{name}/rgba"]
             self.backend.set_object_color(name, self._colors[name])
         if self.task.pouring:
-            for i, row in enumerate(state[L["drops"]].reshape(-1, 6)):
+            for i, row in enumerate(parts["drops"].reshape(-1, 6)):
                 self.backend.set_drop(i, row[:3], row[3:])
         self._phase = "running"
         return self.observe()

@@ -32,12 +32,12 @@ from .sapien_scene import (
     build_drop,
     build_object,
     build_table,
-    import_sapien,
     look_at,
     pose,
     principal_point,
     segmentation_lookup,
 )
+from .vulkan import import_sapien
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
 

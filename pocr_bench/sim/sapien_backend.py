@@ -23,13 +23,13 @@ from .sapien_scene import (
     build_drop,
     build_object,
     build_table,
-    import_sapien,
     look_at,
     pose,
     principal_point,
     segmentation_lookup,
     xyzw,
 )
+from .vulkan import import_sapien
 
 GRASP_OFFSET = (0.0, 0.0, 0.105)  # grasp target in the hand frame, as PyBullet's panda_grasptarget
 HAND_LINK = "panda_hand"
@@ -220,29 +220,7 @@ class SapienBackend(SapienObjects, Backend):
         self.scene, self._stepped = scene, False
         self.table, self.floor = build_table(sapien, scene)
 
-        if self._robot_builder is None:
-            loader = scene.create_urdf_loader()
-            loader.fix_root_link = True
-            self._robot_builder = loader.load_file_as_articulation_builder(str(panda_urdf()))
-        self.robot = self._robot_builder.set_scene(scene).build()
-        self.robot.set_root_pose(sapien.Pose())
-        self.joints = self.robot.get_active_joints()
-        finger_material = scene.create_physical_material(1.5, 1.5, 0.0)
-        self.robot_links = {link.name: link for link in self.robot.get_links()}
-        for link in self.robot.get_links():
-            # Gravity-compensated arm, as a torque-controlled Panda holds itself up.
-            link.disable_gravity = True
-            if any(link.name in names for names in FINGER_LINKS):
-                for shape in link.get_collision_shapes():
-                    shape.set_physical_material(finger_material)
-        for joint in self.joints[:ARM_JOINTS]:
-            joint.set_drive_property(ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE, "acceleration")
-        for joint in self.joints[ARM_JOINTS:]:
-            joint.set_drive_property(FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE, "force")
-        self._finger_components = [{self.robot_links[n] for n in names} for names in FINGER_LINKS]
-        self._pinocchio = self.robot.create_pinocchio_model()
-        self._hand_index = [link.name for link in self.robot.get_links()].index(HAND_LINK)
-        self._lower, self._upper = self.robot.get_qlimits()[:, 0], self.robot.get_qlimits()[:, 1]
+        self._build_robot(scene)
 
         self.handles, self.links, self._materials = {}, {}, {}
         for name, model in self.models.items():
@@ -268,6 +246,33 @@ class SapienBackend(SapienObjects, Backend):
             {entity.per_scene_id: object_id for object_id, entity in entities}
         )
         self._cameras: dict[int, object] = {}
+
+    def _build_robot(self, scene) -> None:
+        """The Panda in ``scene`` (its URDF parsed once per backend), with its drives and fingers' friction."""
+        sapien = self.sapien
+        if self._robot_builder is None:
+            loader = scene.create_urdf_loader()
+            loader.fix_root_link = True
+            self._robot_builder = loader.load_file_as_articulation_builder(str(panda_urdf()))
+        self.robot = self._robot_builder.set_scene(scene).build()
+        self.robot.set_root_pose(sapien.Pose())
+        self.joints = self.robot.get_active_joints()
+        finger_material = scene.create_physical_material(1.5, 1.5, 0.0)
+        self.robot_links = {link.name: link for link in self.robot.get_links()}
+        for link in self.robot.get_links():
+            # Gravity-compensated arm, as a torque-controlled Panda holds itself up.
+            link.disable_gravity = True
+            if any(link.name in names for names in FINGER_LINKS):
+                for shape in link.get_collision_shapes():
+                    shape.set_physical_material(finger_material)
+        for joint in self.joints[:ARM_JOINTS]:
+            joint.set_drive_property(ARM_STIFFNESS, ARM_DAMPING, ARM_FORCE, "acceleration")
+        for joint in self.joints[ARM_JOINTS:]:
+            joint.set_drive_property(FINGER_STIFFNESS, FINGER_DAMPING, FINGER_FORCE, "force")
+        self._finger_components = [{self.robot_links[n] for n in names} for names in FINGER_LINKS]
+        self._pinocchio = self.robot.create_pinocchio_model()
+        self._hand_index = [link.name for link in self.robot.get_links()].index(HAND_LINK)
+        self._lower, self._upper = self.robot.get_qlimits()[:, 0], self.robot.get_qlimits()[:, 1]
 
     # ------------------------------------------------------------------------------- scene
     def restore_pristine(self) -> None:
@@ -320,11 +325,10 @@ class SapienBackend(SapienObjects, Backend):
         solver's rest pose).
 
         Why the projector is the exact one, ``I - pinv(J) J``, and not the damped inverse's:
-        the damped projector leaks the pull into the hand's motion, so pulled at every iteration
-        it held the hand 0.5 mm off the target and 83 % of solves ran all 20 iterations; pulled
-        only once, the arm's posture drifted from PyBullet's over an episode (a watering can
-        poured 35-82 degrees apart). The rotations are plain quaternion arithmetic: scipy's
-        Rotation objects cost more than the rest of an iteration."""
+        the damped projector leaks the pull into the hand's motion, and a pull made only once
+        lets the arm's posture drift from PyBullet's over an episode (reports/collect.md). The
+        rotations are plain quaternion arithmetic: scipy's Rotation objects cost more than the
+        rest of an iteration."""
         hand_pos, hand_quat = compose(pos, quat, [-v for v in GRASP_OFFSET], (0, 0, 0, 1))
         q = np.asarray(self.robot.get_qpos(), dtype=np.float64)
         lower, upper = self._lower[:ARM_JOINTS], self._upper[:ARM_JOINTS]

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -26,18 +25,6 @@ from .geometry import quat_from_rpy, quat_multiply
 FLOOR_RGBA = (0.85, 0.85, 0.85, 1.0)
 CYLINDER_SECTORS = 4
 ARC_POINTS = 9  # per sector: 32 around the rim, as the OBJ meshes drawn
-
-
-def import_sapien():
-    """Import SAPIEN with the project's Vulkan driver and asset folder in place."""
-    from . import vulkan
-
-    vulkan.activate()
-    with warnings.catch_warnings():
-        # SAPIEN notes it uses its bundled Vulkan loader when the system has none: expected here.
-        warnings.simplefilter("ignore")
-        import sapien
-    return sapien
 
 
 def wxyz(quat_xyzw) -> list[float]:

@@ -17,6 +17,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import warnings
 from pathlib import Path
 
 from ..assets.urdf import cache_dir
@@ -42,10 +43,18 @@ def asset_dir() -> Path:
     return cache_dir() / "maniskill"
 
 
+def import_sapien():
+    """Import SAPIEN with the project's Vulkan driver and asset folder in place."""
+    activate()
+    with warnings.catch_warnings():
+        # SAPIEN notes it uses its bundled Vulkan loader when the system has none: expected here.
+        warnings.simplefilter("ignore")
+        import sapien
+    return sapien
+
+
 def renders() -> bool:
     """Whether SAPIEN finds a Vulkan device to render with."""
-    from .sapien_scene import import_sapien
-
     try:
         import_sapien().render.RenderSystem()
     except RuntimeError:

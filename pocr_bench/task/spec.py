@@ -400,8 +400,6 @@ def _color(reader: _Reader, key: str, default=...) -> tuple[float, float, float,
 
 
 def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
-    from ..assets import GENERATORS, parameters_of
-
     specs, seen = [], set()
     for i, table in enumerate(raw):
         r = _Reader(path, table, f"objects[{i}]")
@@ -409,27 +407,7 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
         if name in seen or name in ("robot", "world"):
             r.fail("name", f"object name {name!r} is reserved or used twice")
         seen.add(name)
-        asset = r.get("asset", str)
-        if asset not in GENERATORS:
-            r.fail("asset", f"unknown asset {asset!r}; known: {', '.join(sorted(GENERATORS))}")
-        params = r.get("params", dict, {})
-        allowed = parameters_of(asset)
-        for key, value in params.items():
-            if key not in allowed:
-                r.fail(f"params.{key}", f"unknown parameter of asset {asset!r}; known: {', '.join(allowed)}")
-            expected = allowed[key]
-            if isinstance(expected, tuple):
-                if not (
-                    isinstance(value, list)
-                    and len(value) == len(expected)
-                    and all(isinstance(v, (int, float)) for v in value)
-                ):
-                    r.fail(f"params.{key}", f"expected a list of {len(expected)} numbers")
-                params[key] = tuple(float(v) for v in value)
-            elif not isinstance(value, (int, float)) or isinstance(value, bool):
-                r.fail(f"params.{key}", f"expected a number, got {value!r}")
-            for number in params[key] if isinstance(params[key], tuple) else (value,):
-                r.check_number(f"params.{key}", number, ASSET_ANGLE_DEG if "deg" in key else ASSET_SIZE_M)
+        asset, params = _asset_params(r)
         spawn_reader = _Reader(path, r.get("spawn", dict), f"objects[{i}].spawn")
         spawn = Spawn(
             spawn_reader.range("x", within=WORKSPACE_M),
@@ -443,14 +421,9 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
             for key in list(joints_reader.table)
         }
         joints_reader.done()
+        friction = r.get("friction", float, 1.0, within=(0.0, 10.0))
         spec = ObjectSpec(
-            name,
-            asset,
-            _color(r, "color", (0.6, 0.6, 0.6, 1.0)),
-            spawn,
-            params,
-            joints,
-            r.get("friction", float, 1.0, within=(0.0, 10.0)),
+            name, asset, _color(r, "color", (0.6, 0.6, 0.6, 1.0)), spawn, params, joints, friction
         )
         r.done()
         try:
@@ -464,6 +437,34 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
                 )
         specs.append(spec)
     return tuple(specs)
+
+
+def _asset_params(r: "_Reader") -> tuple[str, dict]:
+    """An object's asset and its parameters, each checked against what the asset takes."""
+    from ..assets import GENERATORS, parameters_of
+
+    asset = r.get("asset", str)
+    if asset not in GENERATORS:
+        r.fail("asset", f"unknown asset {asset!r}; known: {', '.join(sorted(GENERATORS))}")
+    params = r.get("params", dict, {})
+    allowed = parameters_of(asset)
+    for key, value in params.items():
+        if key not in allowed:
+            r.fail(f"params.{key}", f"unknown parameter of asset {asset!r}; known: {', '.join(allowed)}")
+        expected = allowed[key]
+        if isinstance(expected, tuple):
+            if not (
+                isinstance(value, list)
+                and len(value) == len(expected)
+                and all(isinstance(v, (int, float)) for v in value)
+            ):
+                r.fail(f"params.{key}", f"expected a list of {len(expected)} numbers")
+            params[key] = tuple(float(v) for v in value)
+        elif not isinstance(value, (int, float)) or isinstance(value, bool):
+            r.fail(f"params.{key}", f"expected a number, got {value!r}")
+        for number in params[key] if isinstance(params[key], tuple) else (value,):
+            r.check_number(f"params.{key}", number, ASSET_ANGLE_DEG if "deg" in key else ASSET_SIZE_M)
+    return asset, params
 
 
 def _model_of(spec: ObjectSpec):

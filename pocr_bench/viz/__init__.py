@@ -1,7 +1,10 @@
-"""Rerun recordings of demos, segmenter checks and policy rollouts, and the layout they open in.
+"""Rerun recordings of demos, segmenter checks, policy rollouts and replays, and their layouts.
 
 One ``.rrd`` file per demo (``collect --rerun``), per check (``segcheck --rerun``: ``step``
-runs on across its demos) and per rollout (:class:`~pocr_bench.viz.recorders.RolloutRecorder`),
+runs on across its demos), per rollout (:class:`~pocr_bench.viz.recorders.RolloutRecorder`) and
+per explained failure (``explain --rerun-episodes``, :class:`~pocr_bench.viz.recorders.ReplayRecorder`:
+the rollout's entities below ``original/`` and again below each swap's name, ``gt_masks/…``, from
+the step the replay branches at, with a ``replays`` log of where each parts from the original),
 written headless to a hidden name and renamed into place when complete. Each kind has its own
 application id (``pocr-bench-<kind>``, plus ``-<k>-slots`` when it has slots) and its own layout
 (:func:`~pocr_bench.viz.layout.views`: only the panels its recordings fill), written beside

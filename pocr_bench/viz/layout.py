@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 APPLICATION_ID = "pocr-bench"  # the prefix of every kind's application id
-KINDS = ("collect", "segcheck", "rollout")
+KINDS = ("collect", "segcheck", "rollout", "replay")
 
 RGB = "camera/rgb"
 GT_SEG = "camera/gt_seg"
@@ -31,6 +31,10 @@ EVENTS = "events"
 FIRST_ERROR = "attribution/first_error"
 ERROR_COLOR = (255, 30, 30)
 TRANSPARENT = (0, 0, 0, 0)
+REPLAYS = "replays"  # a replay recording's log of where each replay parts from the original
+ORIGINAL = "original"  # the tree of the rollout the replays branch from
+# A replay recording's panels of each tree, tabbed below its camera.
+REPLAY_TABS = ("ground truth", "predicted", "scene", "metrics", "events")
 TILE_SIZE = 48  # pixels of a slot's tile: large enough to read in a panel, under 1 KB as a JPEG
 
 
@@ -94,6 +98,14 @@ class View:
 SEGMENTATION_TABS = ("predicted", "proposals", "screened out", "suppressed", "background")
 
 
+def replay_trees(num_slots: int) -> tuple[str, ...]:
+    """The entity trees of a replay recording: the original rollout, then one per swap (a method
+    without slots has the expert's keyframe only)."""
+    from ..learn.replay import SWAPS
+
+    return (ORIGINAL, *(SWAPS if num_slots else ("expert_keyframe",)))
+
+
 def layout_slots(path) -> int:
     """The slot count a layout file (``blueprint_path``) was written for."""
     stem = Path(path).stem
@@ -101,8 +113,11 @@ def layout_slots(path) -> int:
 
 
 def views(kind: str, num_slots: int) -> dict[str, View]:
-    """Every panel of a kind's layout, by name: only what that kind logs."""
+    """Every panel of a kind's layout, by name: only what that kind logs. A replay recording has
+    a rollout's camera and :data:`REPLAY_TABS` panels once per tree, named ``<tree>: <panel>``."""
     application_id(kind, num_slots)  # checks the kind
+    if kind == "replay":
+        return _replay_views(num_slots)
     found = [View("ground truth", "2d", (RGB, GT_SEG))]
     if num_slots:
         boxes = tuple(p for i in range(num_slots) for p in (slot_mask(i), slot_bbox(i)))
@@ -129,6 +144,22 @@ def views(kind: str, num_slots: int) -> dict[str, View]:
     return {view.name: view for view in found}
 
 
+def _replay_views(num_slots: int) -> dict[str, View]:
+    rollout = views("rollout", num_slots)
+    camera = "camera: slots" if num_slots else "camera"
+    found = {}
+    for tree in replay_trees(num_slots):
+        for name in (camera, *REPLAY_TABS):
+            if name not in rollout:
+                continue
+            view = rollout[name]
+            origin = f"/{tree}" if view.origin == "/" else f"/{tree}/{view.origin}"
+            contents = tuple(f"{tree}/{path}" for path in view.contents)
+            found[f"{tree}: {name}"] = View(f"{tree}: {name}", view.space, contents, origin, view.bounds)
+    found[REPLAYS] = View(REPLAYS, "text", (REPLAYS,))
+    return found
+
+
 def _rerun_view(view: View):
     import rerun.blueprint as rrb
 
@@ -152,6 +183,8 @@ def default_blueprint(kind: str, num_slots: int):
     import rerun.blueprint as rrb
 
     panels = {name: _rerun_view(view) for name, view in views(kind, num_slots).items()}
+    if kind == "replay":
+        return _replay_blueprint(panels, num_slots)
     side = [panels[name] for name in ("scene", "metrics", "events") if name in panels]
     if not num_slots:
         return rrb.Blueprint(
@@ -183,4 +216,22 @@ def default_blueprint(kind: str, num_slots: int):
             column_shares=[3, 1],
         ),
         collapse_panels=True,
+    )
+
+
+def _replay_blueprint(panels: dict, num_slots: int):
+    """The trees side by side, each its camera above its tabbed panels, over the replays' log."""
+    import rerun.blueprint as rrb
+
+    camera = "camera: slots" if num_slots else "camera"
+    trees = [
+        rrb.Vertical(
+            panels[f"{tree}: {camera}"],
+            rrb.Tabs(*(panels[f"{tree}: {name}"] for name in REPLAY_TABS if f"{tree}: {name}" in panels)),
+            name=tree,
+        )
+        for tree in replay_trees(num_slots)
+    ]
+    return rrb.Blueprint(
+        rrb.Vertical(rrb.Horizontal(*trees), panels[REPLAYS], row_shares=[5, 1]), collapse_panels=True
     )

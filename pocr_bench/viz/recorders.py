@@ -1,4 +1,5 @@
-"""The three recordings: a collected demo, a segmenter check of a demo, a policy rollout."""
+"""The four recordings: a collected demo, a segmenter check of a demo, a policy rollout, and a
+failed rollout with its counterfactual replays."""
 
 from __future__ import annotations
 
@@ -171,7 +172,18 @@ class RolloutRecorder:
     def __init__(
         self, path: str | os.PathLike, objects: dict[int, str], num_slots: int = 10, slot_objects=None
     ):
-        self.recording = Recording(path, objects, num_slots, slot_objects, kind="rollout")
+        self._start(Recording(path, objects, num_slots, slot_objects, kind="rollout"), owner=True)
+
+    @classmethod
+    def tree_of(cls, recording: Recording, root: str, first_step: int = 0) -> "RolloutRecorder":
+        """A rollout logged below ``root`` in ``recording``, whose owner closes it, from step
+        ``first_step`` on (the steps before are another tree's)."""
+        recorder = cls.__new__(cls)
+        recorder._start(recording.tree(root), owner=False, first_step=first_step)
+        return recorder
+
+    def _start(self, recording: Recording, owner: bool, first_step: int = 0) -> None:
+        self.recording, self.owner, self.first_step = recording, owner, first_step
         self.ee_path: list[np.ndarray] = []
         self.sim_times: dict[int, float] = {}  # so the outcome and first error sit right on both timelines
         self.last_step = 0
@@ -188,13 +200,15 @@ class RolloutRecorder:
         errors=None,
     ) -> None:
         recording = self.recording
-        recording.at(step, sim_time)
         self.last_step = step
         self.sim_times[step] = sim_time
-        seg = obs.get("seg")
-        recording.camera(obs["rgb"], seg)
         ee = np.asarray(obs["proprio"][:3], dtype=np.float32)
         self.ee_path.append(ee)
+        if step < self.first_step:
+            return  # shown by the tree this one branches from; its path is drawn from here on
+        recording.at(step, sim_time)
+        seg = obs.get("seg")
+        recording.camera(obs["rgb"], seg)
         recording.end_effector(ee, np.stack(self.ee_path))
         if object_poses:
             recording.object_poses(object_poses)
@@ -227,7 +241,80 @@ class RolloutRecorder:
                 layout.FIRST_ERROR,
                 rr.TextLog(f"{attribution.kind} ({where}): {attribution.detail}", level="ERROR"),
             )
-        return recording.close()
+        return recording.close() if self.owner else recording.path
+
+    def mark(self, step: int, text: str, level: str = "INFO") -> None:
+        """An event at ``step`` of this rollout, on both timelines."""
+        self.recording.at(step, self.sim_times.get(step))
+        self.recording.event(text, level)
 
     def discard(self) -> None:
-        self.recording.discard()
+        if self.owner:
+            self.recording.discard()
+
+
+def rollout_recorders(folder: Path, episodes: int):
+    """:func:`~pocr_bench.learn.evaluate.evaluate`'s ``recorders``: the rollouts of the first
+    ``episodes`` seeds as ``<folder>/<task>-seed<seed>.rrd``."""
+
+    def recorder_for(env, index: int, seed: int, truth) -> RolloutRecorder | None:
+        if index >= episodes:
+            return None
+        path = Path(folder) / f"{env.task.name}-seed{seed}.rrd"
+        if truth is None:
+            return RolloutRecorder(path, env.objects, 0)
+        return RolloutRecorder(path, env.objects, truth.num_slots, truth.slot_objects)
+
+    return recorder_for
+
+
+class ReplayRecorder:
+    """A failed rollout and its counterfactual replays (:mod:`pocr_bench.learn.replay`) as one
+    ``path`` (an ``.rrd``): the original below ``original/``, each replay below its swap's name
+    (``gt_masks/…``) from the step it branches at, all on the same timelines, each tree laid out
+    as a rollout recording. Where a replay's actions part from the original's is marked in its
+    tree's events and in the ``replays`` log beside the trees.
+
+    ::
+
+        with ReplayRecorder(path, env.objects, num_slots, slot_objects) as recording:
+            original = evaluate([env], policy, observer, [seed], recorder=recording.original())
+            branch = recording.branch("gt_masks", start)
+            replayed = evaluate(..., intervention=..., recorder=branch)
+            recording.parting(branch, "gt_masks", start, parted_at, replayed.successes[0])
+    """
+
+    def __init__(self, path: str | os.PathLike, objects: dict[int, str], num_slots: int, slot_objects=None):
+        self.recording = Recording(path, objects, num_slots, slot_objects, kind="replay")
+
+    def original(self) -> RolloutRecorder:
+        return RolloutRecorder.tree_of(self.recording, layout.ORIGINAL)
+
+    def branch(self, swap: str, start: int) -> RolloutRecorder:
+        if swap not in layout.replay_trees(self.recording.num_slots):
+            raise ValueError(f"a recording of {self.recording.num_slots} slots has no {swap!r} replay")
+        return RolloutRecorder.tree_of(self.recording, swap, first_step=start)
+
+    def parting(
+        self, branch: RolloutRecorder, swap: str, start: int, step: int | None, success: bool
+    ) -> None:
+        """Mark the step where ``branch``'s actions first differ from the original's (None: they
+        never do), and how the replay ends."""
+        outcome = "succeeds" if success else "fails"
+        if step is None:
+            text = f"{swap} from step {start}: acts as the original throughout, and {outcome}"
+            step = start
+        else:
+            text = f"{swap} from step {start}: parts from the original at step {step}, and {outcome}"
+        level = "INFO" if success else "WARN"
+        branch.mark(step, text, level)
+        self.recording.stream.log(layout.REPLAYS, rr.TextLog(text, level=level))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, error, traceback):
+        if kind is None:
+            self.recording.close()
+        else:
+            self.recording.discard()

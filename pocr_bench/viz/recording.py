@@ -140,9 +140,22 @@ def _segmentation(labels: np.ndarray):
     return rr.SegmentationImage(labels.astype(np.uint8 if labels.max(initial=0) < 256 else np.uint16))
 
 
+class _Subtree:
+    """A recording stream's logging below one entity path (see :meth:`Recording.tree`)."""
+
+    def __init__(self, stream, root: str):
+        self._stream, self._root = stream, root
+
+    def log(self, path: str, *parts, **options) -> None:
+        self._stream.log(f"{self._root}/{path}", *parts, **options)
+
+    def set_time(self, *args, **options) -> None:
+        self._stream.set_time(*args, **options)
+
+
 class Recording:
-    """An ``.rrd`` file of one ``kind`` (``collect``, ``segcheck`` or ``rollout``) written to a
-    hidden name beside ``path`` and renamed there by :meth:`close`.
+    """An ``.rrd`` file of one ``kind`` (``collect``, ``segcheck``, ``rollout`` or ``replay``)
+    written to a hidden name beside ``path`` and renamed there by :meth:`close`.
 
     ``objects`` maps segmentation ids to names; ``slot_objects`` (optional) the reference
     object id of every slot, for slot labels.
@@ -180,6 +193,20 @@ class Recording:
             layout.application_id(kind, num_slots), recording_id=str(uuid.uuid4()), batcher_config=batching
         )
         self.stream.save(self._staging)
+        self._log_classes()
+
+    def tree(self, root: str) -> "Recording":
+        """This recording's entities again below ``root`` (``original/camera/rgb``, …), in the same
+        file and on the same timelines: one of several rollouts shown side by side. The owner of
+        the file closes it; a tree is never closed itself."""
+        tree = object.__new__(Recording)
+        tree.__dict__.update(self.__dict__)
+        tree.stream, tree._shown = _Subtree(self.stream, root), set()
+        tree._log_classes()
+        return tree
+
+    def _log_classes(self) -> None:
+        """The class names and colours of the segmentations and slots, once per file or tree."""
         # The background is transparent: a segmentation drawn over the camera tints the objects only.
         objects = [rr.AnnotationInfo(id=0, label="background", color=layout.TRANSPARENT)]
         objects += [
@@ -187,13 +214,13 @@ class Recording:
             for i, name in self.objects.items()
         ]
         self.stream.log(layout.GT_SEG, rr.AnnotationContext(objects), static=True)
-        if num_slots == 0:
+        if self.num_slots == 0:
             return  # a demo has no slots, no binding: their classes would only cost space
         slot_classes = rr.AnnotationContext(
             [rr.AnnotationInfo(id=0, label="no slot", color=layout.TRANSPARENT)]
             + [
                 rr.AnnotationInfo(id=i + 1, label=f"slot {i}", color=layout.palette(i))
-                for i in range(num_slots)
+                for i in range(self.num_slots)
             ]
         )
         for path in (layout.SLOTS, layout.PRED_SEG):

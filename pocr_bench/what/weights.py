@@ -13,6 +13,7 @@ This module does not import torch until something is loaded, so ``status`` stays
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import importlib.util
 import os
@@ -258,22 +259,42 @@ def record_digest(path: Path) -> str:
     return digest
 
 
-def checksum_state(path: Path, file: WeightFile) -> str:
-    """One of: missing; <algo> prefix ok / MISMATCH (a published digest: pinned); sha256 as first
-    used / sha256 MISMATCH since first use / not yet recorded (trust on first use)."""
+class Checksum(enum.Enum):
+    """What a weights file's hash says: against its published prefix (pinned), or against the
+    sha256 recorded when it was first used (trust on first use, for files nobody publishes a
+    digest of)."""
+
+    MISSING = "missing"
+    NOT_CHECKED = "not checked"
+    NOT_RECORDED = "first use: sha256 not yet recorded"
+    AS_RECORDED = "first use: sha256 as recorded"
+    CHANGED = "first use: sha256 MISMATCH"
+    PINNED_OK = "pinned: {algo} prefix ok"
+    PINNED_MISMATCH = "pinned: {algo} prefix MISMATCH"
+
+    @property
+    def mismatch(self) -> bool:
+        return self in (Checksum.CHANGED, Checksum.PINNED_MISMATCH)
+
+    @property
+    def ok(self) -> bool:
+        return self in (Checksum.AS_RECORDED, Checksum.PINNED_OK)
+
+    def describe(self, file: WeightFile) -> str:
+        return self.value.format(algo=file.hash_algo)
+
+
+def checksum_state(path: Path, file: WeightFile) -> Checksum:
+    """``path``'s hash checked against ``file``'s published prefix, or its recorded first use."""
     if not path.is_file():
-        return "missing"
+        return Checksum.MISSING
     if not file.hash_prefix:
         recorded = recorded_digest(path)
         if recorded is None:
-            return "first use: sha256 not yet recorded"
-        return (
-            "first use: sha256 as recorded"
-            if file_digest(path, "sha256") == recorded
-            else "first use: sha256 MISMATCH"
-        )
+            return Checksum.NOT_RECORDED
+        return Checksum.AS_RECORDED if file_digest(path, "sha256") == recorded else Checksum.CHANGED
     ok = file_digest(path, file.hash_algo).startswith(file.hash_prefix)
-    return f"pinned: {file.hash_algo} prefix {'ok' if ok else 'MISMATCH'}"
+    return Checksum.PINNED_OK if ok else Checksum.PINNED_MISMATCH
 
 
 def checkpoint_digests(name: str, weights_dir: str | os.PathLike | None = None) -> dict[str, str]:
@@ -286,24 +307,24 @@ def checkpoint_digests(name: str, weights_dir: str | os.PathLike | None = None) 
         if not path.is_file():
             continue
         state = checksum_state(path, file)
-        if state.endswith("MISMATCH"):
+        if state.mismatch:
             raise WeightsError(
-                f"weights file {path} for {name!r} is not the file first used or published ({state}): "
+                f"weights file {path} for {name!r} is not the file first used or published "
+                f"({state.describe(file)}): "
                 f"{how_to_get(name, path)}",
                 name=name,
                 path=path,
                 problem="mismatch",
             )
         out[file.relpath] = (
-            record_digest(path)
-            if state == "first use: sha256 not yet recorded"
-            else file_digest(path, "sha256")
+            record_digest(path) if state is Checksum.NOT_RECORDED else file_digest(path, "sha256")
         )
     return out
 
 
 def status(weights_dir: str | os.PathLike | None = None, *, check_hashes: bool = True) -> list[dict]:
-    """One dict per registered model: name, description, files, path(s), present, checksum, get."""
+    """One dict per registered model: name, description, files, path(s), present, checksum (the
+    files' hash state, summarised), how (to get it)."""
     rows = []
     for entry in REGISTRY.values():
         file_paths = [file_path(entry, f, weights_dir) for f in entry.files]
@@ -312,10 +333,8 @@ def status(weights_dir: str | os.PathLike | None = None, *, check_hashes: bool =
         for p, f in zip(file_paths, entry.files):
             if not f.required and not p.is_file():
                 continue
-            if check_hashes or not p.is_file():
-                states.append(checksum_state(p, f))
-            else:
-                states.append("not checked")
+            state = checksum_state(p, f) if check_hashes or not p.is_file() else Checksum.NOT_CHECKED
+            states.append((state, f))
         checksum = _summarise(states)
         main = checkpoint_path(entry.name, weights_dir)
         rows.append(
@@ -330,25 +349,22 @@ def status(weights_dir: str | os.PathLike | None = None, *, check_hashes: bool =
                 "embedded": entry.package is not None,
                 "checksum": checksum,
                 "url": next((f.url for f in entry.files if f.checkpoint), None),
-                "get": "nothing to do (ships with the package)"
+                "how": "nothing to do (ships with the package)"
                 if entry.package and present
                 else how_to_get(entry.name, main),
             }
         )
-        rows[-1]["how"] = rows[-1]["get"]
     return rows
 
 
-def _summarise(states: list[str]) -> str:
-    if "missing" in states:
-        return "missing"
-    mismatches = [s for s in states if s.endswith("MISMATCH")]
-    if mismatches:
-        return mismatches[0]
-    oks = [s for s in states if s.endswith(" ok") or s.endswith("as recorded")]
-    if oks:
-        return oks[0]
-    return states[0] if states else "missing"
+def _summarise(states: list[tuple[Checksum, WeightFile]]) -> str:
+    """A model's files' states in one: missing, else the first mismatch, else the first good one."""
+    if not states or any(state is Checksum.MISSING for state, _ in states):
+        return Checksum.MISSING.value
+    for wanted in (lambda state: state.mismatch, lambda state: state.ok, lambda state: True):
+        for state, file in states:
+            if wanted(state):
+                return state.describe(file)
 
 
 # ---------------------------------------------------------------- loading
@@ -482,7 +498,7 @@ def download(
     done = []
     for file in entry.files:
         dest = file_path(entry, file, weights_dir)
-        if dest.is_file() and not force and not checksum_state(dest, file).endswith("MISMATCH"):
+        if dest.is_file() and not force and not checksum_state(dest, file).mismatch:
             done.append(dest)
             continue
         _fetch(entry, file, dest, timeout, progress)
@@ -571,8 +587,8 @@ def verify(weights_dir: str | os.PathLike | None = None) -> list[dict]:
                 continue
             state = checksum_state(path, file)
             loads, problem = None, None
-            if state.endswith("MISMATCH"):
-                problem = f"{state}: corrupt or not the official file; {how_to_get(entry.name, path)}"
+            if state.mismatch:
+                problem = f"{state.describe(file)}: corrupt or not the official file; {how_to_get(entry.name, path)}"
             if file.checkpoint:
                 try:
                     _read(path)
@@ -580,7 +596,10 @@ def verify(weights_dir: str | os.PathLike | None = None) -> list[dict]:
                 except Exception as error:
                     loads = False
                     problem = problem or f"corrupt ({_load_reason(error)}); {how_to_get(entry.name, path)}"
-            summary = state if loads is None else f"{state}; {'loads' if loads else 'does NOT load'}"
+            hash_state = state.describe(file)
+            summary = (
+                hash_state if loads is None else f"{hash_state}; {'loads' if loads else 'does NOT load'}"
+            )
             results.append(
                 {
                     "name": entry.name,
@@ -588,7 +607,7 @@ def verify(weights_dir: str | os.PathLike | None = None) -> list[dict]:
                     "path": str(path),
                     "present": True,
                     "checksum": summary,
-                    "hash": state,
+                    "hash": hash_state,
                     "loads": loads,
                     "ok": problem is None,
                     "problem": problem,

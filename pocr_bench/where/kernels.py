@@ -343,23 +343,3 @@ def cell_shares(size_in: int, size_out: int) -> tuple[np.ndarray, np.ndarray]:
 def as_bytes(masks: np.ndarray) -> np.ndarray:
     """Boolean masks as contiguous ``uint8`` 0/1 (a view when they already are contiguous bools)."""
     return np.ascontiguousarray(masks, dtype=bool).view(np.uint8)
-
-
-def compile_kernels() -> None:
-    """Compile (or load from numba's cache) every kernel, through the where pipeline's own
-    calls on a tiny frame."""
-    from .binding import SlotBinder, describe
-    from .nms import suppress
-    from .screening import BackgroundModel
-
-    masks = np.zeros((2, 8, 8), dtype=bool)
-    masks[0, 2:5, 3:6] = True
-    masks[1, 4:8, 0:3] = True
-    feature_map = np.ones((3, 2, 2), np.float32)
-    background = BackgroundModel(np.eye(2, 3, dtype=np.float32), np.array([True, False]))
-    nms = suppress(masks, background.background_masks(feature_map[None], (8, 8))[0])
-    pooled, centroids = describe(feature_map, masks, nms.boxes, nms.kept)
-    # The encoders' feature maps are channels-last: a layout numba compiles apart.
-    describe(np.ascontiguousarray(feature_map.transpose(1, 2, 0)).transpose(2, 0, 1), masks)
-    binder = SlotBinder(pooled, num_slots=2)
-    binder.bind(masks, pooled, binder.bind(masks, pooled, None, centroids, nms.kept), centroids, nms.kept)

@@ -17,8 +17,8 @@ import numpy as np
 from ..demos.dataset import run_expert_episode
 from ..demos.keyframes import discover_keyframes
 from ..io import package_versions, write_json_atomic, write_text_atomic
-from .env import KeyframeEnv
-from .geometry import angle_between
+from ..sim.env import KeyframeEnv
+from ..sim.geometry import angle_between
 
 MASK_FRAMES_PER_EPISODE = 4  # the reset frame and up to three commanded keyframes
 

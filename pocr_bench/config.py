@@ -16,8 +16,8 @@ import types
 import typing
 from dataclasses import asdict, dataclass, field
 
-from ..errors import UsageError
-from ..where.pipeline import WhereConfig
+from .errors import UsageError
+from .where.pipeline import WhereConfig
 
 # A setting added after results were recorded: at its default it is left out of the hash, so the
 # rows recorded before it existed (which ran at that default) stay valid.
@@ -48,10 +48,8 @@ class TrainConfig:
     steps: int = 2000
     batch_size: int = 128
     learning_rate: float = 5e-4
-    # Decoupled weight decay (AdamW), for every method; not in the paper. Without it the MLP
-    # fitted the 90 training demos' irrelevant inputs (the tomatoes' positions): the `state`
-    # ceiling on put_rubbish_in_bin reached 84-94 % of 50 rollouts, with it 100 % on 3 seeds
-    # (see the README's "Learning stack").
+    # Decoupled weight decay (AdamW), for every method; not in the paper: without it the MLP fits
+    # inputs the task does not depend on (measured in reports/learning-stack.md).
     weight_decay: float = 1.0
 
 
@@ -84,7 +82,7 @@ class WhatConfig:
     fold_batchnorm: bool = field(default=False, metadata=ADDED_LATER)
 
     def numerics(self):
-        from ..what.encoder import Numerics
+        from .what.encoder import Numerics
 
         return Numerics(self.precision, self.channels_last, self.encoder_batch, self.fold_batchnorm)
 

@@ -15,14 +15,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bench.config import RunConfig
+from ..config import RunConfig
 from ..errors import UsageError
+from ..learn.train import validation_loss
 
 
 def per_keyframe_errors(policy, frames, device: str = "cpu") -> list[dict]:
     """Held-out errors grouped by the keyframes reached so far (the proprio's last entry)."""
-    from .train import validation_loss
-
     reached = frames.inputs["proprio"][:, -1].astype(int)
     out = []
     for count in np.unique(reached):
@@ -52,14 +51,7 @@ def diagnose(
     ``held_out``), and measure it; returns the report as a dict."""
     import torch
 
-    from .. import make_env
-    from ..bench.methods import get_method
-    from ..bench.sweep import TrainingFrames, _representation, keyframe_budget, with_keyframe_budget
-    from ..demos.keyframes import check_keyframe_rule, check_task_digest
-    from ..demos.reader import read_demos
-    from ..task.spec import generalisation_variant
-    from .evaluate import evaluate, evaluation_seeds
-    from .train import validation_loss
+    from .methods import get_method
 
     method = get_method(method_name)
     if method.policy == "rnn":
@@ -67,74 +59,92 @@ def diagnose(
             "diagnose trains feed-forward policies; BC-RNN's held-out loss needs histories (pick a method without /rnn)"
         )
     torch.set_num_threads(config.compute.threads)
-    read = read_demos(data)
-    attrs, demos = read
-    check_keyframe_rule(attrs, data)
-    check_task_digest(attrs, data, attrs["task"])
-    if len(demos) <= held_out:
-        raise UsageError(f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on")
-    count = min(config.data.demos, len(demos) - held_out)
-    arrays, observer = _representation(
-        method,
-        config,
-        attrs["task"],
-        Path(data),
-        read,
-        Path(cache) if cache else Path(data).parent / "cache",
-        weights_dir,
-    )
-    training = TrainingFrames.of(method, config, demos, arrays, count)
-    validation = TrainingFrames.of(method, config, demos, arrays, held_out, first=len(demos) - held_out)
+    split = _HeldOut(data, method, config, held_out, cache, weights_dir)
     curve, every = [], max(1, config.train.steps // checkpoints)
 
     def checkpoint(policy):
-        step = (len(curve) + 1) * every
-        curve.append(
-            {
-                "step": min(step, config.train.steps),
-                "train_mse": round(
-                    validation_loss(policy, training.inputs, training.actions, config.compute.device)["mse"],
-                    6,
-                ),
-                "held_out_mse": round(
-                    validation_loss(policy, validation.inputs, validation.actions, config.compute.device)[
-                        "mse"
-                    ],
-                    6,
-                ),
-            }
-        )
+        curve.append({"step": min((len(curve) + 1) * every, config.train.steps)} | split.losses(policy))
         return 0.0
 
-    policy, result = training.train(method, config, seed, checkpoint, every)
+    policy, result = split.training.train(method, config, seed, checkpoint, every)
+    device = config.compute.device
     report = {
-        "task": attrs["task"],
+        "task": split.task,
         "method": method.name,
         "seed": seed,
-        "train_demos": count,
+        "train_demos": split.count,
         "held_out_demos": held_out,
         "config": config.to_dict(),
         "loss_curve": curve,
         "held_out": {
             k: round(v, 5)
             for k, v in validation_loss(
-                policy, validation.inputs, validation.actions, config.compute.device
+                policy, split.validation.inputs, split.validation.actions, device
             ).items()
         },
-        "held_out_per_keyframe": per_keyframe_errors(policy, validation, config.compute.device),
+        "held_out_per_keyframe": per_keyframe_errors(policy, split.validation, device),
         "train_seconds": round(result.seconds, 1),
     }
-    variant = generalisation_variant(attrs["task"])
-    tasks = [attrs["task"]] + ([variant] if variant else [])
-    for name in tasks if rollouts else []:
-        task = with_keyframe_budget(name, keyframe_budget(demos[:count]))
-        envs = [
-            make_env(task, image_size=int(attrs["image_size"]))
-            for _ in range(min(config.evaluation.parallel_episodes, rollouts))
-        ]
+    if rollouts:
+        report |= _rollouts(split, policy, config, rollouts)
+    return report
+
+
+class _HeldOut:
+    """A demo file encoded for ``method``, split into its first demos (training) and its last
+    ``held_out`` (validation)."""
+
+    def __init__(self, data, method, config: RunConfig, held_out: int, cache, weights_dir):
+        from ..demos.keyframes import check_keyframe_rule, check_task_digest
+        from ..demos.reader import read_demos
+        from ..learn.train import TrainingFrames
+
+        read = read_demos(data)
+        attrs, demos = read
+        check_keyframe_rule(attrs, data)
+        check_task_digest(attrs, data, attrs["task"])
+        if len(demos) <= held_out:
+            raise UsageError(
+                f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on"
+            )
+        self.task, self.image_size, self.demos = attrs["task"], int(attrs["image_size"]), demos
+        self.count = min(config.data.demos, len(demos) - held_out)
+        self.device = config.compute.device
+        cache = Path(cache) if cache else Path(data).parent / "cache"
+        arrays, self.observer = method.kind.encode_demos(
+            method, config, self.task, Path(data), read, cache, weights_dir
+        )
+        self.training = TrainingFrames.of(method, config, demos, arrays, self.count)
+        self.validation = TrainingFrames.of(
+            method, config, demos, arrays, held_out, first=len(demos) - held_out
+        )
+
+    def losses(self, policy) -> dict:
+        """The policy's MSE on the training and the held-out frames."""
+        return {
+            f"{name}_mse": round(
+                validation_loss(policy, frames.inputs, frames.actions, self.device)["mse"], 6
+            )
+            for name, frames in (("train", self.training), ("held_out", self.validation))
+        }
+
+
+def _rollouts(split: _HeldOut, policy, config: RunConfig, rollouts: int) -> dict:
+    """Rollouts on the task and its generalisation variant, each failure beside the expert's."""
+    from .. import make_env
+    from ..learn.evaluate import evaluate, evaluation_seeds
+    from ..task.spec import generalisation_variant
+    from .run import keyframe_budget, with_keyframe_budget
+
+    variant = generalisation_variant(split.task)
+    report = {}
+    for name in [split.task] + ([variant] if variant else []):
+        task = with_keyframe_budget(name, keyframe_budget(split.demos[: split.count]))
+        lanes = min(config.evaluation.parallel_episodes, rollouts)
+        envs = [make_env(task, image_size=split.image_size) for _ in range(lanes)]
         try:
             seeds = evaluation_seeds(rollouts)
-            outcome = evaluate(envs, policy, observer, seeds)
+            outcome = evaluate(envs, policy, split.observer, seeds)
             failures = [
                 failure_against_expert(envs[0], seed, actions)
                 for seed, actions, success in zip(seeds, outcome.actions, outcome.successes)

@@ -1,0 +1,209 @@
+"""The sweeps: which tasks, methods and seeds each preset runs, with the one configuration its
+runs share, and the jobs a preset expands to."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from ..config import (
+    ComputeConfig,
+    DataConfig,
+    EvaluationConfig,
+    PolicyConfig,
+    RunConfig,
+    TrainConfig,
+    WhatConfig,
+)
+from ..errors import UsageError
+from . import paper
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A sweep: which tasks, methods and seeds, and the one configuration every run shares."""
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    config: RunConfig
+    # The success-vs-demos ablation: these methods on these tasks with each demo count.
+    demo_counts: tuple[int, ...] = ()
+    demo_methods: tuple[str, ...] = ()
+    demo_tasks: tuple[str, ...] = ()
+    gpus_per_job: float = 0.0  # requested from Ray per run
+
+    @property
+    def collected_demos(self) -> int:
+        return max((self.config.data.demos, *self.demo_counts))
+
+
+def _config(
+    demos,
+    steps,
+    every,
+    episodes,
+    final_episodes,
+    scratch_image_size=128,
+    scratch_width=32,
+    device="cpu",
+    what=WhatConfig(),
+    parallel_episodes=1,
+) -> RunConfig:
+    return RunConfig(
+        data=DataConfig(demos=demos),
+        train=TrainConfig(steps=steps),
+        policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
+        what=what,
+        evaluation=EvaluationConfig(
+            every=every, episodes=episodes, final_episodes=final_episodes, parallel_episodes=parallel_episodes
+        ),
+        compute=ComputeConfig(device=device),
+    )
+
+
+# The encoder settings `benchmarks/encode.py` measured fastest on a CPU: 4 images a pass and
+# BatchNorm folded (2.0x the slot encoding; embeddings within 1.4e-5 of the reference).
+FAST_CPU_ENCODER = WhatConfig(encoder_batch=4, fold_batchnorm=True)
+
+
+# The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
+PAPER_ROWS = ("pocr/sam-liv", "liv")
+
+
+PRESETS = {
+    "smoke": Preset(
+        ("pick_up_cup",),
+        ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"),
+        (0,),
+        _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8),
+    ),
+    # Sized for under 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's
+    # protocol. One task, the one that separates the representations (with the unseen-distractor
+    # evaluation); 25 demos, where the `state` ceiling already reaches about 85 %.
+    "default": Preset(
+        ("pick_up_cup",),
+        (
+            "state",
+            "pocr/gt-effnet",
+            "pocr/gt-none",
+            "pocr/felzenszwalb-effnet",
+            "effnet",
+            "scratch",
+            "vima/gt",
+            *PAPER_ROWS,
+        ),
+        (0,),
+        _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
+        demo_counts=(10,),
+        demo_methods=("state", "pocr/gt-effnet"),
+        demo_tasks=("pick_up_cup",),
+    ),
+    # The comparison at this machine's scale: the paper's seven tasks (and pick_up_cup's
+    # unseen-distractor variant), 100 demos, 3 seeds, 50 final rollouts.
+    "study": Preset(
+        paper.TASKS,
+        (
+            "state",
+            "pocr/gt-effnet",
+            "pocr/felzenszwalb-effnet",
+            "pocr/felzenszwalb-effnet/no-screen",
+            "pocr/felzenszwalb-none",
+            "pocr/felzenszwalb-effnet/centroid",
+            "pocr/felzenszwalb-effnet/no-loc",
+            "pocr/gt-none",
+            "effnet",
+            "scratch",
+            "vima/gt",
+            "pocr/sam-liv",
+            "pocr/sam-none",
+            "pocr/gt-liv",
+            "liv",
+            "r3m",
+            "imagenet",
+        ),
+        (0, 1, 2),
+        _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
+    ),
+    "paper": Preset(
+        paper.TASKS,
+        (
+            "state",
+            "pocr/sam-liv",
+            "pocr/sam-r3m",
+            "pocr/sam-imagenet",
+            "pocr/sam-scratch",
+            "pocr/sam-none",
+            "pocr/sam-none/centroid",
+            "pocr/sam-liv/centroid",
+            "pocr/sam-liv/no-loc",
+            "pocr/sam-r3m/no-loc",
+            "pocr/sam-imagenet/no-loc",
+            "pocr/sam-scratch/no-loc",
+            "pocr/sam-liv/no-screen",
+            "pocr/gt-liv",
+            "liv",
+            "r3m",
+            "imagenet",
+            "scratch",
+            "vima/gt",
+            "pocr/sam-liv/rnn",
+            "liv/rnn",
+            "r3m/rnn",
+            "imagenet/rnn",
+        ),
+        (0, 1, 2),
+        # On a GPU the encoders take 10 rollouts' slots in one batch, not 10 small ones.
+        _config(100, 250_000, 25_000, 100, 100, device="cuda", parallel_episodes=10),
+        demo_counts=(10, 25, 50),
+        demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"),
+        demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
+        gpus_per_job=0.25,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Job:
+    task: str
+    method: str
+    seed: int
+    demos: int
+
+
+def jobs_of(preset: Preset) -> list[Job]:
+    demos = preset.config.data.demos
+    # Seed by seed: a sweep stopped early has every method on every task with the same seeds.
+    jobs = [Job(t, m, s, demos) for s in preset.seeds for t in preset.tasks for m in preset.methods]
+    jobs += [
+        Job(t, m, s, n)
+        for t in preset.demo_tasks
+        for m in preset.demo_methods
+        for s in preset.seeds
+        for n in preset.demo_counts
+        if n != demos
+    ]
+    return jobs
+
+
+def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overrides=()) -> Preset:
+    """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
+    ``overrides`` (``KEY=VALUE``) applied to its configuration."""
+    from ..config import with_overrides
+
+    if preset_name not in PRESETS:
+        raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
+    preset = PRESETS[preset_name]
+    preset = replace(
+        preset,
+        tasks=tuple(tasks or preset.tasks),
+        methods=tuple(methods or preset.methods),
+        seeds=tuple(preset.seeds if seeds is None else seeds),
+        config=with_overrides(preset.config, overrides),
+    )
+    if tasks or methods:  # an explicit selection narrows the demo-count ablation too
+        preset = replace(
+            preset,
+            demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks),
+            demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods),
+        )
+    return preset

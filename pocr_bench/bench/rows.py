@@ -1,0 +1,262 @@
+"""A run's identity and its rows: the configuration hash, where a run's row lives, whether a row
+is a finished run of this code, rows seeded from a report, and the sweep's manifest."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+from ..config import RunConfig, hashed_dict
+from ..errors import UsageError
+from .methods import Method, get_method, plugins_of
+from .presets import Job, Preset, jobs_of
+
+
+def config_hash(config: RunConfig, job: Job) -> str:
+    """What a run's result depends on: the whole configuration tree, the job, the method, the
+    task as its files define it (with its generalisation variant) and the keyframe rule. The
+    lists of jobs are left out, so adding a method or a seed redoes no finished run."""
+    from ..demos.keyframes import KEYFRAME_RULE
+
+    method = get_method(job.method)
+    plugins = plugins_of(method)
+    text = json.dumps(
+        {
+            "config": hashed_dict(config),
+            "job": asdict(job),
+            "method": asdict(method),
+            "task": task_definition(job.task),
+            "keyframe_rule": KEYFRAME_RULE,
+            **({"plugins": plugins} if plugins else {}),  # named only when there are, so built-in hashes stay
+        },
+        sort_keys=True,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def task_definition(task: str) -> str:
+    """The task and its generalisation variant as parsed (inherited fields included), so an edit
+    of a task file changes the hash of every run of the task, and a reformatting changes none."""
+    from ..task.spec import resolve_task_path, tasks_dir
+
+    files = sorted({*tasks_dir().glob("*.toml"), resolve_task_path(task)})
+    key = (task, tuple((str(f), hashlib.sha256(f.read_bytes()).hexdigest()) for f in files))
+    if key not in _TASK_DEFINITIONS:  # parsing a task builds its assets: once per process
+        _TASK_DEFINITIONS[key] = _parsed_task_definition(task)
+    return _TASK_DEFINITIONS[key]
+
+
+_TASK_DEFINITIONS: dict[tuple, str] = {}
+
+
+def _parsed_task_definition(task: str) -> str:
+    from ..task.spec import generalisation_variant, task_dict
+
+    variant = generalisation_variant(task_label(task))
+    specs = [task_dict(name) for name in [task] + ([variant] if variant else [])]
+    return json.dumps(specs, sort_keys=True, default=str)
+
+
+def git_commit() -> str:
+    try:
+        return (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).parent,
+                timeout=10,
+            ).stdout.strip()
+            or "unknown"
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def task_label(task: str) -> str:
+    """The task's name, for file names inside the run folder (``task`` may be a path to a file)."""
+    from ..task.spec import load_task
+
+    return task if os.sep not in task and not task.endswith(".toml") else load_task(task).name
+
+
+def row_path(out: Path, job: Job) -> Path:
+    return (
+        out
+        / "rows"
+        / f"{task_label(job.task)}__{job.method.replace('/', '_')}__seed{job.seed}__demos{job.demos}.json"
+    )
+
+
+def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, str]]:
+    """sha256 of every checkpoint file the method uses (the embedded EfficientNet included)."""
+    from ..what import weights
+
+    names = [
+        *method.weights(),
+        *(["effnet"] if method.kind.has_slots or method.what == "effnet" else []),
+    ]  # slots: dense descriptors
+    return {name: weights.checkpoint_digests(name, weights_dir) for name in names}
+
+
+def missing_weights(method: Method, weights_dir=None) -> list[str]:
+    from ..what import weights
+
+    missing = []
+    for name in method.weights():
+        entry = weights.get(name)
+        for file in entry.files:
+            path = weights.file_path(entry, file, weights_dir)
+            if (
+                file.required and not path.is_file()
+            ):  # an optional side file (LIV's config.yaml) is not needed
+                missing.append(f"{path} ({weights.how_to_get(name, path)})")
+                break
+    return missing
+
+
+def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
+    """Put the finished rows of a report's ``rows.json`` that this sweep would compute (the same
+    job and configuration hash) into ``out/rows``, where the sweep reads them back instead of
+    running them; a row already there is kept. Returns how many were put there."""
+    from ..io import write_json_atomic
+
+    try:
+        rows = json.loads(Path(rows_json).read_text())
+        if not isinstance(rows, list):
+            raise ValueError("not a list of rows")
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--rows-from {rows_json}: not a report's rows.json ({e})") from None
+    wanted = {
+        (j.task, j.method, j.seed, j.demos): (j, config_hash(preset.config, j)) for j in jobs_of(preset)
+    }
+    for index, row in enumerate(rows):
+        problem = row_problem(row)
+        if problem:
+            raise UsageError(f"--rows-from {rows_json}: row {index} {problem}: pass a report's rows.json")
+    seeded = 0
+    for row in rows:
+        key = (row.get("task"), row.get("method"), row.get("seed"), row.get("demos"))
+        if key not in wanted or row.get("status") != "done" or row.get("config_hash") != wanted[key][1]:
+            continue
+        path = row_path(out, wanted[key][0])
+        if not path.exists():
+            write_json_atomic(path, row)
+            seeded += 1
+    return seeded
+
+
+# What the tables read of a finished row (a row without them is no finished run).
+FINISHED_FIELDS = (
+    "task",
+    "method",
+    "seed",
+    "demos",
+    "config_hash",
+    "status",
+    "final_success",
+    "max_success",
+    "final_rollouts",
+    "curve",
+)
+
+
+def row_problem(row) -> str | None:
+    """What keeps ``row`` from being a result row, or None."""
+    if not isinstance(row, dict):
+        return "is not a JSON object"
+    needed = FINISHED_FIELDS if row.get("status") == "done" else ("status",)  # a skipped one: why it was
+    missing = [key for key in needed if key not in row]
+    return f"lacks {', '.join(missing)}" if missing else None
+
+
+def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=None) -> dict | None:
+    """The row at ``path`` if it is a finished run of this configuration; None when it must be
+    (re)done: missing, damaged (with a warning), of another configuration, or skipped for a
+    reason that no longer holds (the weights have appeared)."""
+    if not path.is_file():
+        return None
+    try:
+        row = json.loads(path.read_text())
+        problem = row_problem(row)
+        if problem:
+            raise ValueError(f"it {problem}")
+    except (OSError, ValueError) as e:
+        print(f"pocr-bench: warning: {path} is damaged ({e}); the run is redone", file=sys.stderr)
+        return None
+    if row.get("config_hash") != expected_hash:
+        return None
+    if row.get("status") == "skipped" and not missing_weights(method, weights_dir):
+        return None
+    return row
+
+
+def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], invocation: dict) -> None:
+    """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
+    checkpoints, every invocation so far (this one, by its id, in its latest state) and their
+    wall times summed."""
+    from ..io import package_versions, write_json_atomic
+
+    stages: dict[str, float] = {}
+    for row in rows:
+        for stage, seconds in (row.get("timings") or {}).items():
+            stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
+    history = [i for i in _manifest_history(path) if i.get("id") != invocation["id"]] + [invocation]
+    manifest = {
+        "preset": asdict(preset),
+        "config": preset.config.to_dict(),
+        "config_digest": preset.config.digest(),
+        "config_hashes": {row_path(path.parent, job).stem: digest for job, digest in hashes.items()},
+        "versions": package_versions(),
+        "runs": len(rows),
+        "stage_s_summed_over_runs": stages,
+        # The sweep's wall time: its invocations' (one that was stopped counts up to its last run).
+        "sweep_s_summed_over_invocations": round(sum(i.get("sweep_s") or 0.0 for i in history), 1),
+        "checkpoints": {
+            name: files for row in rows for name, files in (row.get("checkpoints") or {}).items()
+        },
+        "hardware": {
+            "machine": platform.machine(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+        },
+        "invocations": history,
+    }
+    write_json_atomic(path, manifest)
+
+
+def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
+    """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
+    pairs = {
+        (task_label(r["task"]), get_method(r["method"]).where)
+        for r in rows
+        if r.get("status") == "done" and get_method(r["method"]).kind.has_slots
+    }
+    return sorted(p for p in pairs if p[1] != "gt")
+
+
+def _manifest_history(path: Path) -> list[dict]:
+    """The invocations a previous manifest recorded; a damaged one is set aside (with a warning)
+    and the history starts again."""
+    if not path.is_file():
+        return []
+    try:
+        history = json.loads(path.read_text()).get("invocations", [])
+        if not isinstance(history, list):
+            raise ValueError("its invocations are not a list")
+        return history
+    except (OSError, ValueError, AttributeError) as e:
+        aside = path.with_name(f"{path.name}.damaged-{int(time.time())}")
+        os.replace(path, aside)
+        print(
+            f"pocr-bench: warning: {path} was damaged ({e}); set aside as {aside.name} and rebuilt",
+            file=sys.stderr,
+        )
+        return []

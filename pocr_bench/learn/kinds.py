@@ -1,0 +1,166 @@
+"""The kinds of representation a method has, each as one object that knows how its stored frames
+are encoded for training, how it observes a running episode, and which policy inputs its arrays
+become: the ``state`` ceiling, object ``slots``, a ``flat`` frozen image embedding, and
+``scratch`` (the frame itself, for a CNN trained with the policy).
+
+A method names its kind by its ``representation`` (with ``what = "scratch"`` for the last);
+:func:`kind_of` is the one place that reads those names. A new representation is a new class
+here, not a search for every place that branches on a name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # numpy is imported where it is used, so that naming a kind (`--help`) stays light
+    import numpy as np
+
+
+class RepresentationKind:
+    name: str
+    has_slots = False  # object slots: masks, binding, their attribution and their swaps
+    uses_encoder = True  # a frozen "what" (or a "what" trained with the policy) embeds its frames
+
+    def encode_demos(self, method, config, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
+        """Per-frame arrays of every frame of the demo file ``data`` (``demos``: the file, already
+        read), cached where encoding costs, and the observer that makes the same arrays online."""
+        raise NotImplementedError
+
+    def observe(
+        self, observer, rgb: np.ndarray, observations: list[dict], envs: list, bindings: list, oracle
+    ):
+        """The arrays of frames ``rgb`` of episodes stepped side by side, and each frame's where
+        decisions (None without slots)."""
+        raise NotImplementedError
+
+    def policy_arrays(self, arrays: dict, rgb: np.ndarray) -> dict:
+        """The policy's inputs besides proprioception, from this kind's arrays."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        return f"<representation {self.name}>"
+
+
+class State(RepresentationKind):
+    """The ceiling: the task's object poses, read from the simulator."""
+
+    name = "state"
+    uses_encoder = False
+
+    def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
+        import numpy as np
+
+        from ..task.spec import load_task
+        from .evaluate import Observer
+        from .inputs import randomised_headings, state_features
+
+        spec = load_task(task)
+        poses = np.concatenate([d.object_poses for d in demos.demos])
+        observer = Observer(method, proprio_kind=config.policy.proprio, state_task=spec)
+        return {"features": state_features(poses, randomised_headings(spec))}, observer
+
+    def observe(self, observer, rgb, observations, envs, bindings, oracle):
+        import numpy as np
+
+        from .inputs import state_features
+
+        names = observer.state_task.object_names
+        poses = np.stack(
+            [np.stack([np.concatenate(env.get_object_pose(name)) for name in names]) for env in envs]
+        )
+        return {"features": state_features(poses, observer.headings)}, [None] * len(observations)
+
+    def policy_arrays(self, arrays, rgb):
+        return {"features": arrays["features"]}
+
+
+class Slots(RepresentationKind):
+    """Object slots from the where + what pipeline, bound online from each episode's last frame."""
+
+    name = "slots"
+    has_slots = True
+
+    def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
+        from .evaluate import Observer
+        from .representations import SlotConfig, SlotDataset
+
+        where = replace(config.where, segmenter=method.where, screening=method.screening)
+        slot_config = SlotConfig(
+            where, method.what, method.location, config.what.numerics(), config.compute.device
+        )
+        dataset = SlotDataset(data, slot_config, cache, weights_dir, demos)
+        observer = Observer(method, representation=dataset.representation, proprio_kind=config.policy.proprio)
+        return dataset.load(), observer
+
+    def observe(self, observer, rgb, observations, envs, bindings, oracle):
+        import numpy as np
+
+        seg = np.stack([obs["seg"] for obs in observations])
+        swapped = oracle.where_inputs(observer.representation, seg, envs) if oracle is not None else {}
+        return observer.representation.observe(rgb, seg, bindings, **swapped)
+
+    def policy_arrays(self, arrays, rgb):
+        from .inputs import slot_vectors
+
+        found = {"slots": slot_vectors(arrays["embeddings"], arrays["locations"], arrays["valid"])}
+        if "masks" in arrays:  # a "what" trained with the policy sees each slot's pixels
+            found["rgb"], found["masks"] = rgb, arrays["masks"]
+        if "crops" in arrays:
+            found["crops"] = arrays["crops"]
+        return found
+
+
+class Flat(RepresentationKind):
+    """A frozen encoder's embedding of the whole frame."""
+
+    name = "flat"
+
+    def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
+        from ..what import build_encoder
+        from .evaluate import Observer
+        from .representations import FlatDataset
+
+        numerics, device = config.what.numerics(), config.compute.device
+        encoder = build_encoder(method.what, weights_dir, device, numerics)
+        flat = FlatDataset(data, method.what, cache, weights_dir, numerics, device)
+        return flat.load(), Observer(method, encoder=encoder, proprio_kind=config.policy.proprio)
+
+    def observe(self, observer, rgb, observations, envs, bindings, oracle):
+        return {"features": observer.encoder.encode(rgb).numpy()}, [None] * len(observations)
+
+    def policy_arrays(self, arrays, rgb):
+        return {"features": arrays["features"]}
+
+
+class Scratch(RepresentationKind):
+    """The frame itself: the policy trains its own CNN on it."""
+
+    name = "scratch"
+
+    def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
+        from .evaluate import Observer
+
+        return {}, Observer(method, proprio_kind=config.policy.proprio)
+
+    def observe(self, observer, rgb, observations, envs, bindings, oracle):
+        return {}, [None] * len(observations)
+
+    def policy_arrays(self, arrays, rgb):
+        return {"rgb": rgb}
+
+
+REPRESENTATIONS = ("slots", "flat", "state")  # what a method's ``representation`` may name
+# (representation, what) -> its kind; a what not named here takes its representation's kind.
+_KINDS = {
+    ("state", None): State(),
+    ("slots", None): Slots(),
+    ("flat", None): Flat(),
+    ("flat", "scratch"): Scratch(),
+}
+
+
+def kind_of(method) -> RepresentationKind:
+    """A method's kind, from its ``representation`` (and its "what", for Scratch)."""
+    return _KINDS.get((method.representation, method.what)) or _KINDS[(method.representation, None)]

@@ -1,0 +1,249 @@
+"""The frozen encoders: official checkpoints loaded through the real code path, the input
+conventions, the golden embedding, batching, numerics; Scratch's CNN."""
+
+import numpy as np
+import pytest
+import torch
+
+from pocr_bench.errors import UsageError
+from pocr_bench.registry import ENCODERS
+from pocr_bench.what import build_encoder
+from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
+from pocr_bench.what.encoder import Numerics
+from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD
+from pocr_bench.what.resnet import IMAGENET_MEAN, IMAGENET_STD
+from pocr_bench.what.scratch import ScratchCNN
+
+
+def _batch(n=2, h=64, w=80, seed=0):
+    return np.random.default_rng(seed).integers(0, 256, size=(n, h, w, 3), dtype=np.uint8)
+
+
+@pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
+def test_official_checkpoint_loads_exactly(official_dir, name):
+    root, expected = official_dir
+    encoder = build_encoder(name, weights_dir=root, device="cpu")
+    loaded = encoder.net.state_dict()
+    assert set(loaded) == set(expected[name])
+    for key, value in expected[name].items():
+        assert torch.equal(loaded[key], value), key
+    assert encoder.name == name and encoder.output_dim == ENCODERS.get(name).output_dim
+    out = encoder.encode(_batch())
+    assert out.shape == (2, ENCODERS.get(name).output_dim) and out.dtype == torch.float32
+    assert torch.isfinite(out).all()
+    assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
+    encoder.train()  # a parent module switching to training must not unfreeze BatchNorm
+    assert not encoder.training
+
+
+def test_input_conventions(official_dir):
+    root, _ = official_dir
+    rng = np.random.default_rng(3)
+    square = (
+        torch.from_numpy(rng.integers(0, 256, (1, 224, 224, 3), dtype=np.uint8)).permute(0, 3, 1, 2).float()
+    )
+    imagenet_mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    imagenet_std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+
+    r3m = build_encoder("r3m", weights_dir=root, device="cpu")
+    # 224×224 input: only normalised, no resize or crop.
+    assert torch.allclose(r3m.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6)
+    # Other sizes: resize the shorter side to 256 and centre-crop 224.
+    wide = torch.zeros(1, 3, 64, 128)
+    wide[..., :, :32] = 255.0  # the left quarter is cropped away by a centre crop
+    assert r3m.preprocess(wide).shape == (1, 3, 224, 224)
+    assert torch.allclose(
+        r3m.preprocess(wide), (0 - imagenet_mean) / imagenet_std * torch.ones(1, 3, 224, 224), atol=1e-5
+    )
+
+    liv = build_encoder("liv", weights_dir=root, device="cpu")
+    clip = (square / 255 - torch.tensor(CLIP_MEAN).view(1, 3, 1, 1)) / torch.tensor(CLIP_STD).view(1, 3, 1, 1)
+    assert torch.allclose(liv.preprocess(square), clip, atol=1e-6)
+    assert liv.preprocess(wide).shape == (1, 3, 224, 224)
+
+    imagenet = build_encoder("imagenet", weights_dir=root, device="cpu")
+    assert torch.allclose(
+        imagenet.preprocess(square), (square / 255 - imagenet_mean) / imagenet_std, atol=1e-6
+    )
+    # A plain resize keeps the whole (wide) image: the white left quarter survives.
+    assert imagenet.preprocess(wide)[0, :, :, :40].mean() > 1.5
+
+    effnet = load_effnet("cpu")
+    assert torch.allclose(effnet.preprocess(square), square / 255 * 2 - 1, atol=1e-6)
+
+
+def test_unknown_encoder_lists_names():
+    with pytest.raises(UsageError) as error:
+        build_encoder("vip")
+    message = str(error.value)
+    assert "\n" not in message and all(name in message for name in ENCODERS.names())
+
+
+def test_none_encoder():
+    encoder = build_encoder("none", device="cpu")
+    out = encoder.encode(_batch(3))
+    assert encoder.output_dim == 0 and out.shape == (3, 0)
+
+
+def _golden_image():
+    h, w = 96, 128
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    image = np.stack([255 * x / (w - 1), 255 * y / (h - 1), 128 + 64 * np.sin(x / 9.0) * np.cos(y / 7.0)], -1)
+    image[30:60, 50:90] = (230, 20, 20)
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+GOLDEN = {
+    2: 0.5966762,
+    192: 0.2102835,
+    431: 0.06447819,
+    608: 0.09489281,
+    782: 1.146931,
+    897: 4.127119,
+    1138: 0.109378,
+    1277: 0.214952,
+}
+
+
+GOLDEN_NORM = 13.8998561
+
+
+def test_effnet_golden_embedding():
+    encoder = build_encoder("effnet", device="cpu")
+    assert isinstance(encoder, EfficientNetLite0) and encoder is load_effnet("cpu")
+    embedding = encoder.encode(_golden_image()[None])[0].double()
+    assert embedding.shape == (1280,)
+    for index, value in GOLDEN.items():
+        assert embedding[index].item() == pytest.approx(value, rel=1e-4), index
+    assert embedding.norm().item() == pytest.approx(GOLDEN_NORM, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", ["effnet", "liv"])
+def test_encoding_is_invariant_to_batching(official_dir, name):
+    root, _ = official_dir
+    encoder = build_encoder(name, weights_dir=root, device="cpu")
+    images = _batch(6, 48, 56, seed=5)
+    whole = encoder.encode(images)
+    order = np.random.default_rng(0).permutation(6)
+    parts = torch.cat([encoder.encode(images[order[:2]]), encoder.encode(images[order[2:]])])
+    assert torch.allclose(parts, whole[order], atol=1e-4)
+
+
+def test_effnet_dense_features():
+    encoder = load_effnet("cpu")
+    images = _batch(2)
+    assert encoder.dense_features(images).shape == (2, 112, 14, 14)
+    assert encoder.dense_features(images, stride=8).shape == (2, 40, 28, 28)
+    head = encoder.dense_features(images, stride=32)
+    assert head.shape == (2, 1280, 7, 7)
+    assert torch.allclose(head.mean(dim=(2, 3)), encoder.encode(images), atol=1e-5)
+    with pytest.raises(ValueError):
+        encoder.dense_features(images, stride=4)
+
+
+def test_encode_accepts_tensors_and_empty_batches():
+    encoder = load_effnet("cpu")
+    images = _batch(2)
+    assert torch.allclose(encoder.encode(torch.from_numpy(images)), encoder.encode(images))
+    mixed = [images[0], images[1, :40, :50], images[1]]  # a list of images of different sizes
+    assert torch.allclose(encoder.encode(mixed)[[0, 2]], encoder.encode(images), atol=1e-4)
+    assert encoder.encode(np.zeros((0, 32, 32, 3), np.uint8)).shape == (0, 1280)
+    with pytest.raises(ValueError):
+        encoder.encode(np.zeros((2, 32, 32), np.uint8))
+
+
+def test_scratch_cnn_trains_and_encodes():
+    torch.manual_seed(0)
+    net = ScratchCNN(output_dim=32, image_size=64)
+    assert net.output_dim == 32
+    images = torch.rand(3, 3, 80, 96)
+    out = net(images)
+    assert out.shape == (3, 32)
+    out.sum().backward()
+    assert all(p.grad is not None for p in net.parameters())
+    net.train()
+    assert net.training  # trainable, unlike the frozen encoders
+    encoded = net.encode(_batch(2))
+    assert encoded.shape == (2, 32) and not encoded.requires_grad
+    assert torch.allclose(
+        encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5
+    )
+
+
+def _slot_like_images():
+    """Whole frames, a masked slot (one object on black, as the slot encoder sees it), noise."""
+    golden = _golden_image()
+    slot = golden * (np.abs(np.mgrid[0:96, 0:128][0] - 45) < 15)[..., None].astype(np.uint8)
+    return np.stack([golden, slot, *_batch(4, 96, 128, seed=3)])
+
+
+@pytest.mark.parametrize(
+    "numerics",
+    [
+        Numerics(channels_last=True),
+        Numerics(batch_size=8),
+        Numerics(fold_batchnorm=True),
+        Numerics(channels_last=True, batch_size=8, fold_batchnorm=True),
+    ],
+)
+def test_fp32_numerics_match_the_reference_and_leave_the_shared_encoder_alone(numerics):
+    exact = build_encoder("effnet", device="cpu")
+    other = build_encoder("effnet", device="cpu", numerics=numerics)
+    assert other is not exact and other.numerics == numerics and exact.numerics == Numerics()
+    assert other.batch_size == numerics.batch_size and exact.batch_size == 64
+    images = _slot_like_images()
+    before = exact.encode(images)
+    cosine = torch.nn.functional.cosine_similarity(other.encode(images), before)
+    assert cosine.min().item() >= 0.99999, cosine
+    # The shared reference encoder is untouched by the other one (its layout and its results).
+    assert torch.equal(exact.encode(images), before)
+    assert exact.net._conv_stem.weight.is_contiguous()
+    layout = torch.channels_last if numerics.channels_last else torch.contiguous_format
+    assert other.net._conv_stem.weight.is_contiguous(memory_format=layout)
+    assert isinstance(other.net._bn0, torch.nn.Identity) == numerics.fold_batchnorm
+    assert isinstance(exact.net._bn0, torch.nn.BatchNorm2d)
+
+
+def test_bf16_runs_only_where_it_stays_close_to_fp32():
+    from pocr_bench.errors import UsageError
+    from pocr_bench.what.encoder import native_bf16
+
+    if not native_bf16("cpu"):
+        # Emulated bf16 drifts (cosine 0.994 on masked slots, measured): refused with the fix.
+        with pytest.raises(UsageError, match="no native bfloat16.*--set what.precision=fp32"):
+            build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
+        return
+    images = _slot_like_images()
+    before = build_encoder("effnet", device="cpu").encode(images)
+    reduced = build_encoder("effnet", device="cpu", numerics=Numerics("bf16")).encode(images)
+    cosine = torch.nn.functional.cosine_similarity(reduced, before)
+    assert cosine.min().item() >= 0.999, cosine
+    assert not torch.equal(reduced, before)  # it did run at the lower precision
+
+
+def test_unknown_numerics_are_refused():
+    from pocr_bench.errors import UsageError
+
+    with pytest.raises(UsageError, match="unknown precision 'fp8': choose one of fp32, bf16"):
+        build_encoder("effnet", device="cpu", numerics=Numerics("fp8"))
+    with pytest.raises(UsageError, match="encoder batch size 0: must be at least 1"):
+        build_encoder("effnet", device="cpu", numerics=Numerics(batch_size=0))
+
+
+def test_a_sweep_wide_numerics_setting_applies_where_it_means_something():
+    """Folding BatchNorm applies to the encoders that fold theirs; an encoder without output has
+    nothing to compute. So `--set what.fold_batchnorm=true` runs on a sweep with `none` and
+    ResNet "what"s, and their caches are those of the reference."""
+    from pocr_bench.learn.representations import SlotConfig
+    from pocr_bench.what import effective_numerics
+    from pocr_bench.where.pipeline import WhereConfig
+
+    fast = Numerics(batch_size=4, fold_batchnorm=True)
+    assert build_encoder("none", numerics=fast).numerics == Numerics()
+    assert effective_numerics("effnet", fast) == fast
+    assert effective_numerics("r3m", fast) == Numerics(batch_size=4)
+    assert effective_numerics("none", fast) == Numerics()
+    where = WhereConfig("gt")
+    assert SlotConfig(where, "none", numerics=fast).key() == SlotConfig(where, "none").key()
+    assert SlotConfig(where, "scratch", numerics=fast).key() == SlotConfig(where, "scratch").key()
+    assert SlotConfig(where, "effnet", numerics=fast).key() != SlotConfig(where, "effnet").key()

@@ -1,0 +1,156 @@
+"""The reports: Table II's shape, the ablations, the paper's numbers, the demo-count curve."""
+
+import json
+
+
+def _row(task, method, seed, success, demos=20, status="done"):
+    row = {
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "demos": demos,
+        "status": status,
+        "config_hash": f"{task}{method}{seed}{demos}",
+    }
+    if status == "done":
+        final = [1] * round(10 * success / 2) + [0] * (
+            10 - round(10 * success / 2)
+        )  # 10 rollouts at half the maximum
+        row |= {
+            "max_success": success,
+            "final_success": success / 2,
+            "final_rollouts": final,
+            "curve": [[10, success]],
+            "timings": {"train_eval_s": 1.0},
+        }
+    else:
+        row["reason"] = "weights missing: /w/liv/model.pt (download it)"
+    return row
+
+
+def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
+    from pocr_bench.bench.report import write_reports
+
+    rows = [
+        _row("pick_up_cup", m, s, v)
+        for m, v in [
+            ("pocr/gt-effnet", 0.5),
+            ("pocr/gt-none", 0.2),
+            ("pocr/gt-effnet/centroid", 0.3),
+            ("scratch", 0.1),
+        ]
+        for s in (0, 1)
+    ]
+    rows += [_row("pick_up_cup", "pocr/gt-effnet", s, 0.1 * n / 10, demos=n) for s in (0, 1) for n in (5, 10)]
+    rows += [_row("pick_up_cup", "liv", 0, None, status="skipped")]
+    rows[0]["max_success"] = 0.7  # seeds 0.7 and 0.5: mean 60.0, s.e. 10.0
+    rows[0]["final_rollouts"] = [1] * 4 + [0] * 6  # seeds 4/10 and 2/10 at the end: mean 30.0, s.e. 10.0
+    paths = write_reports(rows, tmp_path, "test", manifest={"sweep_s": 12.0})
+    text = paths["markdown"].read_text()
+    headline, main = (
+        text.split("## The maximum during training")[0],
+        text.split("## The maximum during training")[1].split("##")[0],
+    )
+    # The headline: final rollouts, mean ± s.e. over seeds with the bootstrap CI.
+    assert "| pocr/gt-effnet " in headline and "30.0 ± 10.0 [" in headline
+    assert "mean ± s.e. over 2 seeds [" in headline
+    # In Table II's shape: the task under its family, the mean over the tasks, the paper's number
+    # in parentheses in the cell of a row it reports (Scratch), and none where it has no row.
+    assert "multi-object: pick_up_cup" in headline and "mean over 1" not in headline  # one task: no mean
+    (scratch,) = [line for line in headline.splitlines() if line.startswith("| scratch ")]
+    assert "(15.9)" in scratch
+    (pocr,) = [line for line in headline.splitlines() if line.startswith("| pocr/gt-effnet ")]
+    assert "(" not in pocr.replace("(paper", "")
+    assert "| pocr/gt-effnet " in main and "60.0 ± 10.0" in main
+    assert "pick_up_cup (paper)" in main and "15.9 ± 1.0" in main  # Scratch's published number, labelled
+    assert "skipped — weights missing: /w/liv/model.pt" in headline
+    assert (
+        '## Ablation: "what" encoder (gt masks, bbox, slot_mlp)' in text
+        and "## Ablation: slot location" in text
+    )
+    what = text.split('## Ablation: "what" encoder')[1].split("##")[0]
+    assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
+    assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
+    assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
+    assert text.count("tested with paired differences: [claims.md](claims.md)") == 1
+    assert "\\begin{tabular}" in paths["latex"].read_text()
+
+
+def test_the_headline_has_the_mean_over_the_tasks_with_the_paper_s_over_the_same_tasks():
+    from pocr_bench.bench.report import markdown, results_frame, table_ii
+
+    rows = [
+        _row(t, m, s, v)
+        for t, v in [("pick_up_cup", 0.5), ("close_box", 0.9)]
+        for m in ("scratch", "effnet")
+        for s in (0, 1)
+    ]
+    rows += [_row("put_rubbish_in_bin", "effnet", 0, 0.1)]
+    text = markdown(table_ii(results_frame(rows)))
+    header = text.splitlines()[0]
+    # The families in the paper's order, then the mean.
+    assert (
+        header.index("multi-object: pick_up_cup")
+        < header.index("articulated: close_box")
+        < header.index("mean over 3 tasks")
+    )
+    (scratch,) = [line for line in text.splitlines() if line.startswith("| scratch ")]
+    # Scratch has 2 of the 3 tasks: its mean says so, and the paper's mean is over the same tasks
+    # only where the paper has them all (it has all three: (15.9 + 2.7 + 86.7) / 3 = 35.1).
+    assert "(2 of 3 tasks) (35.1)" in scratch
+    (effnet,) = [line for line in text.splitlines() if line.startswith("| effnet ")]
+    assert "(" not in effnet.split("|")[4]  # no paper row for the embedded flat encoder
+
+
+def _explanation(row, fixed_by: list[list[str]]) -> dict:
+    """An explanation of ``row`` as `explain` writes one: a failure per entry of ``fixed_by``."""
+    failures = [
+        {
+            "seed": 1_000_000 + i,
+            "label": "segmentation_miss",
+            "label_step": 1,
+            "replays": [],
+            "fixed_by": fixes,
+        }
+        for i, fixes in enumerate(fixed_by)
+    ]
+    return {
+        "task": row["task"],
+        "method": row["method"],
+        "seed": row["seed"],
+        "config_hash": row["config_hash"],
+        "final_success": row["final_success"],
+        "swaps": ["gt_masks", "gt_binding", "expert_keyframe"],
+        "note": None,
+        "failures": failures,
+    }
+
+
+def test_explanations_go_into_the_results_and_a_sentence_per_segmenter_row_under_claim_iv(tmp_path):
+    from pocr_bench.bench.report import write_reports
+
+    rows = [
+        _row("pick_up_cup", m, s, v)
+        for m, v in (("pocr/gt-effnet", 0.8), ("pocr/felzenszwalb-effnet", 0.6))
+        for s in (0, 1)
+    ]
+    explained = [
+        _explanation(rows[2], [["gt_masks"], ["gt_masks", "gt_binding"], [], ["gt_binding"]]),
+        _explanation(rows[3], [["gt_masks"], ["expert_keyframe"]]),
+        _explanation(rows[0], [[]]),
+    ]
+    paths = write_reports(rows, tmp_path, "test", explained=explained)
+    text = paths["markdown"].read_text()
+    section = text.split("## What would have fixed the failures")[1]
+    assert "| pick_up_cup | pocr/felzenszwalb-effnet | 6 | 50 % [" in section  # 3 of its 6 failures
+    assert "| pick_up_cup | pocr/gt-effnet | 1 | 0 % [" in section
+    claims = (
+        paths["claims"].read_text().split("## (iv) What would have fixed the segmenter rows' failures")[1]
+    )
+    (line,) = [line for line in claims.splitlines() if line.startswith("- ")]  # the segmenter row alone
+    assert line.startswith(
+        "- `pick_up_cup`, `pocr/felzenszwalb-effnet` (6 failed rollouts, 2 seed(s)): GT masks"
+    )
+    assert "GT binding 33 % [" in line and "none of the three 17 % [" in line
+    without = write_reports(rows, tmp_path / "without", "test")
+    assert "What would have fixed" not in without["markdown"].read_text() + without["claims"].read_text()

@@ -1,0 +1,74 @@
+"""The BC loop: action encoding, determinism, and what it refuses to train on."""
+
+import numpy as np
+import pytest
+import torch
+
+from pocr_bench.config import RunConfig, TrainConfig
+from pocr_bench.errors import UsageError
+from pocr_bench.learn.train import TrainingFrames, decode_action, encode_actions, train
+
+
+def test_action_encoding_round_trips():
+    rng = np.random.default_rng(0)
+    from scipy.spatial.transform import Rotation
+
+    quats = Rotation.random(20, random_state=1).as_quat()
+    actions = np.hstack(
+        [rng.uniform((0.3, -0.3, 0.0), (0.7, 0.3, 0.4), (20, 3)), quats, rng.integers(0, 2, (20, 1))]
+    )
+    for action, target in zip(actions, encode_actions(actions)):
+        decoded = decode_action(target)
+        np.testing.assert_allclose(decoded[:3], action[:3], atol=1e-5)
+        assert abs(abs(np.dot(decoded[3:7], action[3:7])) - 1) < 1e-5
+        assert decoded[7] == action[7]
+
+
+def test_training_is_deterministic_and_learns():
+    rng = np.random.default_rng(0)
+    slots = rng.normal(size=(64, 4, 6)).astype(np.float32)
+    inputs = {"slots": slots, "proprio": rng.normal(size=(64, 2)).astype(np.float32)}
+    actions = np.hstack(
+        [0.5 + 0.1 * slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (64, 1)), (slots[:, 1, :1] > 0)]
+    )
+    curves = []
+    for _ in range(2):
+        calls = []
+        _, result = train(
+            "slot_attention",
+            TrainingFrames(inputs, actions),
+            RunConfig(train=TrainConfig(steps=60, batch_size=16)),
+            seed=3,
+            evaluate=lambda p: calls.append(1) or len(calls) / 10,
+            every=30,
+        )
+        curves.append((result.curve, result.losses))
+    assert curves[0] == curves[1]
+    assert curves[0][0] == [(30, 0.1), (60, 0.2)]
+    assert np.mean(curves[0][1][-10:]) < np.mean(curves[0][1][:10])
+
+
+def test_training_refuses_what_would_train_a_policy_that_predicts_nan():
+    """Frames too small for any mask (no valid slot), a NaN input, a diverging loss: each named in
+    one line, where before a rollout failed in an SVD of a NaN rotation."""
+
+    from pocr_bench.learn.policies import Reduce
+    from pocr_bench.learn.train import _check_converging
+
+    rng = np.random.default_rng(0)
+    slots = rng.normal(size=(16, 3, 9)).astype(np.float32)
+    slots[..., -1] = 0.0  # not one valid slot
+    with pytest.raises(UsageError, match=r"valid slots, and they hold 0: raise data.image_size"):
+        Reduce({"slots": slots}, frozen_dim=6, dims=4)
+    inputs = {"slots": rng.normal(size=(16, 3, 9)).astype(np.float32)}
+    inputs["slots"][2, 1, 0] = np.nan
+    actions = np.hstack([np.full((16, 3), 0.5), np.tile([1.0, 0, 0, 0], (16, 1)), np.ones((16, 1))])
+    with pytest.raises(UsageError, match=r"slots hold 1 non-finite value\(s\) of 432"):
+        train(
+            "slot_attention",
+            TrainingFrames(inputs, actions),
+            RunConfig(train=TrainConfig(steps=2, batch_size=4)),
+        )
+    with pytest.raises(UsageError, match="not finite from step 3: lower train.learning_rate"):
+        _check_converging(torch.tensor([1.0, 0.5, float("nan"), float("inf")]))
+    _check_converging(torch.tensor([1.0, 0.5]))
