@@ -581,6 +581,10 @@ def _cmd_run(args) -> int:
 
     start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
+    if args.address and args.executor != "ray":
+        raise UsageError(
+            f"--address {args.address} names a Ray cluster, but the runs go to local workers: add --executor ray"
+        )
     if args.executor == "ray" and not (args.address or args.report_only or loopback.inside()):
         return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
     out = Path(args.out or f"runs/{args.preset}")

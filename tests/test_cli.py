@@ -9,6 +9,7 @@ def test_bad_run_arguments_are_one_line():
         (["--preset", "huge"], "--preset"),
         (["--preset", "smoke", "--methods", "magic"], "unknown method 'magic'"),
         (["--preset", "smoke", "--tasks", "fly"], "unknown task 'fly'"),
+        (["--preset", "smoke", "--address", "auto"], "--address auto names a Ray cluster"),
     ]:
         result = subprocess.run(
             [sys.executable, "-m", "pocr_bench.cli", "run", *args, "--out", "/tmp/never-written"],

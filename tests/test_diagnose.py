@@ -1,5 +1,7 @@
 """`pocr-bench diagnose`: held-out losses per keyframe and rollouts beside the expert's."""
 
+import dataclasses
+
 import pytest
 
 from pocr_bench.errors import UsageError
@@ -29,6 +31,12 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
     assert {"position_cm", "rotation_deg", "gripper_agrees"} <= set(failure["steps"][0])
     with pytest.raises(UsageError, match="held-out 4 leaves none"):
         diagnose(out / "demos" / "pick_up_cup.h5", "state", config, held_out=4, rollouts=0, cache=tmp_path)
+    # A configuration of other frames than the file's would train on what the file does not hold.
+    smaller = dataclasses.replace(config, data=dataclasses.replace(config.data, image_size=64))
+    with pytest.raises(
+        UsageError, match="holds 128-pixel frames, but the configuration's data.image_size is 64"
+    ):
+        diagnose(out / "demos" / "pick_up_cup.h5", "state", smaller, held_out=1, rollouts=0, cache=tmp_path)
     # A file whose keyframes another rule found (an older collection) is refused, not trained on.
     import shutil
 

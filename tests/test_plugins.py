@@ -136,14 +136,16 @@ def test_a_plugin_s_method_runs_in_a_sweep_and_shows_in_the_table(installed, tmp
     # The plugin's version is part of its runs' hashes (and only theirs): a new release redoes them.
     code = textwrap.dedent(
         """
-        from pocr_bench.bench import methods, sweep
+        from pocr_bench.bench import methods
+        from pocr_bench.bench.presets import jobs_of, resolve_preset
+        from pocr_bench.bench.rows import config_hash
         from pocr_bench.registry import plugins
-        preset = sweep.resolve_preset("smoke", ["toy_close_box"], ["state", "toy/gt-colour"])
-        jobs = sweep.jobs_of(preset)
-        before = [sweep.config_hash(preset.config, job) for job in jobs]
+        preset = resolve_preset("smoke", ["toy_close_box"], ["state", "toy/gt-colour"])
+        jobs = jobs_of(preset)
+        before = [config_hash(preset.config, job) for job in jobs]
         for name in list(methods._FROM_PLUGIN):
             methods._FROM_PLUGIN[name] = "pocr-toy-plugin 0.4.0"
-        after = [sweep.config_hash(preset.config, job) for job in jobs]
+        after = [config_hash(preset.config, job) for job in jobs]
         print([job.method for job, b, a in zip(jobs, before, after) if b != a])
         """
     )

@@ -143,7 +143,7 @@ def test_explanations_go_into_the_results_and_a_sentence_per_segmenter_row_under
     text = paths["markdown"].read_text()
     section = text.split("## What would have fixed the failures")[1]
     assert "| pick_up_cup | pocr/felzenszwalb-effnet | 6 | 50 % [" in section  # 3 of its 6 failures
-    assert "| pick_up_cup | pocr/gt-effnet | 1 | 0 % [" in section
+    assert "| pick_up_cup | pocr/gt-effnet | 1 | 0 % [0, 79] |" in section and "[-0" not in section
     claims = (
         paths["claims"].read_text().split("## (iv) What would have fixed the segmenter rows' failures")[1]
     )

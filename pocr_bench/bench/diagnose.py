@@ -108,6 +108,11 @@ class _HeldOut:
                 f"{data} holds {len(demos)} demos; --held-out {held_out} leaves none to train on"
             )
         self.task, self.image_size, self.demos = attrs["task"], int(attrs["image_size"]), demos
+        if self.image_size != config.data.image_size:
+            raise UsageError(
+                f"{data} holds {self.image_size}-pixel frames, but the configuration's data.image_size is "
+                f"{config.data.image_size}: add --set data.image_size={self.image_size}"
+            )
         self.count = min(config.data.demos, len(demos) - held_out)
         self.device = config.compute.device
         cache = Path(cache) if cache else Path(data).parent / "cache"

@@ -311,7 +311,8 @@ def _wilson(count: int, n: int, z: float = 1.96) -> list[float] | None:
     share = count / n
     centre = (share + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(share * (1 - share) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return [round(float(centre - half), 4), round(float(centre + half), 4)]
+    # Clamped: at a share of 0 or 1 the bounds' rounding would give -0.0 or 1.0000000001.
+    return [round(max(0.0, float(centre - half)), 4), round(min(1.0, float(centre + half)), 4)]
 
 
 def markdown(table: list[dict]) -> str:
