@@ -366,7 +366,8 @@ def sentence(entry: dict, seeds: int) -> str:
     if not entry["failures"]:
         return f"`{entry['task']}`, `{entry['method']}`: no failure to explain ({seeds} seed(s))."
     return (
-        f"`{entry['task']}`, `{entry['method']}` ({entry['failures']} failed rollouts, {seeds} seed(s)): "
+        f"`{entry['task']}`, `{entry['method']}` ({entry['failures']} failed rollout"
+        f"{'s' if entry['failures'] != 1 else ''}, {seeds} seed(s)): "
         f"GT masks would have fixed {share('gt_masks')} of them, GT binding {share('gt_binding')}, "
         f"the expert's keyframe at the first error {share('expert_keyframe')}; none of the three "
         f"{share('none')}."
