@@ -254,9 +254,20 @@ def explain(
 
 
 def _previous(path: Path, row: dict) -> dict | None:
-    """The explanation at ``path`` if it is one of this row (its hash)."""
-    previous = json.loads(path.read_text()) if path.is_file() else None
-    return previous if previous is not None and previous.get("config_hash") == row["config_hash"] else None
+    """The explanation at ``path`` if it is one of this row (its hash); a damaged one is left
+    out with a warning (``explain`` redoes it)."""
+    if not path.is_file():
+        return None
+    try:
+        previous = json.loads(path.read_text())
+        if not isinstance(previous, dict) or not isinstance(previous.get("failures"), list):
+            raise ValueError("not an explanation")
+    except (OSError, ValueError) as error:
+        print(
+            f"pocr-bench: warning: {path} is damaged ({error}); the run is explained again", file=sys.stderr
+        )
+        return None
+    return previous if previous.get("config_hash") == row["config_hash"] else None
 
 
 def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:
@@ -344,15 +355,10 @@ def read_explanations(out: Path, rows: list[dict]) -> list[dict]:
     configuration: an explanation of another hash is left out)."""
     found = []
     for row in rows:
-        if row.get("status") != "done":
-            continue
-        job = Job(row["task"], row["method"], row["seed"], row["demos"])
-        path = out / "explain" / f"{row_path(out, job).stem}.json"
-        if path.is_file():
-            explanation = json.loads(path.read_text())
-            if explanation.get("config_hash") == row["config_hash"]:
-                found.append(explanation)
-    return found
+        if row.get("status") == "done":
+            job = Job(row["task"], row["method"], row["seed"], row["demos"])
+            found.append(_previous(out / "explain" / f"{row_path(out, job).stem}.json", row))
+    return [explanation for explanation in found if explanation is not None]
 
 
 def sentence(entry: dict, seeds: int) -> str:
