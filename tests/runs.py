@@ -1,14 +1,16 @@
-"""Starting the CLI's smoke runs from tests."""
+"""Starting the command line, and its smoke runs, from tests."""
 
 import subprocess
 import sys
 
 
+def cli_command(*args) -> list[str]:
+    """``pocr-bench ARGS`` as this interpreter runs it."""
+    return [sys.executable, "-m", "pocr_bench.cli", *args]
+
+
 def smoke_command(out, *extra) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "pocr_bench.cli",
+    return cli_command(
         "run",
         "--preset",
         "smoke",
@@ -16,7 +18,7 @@ def smoke_command(out, *extra) -> list[str]:
         str(out),
         "--no-progress",
         *extra,
-    ]
+    )
 
 
 def run_smoke(out, *extra, timeout=600) -> subprocess.CompletedProcess:

@@ -1,6 +1,5 @@
 import json
 import subprocess
-import sys
 
 import h5py
 import numpy as np
@@ -9,6 +8,8 @@ import pytest
 from pocr_bench.demos import dataset
 from pocr_bench.demos.dataset import collect
 from pocr_bench.io import write_json_atomic
+
+from .runs import cli_command
 
 REPORT_KEYS = {
     "task",
@@ -94,10 +95,7 @@ def test_an_interrupted_collection_leaves_no_file(tmp_path, monkeypatch):
 def test_cli_collect_writes_report(tmp_path):
     report_path = tmp_path / "report.json"
     result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
+        cli_command(
             "collect",
             "--task",
             "close_box",
@@ -112,7 +110,7 @@ def test_cli_collect_writes_report(tmp_path):
             "--report-json",
             str(report_path),
             "--no-progress",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=300,
@@ -194,7 +192,7 @@ def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, dam
 def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
     path = _damaged(collected, tmp_path, DAMAGES[6][1])
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(path), "--where", "gt"],
+        cli_command("segcheck", "--data", str(path), "--where", "gt"),
         capture_output=True,
         text=True,
         timeout=120,
@@ -236,7 +234,7 @@ def test_a_full_disk_stops_collection_at_the_first_failed_write(tmp_path):
 
     out = tmp_path / "demos"
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "collect", "--task", "close_box", "--num-demos", "40"]
+        cli_command("collect", "--task", "close_box", "--num-demos", "40")
         + ["--out", str(out), "--image-size", "64", "--no-progress"],
         capture_output=True,
         text=True,

@@ -6,7 +6,6 @@ The environment contract itself runs on SAPIEN in test_env.py and test_keyframes
 import json
 import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -17,6 +16,7 @@ from pocr_bench.sim import vulkan
 from pocr_bench.sim.env import sample_episode
 
 from .conftest import require_sapien
+from .runs import cli_command
 
 
 def test_backports_source_is_derived_from_the_machines_own_entries(tmp_path):
@@ -61,10 +61,7 @@ def test_without_a_vulkan_driver_sapien_fails_with_one_line(tmp_path):
     )
     env = dict(os.environ, VK_ICD_FILENAMES=str(icd))
     done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
+        cli_command(
             "collect",
             "--task",
             "close_box",
@@ -75,7 +72,7 @@ def test_without_a_vulkan_driver_sapien_fails_with_one_line(tmp_path):
             "--out",
             str(tmp_path / "demos"),
             "--no-progress",
-        ],
+        ),
         env=env,
         capture_output=True,
         text=True,

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from .runs import needs_a_private_ray_cluster, smoke_command, start_smoke_run
+from .runs import cli_command, needs_a_private_ray_cluster, smoke_command, start_smoke_run
 
 
 def _children(pid: int) -> list[int]:
@@ -60,19 +60,9 @@ def test_stale_staging_files_are_removed_at_the_next_start(tmp_path):
 
 def test_a_terminated_collection_cleans_up(tmp_path):
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pocr_bench.cli",
-            "collect",
-            "--task",
-            "close_box",
-            "--num-demos",
-            "50",
-            "--out",
-            str(tmp_path),
-            "--no-progress",
-        ],
+        cli_command(
+            "collect", "--task", "close_box", "--num-demos", "50", "--out", str(tmp_path), "--no-progress"
+        ),
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -104,7 +94,7 @@ def test_terminated_workers_remove_the_recordings_they_were_writing(tmp_path):
     recording is left (before, the workers died at once and left ``.<name>.rrd.tmp-PID``)."""
     out = tmp_path / "run"
     process = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "run", "--preset", "smoke", "--out", str(out)]
+        cli_command("run", "--preset", "smoke", "--out", str(out))
         + ["--no-progress", "--workers", "2", "--methods", "state", "pocr/gt-none", "--rerun-episodes", "2"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
