@@ -423,6 +423,7 @@ def test_a_stopped_sweep_keeps_the_wall_time_of_the_runs_it_finished(tmp_path, m
 
     preset = resolve_preset("smoke", methods=["state", "effnet", "scratch"])
     finished = []
+    collecting_s = 0.3
 
     def two_then_stopped(pending, *args):
         for run in pending[:2]:
@@ -431,10 +432,13 @@ def test_a_stopped_sweep_keeps_the_wall_time_of_the_runs_it_finished(tmp_path, m
         raise KeyboardInterrupt
 
     monkeypatch.setattr(sweep, "execute", two_then_stopped)
-    monkeypatch.setattr(sweep, "ensure_demos", lambda *args: None)
+    monkeypatch.setattr(sweep, "ensure_demos", lambda *args: time.sleep(collecting_s))
     with pytest.raises(KeyboardInterrupt):
         sweep.run_sweep(preset, tmp_path, progress=False)
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     (stopped,) = manifest["invocations"]
     assert stopped["finished"] is None and stopped["to_run"] == 3 and stopped["ran"] == 2 == len(finished)
-    assert stopped["sweep_s"] >= 0 and manifest["sweep_s_summed_over_invocations"] == stopped["sweep_s"]
+    # The wall time counts demo collection too: a study from nothing spends minutes there.
+    tasks = len(preset.tasks)
+    assert stopped["sweep_s"] >= stopped["demos_s"] >= round(collecting_s * tasks, 1)
+    assert manifest["sweep_s_summed_over_invocations"] == stopped["sweep_s"]

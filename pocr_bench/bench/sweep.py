@@ -54,12 +54,14 @@ def run_sweep(
         invocation = _invocation(executor, workers, len(pending), len(rows))
         if pending:  # on record from its start: a sweep stopped halfway stays listed
             write_manifest(out / "manifest.json", preset, hashes, rows, invocation)
+        # The invocation's wall time counts from here, demo collection included.
+        start = time.perf_counter()
         # Demos first, once per task, so parallel workers never collect the same file twice.
         for task in tqdm(
             sorted({job.task for job in to_do}), desc="stage 1/2: demos", unit="task", disable=not progress
         ):
             ensure_demos(task, preset, out)
-        start = time.perf_counter()
+        invocation.update(demos_s=round(time.perf_counter() - start, 1))
         bar = tqdm(
             total=len(hashes),
             initial=len(rows),
@@ -123,7 +125,8 @@ def _invocation(executor: str, workers: int, to_run: int, read_back: int) -> dic
         "id": f"{started:.6f}-{os.getpid()}",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "finished": None,  # stays None for an invocation that was stopped
-        "sweep_s": None,  # the wall time of its runs so far: a stopped one's, up to its last finished run
+        "demos_s": None,  # the wall time of its demo collection
+        "sweep_s": None,  # its wall time so far, demos included: a stopped one's, up to its last finished run
         "to_run": to_run,
         "ran": None,  # how many of its runs have finished
         "read_back": read_back,
