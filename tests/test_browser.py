@@ -10,7 +10,6 @@ README's are made so).
 import os
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -22,6 +21,7 @@ pytest.importorskip("selenium", reason="selenium is not installed (it is in the 
 
 from . import browser  # noqa: E402
 from .planted import close_box_observer, planted_replay_recording, replay_rollout  # noqa: E402
+from .runs import cli_command  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -32,9 +32,7 @@ if browser.chromium_driver_path() is None:
 
 
 def _cli(*args):
-    result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=600
-    )
+    result = subprocess.run(cli_command(*args), capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     return result
 

@@ -1,7 +1,8 @@
 """The command line: a bad argument is one line and exit status 2."""
 
 import subprocess
-import sys
+
+from .runs import cli_command
 
 
 def test_bad_run_arguments_are_one_line():
@@ -12,7 +13,7 @@ def test_bad_run_arguments_are_one_line():
         (["--preset", "smoke", "--address", "auto"], "--address auto names a Ray cluster"),
     ]:
         result = subprocess.run(
-            [sys.executable, "-m", "pocr_bench.cli", "run", *args, "--out", "/tmp/never-written"],
+            cli_command("run", *args, "--out", "/tmp/never-written"),
             capture_output=True,
             text=True,
             timeout=120,

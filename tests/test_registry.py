@@ -1,13 +1,14 @@
 """The part registries: what they list, what they refuse, and the CLI that reads them."""
 
 import subprocess
-import sys
 
 import pytest
 
 from pocr_bench.bench.methods import METHODS
 from pocr_bench.errors import UsageError
 from pocr_bench.registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS, Registry
+
+from .runs import cli_command
 
 
 def test_every_part_a_method_names_is_registered():
@@ -74,9 +75,7 @@ def test_a_name_registered_twice_is_refused():
 
 
 def _cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=300
-    )
+    return subprocess.run(cli_command(*args), capture_output=True, text=True, timeout=300)
 
 
 def test_methods_command_lists_every_method_and_part():

@@ -8,6 +8,7 @@ from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
 from pocr_bench.learn.replay import replay, rerun_original
 
 from .planted import DropsTheBox, ReadsTheBoxSlot, close_box_observer, planted_replay_recording
+from .runs import cli_command
 
 
 @pytest.fixture(scope="module")
@@ -61,13 +62,12 @@ def test_a_planted_segmentation_fault_is_fixed_by_gt_masks_and_not_by_the_expert
 def test_explain_refuses_a_folder_without_rows_and_a_row_of_other_code(tmp_path):
     import json
     import subprocess
-    import sys
 
     from pocr_bench.bench.presets import jobs_of, resolve_preset
     from pocr_bench.bench.rows import row_path
 
     def explain(out):
-        command = [sys.executable, "-m", "pocr_bench.cli", "explain", "--out", str(out), "--preset", "smoke"]
+        command = cli_command("explain", "--out", str(out), "--preset", "smoke")
         return subprocess.run(command + ["--methods", "state"], capture_output=True, text=True, timeout=120)
 
     empty = explain(tmp_path / "nothing")
@@ -132,14 +132,13 @@ def test_explain_replays_a_finished_run_records_its_failures_and_resumes(tmp_pat
     asked for, and a second invocation that reads everything back instead of training again."""
     import json
     import subprocess
-    import sys
 
     from .runs import run_smoke
 
     out = tmp_path / "run"
     ran = run_smoke(out, "--methods", "pocr/gt-effnet", "state")
     assert ran.returncode == 0, ran.stderr
-    command = [sys.executable, "-m", "pocr_bench.cli", "explain", "--out", str(out), "--preset", "smoke"]
+    command = cli_command("explain", "--out", str(out), "--preset", "smoke")
     command += ["--methods", "pocr/gt-effnet", "state", "--rerun-episodes", "1", "--no-progress"]
     nothing_yet = subprocess.run(command + ["--report-only"], capture_output=True, text=True, timeout=300)
     assert nothing_yet.returncode == 2 and nothing_yet.stderr.count("\n") == 1, nothing_yet.stderr

@@ -20,6 +20,7 @@ from pocr_bench.where.metrics import reference_assignment, slot_errors, slot_obj
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
 from .planted import replay_rollout, slot_masks_for
+from .runs import cli_command
 
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from rerun.chunk import RrdReader  # noqa: E402
@@ -533,9 +534,7 @@ def test_a_discarded_rollout_leaves_no_file(tmp_path):
 
 
 def _run_cli(*args, env=None):
-    return subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", *args], capture_output=True, text=True, timeout=120, env=env
-    )
+    return subprocess.run(cli_command(*args), capture_output=True, text=True, timeout=120, env=env)
 
 
 def test_help_does_not_import_rerun():
@@ -613,7 +612,7 @@ def test_viewer_binds_to_localhost_only(collected):
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     server = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+        cli_command("view", str(files[0]), "--web", "--web-port", str(port)),
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
@@ -659,7 +658,7 @@ def _serve_once(files, home, extra_env) -> str:
         **extra_env,
     )
     server = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web", "--web-port", str(port)],
+        cli_command("view", str(files[0]), "--web", "--web-port", str(port)),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -694,7 +693,7 @@ def test_two_viewers_take_free_ports_and_print_the_ones_they_serve(collected):
     files = sorted((collected / "rerun").glob("*.rrd"))
     servers = [
         subprocess.Popen(
-            [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
+            cli_command("view", str(files[0]), "--web"),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -729,7 +728,7 @@ def test_a_stopped_view_leaves_no_viewer_behind(collected, stop):
     so does `kill -9`, which gives `view` no chance to stop anything (a parent-death signal)."""
     files = sorted((collected / "rerun").glob("*.rrd"))
     server = subprocess.Popen(
-        [sys.executable, "-m", "pocr_bench.cli", "view", str(files[0]), "--web"],
+        cli_command("view", str(files[0]), "--web"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

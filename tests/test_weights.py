@@ -16,6 +16,7 @@ from pocr_bench.what import build_encoder
 from pocr_bench.what import weights as W
 
 from .checkpoints import random_resnet50
+from .runs import cli_command
 
 
 def _one_line_naming(error, path, problem):
@@ -251,11 +252,10 @@ def test_unpublished_checkpoints_are_trusted_on_first_use(tmp_path):
 
 def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
     import subprocess
-    import sys
 
     (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
     result = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "weights", "verify", "--weights-dir", str(tmp_path)],
+        cli_command("weights", "verify", "--weights-dir", str(tmp_path)),
         capture_output=True,
         text=True,
         timeout=120,
@@ -264,7 +264,7 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
     assert result.returncode == 2 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
     assert result.stderr.count("\n") == 1
     listed = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "weights", "list", "--weights-dir", "/etc/passwd"],
+        cli_command("weights", "list", "--weights-dir", "/etc/passwd"),
         capture_output=True,
         text=True,
         timeout=120,

@@ -21,6 +21,8 @@ from pocr_bench.where.metrics import (
 from pocr_bench.where.nms import greedy_nms
 from pocr_bench.where.screening import elbow, fit_background
 
+from .runs import cli_command
+
 
 def test_ari_matches_sklearn_on_random_label_maps():
     rng = np.random.default_rng(0)
@@ -232,7 +234,7 @@ def test_segcheck_bad_input_is_one_line(tmp_path):
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not hdf5")
     bad = subprocess.run(
-        [sys.executable, "-m", "pocr_bench.cli", "segcheck", "--data", str(junk), "--where", "gt"],
+        cli_command("segcheck", "--data", str(junk), "--where", "gt"),
         capture_output=True,
         text=True,
     )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import errno
 import os
 import uuid
@@ -199,8 +200,7 @@ class Recording:
         """This recording's entities again below ``root`` (``original/camera/rgb``, …), in the same
         file and on the same timelines: one of several rollouts shown side by side. The owner of
         the file closes it; a tree is never closed itself."""
-        tree = object.__new__(Recording)
-        tree.__dict__.update(self.__dict__)
+        tree = copy.copy(self)  # not through __init__, which would open a second file
         tree.stream, tree._shown = _Subtree(self.stream, root), set()
         tree._log_classes()
         return tree
