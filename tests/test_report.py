@@ -157,20 +157,15 @@ def test_explanations_go_into_the_results_and_a_sentence_per_segmenter_row_under
 
 
 def test_a_damaged_explanation_is_left_out_with_a_warning_not_a_traceback(tmp_path, capsys):
-    from pocr_bench.bench.explain import read_explanations
+    from pocr_bench.bench.explain import explanation_path, read_explanations
     from pocr_bench.bench.presets import Job
-    from pocr_bench.bench.rows import row_path
 
     rows = [_row("pick_up_cup", "pocr/felzenszwalb-effnet", s, 0.6) for s in (0, 1)]
     for row, text in zip(rows, [json.dumps(_explanation(rows[0], [["gt_masks"]])), '{"failures": [']):
-        path = (
-            tmp_path
-            / "explain"
-            / f"{row_path(tmp_path, Job(row['task'], row['method'], row['seed'], 20)).stem}.json"
-        )
+        path = explanation_path(tmp_path, Job(row["task"], row["method"], row["seed"], 20))
         path.parent.mkdir(exist_ok=True)
         path.write_text(text)  # the second cut short, as a killed write would leave it
     (found,) = read_explanations(tmp_path, rows)
     assert found["seed"] == 0
     warning = capsys.readouterr().err
-    assert warning.count("\n") == 1 and "is damaged" in warning and "explained again" in warning
+    assert warning.count("\n") == 1 and "is damaged" in warning and "pocr-bench explain" in warning

@@ -225,8 +225,8 @@ def explain(
         return _explained_only(out, rows)
     explained, read_back, recorded = [], 0, 0
     for job, row in tqdm(rows, desc="explain", unit="run", disable=not progress):
-        path = out / "explain" / f"{row_path(out, job).stem}.json"
-        previous = _previous(path, row)
+        path = explanation_path(out, job)
+        previous = _previous(out, job, row)
         missing = [] if previous is None else recording_paths(out, job, previous, rerun_episodes)
         missing = [p for p in missing if not p.is_file()]
         if previous is not None and not missing:
@@ -253,9 +253,14 @@ def explain(
     return explained
 
 
-def _previous(path: Path, row: dict) -> dict | None:
-    """The explanation at ``path`` if it is one of this row (its hash); a damaged one is left
-    out with a warning (``explain`` redoes it)."""
+def explanation_path(out: Path, job: Job) -> Path:
+    return out / "explain" / f"{row_path(out, job).stem}.json"
+
+
+def _previous(out: Path, job: Job, row: dict) -> dict | None:
+    """The explanation ``explain`` wrote for this row, if it is one of its hash; a damaged one is
+    left out with a warning (``explain`` redoes it)."""
+    path = explanation_path(out, job)
     if not path.is_file():
         return None
     try:
@@ -264,14 +269,15 @@ def _previous(path: Path, row: dict) -> dict | None:
             raise ValueError("not an explanation")
     except (OSError, ValueError) as error:
         print(
-            f"pocr-bench: warning: {path} is damaged ({error}); the run is explained again", file=sys.stderr
+            f"pocr-bench: warning: {path} is damaged ({error}); left out until `pocr-bench explain` redoes it",
+            file=sys.stderr,
         )
         return None
     return previous if previous.get("config_hash") == row["config_hash"] else None
 
 
 def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:
-    found = [_previous(out / "explain" / f"{row_path(out, job).stem}.json", row) for job, row in rows]
+    found = [_previous(out, job, row) for job, row in rows]
     explained = [explanation for explanation in found if explanation is not None]
     if not explained:
         raise UsageError(
@@ -357,7 +363,7 @@ def read_explanations(out: Path, rows: list[dict]) -> list[dict]:
     for row in rows:
         if row.get("status") == "done":
             job = Job(row["task"], row["method"], row["seed"], row["demos"])
-            found.append(_previous(out / "explain" / f"{row_path(out, job).stem}.json", row))
+            found.append(_previous(out, job, row))
     return [explanation for explanation in found if explanation is not None]
 
 
