@@ -226,7 +226,7 @@ def explain(
     explained, read_back, recorded = [], 0, 0
     for job, row in tqdm(rows, desc="explain", unit="run", disable=not progress):
         path = explanation_path(out, job)
-        previous = _previous(out, job, row)
+        previous = _previous(path, row)
         missing = [] if previous is None else recording_paths(out, job, previous, rerun_episodes)
         missing = [p for p in missing if not p.is_file()]
         if previous is not None and not missing:
@@ -257,10 +257,9 @@ def explanation_path(out: Path, job: Job) -> Path:
     return out / "explain" / f"{row_path(out, job).stem}.json"
 
 
-def _previous(out: Path, job: Job, row: dict) -> dict | None:
-    """The explanation ``explain`` wrote for this row, if it is one of its hash; a damaged one is
-    left out with a warning (``explain`` redoes it)."""
-    path = explanation_path(out, job)
+def _previous(path: Path, row: dict) -> dict | None:
+    """The explanation at ``path`` (:func:`explanation_path`), if it is one of this row's hash; a
+    damaged one is left out with a warning (``explain`` redoes it)."""
     if not path.is_file():
         return None
     try:
@@ -277,7 +276,7 @@ def _previous(out: Path, job: Job, row: dict) -> dict | None:
 
 
 def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:
-    found = [_previous(out, job, row) for job, row in rows]
+    found = [_previous(explanation_path(out, job), row) for job, row in rows]
     explained = [explanation for explanation in found if explanation is not None]
     if not explained:
         raise UsageError(
@@ -363,7 +362,7 @@ def read_explanations(out: Path, rows: list[dict]) -> list[dict]:
     for row in rows:
         if row.get("status") == "done":
             job = Job(row["task"], row["method"], row["seed"], row["demos"])
-            found.append(_previous(out, job, row))
+            found.append(_previous(explanation_path(out, job), row))
     return [explanation for explanation in found if explanation is not None]
 
 
