@@ -11,7 +11,7 @@ setting three times in alternation (the best kept):
   as it ran before its activations worked in place, and as it runs now (the same numbers);
 - 8 or 4 images a pass (`--set what.encoder_batch=8`), BatchNorm folded into the convolutions
   (`--set what.fold_batchnorm=true`), NHWC tensors (`--set what.channels_last=true`);
-- bf16 autocast (`--set what.precision=bf16`), where the CPU has native bf16; elsewhere it is
+- bf16 autocast (`--set what.precision=bf16`), where it measures close to fp32; elsewhere it is
   refused, and the line says so.
 
 Each line gives images/s, the ratio to the reference as it ran before (goal >= 2x) and the

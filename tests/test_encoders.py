@@ -1,6 +1,8 @@
 """The frozen encoders: official checkpoints loaded through the real code path, the input
 conventions, the golden embedding, batching, numerics; Scratch's CNN."""
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from pocr_bench.errors import UsageError
 from pocr_bench.registry import ENCODERS
 from pocr_bench.what import build_encoder
 from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
-from pocr_bench.what.encoder import Numerics
+from pocr_bench.what.encoder import BF16_MIN_COSINE, Numerics, bf16_probe
 from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD
 from pocr_bench.what.resnet import IMAGENET_MEAN, IMAGENET_STD
 from pocr_bench.what.scratch import ScratchCNN
@@ -204,21 +206,68 @@ def test_fp32_numerics_match_the_reference_and_leave_the_shared_encoder_alone(nu
     assert isinstance(exact.net._bn0, torch.nn.BatchNorm2d)
 
 
-def test_bf16_runs_only_where_it_stays_close_to_fp32():
-    from pocr_bench.errors import UsageError
-    from pocr_bench.what.encoder import native_bf16
+def test_the_bf16_probe_holds_masked_slots():
+    probe = bf16_probe()
+    assert probe.dtype == np.uint8 and probe.shape[1:] == (128, 128, 3) and len(probe) >= 8
+    shown = (probe > 0).any(-1).mean((1, 2))  # each slot: one object on black
+    assert (shown > 0).all() and (shown < 0.5).all(), shown
 
-    if not native_bf16("cpu"):
-        # Emulated bf16 drifts (cosine 0.994 on masked slots, measured): refused with the fix.
-        with pytest.raises(UsageError, match="no native bfloat16.*--set what.precision=fp32"):
+
+@pytest.fixture
+def fresh_effnets():
+    """EfficientNet-Lite0 is shared per process and numerics: each test below builds its own."""
+    from pocr_bench.what.efficientnet import _cached
+
+    _cached.cache_clear()
+    yield
+    _cached.cache_clear()
+
+
+def test_bf16_is_accepted_exactly_where_it_measures_close_to_fp32(fresh_effnets):
+    """On this machine's CPU, whichever kind it is: the encoder's verdict is the measurement's."""
+    probe = bf16_probe()
+    exact = build_encoder("effnet", device="cpu")
+    cosine = exact.bf16_agreement(probe)
+    assert 0.9 < cosine < 1.0  # the autocast did run, at the lower precision
+    if cosine >= BF16_MIN_COSINE:
+        reduced = build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
+        assert reduced.numerics.precision == "bf16"
+        assert not torch.equal(reduced.encode(probe), exact.encode(probe))
+    else:
+        refusal = re.escape(f"only {cosine:.4f} to fp32, below 0.999; use --set what.precision=fp32")
+        with pytest.raises(UsageError, match=refusal):
             build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
+    assert exact.numerics == Numerics()  # the shared reference encoder is left as it was
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["native-bf16", "emulated-bf16"])
+@pytest.mark.parametrize("cosine", [0.9995, 0.972])
+def test_the_bf16_verdict_follows_the_measurement_on_either_kind_of_cpu(
+    monkeypatch, fresh_effnets, native, cosine
+):
+    from pocr_bench.what import encoder as base
+
+    monkeypatch.setattr(base, "native_bf16", lambda device: native)
+    monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: cosine)
+    if cosine >= BF16_MIN_COSINE:
+        assert build_encoder("effnet", device="cpu", numerics=Numerics("bf16")).numerics.precision == "bf16"
         return
-    images = _slot_like_images()
-    before = build_encoder("effnet", device="cpu").encode(images)
-    reduced = build_encoder("effnet", device="cpu", numerics=Numerics("bf16")).encode(images)
-    cosine = torch.nn.functional.cosine_similarity(reduced, before)
-    assert cosine.min().item() >= 0.999, cosine
-    assert not torch.equal(reduced, before)  # it did run at the lower precision
+    kind = "native" if native else "emulated"
+    with pytest.raises(UsageError, match=rf"this cpu \({kind} bfloat16\).*only 0\.9720 to fp32"):
+        build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
+
+
+def test_a_sweep_refuses_bf16_before_it_starts_where_it_measures_far_from_fp32(monkeypatch, fresh_effnets):
+    from pocr_bench.bench.presets import resolve_preset
+    from pocr_bench.bench.sweep import _check_numerics
+    from pocr_bench.what import encoder as base
+
+    config = resolve_preset("default", overrides=["what.precision=bf16"]).config
+    monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: 0.99)
+    with pytest.raises(UsageError, match="only 0.9900 to fp32"):
+        _check_numerics(config)
+    monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: 0.9999)
+    _check_numerics(config)  # accepted: nothing raised
 
 
 def test_unknown_numerics_are_refused():

@@ -155,13 +155,22 @@ def _check_sweep(preset: Preset, executor: str) -> None:
                 "add --set compute.device=cpu (or run where a GPU is)"
             )
     if executor == "local":
-        from ..what.encoder import check_precision
-
-        check_precision(preset.config.what.precision, preset.config.compute.device)
+        _check_numerics(preset.config)
     for task in preset.tasks:
         load_task(task)
     for name in preset.methods:
         get_method(name)
+
+
+def _check_numerics(config) -> None:
+    """A precision that cannot run as documented, refused before any work: bf16 is measured on the
+    embedded encoder here, as every encoder built with it is measured again."""
+    from ..what import build_encoder
+    from ..what.encoder import check_precision
+
+    check_precision(config.what.precision)
+    if config.what.precision == "bf16":
+        build_encoder("effnet", device=config.compute.device, numerics=config.what.numerics())
 
 
 @contextmanager

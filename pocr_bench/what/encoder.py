@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -20,10 +21,15 @@ from ..registry import ENCODERS
 from . import weights as W
 
 # Numeric precision of a frozen encoder's forward pass. "fp32": exact, the reference. "bf16":
-# bfloat16 autocast, for devices with native bf16 arithmetic only: there the embeddings keep a
-# cosine similarity of at least 0.999 to fp32 (tested); a CPU without it emulates bf16, and its
-# embeddings of masked slots fell to 0.994 (measured), so it is refused there.
+# bfloat16 autocast, accepted only where it is measured to stay close to fp32: each time such an
+# encoder is built, it embeds the masked slots of BF16_PROBE both ways, and every embedding must
+# keep a cosine similarity of at least BF16_MIN_COSINE to its fp32 one. On the CPUs measured so
+# far it does not (AVX512-BF16 and AVX2 alike, reports/speed.md), so there it is refused.
 PRECISIONS = ("fp32", "bf16")
+BF16_MIN_COSINE = 0.999
+# Real slots as the slot encoder sees them (a 128² frame times one object's mask), written by
+# benchmarks/bf16.py from the tasks' first episodes.
+BF16_PROBE = Path(__file__).with_name("bf16_probe.npz")
 
 
 @dataclass(frozen=True)
@@ -48,7 +54,7 @@ class Numerics:
 
 def native_bf16(device) -> bool:
     """Whether ``device`` computes in bfloat16 natively (a CUDA GPU that supports it; a CPU with
-    AVX512-BF16 or AMX)."""
+    AVX512-BF16 or AMX). Named in a refusal; what decides is the measurement."""
     device = torch.device(device)
     if device.type == "cuda":
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
@@ -56,16 +62,29 @@ def native_bf16(device) -> bool:
     return any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
 
 
-def check_precision(precision: str, device) -> None:
-    """One line naming the fix when ``precision`` cannot run as documented on ``device``."""
+def check_precision(precision: str) -> None:
     if precision not in PRECISIONS:
         raise UsageError(f"unknown precision {precision!r}: choose one of {', '.join(PRECISIONS)}")
-    if precision == "bf16" and not native_bf16(device):
-        raise UsageError(
-            f"what.precision = bf16, but {torch.device(device).type} here has no native bfloat16 "
-            "(AVX512-BF16 or AMX on a CPU): emulated bf16 embeddings drift from fp32 (cosine 0.994 "
-            "measured); use --set what.precision=fp32"
-        )
+
+
+def bf16_probe() -> np.ndarray:
+    """The masked slots bf16 is measured on: (N, 128, 128, 3) uint8."""
+    with np.load(BF16_PROBE) as probe:
+        return probe["slots"]
+
+
+def check_bf16_agreement(cosine: float, device) -> None:
+    """One line naming the fix when bf16 embeddings keep only ``cosine`` (the smallest over the
+    probe) to their fp32 ones."""
+    if cosine >= BF16_MIN_COSINE:
+        return
+    device = torch.device(device)
+    kind = "native" if native_bf16(device) else "emulated"
+    raise UsageError(
+        f"what.precision = bf16: on this {device.type} ({kind} bfloat16) its embeddings of masked "
+        f"slots keep a cosine similarity of only {cosine:.4f} to fp32, below {BF16_MIN_COSINE}; "
+        "use --set what.precision=fp32"
+    )
 
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -205,8 +224,9 @@ class Encoder(nn.Module):
         return numerics
 
     def with_numerics(self, numerics: Numerics) -> "Encoder":
-        """This encoder, set to do its forward passes as ``numerics`` says (see :meth:`effective`)."""
-        check_precision(numerics.precision, self.device)
+        """This encoder, set to do its forward passes as ``numerics`` says (see :meth:`effective`);
+        bf16 only where it measures close to fp32 (:data:`BF16_MIN_COSINE`)."""
+        check_precision(numerics.precision)
         if numerics.batch_size < 1:
             raise UsageError(f"encoder batch size {numerics.batch_size}: must be at least 1")
         numerics = self.effective(numerics)
@@ -215,12 +235,21 @@ class Encoder(nn.Module):
             self.fold_batchnorm()
         if numerics.channels_last:
             self.to(memory_format=torch.channels_last)
+        if numerics.precision == "bf16":
+            check_bf16_agreement(self.bf16_agreement(bf16_probe()), self.device)
         return self
 
-    def _autocast(self):
-        return torch.autocast(
-            self.device.type, dtype=torch.bfloat16, enabled=self.numerics.precision == "bf16"
-        )
+    def bf16_agreement(self, images) -> float:
+        """The smallest cosine similarity between this encoder's bf16 and fp32 embeddings of
+        ``images``, its other settings as they are."""
+        reduced = self.encode(images, bf16=True)
+        exact = self.encode(images, bf16=False)
+        return F.cosine_similarity(reduced, exact).min().item()
+
+    def _autocast(self, bf16: bool | None = None):
+        """bfloat16 autocast where ``bf16`` says so (default: where the encoder's numerics do)."""
+        bf16 = self.numerics.precision == "bf16" if bf16 is None else bf16
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16)
 
     def preprocess(self, x: torch.Tensor) -> torch.Tensor:
         raise NotImplementedError
@@ -237,9 +266,10 @@ class Encoder(nn.Module):
                 yield x.contiguous(memory_format=torch.channels_last) if self.numerics.channels_last else x
 
     @torch.no_grad()
-    def encode(self, images) -> torch.Tensor:
-        """(N, H, W, 3) uint8 images in 0..255 → float32 (N, output_dim) on the CPU."""
-        with self._autocast():
+    def encode(self, images, bf16: bool | None = None) -> torch.Tensor:
+        """(N, H, W, 3) uint8 images in 0..255 → float32 (N, output_dim) on the CPU (in bfloat16
+        autocast where ``bf16`` says so; default: where the encoder's numerics do)."""
+        with self._autocast(bf16):
             out = [self.embed(x).float().cpu() for x in self._input_batches(images)]
         if not out:
             return torch.zeros(0, self.output_dim)
