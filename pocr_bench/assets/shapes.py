@@ -344,12 +344,22 @@ def potted_plant(color: RGBA, radius: float = 0.06, height: float = 0.085, wall:
     ]
     collisions = [Collision("cylinder", (radius * 0.8, wall), (0, 0, wall / 2))]
     collisions += _ring_collisions(radius * 0.9 - wall / 2, wall, wall, height, segments=14)
-    inner = radius * 0.8 - wall
+    # The interior up to 3 mm short of the ring's inner face: a drop (6 mm) that rolled against
+    # the wall is in (it was outside the old, 6 mm tighter square), and the square's corners stay
+    # nearer the centre than any drop outside the pot can be.
+    inner = radius * 0.9 - wall - 0.003
     return AssetModel(
         "potted_plant",
         [Link("base", 0.0, visuals, collisions)],
         footprint_radius=radius,
-        regions={"pot": Region("base", (-inner, -inner, 0.0), (inner, inner, height))},
+        regions={
+            "pot": Region("base", (-inner, -inner, 0.0), (inner, inner, height)),
+            # RLBench's water_plants releases its drops when the spout reaches a point over the
+            # pot: here, anywhere over the pot's middle.
+            "pour_point": Region(
+                "base", (-inner / 2, -inner / 2, height), (inner / 2, inner / 2, height + 0.3)
+            ),
+        },
         fixed_base=True,
     )
 
@@ -381,8 +391,13 @@ def _hinged(
 
 
 @generator("hinged_box")
-def hinged_box(color: RGBA, size: tuple = (0.16, 0.12, 0.08), wall: float = 0.006):
-    """An open box with a hinged lid."""
+def hinged_box(
+    color: RGBA,
+    size: tuple = (0.16, 0.12, 0.08),
+    wall: float = 0.006,
+    max_open_deg: float = math.degrees(1.95),
+):
+    """An open box with a hinged lid that opens to ``max_open_deg`` (its stop)."""
     meshes, collisions = _open_box(size, wall)
     darker = tuple(c * 0.8 for c in color[:3]) + (1.0,)
     return _hinged(
@@ -393,6 +408,7 @@ def hinged_box(color: RGBA, size: tuple = (0.16, 0.12, 0.08), wall: float = 0.00
         size[2],
         darker,
         footprint=math.hypot(size[0], size[1]) / 2 + 0.04,
+        max_open=math.radians(max_open_deg),
     )
 
 

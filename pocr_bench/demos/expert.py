@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from ..sim.geometry import angle_between, canonical, compose, quat_from_rpy
-
-# The Panda hand is symmetric under a half turn about its approach axis.
-HALF_TURN = quat_from_rpy((0.0, 0.0, math.pi))
-HOME_QUAT = quat_from_rpy((math.pi, 0.0, 0.0))
+from ..sim.reach import waypoint_pose
 
 
 def resolve_waypoint(env, waypoint) -> np.ndarray:
-    """One waypoint as an 8-vector action: its frame's position and ``rotation_frame``'s axes."""
-    frame_pos, _ = env.frame_pose(waypoint.frame)
-    _, frame_quat = env.frame_pose(waypoint.rotation_frame)
-    pos, quat = compose(frame_pos, frame_quat, waypoint.xyz, quat_from_rpy(np.radians(waypoint.rpy_deg)))
-    if waypoint.yaw_symmetric:
-        flipped = compose(pos, quat, (0, 0, 0), HALF_TURN)[1]
-        if angle_between(flipped, HOME_QUAT) < angle_between(quat, HOME_QUAT):
-            quat = flipped
-    return np.concatenate([pos, canonical(quat), [1.0 if waypoint.gripper_open else 0.0]]).astype(np.float32)
+    """One waypoint as an 8-vector action, resolved against the env's poses at this moment."""
+    pos, quat = waypoint_pose(env.frame_pose, waypoint)
+    return np.concatenate([pos, quat, [1.0 if waypoint.gripper_open else 0.0]]).astype(np.float32)
 
 
 def expert_actions(env) -> list[np.ndarray]:

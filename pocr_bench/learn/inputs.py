@@ -55,8 +55,10 @@ def state_features(object_poses: np.ndarray, headings: tuple[bool, ...]) -> np.n
 
 
 def randomised_headings(task) -> tuple[bool, ...]:
-    """For each of the task's objects, whether its spawn draws a heading (yaw range of nonzero width)."""
-    return tuple(o.spawn.yaw_deg[1] > o.spawn.yaw_deg[0] for o in task.objects)
+    """For each of the task's objects, whether an episode draws its heading: its own spawn's yaw
+    range, or the whole task's, has a nonzero width."""
+    whole = task.placement.yaw_deg[1] > task.placement.yaw_deg[0]
+    return tuple(whole or o.spawn.yaw_deg[1] > o.spawn.yaw_deg[0] for o in task.objects)
 
 
 def policy_inputs(

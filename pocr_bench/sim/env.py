@@ -19,11 +19,12 @@ from ..assets import AssetModel, build_asset
 from ..assets.model import centre_of
 from ..errors import UsageError
 from ..registry import BACKENDS
-from ..task.spec import TaskFileError, TaskSpec, load_task
+from ..task.spec import Placement, TaskFileError, TaskSpec, load_task
 from ..task.success import evaluate
 from .base import ARM_JOINTS, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local
+from .reach import reachable, waypoint_pose
 from .state import StateCodec
 
 RECORD_HZ = 20  # dense trajectory rate, as RLBench's demos
@@ -58,21 +59,52 @@ def _min_jerk(s: float) -> float:
 
 @dataclass
 class EpisodeSample:
-    """What a seed decides: palette colours, (x, y, yaw) per object and initial joint positions."""
+    """What a seed decides: palette colours, (x, y, yaw) per object and initial joint positions;
+    and how many placements were drawn before this one (unreachable or overlapping ones)."""
 
     colors: dict[str, np.ndarray]
     placement: dict[str, tuple[float, float, float]]
     joints: dict[str, list[float]]
+    redraws: int = 0
+
+
+# RLBench's TaskEnvironment tries 40 placements before it gives up on a reset.
+PLACEMENT_TRIES = 40
 
 
 def sample_episode(task: TaskSpec, models: dict[str, AssetModel], rng: np.random.Generator) -> EpisodeSample:
-    """One episode's randomization, drawn in a fixed order so every backend gets the same one."""
+    """One episode's randomization, drawn in a fixed order so every backend gets the same one.
+
+    As RLBench does, a placement is drawn again until every expert waypoint is within the arm's
+    reach (:mod:`pocr_bench.sim.reach`): a kinematic test, the same on every simulator."""
     colors = {}
     for palette in task.color_palettes:
         colors[palette.object] = np.array(palette.colors[rng.integers(len(palette.colors))])
+    for redraws in range(PLACEMENT_TRIES):
+        placement = _draw_placement(task, models, rng)
+        if _expert_can_reach(task, placement):
+            break
+    else:
+        raise TaskFileError(
+            task.path or task.name,
+            "placement",
+            f"{PLACEMENT_TRIES} placements in a row put an expert waypoint out of the arm's reach: "
+            "move the placement nearer the robot or narrow its yaw",
+        )
+    joints = {}
+    for spec in task.objects:
+        names = models[spec.name].joint_names
+        if names:
+            joints[spec.name] = [rng.uniform(*spec.joints.get(j, (0.0, 0.0))) for j in names]
+    return EpisodeSample(colors, placement, joints, redraws)
+
+
+def _draw_placement(task: TaskSpec, models, rng) -> dict[str, tuple[float, float, float]]:
+    """Every object's world (x, y, yaw): drawn in the task's frame without overlap, then the
+    whole task placed (RLBench's order)."""
     for _ in range(100):
-        placement = _sample_placement(task, models, rng)
-        if placement is not None:
+        local = _sample_placement(task, models, rng)
+        if local is not None:
             break
     else:
         raise TaskFileError(
@@ -81,12 +113,33 @@ def sample_episode(task: TaskSpec, models: dict[str, AssetModel], rng: np.random
             "100 samples placed no objects without overlap: widen the spawn regions, shrink the objects "
             "or lower min_clearance",
         )
-    joints = {}
-    for spec in task.objects:
-        names = models[spec.name].joint_names
-        if names:
-            joints[spec.name] = [rng.uniform(*spec.joints.get(j, (0.0, 0.0))) for j in names]
-    return EpisodeSample(colors, placement, joints)
+    if task.placement == Placement():  # the world's frame: no draw, so such a task's episodes stay
+        return local
+    where = task.placement
+    x0, y0 = rng.uniform(*where.x), rng.uniform(*where.y)
+    yaw0 = math.radians(rng.uniform(*where.yaw_deg))
+    c, s = math.cos(yaw0), math.sin(yaw0)
+    return {
+        name: (x0 + c * x - s * y, y0 + s * x + c * y, _wrap(yaw0 + yaw))
+        for name, (x, y, yaw) in local.items()
+    }
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _expert_can_reach(task: TaskSpec, placement: dict[str, tuple[float, float, float]]) -> bool:
+    """Whether the arm reaches every expert waypoint, resolved against the objects as placed
+    (their frames on the table; a waypoint in a link's frame is taken in its object's)."""
+
+    def frame_pose(frame: str):
+        if frame == "world":
+            return np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0])
+        x, y, yaw = placement[frame.partition("/")[0]]
+        return np.array([x, y, 0.0]), quat_from_rpy((0.0, 0.0, yaw))
+
+    return reachable([waypoint_pose(frame_pose, w) for w in task.expert])
 
 
 def _sample_placement(task: TaskSpec, models: dict[str, AssetModel], rng):
@@ -115,12 +168,20 @@ def _sample_placement(task: TaskSpec, models: dict[str, AssetModel], rng):
 
 def _clear(task: TaskSpec, models, placed, name, x, y, radius) -> bool:
     for other, (ox, oy, _) in placed.items():
-        if other == name:
-            continue
-        gap = math.hypot(x - ox, y - oy) - radius - models[other].footprint_radius
-        if gap < task.min_clearance:
+        if other == name or (_fixed(task, name) and _fixed(task, other)):
+            continue  # two objects of a fixed layout sit where the task file puts them
+        distance = math.hypot(x - ox, y - oy)
+        if (
+            distance < task.min_distance
+            or distance - radius - models[other].footprint_radius < task.min_clearance
+        ):
             return False
     return True
+
+
+def _fixed(task: TaskSpec, name: str) -> bool:
+    spawn = task.object(name).spawn
+    return spawn.x[0] == spawn.x[1] and spawn.y[0] == spawn.y[1]
 
 
 def apply_episode(backend, task: TaskSpec, sample: EpisodeSample, height: float) -> None:
@@ -267,14 +328,17 @@ class KeyframeEnv(TaskQueries, gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.backend.restore_pristine()
+        # Placements drawn and thrown away before this episode's: out of reach, or not in view.
+        self.placement_redraws = 0
         for _ in range(VISIBILITY_TRIES):
             self._reset_bookkeeping()
-            self._sample_episode(self.np_random)
+            self.placement_redraws += self._sample_episode(self.np_random).redraws
             for _ in range(int(0.1 * self.backend.sim_hz)):
                 self._tick()
             frame = self.backend.render(VISIBILITY_IMAGE_SIZE)
             if self._all_visible(frame[1]):
                 break
+            self.placement_redraws += 1
             self.backend.restore_pristine()
         else:
             raise TaskFileError(
@@ -299,10 +363,11 @@ class KeyframeEnv(TaskQueries, gym.Env):
         counts = np.bincount(seg.ravel(), minlength=len(self.objects) + 1)
         return bool(np.all(counts[1 : len(self.task.objects) + 1] >= MIN_VISIBLE_FRACTION * seg.size))
 
-    def _sample_episode(self, rng: np.random.Generator):
+    def _sample_episode(self, rng: np.random.Generator) -> EpisodeSample:
         sample = sample_episode(self.task, self.models, rng)
         self._colors.update(sample.colors)
         apply_episode(self.backend, self.task, sample, self.backend.spawn_height)
+        return sample
 
     # ------------------------------------------------------------------------------ stepping
     def step(self, action):

@@ -40,12 +40,15 @@ CONDITIONS: dict[str, dict[str, type]] = {
     "lifted": {"object": str, "height": float},
     "inside": {"object": str, "region": str},
     "joint_at": {"object": str, "joint": str, "target_deg": float, "tolerance_deg": float},
+    # RLBench's JointCondition: the joint has moved more than this from where the task file starts it.
+    "joint_moved": {"object": str, "joint": str, "more_than_rad": float},
     "poured": {"region": str, "at_least": int},
 }
 CONDITION_RANGES: dict[str, tuple[float, float]] = {
     "height": (1e-3, 1.0),
     "target_deg": (-360.0, 360.0),
     "tolerance_deg": (1e-3, 180.0),
+    "more_than_rad": (1e-3, 2 * math.pi),
     "at_least": (1, 1000),
 }
 
@@ -64,6 +67,16 @@ class TaskFileError(UsageError):
 class Spawn:
     x: Range
     y: Range
+    yaw_deg: Range = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where the whole task goes: one pose drawn for the task's frame, as RLBench places a task's
+    base with every object below it; the objects' spawns are then in that frame."""
+
+    x: Range = (0.0, 0.0)
+    y: Range = (0.0, 0.0)
     yaw_deg: Range = (0.0, 0.0)
 
 
@@ -131,6 +144,10 @@ class TaskSpec:
     color_palettes: tuple[ColorPalette, ...] = ()
     shuffle_groups: tuple[tuple[str, ...], ...] = ()
     pouring: Pouring | None = None
+    placement: Placement = Placement()
+    # The smallest distance between two objects' origins (RLBench's ``min_distance``), besides
+    # ``min_clearance`` between their footprints.
+    min_distance: float = 0.0
     extends: str | None = None
     # The task whose policies this one tests for generalisation (``generalises = "pick_up_cup"``):
     # a run trained on that task is evaluated on this one too.
@@ -399,6 +416,21 @@ def _color(reader: _Reader, key: str, default=...) -> tuple[float, float, float,
     return tuple(float(v) for v in value) + ((1.0,) if len(value) == 3 else ())
 
 
+def _placement(r: _Reader, path: Path) -> Placement:
+    """The ``[placement]`` of the whole task; without one the task's frame is the world's."""
+    table = r.get("placement", dict, None)
+    if table is None:
+        return Placement()
+    p = _Reader(path, table, "placement")
+    placement = Placement(
+        p.range("x", within=WORKSPACE_M),
+        p.range("y", within=WORKSPACE_M),
+        p.range("yaw_deg", (0.0, 0.0), within=ANGLE_DEG),
+    )
+    p.done()
+    return placement
+
+
 def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
     specs, seen = [], set()
     for i, table in enumerate(raw):
@@ -545,6 +577,13 @@ def _conditions(r: _Reader, path: Path, by_name: dict):
             _check_reference(a, "region", args["region"], by_name, "region")
         if "joint" in args:
             _check_reference(a, "joint", f"{args['object']}/{args['joint']}", by_name, "frame")
+        if kind == "joint_moved":
+            start = by_name[args["object"]].joints.get(args["joint"], (0.0, 0.0))
+            if start[0] != start[1]:
+                a.fail(
+                    "joint",
+                    "joint_moved measures from one start: give the joint one start value, not a range",
+                )
         conditions.append(Condition(kind, args))
     return conditions
 
@@ -615,6 +654,8 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
     success_text = r.get("success_text", str)
     max_keyframes = r.get("max_keyframes", int, 12, within=(1, 100))
     min_clearance = r.get("min_clearance", float, 0.02, within=(0.0, 0.5))
+    min_distance = r.get("min_distance", float, 0.0, within=(0.0, 1.0))
+    placement = _placement(r, path)
     objects = _objects(path, r.get("objects", list))
     by_name = {o.name: o for o in objects}
     if not objects:
@@ -647,6 +688,8 @@ def _validate(path: Path, raw: dict) -> TaskSpec:
         tuple(palettes),
         tuple(shuffles),
         pouring,
+        placement,
+        min_distance,
         raw.get("extends"),
         generalises,
     )

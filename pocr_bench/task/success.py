@@ -47,6 +47,11 @@ def joint_at(env: RunningTask, object: str, joint: str, target_deg: float, toler
     return abs(env.joint_position(object, joint) - math.radians(target_deg)) <= math.radians(tolerance_deg)
 
 
+def joint_moved(env: RunningTask, object: str, joint: str, more_than_rad: float) -> bool:
+    start = env.task.object(object).joints.get(joint, (0.0, 0.0))[0]
+    return abs(env.joint_position(object, joint) - start) > more_than_rad
+
+
 def poured(env: RunningTask, region: str, at_least: int) -> bool:
     return env.drops_in(region) >= at_least
 
@@ -57,6 +62,7 @@ CONDITION_FUNCTIONS: dict[str, Callable[..., bool]] = {
     "lifted": lifted,
     "inside": inside,
     "joint_at": joint_at,
+    "joint_moved": joint_moved,
     "poured": poured,
 }
 
