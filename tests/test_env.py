@@ -229,7 +229,7 @@ def test_cup_lifted_by_hand_but_not_grasped_fails(env_factory, task):
     pos, quat = env.get_object_pose("target_cup")
     env.set_object_pose("target_cup", pos + (0, 0, 0.1), quat)
     conditions = env.evaluate_success()
-    assert conditions["lifted(object=target_cup, height=0.05)"]
+    assert conditions["lifted(object=target_cup, height=0.025)"]
     assert not conditions["grasped(object=target_cup)"]
     assert not _success(env)
 
@@ -269,16 +269,20 @@ def test_water_in_the_pot_succeeds_beside_fails(env_factory):
     assert _success(env)
 
 
-@pytest.mark.parametrize("task,name", [("close_box", "box"), ("close_laptop_lid", "laptop")])
-def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name):
+# RLBench's JointCondition: moved more than 2.6 rad from the box's 150° start (so within 1.03° of
+# shut), more than 1.79 rad from the laptop's 105° (within 2.44°).
+@pytest.mark.parametrize(
+    "task,name,short_deg,shut_deg", [("close_box", "box", 2.0, 0.5), ("close_laptop_lid", "laptop", 3.0, 1.5)]
+)
+def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name, short_deg, shut_deg):
     env = env_factory(task)
     env.reset(seed=0)
     assert not _success(env)
     env.backend.set_joint_state(name, [math.radians(45)], [0.0])
     assert not _success(env)
-    env.backend.set_joint_state(name, [math.radians(12)], [0.0])
+    env.backend.set_joint_state(name, [math.radians(short_deg)], [0.0])
     assert not _success(env)
-    env.backend.set_joint_state(name, [math.radians(5)], [0.0])
+    env.backend.set_joint_state(name, [math.radians(shut_deg)], [0.0])
     assert _success(env)
 
 

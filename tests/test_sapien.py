@@ -193,9 +193,9 @@ def test_maniskill_success_is_the_task_files_condition(maniskill):
     env.reset(seed=0)
     unwrapped = env.unwrapped
     assert not bool(unwrapped.evaluate()["success"][0])
-    unwrapped.sim.set_joint_state("box", [np.radians(45)], [0.0])
+    unwrapped.sim.set_joint_state("box", [np.radians(2)], [0.0])  # moved 148° of the 149° it needs
     assert not bool(unwrapped.evaluate()["success"][0])
-    unwrapped.sim.set_joint_state("box", [np.radians(5)], [0.0])
+    unwrapped.sim.set_joint_state("box", [np.radians(0.5)], [0.0])
     assert bool(unwrapped.evaluate()["success"][0])
 
 

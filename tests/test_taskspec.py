@@ -54,11 +54,12 @@ def test_variant_extends_its_base():
     assert "[[expert]]" not in text and "[[success]]" not in text
 
 
-def test_distractor_palette_has_ten_non_red_colours():
+def test_distractor_palette_is_rlbenchs_other_nineteen_colours():
+    """rlbench/const.py's 20 colours: the target is red (1, 0, 0), the distractor any other."""
     (palette,) = load_task("pick_up_cup").color_palettes
-    assert len(palette.colors) >= 10
-    for r, g, b, _ in palette.colors:
-        assert not (r > 0.6 and g < 0.3 and b < 0.3), "a distractor colour looks red"
+    target = load_task("pick_up_cup").object("target_cup").color
+    assert target[:3] == (1.0, 0.0, 0.0) and len(palette.colors) == 19 == len(set(palette.colors))
+    assert target not in palette.colors
 
 
 def test_task_by_path(tmp_path):
@@ -75,45 +76,56 @@ MALFORMED = [
     ("wrong type", BASE.replace("max_keyframes = 7", 'max_keyframes = "seven"'), "max_keyframes"),
     (
         "condition object",
-        BASE.replace('joint_at = { object = "box"', 'joint_at = { object = "crate"'),
-        "success[0].joint_at.object",
+        BASE.replace('joint_moved = { object = "box"', 'joint_moved = { object = "crate"'),
+        "success[0].joint_moved.object",
     ),
     (
         "waypoint frame",
-        BASE.replace('frame = "box"\nxyz = [0.17, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.17, 0.0, 0.3]'),
+        BASE.replace('frame = "box"\nxyz = [0.27, 0.0, 0.3]', 'frame = "crate"\nxyz = [0.27, 0.0, 0.3]'),
         "expert[0].frame",
     ),
-    ("bad range", BASE.replace("x = [0.48, 0.58]", "x = [0.58, 0.48]"), "objects[0].spawn.x"),
+    ("bad range", BASE.replace("x = [0.42, 0.52]", "x = [0.52, 0.42]"), "objects[0].spawn.x"),
     ("unknown asset", BASE.replace('asset = "hinged_box"', 'asset = "crate"'), "objects[0].asset"),
     (
         "unknown joint",
-        BASE.replace("joints = { lid = 1.95 }", "joints = { door = 1.0 }"),
+        BASE.replace("joints = { lid = 2.617994 }", "joints = { door = 1.0 }"),
         "objects[0].joints.door",
     ),
     # Values no tabletop scene has: each names its field instead of changing the task or crashing.
     (
         "negative size",
-        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { wall = -0.006 }'),
+        BASE.replace("params = { max_open_deg = 150 }", "params = { max_open_deg = 150, wall = -0.006 }"),
         "objects[0].params.wall",
     ),
     (
         "zero size",
-        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [0.0, 0.12, 0.08] }'),
+        BASE.replace("params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [0.0, 0.12, 0.08] }"),
         "objects[0].params.size",
     ),
     (
         "huge size",
-        BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nparams = { size = [1e300, 0.12, 0.08] }'),
+        BASE.replace("params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [1e300, 0.12, 0.08] }"),
         "objects[0].params.size",
     ),
-    ("nan spawn", BASE.replace("x = [0.48, 0.58]", "x = [nan, 0.58]"), "objects[0].spawn.x"),
-    ("infinite spawn", BASE.replace("x = [0.48, 0.58]", "x = [0.48, inf]"), "objects[0].spawn.x"),
+    ("nan spawn", BASE.replace("x = [0.42, 0.52]", "x = [nan, 0.52]"), "objects[0].spawn.x"),
+    ("infinite spawn", BASE.replace("x = [0.42, 0.52]", "x = [0.42, inf]"), "objects[0].spawn.x"),
     (
         "huge clearance",
         BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_clearance = 1e308"),
         "min_clearance",
     ),
     ("zero keyframes", BASE.replace("max_keyframes = 7", "max_keyframes = 0"), "max_keyframes"),
+    (
+        "joint moved from a range",
+        BASE.replace("joints = { lid = 2.617994 }", "joints = { lid = [2.0, 2.6] }"),
+        "success[0].joint_moved.joint",
+    ),
+    (
+        "joint moved by nothing",
+        BASE.replace("more_than_rad = 2.6", "more_than_rad = 0.0"),
+        "success[0].joint_moved.more_than_rad",
+    ),
+    ("negative distance", BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_distance = -0.1"), "min_distance"),
     (
         "negative friction",
         BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nfriction = -1.0'),
@@ -127,7 +139,10 @@ MALFORMED += [
         CUP.replace('asset = "cup"', 'asset = "cup"\nparams = { radius = -0.03 }', 1),
         "objects[0].params.radius",
     ),
-    ("negative lift", CUP.replace("height = 0.05", "height = -0.05"), "success[1].lifted.height"),
+    ("negative lift", CUP.replace("height = 0.025", "height = -0.025"), "success[1].lifted.height"),
+    ("placement's bad range", CUP.replace("x = [0.45, 0.55]", "x = [0.55, 0.45]"), "placement.x"),
+    ("placement's nan yaw", CUP.replace("yaw_deg = [-180, 180]\n\n#", "yaw_deg = [nan, 180]\n\n#", 1), "placement.yaw_deg"),
+    ("placement's unknown field", CUP.replace("[placement]\n", "[placement]\nz = 0.1\n"), "placement"),
     # The name is a file name's stem: none that leaves the demo folder, hides a file or holds a NUL.
     ("name with a parent", BASE.replace('name = "close_box"', 'name = "../escaped"'), "not a plain name"),
     ("name with a folder", BASE.replace('name = "close_box"', 'name = "sub/dir"'), "not a plain name"),
@@ -163,7 +178,7 @@ def test_unreadable_task_file_names_the_permission(tmp_path):
 
 
 def test_a_variant_of_a_broken_base_names_the_base(tmp_path):
-    (tmp_path / "base.toml").write_text(CUP.replace("height = 0.05", "height = -0.05"))
+    (tmp_path / "base.toml").write_text(CUP.replace("height = 0.025", "height = -0.025"))
     child = tmp_path / "child.toml"
     child.write_text('extends = "base"\nname = "child"\n')
     with pytest.raises(TaskFileError) as error:
@@ -322,17 +337,17 @@ def test_tasks_command_lists_everything_without_torch():
 @pytest.mark.parametrize(
     "edit,needle",
     [
-        # Objects spawned out of the camera's view: no placement shows them all.
-        (lambda t: t.replace("x = [0.48, 0.58]", "x = [1.9, 1.95]"), "keep the spawn regions in view"),
-        # A success the expert can never meet.
+        # Objects spawned beyond the arm's reach: every placement is drawn again, in vain.
+        (lambda t: t.replace("x = [0.42, 0.52]", "x = [1.9, 1.95]"), "out of the arm's reach"),
+        # Objects behind the arm, within its reach but out of the camera's view.
+        (lambda t: t.replace("x = [0.42, 0.52]", "x = [-0.45, -0.4]"), "keep the spawn regions in view"),
+        # A success the expert can never meet: more than the lid's whole travel.
         (
-            lambda t: t.replace("tolerance_deg = 10", "tolerance_deg = 0.001").replace(
-                "target_deg = 0", "target_deg = 60"
-            ),
+            lambda t: t.replace("more_than_rad = 2.6", "more_than_rad = 6.2"),
             "check the task's success conditions and expert waypoints",
         ),
     ],
-    ids=["out of view", "expert never succeeds"],
+    ids=["out of reach", "out of view", "expert never succeeds"],
 )
 def test_a_task_that_no_episode_can_use_is_one_line_naming_the_file(tmp_path, edit, needle):
     """Found only when episodes run, but still the task file's problem: one line naming it, exit 2."""
