@@ -139,17 +139,23 @@ def test_resolve_preset_applies_overrides_and_narrows():
         resolve_preset("huge")
 
 
+# The committed study was made on the task files it keeps beside its rows (reports/study/tasks).
+REPORT_TASKS = {"study": "reports/study/tasks", "default": "tasks"}
+
+
 @pytest.mark.parametrize("name", ["study", "default"])
-def test_the_committed_reports_were_made_by_this_code_s_presets(name):
+def test_the_committed_reports_were_made_by_this_code_s_presets(name, monkeypatch):
     """A committed run's manifest names every run's hash: the code must still agree, or a resumed
     run would redo runs whose results it already has (and the committed tables would not be what
-    the preset gives). Settings added later leave the recorded rows valid."""
+    the preset gives). Settings and task fields added later leave the recorded rows valid."""
     import json
     from pathlib import Path
 
     from pocr_bench.bench.rows import row_path
 
-    manifest = json.loads((Path(__file__).parent.parent / "reports" / name / "manifest.json").read_text())
+    root = Path(__file__).parent.parent
+    monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS[name]))
+    manifest = json.loads((root / "reports" / name / "manifest.json").read_text())
     preset = PRESETS[name]
     recorded = manifest["config_hashes"]
     for job in jobs_of(preset):
@@ -173,16 +179,19 @@ def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):
         with_overrides(PRESETS["smoke"].config, [assignment])
 
 
-def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path):
+def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatch):
     """--rows-from: the committed study's finished rows are put where the sweep reads them back
-    (its hashes hold, so none would run again); a row of another configuration is not."""
+    (its hashes hold on the task files it was made on, so none would run again); a row of another
+    configuration is not."""
     import json
     from pathlib import Path
 
     from pocr_bench.bench.methods import get_method
     from pocr_bench.bench.rows import finished_row, row_path, seed_rows
 
-    committed = Path(__file__).parent.parent / "reports" / "study" / "rows.json"
+    root = Path(__file__).parent.parent
+    monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS["study"]))
+    committed = root / "reports" / "study" / "rows.json"
     rows = json.loads(committed.read_text())
     done = [r for r in rows if r["status"] == "done"]
     preset = PRESETS["study"]

@@ -369,3 +369,13 @@ def test_a_task_that_no_episode_can_use_is_one_line_naming_the_file(tmp_path, ed
     lines = [line for line in result.stderr.splitlines() if not line.startswith("pybullet build time")]
     assert len(lines) == 1 and str(path) in lines[0] and needle in lines[0], result.stderr
     assert not (tmp_path / "d").exists() or not any((tmp_path / "d").iterdir())
+
+
+def test_fields_added_later_leave_a_task_that_does_not_use_them_as_it_was():
+    """A task file without a [placement] or min_distance parses to the same definition as before
+    those fields existed, so the hashes of its runs and the digest of its demos stay."""
+    from pocr_bench.task.spec import task_dict
+
+    assert "placement" not in task_dict("close_box") and "min_distance" not in task_dict("close_box")
+    assert task_dict("pick_up_cup")["placement"]["yaw_deg"] == (-180.0, 180.0)
+    assert task_dict("pick_up_cup")["min_distance"] == 0.1

@@ -60,7 +60,7 @@ def _min_jerk(s: float) -> float:
 @dataclass
 class EpisodeSample:
     """What a seed decides: palette colours, (x, y, yaw) per object and initial joint positions;
-    and how many placements were drawn before this one (unreachable or overlapping ones)."""
+    and how many placements were drawn and thrown away before it, the arm unable to reach them."""
 
     colors: dict[str, np.ndarray]
     placement: dict[str, tuple[float, float, float]]

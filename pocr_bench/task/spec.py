@@ -164,6 +164,10 @@ class TaskSpec:
         return [o.name for o in self.objects]
 
 
+# TaskSpec's fields that tasks before them did without, with the value that means "not used".
+ADDED_LATER = {"placement": {"x": (0.0, 0.0), "y": (0.0, 0.0), "yaw_deg": (0.0, 0.0)}, "min_distance": 0.0}
+
+
 # ----------------------------------------------------------------------------- lookup
 
 
@@ -252,6 +256,11 @@ def task_dict(task: str | os.PathLike | TaskSpec) -> dict:
 
     spec = asdict(load_task(task))
     spec.pop("path")
+    # Fields added later are named only where a task uses them, so a task file that does not
+    # keeps the hashes of its runs and the digests of its demos.
+    for key, unused in ADDED_LATER.items():
+        if spec[key] == unused:
+            del spec[key]
     return spec
 
 
