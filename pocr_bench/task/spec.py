@@ -18,7 +18,7 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -165,7 +165,7 @@ class TaskSpec:
 
 
 # TaskSpec's fields that tasks before them did without, with the value that means "not used".
-ADDED_LATER = {"placement": {"x": (0.0, 0.0), "y": (0.0, 0.0), "yaw_deg": (0.0, 0.0)}, "min_distance": 0.0}
+ADDED_LATER = {"placement": asdict(Placement()), "min_distance": 0.0}
 
 
 # ----------------------------------------------------------------------------- lookup
@@ -252,8 +252,6 @@ def load_task(task: str | os.PathLike | TaskSpec) -> TaskSpec:
 def task_dict(task: str | os.PathLike | TaskSpec) -> dict:
     """The task as parsed (inherited fields included), without where its file lies: what a
     run's hash and a demo file's digest name."""
-    from dataclasses import asdict
-
     spec = asdict(load_task(task))
     spec.pop("path")
     # Fields added later are named only where a task uses them, so a task file that does not
