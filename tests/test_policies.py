@@ -1,6 +1,8 @@
 """Policies and their inputs: shapes, slot order, recurrence, standardisation, the embedding's
 PCA, the state ceiling's features."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -182,7 +184,10 @@ def test_state_features_are_positions_and_the_randomised_headings():
     np.testing.assert_allclose(
         features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6
     )
-    assert randomised_headings(load_task("pick_up_cup")) == (False, False)
+    # The earlier pick_up_cup drew no headings; now the whole task turns, and every object with it.
+    earlier = Path(__file__).parents[1] / "reports" / "study" / "tasks" / "pick_up_cup.toml"
+    assert randomised_headings(load_task(str(earlier))) == (False, False)
+    assert randomised_headings(load_task("pick_up_cup")) == (True, True)
     assert randomised_headings(load_task("close_box")) == (True,)
     assert get_method("state").weights() == [] and get_method("state").frozen_dim == 0
     assert get_method("pocr/gt-effnet").frozen_dim == 1280 and get_method("pocr/gt-none").frozen_dim == 0
