@@ -209,3 +209,19 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatc
     other.write_text("{}")
     with pytest.raises(UsageError, match="not a report's rows.json"):
         seed_rows(preset, tmp_path, other)
+
+
+def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
+    """reports/tasks: the study preset's runs on the tasks as they are; a resumed sweep must read
+    every one of them back rather than run it again."""
+    import json
+    from pathlib import Path
+
+    from pocr_bench.bench.presets import Job
+
+    rows = json.loads((Path(__file__).parent.parent / "reports" / "tasks" / "rows.json").read_text())
+    preset = PRESETS["study"]
+    assert rows and all(r["config"] == json.loads(json.dumps(preset.config.to_dict())) for r in rows[:1])
+    for row in rows:
+        job = Job(row["task"], row["method"], row["seed"], row["demos"])
+        assert row["config_hash"] == config_hash(preset.config, job), job
