@@ -99,12 +99,16 @@ MALFORMED = [
     ),
     (
         "zero size",
-        BASE.replace("params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [0.0, 0.12, 0.08] }"),
+        BASE.replace(
+            "params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [0.0, 0.12, 0.08] }"
+        ),
         "objects[0].params.size",
     ),
     (
         "huge size",
-        BASE.replace("params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [1e300, 0.12, 0.08] }"),
+        BASE.replace(
+            "params = { max_open_deg = 150 }", "params = { max_open_deg = 150, size = [1e300, 0.12, 0.08] }"
+        ),
         "objects[0].params.size",
     ),
     ("nan spawn", BASE.replace("x = [0.42, 0.52]", "x = [nan, 0.52]"), "objects[0].spawn.x"),
@@ -125,7 +129,11 @@ MALFORMED = [
         BASE.replace("more_than_rad = 2.6", "more_than_rad = 0.0"),
         "success[0].joint_moved.more_than_rad",
     ),
-    ("negative distance", BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_distance = -0.1"), "min_distance"),
+    (
+        "negative distance",
+        BASE.replace("max_keyframes = 7", "max_keyframes = 7\nmin_distance = -0.1"),
+        "min_distance",
+    ),
     (
         "negative friction",
         BASE.replace('asset = "hinged_box"', 'asset = "hinged_box"\nfriction = -1.0'),
@@ -141,7 +149,11 @@ MALFORMED += [
     ),
     ("negative lift", CUP.replace("height = 0.025", "height = -0.025"), "success[1].lifted.height"),
     ("placement's bad range", CUP.replace("x = [0.45, 0.55]", "x = [0.55, 0.45]"), "placement.x"),
-    ("placement's nan yaw", CUP.replace("yaw_deg = [-180, 180]\n\n#", "yaw_deg = [nan, 180]\n\n#", 1), "placement.yaw_deg"),
+    (
+        "placement's nan yaw",
+        CUP.replace("yaw_deg = [-180, 180]\n\n#", "yaw_deg = [nan, 180]\n\n#", 1),
+        "placement.yaw_deg",
+    ),
     ("placement's unknown field", CUP.replace("[placement]\n", "[placement]\nz = 0.1\n"), "placement"),
     # The name is a file name's stem: none that leaves the demo folder, hides a file or holds a NUL.
     ("name with a parent", BASE.replace('name = "close_box"', 'name = "../escaped"'), "not a plain name"),

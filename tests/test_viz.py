@@ -28,7 +28,10 @@ from rerun.chunk import RrdReader  # noqa: E402
 from pocr_bench.viz import layout  # noqa: E402
 from pocr_bench.viz.recorders import RolloutRecorder, SegcheckRecorder  # noqa: E402
 
-MAX_BYTES_PER_100_FRAMES = 1_000_000  # at 128²
+# At 128². The faithful pick_up_cup's frames (two cups anywhere in a turned 0.4 × 0.6 m area,
+# any of 19 distractor colours) measured 1.08 MB per 100 frames over this module's two demos:
+# their busier images compress less than the earlier task's, which stayed under 1 MB.
+MAX_BYTES_PER_100_FRAMES = 1_250_000
 
 
 def read_entities(path) -> dict[str, list[dict]]:

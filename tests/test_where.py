@@ -257,7 +257,10 @@ def test_slot_cache_reuses_recomputes_and_rebuilds(demos, tmp_path):
     # Two cups + robot: the fourth slot could never be filled, so it is left out.
     assert arrays["embeddings"].shape == (frames, 3, 1280)
     assert arrays["locations"].shape == (frames, 3, 4) and arrays["valid"].shape == (frames, 3)
-    assert arrays["valid"].all()
+    # Each object fills its slot in every episode's first frame and in most others: now that the
+    # cups stand anywhere, the arm can hide one at the end of an episode (20 % of frames here).
+    starts = np.r_[True, arrays["episode"][1:] != arrays["episode"][:-1]]
+    assert arrays["valid"][starts].all() and (arrays["valid"].mean(axis=0) >= 0.75).all()
     again = SlotDataset(demos, config, cache_root=tmp_path)
     np.testing.assert_array_equal(again.load()["embeddings"], arrays["embeddings"])
     assert not again.rebuilt
