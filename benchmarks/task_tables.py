@@ -12,16 +12,12 @@ from __future__ import annotations
 import json
 import statistics
 import sys
+from pathlib import Path
 
-TASKS = (
-    "pick_up_cup",
-    "put_rubbish_in_bin",
-    "stack_wine",
-    "phone_on_base",
-    "water_plants",
-    "close_box",
-    "close_laptop_lid",
-)
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pocr_bench.bench.paper import TASKS  # noqa: E402
+
 METHODS = (
     "state",
     "pocr/gt-none",
