@@ -97,3 +97,13 @@ def test_rlbench_joint_condition_is_measured_from_the_task_files_start():
     assert condition.kind == "joint_moved" and condition.args["more_than_rad"] == 2.6
     assert task.object("box").joints["lid"] == (2.617994, 2.617994)
     assert math.degrees(2.617994 - 2.6) == pytest.approx(1.03, abs=0.01)  # within about 1° of shut
+
+
+def test_the_rotation_error_is_the_turn_between_the_orientations_even_a_half_turn():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(2)
+    for vector in [*rng.normal(size=(5, 3)), np.pi * np.array([0.6, -0.8, 0.0]), [0.0, 0.0, np.pi]]:
+        target = Rotation.from_rotvec(vector).as_matrix()
+        error = reach._rotation_error(target, np.eye(3))
+        np.testing.assert_allclose(Rotation.from_rotvec(error).as_matrix(), target, atol=1e-9)

@@ -93,9 +93,10 @@ def _rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
     )
     if angle < 1e-9:
         return np.zeros(3)
-    if math.pi - angle < 1e-6:  # a half turn: the axis from the symmetric part
-        axis = np.sqrt(np.clip((np.diag(relative) + 1.0) / 2.0, 0.0, None))
-        return axis * angle
+    if math.pi - angle < 1e-6:  # a half turn: R + I is 2 a aᵀ, so any nonzero column is along a
+        columns = relative + np.eye(3)
+        axis = columns[:, np.argmax(np.linalg.norm(columns, axis=0))]
+        return axis / np.linalg.norm(axis) * angle
     return axis / (2.0 * math.sin(angle)) * angle
 
 
