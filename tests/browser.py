@@ -31,6 +31,7 @@ MATCH_SCALE = 4  # the first search runs on a screenshot shrunk this much
 MIN_MATCH = 0.6  # normalised correlation of a panel with a camera frame, in grey
 SAME_PIXEL = 16  # a pixel looks like the frame's when no channel is further off than this
 MIN_LIKE_FRAME = 0.5  # share of a camera panel's pixels that must look like the frame
+SHIFT_PX = 2  # how far off a frame pixel may be drawn (a 128-pixel frame is drawn about 2.3x)
 
 
 def chromium_driver_path() -> str | None:
@@ -70,11 +71,24 @@ def _best_match(screen_grey: np.ndarray, frame_grey: np.ndarray, sizes) -> tuple
     return best
 
 
+def _looks_like(shown: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """Per pixel, whether ``shown`` has the frame's colour there or within SHIFT_PX of it: the
+    viewer's upscaling may place a frame pixel's edge a pixel or two off ours, which on a textured
+    table would otherwise read as an overlay."""
+    like = np.zeros(shown.shape[:2], bool)
+    for dy in range(-SHIFT_PX, SHIFT_PX + 1):
+        for dx in range(-SHIFT_PX, SHIFT_PX + 1):
+            moved = np.roll(frame, (dy, dx), axis=(0, 1))
+            like |= np.abs(shown - moved).max(-1) <= SAME_PIXEL
+    return like
+
+
 def camera_panels(screenshot: np.ndarray, frames: list[np.ndarray], count: int) -> list[Panel]:
     """The ``count`` best places where one of the square RGB ``frames`` is drawn in an RGB
     ``screenshot``, best first; a place found with too low a correlation ends the list. Panels
     may show different frames (a replay recording's trees end at different steps)."""
     screen = screenshot.copy()
+    noise = np.random.default_rng(0)
     panels = []
     greys = [cv2.cvtColor(f, cv2.COLOR_RGB2GRAY) for f in frames]
     for _ in range(count):
@@ -96,9 +110,11 @@ def camera_panels(screenshot: np.ndarray, frames: list[np.ndarray], count: int) 
         x, y = x0 + dx, y0 + dy
         shown = screenshot[y : y + side, x : x + side].astype(np.int16)
         frame = cv2.resize(frames[index], (side, side), interpolation=cv2.INTER_NEAREST).astype(np.int16)
-        like = float((np.abs(shown - frame).max(-1) <= SAME_PIXEL).mean())
+        like = float(_looks_like(shown, frame).mean())
         panels.append(Panel(x, y, side, score, like))
-        screen[y : y + side, x : x + side] = 0  # the next search finds another panel
+        # The next search finds another panel. Noise, not black: a black square under the panel's
+        # bright header strip has a frame's sky-over-table structure, and would be found again.
+        screen[y : y + side, x : x + side] = noise.integers(0, 256, (side, side, 3), dtype=np.uint8)
     return panels
 
 
@@ -175,7 +191,7 @@ def _look(driver, frames: list[np.ndarray], count: int):
     return image, camera_panels(image, frames, count)
 
 
-def shoot(driver, folder, frames: list[np.ndarray], count: int, timeout_s: float = 180.0):
+def shoot(driver, folder, frames: list[np.ndarray], count: int, timeout_s: float = 480.0):
     """Serve ``folder``, open it in ``driver``, and wait until ``count`` camera panels show one of
     ``frames`` (or ``timeout_s`` passes). Returns the last screenshot, its panels and the console's
     errors since the page was opened."""

@@ -81,3 +81,21 @@ def official_dir(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("weights")
     return root, {name: save_official(name, root) for name in OFFICIAL}
+
+
+# Module fixtures cheap enough to build again on another worker: an environment per task.
+REBUILT_PER_WORKER = {"backend", "env_factory"}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist (``-n``, with ``--dist loadgroup``): the tests that read the shared smoke
+    run form one group, so that run is made once; a test that uses a costly module fixture runs on
+    its file's worker, so that fixture is built once; every other test goes wherever a worker is
+    free."""
+    for item in items:
+        fixtures = getattr(item, "_fixtureinfo", None)
+        defs = fixtures.name2fixturedefs if fixtures else {}
+        if "smoke_run" in defs:
+            item.add_marker(pytest.mark.xdist_group("smoke_run"))
+        elif any(d[-1].scope == "module" for name, d in defs.items() if name not in REBUILT_PER_WORKER):
+            item.add_marker(pytest.mark.xdist_group(item.path.name))

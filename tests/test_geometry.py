@@ -43,5 +43,9 @@ def test_hand_written_quaternion_math_matches_scipy():
 
 def test_hand_written_cross_product_is_numpys_bit_for_bit():
     rng = np.random.default_rng(1)
-    for a, b in rng.normal(size=(2000, 2, 3)) * 10.0 ** rng.integers(-6, 6, size=(2000, 2, 1)):
-        assert np.array_equal(geometry._cross(a, b), np.cross(a, b))
+    pairs = rng.normal(size=(2000, 2, 3)) * 10.0 ** rng.integers(-6, 6, size=(2000, 2, 1))
+    for a, b in pairs:
+        assert np.array_equal(geometry.cross(a, b), np.cross(a, b))
+    rows = pairs.reshape(200, 10, 2, 3)  # the arm's Jacobian takes seven axes at once
+    for block in rows:
+        assert np.array_equal(geometry.cross(block[:, 0], block[:, 1]), np.cross(block[:, 0], block[:, 1]))

@@ -77,3 +77,25 @@ def test_an_export_refuses_a_used_folder_and_a_damaged_file(tmp_path):
         assert result.returncode == 2 and result.stderr.count("\n") == 1 and needle in result.stderr
     assert [p.name for p in used.iterdir()] == ["keep.txt"] and not (tmp_path / "new").exists()
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def test_an_environment_made_by_another_checkout_sees_this_one_s_packages(tmp_path):
+    """Its .pth file named the other checkout's site-packages (gone, or of other versions): the
+    export's writer then found no h5py. Asking for the environment again relinks it."""
+    import sysconfig
+
+    from pocr_bench.demos.export import make_lerobot_environment
+    from pocr_bench.errors import UsageError
+
+    folder = tmp_path / "lerobot-env"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
+    [site] = folder.glob("lib/python*/site-packages")
+    link = site / "pocr_bench_project.pth"
+    link.write_text("/elsewhere/.venv/lib/python3.11/site-packages\n")
+    with pytest.raises(UsageError, match="holds no LeRobot environment"):  # LeRobot is not in it
+        make_lerobot_environment(folder)
+    assert link.read_text() == sysconfig.get_paths()["purelib"] + "\n"
+    seen = subprocess.run(
+        [str(folder / "bin" / "python"), "-c", "import h5py"], capture_output=True, text=True
+    )
+    assert seen.returncode == 0, seen.stderr

@@ -63,6 +63,9 @@ def lerobot_python(given: str | None = None) -> Path:
 def make_lerobot_environment(folder: Path) -> Path:
     """A virtual environment with LeRobot and its tested dependencies; torch, h5py and numpy are
     the project's own, seen through a ``.pth`` file (their versions are the ones that work here)."""
+    if list(folder.glob("lib/python*/site-packages/pocr_bench_project.pth")):
+        # Made before, maybe by another checkout of the project: it sees this one's packages now.
+        _see_project_packages(folder)
     if _has_lerobot(folder):
         return folder  # made before: making it again would only download the same
     if folder.exists() and any(folder.iterdir()):
@@ -74,17 +77,7 @@ def make_lerobot_environment(folder: Path) -> Path:
         pip = [str(folder / "bin" / "python"), "-m", "pip", "install", "--quiet"]
         subprocess.run([*pip, "--no-deps", LEROBOT, *WITHOUT_DEPENDENCIES], check=True)
         subprocess.run([*pip, *LEROBOT_DEPENDENCIES], check=True)
-        site = subprocess.run(
-            [
-                str(folder / "bin" / "python"),
-                "-c",
-                "import sysconfig; print(sysconfig.get_paths()['purelib'])",
-            ],
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout.strip()
-        (Path(site) / "pocr_bench_project.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+        _see_project_packages(folder)
         subprocess.run(
             [str(folder / "bin" / "python"), "-c", "from lerobot.policies.act.modeling_act import ACTPolicy"],
             check=True,
@@ -96,6 +89,19 @@ def make_lerobot_environment(folder: Path) -> Path:
             f"the LeRobot environment in {folder} could not be made ({error}): see pip's output above"
         ) from None
     return folder
+
+
+def _see_project_packages(folder: Path) -> None:
+    """The environment's ``.pth`` file naming this project's site-packages (torch, h5py, numpy)."""
+    from ..io import write_text_atomic
+
+    site = subprocess.run(
+        [str(folder / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    write_text_atomic(Path(site) / "pocr_bench_project.pth", sysconfig.get_paths()["purelib"] + "\n")
 
 
 def _has_lerobot(folder: Path) -> bool:

@@ -35,14 +35,22 @@ def rotate(quat, vector) -> np.ndarray:
     q = np.asarray(quat, dtype=np.float64)
     u, w = q[:3], q[3]
     v = np.asarray(vector, dtype=np.float64)
-    t = 2.0 * _cross(u, v)
-    return v + w * t + _cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b of two 3-vectors, in np.cross's arithmetic (the same bits) without its axis
-    handling, which costs more than the product itself."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors, or row by row of two (n, 3) arrays, in np.cross's arithmetic (the
+    same bits) without its axis handling, which costs more than the product itself."""
+    a, b = np.asarray(a), np.asarray(b)
+    products = np.array(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ]
+    )
+    return products.T if products.ndim == 2 else products
 
 
 def quat_to_matrix(quat) -> np.ndarray:

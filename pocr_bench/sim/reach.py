@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .base import HOME_ARM
-from .geometry import angle_between, canonical, compose, quat_from_rpy, quat_to_matrix
+from .geometry import angle_between, canonical, compose, cross, quat_from_rpy, quat_to_matrix
 
 # The Panda hand is symmetric under a half turn about its approach axis.
 HALF_TURN = quat_from_rpy((0.0, 0.0, math.pi))
@@ -75,12 +75,9 @@ def grasp_pose(q) -> np.ndarray:
 
 
 def _jacobian(frames: list[np.ndarray]) -> np.ndarray:
-    tip = frames[-1][:3, 3]
-    columns = []
-    for frame in frames[:-1]:
-        axis, origin = frame[:3, 2], frame[:3, 3]
-        columns.append(np.concatenate([np.cross(axis, tip - origin), axis]))
-    return np.array(columns).T
+    joints = np.array(frames[:-1])
+    axes, lever = joints[:, :3, 2], frames[-1][:3, 3] - joints[:, :3, 3]
+    return np.concatenate([cross(axes, lever).T, axes.T])
 
 
 def _rotation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
