@@ -10,7 +10,8 @@ another part's (a clock per part that stops while an inner part runs):
 - physics: the simulator's step (``PyBulletBackend.step_physics``);
 - rendering: the camera frames (``PyBulletBackend.render``);
 - where: segmenting and binding slots (``WherePipeline.__call__``: proposals, screening, NMS,
-  the ROI-pooled features and the matching);
+  the matching; the segmenters' ``propose`` and the ROI features' ``dense_features`` wherever
+  they are called, the demos' proposals and a batch of rollout frames included);
 - what: the frozen encoder (``Encoder.encode``), on the demos and in rollouts;
 - policy forward: the policy acting in rollouts (``Policy.act``, a Scratch or VIMA CNN included);
 - gradient steps: the training loop but its evaluations (forward, backward, optimiser);
@@ -32,15 +33,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-FAMILIES = [
-    "state",
-    "pocr/gt-none",
-    "pocr/gt-effnet",
-    "pocr/felzenszwalb-effnet",
-    "effnet",
-    "scratch",
-    "vima/gt",
-]
 PARTS = ["physics", "rendering", "where", "what", "policy forward", "gradient steps", "rollout rest"]
 
 
@@ -80,13 +72,22 @@ def _with_subclasses(cls) -> list[type]:
 def instrument() -> ExclusiveClocks:
     from pocr_bench.learn import evaluate, policies, train
     from pocr_bench.sim.pybullet_backend import PyBulletBackend
+    from pocr_bench.what.dino import DinoV2Small
+    from pocr_bench.what.efficientnet import EfficientNetLite0
     from pocr_bench.what.encoder import Encoder
+    from pocr_bench.where.gt import GroundTruthSegmenter
     from pocr_bench.where.pipeline import WherePipeline
+    from pocr_bench.where.sam import SamSegmenter
+    from pocr_bench.where.weightfree import FelzenszwalbSegmenter
 
     clocks = ExclusiveClocks()
     clocks.wrap(PyBulletBackend, "step_physics", "physics")
     clocks.wrap(PyBulletBackend, "render", "rendering")
     clocks.wrap(WherePipeline, "__call__", "where")
+    for segmenter in (GroundTruthSegmenter, FelzenszwalbSegmenter, SamSegmenter):
+        clocks.wrap(segmenter, "propose", "where")  # the demos' proposals are made outside a pipeline
+    for featurizer in (EfficientNetLite0, DinoV2Small):
+        clocks.wrap(featurizer, "dense_features", "where")  # batched over frames outside one too
     clocks.wrap(Encoder, "encode", "what")
     for policy in _with_subclasses(policies.Policy):
         if "act" in vars(policy):  # the recurrent policy acts with its own
@@ -123,11 +124,16 @@ def profile(preset_name: str, task: str, methods: list[str]) -> dict[str, dict[s
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--methods", nargs="+", default=FAMILIES)
+    parser.add_argument(
+        "--methods", nargs="+", help="default: the preset's (one of each family in `default`)"
+    )
     parser.add_argument("--task", default="pick_up_cup")
     parser.add_argument("--preset", default="default")
     args = parser.parse_args()
-    shares = profile(args.preset, args.task, args.methods)
+    from pocr_bench.bench.presets import resolve_preset
+
+    methods = args.methods or list(resolve_preset(args.preset).methods)
+    shares = profile(args.preset, args.task, methods)
     columns = PARTS + ["other"]
     print(
         f"\nwhere a run's time goes, {args.task}, the {args.preset} preset's settings, one worker (% of the run):"
