@@ -130,9 +130,18 @@ def main():
     parser.add_argument("--task", default="pick_up_cup")
     parser.add_argument("--preset", default="default")
     args = parser.parse_args()
+    from pocr_bench.bench.methods import get_method
     from pocr_bench.bench.presets import resolve_preset
+    from pocr_bench.errors import UsageError
+    from pocr_bench.task.spec import load_task
 
-    methods = args.methods or list(resolve_preset(args.preset).methods)
+    try:  # a bad name is one line, before any demo is collected
+        methods = args.methods or list(resolve_preset(args.preset).methods)
+        for method in methods:
+            get_method(method)
+        load_task(args.task)
+    except UsageError as error:
+        parser.error(str(error))
     shares = profile(args.preset, args.task, methods)
     columns = PARTS + ["other"]
     print(

@@ -63,7 +63,7 @@ def lerobot_python(given: str | None = None) -> Path:
 def make_lerobot_environment(folder: Path) -> Path:
     """A virtual environment with LeRobot and its tested dependencies; torch, h5py and numpy are
     the project's own, seen through a ``.pth`` file (their versions are the ones that work here)."""
-    if list(folder.glob("lib/python*/site-packages/pocr_bench_project.pth")):
+    if any(folder.glob("lib/python*/site-packages/pocr_bench_project.pth")):
         # Made before, maybe by another checkout of the project: it sees this one's packages now.
         _see_project_packages(folder)
     if _has_lerobot(folder):
