@@ -98,6 +98,31 @@ def test_episodes_side_by_side_roll_out_as_one_after_another(smoke, tmp_path, me
         assert {"camera/rgb", "policy/action"} <= entities
 
 
+def test_a_policy_that_reads_no_frame_rolls_out_the_same_without_rendering_one(smoke, tmp_path, monkeypatch):
+    """``state`` reads the simulator: its rollouts render only the placements' visibility checks,
+    unless they are recorded, and take the same actions either way."""
+    from pocr_bench.sim.env import VISIBILITY_IMAGE_SIZE
+    from pocr_bench.sim.pybullet_backend import PyBulletBackend
+
+    policy, observer, task = _trained(smoke, get_method("state"))
+    seeds = evaluation_seeds(2)
+    sizes = []
+    render = PyBulletBackend.render
+    monkeypatch.setattr(
+        PyBulletBackend, "render", lambda self, *size: sizes.append(size) or render(self, *size)
+    )
+    unseen, unseen_actions = _rollouts(task, 1, policy, observer, seeds, None)
+    unseen_sizes, sizes[:] = list(sizes), []
+    recorded, recorded_actions = _rollouts(task, 1, policy, observer, seeds, tmp_path)
+    assert unseen_sizes and set(unseen_sizes) == {(VISIBILITY_IMAGE_SIZE,)}
+    steps = sum(len(actions) for actions in recorded_actions.values())
+    assert sizes.count(()) >= steps > 0  # recorded: a frame after every keyframe
+    assert unseen.successes == recorded.successes
+    for seed in seeds:
+        assert len(unseen_actions[seed]) == len(recorded_actions[seed])
+        assert all(np.array_equal(a, b) for a, b in zip(unseen_actions[seed], recorded_actions[seed]))
+
+
 def test_a_failing_rollout_leaves_no_recording_of_any_episode_under_way(smoke, tmp_path):
     policy, observer, task = _trained(smoke, get_method("state"))
     envs = [make_env(task) for _ in range(2)]

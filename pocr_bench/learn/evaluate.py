@@ -51,7 +51,7 @@ class Observer:
         the policy inputs, row i for episode i, and each frame's where decisions (None for
         methods without slots). ``oracle``: a replay's part of the where pipeline replaced by the
         ground truth (:class:`pocr_bench.learn.replay.Oracle`), for every frame."""
-        rgb = np.stack([obs["rgb"] for obs in observations])
+        rgb = np.stack([obs["rgb"] for obs in observations]) if "rgb" in observations[0] else None
         arrays, frames = self.method.kind.observe(self, rgb, observations, envs, bindings, oracle)
         proprio = np.stack([obs["proprio"] for obs in observations])
         inputs = policy_inputs(self.method, arrays, rgb, proprio, np.array(keyframes_done), self.proprio_kind)
@@ -154,7 +154,11 @@ def evaluate(
     queue = list(enumerate(seeds))[::-1]
     outcomes: dict[int, tuple] = {}  # seed index -> what the evaluation keeps of its rollout
     running: dict[int, _Episode] = {}  # env index -> its episode
+    # A policy that reads no frame is rolled out without rendering one, unless it is recorded.
+    frames_before = [env.observes_frames for env in envs]
     try:
+        for env in envs:
+            env.observes_frames = observer.method.kind.reads_frames or recorders is not None
         while queue or running:
             for lane in range(len(envs)):
                 if lane not in running and queue:
@@ -165,6 +169,9 @@ def evaluate(
             if episode.recorder is not None:
                 episode.recorder.discard()  # no half-written recording
         raise
+    finally:
+        for env, before in zip(envs, frames_before):
+            env.observes_frames = before
     result = Evaluation()
     for index in range(len(seeds)):  # in seed order, however the episodes interleaved
         success, first_keyframe_error, attribution, recording, actions = outcomes[index]

@@ -22,6 +22,7 @@ class RepresentationKind:
     name: str
     has_slots = False  # object slots: masks, binding, their attribution and their swaps
     uses_encoder = True  # a frozen "what" (or a "what" trained with the policy) embeds its frames
+    reads_frames = True  # its rollouts observe camera frames
 
     def encode_demos(self, method, config, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
         """Per-frame arrays of every frame of the demo file ``data`` (``demos``: the file, already
@@ -48,6 +49,7 @@ class State(RepresentationKind):
 
     name = "state"
     uses_encoder = False
+    reads_frames = False
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
         import numpy as np

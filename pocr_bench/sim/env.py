@@ -302,6 +302,9 @@ class KeyframeEnv(TaskQueries, gym.Env):
         )
         self.action_space = gym.spaces.Box(ACTION_LOW, ACTION_HIGH, dtype=np.float32)
         self._codec = StateCodec(self.task, self.models)
+        # False: observations hold the proprioception only, no camera frame, for a policy that
+        # reads the simulator's state. Rendering moves nothing, so the episode is the same.
+        self.observes_frames = True
         self._recording: DenseTrajectory | None = None
         self._reset_bookkeeping()
         # Where the episode stands, for gymnasium's rules: no step before a reset, after the
@@ -351,7 +354,8 @@ class KeyframeEnv(TaskQueries, gym.Env):
         self.sim_steps = 0
         self._recording = None
         self._phase = "running"
-        if self.camera.image_size == VISIBILITY_IMAGE_SIZE:  # the check's frame is this observation
+        if self.observes_frames and self.camera.image_size == VISIBILITY_IMAGE_SIZE:
+            # the check's frame is this observation
             return {"rgb": frame[0], "seg": frame[1], "proprio": self.proprio()}, self._info()
         return self.observe(), self._info()
 
@@ -506,6 +510,8 @@ class KeyframeEnv(TaskQueries, gym.Env):
         return np.concatenate([pos, canonical(quat), [q[ARM_JOINTS] + q[ARM_JOINTS + 1]]]).astype(np.float32)
 
     def observe(self) -> dict[str, np.ndarray]:
+        if not self.observes_frames:
+            return {"proprio": self.proprio()}
         rgb, seg = self.backend.render()
         return {"rgb": rgb, "seg": seg, "proprio": self.proprio()}
 
