@@ -10,6 +10,11 @@
    learn from pixels (CNN width 8). On the CPU with the run's one thread, and on CUDA when there
    is a GPU.
 
+2. How near the CNN policies' gradient steps are to this core's floor: the floating-point
+   operations of one step (forward and backward, counted by torch's FlopCounterMode), the rate
+   the bare loop reaches with them, and that rate against a plain 512 x 512 fp32 matrix product
+   on the same core in the same run (the fastest thing the core does).
+
 The sweep's scaling over workers is `benchmarks/sweep.py`.
 """
 
@@ -146,12 +151,53 @@ def training_table(steps: int, device: str) -> None:
         print(f"  {kind:15s} {harness:9.1f} {bare:9.1f} {harness / bare:6.2f}")
 
 
+def step_flops(kind: str) -> float:
+    """Floating-point operations of one gradient step of ``kind`` at batch 128 (forward + backward)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
+    model = build_policy(
+        kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS
+    )
+    batch = model.pixels({k: torch.from_numpy(v[:128]) for k, v in inputs.items()})
+    y = torch.from_numpy(encode_actions(actions[:128]))
+    with FlopCounterMode(display=False) as counter:
+        (model.predict_pixels(batch) - y).pow(2).mean().backward()
+    return float(counter.get_total_flops())
+
+
+def matmul_rate(size: int = 512, repeats: int = 50) -> float:
+    """FLOP/s of a size x size fp32 matrix product on this thread."""
+    a, b = torch.rand(size, size), torch.rand(size, size)
+    for _ in range(3):
+        a @ b
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * size**3 * repeats / (time.perf_counter() - start)
+
+
+def floor_table(steps: int) -> None:
+    peak = max(matmul_rate() for _ in range(3))
+    print(
+        f"\nthe CNN policies against this core's floor (cpu, 1 thread; a 512² matmul: {peak / 1e9:.1f} GFLOP/s)"
+    )
+    print(f"  {'policy':15s} {'GFLOP/step':>10s} {'steps/s':>8s} {'GFLOP/s':>8s} {'of matmul':>9s}")
+    for kind in PIXEL_POLICIES:
+        flops = step_flops(kind)
+        rate = max(bare_rate(kind, steps // 10, "cpu") for _ in range(2))
+        print(
+            f"  {kind:15s} {flops / 1e9:10.3f} {rate:8.1f} {flops * rate / 1e9:8.1f} {flops * rate / peak:9.2f}"
+        )
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1000)
     args = parser.parse_args()
     torch.set_num_threads(1)  # as every run does (compute.threads)
     training_table(args.steps, "cpu")
+    floor_table(args.steps)
     if torch.cuda.is_available():
         training_table(args.steps, "cuda")
     else:

@@ -604,7 +604,9 @@ def _cmd_run(args) -> int:
         rerun_episodes=args.rerun_episodes,
         report_only=args.report_only,
     )
-    manifest = json.loads((out / "manifest.json").read_text())
+    from .io import read_json
+
+    manifest = read_json(out / "manifest.json")
     binding = run_folder_checks(out, segmenters_used(rows), args.weights_dir, preset.config.compute.threads)
     sensitivity = _sensitivity_rows(args.sensitivity, rows)
     explained = read_explanations(out, rows)
@@ -615,6 +617,23 @@ def _cmd_run(args) -> int:
     print(paths["markdown"].read_text())
     print(f"{len(rows)} runs in {time.perf_counter() - start:.0f} s; tables in {paths['markdown'].parent}")
     return 0
+
+
+def _sensitivity_row(path) -> dict:
+    """A row of another run folder, checked as a row from elsewhere."""
+    from .bench.rows import row_problem
+    from .errors import UsageError
+    from .io import read_json
+
+    try:
+        row = read_json(path)
+    except (OSError, ValueError) as error:
+        raise UsageError(
+            f"--sensitivity: {path} cannot be read ({error}): run that folder's sweep again"
+        ) from None
+    if row_problem(row):
+        raise UsageError(f"--sensitivity: {path} {row_problem(row)}: run that folder's sweep again")
+    return row
 
 
 def _sensitivity_rows(folders: list[str], rows: list[dict]) -> dict[str, list[dict]]:
@@ -628,9 +647,9 @@ def _sensitivity_rows(folders: list[str], rows: list[dict]) -> dict[str, list[di
     out = {}
     done = [r for r in rows if r.get("status") == "done"]
     for folder in folders:
-        found = [json.loads(p.read_text()) for p in sorted((Path(folder) / "rows").glob("*.json"))]
+        found = [_sensitivity_row(p) for p in sorted((Path(folder) / "rows").glob("*.json"))]
         found = [r for r in found if r.get("status") == "done"]
-        configs = {json.dumps(r["config"], sort_keys=True) for r in found}
+        configs = {json.dumps(r.get("config"), sort_keys=True) for r in found}
         if not found or not done:
             raise UsageError(f"--sensitivity {folder}: no finished rows to compare (here or there)")
         if len(configs) > 1:

@@ -96,6 +96,29 @@ def atomic_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
         staging.unlink(missing_ok=True)
 
 
+# The largest JSON file read from elsewhere (a report's rows.json of every run is a few MiB).
+JSON_LIMIT = 64 << 20
+
+
+def read_json(path: str | os.PathLike, limit: int = JSON_LIMIT):
+    """A JSON file that may come from elsewhere: a regular file (not a FIFO or a device) of at
+    most ``limit`` bytes, nested no deeper than the parser goes. OSError where it cannot be read,
+    ValueError naming the problem where it is not such a file."""
+    import stat
+
+    path = Path(path)
+    if not stat.S_ISREG(os.stat(path).st_mode):
+        raise ValueError("not a regular file")
+    with open(path, "rb") as f:
+        text = f.read(limit + 1)
+    if len(text) > limit:
+        raise ValueError(f"larger than {limit:,} bytes")
+    try:
+        return json.loads(text)
+    except RecursionError:
+        raise ValueError("nested too deeply") from None
+
+
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     with atomic_path(path) as staging:
         staging.write_text(text)

@@ -175,7 +175,39 @@ DAMAGES = [
         "obs/seg: dtype float32",
     ),
     ("missing actions", lambda d: d["demo_1"].__delitem__("actions"), "data/demo_1/actions: missing"),
+    # Files from elsewhere: a task name that is a path, arrays kept outside the file, a header
+    # declaring more than memory holds.
+    ("task as a path", lambda d: d.attrs.__setitem__("task", "../../E/x"), "'../../E/x' is not a task name"),
+    ("task not text", lambda d: d.attrs.__setitem__("task", 3), "data.attrs['task']: '3' is not a task name"),
+    (
+        "external bytes",
+        lambda d: _replace_with(d["demo_0"], "obs/proprio", external=[("/etc/passwd", 0, 8 * 8 * 4)]),
+        "data/demo_0/obs/proprio: its bytes are stored outside the file",
+    ),
+    (
+        "external link",
+        lambda d: _replace(d["demo_0"], "actions", h5py.ExternalLink("/tmp/elsewhere.h5", "/actions")),
+        "data/demo_0/actions: a link",
+    ),
+    (
+        "linked group",
+        lambda d: _replace(d["demo_0"], "obs", h5py.SoftLink("/data/demo_1/obs")),
+        "data/demo_0/obs: a link",
+    ),
+    (
+        "10^9 frames",
+        lambda d: _replace_with(d["demo_0"], "obs/rgb", shape=(10**9, 128, 128, 3), chunks=(1, 128, 128, 3)),
+        "declares 49,152,000,000,000 bytes over 0 stored",
+    ),
 ]
+
+
+def _replace_with(group, key, **dataset):
+    """``group[key]`` replaced by an empty dataset of its dtype and shape (or ``dataset``'s)."""
+    old = group[key]
+    settings = {"shape": old.shape, "dtype": old.dtype} | dataset
+    del group[key]
+    group.create_dataset(key, **settings)
 
 
 @pytest.mark.parametrize("case,damage,needle", DAMAGES, ids=[d[0] for d in DAMAGES])

@@ -397,17 +397,29 @@ def test_a_second_run_on_a_folder_in_use_is_refused_naming_the_first(tmp_path):
     assert refused.returncode == 2 and not fresh.exists()
 
 
+def _committed_row(**changes) -> dict:
+    """The committed default run's first row, with ``changes``."""
+    from pathlib import Path
+
+    rows = json.loads((Path(__file__).parent.parent / "reports" / "default" / "rows.json").read_text())
+    return next(row for row in rows if row["status"] == "done") | changes
+
+
 def test_rows_from_a_file_of_malformed_rows_is_one_line(tmp_path):
-    for name, rows, needle in (
-        ("not-rows.json", [1, "x"], "row 0 is not a JSON object"),
+    for name, text, needle in (
+        ("not-rows.json", json.dumps([1, "x"]), "row 0 is not a JSON object"),
         (
             "stripped.json",
-            [{"task": "close_box", "method": "state", "seed": 0, "demos": 4, "status": "done"}],
+            json.dumps([{"task": "close_box", "method": "state", "seed": 0, "demos": 4, "status": "done"}]),
             "row 0 lacks",
         ),
+        ("deep.json", "[" * 100_000, "nested too deeply"),
+        ("/dev/zero", None, "not a regular file"),
+        ("lots.json", json.dumps([_committed_row(final_success="lots")]), "row 0 has a final_success"),
     ):
-        path = tmp_path / name
-        path.write_text(json.dumps(rows))
+        path = tmp_path / name if text is not None else name
+        if text is not None:
+            path.write_text(text)
         result = run_smoke(
             tmp_path / "run", "--methods", "state", "--tasks", "close_box", "--rows-from", str(path)
         )
@@ -415,6 +427,76 @@ def test_rows_from_a_file_of_malformed_rows_is_one_line(tmp_path):
             result.stderr
         )
     assert not (tmp_path / "run" / "rows").exists()
+
+
+@pytest.mark.parametrize(
+    "changes,problem",
+    [
+        ({}, None),
+        ({"final_success": "lots"}, "has a final_success that is not the share"),
+        ({"final_success": 0.5}, "has a final_success that is not the share"),
+        ({"final_rollouts": [1] * 100}, "holds 100 final rollouts where its configuration has 20"),
+        ({"final_rollouts": [2] * 20}, "final_rollouts that are not a list of 0s and 1s"),
+        ({"seed": "0"}, "has a seed that is not a whole number"),
+        ({"method": ["state"]}, "has a method that is not text"),
+        ({"curve": [[1500, 7]]}, "has a curve that is not a list of [step, success rate] pairs"),
+        ({"curve": "up"}, "has a curve that is not"),
+        ({"max_success": -1}, "has a max_success that is not a rate"),
+        ({"status": "hacked"}, "has status 'hacked', neither done nor skipped"),
+        ({"novel_final_rollouts": [1, 0], "novel_final_success": 0.5}, "holds 2 novel_final rollouts"),
+    ],
+)
+def test_a_row_from_elsewhere_is_checked_field_by_field(changes, problem):
+    from pocr_bench.bench.rows import row_problem
+
+    found = row_problem(_committed_row(**changes))
+    assert found == problem if problem is None else problem in found
+
+
+@pytest.mark.parametrize(
+    "changes,problem",
+    [
+        ({}, None),
+        ({"failures": [1]}, "holds a failure that is not one explain writes"),
+        ({"failures": [{"seed": 1, "label": "x", "fixed_by": [], "replays": []}]}, "holds a failure"),
+        ({"failures": [{"seed": 1, "label": None, "fixed_by": ["magic"], "replays": []}]}, "holds a failure"),
+        ({"task": None}, "names task None, not its row's"),
+        ({"failures": None}, "has no list of failures"),
+    ],
+)
+def test_an_explanation_from_elsewhere_is_checked_before_its_tables_read_it(
+    tmp_path, capsys, changes, problem
+):
+    from pocr_bench.bench.explain import _previous, explanation_problem
+
+    row = _committed_row()
+    failure = {"seed": 1, "label": "policy_error", "fixed_by": ["expert_keyframe"], "replays": []}
+    explanation = {"task": row["task"], "method": row["method"], "config_hash": row["config_hash"]}
+    explanation |= {"failures": [failure]} | changes
+    found = explanation_problem(explanation, row)
+    assert found == problem if problem is None else problem in found
+    path = tmp_path / "explanation.json"
+    path.write_text(json.dumps(explanation))
+    assert (_previous(path, row) is None) == (problem is not None)  # a damaged one is left out
+    assert (problem is None) == ("damaged" not in capsys.readouterr().err)
+
+
+def test_json_from_elsewhere_is_read_only_from_a_regular_file_of_bounded_size(tmp_path):
+    import os
+
+    from pocr_bench.io import read_json
+
+    fifo = tmp_path / "x.json"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="not a regular file"):
+        read_json(fifo)  # opening a FIFO would wait for a writer forever
+    big = tmp_path / "big.json"
+    big.write_text(json.dumps(list(range(1000))))
+    with pytest.raises(ValueError, match="larger than 100 bytes"):
+        read_json(big, limit=100)
+    assert read_json(big) == list(range(1000))
+    with pytest.raises(FileNotFoundError):
+        read_json(tmp_path / "missing.json")
 
 
 def test_a_stopped_sweep_keeps_the_wall_time_of_the_runs_it_finished(tmp_path, monkeypatch):

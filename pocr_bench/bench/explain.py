@@ -14,14 +14,13 @@ the next invocation (keyed by the row's hash), so an interrupted ``explain`` res
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import UsageError
-from ..io import write_json_atomic
+from ..io import read_json, write_json_atomic
 from ..learn.replay import SWAPS, WHERE_SWAPS
 from .methods import get_method
 from .presets import Job, Preset
@@ -42,7 +41,7 @@ def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
         if not path.is_file():
             continue
         try:
-            row = json.loads(path.read_text())
+            row = read_json(path)
         except (OSError, ValueError) as error:
             raise UsageError(f"{path} cannot be read ({error}): run the sweep again to redo it") from None
         if not isinstance(row, dict) or row.get("status") != "done":
@@ -263,9 +262,10 @@ def _previous(path: Path, row: dict) -> dict | None:
     if not path.is_file():
         return None
     try:
-        previous = json.loads(path.read_text())
-        if not isinstance(previous, dict) or not isinstance(previous.get("failures"), list):
-            raise ValueError("not an explanation")
+        previous = read_json(path)
+        problem = explanation_problem(previous, row)
+        if problem:
+            raise ValueError(f"it {problem}")
     except (OSError, ValueError) as error:
         print(
             f"pocr-bench: warning: {path} is damaged ({error}); left out until `pocr-bench explain` redoes it",
@@ -273,6 +273,32 @@ def _previous(path: Path, row: dict) -> dict | None:
         )
         return None
     return previous if previous.get("config_hash") == row["config_hash"] else None
+
+
+def explanation_problem(explanation, row: dict) -> str | None:
+    """What keeps ``explanation`` (from a run folder that may come from elsewhere) from being an
+    explanation of ``row`` that the tables can read, or None."""
+    from ..learn.attribution import KINDS
+
+    if not isinstance(explanation, dict):
+        return "is not a JSON object"
+    for key in ("task", "method"):
+        if explanation.get(key) != row.get(key):
+            return f"names {key} {repr(explanation.get(key))[:40]}, not its row's"
+    failures = explanation.get("failures")
+    if not isinstance(failures, list):
+        return "has no list of failures"
+    for failure in failures:
+        if not (
+            isinstance(failure, dict)
+            and isinstance(failure.get("seed"), int)
+            and (failure.get("label") is None or failure.get("label") in KINDS)
+            and isinstance(failure.get("fixed_by"), list)
+            and all(swap in SWAPS for swap in failure["fixed_by"])
+            and isinstance(failure.get("replays"), list)
+        ):
+            return f"holds a failure that is not one explain writes: {str(failure)[:60]}"
+    return None
 
 
 def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:

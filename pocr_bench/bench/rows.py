@@ -15,6 +15,7 @@ from pathlib import Path
 
 from ..config import RunConfig, hashed_dict
 from ..errors import UsageError
+from ..io import read_json
 from .methods import Method, get_method, plugins_of
 from .presets import Job, Preset, jobs_of
 
@@ -129,7 +130,7 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     from ..io import write_json_atomic
 
     try:
-        rows = json.loads(Path(rows_json).read_text())
+        rows = read_json(rows_json)
         if not isinstance(rows, list):
             raise ValueError("not a list of rows")
     except (OSError, ValueError) as e:
@@ -169,12 +170,62 @@ FINISHED_FIELDS = (
 
 
 def row_problem(row) -> str | None:
-    """What keeps ``row`` from being a result row, or None."""
+    """What keeps ``row`` from being a result row, or None. A row may come from elsewhere
+    (``--rows-from``, a copied run folder): every field the tables read is checked for its type,
+    and the rates against the rollouts they claim to count."""
     if not isinstance(row, dict):
         return "is not a JSON object"
-    needed = FINISHED_FIELDS if row.get("status") == "done" else ("status",)  # a skipped one: why it was
+    if row.get("status") not in ("done", "skipped"):
+        return f"has status {str(row.get('status'))[:20]!r}, neither done nor skipped"
+    needed = FINISHED_FIELDS if row["status"] == "done" else ("status",)  # a skipped one: why it was
     missing = [key for key in needed if key not in row]
-    return f"lacks {', '.join(missing)}" if missing else None
+    if missing:
+        return f"lacks {', '.join(missing)}"
+    if row["status"] == "skipped":
+        return None
+    for key in ("task", "method", "config_hash"):
+        if not isinstance(row[key], str):
+            return f"has a {key} that is not text"
+    for key in ("seed", "demos"):
+        if not _is_count(row[key]):
+            return f"has a {key} that is not a whole number"
+    episodes = (row.get("config") or {}).get("evaluation", {}).get("final_episodes")
+    for prefix in ("", "novel_"):
+        if prefix and f"{prefix}final_rollouts" not in row:
+            continue
+        problem = _rollouts_problem(row, prefix, episodes)
+        if problem:
+            return problem
+    curve = row["curve"]
+    if not isinstance(curve, list) or not all(
+        isinstance(point, list) and len(point) == 2 and _is_count(point[0]) and _is_rate(point[1])
+        for point in curve
+    ):
+        return "has a curve that is not a list of [step, success rate] pairs"
+    if not _is_rate(row["max_success"]) or any(point[1] > row["max_success"] + 1e-9 for point in curve):
+        return "has a max_success that is not a rate at least its curve's"
+    return None
+
+
+def _rollouts_problem(row: dict, prefix: str, episodes) -> str | None:
+    rollouts, success = row.get(f"{prefix}final_rollouts"), row.get(f"{prefix}final_success")
+    if not isinstance(rollouts, list) or not rollouts or not all(r in (0, 1) for r in rollouts):
+        return f"has {prefix}final_rollouts that are not a list of 0s and 1s"
+    if not all(isinstance(r, (int, bool)) for r in rollouts):
+        return f"has {prefix}final_rollouts that are not a list of 0s and 1s"
+    if _is_count(episodes) and len(rollouts) != episodes:
+        return f"holds {len(rollouts)} {prefix}final rollouts where its configuration has {episodes}"
+    if not _is_rate(success) or abs(success - sum(rollouts) / len(rollouts)) > 1e-9:
+        return f"has a {prefix}final_success that is not the share of its final rollouts that succeeded"
+    return None
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _is_rate(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0.0 <= value <= 1.0
 
 
 def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=None) -> dict | None:
@@ -184,7 +235,7 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
     if not path.is_file():
         return None
     try:
-        row = json.loads(path.read_text())
+        row = read_json(path)
         problem = row_problem(row)
         if problem:
             raise ValueError(f"it {problem}")
@@ -248,7 +299,7 @@ def _manifest_history(path: Path) -> list[dict]:
     if not path.is_file():
         return []
     try:
-        history = json.loads(path.read_text()).get("invocations", [])
+        history = read_json(path).get("invocations", [])
         if not isinstance(history, list):
             raise ValueError("its invocations are not a list")
         return history

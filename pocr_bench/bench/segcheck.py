@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..demos.reader import read_demos
-from ..io import file_digest
+from ..io import file_digest, read_json
 from ..where.metrics import (
     fg_ari,
     labels_from_masks,
@@ -149,7 +149,7 @@ def _folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir) -> list
     for task, where in pairs:
         path = Path(out) / "segcheck" / f"{task}-{where}.json"
         try:
-            report = json.loads(path.read_text())
+            report = read_json(path)
         except (OSError, ValueError):
             report = run_segcheck(
                 Path(out) / "demos" / f"{task}.h5",

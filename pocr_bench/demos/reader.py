@@ -27,6 +27,13 @@ class Demo:
     )  # (frames, task objects, 7): privileged poses (xyz, quat xyzw) at each stored frame
 
 
+# Deflate, the writer's filter, compresses at most about 1032:1: a dataset that declares more
+# bytes than that over what it stores was not written by a collection.
+MAX_DECLARED_PER_STORED = 1100
+# A demo's arrays, uncompressed: the longest demo collected here holds under 2 MiB at 128², so
+# 1 GiB leaves room for long episodes at 1024² and refuses a header that would exhaust memory.
+MAX_DEMO_BYTES = 1 << 30
+
 DEMO_FIELDS = (
     "obs/rgb",
     "obs/seg",
@@ -74,6 +81,7 @@ def _demo_groups(path: Path):
         with h5py.File(path, "r") as f:
             if "data" not in f:
                 _bad(path, "data", "missing: not a demo file written by `pocr-bench collect`")
+            _check_stored_here(path, f, "data")
             data = f["data"]
             attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in data.attrs.items()}
             _check_attrs(path, attrs)
@@ -94,10 +102,49 @@ def _bad(path: Path, field: str, problem: str):
     raise UsageError(f"{path}: {field}: {problem} (collect the file again with `pocr-bench collect`)")
 
 
+def _check_stored_here(path: Path, group, key: str) -> None:
+    """``group[key]`` (a path of one or more parts) is stored in this file: no part of it is a link
+    to another object or file, and a dataset's bytes are neither in external files nor virtual."""
+    import h5py
+
+    here = group
+    for part in key.split("/"):
+        if not isinstance(here.get(part, getlink=True), h5py.HardLink):
+            _bad(
+                path,
+                f"{here.name.rstrip('/')}/{part}".lstrip("/"),
+                "a link: demo arrays are stored in the file itself",
+            )
+        here = here[part]
+    if isinstance(here, h5py.Dataset) and (here.external or here.is_virtual):
+        _bad(path, here.name.lstrip("/"), "its bytes are stored outside the file")
+
+
+def _declared_bytes(path: Path, dataset) -> int:
+    """The bytes ``dataset`` would take in memory, refused where its header claims more than any
+    compression of what the file stores could hold."""
+    declared = int(dataset.size) * dataset.dtype.itemsize
+    stored = dataset.id.get_storage_size()
+    if declared > MAX_DECLARED_PER_STORED * max(stored, 1) and declared > 1 << 20:
+        _bad(
+            path,
+            dataset.name.lstrip("/"),
+            f"shape {dataset.shape} declares {declared:,} bytes over {stored:,} stored: "
+            "more than its compression can hold",
+        )
+    return declared
+
+
 def _check_attrs(path: Path, attrs: dict) -> None:
+    from ..task.spec import PLAIN_NAME
+
     for key in ("task", "objects", "image_size"):
         if key not in attrs:
             _bad(path, f"data.attrs['{key}']", "missing")
+    task = attrs["task"]
+    # The name makes file names (recordings, screening models): a path in it would write elsewhere.
+    if not isinstance(task, str) or not PLAIN_NAME.fullmatch(task) or ".." in task or len(task) > 100:
+        _bad(path, "data.attrs['task']", f"{str(task)[:60]!r} is not a task name (letters, digits, _ . -)")
     try:
         objects = json.loads(attrs["objects"])
     except (TypeError, ValueError):
@@ -111,9 +158,21 @@ def _check_attrs(path: Path, attrs: dict) -> None:
 
 
 def _read_demo(path: Path, group, name: str) -> Demo:
+    import h5py
+
     for key in DEMO_FIELDS:
         if key not in group:
             _bad(path, f"data/{name}/{key}", "missing")
+        _check_stored_here(path, group, key)
+        if not isinstance(group[key], h5py.Dataset):
+            _bad(path, f"data/{name}/{key}", "a group, expected an array")
+    declared = sum(_declared_bytes(path, group[key]) for key in DEMO_FIELDS)
+    if declared > MAX_DEMO_BYTES:
+        _bad(
+            path,
+            f"data/{name}",
+            f"declares {declared:,} bytes of arrays, over the {MAX_DEMO_BYTES:,} a demo may hold",
+        )
     arrays = {key: group[key][()] for key in DEMO_FIELDS}
     rgb, seg = arrays["obs/rgb"], arrays["obs/seg"]
     frames = len(rgb)

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..errors import UsageError
-from ..io import file_digest
+from ..io import file_digest, read_json
 
 DOWNLOAD_COMMAND = "pocr-bench weights download {name}"
 
@@ -233,22 +233,18 @@ def _first_use_book(path: Path) -> Path:
 
 def recorded_digest(path: Path) -> str | None:
     """The sha256 recorded for ``path`` at its first use, if any."""
-    import json
-
     book = _first_use_book(path)
     try:
-        return json.loads(book.read_text()).get(path.name)
+        return read_json(book).get(path.name)
     except (OSError, ValueError, AttributeError):
         return None
 
 
 def record_digest(path: Path) -> str:
     """Record (trust on first use) and return the sha256 of ``path``."""
-    import json
-
     book = _first_use_book(path)
     try:
-        entries = json.loads(book.read_text()) if book.is_file() else {}
+        entries = read_json(book) if book.is_file() else {}
         entries = entries if isinstance(entries, dict) else {}
     except (OSError, ValueError):
         entries = {}
