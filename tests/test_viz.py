@@ -591,17 +591,22 @@ def test_view_names_a_damaged_recording_and_serves_the_rest(collected, tmp_path)
     data = good[0].read_bytes()
     (folder / "truncated.rrd").write_bytes(data[: len(data) // 2])
     (folder / "junk.rrd").write_bytes(data[:16] + b"x" * 4096)
+    os.mkfifo(folder / "fifo.rrd")  # reading it would wait for a writer forever
     result = _run_cli("view", str(folder), env=env)
     assert result.returncode == 0, result.stderr
     warnings = [line for line in result.stderr.splitlines() if line.startswith("pocr-bench: warning:")]
+    assert any("fifo.rrd is not a regular file; it is not served" in w for w in warnings), warnings
+    warnings = [w for w in warnings if "fifo.rrd" not in w]
     assert len(warnings) == 2 and all("is damaged" in w and "not served" in w for w in warnings)
     assert any("truncated.rrd" in w and "footer" in w for w in warnings)
     assert any("junk.rrd" in w and "cannot be decoded" in w for w in warnings)
     assert all(p.name in result.stdout for p in good)  # the command it says to run serves the rest
-    assert "truncated.rrd" not in result.stdout and "junk.rrd" not in result.stdout
+    assert all(name not in result.stdout for name in ("truncated.rrd", "junk.rrd", "fifo.rrd"))
     for name in ("truncated.rrd", "junk.rrd"):
         alone = _run_cli("view", str(folder / name), env=env)
         assert alone.returncode == 2 and "is damaged" in alone.stderr.splitlines()[-1]
+    alone = _run_cli("view", str(folder / "fifo.rrd"), env=env)
+    assert alone.returncode == 2 and "is not a regular file" in alone.stderr.splitlines()[-1]
 
 
 def test_viewer_binds_to_localhost_only(collected):

@@ -236,18 +236,42 @@ def test_import_is_light(tmp_path):
     assert out.stdout.strip() == "False"
 
 
+def _saved(path, tensors: dict) -> bytes:
+    buffer = io.BytesIO()
+    torch.save(tensors, buffer)
+    path.write_bytes(buffer.getvalue())
+    return buffer.getvalue()
+
+
 def test_unpublished_checkpoints_are_trusted_on_first_use(tmp_path):
     entry = W.get("dinov2_vits14")
     path = W.file_path(entry, entry.files[0], tmp_path)
-    path.write_bytes(b"the file a user brought")
+    brought = _saved(path, {"the file a user brought": torch.zeros(2)})
     assert W.checksum_state(path, entry.files[0]) is W.Checksum.NOT_RECORDED
     digests = W.checkpoint_digests("dinov2_vits14", tmp_path)  # a run's first use records it
-    assert list(digests.values()) == [__import__("hashlib").sha256(b"the file a user brought").hexdigest()]
+    assert list(digests.values()) == [__import__("hashlib").sha256(brought).hexdigest()]
     assert W.checksum_state(path, entry.files[0]) is W.Checksum.AS_RECORDED
-    path.write_bytes(b"swapped for another file")
+    _saved(path, {"swapped for another file": torch.ones(2)})
     assert W.checksum_state(path, entry.files[0]) is W.Checksum.CHANGED
     with pytest.raises(W.WeightsError, match="not the file first used"):
         W.checkpoint_digests("dinov2_vits14", tmp_path)
+
+
+def test_a_file_refused_as_a_checkpoint_is_not_trusted_on_first_use(tmp_path):
+    """A pickle payload is refused and its digest is not recorded: the genuine file copied in
+    afterwards is then the first use."""
+    import pickle
+
+    entry = W.get("dinov2_vits14")
+    path = W.file_path(entry, entry.files[0], tmp_path)
+    path.write_bytes(pickle.dumps({"weights": print}))  # a Python object, not tensors
+    with pytest.raises(W.WeightsError, match="corrupt"):
+        W.checkpoint_digests("dinov2_vits14", tmp_path)
+    assert W.recorded_digest(path) is None
+    genuine = _saved(path, {"blocks.0.weight": torch.zeros(2)})
+    digests = W.checkpoint_digests("dinov2_vits14", tmp_path)
+    assert list(digests.values()) == [__import__("hashlib").sha256(genuine).hexdigest()]
+    assert W.checksum_state(path, entry.files[0]) is W.Checksum.AS_RECORDED
 
 
 def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):

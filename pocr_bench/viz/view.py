@@ -73,6 +73,9 @@ def recordings(path: str | os.PathLike) -> list[Path]:
     path = Path(path)
     if path.is_dir():
         found = sorted(path.glob("*.rrd"))
+        for special in [file for file in found if not file.is_file()]:  # a FIFO would never end
+            print(f"pocr-bench: warning: {special} is not a regular file; it is not served", file=sys.stderr)
+        found = [file for file in found if file.is_file()]
         if not found:
             raise UsageError(
                 f"{path} holds no .rrd recordings: write some with "
@@ -89,6 +92,8 @@ def recordings(path: str | os.PathLike) -> list[Path]:
         if not good:
             raise UsageError(f"every recording in {path} is damaged: write them again")
         return good
+    if path.exists() and not path.is_file():
+        raise UsageError(f"recording {path} is not a regular file: pass an .rrd file or a folder of them")
     if not path.is_file():
         raise UsageError(f"recording {path} does not exist: pass an .rrd file or a folder of them")
     if path.suffix != ".rrd":

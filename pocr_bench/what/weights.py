@@ -312,9 +312,12 @@ def checkpoint_digests(name: str, weights_dir: str | os.PathLike | None = None) 
                 path=path,
                 problem="mismatch",
             )
-        out[file.relpath] = (
-            record_digest(path) if state is Checksum.NOT_RECORDED else file_digest(path, "sha256")
-        )
+        if state is Checksum.NOT_RECORDED:
+            if file.checkpoint:
+                _read_checked(name, path)  # a file refused as a checkpoint is never the trusted one
+            out[file.relpath] = record_digest(path)
+        else:
+            out[file.relpath] = file_digest(path, "sha256")
     return out
 
 
@@ -382,6 +385,10 @@ def load_checkpoint(name: str, weights_dir: str | os.PathLike | None = None):
             path=path,
             problem="missing",
         )
+    return _read_checked(name, path)
+
+
+def _read_checked(name: str, path: Path):
     try:
         return _read(path)
     except Exception as error:  # torch raises several unrelated types for unreadable files
