@@ -36,7 +36,7 @@ _nonnegative_int = _int_at_least(0, "non-negative")
 
 
 def _seed(text: str) -> int:
-    from .config import MAX_SEED
+    from .seeds import MAX_SEED
 
     value = _nonnegative_int(text)
     if value > MAX_SEED:
@@ -588,6 +588,10 @@ def _cmd_run(args) -> int:
     if args.executor == "ray" and not (args.address or args.report_only or loopback.inside()):
         return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
     out = Path(args.out or f"runs/{args.preset}")
+    if args.report_only and not (out / "manifest.json").is_file():
+        raise UsageError(
+            f"{out} has no manifest.json: no sweep has run in it yet; run it without --report-only first"
+        )
     if args.rows_from:
         from .bench.rows import seed_rows
 
@@ -922,6 +926,19 @@ def _terminate(signum, frame):
     raise Terminated()
 
 
+def _os_error_fix(number: int | None) -> str:
+    """What to do about an OS error met while working, by its kind."""
+    import errno
+
+    if number == errno.ENOENT:
+        return "a file or folder it needs is missing: check the path (was it moved or deleted?)"
+    if number in (errno.ENOSPC, errno.EDQUOT):
+        return "free the space or choose another place"
+    if number in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return "choose a writable place"
+    return "check the path and the disk"
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
 
@@ -953,7 +970,7 @@ def main(argv: list[str] | None = None) -> int:
         name = errno.errorcode.get(error.errno, "") if error.errno else ""
         print(
             f"pocr-bench: error: {where}{error.strerror or error}{f' ({name})' if name else ''}: "
-            "free the space or choose a writable place, then run the command again",
+            f"{_os_error_fix(error.errno)}, then run the command again",
             file=sys.stderr,
         )
         return 2

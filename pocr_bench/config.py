@@ -17,6 +17,7 @@ import typing
 from dataclasses import asdict, dataclass, field
 
 from .errors import UsageError
+from .seeds import SEED_STRIDE, check_collection_seed
 from .where.pipeline import WhereConfig
 
 # A setting added after results were recorded: at its default it is left out of the hash, so the
@@ -127,9 +128,6 @@ class RunConfig:
         return hashlib.sha256(json.dumps(hashed_dict(self), sort_keys=True).encode()).hexdigest()[:16]
 
 
-# Seeds (training and collection) stay in 0..MAX_SEED: a collection's attempt seeds S * 100000 + j
-# must fit the int64 that HDF5 attributes hold.
-MAX_SEED = 10**9
 # Below 32 pixels the objects' masks vanish (at 16, no training frame of pick_up_cup kept one
 # valid slot), so no slot method can train on the frames.
 IMAGE_SIZES = (32, 1024)
@@ -140,22 +138,25 @@ CHOICES = {
     "compute.device": ("cpu", "cuda"),
     "what.precision": ("fp32", "bf16"),
 }
-POSITIVE = (
-    "data.demos",
-    "data.image_size",
-    "train.steps",
-    "train.batch_size",
-    "policy.attention_width",
-    "policy.attention_heads",
-    "policy.scratch_image_size",
-    "policy.scratch_width",
-    "evaluation.every",
-    "evaluation.episodes",
-    "evaluation.final_episodes",
-    "evaluation.parallel_episodes",
-    "compute.threads",
-    "what.encoder_batch",
-)
+# Every size a run allocates by, with the range it may take: far past the top is a typo that
+# would otherwise end in an allocation failure deep inside torch.
+SIZES = {
+    "data.demos": (1, 10_000),  # a collection's attempts (3 per demo) stay below SEED_STRIDE
+    "train.steps": (1, 10**8),
+    "train.batch_size": (1, 65_536),
+    "policy.attention_width": (1, 8192),
+    "policy.attention_heads": (1, 256),
+    "policy.scratch_image_size": (16, 1024),
+    "policy.scratch_width": (1, 1024),
+    "evaluation.every": (1, 10**8),
+    "evaluation.episodes": (1, SEED_STRIDE),  # its seeds stay in the evaluation's block
+    "evaluation.final_episodes": (1, SEED_STRIDE),
+    "evaluation.parallel_episodes": (1, 256),
+    "what.encoder_batch": (1, 65_536),
+    "what.pca_dims": (0, 65_536),
+    "where.num_slots": (1, 256),
+}
+MAX_HIDDEN = (16, 65_536)  # policy.hidden: at most this many layers, each at most this wide
 
 
 def check_config(config: RunConfig) -> None:
@@ -164,23 +165,23 @@ def check_config(config: RunConfig) -> None:
     for key, allowed in CHOICES.items():
         if flat[key] not in allowed:
             raise UsageError(f"{key} = {flat[key]!r}: choose one of {', '.join(allowed)}")
-    for key in POSITIVE:
-        if flat[key] < 1:
-            raise UsageError(f"{key} = {flat[key]!r}: must be at least 1")
+    for key, (low, high) in SIZES.items():
+        if not low <= flat[key] <= high:
+            raise UsageError(f"{key} = {flat[key]!r}: must be in {low}..{high:,}")
     if not (math.isfinite(config.train.learning_rate) and config.train.learning_rate > 0):
         raise UsageError(f"train.learning_rate = {config.train.learning_rate!r}: must be a positive number")
     if not (math.isfinite(config.train.weight_decay) and config.train.weight_decay >= 0):
         raise UsageError(f"train.weight_decay = {config.train.weight_decay!r}: must be a number >= 0")
-    if config.what.pca_dims < 0:
-        raise UsageError(f"what.pca_dims = {config.what.pca_dims}: must be 0 (keep whole) or more")
-    if not config.policy.hidden or min(config.policy.hidden) < 1:
-        raise UsageError(f"policy.hidden = {config.policy.hidden!r}: needs at least one positive width")
+    hidden = config.policy.hidden
+    if not hidden or min(hidden) < 1 or len(hidden) > MAX_HIDDEN[0] or max(hidden) > MAX_HIDDEN[1]:
+        raise UsageError(
+            f"policy.hidden = {hidden!r}: needs 1..{MAX_HIDDEN[0]} widths, each in 1..{MAX_HIDDEN[1]:,}"
+        )
     if not IMAGE_SIZES[0] <= config.data.image_size <= IMAGE_SIZES[1]:
         raise UsageError(
             f"data.image_size = {config.data.image_size}: must be in {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}"
         )
-    if not 0 <= config.data.collection_seed <= MAX_SEED:
-        raise UsageError(f"data.collection_seed = {config.data.collection_seed}: must be in 0..{MAX_SEED}")
+    check_collection_seed(config.data.collection_seed, "data.collection_seed")
     where = config.where
     if where.feature_stride not in (8, 16, 32):
         raise UsageError(

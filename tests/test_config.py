@@ -40,8 +40,8 @@ def test_overrides_reach_any_leaf_with_its_type():
         ("train.learnig_rate=1", "unknown setting 'learnig_rate' in train"),
         ("trian.steps=1", "unknown setting 'trian' in the run configuration"),
         ("train.steps=many", "train.steps=many: expected an int"),
-        ("train.steps=0", "train.steps = 0: must be at least 1"),
-        ("evaluation.parallel_episodes=0", "evaluation.parallel_episodes = 0: must be at least 1"),
+        ("train.steps=0", "train.steps = 0: must be in 1..100,000,000"),
+        ("evaluation.parallel_episodes=0", "evaluation.parallel_episodes = 0: must be in 1..256"),
         ("train.learning_rate=nan", "expected a float"),
         ("train.learning_rate=-1", "must be a positive number"),
         ("policy.proprio=joints", "choose one of gripper, pose+gripper"),
@@ -172,6 +172,17 @@ def test_the_committed_reports_were_made_by_this_code_s_presets(name, monkeypatc
             "policy.attention_width=250",
             "policy.attention_width = 250 is not a multiple of policy.attention_heads = 4",
         ),
+        # Collection seed 10's episodes would be the evaluation's scenes.
+        ("data.collection_seed=10", "data.collection_seed = 10: its episodes' seeds are the evaluation's"),
+        # Every size has a top: past it a typo would be an allocation failure inside torch.
+        (
+            "policy.hidden=200000,200000",
+            "policy.hidden = (200000, 200000): needs 1..16 widths, each in 1..65,536",
+        ),
+        ("data.demos=20000", "data.demos = 20000: must be in 1..10,000"),
+        ("evaluation.final_episodes=1000000", "evaluation.final_episodes = 1000000: must be in 1..100,000"),
+        ("where.num_slots=100000", "where.num_slots = 100000: must be in 1..256"),
+        ("what.pca_dims=-1", "what.pca_dims = -1: must be in 0..65,536"),
     ],
 )
 def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):
@@ -225,3 +236,20 @@ def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
     for row in rows:
         job = Job(row["task"], row["method"], row["seed"], row["demos"])
         assert row["config_hash"] == config_hash(preset.config, job), job
+
+
+def test_collection_and_evaluation_seeds_are_disjoint_by_construction():
+    from pocr_bench.demos.dataset import episode_seed
+    from pocr_bench.learn.evaluate import evaluation_seeds
+    from pocr_bench.seeds import SEED_STRIDE
+
+    evaluation = set(evaluation_seeds(SEED_STRIDE))
+    for seed in (0, 1, 9, 11, 10**9):
+        attempts = {episode_seed(seed, j) for j in (0, 1, SEED_STRIDE - 1)}
+        assert not attempts & evaluation, seed
+    with pytest.raises(ValueError, match="in the evaluation's seeds"):
+        episode_seed(10, 0)
+    with pytest.raises(ValueError, match="in the evaluation's seeds"):
+        episode_seed(9, SEED_STRIDE)  # would be the first evaluation seed
+    with pytest.raises(ValueError, match="at most 100000 have seeds of their own"):
+        evaluation_seeds(SEED_STRIDE + 1)

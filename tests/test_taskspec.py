@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -247,7 +248,10 @@ def _cli(*args, env=None):
             "cannot write in /proc/1",
         ),
         (["diagnose", "--data", "x.h5", "--method", "state", "--report-json", "/tmp"], "is a folder"),
-        (["run", "--preset", "smoke", "--set", "train.steps=-3"], "train.steps = -3: must be at least 1"),
+        (
+            ["run", "--preset", "smoke", "--set", "train.steps=-3"],
+            "train.steps = -3: must be in 1..100,000,000",
+        ),
         (
             ["run", "--preset", "smoke", "--set", "data.image_size=16"],
             "data.image_size = 16: must be in 32..1024",
@@ -391,3 +395,32 @@ def test_fields_added_later_leave_a_task_that_does_not_use_them_as_it_was():
     assert "placement" not in task_dict("close_box") and "min_distance" not in task_dict("close_box")
     assert task_dict("pick_up_cup")["placement"]["yaw_deg"] == (-180.0, 180.0)
     assert task_dict("pick_up_cup")["min_distance"] == 0.1
+
+
+def test_a_command_given_a_finished_runs_folder_refuses_what_it_cannot_do_in_one_line(tmp_path):
+    """`explain` with an unknown method among known ones, and `run --report-only` in a folder no
+    sweep has run in: exit 2 and one line saying what is wrong, nothing written."""
+
+    out = tmp_path / "run"
+    (out / "rows").mkdir(parents=True)
+    committed = json.loads((Path(__file__).parent.parent / "reports" / "default" / "rows.json").read_text())
+    row = next(r for r in committed if r["method"] == "state" and r["demos"] == 25)
+    (out / "rows" / "pick_up_cup__state__seed0__demos25.json").write_text(json.dumps(row))
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    explain = _cli("explain", "--methods", "nosuch/method", "state", "--out", str(out), "--report-only")
+    assert explain.returncode == 2 and explain.stderr.count("\n") == 1
+    assert "unknown method 'nosuch/method'" in explain.stderr
+    report = _cli("run", "--methods", "state", "--out", str(out), "--report-only")
+    assert report.returncode == 2 and report.stderr.count("\n") == 1
+    assert "has no manifest.json: no sweep has run in it yet" in report.stderr, report.stderr
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+
+
+def test_a_relative_lerobot_python_is_the_file_given_not_one_on_path(tmp_path, monkeypatch):
+    from pocr_bench.demos.export import lerobot_python
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "python3").write_text("#!/bin/sh\n")
+    assert lerobot_python("./python3") == tmp_path / "python3"
+    with pytest.raises(UsageError, match=f"no Python at {tmp_path / 'elsewhere'}"):
+        lerobot_python("elsewhere")

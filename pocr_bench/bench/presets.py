@@ -189,9 +189,12 @@ def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overr
     """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
     ``overrides`` (``KEY=VALUE``) applied to its configuration."""
     from ..config import with_overrides
+    from .methods import get_method
 
     if preset_name not in PRESETS:
         raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
+    for method in methods or ():  # every command that narrows a preset: one unknown name is exit 2
+        get_method(method)
     preset = PRESETS[preset_name]
     preset = replace(
         preset,

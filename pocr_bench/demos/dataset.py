@@ -21,11 +21,11 @@ import numpy as np
 
 from ..errors import UsageError
 from ..io import atomic_path, package_versions, remove_stale_staging
+from ..seeds import EVAL_COLLECTION_SEED, SEED_STRIDE, check_collection_seed
 from ..task.spec import task_digest
 from .keyframes import KEYFRAME_RULE, discover_keyframes, next_keyframe_targets
 
 AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
-SEED_STRIDE = 100_000  # attempt j of collection seed S resets with seed S * SEED_STRIDE + j
 
 
 @dataclass
@@ -58,6 +58,10 @@ class CollectReport:
 
 
 def episode_seed(seed: int, attempt: int) -> int:
+    """The reset seed of a collection's attempt: disjoint from every evaluation's (see
+    :mod:`pocr_bench.seeds`)."""
+    if seed == EVAL_COLLECTION_SEED or not 0 <= attempt < SEED_STRIDE:
+        raise ValueError(f"collection seed {seed}, attempt {attempt}: in the evaluation's seeds")
     return seed * SEED_STRIDE + attempt
 
 
@@ -215,6 +219,12 @@ def collect(
 
     if num_demos < 1:
         raise UsageError(f"--num-demos must be at least 1, got {num_demos}")
+    check_collection_seed(seed)
+    if (max_attempts or 3 * num_demos) >= SEED_STRIDE:
+        raise UsageError(
+            f"--num-demos {num_demos}: its up to {max_attempts or 3 * num_demos:,} attempts would run into "
+            f"the next collection seed's ({SEED_STRIDE:,} a seed); collect at most {SEED_STRIDE // 3 - 1:,}"
+        )
     env = KeyframeEnv(task, backend=backend, image_size=image_size)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -50,7 +50,9 @@ def default_lerobot_environment() -> Path:
 
 def lerobot_python(given: str | None = None) -> Path:
     """The Python that runs LeRobot: ``given``, else the environment ``pocr-bench lerobot-env`` made."""
-    python = Path(given) if given else default_lerobot_environment() / "bin" / "python"
+    # A path given is a file, relative to the working directory, never a name looked up on PATH
+    # (Path("./python3") prints as "python3"); absolute, not resolved, so a venv's link stays one.
+    python = Path(os.path.abspath(given)) if given else default_lerobot_environment() / "bin" / "python"
     if not python.is_file():
         source = "--lerobot-python" if given else f"the LeRobot environment {python.parent.parent}"
         raise UsageError(

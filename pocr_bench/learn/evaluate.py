@@ -13,13 +13,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..seeds import EVAL_SEED_BASE, SEED_STRIDE
 from .inputs import policy_inputs
 from .train import decode_action
 
-EVAL_SEED_BASE = 1_000_000  # disjoint from collection seeds (S * 100000 + j for S < 10)
-
 
 def evaluation_seeds(count: int) -> list[int]:
+    """The fixed evaluation seeds, shared by all methods: a block no collection uses."""
+    if not 0 <= count <= SEED_STRIDE:
+        raise ValueError(f"{count} evaluation episodes: at most {SEED_STRIDE} have seeds of their own")
     return [EVAL_SEED_BASE + i for i in range(count)]
 
 
