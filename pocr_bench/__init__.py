@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from .cpu import pin_cpu_kernels
+
 __version__ = "0.1.0"
+
+pin_cpu_kernels()  # before any torch operation picks its kernels (pocr_bench/cpu.py)
 
 
 def make_env(task, backend: str = "pybullet", image_size: int = 128, **kwargs):

@@ -5,6 +5,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -64,6 +65,44 @@ def test_rollouts_side_by_side_give_the_rows_of_one_after_another(smoke_run, tmp
         k: v for k, v in alone.items() if k not in made_here
     }
     assert len(row["final_rollouts"]) == len(row["novel_final_rollouts"]) == 2
+
+
+PINNED_KERNELS = "torch AVX2, oneDNN AVX2, MKL AVX2"
+
+
+def test_every_row_names_the_cpu_kernels_its_worker_computed_with(smoke_run):
+    out, result, _ = smoke_run
+    assert result.returncode == 0, result.stderr
+    rows = [json.loads(p.read_text()) for p in (out / "rows").glob("*.json")]
+    done = [row for row in rows if row["status"] == "done"]
+    assert done and all(row["versions"]["cpu kernels"] == PINNED_KERNELS for row in done)
+
+
+@pytest.mark.parametrize(
+    "environment, expected",
+    [
+        ({}, "avx2 AVX2 AVX2 AVX2"),  # pinned by pocr-bench itself, before torch picks a kernel
+        ({"POCR_CPU_ISA": "native"}, "None None None"),  # each library chooses
+        ({"ONEDNN_MAX_CPU_ISA": "AVX512_CORE"}, "avx2 AVX512_CORE AVX2 AVX2"),  # a variable given is kept
+    ],
+)
+def test_a_pocr_bench_process_pins_the_cpu_kernels_unless_told_not_to(environment, expected):
+    import platform
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip("the pinned instruction set is x86's; elsewhere nothing is pinned")
+    from pocr_bench.cpu import CHOICE, PINS
+
+    env = {k: v for k, v in os.environ.items() if k not in (CHOICE, *PINS)} | environment
+    code = (
+        "import os, pocr_bench, torch; torch.ones(4) @ torch.ones(4); "
+        "print(*(os.environ.get(k) for k in ('ATEN_CPU_CAPABILITY', 'ONEDNN_MAX_CPU_ISA', "
+        "'MKL_ENABLE_INSTRUCTIONS')), torch.backends.cpu.get_cpu_capability() if "
+        "os.environ.get('ATEN_CPU_CAPABILITY') else '')"
+    )
+    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert found.returncode == 0, found.stderr
+    assert found.stdout.split() == expected.split()
 
 
 def test_a_damaged_row_is_redone_with_a_warning(smoke_run, tmp_path):
@@ -298,6 +337,8 @@ def test_ray_executor_gives_the_same_rows_as_local_workers(smoke_run, tmp_path):
     assert (
         json.loads((tmp_path / "ray" / "manifest.json").read_text())["invocations"][-1]["executor"] == "ray"
     )
+    for row in (tmp_path / "ray" / "rows").glob("*.json"):  # the kernels' pin reached Ray's workers
+        assert json.loads(row.read_text())["versions"]["cpu kernels"] == PINNED_KERNELS
 
 
 def test_smoke_rows_attribute_failures_and_record_rollouts(smoke_run, tmp_path):

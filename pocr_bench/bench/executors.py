@@ -111,7 +111,15 @@ def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: flo
     # goes back, so SIGTERM stops a Ray sweep with the one line and exit status 143 of local workers.
     handler = signal.getsignal(signal.SIGTERM)
     if address:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        from ..cpu import pinned_environment
+
+        # A cluster started elsewhere has its own environment: the kernels' pin goes with the runs.
+        ray.init(
+            address=address,
+            include_dashboard=False,
+            log_to_driver=False,
+            runtime_env={"env_vars": pinned_environment()},
+        )
     else:
         from .loopback import inside
 

@@ -151,6 +151,7 @@ def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
     """What identifies a row and what produced it."""
     import torch
 
+    from ..cpu import cpu_kernels
     from ..io import package_versions
 
     return {
@@ -160,7 +161,9 @@ def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
         "demos": job.demos,
         "config": config.to_dict(),
         "config_hash": config_hash(config, job),
-        "versions": package_versions() | {"torch": torch.__version__} | _plugin_versions(method),
+        "versions": package_versions()
+        | {"torch": torch.__version__, "cpu kernels": cpu_kernels()}
+        | _plugin_versions(method),
         "commit": git_commit(),
     }
 
