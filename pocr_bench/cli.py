@@ -588,7 +588,8 @@ def _cmd_run(args) -> int:
     if args.executor == "ray" and not (args.address or args.report_only or loopback.inside()):
         return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
     out = Path(args.out or f"runs/{args.preset}")
-    if args.report_only and not (out / "manifest.json").is_file():
+    # Rows but no manifest: they were copied in, or the folder was damaged (no rows: said below).
+    if args.report_only and not (out / "manifest.json").is_file() and any((out / "rows").glob("*.json")):
         raise UsageError(
             f"{out} has no manifest.json: no sweep has run in it yet; run it without --report-only first"
         )
