@@ -30,6 +30,9 @@ def test_an_export_loads_in_lerobot_frame_for_frame_and_act_trains_on_it(lerobot
 
     collect("close_box", 3, seed=1, out_dir=tmp_path, image_size=32, progress=False)
     demos, out = tmp_path / "close_box.h5", tmp_path / "lerobot"
+    # As another checkout on this machine leaves the shared environment: seeing its packages.
+    for link in lerobot_python.parent.parent.glob("lib/python*/site-packages/pocr_bench_project.pth"):
+        link.write_text(str(tmp_path / "another-checkout" / "site-packages") + "\n")
     export = subprocess.run(
         [sys.executable, "-m", "pocr_bench.cli", "export", str(demos), str(out)],
         capture_output=True,

@@ -121,6 +121,10 @@ def export_lerobot(demos: Path, out: Path, python: str | None = None) -> dict:
         raise UsageError(f"{out} is not an empty folder: export into a new one")
     attrs, read = read_demos(demos)  # every array checked: a damaged file is refused before LeRobot runs
     runner = lerobot_python(python)
+    if python is None:
+        # The environment is shared by every checkout on the machine: it sees this one's packages
+        # (it may have been made, or last pointed elsewhere, by another).
+        _see_project_packages(default_lerobot_environment())
     try:
         task_text = load_task(attrs["task"]).description
     except UsageError:  # a task this installation does not define (another machine's, a plugin's)
