@@ -209,9 +209,9 @@ def row_problem(row) -> str | None:
 
 def _rollouts_problem(row: dict, prefix: str, episodes) -> str | None:
     rollouts, success = row.get(f"{prefix}final_rollouts"), row.get(f"{prefix}final_success")
-    if not isinstance(rollouts, list) or not rollouts or not all(r in (0, 1) for r in rollouts):
-        return f"has {prefix}final_rollouts that are not a list of 0s and 1s"
-    if not all(isinstance(r, (int, bool)) for r in rollouts):
+    if not (
+        isinstance(rollouts, list) and rollouts and all(isinstance(r, int) and r in (0, 1) for r in rollouts)
+    ):
         return f"has {prefix}final_rollouts that are not a list of 0s and 1s"
     if _is_count(episodes) and len(rollouts) != episodes:
         return f"holds {len(rollouts)} {prefix}final rollouts where its configuration has {episodes}"
