@@ -167,7 +167,8 @@ def _load(point) -> Plugin | None:
         plugin.tasks = Path(tasks) if tasks is not None else None
         if plugin.tasks is not None and not plugin.tasks.is_dir():
             raise UsageError(f"its TASKS {plugin.tasks} is not a folder")
-    except Exception as error:  # a plugin's own code: whatever it raises, the rest must still work
+    except (Exception, SystemExit) as error:  # a plugin's own code: whatever it raises, even
+        # sys.exit(), the rest must still work
         for registry, entries in before.items():
             registry._entries = entries
         print(

@@ -62,6 +62,21 @@ def installed(tmp_path_factory):
             """,
         )
     )
+    sources.append(_package(root, "exiting_plugin", "import sys\n\nsys.exit(3)\n"))
+    malformed = _package(
+        root,
+        "malformed_tasks_plugin",
+        "from pathlib import Path\n\nTASKS = Path(__file__).parent / 'tasks'\n",
+    )
+    (malformed / "malformed_tasks_plugin" / "tasks").mkdir()
+    (malformed / "malformed_tasks_plugin" / "tasks" / "toy_unclosed.toml").write_text(
+        "name = 'toy_unclosed\n"
+    )
+    (malformed / "pyproject.toml").write_text(
+        (malformed / "pyproject.toml").read_text()
+        + '[tool.setuptools.package-data]\nmalformed_tasks_plugin = ["tasks/*.toml"]\n'
+    )
+    sources.append(malformed)
     target = root / "site"
     subprocess.run(
         [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation"]
@@ -93,13 +108,17 @@ def test_a_plugin_s_parts_are_listed_beside_the_built_in_ones(installed):
     assert "toy/gt-colour" in result.stdout and "toy_mean_slots" in result.stdout
     assert "toy-colour" in result.stdout and "effnet" in result.stdout
     assert "toy-unique-name" not in result.stdout  # the clashing plugin is left out whole
-    broken, clashing = _warnings(result.stderr)
+    broken, clashing, exiting = _warnings(result.stderr)
     assert "plugin broken_plugin (broken-plugin 1.0) left out: ModuleNotFoundError" in broken
     assert "a_module_nobody_has" in broken
     assert "plugin clashing_plugin (clashing-plugin 1.0) left out" in clashing
     assert "encoder 'effnet' clashes with one already registered" in clashing
+    assert "plugin exiting_plugin (exiting-plugin 1.0) left out: SystemExit: 3" in exiting  # not exit 3
     tasks = _cli(installed, "tasks")
     assert tasks.returncode == 0 and "toy_close_box" in tasks.stdout, tasks.stderr
+    # A plugin's task file that does not load is one warning; every other task is still there.
+    assert "toy_unclosed" not in tasks.stdout
+    assert any("task file left out" in w and "toy_unclosed.toml" in w for w in tasks.stderr.splitlines())
 
 
 def test_a_plugin_s_method_runs_in_a_sweep_and_shows_in_the_table(installed, tmp_path):

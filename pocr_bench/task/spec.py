@@ -188,8 +188,24 @@ def task_names() -> list[str]:
 
 @functools.cache
 def plugin_task_files() -> dict[str, Path]:
-    """The installed plugins' task files by name (``registry.plugins``); one named like a task
-    of ``tasks/`` (or of a plugin before it) is named in a warning and left out."""
+    """The installed plugins' task files by name that load; one that does not (its syntax, an
+    unknown asset, ...) is named in a warning and left out, so the other tasks still work."""
+    found: dict[str, Path] = {}
+    for name, path in _plugin_task_candidates().items():
+        try:
+            load_task(path)
+        except UsageError as error:
+            print(f"pocr-bench: warning: a plugin's task file left out: {error}", file=sys.stderr)
+            continue
+        found[name] = path
+    return found
+
+
+@functools.cache
+def _plugin_task_candidates() -> dict[str, Path]:
+    """The installed plugins' task files by name (``registry.plugins``), before they are loaded;
+    one named like a task of ``tasks/`` (or of a plugin before it) is named in a warning and left
+    out. A task file's ``extends`` is resolved among these."""
     from ..registry import plugins
 
     taken = {p.stem for p in tasks_dir().glob("*.toml")}
@@ -233,8 +249,8 @@ def resolve_task_path(task: str | os.PathLike) -> Path:
             )
         return path
     path = tasks_dir() / f"{text}.toml"
-    if not path.is_file() and text in plugin_task_files():
-        return plugin_task_files()[text]
+    if not path.is_file() and text in _plugin_task_candidates():
+        return _plugin_task_candidates()[text]
     if not path.is_file():
         raise UsageError(
             f"unknown task {text!r}: choose one of {', '.join(task_names())} or pass a path to a .toml file"
