@@ -636,8 +636,9 @@ def _sensitivity_row(path) -> dict:
         raise UsageError(
             f"--sensitivity: {path} cannot be read ({error}): run that folder's sweep again"
         ) from None
-    if row_problem(row):
-        raise UsageError(f"--sensitivity: {path} {row_problem(row)}: run that folder's sweep again")
+    problem = row_problem(row)
+    if problem:
+        raise UsageError(f"--sensitivity: {path} {problem}: run that folder's sweep again")
     return row
 
 

@@ -484,6 +484,10 @@ def test_rows_from_a_file_of_malformed_rows_is_one_line(tmp_path):
         ({"curve": "up"}, "has a curve that is not"),
         ({"max_success": -1}, "has a max_success that is not a rate"),
         ({"status": "hacked"}, "has status 'hacked', neither done nor skipped"),
+        (
+            {"config": ["not", "a", "table"], "final_rollouts": [1]},
+            "has a final_success that is not the share",
+        ),
         ({"novel_final_rollouts": [1, 0], "novel_final_success": 0.5}, "holds 2 novel_final rollouts"),
     ],
 )

@@ -51,8 +51,9 @@ def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
                 f"{path} was made by other code or settings (its hash {row.get('config_hash')} is not "
                 f"{config_hash(preset.config, job)}): explain it with the code and --preset that made it"
             )
-        if row_problem(row):
-            raise UsageError(f"{path} {row_problem(row)}: run the sweep again to redo it (`pocr-bench run`)")
+        problem = row_problem(row)
+        if problem:
+            raise UsageError(f"{path} {problem}: run the sweep again to redo it (`pocr-bench run`)")
         found.append((job, row))
     if not found:
         raise UsageError(f"{out} holds no finished rows of this preset: run it first (`pocr-bench run`)")

@@ -189,7 +189,9 @@ def row_problem(row) -> str | None:
     for key in ("seed", "demos"):
         if not _is_count(row[key]):
             return f"has a {key} that is not a whole number"
-    episodes = (row.get("config") or {}).get("evaluation", {}).get("final_episodes")
+    config = row.get("config")
+    evaluation = config.get("evaluation") if isinstance(config, dict) else None
+    episodes = evaluation.get("final_episodes") if isinstance(evaluation, dict) else None
     for prefix in ("", "novel_"):
         if prefix and f"{prefix}final_rollouts" not in row:
             continue
