@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from .cpu import pin_cpu_kernels
+from .sim.gym_ids import register_keyframe_envs
 
 __version__ = "0.1.0"
 
 pin_cpu_kernels()  # before any torch operation picks its kernels (pocr_bench/cpu.py)
+register_keyframe_envs()  # gym.make("pocr_bench/PickUpCup-pybullet-v0") (pocr_bench/sim/gym_ids.py)
 
 
 def make_env(task, backend: str = "pybullet", image_size: int = 128, **kwargs):

@@ -267,7 +267,15 @@ class KeyframeEnv(TaskQueries, gym.Env):
         backend: str = "pybullet",
         image_size: int = 128,
         camera: Camera | None = None,
+        render_mode: str | None = None,
     ):
+        """``render_mode``: gymnasium's; ``render()`` returns the camera's RGB frame either way."""
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UsageError(
+                f"render mode {render_mode!r} is not one of this environment's: "
+                f"use {' or '.join(map(repr, self.metadata['render_modes']))} (or leave it out)"
+            )
+        self.render_mode = render_mode
         backend_class = BACKENDS.get(backend).target  # imported on demand: each simulator is a heavy import
         if not _is_integer(image_size) or not 16 <= image_size <= 1024:
             raise UsageError(

@@ -27,6 +27,7 @@ from ..task.spec import load_task, task_names
 from .base import FINGER_OPEN, HOME_ARM, drop_parking, object_parking
 from .camera import Camera
 from .env import TaskQueries, apply_episode, sample_episode
+from .gym_ids import NAMESPACE, camel_name
 from .sapien_backend import FINGER_LINKS, PHYSX_BODY, PHYSX_SCENE, SapienBackend, SapienObjects
 from .sapien_scene import (
     build_drop,
@@ -52,7 +53,7 @@ MAX_EPISODE_STEPS = 200
 
 
 def env_id(task: str) -> str:
-    return "pocr_bench/" + "".join(part.capitalize() for part in task.split("_")) + "-v0"
+    return f"{NAMESPACE}/{camel_name(task)}-v0"
 
 
 class _RawObjects(SapienObjects):
@@ -224,7 +225,7 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
 
 def _register_all():
     for task in task_names():
-        name = "".join(part.capitalize() for part in task.split("_")) + "Env"
+        name = camel_name(task) + "Env"
         cls = type(
             name,
             (PocrTaskEnv,),
