@@ -44,3 +44,21 @@ def needs_a_private_ray_cluster():
     reason = why_unavailable()
     if reason:
         pytest.skip(f"a private Ray cluster needs a loopback-only namespace: {reason}")
+
+
+def curves_of(out) -> dict[str, dict]:
+    """A run folder's training curves as TensorBoard's own reader sees them: run name ->
+    {"files": event files, tag: [(step, value), ...]}."""
+    from pathlib import Path
+
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from pocr_bench.viz.curves import CURVES_FOLDER
+
+    curves = {}
+    for folder in sorted(p for p in (Path(out) / CURVES_FOLDER).glob("*") if p.is_dir()):
+        events = EventAccumulator(str(folder)).Reload()
+        curves[folder.name] = {"files": len(list(folder.glob("events.out.tfevents.*")))} | {
+            tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
+        }
+    return curves

@@ -6,7 +6,7 @@ import torch
 
 from pocr_bench.config import RunConfig, TrainConfig
 from pocr_bench.errors import UsageError
-from pocr_bench.learn.train import TrainingFrames, decode_action, encode_actions, train
+from pocr_bench.learn.train import LOSS_WINDOW, TrainingFrames, decode_action, encode_actions, train
 
 
 def test_action_encoding_round_trips():
@@ -72,3 +72,25 @@ def test_training_refuses_what_would_train_a_policy_that_predicts_nan():
     with pytest.raises(UsageError, match="not finite from step 3: lower train.learning_rate"):
         _check_converging(torch.tensor([1.0, 0.5, float("nan"), float("inf")]))
     _check_converging(torch.tensor([1.0, 0.5]))
+
+
+def test_the_loss_curve_is_the_mean_of_each_window_and_changes_no_step():
+    rng = np.random.default_rng(1)
+    inputs = {
+        "slots": rng.normal(size=(64, 4, 6)).astype(np.float32),
+        "proprio": np.zeros((64, 2), np.float32),
+    }
+    actions = np.hstack([rng.uniform(0.3, 0.6, (64, 3)), np.tile([1.0, 0, 0, 0], (64, 1)), np.ones((64, 1))])
+    config, frames = (
+        RunConfig(train=TrainConfig(steps=2 * LOSS_WINDOW + 7, batch_size=16)),
+        TrainingFrames(inputs, actions),
+    )
+    logged = []
+    _, with_curve = train(
+        "slot_attention", frames, config, seed=2, on_loss=lambda *point: logged.append(point)
+    )
+    _, without = train("slot_attention", frames, config, seed=2)
+    assert with_curve.losses == without.losses
+    windows = [with_curve.losses[i - LOSS_WINDOW : i] for i in (LOSS_WINDOW, 2 * LOSS_WINDOW)]
+    assert [step for step, _ in logged] == [LOSS_WINDOW, 2 * LOSS_WINDOW]
+    np.testing.assert_allclose([value for _, value in logged], [np.mean(w) for w in windows], rtol=1e-6)

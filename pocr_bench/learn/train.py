@@ -24,6 +24,8 @@ from ..config import RunConfig
 from ..errors import UsageError
 from .policies import build_policy
 
+# Steps per point of a run's loss curve (pocr_bench/viz/curves.py): the mean loss over each window.
+LOSS_WINDOW = 50
 WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
 WORKSPACE_HALF = np.array([0.35, 0.4, 0.3])
 
@@ -130,10 +132,19 @@ class TrainingFrames:
         inputs = policy_inputs(method, arrays, stored("rgb"), stored("proprio"), done, config.policy.proprio)
         return cls(inputs, stored("actions"), episode[keep], is_keyframe)
 
-    def train(self, method, config: RunConfig, seed: int, evaluate=None, every: int | None = None):
+    def train(
+        self, method, config: RunConfig, seed: int, evaluate=None, every: int | None = None, on_loss=None
+    ):
         """``method``'s policy trained on these frames (see :func:`train`)."""
         return train(
-            method.policy, self, config, seed, evaluate=evaluate, every=every, frozen_dim=method.frozen_dim
+            method.policy,
+            self,
+            config,
+            seed,
+            evaluate=evaluate,
+            every=every,
+            frozen_dim=method.frozen_dim,
+            on_loss=on_loss,
         )
 
 
@@ -146,6 +157,7 @@ def train(
     evaluate=None,
     every: int | None = None,
     frozen_dim: int = 0,
+    on_loss=None,
 ) -> tuple[torch.nn.Module, TrainResult]:
     """Fit a ``policy_kind`` policy on ``frames`` as ``config`` says (its ``train`` settings, the
     ``policy``'s shape, ``what.pca_dims``, ``compute.device``) -> next keyframe.
@@ -154,6 +166,8 @@ def train(
     generator, so a step costs only the model. ``evaluate(policy) -> success rate`` is called
     every ``every`` steps (default ``evaluation.every``) and at the end. ``frozen_dim``: how many
     leading input columns are a frozen embedding (see :func:`pocr_bench.learn.policies.build_policy`).
+    ``on_loss(step, mean loss)`` is called every :data:`LOSS_WINDOW` steps, with the mean over
+    them (a training curve; it reads the loss, and changes nothing of the training).
     """
     inputs, actions, settings, device = frames.inputs, frames.actions, config.train, config.compute.device
     _check_finite(inputs, actions)
@@ -182,6 +196,8 @@ def train(
         loss.backward()
         optimiser.step()
         losses[step - 1] = loss.detach()
+        if on_loss is not None and step % LOSS_WINDOW == 0:
+            on_loss(step, float(losses[step - LOSS_WINDOW : step].mean()))
         if evaluate is not None and (step % every == 0 or step == settings.steps):
             _check_converging(losses[:step])
             policy.eval()
