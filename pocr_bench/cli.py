@@ -10,7 +10,7 @@ import shlex
 import sys
 import time
 
-from .errors import Terminated, UsageError
+from .errors import RunsLost, Terminated, UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -961,6 +961,9 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as error:
         print(f"pocr-bench: error: {error}", file=sys.stderr)
         return 2
+    except RunsLost as error:
+        print(f"pocr-bench: error: {error}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # output piped into a pager or head that closed early
         sys.stderr.close()
         return 0

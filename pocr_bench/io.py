@@ -132,21 +132,31 @@ def write_json_atomic(path: str | os.PathLike, payload: dict) -> None:
 def remove_stale_staging(folder: Path, name: str) -> list[Path]:
     """Staging files (or folders) of ``name`` left in ``folder`` by processes that died
     (SIGKILL); those of live processes are kept. Returns what was removed."""
+    return [staging for staging in Path(folder).glob(f".{name}.tmp-*") if _remove_if_stale(staging)]
+
+
+def remove_stale_staging_under(root: Path) -> list[Path]:
+    """Every staging file or folder anywhere under ``root`` left by a process that died: what a
+    worker killed in the middle of a write (a lost node, the out-of-memory killer) left behind."""
+    found = sorted(Path(root).rglob(".*.tmp-*"), key=lambda p: len(p.parts))  # a folder before its files
+    return [staging for staging in found if _remove_if_stale(staging)]
+
+
+def _remove_if_stale(staging: Path) -> bool:
     import shutil
 
-    removed = []
-    for staging in Path(folder).glob(f".{name}.tmp-*"):
-        pid = staging.name.rsplit("-", 1)[-1].split(".")[0]
-        if pid.isdigit() and not _alive(int(pid)):
-            if staging.is_dir():
-                shutil.rmtree(staging, ignore_errors=True)
-            else:
-                staging.unlink(missing_ok=True)
-            removed.append(staging)
-    return removed
+    pid = staging.name.rsplit(".tmp-", 1)[-1].split(".")[0]
+    if not pid.isdigit() or alive(int(pid)) or not (staging.exists() or staging.is_symlink()):
+        return False
+    if staging.is_dir() and not staging.is_symlink():
+        shutil.rmtree(staging, ignore_errors=True)
+    else:
+        staging.unlink(missing_ok=True)
+    return True
 
 
-def _alive(pid: int) -> bool:
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this machine."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -70,3 +70,27 @@ def test_the_expert_s_own_reached_poses_are_no_distance_from_the_expert():
         assert steps[1]["position_cm"] == pytest.approx(2.0, abs=1e-3) and not steps[2]["gripper_agrees"]
     finally:
         env.close()
+
+
+def test_diagnose_refuses_a_checkpoint_that_run_refuses(smoke_run, tmp_path):
+    from pocr_bench.bench.diagnose import diagnose
+    from pocr_bench.bench.presets import PRESETS
+    from pocr_bench.what.weights import WeightsError
+
+    from .checkpoints import save_official
+
+    out, _, _ = smoke_run
+    save_official("imagenet", tmp_path / "weights")  # random weights: not the published file
+    with pytest.raises(
+        WeightsError, match=r"resnet50-0676ba61.pth for 'imagenet' is not the file .*MISMATCH"
+    ):
+        diagnose(
+            out / "demos" / "pick_up_cup.h5",
+            "imagenet",
+            PRESETS["smoke"].config,
+            held_out=1,
+            rollouts=0,
+            cache=tmp_path / "cache",
+            weights_dir=tmp_path / "weights",
+        )
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").rglob("*.npz"))

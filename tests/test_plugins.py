@@ -63,6 +63,49 @@ def installed(tmp_path_factory):
         )
     )
     sources.append(_package(root, "exiting_plugin", "import sys\n\nsys.exit(3)\n"))
+    sources.append(
+        _package(
+            root,
+            "faulty_plugin",
+            """
+            import torch
+
+            from pocr_bench.bench.methods import Method
+            from pocr_bench.learn.policies import Policy
+            from pocr_bench.registry import POLICIES
+            from pocr_bench.what.encoder import Encoder, register_encoder
+
+            @register_encoder
+            class Short(Encoder):  # declares 6 dimensions and returns 5
+                name = "faulty-short"
+                output_dim = 6
+
+                @classmethod
+                def build(cls, weights_dir=None, device=None, numerics=None):
+                    return cls()
+
+                def preprocess(self, x):
+                    return x / 255.0
+
+                def embed(self, x):
+                    return torch.cat([x.mean((2, 3)), x.std((2, 3))[:, :2]], dim=1)
+
+            @POLICIES.register("faulty_raising", inputs=("slots", "proprio"))
+            class Raising(Policy):
+                def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
+                    super().__init__(examples, config, frozen_dim, pca_dims)
+                    self.weight = torch.nn.Parameter(torch.zeros(1))
+
+                def predict(self, x):
+                    raise RuntimeError("the plugin's policy cannot predict")
+
+            METHODS = [
+                Method("faulty/gt-short", "slots", "faulty-short", where="gt"),
+                Method("faulty/gt-raising", "slots", "none", where="gt", policy="faulty_raising"),
+            ]
+            """,
+        )
+    )
     malformed = _package(
         root,
         "malformed_tasks_plugin",
@@ -173,3 +216,28 @@ def test_a_plugin_s_method_runs_in_a_sweep_and_shows_in_the_table(installed, tmp
     assert changed.stdout.strip() == "['toy/gt-colour']"
     manifest = json.loads((out / "manifest.json").read_text())
     assert toy["config_hash"] in manifest["config_hashes"].values()
+
+
+def test_a_plugin_s_part_that_fails_is_its_run_s_row_and_the_sweep_goes_on(installed, tmp_path):
+    out = tmp_path / "run"
+    methods = ["--methods", "state", "faulty/gt-short", "faulty/gt-raising", "--workers", "2"]
+    common = ["run", "--preset", "smoke", "--tasks", "toy_close_box", "--out", str(out), "--no-progress"]
+    result = _cli(installed, *common, *methods)
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr
+    rows = {row["method"]: row for row in map(json.loads, map(Path.read_text, (out / "rows").glob("*.json")))}
+    assert rows["state"]["status"] == "done"  # the built-in run beside them, on the other worker
+    short, raising = rows["faulty/gt-short"], rows["faulty/gt-raising"]
+    assert short["status"] == raising["status"] == "failed"
+    assert "a plugin's part failed (faulty-plugin 1.0): ValueError: encoder 'faulty-short'" in short["reason"]
+    assert "declares output_dim 6" in short["reason"]
+    assert raising["reason"].endswith("RuntimeError: the plugin's policy cannot predict")
+    assert f"faulty/gt-raising seed 0: {raising['reason']}" in result.stderr
+    results = (out / "reports" / "results.md").read_text()
+    assert "failed — a plugin's part failed" in results and "| failed" in results
+    # Tried again next time (the plugin may have been mended); the finished run is read back.
+    again = _cli(installed, *common, *methods)
+    assert again.returncode == 0 and again.stderr.count("a plugin's part failed") == 2, again.stderr
+    assert (
+        json.loads((out / "rows" / "toy_close_box__state__seed0__demos4.json").read_text()) == rows["state"]
+    )

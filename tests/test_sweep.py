@@ -15,7 +15,7 @@ import pytest
 from pocr_bench.bench.methods import get_method
 from pocr_bench.errors import UsageError
 
-from .runs import needs_a_private_ray_cluster, run_smoke, smoke_command
+from .runs import curves_of, needs_a_private_ray_cluster, run_smoke, smoke_command
 
 RESULT_FIELDS = (
     "status",
@@ -304,6 +304,12 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
     assert result.returncode == 0, result.stderr
     expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
     assert _rows_of(victim) == expected and len(expected) == 4
+    # Each trained run's curve once (a run redone after the kill starts its own afresh), as the
+    # uninterrupted sweep wrote it.
+    resumed_curves, whole_curves = curves_of(victim), curves_of(out)
+    assert (
+        resumed_curves == {name: whole_curves[name] for name in resumed_curves} and len(resumed_curves) == 3
+    )
     # The killed invocation stays on record, unfinished; the one that resumed it says what it did.
     manifest = json.loads((victim / "manifest.json").read_text())
     killed, resumed = manifest["invocations"]
@@ -483,7 +489,7 @@ def test_rows_from_a_file_of_malformed_rows_is_one_line(tmp_path):
         ({"curve": [[1500, 7]]}, "has a curve that is not a list of [step, success rate] pairs"),
         ({"curve": "up"}, "has a curve that is not"),
         ({"max_success": -1}, "has a max_success that is not a rate"),
-        ({"status": "hacked"}, "has status 'hacked', neither done nor skipped"),
+        ({"status": "hacked"}, "has status 'hacked', not one of done, skipped, failed"),
         (
             {"config": ["not", "a", "table"], "final_rollouts": [1]},
             "has a final_success that is not the share",
@@ -569,3 +575,95 @@ def test_a_stopped_sweep_keeps_the_wall_time_of_the_runs_it_finished(tmp_path, m
     tasks = len(preset.tasks)
     assert stopped["sweep_s"] >= stopped["demos_s"] >= round(collecting_s * tasks, 1)
     assert manifest["sweep_s_summed_over_invocations"] == stopped["sweep_s"]
+
+
+def test_a_row_made_with_other_weights_is_not_read_back(tmp_path):
+    import torch
+
+    from pocr_bench.what import weights
+
+    from .checkpoints import save_official
+
+    first, second = tmp_path / "A", tmp_path / "B"
+    save_official("r3m", first)
+    checkpoint = torch.load(weights.checkpoint_path("r3m", first), weights_only=True)
+    checkpoint["r3m"]["module.convnet.conv1.weight"] *= 1.5
+    weights.checkpoint_path("r3m", second).parent.mkdir(parents=True)
+    torch.save(checkpoint, weights.checkpoint_path("r3m", second))
+    out, only_r3m = tmp_path / "run", ["--methods", "r3m", "--workers", "1"]
+    made = run_smoke(out, *only_r3m, "--weights-dir", str(first))
+    assert made.returncode == 0, made.stderr
+    (path,) = (out / "rows").glob("*.json")
+    row_a = json.loads(path.read_text())
+    again = run_smoke(out, *only_r3m, "--weights-dir", str(first))
+    assert again.returncode == 0 and "redone" not in again.stderr
+    assert json.loads(path.read_text()) == row_a
+    other = run_smoke(out, *only_r3m, "--weights-dir", str(second))
+    assert other.returncode == 0, other.stderr
+    assert "was made with another r3m checkpoint r3m_50/model.pt" in other.stderr
+    row_b = json.loads(path.read_text())
+    assert row_b["checkpoints"]["r3m"] != row_a["checkpoints"]["r3m"]
+    # Trained on B's encodings: not A's, read from a cache whose key named no checkpoint.
+    assert row_b["final_loss"] != row_a["final_loss"]
+
+
+def _is_worker(pid: str) -> bool:
+    """A runner's child that is one of its workers (a fork of it), not a git it started."""
+    try:
+        return b"pocr_bench.cli" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:  # gone already
+        return False
+
+
+def test_a_worker_killed_for_memory_takes_only_its_own_run(smoke_run, tmp_path):
+    out, _, _ = smoke_run
+    victim = tmp_path / "killed"
+    methods = ["--methods", "state", "effnet", "pocr/gt-effnet", "pocr/gt-effnet/rnn"]
+    process = subprocess.Popen(
+        smoke_command(victim, "--workers", "2", *methods),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    children = Path(f"/proc/{process.pid}/task/{process.pid}/children")
+    deadline, killed = time.time() + 300, None
+    while time.time() < deadline and killed is None and process.poll() is None:
+        workers = [
+            pid for pid in (children.read_text().split() if children.exists() else []) if _is_worker(pid)
+        ]
+        if workers:
+            time.sleep(1.0)  # into its run
+            killed = int(workers[0])
+            os.kill(killed, signal.SIGKILL)  # as the kernel's out-of-memory killer does
+        time.sleep(0.05)
+    _, stderr = process.communicate(timeout=600)
+    assert killed is not None and process.returncode == 1, stderr
+    (line,) = [line for line in stderr.splitlines() if line.startswith("pocr-bench: error:")]
+    assert "1 run(s) lost with their workers (the worker of pick_up_cup" in line
+    assert "was killed by SIGKILL, most likely by the kernel for want of memory" in line
+    assert "run the sweep again to redo them" in line and "Traceback" not in stderr
+    # The runs beside it went on and finished; a restart redoes the lost one alone.
+    assert len(list((victim / "rows").glob("*.json"))) == 3
+    again = run_smoke(victim, "--workers", "2", *methods)
+    assert again.returncode == 0, again.stderr
+    expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
+    assert _rows_of(victim) == expected and len(expected) == 4
+
+
+def test_a_sweep_removes_the_staging_files_of_dead_writers_only(tmp_path):
+    from pocr_bench.io import remove_stale_staging_under
+
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    )
+    gone, live = int(dead.stdout), os.getpid()
+    (tmp_path / "rows").mkdir()
+    litter = [tmp_path / "rows" / f".a.json.tmp-{gone}", tmp_path / f".cache.npz.tmp-{gone}.npz"]
+    (tmp_path / f".OUT.tmp-{gone}").mkdir()
+    (tmp_path / f".OUT.tmp-{gone}" / f".inner.tmp-{gone}").write_text("")
+    kept = [tmp_path / "rows" / f".b.json.tmp-{live}", tmp_path / ".x.tmp-notapid", tmp_path / "a.json"]
+    for path in litter + kept:
+        path.write_text("")
+    removed = remove_stale_staging_under(tmp_path)
+    assert set(removed) == {*litter, tmp_path / f".OUT.tmp-{gone}"}
+    assert all(path.exists() for path in kept) and not any(path.exists() for path in litter)

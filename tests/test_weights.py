@@ -294,3 +294,32 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
         timeout=120,
     )
     assert listed.returncode == 2 and listed.stderr.count("\n") == 1 and "is a file" in listed.stderr
+
+
+def test_an_encoding_is_keyed_by_its_checkpoint_and_refuses_a_changed_one(tmp_path):
+    from pocr_bench.learn.representations import FlatDataset, SlotConfig, SlotDataset, checkpoints_key
+
+    from .checkpoints import save_official
+
+    first, second = tmp_path / "A", tmp_path / "B"
+    save_official("r3m", first)
+    save_official("r3m", second)
+    checkpoint = torch.load(W.checkpoint_path("r3m", second), weights_only=True)
+    checkpoint["r3m"]["module.convnet.conv1.weight"] += 1e-3  # another checkpoint of the same shape
+    torch.save(checkpoint, W.checkpoint_path("r3m", second))
+    assert checkpoints_key((None,), first) == ""
+    assert checkpoints_key(("r3m",), first) != checkpoints_key(("r3m",), second)
+    demos = tmp_path / "demos.h5"
+    demos.write_bytes(b"the cache key reads the file's digest only")
+    flat = [FlatDataset(demos, "r3m", tmp_path / "cache", folder).path for folder in (first, second)]
+    slots = [
+        SlotDataset(demos, SlotConfig(what="r3m"), tmp_path / "cache", folder).path
+        for folder in (first, second)
+    ]
+    assert flat[0] != flat[1] and slots[0] != slots[1]
+    # The embedded model keys a cache as well (its file is the pinned one).
+    assert checkpoints_key(("effnet",), first) == checkpoints_key(("effnet",), second) != ""
+    # A file changed after its first use is refused where an encoding would be made from it.
+    torch.save({"r3m": {}}, W.checkpoint_path("r3m", first))
+    with pytest.raises(W.WeightsError, match="r3m.*not the file first used or published"):
+        FlatDataset(demos, "r3m", tmp_path / "cache", first)

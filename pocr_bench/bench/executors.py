@@ -3,12 +3,16 @@ on a Ray cluster; and how workers stop when the runner is stopped."""
 
 from __future__ import annotations
 
+import multiprocessing
 import os
+import signal
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+import traceback
+from multiprocessing import connection
 
-from ..errors import Terminated, UsageError
+from ..children import die_with_parent
+from ..errors import RunsLost, Terminated, UsageError
 from .methods import get_method
 from .run import PendingRun
 from .schedule import Dispatcher, encoding_key
@@ -16,6 +20,7 @@ from .schedule import Dispatcher, encoding_key
 EXECUTORS = ("local", "ray")
 
 WORKER_CLEAN_UP_S = 30.0  # how long a stopped runner waits for its workers to clean up
+STOPPING_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 
 
 _IN_A_RUN = False  # in a local worker: whether SIGTERM finds it in a run, with files to clean up
@@ -50,15 +55,10 @@ def _init_worker(parent: int) -> None:
     says so in one line), so a worker ignores Ctrl-C, and on SIGTERM cleans up and exits quietly
     (:func:`_stop_worker`). And the kernel kills this worker when the runner dies, even by
     SIGKILL, so no orphan keeps computing (or writes a row) for a sweep that is gone."""
-    import ctypes
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _stop_worker)
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG (Linux)
-    except (OSError, AttributeError):
-        return  # not Linux: the pool's own shutdown is all there is
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPPING_SIGNALS)  # blocked while the runner forked it
+    die_with_parent()
     if os.getppid() != parent:  # the runner died before the signal was armed
         os._exit(1)
 
@@ -68,35 +68,114 @@ def execute(pending: list[PendingRun], executor: str, workers: int, address: str
     if executor == "ray":
         yield from execute_on_ray(pending, workers, address, gpus_per_job)
     elif workers > 1 and len(pending) > 1:
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),))
-        dispatcher = Dispatcher(pending, lambda run: encoding_key(get_method(run.job.method), run.job.task))
-        running: dict = {}
-        try:
-            while dispatcher or running:
-                while dispatcher and len(running) < workers:
-                    run = dispatcher.next()
-                    running[pool.submit(_worker, run)] = run
-                done, _ = wait(running, return_when=FIRST_COMPLETED)
-                for future in done:
-                    dispatcher.finished(running.pop(future))
-                    yield future.result()
-        except BaseException:
-            # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
-            # wait for them; their rows are not written, so a restart redoes them.
-            workers = list(getattr(pool, "_processes", {}).values())
-            for process in workers:
-                process.terminate()
-            # Each unwinds its run and removes what it was writing; the runner waits for that
-            # (a while at most), since its own exit kills them (their parent-death signal).
-            deadline = time.monotonic() + WORKER_CLEAN_UP_S
-            for process in workers:
-                process.join(max(0.0, deadline - time.monotonic()))
-            raise
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
+        yield from execute_on_processes(pending, workers)
     else:
         for run in pending:
             yield run.run()
+
+
+class RemoteTraceback(Exception):
+    """The traceback of an error raised in a worker, as the cause of the error the runner raises."""
+
+    def __str__(self) -> str:
+        return "\n" + self.args[0]
+
+
+def _child(run: PendingRun, parent: int, results) -> None:
+    """A worker process's one run: its row, or the error it raised, goes back through ``results``."""
+    _init_worker(parent)
+    try:
+        message = ("row", _worker(run))
+    except Exception as error:
+        message = ("raised", error, traceback.format_exc())
+    try:
+        results.send(message)
+    except Exception:  # an error that does not pickle: its traceback alone
+        results.send(("raised", RuntimeError(message[-1]), message[-1]))
+    results.close()
+
+
+def _lost_worker(run: PendingRun, exitcode: int | None) -> str:
+    """Why a worker ended without a row or an error, in words."""
+    where = f"{run.job.task} {run.job.method} seed {run.job.seed}"
+    if exitcode is not None and exitcode < 0:
+        name = signal.Signals(-exitcode).name
+        why = f"was killed by {name}"
+        if -exitcode == signal.SIGKILL:
+            why += ", most likely by the kernel for want of memory (`dmesg` says)"
+    else:
+        why = f"exited with status {exitcode} before it finished"
+    return f"the worker of {where} {why}"
+
+
+def execute_on_processes(pending: list[PendingRun], workers: int):
+    """The runs on up to ``workers`` processes at a time, one process per run, so that a worker
+    that dies (the kernel's out-of-memory killer sends SIGKILL) takes only its own run with it:
+    the others go on, and the sweep then stops with one line naming the runs lost, which a
+    restart redoes."""
+    context = multiprocessing.get_context("fork")
+    dispatcher = Dispatcher(pending, lambda run: encoding_key(get_method(run.job.method), run.job.task))
+    running: dict = {}  # a worker's sentinel -> (process, its end of the pipe, run, message)
+    lost: list[str] = []
+    try:
+        while dispatcher or running:
+            while dispatcher and len(running) < workers:
+                run = dispatcher.next()
+                receiving, sending = context.Pipe(duplex=False)
+                process = context.Process(target=_child, args=(run, os.getpid(), sending))
+                # A stop that arrives while the worker forks waits until it is on the list of
+                # those to stop (the worker unblocks the signals once its own handlers are set).
+                signal.pthread_sigmask(signal.SIG_BLOCK, STOPPING_SIGNALS)
+                try:
+                    process.start()
+                    running[process.sentinel] = [process, receiving, run, None]
+                finally:
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPPING_SIGNALS)
+                sending.close()
+            # The pipes as well as the exits: a row larger than a pipe's buffer is read while its
+            # worker waits to send it.
+            pipes = {entry[1]: sentinel for sentinel, entry in running.items() if entry[3] is None}
+            ready = connection.wait([*running, *pipes])
+            for pipe in (r for r in ready if r in pipes):
+                entry = running[pipes[pipe]]
+                try:
+                    entry[3] = pipe.recv()
+                except EOFError:  # it died before it could say anything
+                    entry[3] = ("lost",)
+            for sentinel in (r for r in ready if r in running):
+                process, receiving, run, message = running.pop(sentinel)
+                if message is None and receiving.poll():
+                    try:
+                        message = receiving.recv()
+                    except EOFError:  # it died before it could say anything
+                        pass
+                process.join()
+                receiving.close()
+                dispatcher.finished(run)
+                if message is not None and message[0] == "row":
+                    yield message[1]
+                elif message is not None and message[0] == "raised":
+                    raise message[1] from RemoteTraceback(message[2])
+                else:
+                    lost.append(_lost_worker(run, process.exitcode))
+                    print(f"pocr-bench: warning: {lost[-1]}; the other runs go on", file=sys.stderr)
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
+        # wait for them; their rows are not written, so a restart redoes them. Each unwinds its
+        # run and removes what it was writing; the runner waits for that (a while at most),
+        # since its own exit kills them (their parent-death signal).
+        processes = [entry[0] for entry in running.values()]
+        for process in processes:
+            process.terminate()
+        deadline = time.monotonic() + WORKER_CLEAN_UP_S
+        for process in processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+        raise
+    if lost:
+        raise RunsLost(
+            f"{len(lost)} run(s) lost with their workers ({'; '.join(lost)}): run the sweep again "
+            "to redo them (it reads back every finished row), with fewer --workers if memory ran out"
+        )
 
 
 def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: float):
@@ -128,7 +207,15 @@ def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: flo
                 "a private Ray cluster starts only inside the runner's loopback-only namespace: "
                 "start the sweep with `pocr-bench run --executor ray`, or pass the address of a Ray cluster you run"
             )
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        # address="local": a cluster of its own, never one that a `ray start` on this machine left
+        # on record (Ray would join that one otherwise).
+        ray.init(
+            address="local",
+            num_cpus=workers,
+            include_dashboard=False,
+            log_to_driver=False,
+            _node_ip_address="127.0.0.1",
+        )
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, handler)
     try:

@@ -15,7 +15,6 @@ inner run's exit status.
 
 from __future__ import annotations
 
-import ctypes
 import fcntl
 import os
 import shutil
@@ -26,6 +25,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ..children import die_with_parent
 from ..errors import UsageError
 
 ENTERED = "POCR_BENCH_LOOPBACK_NAMESPACE"
@@ -68,7 +68,9 @@ def run_inside(argv: list[str]) -> int:
         )
     command = [shutil.which("unshare"), *UNSHARE, "--", sys.executable, "-m", "pocr_bench.cli", *argv]
     # Its own process group: a Ctrl-C at the terminal reaches the inner run once, through here.
-    inner = subprocess.Popen(command, env=_inner_environment(), preexec_fn=_die_with_parent, process_group=0)
+    # ``unshare`` dies with the runner, and --kill-child passes that on to the run, whose death
+    # ends the namespace and so the whole cluster.
+    inner = subprocess.Popen(command, env=_inner_environment(), preexec_fn=die_with_parent, process_group=0)
     previous = {
         number: signal.signal(number, lambda number, _: _forward(inner, number)) for number in FORWARDED
     }
@@ -92,12 +94,6 @@ def _forward(unshare: subprocess.Popen, number: int) -> None:
         os.kill(run, number)
     except ProcessLookupError:
         pass  # it has just finished: its exit status is on the way
-
-
-def _die_with_parent() -> None:
-    """In ``unshare``, before it runs: SIGKILL when the runner dies, which --kill-child passes on to
-    the run, whose death ends the namespace and so the whole cluster."""
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 def _inner_environment() -> dict:

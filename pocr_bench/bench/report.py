@@ -110,7 +110,17 @@ def success_table(
         if method in skipped.index and method not in set(done.method):
             for task in tasks:
                 table.loc[method, task] = "skipped — " + skipped[method].split(":")[0]
+    for method, task in _failed_cells(frame):
+        if method in table.index and task in table.columns and not table.loc[method, task]:
+            table.loc[method, task] = "failed"
     return table
+
+
+def _failed_cells(frame: pd.DataFrame) -> set[tuple[str, str]]:
+    """(method, task) of the runs a plugin's part failed in and that have no finished seed."""
+    done = set(zip(frame[frame.status == "done"].method, frame[frame.status == "done"].task))
+    failed = frame[frame.status == "failed"]
+    return set(zip(failed.method, failed.task)) - done
 
 
 def _with_paper(ours: str, number: float | None) -> str:
@@ -141,11 +151,14 @@ def table_ii(frame: pd.DataFrame) -> pd.DataFrame:
 
     rollouts, novel = per_seed("final_rollouts"), per_seed("novel_final_rollouts")
     skipped = set(frame[frame.status == "skipped"].method) - set(done.method)
+    failed = _failed_cells(frame)
     table = pd.DataFrame(index=pd.Index(methods, name="method"))
     for task in tasks:
         cells = []
         for m in methods:
-            ours = _estimate_cell(rollouts.get((m, task), [])) or ("skipped" if m in skipped else "")
+            ours = _estimate_cell(rollouts.get((m, task), [])) or (
+                "skipped" if m in skipped else "failed" if (m, task) in failed else ""
+            )
             paper_value = paper.RESULTS.get(get_method(m).paper_row, {}).get(task)
             cells.append(_with_paper(ours, paper_value[0] if paper_value else None))
         label = f"{family_of[task]}: {task}" if task in family_of else task
@@ -174,9 +187,14 @@ def _means(methods: list[str], tasks: list[str], rollouts: dict) -> list[str]:
 
 
 def skipped_notes(frame: pd.DataFrame) -> list[str]:
-    """One line per skipped method: which file is missing and how to get it."""
+    """One line per skipped method (which file is missing and how to get it), and one per run a
+    plugin's part failed in (what it raised)."""
     skipped = frame[frame.status == "skipped"].drop_duplicates("method")
-    return [f"- `{row.method}`: skipped — {row.reason}" for row in skipped.itertuples()]
+    failed = frame[frame.status == "failed"]
+    return [f"- `{row.method}`: skipped — {row.reason}" for row in skipped.itertuples()] + [
+        f"- `{row.method}` on `{row.task}`, seed {row.seed}: failed — {row.reason}"
+        for row in failed.itertuples()
+    ]
 
 
 def markdown(table: pd.DataFrame) -> str:

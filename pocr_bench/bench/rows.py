@@ -169,19 +169,23 @@ FINISHED_FIELDS = (
 )
 
 
+# done: trained and evaluated; skipped: its weights are missing; failed: a plugin's part raised.
+ROW_STATUSES = ("done", "skipped", "failed")
+
+
 def row_problem(row) -> str | None:
     """What keeps ``row`` from being a result row, or None. A row may come from elsewhere
     (``--rows-from``, a copied run folder): every field the tables read is checked for its type,
     and the rates against the rollouts they claim to count."""
     if not isinstance(row, dict):
         return "is not a JSON object"
-    if row.get("status") not in ("done", "skipped"):
-        return f"has status {str(row.get('status'))[:20]!r}, neither done nor skipped"
-    needed = FINISHED_FIELDS if row["status"] == "done" else ("status",)  # a skipped one: why it was
+    if row.get("status") not in ROW_STATUSES:
+        return f"has status {str(row.get('status'))[:20]!r}, not one of {', '.join(ROW_STATUSES)}"
+    needed = FINISHED_FIELDS if row["status"] == "done" else ("status",)  # skipped or failed: why
     missing = [key for key in needed if key not in row]
     if missing:
         return f"lacks {', '.join(missing)}"
-    if row["status"] == "skipped":
+    if row["status"] != "done":
         return None
     for key in ("task", "method", "config_hash"):
         if not isinstance(row[key], str):
@@ -248,7 +252,25 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
         return None
     if row.get("status") == "skipped" and not missing_weights(method, weights_dir):
         return None
+    if row.get("status") == "failed":
+        return None  # a plugin's part failed in it: tried again (the plugin may have been mended)
+    if row.get("status") == "done" and (changed := changed_checkpoint(row, method, weights_dir)):
+        print(f"pocr-bench: {path} was made with another {changed}; the run is redone", file=sys.stderr)
+        return None
     return row
+
+
+def changed_checkpoint(row: dict, method: Method, weights_dir=None) -> str | None:
+    """Which checkpoint file of the row differs from the one ``weights_dir`` holds now (its name
+    and both digests), or None. A file the row names that is absent now cannot be compared, and
+    leaves the row as it is: it says what it was made with."""
+    recorded = row.get("checkpoints") or {}
+    for name, files in checkpoint_digests(method, weights_dir).items():
+        for relpath, digest in files.items():
+            before = (recorded.get(name) or {}).get(relpath)
+            if before is not None and before != digest:
+                return f"{name} checkpoint {relpath} (sha256 {before[:12]}…, now {digest[:12]}…)"
+    return None
 
 
 def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], invocation: dict) -> None:

@@ -3,6 +3,7 @@ them, the training frames, the evaluations during training, and the result row i
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -118,19 +119,54 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
         write_json_atomic(row_path(out, job), row)
         return row
     row["checkpoints"] = checkpoint_digests(method, weights_dir)
-    use_threads(config.compute.threads)
-    inputs = training_inputs(preset, job, method, out, weights_dir)
-    record_dir = out / "rerun" / row_path(out, job).stem if rerun_episodes else None
-    budget = keyframe_budget(inputs.demos[: job.demos])
-    evaluator = Evaluator(config, job, inputs.observer, budget, record_dir, rerun_episodes)
+    plugins = plugins_of(method)
     try:
-        _, result = inputs.frames.train(method, config, job.seed, evaluator)
-    finally:
-        evaluator.close()
-    timings = inputs.timings | {"train_eval_s": result.seconds}
-    row |= _result_fields(method, result, evaluator, len(inputs.frames.actions), timings)
+        row |= _train_and_evaluate(preset, job, method, out, weights_dir, rerun_episodes)
+    except (Exception, SystemExit) as error:
+        if not plugins or isinstance(error, UsageError):
+            raise  # a defect of this package is a traceback to fix; bad input, one line
+        # A plugin's part that fails is its run's result, so that the sweep's other runs (the
+        # built-in ones on the other workers too) go on; the run is tried again next time.
+        row |= {
+            "status": "failed",
+            "reason": f"a plugin's part failed ({', '.join(plugins)}): {_one_line(error)}",
+        }
+        print(
+            f"pocr-bench: warning: {task_label(job.task)} {job.method} seed {job.seed}: {row['reason']}",
+            file=sys.stderr,
+        )
     write_json_atomic(row_path(out, job), row)
     return row
+
+
+def _one_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0][:300] if lines else ''}".rstrip(": ")
+
+
+def _train_and_evaluate(
+    preset: Preset, job: Job, method: Method, out: Path, weights_dir, rerun_episodes: int
+) -> dict:
+    """A run's training, its evaluations and its curves: the outcome fields of its row."""
+    from ..viz.curves import TrainingCurves, curves_dir
+
+    config = preset.config
+    use_threads(config.compute.threads)
+    inputs = training_inputs(preset, job, method, out, weights_dir)
+    run_name = row_path(out, job).stem
+    record_dir = out / "rerun" / run_name if rerun_episodes else None
+    budget = keyframe_budget(inputs.demos[: job.demos])
+    curves = TrainingCurves(
+        curves_dir(out, run_name), f"{job.task} · {job.method} · seed {job.seed} · {job.demos} demos"
+    )
+    evaluator = Evaluator(config, job, inputs.observer, budget, record_dir, rerun_episodes, curves)
+    try:
+        _, result = inputs.frames.train(method, config, job.seed, evaluator, on_loss=curves.loss)
+    finally:
+        evaluator.close()
+        curves.close()
+    timings = inputs.timings | {"train_eval_s": result.seconds}
+    return _result_fields(method, result, evaluator, len(inputs.frames.actions), timings)
 
 
 def use_threads(threads: int) -> None:
@@ -218,7 +254,10 @@ class Evaluator:
         keyframes: int,
         record_dir: Path | None,
         record_episodes: int,
+        curves=None,
     ):
+        """``curves``: a :class:`~pocr_bench.viz.curves.TrainingCurves` that gets each
+        evaluation's success rates."""
         from .. import make_env
         from ..task.spec import generalisation_variant
 
@@ -235,8 +274,10 @@ class Evaluator:
             for name in [job.task] + ([self.variant] if self.variant else [])
         }
         every, steps = config.evaluation.every, config.train.steps
-        self.evaluations = len(range(every, steps + 1, every)) + (steps % every != 0)
-        self.evaluated, self.novel_curve, self.final = 0, [], {}
+        # The steps ``train`` evaluates at: every ``every``, and the last.
+        self.steps = list(range(every, steps + 1, every)) + ([steps] if steps % every else [])
+        self.evaluations = len(self.steps)
+        self.evaluated, self.novel_curve, self.final, self.curves = 0, [], {}, curves
 
     def __call__(self, policy) -> float:
         from ..learn.evaluate import evaluate, evaluation_seeds
@@ -259,6 +300,8 @@ class Evaluator:
                 success = result.success_rate
             else:
                 self.novel_curve.append(result.success_rate)
+            if self.curves is not None:
+                self.curves.success(self.steps[self.evaluated - 1], name, result.success_rate)
         return success
 
     def close(self) -> None:

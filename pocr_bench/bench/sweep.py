@@ -17,6 +17,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from ..errors import UsageError
+from ..io import remove_stale_staging_under
 from .executors import EXECUTORS, execute
 from .methods import get_method
 from .presets import Job, Preset, jobs_of
@@ -47,6 +48,9 @@ def run_sweep(
     if report_only:
         return _finished_rows_only(out, hashes, weights_dir)
     with hold_run_folder(out):
+        # What a worker killed in a write left (a lost node, the out-of-memory killer): nothing
+        # else writes here while the folder is held, so a staging file of a dead process is litter.
+        remove_stale_staging_under(out)
         rows, to_do = _read_back(out, hashes, weights_dir)
         pending = [PendingRun(preset, job, out, weights_dir, rerun_episodes) for job in to_do]
         check_reused_demos(to_do, preset, out)  # before anything is written
@@ -78,6 +82,7 @@ def run_sweep(
             invocation.update(sweep_s=round(time.perf_counter() - start, 1), ran=ran)
             write_manifest(out / "manifest.json", preset, hashes, rows, invocation)
         bar.close()
+        remove_stale_staging_under(out)
         invocation.update(
             finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             sweep_s=round(time.perf_counter() - start, 1),

@@ -16,8 +16,9 @@ import sys
 import sysconfig
 from pathlib import Path
 
+from ..children import run_child
 from ..errors import UsageError
-from ..io import remove_stale_staging, staging_path
+from ..io import alive, remove_stale_staging, staging_path
 
 WRITER = Path(__file__).with_name("lerobot_writer.py")
 # Tested here: LeRobot without its pins, and what it imports to load, write and train ACT.
@@ -70,17 +71,21 @@ def make_lerobot_environment(folder: Path) -> Path:
         _see_project_packages(folder)
     if _has_lerobot(folder):
         return folder  # made before: making it again would only download the same
+    if _left_half_made(folder):
+        shutil.rmtree(folder)  # by a make that was killed (SIGKILL): nothing could clean up then
     if folder.exists() and any(folder.iterdir()):
         raise UsageError(
             f"{folder} is not empty and holds no LeRobot environment: remove it, or pass another folder"
         )
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / MAKING).write_text(str(os.getpid()))
     try:
-        subprocess.run([sys.executable, "-m", "venv", str(folder)], check=True)
+        run_child([sys.executable, "-m", "venv", str(folder)], check=True)
         pip = [str(folder / "bin" / "python"), "-m", "pip", "install", "--quiet"]
-        subprocess.run([*pip, "--no-deps", LEROBOT, *WITHOUT_DEPENDENCIES], check=True)
-        subprocess.run([*pip, *LEROBOT_DEPENDENCIES], check=True)
+        run_child([*pip, "--no-deps", LEROBOT, *WITHOUT_DEPENDENCIES], check=True)
+        run_child([*pip, *LEROBOT_DEPENDENCIES], check=True)
         _see_project_packages(folder)
-        subprocess.run(
+        run_child(
             [str(folder / "bin" / "python"), "-c", "from lerobot.policies.act.modeling_act import ACTPolicy"],
             check=True,
             env=_offline(),
@@ -90,14 +95,31 @@ def make_lerobot_environment(folder: Path) -> Path:
         raise UsageError(
             f"the LeRobot environment in {folder} could not be made ({error}): see pip's output above"
         ) from None
+    except BaseException:  # SIGTERM, Ctrl-C: pip was stopped with it (subprocess.run kills its child)
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    (folder / MAKING).unlink()
     return folder
+
+
+# In the environment's folder while it is being made: the maker's pid.
+MAKING = ".pocr-bench-making"
+
+
+def _left_half_made(folder: Path) -> bool:
+    """Whether ``folder`` is an environment whose making was killed before it finished."""
+    try:
+        pid = (folder / MAKING).read_text().strip()
+    except OSError:
+        return False
+    return not (pid.isdigit() and alive(int(pid)))
 
 
 def _see_project_packages(folder: Path) -> None:
     """The environment's ``.pth`` file naming this project's site-packages (torch, h5py, numpy)."""
     from ..io import write_text_atomic
 
-    site = subprocess.run(
+    site = run_child(
         [str(folder / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
         check=True,
         capture_output=True,
@@ -109,7 +131,7 @@ def _see_project_packages(folder: Path) -> None:
 def _has_lerobot(folder: Path) -> bool:
     python = folder / "bin" / "python"
     check = [str(python), "-c", "from lerobot.policies.act.modeling_act import ACTPolicy"]
-    return python.is_file() and subprocess.run(check, capture_output=True, env=_offline()).returncode == 0
+    return python.is_file() and run_child(check, capture_output=True, env=_offline()).returncode == 0
 
 
 def export_lerobot(demos: Path, out: Path, python: str | None = None) -> dict:
@@ -133,7 +155,7 @@ def export_lerobot(demos: Path, out: Path, python: str | None = None) -> dict:
     remove_stale_staging(out.parent, out.name)
     staging = staging_path(out)
     try:
-        result = subprocess.run(
+        result = run_child(
             [str(runner), str(WRITER), str(demos), str(staging), repo_id, task_text],
             capture_output=True,
             text=True,

@@ -200,7 +200,10 @@ class _CachedEncoding:
         config_key: str,
         cache_root: str | os.PathLike | None = None,
         weights_dir=None,
+        models: tuple[str | None, ...] = (),
     ):
+        """``models``: the weights entries the encoding is computed with (None for a part that
+        loads none); their files' digests key the cache (see :func:`checkpoints_key`)."""
         from ..assets import cache_dir
         from ..io import file_digest
 
@@ -209,7 +212,11 @@ class _CachedEncoding:
         root = Path(cache_root) if cache_root else cache_dir() / self.kind
         # The encoder's bytes depend on the thread count (the order of its sums), so it keys the
         # file: a cache built with 2 threads never serves a run configured for 1.
-        self.path = root / f"{self.data_path.stem}-{self.digest[:16]}-{config_key}-t{_threads()}.npz"
+        checkpoints = checkpoints_key(models, weights_dir)
+        self.path = root / (
+            f"{self.data_path.stem}-{self.digest[:16]}-{config_key}{checkpoints and '-w' + checkpoints}"
+            f"-t{_threads()}.npz"
+        )
         self.rebuilt = False
 
     def load(self) -> dict[str, np.ndarray]:
@@ -233,6 +240,20 @@ class _CachedEncoding:
         raise NotImplementedError
 
 
+def checkpoints_key(models: tuple[str | None, ...], weights_dir=None) -> str:
+    """The digests of the checkpoint files an encoding is computed with, short ("" for none):
+    an encoding made with one checkpoint never serves a run under another ``--weights-dir``. A
+    file that is not the one published or first used is refused here, in one line, so every
+    command that encodes (run, explain, diagnose) refuses it as the run's row does."""
+    from ..what import weights as W
+
+    names = sorted({name for name in models if name})
+    if not names:
+        return ""
+    digests = {name: W.checkpoint_digests(name, weights_dir) for name in names}
+    return hashlib.sha256(json.dumps(digests, sort_keys=True).encode()).hexdigest()[:16]
+
+
 class FlatDataset(_CachedEncoding):
     """A whole-image encoder's features for every stored frame (the flat baselines)."""
 
@@ -254,6 +275,7 @@ class FlatDataset(_CachedEncoding):
             hashlib.sha256(f"{CACHE_VERSION}-{name}".encode()).hexdigest()[:16],
             cache_root,
             weights_dir,
+            models=(ENCODERS.get(what).weights,),
         )
 
     def _compute(self) -> dict[str, np.ndarray]:
@@ -377,15 +399,19 @@ class SlotDataset(_CachedEncoding):
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file.
         ``share_proposals``: take the segmenter's masks from the shared :class:`ProposalCache`
         (False segments every frame again: what the shared masks must reproduce, tested)."""
-        from ..where.features import descriptor_name
+        from ..where.features import descriptor_name, descriptor_weights
 
         self.config, self._demos, self._representation = config, demos, None
         self.share_proposals = share_proposals
         # The descriptor depends on which checkpoints are present, so it is part of the key.
-        key = hashlib.sha256(
-            f"{config.key()}-{descriptor_name(config.where.feature_stride, weights_dir)}".encode()
-        ).hexdigest()[:16]
-        super().__init__(data_path, key, cache_root, weights_dir)
+        descriptor = descriptor_name(config.where.feature_stride, weights_dir)
+        key = hashlib.sha256(f"{config.key()}-{descriptor}".encode()).hexdigest()[:16]
+        models = (
+            None if config.what in SLOT_VIEWS else ENCODERS.get(config.what).weights,
+            SEGMENTERS.get(config.where.segmenter).weights,
+            descriptor_weights(descriptor),
+        )
+        super().__init__(data_path, key, cache_root, weights_dir, models)
 
     def _read(self) -> tuple:
         from ..demos.reader import read_demos
@@ -475,7 +501,7 @@ class SlotRepresentation:
         from ..demos.reader import read_demos
         from ..io import file_digest
         from ..what import build_encoder
-        from ..where.features import dense_featurizer
+        from ..where.features import dense_featurizer, descriptor_weights
         from ..where.pipeline import WherePipeline, make_segmenter
         from ..where.screening import background_model_for
 
@@ -491,7 +517,9 @@ class SlotRepresentation:
                 demos,
                 featurize,
                 cache_dir(),
-                f"{descriptor}-{digest or file_digest(data_path)}",
+                # The screening model is fitted on the descriptor's features: its checkpoint keys it.
+                f"{descriptor}-{digest or file_digest(data_path)}"
+                f"-w{checkpoints_key((descriptor_weights(descriptor),), weights_dir)}",
             )[0]
         pipeline = WherePipeline(
             where,

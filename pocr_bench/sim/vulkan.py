@@ -16,12 +16,13 @@ import os
 import re
 import shutil
 import subprocess
-import tempfile
 import warnings
 from pathlib import Path
 
 from ..assets.urdf import cache_dir
+from ..children import run_child
 from ..errors import UsageError
+from ..io import remove_stale_staging, staging_path
 
 # Mesa 25 needs a newer libdrm than Debian 12 ships; both come from the backports suite.
 BACKPORTED = ("mesa-vulkan-drivers", "libdrm2", "libdrm-amdgpu1")
@@ -179,7 +180,7 @@ class _Apt:
             self.options.append("-oAPT::Sandbox::User=root")
 
     def run(self, tool: str, *args: str) -> str:
-        done = subprocess.run([tool, *self.options, *args], cwd=self.work, capture_output=True, text=True)
+        done = run_child([tool, *self.options, *args], cwd=self.work, capture_output=True, text=True)
         if done.returncode != 0:
             detail = (done.stderr.strip().splitlines() or ["no output"])[-1]
             raise UsageError(
@@ -215,8 +216,12 @@ def install_lavapipe(force: bool = False) -> Path:
             )
     codename = _codename()
     driver_dir().parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".vulkan-", dir=driver_dir().parent) as tmp:
-        work = Path(tmp)
+    # The work folder is the driver's staging name (with this pid): one left by a setup that was
+    # killed is removed here, and apt-get and dpkg die with this process (pocr_bench/children.py).
+    remove_stale_staging(driver_dir().parent, driver_dir().name)
+    work = staging_path(driver_dir())
+    work.mkdir()
+    try:
         apt = _Apt(work, private_sources(codename))
         apt.run("apt-get", "update")
         wanted = [f"{p}/{codename}-backports" for p in BACKPORTED]
@@ -235,7 +240,7 @@ def install_lavapipe(force: bool = False) -> Path:
         staging = work / "driver"
         (staging / "root").mkdir(parents=True)
         for deb in sorted(work.glob("*.deb")):
-            unpacked = subprocess.run(
+            unpacked = run_child(
                 ["dpkg", "-x", str(deb), str(staging / "root")], capture_output=True, text=True
             )
             if unpacked.returncode != 0:
@@ -259,4 +264,6 @@ def install_lavapipe(force: bool = False) -> Path:
         if driver_dir().exists():
             shutil.rmtree(driver_dir())
         staging.rename(driver_dir())
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     return icd_path()

@@ -270,10 +270,25 @@ class Encoder(nn.Module):
         """(N, H, W, 3) uint8 images in 0..255 → float32 (N, output_dim) on the CPU (in bfloat16
         autocast where ``bf16`` says so; default: where the encoder's numerics do)."""
         with self._autocast(bf16):
-            out = [self.embed(x).float().cpu() for x in self._input_batches(images)]
+            out = [self._checked(x, self.embed(x)).float().cpu() for x in self._input_batches(images)]
         if not out:
             return torch.zeros(0, self.output_dim)
         return torch.cat(out)
+
+    def _checked(self, batch: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+        """``embed``'s output, refused unless it is one ``output_dim`` row per image: a plugin's
+        encoder that returned fewer columns than it declares would otherwise be cut or padded
+        somewhere downstream, or fail there with a message that names neither."""
+        expected = (batch.shape[0], self.output_dim)
+        if not isinstance(embedding, torch.Tensor) or tuple(embedding.shape) != expected:
+            shape = (
+                tuple(embedding.shape) if isinstance(embedding, torch.Tensor) else type(embedding).__name__
+            )
+            raise ValueError(
+                f"encoder {self.name!r} embedded {batch.shape[0]} images as {shape}, but declares "
+                f"output_dim {self.output_dim}: its embed() must return (images, {self.output_dim})"
+            )
+        return embedding
 
 
 @register_encoder

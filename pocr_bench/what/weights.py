@@ -376,7 +376,10 @@ def _read(path: Path):
 
 
 def load_checkpoint(name: str, weights_dir: str | os.PathLike | None = None):
-    """The object stored in the model's checkpoint file, read with weights_only=True."""
+    """The object stored in the model's checkpoint file, read with weights_only=True. Its hash
+    is checked by whoever decides that a result is made with it (:func:`checkpoint_digests`, for
+    a run's row and for ``diagnose``, ``explain`` and ``segcheck``), so that the encoders' tests
+    can load random weights saved in the official format through this same path."""
     path = checkpoint_path(name, weights_dir)
     if not path.is_file():
         raise WeightsError(

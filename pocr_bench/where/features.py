@@ -19,6 +19,11 @@ def descriptor_name(feature_stride: int = 8, weights_dir=None) -> str:
     return f"effnet_stride{feature_stride}"
 
 
+def descriptor_weights(descriptor: str) -> str:
+    """The weights entry whose network computes ``descriptor``'s features."""
+    return "dinov2_vits14" if descriptor == "dinov2_vits14" else "effnet"
+
+
 def dense_featurizer(
     feature_stride: int = 8, weights_dir=None, device=None
 ) -> tuple[str, Callable[[np.ndarray], np.ndarray]]:
