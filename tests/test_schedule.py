@@ -70,7 +70,7 @@ def test_workers_leave_ctrl_c_and_sigterm_to_the_runner():
     from concurrent.futures import ProcessPoolExecutor
 
     from pocr_bench.bench.executors import _init_worker, _stop_worker
-    from pocr_bench.cli import _terminate
+    from pocr_bench.cli.main import _terminate
 
     previous = signal.signal(signal.SIGTERM, _terminate)
     try:
