@@ -431,6 +431,8 @@ def claims_markdown(
 
 def _binding_section(binding: list[dict]) -> list[str]:
     """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %."""
+    from .methods import oracle_segmenter
+
     lines = [
         "",
         "## (vii) Binding accuracy near the paper's 94.4 %",
@@ -448,7 +450,7 @@ def _binding_section(binding: list[dict]) -> list[str]:
             f"| `{b['task']}` | {b['where']} | {b['frames']} | "
             f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
         )
-    weightfree = [b for b in binding if b["where"] != "gt"]
+    weightfree = [b for b in binding if not oracle_segmenter(b["where"])]
     if weightfree:
         frames = sum(b["frames"] for b in weightfree)
         overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames
@@ -470,7 +472,7 @@ def _explained_section(explained: list[dict]) -> list[str]:
     from .explain import cell_table, sentence
     from .methods import get_method
 
-    segmenter_rows = [run for run in explained if get_method(run["method"]).where != "gt"]
+    segmenter_rows = [run for run in explained if not get_method(run["method"]).reads_ground_truth]
     if not segmenter_rows:
         return []
     lines = [

@@ -54,7 +54,7 @@ def diagnose(
     from .methods import get_method
 
     method = get_method(method_name)
-    if method.policy == "rnn":
+    if method.recurrent:
         raise UsageError(
             "diagnose trains feed-forward policies; BC-RNN's held-out loss needs histories (pick a method without /rnn)"
         )

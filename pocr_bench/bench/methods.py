@@ -56,9 +56,29 @@ class Method:
         return [name for name in needed if W.get(name).package is None]
 
     @property
+    def reads_ground_truth(self) -> bool:
+        """Whether its slots' masks are the simulator's own (an oracle segmenter): nothing to
+        cache, nothing to score against the ground truth."""
+        return self.kind.has_slots and oracle_segmenter(self.where)
+
+    @property
+    def trains_on_pixels(self) -> bool:
+        """Whether its policy trains a CNN on images at every step (Scratch, VIMA's crops)."""
+        return bool(POLICIES.get(self.policy).info.get("pixels", False))
+
+    @property
+    def recurrent(self) -> bool:
+        return POLICIES.get(self.policy).target.recurrent
+
+    @property
     def frozen_dim(self) -> int:
         """Width of the frozen embedding in each slot or flat feature (0: none, or learned)."""
         return self.encoder.output_dim if self.encoder is not None else 0
+
+
+def oracle_segmenter(name: str) -> bool:
+    """Whether a segmenter's masks are the simulator's ground truth (registered ``oracle=True``)."""
+    return bool(SEGMENTERS.get(name).info.get("oracle", False))
 
 
 def _slots(name, where, what, location="bbox", screening=None, policy="slot_mlp", paper_row=""):

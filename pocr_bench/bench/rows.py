@@ -102,9 +102,10 @@ def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, 
 
     names = [
         *method.weights(),
-        *(["effnet"] if method.kind.has_slots or method.what == "effnet" else []),
-    ]  # slots: dense descriptors
-    return {name: weights.checkpoint_digests(name, weights_dir) for name in names}
+        *([method.encoder.weights] if method.encoder is not None and method.encoder.weights else []),
+        *(["effnet"] if method.kind.has_slots else []),  # slots: the dense descriptors' network
+    ]
+    return {name: weights.checkpoint_digests(name, weights_dir) for name in dict.fromkeys(names)}
 
 
 def missing_weights(method: Method, weights_dir=None) -> list[str]:
@@ -309,12 +310,15 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], i
 
 def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
     """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
-    pairs = {
-        (task_label(r["task"]), get_method(r["method"]).where)
-        for r in rows
-        if r.get("status") == "done" and get_method(r["method"]).kind.has_slots
-    }
-    return sorted(p for p in pairs if p[1] != "gt")
+    return sorted(
+        {
+            (task_label(r["task"]), get_method(r["method"]).where)
+            for r in rows
+            if r.get("status") == "done"
+            and get_method(r["method"]).kind.has_slots
+            and not get_method(r["method"]).reads_ground_truth
+        }
+    )
 
 
 def _manifest_history(path: Path) -> list[dict]:

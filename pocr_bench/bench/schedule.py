@@ -30,13 +30,12 @@ _TRAIN_EVAL_S = {
     "flat": 80,
     "state": 60,
 }
-PIXEL_POLICIES = ("scratch_flat", "scratch_slots", "vima")  # train a CNN on images every step
 
 
 def encoding_key(method: Method, task: str) -> Hashable | None:
     """What the run's encoded frames are cached under, shared by every run that reads them; None
     where the run encodes nothing (the ceiling, and policies that learn from the pixels)."""
-    if method.policy in PIXEL_POLICIES or not method.kind.uses_encoder:
+    if method.trains_on_pixels or not method.kind.uses_encoder:
         return None
     if method.kind.has_slots:
         return (task, "slots", method.where, method.screening, method.what)
@@ -47,14 +46,15 @@ def _kind(method: Method) -> str:
     """The cost class of a method's runs (the keys of the costs above)."""
     if not method.kind.has_slots:
         return method.representation
-    kind = "gt" if method.where == "gt" else "segmenter"
-    return f"{kind}-none" if method.what == "none" else kind
+    kind = "gt" if method.reads_ground_truth else "segmenter"
+    embeds_nothing = method.encoder is not None and method.encoder.output_dim == 0  # the "none" what
+    return f"{kind}-none" if embeds_nothing else kind
 
 
 def estimated_seconds(method: Method, encodes: bool) -> float:
     """A run's rough cost, its encoding included when ``encodes`` (it is the first of its key)."""
     kind = _kind(method)
-    train = _TRAIN_EVAL_S["pixels" if method.policy in PIXEL_POLICIES else kind]
+    train = _TRAIN_EVAL_S["pixels" if method.trains_on_pixels else kind]
     if not encodes:
         return train
     encode = _ENCODE_S[kind]

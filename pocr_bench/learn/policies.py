@@ -221,7 +221,7 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
     return images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
 
 
-@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"))
+@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True)
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from ..what.scratch import ScratchCNN
@@ -237,7 +237,7 @@ class ScratchFlat(Policy):
         return self.head(torch.cat([self.encoder(x["rgb"]), x["proprio"]], dim=1))
 
 
-@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"))
+@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"), pixels=True)
 class ScratchSlots(Policy):
     """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
 
@@ -277,7 +277,7 @@ class CropCNN(nn.Module):
         return self.head(self.features(images).mean(dim=(2, 3)))
 
 
-@POLICIES.register("vima", inputs=("crops", "slots", "proprio"))
+@POLICIES.register("vima", inputs=("crops", "slots", "proprio"), pixels=True)
 class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 

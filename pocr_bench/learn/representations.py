@@ -359,7 +359,8 @@ def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None
     checkpoint's bytes. None for a segmenter that cannot be named so (no ``config``) or that
     reads the ground truth (nothing to save)."""
     settings = getattr(segmenter, "config", None)
-    if segmenter_name == "gt" or settings is None or not dataclasses.is_dataclass(settings):
+    oracle = SEGMENTERS.get(segmenter_name).info.get("oracle", False)
+    if oracle or settings is None or not dataclasses.is_dataclass(settings):
         return None
     weights = SEGMENTERS.get(segmenter_name).weights
     checkpoints = {}

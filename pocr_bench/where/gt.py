@@ -7,7 +7,7 @@ import numpy as np
 from ..registry import SEGMENTERS
 
 
-@SEGMENTERS.register("gt", weights=None, proposes_background=False)
+@SEGMENTERS.register("gt", weights=None, proposes_background=False, oracle=True)
 class GroundTruthSegmenter:
     name = "gt"
 
