@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import sys
+
 from .cpu import pin_cpu_kernels
-from .sim.gym_ids import register_keyframe_envs
 
 __version__ = "0.1.0"
 
 pin_cpu_kernels()  # before any torch operation picks its kernels (pocr_bench/cpu.py)
-register_keyframe_envs()  # gym.make("pocr_bench/PickUpCup-pybullet-v0") (pocr_bench/sim/gym_ids.py)
+if "gymnasium" in sys.modules:
+    # gym.make("pocr_bench/PickUpCup-pybullet-v0") after `import gymnasium, pocr_bench`, at no cost
+    # then; otherwise `import pocr_bench.sim.gym_ids` registers them (pocr_bench/sim/gym_ids.py).
+    # gymnasium is not imported here: it would triple every command's start-up (0.12 -> 0.35 s).
+    from .sim import gym_ids  # noqa: F401
 
 
 def make_env(task, backend: str = "pybullet", image_size: int = 128, **kwargs):

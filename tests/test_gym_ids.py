@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -13,6 +16,20 @@ from pocr_bench.sim.gym_ids import keyframe_env_id
 from pocr_bench.task.spec import tasks_dir
 
 TASKS = sorted(p.stem for p in tasks_dir().glob("*.toml"))
+
+
+def test_the_ids_are_there_after_import_gymnasium_and_pocr_bench_but_the_command_line_stays_light():
+    registered = (
+        "import gymnasium, pocr_bench; print('pocr_bench/CloseBox-pybullet-v0' in gymnasium.registry)"
+    )
+    light = "import sys, pocr_bench.cli; print('gymnasium' in sys.modules)"
+    outputs = [
+        subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        for code in (registered, light)
+    ]
+    assert outputs == ["True", "False"]
 
 
 def test_every_task_file_has_an_id():

@@ -21,6 +21,7 @@ from ..errors import UsageError
 from ..registry import BACKENDS
 from ..task.spec import Placement, TaskFileError, TaskSpec, load_task
 from ..task.success import evaluate
+from . import gym_ids  # noqa: F401  (gymnasium ids of this environment, registered with it)
 from .base import ARM_JOINTS, Backend
 from .camera import Camera
 from .geometry import angle_between, canonical, compose, quat_from_rpy, rotate, slerp, to_local

@@ -1,7 +1,8 @@
 """gymnasium ids for the keyframe environment: ``gym.make("pocr_bench/PickUpCup-pybullet-v0")``.
 
-``import pocr_bench`` registers one id per task file of the package's ``tasks/`` folder
-(``pick_up_cup`` becomes ``pocr_bench/PickUpCup-pybullet-v0``). ``gym.make``'s keyword arguments
+Importing this module registers one id per task file of the package's ``tasks/`` folder
+(``pick_up_cup`` becomes ``pocr_bench/PickUpCup-pybullet-v0``); so does ``import pocr_bench``
+where gymnasium is imported already, and building a keyframe environment. ``gym.make``'s keyword arguments
 go to :class:`~pocr_bench.sim.env.KeyframeEnv` as they do through ``pocr_bench.make_env``
 (``image_size``, ``camera``); the environment ends its own episodes at the task's keyframe
 limit, so no ``TimeLimit`` is added. The ManiSkill3 environments of the same task files have
@@ -44,3 +45,6 @@ def register_keyframe_envs() -> list[str]:
             )
         ids.append(env_id)
     return ids
+
+
+register_keyframe_envs()
