@@ -90,8 +90,10 @@ def _child(run: PendingRun, parent: int, results) -> None:
         message = ("raised", error, traceback.format_exc())
     try:
         results.send(message)
-    except Exception:  # an error that does not pickle: its traceback alone
-        results.send(("raised", RuntimeError(message[-1]), message[-1]))
+    except Exception:
+        if message[0] != "raised":
+            raise
+        results.send(("raised", RuntimeError(message[2]), message[2]))  # an error that does not pickle
     results.close()
 
 
@@ -115,7 +117,10 @@ def execute_on_processes(pending: list[PendingRun], workers: int):
     restart redoes."""
     context = multiprocessing.get_context("fork")
     dispatcher = Dispatcher(pending, lambda run: encoding_key(get_method(run.job.method), run.job.task))
-    running: dict = {}  # a worker's sentinel -> (process, its end of the pipe, run, message)
+    # A worker's end of the pipe it answers on -> (the worker, its run). The worker's exit closes
+    # the pipe, so waiting on the pipes alone sees every answer and every death, and a row larger
+    # than a pipe's buffer is read while its worker waits to send it.
+    running: dict = {}
     lost: list[str] = []
     try:
         while dispatcher or running:
@@ -128,43 +133,32 @@ def execute_on_processes(pending: list[PendingRun], workers: int):
                 signal.pthread_sigmask(signal.SIG_BLOCK, STOPPING_SIGNALS)
                 try:
                     process.start()
-                    running[process.sentinel] = [process, receiving, run, None]
+                    running[receiving] = (process, run)
                 finally:
                     signal.pthread_sigmask(signal.SIG_UNBLOCK, STOPPING_SIGNALS)
-                sending.close()
-            # The pipes as well as the exits: a row larger than a pipe's buffer is read while its
-            # worker waits to send it.
-            pipes = {entry[1]: sentinel for sentinel, entry in running.items() if entry[3] is None}
-            ready = connection.wait([*running, *pipes])
-            for pipe in (r for r in ready if r in pipes):
-                entry = running[pipes[pipe]]
+                sending.close()  # the worker's copy is then the only one: its exit is the pipe's end
+            for pipe in connection.wait(list(running)):
+                process, run = running.pop(pipe)
                 try:
-                    entry[3] = pipe.recv()
-                except EOFError:  # it died before it could say anything
-                    entry[3] = ("lost",)
-            for sentinel in (r for r in ready if r in running):
-                process, receiving, run, message = running.pop(sentinel)
-                if message is None and receiving.poll():
-                    try:
-                        message = receiving.recv()
-                    except EOFError:  # it died before it could say anything
-                        pass
+                    message = pipe.recv()
+                except EOFError:  # it died before it could answer
+                    message = None
+                pipe.close()
                 process.join()
-                receiving.close()
                 dispatcher.finished(run)
-                if message is not None and message[0] == "row":
-                    yield message[1]
-                elif message is not None and message[0] == "raised":
-                    raise message[1] from RemoteTraceback(message[2])
-                else:
+                if message is None:
                     lost.append(_lost_worker(run, process.exitcode))
                     print(f"pocr-bench: warning: {lost[-1]}; the other runs go on", file=sys.stderr)
+                elif message[0] == "row":
+                    yield message[1]
+                else:
+                    raise message[1] from RemoteTraceback(message[2])
     except BaseException:
         # Interrupted (Ctrl-C, SIGTERM) or a run failed: stop the other runs now rather than
         # wait for them; their rows are not written, so a restart redoes them. Each unwinds its
         # run and removes what it was writing; the runner waits for that (a while at most),
         # since its own exit kills them (their parent-death signal).
-        processes = [entry[0] for entry in running.values()]
+        processes = [process for process, _ in running.values()]
         for process in processes:
             process.terminate()
         deadline = time.monotonic() + WORKER_CLEAN_UP_S
