@@ -431,7 +431,7 @@ def claims_markdown(
 
 def _binding_section(binding: list[dict]) -> list[str]:
     """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %."""
-    from .methods import oracle_segmenter
+    from ..where import reads_ground_truth
 
     lines = [
         "",
@@ -450,7 +450,7 @@ def _binding_section(binding: list[dict]) -> list[str]:
             f"| `{b['task']}` | {b['where']} | {b['frames']} | "
             f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
         )
-    weightfree = [b for b in binding if not oracle_segmenter(b["where"])]
+    weightfree = [b for b in binding if not reads_ground_truth(b["where"])]
     if weightfree:
         frames = sum(b["frames"] for b in weightfree)
         overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames

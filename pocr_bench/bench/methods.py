@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from ..errors import UsageError
 from ..learn.kinds import REPRESENTATIONS
 from ..registry import ENCODERS, POLICIES, SEGMENTERS, plugin_label, plugins
+from ..where import reads_ground_truth
 
 TRAINED_WHATS = ("scratch", "crops")  # learned with the policy, from pixels: no checkpoint
 
@@ -59,7 +60,7 @@ class Method:
     def reads_ground_truth(self) -> bool:
         """Whether its slots' masks are the simulator's own (an oracle segmenter): nothing to
         cache, nothing to score against the ground truth."""
-        return self.kind.has_slots and oracle_segmenter(self.where)
+        return self.kind.has_slots and reads_ground_truth(self.where)
 
     @property
     def trains_on_pixels(self) -> bool:
@@ -74,11 +75,6 @@ class Method:
     def frozen_dim(self) -> int:
         """Width of the frozen embedding in each slot or flat feature (0: none, or learned)."""
         return self.encoder.output_dim if self.encoder is not None else 0
-
-
-def oracle_segmenter(name: str) -> bool:
-    """Whether a segmenter's masks are the simulator's ground truth (registered ``oracle=True``)."""
-    return bool(SEGMENTERS.get(name).info.get("oracle", False))
 
 
 def _slots(name, where, what, location="bbox", screening=None, policy="slot_mlp", paper_row=""):

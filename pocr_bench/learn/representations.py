@@ -22,6 +22,7 @@ import numpy as np
 
 from ..io import atomic_path
 from ..registry import ENCODERS, SEGMENTERS, plugin_label
+from ..where import reads_ground_truth
 from ..where.binding import location_features
 from ..where.pipeline import WhereConfig
 
@@ -359,8 +360,7 @@ def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None
     checkpoint's bytes. None for a segmenter that cannot be named so (no ``config``) or that
     reads the ground truth (nothing to save)."""
     settings = getattr(segmenter, "config", None)
-    oracle = SEGMENTERS.get(segmenter_name).info.get("oracle", False)
-    if oracle or settings is None or not dataclasses.is_dataclass(settings):
+    if reads_ground_truth(segmenter_name) or settings is None or not dataclasses.is_dataclass(settings):
         return None
     weights = SEGMENTERS.get(segmenter_name).weights
     checkpoints = {}
