@@ -62,3 +62,27 @@ def curves_of(out) -> dict[str, dict]:
             tag: [(e.step, e.value) for e in events.Scalars(tag)] for tag in events.Tags()["scalars"]
         }
     return curves
+
+
+# What two runs of the same job must agree on, field for field.
+RESULT_FIELDS = (
+    "status",
+    "max_success",
+    "final_success",
+    "final_rollouts",
+    "novel_final_rollouts",
+    "final_loss",
+    "curve",
+    "config_hash",
+    "frames",
+)
+
+
+def rows_of(out) -> dict:
+    """A run folder's rows by (task, method, seed, demos): the fields two runs must share."""
+    import json
+
+    rows = (json.loads(p.read_text()) for p in (out / "rows").glob("*.json"))
+    return {
+        (r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows
+    }

@@ -14,7 +14,7 @@ import pytest
 
 from pocr_bench.bench.loopback import UNSHARE, why_unavailable
 
-from .test_sweep import _rows_of
+from .runs import rows_of
 
 METHODS = ["state", "effnet", "pocr/gt-effnet"]
 
@@ -45,11 +45,11 @@ def test_a_two_node_cluster_gives_the_rows_of_local_workers_and_survives_a_lost_
     )
     assert helper.returncode == 0, helper.stderr[-3000:]
     report = json.loads((folder / "cluster.json").read_text())
-    expected = {key: row for key, row in _rows_of(out).items() if key[1] in METHODS}
+    expected = {key: row for key, row in rows_of(out).items() if key[1] in METHODS}
     assert len(expected) == len(METHODS)
     # Undisturbed: the rows of local workers, field for field.
     assert report["whole"]["returncode"] == 0, report["whole"]["stderr"]
-    assert _rows_of(folder / "whole") == expected
+    assert rows_of(folder / "whole") == expected
     # The second node killed while it ran a job: Ray runs that job again on the head, or the sweep
     # stops in one line and a resume finishes it. Either way the rows are the same.
     assert report["killed_during_a_job"]
@@ -59,7 +59,7 @@ def test_a_two_node_cluster_gives_the_rows_of_local_workers_and_survives_a_lost_
             len([line for line in lost["stderr"].splitlines() if line.startswith("pocr-bench: error:")]) == 1
         )
         assert report["resumed"]["returncode"] == 0, report["resumed"]["stderr"]
-    assert _rows_of(folder / "node-lost") == expected
+    assert rows_of(folder / "node-lost") == expected
     # Nothing left behind: no process of the lost node, no job still running, no staging file.
     assert report["survivors"] == [] and report["jobs_still_running"] == []
     for sweep in ("whole", "node-lost"):

@@ -15,26 +15,7 @@ import pytest
 from pocr_bench.bench.methods import get_method
 from pocr_bench.errors import UsageError
 
-from .runs import curves_of, needs_a_private_ray_cluster, run_smoke, smoke_command
-
-RESULT_FIELDS = (
-    "status",
-    "max_success",
-    "final_success",
-    "final_rollouts",
-    "novel_final_rollouts",
-    "final_loss",
-    "curve",
-    "config_hash",
-    "frames",
-)
-
-
-def _rows_of(out) -> dict:
-    rows = (json.loads(p.read_text()) for p in (out / "rows").glob("*.json"))
-    return {
-        (r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows
-    }
+from .runs import curves_of, needs_a_private_ray_cluster, rows_of, run_smoke, smoke_command
 
 
 def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
@@ -47,8 +28,8 @@ def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
     ]  # the recurrent row differed between worker modes before threads were fixed
     single = run_smoke(tmp_path / "one", "--workers", "1", "--methods", *methods)
     assert single.returncode == 0, single.stderr
-    two = {key: row for key, row in _rows_of(out).items() if key[1] in methods}
-    assert _rows_of(tmp_path / "one") == two and len(two) == 3
+    two = {key: row for key, row in rows_of(out).items() if key[1] in methods}
+    assert rows_of(tmp_path / "one") == two and len(two) == 3
 
 
 def test_rollouts_side_by_side_give_the_rows_of_one_after_another(smoke_run, tmp_path):
@@ -117,7 +98,7 @@ def test_a_damaged_row_is_redone_with_a_warning(smoke_run, tmp_path):
     result = run_smoke(copy, "--workers", "1")
     assert result.returncode == 0, result.stderr
     assert f"{damaged} is damaged" in result.stderr and "manifest.json was damaged" in result.stderr
-    assert _rows_of(copy) == _rows_of(out)
+    assert rows_of(copy) == rows_of(out)
     assert len(json.loads((copy / "manifest.json").read_text())["invocations"]) == 1  # rebuilt
     assert list(copy.glob("manifest.json.damaged-*"))  # the damaged one set aside, not lost
 
@@ -302,8 +283,8 @@ def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_ki
     assert len(list(rows.glob("*.json")) if rows.is_dir() else []) < 4
     result = run_smoke(victim, "--workers", "2", *methods)
     assert result.returncode == 0, result.stderr
-    expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
-    assert _rows_of(victim) == expected and len(expected) == 4
+    expected = {key: row for key, row in rows_of(out).items() if key[1] in methods[1:]}
+    assert rows_of(victim) == expected and len(expected) == 4
     # Each trained run's curve once (a run redone after the kill starts its own afresh), as the
     # uninterrupted sweep wrote it.
     resumed_curves, whole_curves = curves_of(victim), curves_of(out)
@@ -646,8 +627,8 @@ def test_a_worker_killed_for_memory_takes_only_its_own_run(smoke_run, tmp_path):
     assert len(list((victim / "rows").glob("*.json"))) == 3
     again = run_smoke(victim, "--workers", "2", *methods)
     assert again.returncode == 0, again.stderr
-    expected = {key: row for key, row in _rows_of(out).items() if key[1] in methods[1:]}
-    assert _rows_of(victim) == expected and len(expected) == 4
+    expected = {key: row for key, row in rows_of(out).items() if key[1] in methods[1:]}
+    assert rows_of(victim) == expected and len(expected) == 4
 
 
 def test_a_sweep_removes_the_staging_files_of_dead_writers_only(tmp_path):

@@ -186,7 +186,7 @@ def _means(methods: list[str], tasks: list[str], rollouts: dict) -> list[str]:
     return means
 
 
-def skipped_notes(frame: pd.DataFrame) -> list[str]:
+def not_run_notes(frame: pd.DataFrame) -> list[str]:
     """One line per skipped method (which file is missing and how to get it), and one per run a
     plugin's part failed in (what it raised)."""
     skipped = frame[frame.status == "skipped"].drop_duplicates("method")
@@ -361,7 +361,7 @@ def _headline_section(main, main_demos) -> tuple[list[str], list[str]]:
         "",
         markdown(headline),
     ]
-    notes = skipped_notes(main)
+    notes = not_run_notes(main)
     if notes:
         text += [
             "",

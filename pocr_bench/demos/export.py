@@ -63,6 +63,10 @@ def lerobot_python(given: str | None = None) -> Path:
     return python
 
 
+# In the environment's folder while it is being made: the maker's pid.
+MAKING = ".pocr-bench-making"
+
+
 def make_lerobot_environment(folder: Path) -> Path:
     """A virtual environment with LeRobot and its tested dependencies; torch, h5py and numpy are
     the project's own, seen through a ``.pth`` file (their versions are the ones that work here)."""
@@ -100,10 +104,6 @@ def make_lerobot_environment(folder: Path) -> Path:
         raise
     (folder / MAKING).unlink()
     return folder
-
-
-# In the environment's folder while it is being made: the maker's pid.
-MAKING = ".pocr-bench-making"
 
 
 def _left_half_made(folder: Path) -> bool:
