@@ -35,7 +35,9 @@ NEEDS = {
     "flat_mlp": ("features",),
     "scratch_flat": ("rgb",),
     "scratch_slots": ("slots", "rgb", "masks"),
+    "crop_slots": ("slots", "crops"),
     "vima": ("slots", "crops"),
+    "vima_frozen": ("slots",),
     "rnn": ("slots",),
 }
 

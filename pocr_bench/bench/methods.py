@@ -103,10 +103,15 @@ METHODS: dict[str, Method] = {
         _slots("pocr/felzenszwalb-none", "felzenszwalb", "none"),
         _slots("pocr/gt-none", "gt", "none"),
         _slots("pocr/gt-scratch", "gt", "scratch", policy="scratch_slots"),
+        _slots("pocr/felzenszwalb-scratch", "felzenszwalb", "scratch", policy="scratch_slots"),
         _flat("effnet", "effnet"),
         _flat("effnet/rnn", "effnet", policy="rnn"),
         _flat("scratch", "scratch", policy="scratch_flat", paper_row="Scratch"),
         _slots("vima/gt", "gt", "crops", policy="vima", paper_row="VIMA (GT masks)"),
+        # Why VIMA's tokens win, part by part: its transformer on frozen embeddings, and its
+        # trained crop CNN as the slot MLP's "what" (with pocr/gt-effnet/attention).
+        _slots("vima/gt-effnet", "gt", "effnet", policy="vima_frozen"),
+        _slots("pocr/gt-crops", "gt", "crops", policy="crop_slots"),
         # The paper's rows (need the official checkpoints).
         _slots("pocr/sam-liv", "sam", "liv", paper_row="SAM-LIV"),
         _slots("pocr/sam-r3m", "sam", "r3m", paper_row="SAM-R3M"),

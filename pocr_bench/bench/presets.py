@@ -66,6 +66,9 @@ def _config(
 FAST_CPU_ENCODER = WhatConfig(encoder_batch=4, fold_batchnorm=True)
 
 
+# The study's runs: 100 demos, 3000 steps, 50 final rollouts.
+STUDY_CONFIG = _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER)
+
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
 PAPER_ROWS = ("pocr/sam-liv", "liv")
 
@@ -111,6 +114,8 @@ PRESETS = {
             "pocr/felzenszwalb-effnet/centroid",
             "pocr/felzenszwalb-effnet/no-loc",
             "pocr/gt-none",
+            "pocr/gt-scratch",
+            "pocr/felzenszwalb-scratch",
             "effnet",
             "scratch",
             "vima/gt",
@@ -122,7 +127,17 @@ PRESETS = {
             "imagenet",
         ),
         (0, 1, 2),
-        _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
+        STUDY_CONFIG,
+    ),
+    # Why VIMA-GT beats POCR on these tasks, part by part: VIMA's transformer on the frozen
+    # slot embeddings, VIMA's trained crop CNN as the slot MLP's "what", and slot attention on
+    # the frozen slots; with the two rows they sit between. The study's configuration, so that
+    # in the study's folder the rows it shares with it are read back, not run again.
+    "vima-ablation": Preset(
+        ("phone_on_base", "stack_wine", "put_rubbish_in_bin"),
+        ("vima/gt", "vima/gt-effnet", "pocr/gt-crops", "pocr/gt-effnet/attention", "pocr/gt-effnet"),
+        (0, 1, 2),
+        STUDY_CONFIG,
     ),
     "paper": Preset(
         paper.TASKS,

@@ -16,6 +16,7 @@ from pathlib import Path
 from ..config import RunConfig, hashed_dict
 from ..errors import UsageError
 from ..io import read_json
+from ..registry import POLICIES
 from .methods import Method, get_method, plugins_of
 from .presets import Job, Preset, jobs_of
 
@@ -28,6 +29,7 @@ def config_hash(config: RunConfig, job: Job) -> str:
 
     method = get_method(job.method)
     plugins = plugins_of(method)
+    revision = POLICIES.get(method.policy).info.get("revision", 1)
     text = json.dumps(
         {
             "config": hashed_dict(config),
@@ -36,6 +38,9 @@ def config_hash(config: RunConfig, job: Job) -> str:
             "task": task_definition(job.task),
             "keyframe_rule": KEYFRAME_RULE,
             **({"plugins": plugins} if plugins else {}),  # named only when there are, so built-in hashes stay
+            # A policy whose code changed its results since its first version (registered with
+            # ``revision``) redoes its runs, and only those.
+            **({"policy_revision": revision} if revision > 1 else {}),
         },
         sort_keys=True,
     )

@@ -30,8 +30,10 @@ Architectures:
 - ``flat_mlp``: a whole-image feature through the same MLP.
 - ``scratch_flat`` / ``scratch_slots``: a CNN trained from scratch with the policy, on the whole
   frame or on every valid slot's masked frame (then as ``slot_mlp``).
+- ``crop_slots``: as ``scratch_slots`` with VIMA's crop CNN on each slot's object crop.
 - ``vima``: object tokens (a from-scratch crop CNN plus an embedded bounding box), a transformer
   encoder over the valid tokens and a proprioception token, mean-pooled, then the MLP.
+- ``vima_frozen``: ``vima`` with each token made from the slot's frozen embedding and box.
 - ``rnn``: BC-RNN as in robomimic: a per-step encoding of whatever frozen inputs the method has,
   a 2-layer LSTM (400) over the keyframe history, then a linear head.
 
@@ -221,7 +223,7 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
     return images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
 
 
-@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True)
+@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True, revision=2)
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from ..what.scratch import ScratchCNN
@@ -237,28 +239,75 @@ class ScratchFlat(Policy):
         return self.head(torch.cat([self.encoder(x["rgb"]), x["proprio"]], dim=1))
 
 
-@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"), pixels=True)
-class ScratchSlots(Policy):
-    """Each valid slot's masked frame through a CNN trained with the policy; empty slots are zero."""
+class TrainedWhatSlots(Policy):
+    """Each valid slot's image through a CNN trained with the policy, beside its slot vector (the
+    location and valid flag), then as ``slot_mlp``; empty slots' embeddings are zero. Subclasses
+    say which image a slot has."""
+
+    def __init__(self, examples, config, encoder: nn.Module, embedding: int):
+        super().__init__(examples, config)
+        self.encoder = encoder
+        self.head = mlp(
+            examples["slots"].shape[1] * (embedding + self.slot_dim) + self.proprio_dim, config.hidden
+        )
+        self.embedding = embedding
+
+    def slot_images(self, x) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, k) valid slots, and the valid slots' images as float (N, 3, h, w), in that order."""
+        raise NotImplementedError
+
+    def predict(self, x):
+        valid, images = self.slot_images(x)
+        embeddings = x["slots"].new_zeros(*valid.shape, self.embedding)
+        if len(images):
+            embeddings[valid] = self.encoder(images)
+        slots = torch.cat([embeddings, x["slots"]], dim=-1)
+        return self.head(torch.cat([slots.flatten(1), x["proprio"]], dim=1))
+
+
+@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"), pixels=True, revision=2)
+class ScratchSlots(TrainedWhatSlots):
+    """The Scratch "what" (GROOT-like): each slot's masked frame through a :class:`ScratchCNN`."""
 
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         from ..what.scratch import ScratchCNN
 
-        super().__init__(examples, config)
-        self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
-        self.head = mlp(
-            examples["slots"].shape[1] * (embedding + self.slot_dim) + self.proprio_dim, config.hidden
-        )
+        encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
+        super().__init__(examples, config, encoder, embedding)
 
-    def predict(self, x):
-        valid = x["masks"].flatten(2).bool().any(-1)  # (B, k)
+    def slot_images(self, x):
+        valid = x["masks"].flatten(2).bool().any(-1)
         batch, slot = torch.nonzero(valid, as_tuple=True)
         masked = x["rgb"][batch] * x["masks"][batch, slot][..., None].to(torch.uint8)
-        embeddings = x["slots"].new_zeros(*valid.shape, self.encoder.output_dim)
-        if len(batch):
-            embeddings[batch, slot] = self.encoder(images_to_float(masked))
-        slots = torch.cat([embeddings, x["slots"]], dim=-1)
-        return self.head(torch.cat([slots.flatten(1), x["proprio"]], dim=1))
+        return valid, images_to_float(masked)
+
+
+def crops_to_float(inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """uint8 crops (B, k, h, w, 3) -> float (B, k, 3, h, w) in 0..1."""
+    crops = inputs["crops"]
+    return inputs | {
+        "crops": images_to_float(crops).reshape(*crops.shape[:2], *crops.shape[-1:], *crops.shape[-3:-1])
+    }
+
+
+def valid_crops(crops: torch.Tensor) -> torch.Tensor:
+    """(B, k, 3, h, w) float crops -> (B, k): the slots with an object (empty slots' crops are black)."""
+    return (crops.flatten(2) != 0).any(-1)
+
+
+@POLICIES.register("crop_slots", inputs=("crops", "slots", "proprio"), pixels=True)
+class CropSlots(TrainedWhatSlots):
+    """VIMA's "what" in the slot MLP: each slot's object crop through VIMA's :class:`CropCNN`."""
+
+    def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 128):
+        super().__init__(examples, config, CropCNN(embedding, config.scratch_width), embedding)
+
+    def pixels(self, inputs):
+        return crops_to_float(inputs)
+
+    def slot_images(self, x):
+        valid = valid_crops(x["crops"])
+        return valid, x["crops"][valid]
 
 
 class CropCNN(nn.Module):
@@ -282,9 +331,9 @@ class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, width: int = 128, layers: int = 2):
-        super().__init__(examples, config)
+        super().__init__(examples, config, frozen_dim, pca_dims)
         heads = config.attention_heads
-        self.crop = CropCNN(width, config.scratch_width)
+        self.crop = CropCNN(width, config.scratch_width) if "crops" in examples else None
         self.box = nn.Sequential(nn.Linear(self.slot_dim, width), nn.ReLU(), nn.Linear(width, width))
         self.proprio = nn.Linear(self.proprio_dim, width)
         layer = nn.TransformerEncoderLayer(
@@ -294,24 +343,41 @@ class VimaTokens(Policy):
         self.head = mlp(width, config.hidden)
 
     def pixels(self, inputs):
-        crops = inputs["crops"]
-        return inputs | {
-            "crops": images_to_float(crops).reshape(*crops.shape[:2], *crops.shape[-1:], *crops.shape[-3:-1])
-        }
+        return crops_to_float(inputs)
+
+    def object_tokens(self, x) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, k, width) tokens of the slots and (B, k) which slots hold an object."""
+        crops, tokens = x["crops"], self.box(x["slots"])  # crops: black where no object
+        valid = valid_crops(crops)
+        crop_tokens = tokens.new_zeros(tokens.shape)
+        if valid.any():
+            crop_tokens[valid] = self.crop(crops[valid])
+        return tokens + crop_tokens, valid
 
     def predict(self, x):
-        crops, slots = x["crops"], x["slots"]  # crops: (B, k, 3, h, w) floats, black where no object
-        valid = (crops.flatten(2) != 0).any(-1)  # (B, k)
-        batch, slot = torch.nonzero(valid, as_tuple=True)
-        tokens = self.box(slots)
-        crop_tokens = tokens.new_zeros(tokens.shape)
-        if len(batch):
-            crop_tokens[batch, slot] = self.crop(crops[batch, slot])
-        tokens = torch.cat([self.proprio(x["proprio"])[:, None], tokens + crop_tokens], dim=1)
+        tokens, valid = self.object_tokens(x)
+        tokens = torch.cat([self.proprio(x["proprio"])[:, None], tokens], dim=1)
         keep = torch.cat([valid.new_ones(len(valid), 1), valid], dim=1)
         mixed = self.transformer(tokens, src_key_padding_mask=~keep)
         pooled = (mixed * keep[..., None]).sum(1) / keep.sum(1, keepdim=True)
         return self.head(pooled)
+
+
+@POLICIES.register("vima_frozen", inputs=("slots", "proprio"))
+class VimaFrozenTokens(VimaTokens):
+    """VIMA's tokens and transformer with a frozen "what": each token is the MLP of the slot's
+    frozen embedding (reduced as every frozen embedding is), location and valid flag, in place
+    of a crop CNN trained with the policy plus a box MLP."""
+
+    def prepare(self, inputs):
+        # the valid flag (the slot vector's last column) read before standardisation shifts it
+        return super().prepare(inputs) | {"valid": inputs["slots"][..., -1] > 0.5}
+
+    def pixels(self, inputs):
+        return inputs
+
+    def object_tokens(self, x):
+        return self.box(x["slots"]), x["valid"]
 
 
 @POLICIES.register("rnn", inputs=("slots|features", "proprio"))
