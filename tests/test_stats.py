@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pocr_bench.bench.claims import claims_markdown
+from pocr_bench.bench.claims import claims_markdown, pooled_verdicts
 from pocr_bench.bench.claims import verdicts as claim_verdicts
 from pocr_bench.bench.stats import estimate, paired_difference, pooled_estimate
 
@@ -30,12 +30,54 @@ def test_the_bootstrap_is_seeded():
     assert estimate(data) == estimate(data)
 
 
-def test_paired_difference_uses_the_shared_seeds_rollout_by_rollout():
+def test_a_difference_is_of_the_sides_means_over_their_own_seeds():
     a = {0: [1, 1, 1, 1], 1: [1, 1, 0, 1], 2: [1, 1, 1, 1]}
     b = {0: [0, 1, 0, 1], 1: [0, 1, 0, 1]}
     difference = paired_difference(a, b)
-    assert difference.seeds == 2 and difference.mean == pytest.approx((0.5 + 0.25) / 2)
-    assert paired_difference(a, {5: [1]}) is None
+    assert difference.mean == pytest.approx(11 / 12 - 0.5)
+    assert difference.seed_means == pytest.approx((0.5, 0.25))  # seed i against seed i, for agreement
+    assert paired_difference(a, {}) is None
+
+
+def test_the_interval_holds_the_seeds_spread_and_the_rollouts_alone_do_not():
+    """Three seeds at 90, 50 and 10 %: the rollouts alone give a narrow interval around 50 %;
+    resampling the seeds as well spans most of 10..90."""
+    spread = [[1] * 45 + [0] * 5, [1] * 25 + [0] * 25, [1] * 5 + [0] * 45]
+    result = estimate(spread)
+    assert result.mean == pytest.approx(0.5)
+    assert result.rollouts_high - result.rollouts_low < 0.2
+    assert result.low < 0.25 and result.high > 0.75
+    # Seeds that agree: both intervals alike.
+    agreeing = estimate([[1] * 25 + [0] * 25] * 3)
+    assert agreeing.high - agreeing.low == pytest.approx(
+        agreeing.rollouts_high - agreeing.rollouts_low, abs=0.05
+    )
+
+
+def test_the_same_rows_give_the_same_intervals_and_leave_numpy_s_generator_alone():
+    data = [[1, 0, 1, 1, 0], [0, 0, 1, 0, 1]]
+    np.random.seed(7)
+    before = np.random.random()
+    np.random.seed(7)
+    first = estimate(data)
+    assert np.random.random() == before  # rliable's draws from the global generator are put back
+    assert estimate(data) == first
+
+
+def test_a_verdict_the_seeds_change_is_listed():
+    """Every seed 6 points better on 50 rollouts, but one seed 40 points worse: the rollouts
+    alone find a gap; with the seeds resampled it is inconclusive, and claims.md says so."""
+    rows = []
+    for task in ("t1", "t2"):
+        rows += _rows("pocr/gt-effnet", [30, 30, 30], task=task) + _rows(
+            "pocr/gt-none", [27, 27, 27], task=task
+        )
+    rows += _rows("pocr/gt-effnet", [40, 40, 5], task="t3") + _rows("pocr/gt-none", [10, 10, 25], task="t3")
+    text = claims_markdown(rows)
+    section = text.split("## Verdicts the seeds' resampling changes")[1].split("## Per task")[0]
+    (pooled,) = [p for p in pooled_verdicts(rows) if p.claim.worse == "pocr/gt-none"]
+    assert pooled.rollouts_only_verdict == "holds" and pooled.verdict == "inconclusive"
+    assert "pooled over 3 tasks: **holds** → **inconclusive**" in section
 
 
 def _rows(method, successes_per_seed, novel=None, task="pick_up_cup"):
@@ -73,10 +115,10 @@ def test_claim_verdicts_follow_the_interval():
     assert "**untestable** (`effnet` at 4 % in distribution)" in claims_markdown(floored)
     reversed_rows = _rows("pocr/gt-effnet", [5, 6, 4]) + _rows("effnet", [40, 41, 42])
     assert {v.verdict for v in claim_verdicts(reversed_rows)} == {"does not hold"}
-    # A clear pooled difference that one seed contradicts is not a verdict.
+    # A clear difference under the rollouts alone that one seed contradicts is not a verdict.
     split = _rows("pocr/gt-effnet", [45, 45, 10]) + _rows("effnet", [10, 10, 20])
     (claim,) = [v for v in claim_verdicts(split) if v.claim.worse == "effnet" and not v.claim.novel]
-    assert claim.difference.low > 0 and claim.verdict == "inconclusive"
+    assert claim.difference.rollouts_low > 0 and claim.verdict == "inconclusive"
     text = claims_markdown(
         rows,
         [
@@ -106,8 +148,6 @@ def test_the_pooled_estimate_weighs_tasks_equally_and_on_one_task_is_the_task_s(
 
 
 def test_pooled_verdicts_name_the_tasks_that_disagree():
-    from pocr_bench.bench.claims import pooled_verdicts
-
     rows = []
     for task, (better, worse) in {"t1": (45, 10), "t2": (44, 12), "t3": (20, 21)}.items():
         rows += _rows("pocr/gt-effnet", [better] * 3, task=task) + _rows("effnet", [worse] * 3, task=task)
@@ -156,3 +196,14 @@ def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
     assert "| this run's (1 × 1) |" in lines[0] and "0.0 [" in lines[0]  # seed 0: 45 − 45 of 50
     # Claims that no variant's method takes part in are not repeated.
     assert "effnet` − `effnet" not in section and "(iii)" not in section
+
+
+def test_the_small_gap_claim_has_a_verdict_on_its_size_beside_the_paper_s():
+    near = _rows("pocr/gt-effnet", [46, 45, 46]) + _rows("pocr/felzenszwalb-effnet", [44, 45, 44])
+    far = _rows("pocr/gt-effnet", [48, 49, 48]) + _rows("pocr/felzenszwalb-effnet", [20, 22, 21])
+    sizes = {}
+    for name, rows in (("near", near), ("far", far)):
+        (v,) = [v for v in claim_verdicts(rows) if v.claim.key == "iv"]
+        sizes[name] = (v.verdict, v.size_verdict)
+    assert sizes == {"near": ("inconclusive", "small"), "far": ("holds", "not small")}
+    assert "size: **not small** (within ±10 points; the paper's gap: 3.4)" in claims_markdown(far)

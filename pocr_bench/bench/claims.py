@@ -1,19 +1,20 @@
-"""The paper's directional claims, each tested on a sweep's rows with a paired difference and its CI.
+"""The paper's claims, each tested on a sweep's rows with the difference of final success and its
+95 % interval, with the paper's own pairing of rows where this package has them.
 
-A claim compares two sides (each a method on the same tasks and training seeds, evaluated on the
-same rollout seeds). Its verdict, from the paired difference of final success: "holds" when its
-95 % CI lies above zero and every training seed's difference is positive, "does not hold" when
-the CI lies below zero and every seed's difference is negative, "inconclusive" otherwise (the
-CI covers the rollouts' noise; the seeds' agreement covers the spread between seeds). Claims
-whose methods are missing from the rows are left out; the binding accuracy claim reads segcheck
-reports instead.
+A claim compares two sides (each a method on the same tasks, evaluated on the same rollout
+seeds). Its verdict: "holds" when the difference's interval lies above zero and every training
+seed's difference is positive, "does not hold" when the interval lies below zero and every
+seed's is negative, "inconclusive" otherwise. The interval resamples the training seeds and the
+rollouts (:mod:`pocr_bench.bench.stats`); the verdicts the seeds' resampling changes are listed.
+A claim of a small gap has a verdict on its size too. Claims whose methods are missing from the
+rows are left out; the binding accuracy claim reads segcheck reports instead.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .stats import Estimate, estimate, paired_difference, paired_outcomes, pooled_estimate
+from .stats import Aggregates, Estimate, aggregates, estimate, paired_difference, pooled_difference
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,8 @@ class Claim:
     worse: str
     paper: str  # the paper's figures for the corresponding rows
     novel: bool = False  # compare the drop under unseen distractors (in-distribution − novel) instead
+    # The paper's own gap, where it calls it small: the claim then has a verdict on the size too.
+    paper_gap: float | None = None
 
 
 CLAIMS = (
@@ -55,19 +58,35 @@ CLAIMS = (
         "pocr/gt-none",
         "GT-LIV 82.7 vs (no GT-None row)",
     ),
+    # The paper's pairing (Table I): a slot "what" trained from scratch, the masks the same.
     Claim(
         "ii",
-        'A pre-trained "what" beats Scratch',
+        'A pre-trained "what" beats a slot CNN trained from scratch (segmenter masks)',
+        "pocr/felzenszwalb-effnet",
+        "pocr/felzenszwalb-scratch",
+        "SAM-LIV 79.3 vs SAM-Scratch 32.7 (pick_up_cup)",
+    ),
+    Claim(
+        "ii",
+        'A pre-trained "what" beats a slot CNN trained from scratch (GT masks)',
+        "pocr/gt-effnet",
+        "pocr/gt-scratch",
+        "SAM-LIV 79.3 vs SAM-Scratch 32.7 (pick_up_cup)",
+    ),
+    # Not the paper's pairing: slots and pre-training at once against a flat CNN.
+    Claim(
+        "ii-flat",
+        'Slots with a pre-trained "what" beat a flat CNN trained from scratch',
         "pocr/felzenszwalb-effnet",
         "scratch",
         "SAM-LIV 79.3 vs Scratch 15.9 (pick_up_cup)",
     ),
     Claim(
-        "ii",
-        'A pre-trained "what" beats a slot CNN trained from scratch',
-        "pocr/gt-effnet",
-        "pocr/gt-scratch",
-        "SAM-LIV 79.3 vs SAM-Scratch 32.7 (pick_up_cup)",
+        "iii",
+        "bbox beats no location",
+        "pocr/felzenszwalb-effnet",
+        "pocr/felzenszwalb-effnet/no-loc",
+        "SAM-LIV bbox 79.3 vs -bbox 63.7 (pick_up_cup)",
     ),
     Claim(
         "iii",
@@ -89,6 +108,7 @@ CLAIMS = (
         "pocr/gt-effnet",
         "pocr/felzenszwalb-effnet",
         "GT-LIV 82.7 vs SAM-LIV 79.3 (pick_up_cup)",
+        paper_gap=0.034,
     ),
     Claim(
         "v",
@@ -131,7 +151,26 @@ CLAIMS = (
         "SAM-LIV 79.3 → 76.0 vs LIV 49.4 → 27.0",
         novel=True,
     ),
+    # Table II: the object-centric baseline, its "what" trained from scratch on GT crops.
+    Claim(
+        "VIMA",
+        "POCR beats VIMA on GT masks (POCR with GT masks)",
+        "pocr/gt-effnet",
+        "vima/gt",
+        "SAM-LIV 79.3 vs VIMA 31.0 (pick_up_cup), 35.3 vs 5.7 (put_rubbish_in_bin)",
+    ),
+    Claim(
+        "VIMA",
+        "POCR beats VIMA on GT masks (POCR with segmenter masks, the paper's pairing)",
+        "pocr/felzenszwalb-effnet",
+        "vima/gt",
+        "SAM-LIV 79.3 vs VIMA 31.0 (pick_up_cup), 35.3 vs 5.7 (put_rubbish_in_bin)",
+    ),
 )
+
+# A gap is "small" when its whole 95 % interval lies within this many points of zero: three
+# times the paper's 3.4, about what its 3 seeds' standard errors (0.7 to 3.3) allow.
+SMALL_GAP = 0.10
 
 
 def rollouts_by_seed(
@@ -170,14 +209,44 @@ class Verdict:
 
     @property
     def verdict(self) -> str:
+        """From the interval that resamples the seeds and the rollouts."""
+        return self._verdict(self.difference.low, self.difference.high)
+
+    @property
+    def rollouts_only_verdict(self) -> str:
+        """From the interval with the seeds held fixed (what the tables gave before)."""
+        return self._verdict(self.difference.rollouts_low, self.difference.rollouts_high)
+
+    def _verdict(self, low: float, high: float) -> str:
         if self.headroom is not None and self.headroom.mean < DROP_FLOOR:
             return "untestable"
-        seeds = self.difference.seed_means
-        if self.difference.low > 0 and all(m > 0 for m in seeds):
-            return "holds"
-        if self.difference.high < 0 and all(m < 0 for m in seeds):
-            return "does not hold"
-        return "inconclusive"
+        return direction(low, high, self.difference.seed_means)
+
+    @property
+    def size_verdict(self) -> str | None:
+        return size(self.claim, self.difference)
+
+
+def direction(low: float, high: float, seed_means: tuple[float, ...] = ()) -> str:
+    """'holds' when the interval lies above 0 (and every seed's difference is positive),
+    'does not hold' when below (every seed's negative), 'inconclusive' otherwise."""
+    if low > 0 and all(m > 0 for m in seed_means):
+        return "holds"
+    if high < 0 and all(m < 0 for m in seed_means):
+        return "does not hold"
+    return "inconclusive"
+
+
+def size(claim: Claim, difference: Estimate | None) -> str | None:
+    """For a claim of a small gap: 'small' when the whole interval lies within SMALL_GAP of 0,
+    'not small' when it lies wholly beyond, 'inconclusive' otherwise; None for other claims."""
+    if claim.paper_gap is None or difference is None:
+        return None
+    if -SMALL_GAP <= difference.low and difference.high <= SMALL_GAP:
+        return "small"
+    if difference.low > SMALL_GAP or difference.high < -SMALL_GAP:
+        return "not small"
+    return "inconclusive"
 
 
 def _sides(rows: list[dict], claim: Claim, task: str) -> tuple[dict, dict]:
@@ -216,13 +285,15 @@ def verdicts(rows: list[dict]) -> list[Verdict]:
 
 @dataclass(frozen=True)
 class PooledVerdict:
-    """One claim over every task where it is testable: the mean over tasks of the paired
-    difference, its CI from the bootstrap stratified by task and training seed
-    (:func:`~pocr_bench.bench.stats.pooled_estimate`), and the per-task verdicts beside it."""
+    """One claim over every task where it is testable: the mean over tasks of the difference,
+    its interval with each task's seeds and rollouts resampled
+    (:func:`~pocr_bench.bench.stats.pooled_difference`), rliable's aggregates, and the per-task
+    verdicts beside it."""
 
     claim: Claim
     per_task: tuple[Verdict, ...]
     difference: Estimate | None  # None when no task is testable
+    aggregates: Aggregates | None = None
 
     @property
     def pooled_tasks(self) -> tuple[str, ...]:
@@ -232,11 +303,17 @@ class PooledVerdict:
     def verdict(self) -> str:
         if self.difference is None:
             return "untestable"
-        if self.difference.low > 0:
-            return "holds"
-        if self.difference.high < 0:
-            return "does not hold"
-        return "inconclusive"
+        return direction(self.difference.low, self.difference.high)
+
+    @property
+    def rollouts_only_verdict(self) -> str:
+        if self.difference is None:
+            return "untestable"
+        return direction(self.difference.rollouts_low, self.difference.rollouts_high)
+
+    @property
+    def size_verdict(self) -> str | None:
+        return size(self.claim, self.difference)
 
     @property
     def disagreeing(self) -> tuple[Verdict, ...]:
@@ -252,10 +329,15 @@ def pooled_verdicts(rows: list[dict], per_task: list[Verdict] | None = None) -> 
         mine = tuple(v for v in per_task if v.claim == claim)
         if not mine:
             continue
-        testable = {
-            v.task: paired_outcomes(*_sides(rows, claim, v.task)) for v in mine if v.verdict != "untestable"
-        }
-        out.append(PooledVerdict(claim, mine, pooled_estimate(testable) if testable else None))
+        testable = {v.task: _sides(rows, claim, v.task) for v in mine if v.verdict != "untestable"}
+        out.append(
+            PooledVerdict(
+                claim,
+                mine,
+                pooled_difference(testable) if testable else None,
+                aggregates(testable) if testable and not claim.novel else None,
+            )
+        )
     return out
 
 
@@ -276,14 +358,16 @@ def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
         "",
         "## Pooled over tasks",
         "",
-        "The mean over tasks of the paired difference (each task weighs the same; a drop claim pools the tasks "
-        "where it is testable), with a 95 % CI from the bootstrap stratified by task and training seed "
-        "(rollouts resampled within each). **holds** when the CI lies above 0, **does not hold** when below, "
-        "**inconclusive** otherwise. The last column names the tasks whose own verdict differs.",
+        "The mean over tasks of the difference (each task weighs the same; a drop claim pools the tasks where it "
+        "is testable), with its 95 % interval, each task's training seeds and rollouts resampled. **holds** when "
+        "the interval lies above 0, **does not hold** when below, **inconclusive** otherwise. Beside it, "
+        "rliable's interquartile mean of each side and the probability that the higher side beats the lower "
+        "on a task (over the seeds both sides have on every pooled task, with rliable's interval over the "
+        "seeds); the last column names the tasks whose own verdict differs.",
         "",
         "| claim | the paper's higher side | lower side | tasks pooled | mean difference (higher − lower) "
-        "| verdict | per-task verdicts | disagreeing tasks |",
-        "|---|---|---|---|---|---|---|---|",
+        "| verdict | IQM and P(improvement) | per-task verdicts | disagreeing tasks |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for p in pooled:
         counts = {}
@@ -294,9 +378,45 @@ def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
         lines.append(
             f"| ({p.claim.key}) {p.claim.text} | `{p.claim.better}` | `{p.claim.worse}` | "
             f"{len(p.pooled_tasks)} of {len(p.per_task)} | "
-            f"{p.difference.percent() if p.difference else '—'} | **{p.verdict}** | {tally} | {disagreeing} |"
+            f"{p.difference.percent() if p.difference else '—'} | **{p.verdict}**{_size_note(p)} | "
+            f"{p.aggregates.text() if p.aggregates else '—'} | {tally} | {disagreeing} |"
         )
-    return lines + _vi_summary(pooled)
+    return lines + _vi_summary(pooled) + _changed_section(pooled)
+
+
+def _size_note(verdict) -> str:
+    """For a claim of a small gap: the size verdict beside the paper's gap."""
+    if verdict.size_verdict is None:
+        return ""
+    return (
+        f"; size: **{verdict.size_verdict}** (within ±{100 * SMALL_GAP:.0f} points; "
+        f"the paper's gap: {100 * verdict.claim.paper_gap:.1f})"
+    )
+
+
+def _changed_section(pooled: list[PooledVerdict]) -> list[str]:
+    """Every verdict that the seeds' resampling changes, against the interval of the rollouts alone."""
+    changed = [
+        (f"pooled over {len(p.pooled_tasks)} tasks", p) for p in pooled if p.verdict != p.rollouts_only_verdict
+    ] + [(f"`{v.task}`", v) for p in pooled for v in p.per_task if v.verdict != v.rollouts_only_verdict]
+    lines = [
+        "",
+        "## Verdicts the seeds' resampling changes",
+        "",
+        "Each verdict that differs from the one the interval with the seeds held fixed (the rollouts "
+        "resampled alone) would give:",
+        "",
+    ]
+    if not changed:
+        return lines + ["None: every verdict is the same under both intervals."]
+    for where, v in changed:
+        d = v.difference
+        lines.append(
+            f"- ({v.claim.key}) {v.claim.text}, {where}: **{v.rollouts_only_verdict}** → **{v.verdict}** "
+            f"(rollouts alone [{100 * d.rollouts_low:.1f}, {100 * d.rollouts_high:.1f}]; "
+            f"seeds too [{100 * d.low:.1f}, {100 * d.high:.1f}])"
+        )
+    return lines
 
 
 def _vi_summary(pooled: list[PooledVerdict]) -> list[str]:
@@ -393,13 +513,17 @@ def claims_markdown(
     lines = [
         "# The paper's claims, tested",
         "",
-        "Final success (%) of each side, mean ± s.e. over training seeds [95 % stratified-bootstrap CI]; "
-        "the paired difference",
-        "is taken rollout by rollout (the same evaluation seeds) within each training seed. Verdict: "
-        "**holds** when the",
-        "difference's CI lies above 0 and every training seed's difference is positive, "
-        "**does not hold** when the CI lies",
-        "below 0 and every seed's is negative, **inconclusive** otherwise. For (vi) each side is the drop from",
+        "Final success (%) of each side, mean ± s.e. over training seeds [95 % interval]; the difference is "
+        "the higher",
+        "side's mean minus the lower side's. The intervals are two-level bootstraps: the training seeds "
+        "resampled within",
+        "the task (rliable's stratified bootstrap, the two sides independently), then the rollouts within "
+        "each drawn seed",
+        "(the same evaluation scenes for both sides). Verdict: **holds** when the difference's interval lies "
+        "above 0 and",
+        "every training seed's difference is positive, **does not hold** when it lies below 0 and every "
+        "seed's is negative,",
+        "**inconclusive** otherwise. For (vi) each side is the drop from",
         "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR; it is",
         f"**untestable** when flat succeeds in under {100 * DROP_FLOOR:.0f} % of in-distribution rollouts, "
         "too few to drop from.",
@@ -418,7 +542,8 @@ def claims_markdown(
         lines.append(
             f"| ({v.claim.key}) {v.claim.text} | `{v.task}` | `{v.claim.better}` | "
             f"{v.better.percent()} | `{v.claim.worse}` | "
-            f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)} | {v.claim.paper} |"
+            f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)}{_size_note(v)} | "
+            f"{v.claim.paper} |"
         )
     if explained:
         lines += _explained_section(explained)

@@ -1,23 +1,35 @@
-"""Interval estimates for success rates: mean ± s.e. over seeds, and stratified-bootstrap CIs.
+"""Interval estimates for success rates: the mean over training seeds, with a 95 % interval that
+resamples both the seeds and the rollouts.
 
 A cell of a table is one (task, method) over several training seeds, each evaluated on the same
-fixed rollout seeds. Its estimate is the mean of the per-seed success rates. The 95 % CI comes
-from ``scipy.stats.bootstrap`` with one sample per training seed: each seed's rollouts are
-resampled within that seed (the seeds are the strata, as in rliable's stratified bootstrap),
-percentile method. The interval is the rollouts' noise within the seeds; the standard error is
-the spread between seeds, which with 3 seeds can be the larger of the two, so a verdict also
-asks every seed to agree (:mod:`pocr_bench.bench.claims`). Comparisons are paired: two methods saw the
-same rollout seeds, so the difference is taken rollout by rollout within each training seed,
-then bootstrapped the same way.
+fixed rollout seeds (the same scenes, in the same order). Its estimate is the mean of the
+per-seed success rates. Its 95 % interval is a two-level percentile bootstrap:
+
+- the training seeds are resampled within the task, by rliable's stratified bootstrap
+  (Agarwal et al. 2021; ``StratifiedBootstrap``, and ``StratifiedIndependentBootstrap`` for the
+  two sides of a comparison, whose seeds are independent runs);
+- the rollouts are resampled within every drawn seed: one draw of the evaluation scenes per
+  resample, shared by every seed and both sides, since they all saw the same scenes.
+
+So the interval holds the spread between seeds as well as the rollouts' noise. Pooled over
+tasks, the statistic is the mean over tasks of each task's mean, each task resampled on its own
+(a stratum). The interval with the seeds held fixed and only the rollouts resampled is kept
+beside it (``rollouts_low`` / ``rollouts_high``): :mod:`pocr_bench.bench.claims` lists where the
+two disagree on a verdict.
+
+The interquartile mean and the probability of improvement are rliable's metrics on the score
+matrix of per-seed success rates (seeds × tasks), with rliable's own interval over the seeds.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
-RESAMPLES = 4000
+RESAMPLES = 2000
 CONFIDENCE = 0.95
 
 
@@ -25,11 +37,13 @@ CONFIDENCE = 0.95
 class Estimate:
     mean: float
     se: float  # standard error over seeds (0 with one seed)
-    low: float  # 95 % CI
+    low: float  # 95 % interval, seeds and rollouts resampled
     high: float
     seeds: int
     rollouts: int  # per seed
     seed_means: tuple[float, ...] = ()
+    rollouts_low: float = float("nan")  # 95 % interval, the seeds held fixed
+    rollouts_high: float = float("nan")
 
     def percent(self) -> str:
         """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'."""
@@ -37,82 +51,204 @@ class Estimate:
         return f"{100 * self.mean:.1f}{spread} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
 
 
-def _mean_of_means(*samples, axis=-1):
-    return np.mean([np.mean(s, axis=axis) for s in samples], axis=0)
+@contextlib.contextmanager
+def _numpy_global_seed(seed: int):
+    """rliable's bootstraps draw from NumPy's global generator: seeded here, and put back after."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
 
 
-def estimate(per_seed: list[list[float]]) -> Estimate:
-    """``per_seed``: for each training seed, its rollouts' outcomes (1 success, 0 failure; for a
-    paired difference, -1..1)."""
+@functools.cache
+def _seed_draws(counts: tuple[int, ...], stream: int) -> tuple[np.ndarray, ...]:
+    """For each side with ``counts[i]`` seeds, (RESAMPLES, counts[i]) seed indices drawn with
+    replacement by rliable's stratified bootstrap (sides independently); ``stream`` tells apart
+    the tasks of a pooled estimate, which are resampled independently."""
+    from rliable import library
+
+    indices = [np.arange(n)[:, None] for n in counts]
+    if len(indices) == 1:
+        bootstrap = library.StratifiedBootstrap(indices[0])
+    else:
+        bootstrap = library.StratifiedIndependentBootstrap(*indices)
+    with _numpy_global_seed(1000 + stream):
+        draws = [tuple(side[:, 0] for side in data) for data, _ in bootstrap.bootstrap(RESAMPLES)]
+    return tuple(np.stack([d[i] for d in draws]) for i in range(len(counts)))
+
+
+@functools.cache
+def _rollout_weights(rollouts: int, stream: int) -> np.ndarray:
+    """(RESAMPLES, rollouts): how often each evaluation scene is drawn in each resample, / rollouts."""
+    draws = np.random.default_rng((2000, stream)).integers(rollouts, size=(RESAMPLES, rollouts))
+    counts = np.zeros((RESAMPLES, rollouts))
+    np.add.at(counts, (np.arange(RESAMPLES)[:, None], draws), 1.0)
+    return counts / rollouts
+
+
+def _matrix(per_seed: list) -> np.ndarray:
+    """Per-seed outcomes -> (seeds, rollouts), cut to the rollouts every seed has."""
     samples = [np.asarray(s, dtype=np.float64) for s in per_seed if len(s)]
     if not samples:
         raise ValueError("no rollouts to estimate from")
-    means = np.array([s.mean() for s in samples])
+    length = min(len(s) for s in samples)
+    return np.stack([s[:length] for s in samples])
+
+
+def _replicates(sides: list[np.ndarray], stream: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each side's resampled mean (RESAMPLES,) -> (seeds and rollouts resampled, seeds held)
+    for ``sides[0] − sides[1]`` (or ``sides[0]`` alone); the sides share the rollout draws."""
+    rollouts = min(m.shape[1] for m in sides)
+    weights = _rollout_weights(rollouts, stream)
+    seed_draws = _seed_draws(tuple(len(m) for m in sides), stream)
+    both, held = [], []
+    for matrix, draw in zip(sides, seed_draws):
+        per_seed = weights @ matrix[:, :rollouts].T  # (RESAMPLES, seeds)
+        both.append(np.take_along_axis(per_seed, draw, axis=1).mean(1))
+        held.append(per_seed.mean(1))
+    if len(sides) == 1:
+        return both[0], held[0]
+    return both[0] - both[1], held[0] - held[1]
+
+
+def _interval(replicates: np.ndarray) -> tuple[float, float]:
+    tail = 100 * (1 - CONFIDENCE) / 2
+    low, high = np.percentile(replicates, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+def _estimate(means: np.ndarray, sides: list[np.ndarray], both: np.ndarray, held: np.ndarray) -> Estimate:
     mean = float(means.mean())
     se = float(means.std(ddof=1) / np.sqrt(len(means))) if len(means) > 1 else 0.0
-    low, high = _interval(samples, _mean_of_means, mean)
+    (low, high), (rollouts_low, rollouts_high) = _interval(both), _interval(held)
     return Estimate(
-        mean, se, low, high, len(samples), min(len(s) for s in samples), tuple(float(m) for m in means)
+        mean,
+        se,
+        low,
+        high,
+        len(means),
+        min(m.shape[1] for m in sides),
+        tuple(float(m) for m in means),
+        rollouts_low,
+        rollouts_high,
     )
 
 
-def _interval(samples: list[np.ndarray], statistic, mean: float) -> tuple[float, float]:
-    """The 95 % percentile interval of ``statistic`` under resampling every sample (stratum)
-    within itself, seeded; none when no stratum varies (every resample gives ``mean``)."""
-    if all(np.all(s == s[0]) for s in samples):
-        return mean, mean
-    from scipy.stats import bootstrap
-
-    result = bootstrap(
-        samples,
-        statistic,
-        n_resamples=RESAMPLES,
-        confidence_level=CONFIDENCE,
-        method="percentile",
-        vectorized=True,
-        rng=np.random.default_rng(0),
-    )
-    return float(result.confidence_interval.low), float(result.confidence_interval.high)
+def estimate(per_seed: list[list[float]], stream: int = 0) -> Estimate:
+    """``per_seed``: for each training seed, its rollouts' outcomes (1 success, 0 failure; or a
+    drop, -1..1)."""
+    matrix = _matrix(per_seed)
+    return _estimate(matrix.mean(1), [matrix], *_replicates([matrix], stream))
 
 
-def paired_outcomes(a: dict[int, list[int]], b: dict[int, list[int]]) -> list[np.ndarray]:
-    """a − b rollout by rollout for each training seed both have (the common prefix of the same
-    evaluation seeds); empty when they share no seed."""
-    pairs = [(np.asarray(a[s], float), np.asarray(b[s], float)) for s in sorted(set(a) & set(b))]
-    return [x[: len(y)] - y[: len(x)] for x, y in pairs]
+def difference(a: list[list[float]], b: list[list[float]], stream: int = 0) -> Estimate:
+    """a − b: the difference of the two sides' means over their own training seeds, each side's
+    seeds resampled independently and the rollouts (the same scenes) resampled jointly.
+    ``seed_means`` pairs seed i of one side with seed i of the other, for the seeds' agreement."""
+    sides = [_matrix(a), _matrix(b)]
+    rollouts = min(m.shape[1] for m in sides)
+    paired = min(len(m) for m in sides)
+    means = sides[0][:paired, :rollouts].mean(1) - sides[1][:paired, :rollouts].mean(1)
+    result = _estimate(means, sides, *_replicates(sides, stream))
+    # The point estimate is the difference of the sides' means, over all of each side's seeds.
+    gap = float(sides[0][:, :rollouts].mean() - sides[1][:, :rollouts].mean())
+    return Estimate(**{**result.__dict__, "mean": gap})
+
+
+def _seed_lists(outcomes: dict[int, list]) -> list[list]:
+    return [outcomes[s] for s in sorted(outcomes)]
 
 
 def paired_difference(a: dict[int, list[int]], b: dict[int, list[int]]) -> Estimate | None:
-    """a − b over the training seeds both have, rollout by rollout (the same evaluation seeds);
-    None when they share no seed."""
-    differences = paired_outcomes(a, b)
-    return estimate(differences) if differences else None
+    """a − b over each side's training seeds (by seed: outcomes); None when a side has none."""
+    if not a or not b:
+        return None
+    return difference(_seed_lists(a), _seed_lists(b))
 
 
 def pooled_estimate(per_task: dict[str, list[list[float]]]) -> Estimate:
-    """The mean over tasks of each task's mean over its training seeds, with a 95 % CI from the
-    stratified bootstrap: every (task, training seed) is a stratum whose rollouts are resampled
-    within it, as :func:`estimate` does for one task. Each task weighs the same whatever its seed
-    count. ``seed_means`` are the tasks' means; ``seeds`` the strata."""
-    tasks = [t for t, seeds in per_task.items() if any(len(s) for s in seeds)]
-    if not tasks:
+    """The mean over tasks of each task's mean over its training seeds; every task resampled on
+    its own (seeds and rollouts, as :func:`estimate`), so each weighs the same whatever its seed
+    count. ``seed_means`` are the tasks' means; ``seeds`` the (task, seed) strata."""
+    return _pooled({t: [_matrix(s)] for t, s in per_task.items() if any(len(x) for x in s)})
+
+
+def pooled_difference(per_task: dict[str, tuple[dict, dict]]) -> Estimate:
+    """The mean over tasks of each task's a − b (:func:`difference`), tasks resampled independently."""
+    return _pooled({t: [_matrix(_seed_lists(a)), _matrix(_seed_lists(b))] for t, (a, b) in per_task.items()})
+
+
+def _pooled(sides_by_task: dict[str, list[np.ndarray]]) -> Estimate:
+    if not sides_by_task:
         raise ValueError("no rollouts to estimate from")
-    samples, owner = [], []
-    for i, task in enumerate(tasks):
-        for outcomes in per_task[task]:
-            if len(outcomes):
-                samples.append(np.asarray(outcomes, dtype=np.float64))
-                owner.append(i)
-    owner = np.array(owner)
+    both, held, means = [], [], []
+    for stream, sides in enumerate(sides_by_task.values()):
+        rollouts = min(m.shape[1] for m in sides)
+        task_means = [m[:, :rollouts].mean() for m in sides]
+        means.append(task_means[0] - (task_means[1] if len(sides) > 1 else 0.0))
+        b, h = _replicates(sides, stream)
+        both.append(b)
+        held.append(h)
+    means = np.array(means)
+    strata = sum(len(sides[0]) for sides in sides_by_task.values())
+    result = _estimate(means, list(sides_by_task.values())[0], np.mean(both, 0), np.mean(held, 0))
+    rollouts = min(m.shape[1] for sides in sides_by_task.values() for m in sides)
+    return Estimate(**{**result.__dict__, "seeds": strata, "rollouts": rollouts})
 
-    def statistic(*resampled, axis=-1):
-        means = np.stack([np.mean(s, axis=axis) for s in resampled])  # (strata, ...)
-        return np.mean([means[owner == i].mean(axis=0) for i in range(len(tasks))], axis=0)
 
-    task_means = tuple(
-        float(np.mean([s.mean() for s, o in zip(samples, owner) if o == i])) for i in range(len(tasks))
+@dataclass(frozen=True)
+class Aggregates:
+    """rliable's aggregate metrics of two sides' score matrices (seeds × tasks, success rates):
+    each side's interquartile mean with its 95 % interval over the seeds (rliable's stratified
+    bootstrap), and the probability of improvement (its point estimate: rliable computes it by
+    a Mann-Whitney test per task, some 10 ms a call, too slow to resample for every claim)."""
+
+    iqm_better: tuple[float, float, float]  # point, low, high
+    iqm_worse: tuple[float, float, float]
+    improvement: float  # P(better > worse) on a task, averaged over tasks
+
+    def text(self) -> str:
+        def one(value):
+            return f"{100 * value[0]:.1f} [{100 * value[1]:.1f}, {100 * value[2]:.1f}]"
+
+        return f"IQM {one(self.iqm_better)} vs {one(self.iqm_worse)}; P(improvement) {self.improvement:.2f}"
+
+
+def aggregates(per_task: dict[str, tuple[dict, dict]]) -> Aggregates | None:
+    """IQM of each side and the probability of improvement over the tasks given, on the seeds
+    every task has on both sides; None where fewer than two such seeds remain (no interval)."""
+    from rliable import metrics
+
+    if not per_task:
+        return None
+    common = set.intersection(*({*a} & {*b} for a, b in per_task.values()))
+    if len(common) < 2:
+        return None
+    seeds = sorted(common)
+    better = np.array([[np.mean(a[s]) for a, _ in per_task.values()] for s in seeds])
+    worse = np.array([[np.mean(b[s]) for _, b in per_task.values()] for s in seeds])
+
+    return Aggregates(
+        _iqm(better.tobytes(), better.shape),
+        _iqm(worse.tobytes(), worse.shape),
+        float(metrics.probability_of_improvement(better, worse)),
     )
-    mean = float(np.mean(task_means))
-    se = float(np.std(task_means, ddof=1) / np.sqrt(len(tasks))) if len(tasks) > 1 else 0.0
-    low, high = _interval(samples, statistic, mean)
-    return Estimate(mean, se, low, high, len(samples), min(len(s) for s in samples), task_means)
+
+
+IQM_RESAMPLES = 1000  # each calls SciPy's trim_mean, some 0.2 ms a call
+
+
+@functools.cache
+def _iqm(scores: bytes, shape: tuple[int, int]) -> tuple[float, float, float]:
+    """rliable's interquartile mean of a (seeds, tasks) score matrix with its 95 % interval over
+    the seeds; cached, as a method's side recurs in several claims."""
+    from rliable import library, metrics
+
+    matrix = np.frombuffer(scores).reshape(shape)
+    with _numpy_global_seed(3000):
+        point, interval = library.get_interval_estimates(
+            {"side": matrix}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=IQM_RESAMPLES
+        )
+    return float(point["side"][0]), float(interval["side"][0][0]), float(interval["side"][1][0])
