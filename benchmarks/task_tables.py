@@ -3,7 +3,7 @@
     python benchmarks/task_tables.py NEW_ROWS.json OLD_ROWS.json
 
 ``NEW_ROWS`` are the runs on the tasks as they are (reports/tasks/rows.json); ``OLD_ROWS`` the
-study's on the earlier task definitions (reports/study/rows.json). Final success over each run's
+study's on the earlier task definitions (reports/earlier/study/rows.json). Final success over each run's
 50 final rollouts, in %; the ceiling is mean ± standard error over seeds.
 """
 

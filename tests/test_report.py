@@ -169,3 +169,20 @@ def test_a_damaged_explanation_is_left_out_with_a_warning_not_a_traceback(tmp_pa
     assert found["seed"] == 0
     warning = capsys.readouterr().err
     assert warning.count("\n") == 1 and "is damaged" in warning and "pocr-bench explain" in warning
+
+
+def test_rows_on_several_tasks_give_the_headline_and_the_claims_as_figures(tmp_path):
+    from pocr_bench.bench.report import write_reports
+
+    rows = [
+        _row(task, method, seed, value)
+        for task in ("pick_up_cup", "close_box")
+        for method, value in (("pocr/gt-effnet", 0.8), ("pocr/gt-none", 0.4))
+        for seed in (0, 1)
+    ]
+    paths = write_reports(rows, tmp_path / "two", "test")
+    text = paths["markdown"].read_text()
+    for name in ("headline", "claims"):
+        assert paths[f"{name}_figure"].stat().st_size > 5000 and f"]({name}.png)" in text
+    one = write_reports([r for r in rows if r["task"] == "close_box"], tmp_path / "one", "test")
+    assert "headline_figure" not in one and not (tmp_path / "one" / "headline.png").exists()

@@ -397,7 +397,9 @@ def _size_note(verdict) -> str:
 def _changed_section(pooled: list[PooledVerdict]) -> list[str]:
     """Every verdict that the seeds' resampling changes, against the interval of the rollouts alone."""
     changed = [
-        (f"pooled over {len(p.pooled_tasks)} tasks", p) for p in pooled if p.verdict != p.rollouts_only_verdict
+        (f"pooled over {len(p.pooled_tasks)} tasks", p)
+        for p in pooled
+        if p.verdict != p.rollouts_only_verdict
     ] + [(f"`{v.task}`", v) for p in pooled for v in p.per_task if v.verdict != v.rollouts_only_verdict]
     lines = [
         "",

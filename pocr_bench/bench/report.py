@@ -1,7 +1,8 @@
 """Comparison tables and plots from result rows: CSV, Markdown, LaTeX and a PNG, shaped like the paper's.
 
 - the headline table: methods x tasks, success (%) at the final evaluation (the one with the
-  most rollouts), mean ± s.e. over seeds with a 95 % stratified-bootstrap CI (:mod:`pocr_bench.bench.stats`);
+  most rollouts), mean ± s.e. over seeds with a 95 % interval that resamples the seeds and
+  their rollouts (:mod:`pocr_bench.bench.stats`); as figures too, with the claims';
 - the paper's protocol beside it: the maximum each seed reaches during training, mean ± s.e.;
 - ablations, found from the methods themselves: every group of methods that differ in exactly
   one attribute gives a table (the "what" encoder: Table I; location: bbox / centroid / none;
@@ -134,8 +135,8 @@ def table_ii(frame: pd.DataFrame) -> pd.DataFrame:
     """The headline in the shape of the paper's Table II: a column per task, in its three
     families, the mean over the tasks, and each task's generalisation variant (unseen
     distractors). A cell is our final success, mean ± s.e. over seeds [95 % CI], with the paper's
-    number after it in parentheses where the paper has the row; the mean's CI is the bootstrap
-    stratified by task and seed."""
+    number after it in parentheses where the paper has the row; the mean's interval resamples each
+    task on its own (:func:`~pocr_bench.bench.stats.pooled_estimate`)."""
     methods = _ordered(frame.method, list(all_methods()))
     done = frame[frame.status == "done"]
     present = set(done.task)
@@ -328,6 +329,7 @@ def write_reports(
     text += _demo_count_section(frame, directory, paths)
     text += _explained_section(explained)
     text += _claims_section(rows, binding, sensitivity, explained, directory, paths)
+    text += _figures_section(main, rows, directory, paths)
     for index, (label, variant) in enumerate((sensitivity or {}).items()):
         paths[f"sensitivity_{index}"] = directory / "sensitivity" / f"{index}.json"
         write_text_atomic(
@@ -352,9 +354,10 @@ def _headline_section(main, main_demos) -> tuple[list[str], list[str]]:
         "",
         f"Success (%) at the final evaluation{demo_note} ({'/'.join(map(str, rollouts)) or '?'} rollouts per seed, "
         f"the same evaluation seeds for every method), mean ± s.e. over {_seeds_per_cell(main)} "
-        "[95 % stratified-bootstrap CI], in the shape of the paper's Table II: the tasks in its three families "
-        "(multi-object with distractors, geometric reasoning, articulated objects), their mean (CI stratified by "
-        "task and seed) and the unseen-distractor evaluation. "
+        "[95 % interval, the seeds and their rollouts resampled], in the shape of the paper's Table II: "
+        "the tasks in its three families "
+        "(multi-object with distractors, geometric reasoning, articulated objects), their mean (each task "
+        "resampled on its own) and the unseen-distractor evaluation. "
         "`state` is the ceiling: privileged object poses through the same policy head, training and rollouts. "
         "A number in parentheses is the paper's published one for that row and task (RLBench, 100 demos, 250k "
         "steps; its mean over the same tasks), not measured here.",
@@ -495,6 +498,31 @@ def _explained_section(explained: list[dict] | None) -> list[str]:
         "",
         explain_markdown(cell_table(explained)).rstrip(),
     ]
+
+
+def _figures_section(main, rows: list[dict], directory: Path, paths: dict) -> list[str]:
+    """The headline and the pooled claims as figures, where the rows span several tasks."""
+    from .claims import pooled_verdicts
+    from .figures import claims_figure, headline_figure
+
+    tasks = [t for t in paper.TASKS if t in set(main.task)] or sorted(set(main.task))
+    if len(tasks) < 2:
+        return []
+    done = [r for r in rows if r.get("demos") is None or r.get("demos") == _main_demos(main)]
+    methods = [m for m in dict.fromkeys(main.method) if (main[main.method == m].status == "done").any()]
+    lines = []
+    if headline_figure(done, methods, tasks, directory / "headline.png"):
+        paths["headline_figure"] = directory / "headline.png"
+        lines += ["", "![Success per task and pooled, with 95 % intervals](headline.png)"]
+    if claims_figure(pooled_verdicts(done), directory / "claims.png"):
+        paths["claims_figure"] = directory / "claims.png"
+        lines += ["", "![The claims' differences with 95 % intervals](claims.png)"]
+    return lines
+
+
+def _main_demos(main) -> int | None:
+    demos = main.demos.dropna()
+    return int(demos.iloc[0]) if len(demos) else None
 
 
 def _claims_section(rows, binding, sensitivity, explained, directory: Path, paths: dict) -> list[str]:
