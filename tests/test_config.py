@@ -139,8 +139,9 @@ def test_resolve_preset_applies_overrides_and_narrows():
         resolve_preset("huge")
 
 
-# The committed study was made on the task files it keeps beside its rows (reports/study/tasks).
-REPORT_TASKS = {"study": "reports/study/tasks", "default": "tasks"}
+# The task files each committed report was made on (the earlier tasks' study keeps its own,
+# reports/earlier/study/tasks, and was made by an earlier preset).
+REPORT_TASKS = {"study": "tasks", "default": "tasks"}
 
 
 @pytest.mark.parametrize("name", ["study", "default"])

@@ -47,11 +47,11 @@ def test_the_interval_holds_the_seeds_spread_and_the_rollouts_alone_do_not():
     assert result.mean == pytest.approx(0.5)
     assert result.rollouts_high - result.rollouts_low < 0.2
     assert result.low < 0.25 and result.high > 0.75
-    # Seeds that agree: both intervals alike.
-    agreeing = estimate([[1] * 25 + [0] * 25] * 3)
-    assert agreeing.high - agreeing.low == pytest.approx(
-        agreeing.rollouts_high - agreeing.rollouts_low, abs=0.05
-    )
+    # Three seeds with the same outcomes on the same scenes know no more of the scenes than one
+    # seed does: the scenes are drawn once for all seeds.
+    agreeing, one = estimate([[1] * 25 + [0] * 25] * 3), estimate([[1] * 25 + [0] * 25])
+    assert (agreeing.low, agreeing.high) == pytest.approx((one.low, one.high))
+    assert agreeing.rollouts_high - agreeing.rollouts_low < one.high - one.low
 
 
 def test_the_same_rows_give_the_same_intervals_and_leave_numpy_s_generator_alone():

@@ -80,9 +80,10 @@ def _seed_draws(counts: tuple[int, ...], stream: int) -> tuple[np.ndarray, ...]:
 
 
 @functools.cache
-def _rollout_weights(rollouts: int, stream: int) -> np.ndarray:
-    """(RESAMPLES, rollouts): how often each evaluation scene is drawn in each resample, / rollouts."""
-    draws = np.random.default_rng((2000, stream)).integers(rollouts, size=(RESAMPLES, rollouts))
+def _rollout_weights(rollouts: int, stream: int, seed: int = -1) -> np.ndarray:
+    """(RESAMPLES, rollouts): how often each evaluation scene is drawn in each resample, / rollouts;
+    one draw for every seed (``seed`` -1) or a training seed's own."""
+    draws = np.random.default_rng((2000, stream, seed + 1)).integers(rollouts, size=(RESAMPLES, rollouts))
     counts = np.zeros((RESAMPLES, rollouts))
     np.add.at(counts, (np.arange(RESAMPLES)[:, None], draws), 1.0)
     return counts / rollouts
@@ -98,16 +99,20 @@ def _matrix(per_seed: list) -> np.ndarray:
 
 
 def _replicates(sides: list[np.ndarray], stream: int) -> tuple[np.ndarray, np.ndarray]:
-    """Each side's resampled mean (RESAMPLES,) -> (seeds and rollouts resampled, seeds held)
-    for ``sides[0] − sides[1]`` (or ``sides[0]`` alone); the sides share the rollout draws."""
+    """Resamples of ``sides[0] − sides[1]`` (or of ``sides[0]`` alone), each (RESAMPLES,): with
+    the seeds and the rollouts resampled (one draw of the scenes for every seed and both sides),
+    and with the seeds held, each seed's rollouts resampled on their own (shared by the sides'
+    seeds of the same index), as the intervals were before the seeds were resampled."""
     rollouts = min(m.shape[1] for m in sides)
     weights = _rollout_weights(rollouts, stream)
     seed_draws = _seed_draws(tuple(len(m) for m in sides), stream)
     both, held = [], []
     for matrix, draw in zip(sides, seed_draws):
-        per_seed = weights @ matrix[:, :rollouts].T  # (RESAMPLES, seeds)
+        matrix = matrix[:, :rollouts]
+        per_seed = weights @ matrix.T  # (RESAMPLES, seeds)
         both.append(np.take_along_axis(per_seed, draw, axis=1).mean(1))
-        held.append(per_seed.mean(1))
+        own = [_rollout_weights(rollouts, stream, s) @ outcomes for s, outcomes in enumerate(matrix)]
+        held.append(np.mean(own, axis=0))
     if len(sides) == 1:
         return both[0], held[0]
     return both[0] - both[1], held[0] - held[1]
