@@ -17,6 +17,7 @@ import typing
 from dataclasses import asdict, dataclass, field
 
 from .errors import UsageError
+from .fields import Checked, one_of, ranged
 from .seeds import SEED_STRIDE, check_collection_seed
 from .where.pipeline import WhereConfig
 
@@ -37,49 +38,89 @@ def hashed_dict(config) -> dict:
     return out
 
 
+# Every size a run allocates by has a range: far past the top is a typo that would otherwise end
+# in an allocation failure deep inside torch.
+MAX_THREADS = 256  # torch's per-run threads; far beyond any machine's cores is a typo
+MAX_HIDDEN = (16, 65_536)  # policy.hidden: at most this many layers, each at most this wide
+# Below 32 pixels the objects' masks vanish (at 16, no training frame of pick_up_cup kept one
+# valid slot), so no slot method can train on the frames.
+IMAGE_SIZES = (32, 1024)
+
+
 @dataclass(frozen=True)
-class DataConfig:
-    demos: int = 20  # demos a run trains on (the demo-count ablation adds others)
-    image_size: int = 128  # camera image side
+class DataConfig(Checked):
+    section = "data"
+
+    # demos a run trains on (the demo-count ablation adds others); a collection's attempts (3 per
+    # demo) stay below SEED_STRIDE
+    demos: int = ranged(20, 1, 10_000)
+    image_size: int = ranged(128, *IMAGE_SIZES)  # camera image side
     collection_seed: int = 0  # `collect --seed`
 
+    def check(self):
+        check_collection_seed(self.collection_seed, "data.collection_seed")
+
 
 @dataclass(frozen=True)
-class TrainConfig:
-    steps: int = 2000
-    batch_size: int = 128
+class TrainConfig(Checked):
+    section = "train"
+
+    steps: int = ranged(2000, 1, 10**8)
+    batch_size: int = ranged(128, 1, 65_536)
     learning_rate: float = 5e-4
     # Decoupled weight decay (AdamW), for every method; not in the paper: without it the MLP fits
     # inputs the task does not depend on (measured in reports/learning-stack.md).
     weight_decay: float = 1.0
 
+    def check(self):
+        if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise UsageError(f"train.learning_rate = {self.learning_rate!r}: must be a positive number")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise UsageError(f"train.weight_decay = {self.weight_decay!r}: must be a number >= 0")
+
 
 @dataclass(frozen=True)
-class PolicyConfig:
+class PolicyConfig(Checked):
+    section = "policy"
+
     hidden: tuple[int, ...] = (256, 256)  # MLP head widths (the paper: [256, 256])
-    attention_width: int = 256
-    attention_heads: int = 4
+    attention_width: int = ranged(256, 1, 8192)
+    attention_heads: int = ranged(4, 1, 256)
     # Proprioception every policy sees besides its representation, always with the number of
     # keyframes reached so far: "gripper" (finger opening, as ARM and C2F-ARM give) or
     # "pose+gripper" (also the end-effector pose). The pose let rollouts drift off the demos'
     # states: see the README's "Learning stack" section.
-    proprio: str = "gripper"
-    scratch_image_size: int = 128  # input side of the CNNs trained from scratch
-    scratch_width: int = 32  # their first layer's channels
+    proprio: str = one_of("gripper", "gripper", "pose+gripper")
+    scratch_image_size: int = ranged(128, 16, 1024)  # input side of the CNNs trained from scratch
+    scratch_width: int = ranged(32, 1, 1024)  # their first layer's channels
+
+    def check(self):
+        hidden = self.hidden
+        if not hidden or min(hidden) < 1 or len(hidden) > MAX_HIDDEN[0] or max(hidden) > MAX_HIDDEN[1]:
+            raise UsageError(
+                f"policy.hidden = {hidden!r}: needs 1..{MAX_HIDDEN[0]} widths, each in 1..{MAX_HIDDEN[1]:,}"
+            )
+        if self.attention_width % self.attention_heads:
+            raise UsageError(
+                f"policy.attention_width = {self.attention_width} is not a multiple of "
+                f"policy.attention_heads = {self.attention_heads}: each head takes an equal share of the width"
+            )
 
 
 @dataclass(frozen=True)
-class WhatConfig:
+class WhatConfig(Checked):
+    section = "what"
+
     # Frozen embeddings (slot and flat alike) are projected onto this many principal components
     # fitted on the training frames, inside the policy; 0 keeps them whole. See the README.
-    pca_dims: int = 4
+    pca_dims: int = ranged(4, 0, 65_536)
     # How the frozen encoders do their sums (pocr_bench.what.encoder.Numerics): "fp32" (exact)
     # or "bf16" (autocast, on devices with native bf16 only), NHWC tensors or not, images per
     # forward pass, BatchNorm folded or not. Each choice but the reference changes the
     # floating-point sums slightly; see the README's "Slot encoding speed".
-    precision: str = field(default="fp32", metadata=ADDED_LATER)
+    precision: str = one_of("fp32", "fp32", "bf16", **ADDED_LATER)
     channels_last: bool = field(default=False, metadata=ADDED_LATER)
-    encoder_batch: int = field(default=64, metadata=ADDED_LATER)
+    encoder_batch: int = ranged(64, 1, 65_536, **ADDED_LATER)
     fold_batchnorm: bool = field(default=False, metadata=ADDED_LATER)
 
     def numerics(self):
@@ -89,27 +130,36 @@ class WhatConfig:
 
 
 @dataclass(frozen=True)
-class EvaluationConfig:
-    every: int = 500  # evaluate every this many gradient steps, and at the end
-    episodes: int = 10  # rollouts of an intermediate evaluation
-    final_episodes: int = 10  # rollouts of the last evaluation (the one the tables' CIs use)
+class EvaluationConfig(Checked):
+    section = "evaluation"
+
+    every: int = ranged(500, 1, 10**8)  # evaluate every this many gradient steps, and at the end
+    # rollouts of an intermediate evaluation, and of the last (the one the tables' intervals
+    # use); their seeds stay in the evaluation's block
+    episodes: int = ranged(10, 1, SEED_STRIDE)
+    final_episodes: int = ranged(10, 1, SEED_STRIDE)
     # Rollouts stepped side by side, each in its own env, their frames encoded in one call per
     # encoder (the slots of all of them together): on a GPU one large batch instead of many
     # small ones. A batch of another size may round the encoders' sums differently, so the
     # choice is hashed; on this project's CPU it buys no speed (see the README's "Rollouts").
-    parallel_episodes: int = field(default=1, metadata=ADDED_LATER)
+    parallel_episodes: int = ranged(1, 1, 256, **ADDED_LATER)
 
 
 @dataclass(frozen=True)
-class ComputeConfig:
+class ComputeConfig(Checked):
+    section = "compute"
+
     # Torch threads per run, the same in-process, on local workers and on Ray: a result must
     # not depend on how the run was started (thread counts change floating-point sums).
-    threads: int = 1
-    device: str = "cpu"  # "cpu" or "cuda" (training, frozen encoders and the where pipeline)
+    threads: int = ranged(1, 1, MAX_THREADS)
+    # "cpu" or "cuda" (training, frozen encoders and the where pipeline)
+    device: str = one_of("cpu", "cpu", "cuda")
 
 
 @dataclass(frozen=True)
 class RunConfig:
+    """The tree; each section checks its own fields (:class:`pocr_bench.fields.Checked`)."""
+
     data: DataConfig = field(default_factory=DataConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -118,90 +168,11 @@ class RunConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     compute: ComputeConfig = field(default_factory=ComputeConfig)
 
-    def __post_init__(self):
-        check_config(self)
-
     def to_dict(self) -> dict:
         return asdict(self)
 
     def digest(self) -> str:
         return hashlib.sha256(json.dumps(hashed_dict(self), sort_keys=True).encode()).hexdigest()[:16]
-
-
-# Below 32 pixels the objects' masks vanish (at 16, no training frame of pick_up_cup kept one
-# valid slot), so no slot method can train on the frames.
-IMAGE_SIZES = (32, 1024)
-MAX_THREADS = 256  # torch's per-run threads; far beyond any machine's cores is a typo
-
-CHOICES = {
-    "policy.proprio": ("gripper", "pose+gripper"),
-    "compute.device": ("cpu", "cuda"),
-    "what.precision": ("fp32", "bf16"),
-}
-# Every size a run allocates by, with the range it may take: far past the top is a typo that
-# would otherwise end in an allocation failure deep inside torch.
-SIZES = {
-    "data.demos": (1, 10_000),  # a collection's attempts (3 per demo) stay below SEED_STRIDE
-    "train.steps": (1, 10**8),
-    "train.batch_size": (1, 65_536),
-    "policy.attention_width": (1, 8192),
-    "policy.attention_heads": (1, 256),
-    "policy.scratch_image_size": (16, 1024),
-    "policy.scratch_width": (1, 1024),
-    "evaluation.every": (1, 10**8),
-    "evaluation.episodes": (1, SEED_STRIDE),  # its seeds stay in the evaluation's block
-    "evaluation.final_episodes": (1, SEED_STRIDE),
-    "evaluation.parallel_episodes": (1, 256),
-    "what.encoder_batch": (1, 65_536),
-    "what.pca_dims": (0, 65_536),
-    "where.num_slots": (1, 256),
-}
-MAX_HIDDEN = (16, 65_536)  # policy.hidden: at most this many layers, each at most this wide
-
-
-def check_config(config: RunConfig) -> None:
-    """Values no run can use fail here, naming the key."""
-    flat = flatten(config)
-    for key, allowed in CHOICES.items():
-        if flat[key] not in allowed:
-            raise UsageError(f"{key} = {flat[key]!r}: choose one of {', '.join(allowed)}")
-    for key, (low, high) in SIZES.items():
-        if not low <= flat[key] <= high:
-            raise UsageError(f"{key} = {flat[key]!r}: must be in {low}..{high:,}")
-    if not (math.isfinite(config.train.learning_rate) and config.train.learning_rate > 0):
-        raise UsageError(f"train.learning_rate = {config.train.learning_rate!r}: must be a positive number")
-    if not (math.isfinite(config.train.weight_decay) and config.train.weight_decay >= 0):
-        raise UsageError(f"train.weight_decay = {config.train.weight_decay!r}: must be a number >= 0")
-    hidden = config.policy.hidden
-    if not hidden or min(hidden) < 1 or len(hidden) > MAX_HIDDEN[0] or max(hidden) > MAX_HIDDEN[1]:
-        raise UsageError(
-            f"policy.hidden = {hidden!r}: needs 1..{MAX_HIDDEN[0]} widths, each in 1..{MAX_HIDDEN[1]:,}"
-        )
-    if not IMAGE_SIZES[0] <= config.data.image_size <= IMAGE_SIZES[1]:
-        raise UsageError(
-            f"data.image_size = {config.data.image_size}: must be in {IMAGE_SIZES[0]}..{IMAGE_SIZES[1]}"
-        )
-    check_collection_seed(config.data.collection_seed, "data.collection_seed")
-    where = config.where
-    if where.feature_stride not in (8, 16, 32):
-        raise UsageError(
-            f"where.feature_stride = {where.feature_stride}: must be 8, 16 or 32 (the encoder's feature maps)"
-        )
-    for key in ("max_mask_overlap", "max_background_overlap"):
-        if not 0 <= getattr(where, key) <= 1:
-            raise UsageError(f"where.{key} = {getattr(where, key)!r}: must be a fraction in 0..1")
-    if where.min_area < 0 or not (math.isfinite(where.position_weight) and where.position_weight >= 0):
-        raise UsageError(
-            f"where.min_area = {where.min_area}, where.position_weight = {where.position_weight!r}: must be >= 0"
-        )
-    if not 1 <= config.compute.threads <= MAX_THREADS:
-        raise UsageError(f"compute.threads = {config.compute.threads}: must be in 1..{MAX_THREADS}")
-    width, heads = config.policy.attention_width, config.policy.attention_heads
-    if width % heads:
-        raise UsageError(
-            f"policy.attention_width = {width} is not a multiple of policy.attention_heads = {heads}: "
-            "each head takes an equal share of the width"
-        )
 
 
 def flatten(config, prefix: str = "") -> dict[str, typing.Any]:
@@ -258,7 +229,6 @@ def with_overrides(config: RunConfig, assignments: typing.Iterable[str]) -> RunC
         if not sep or not key:
             raise UsageError(f"--set {assignment!r}: expected KEY=VALUE, e.g. --set train.learning_rate=1e-3")
         config = _replace_leaf(config, key.split("."), text.strip(), key)
-    check_config(config)
     return config
 
 

@@ -254,11 +254,14 @@ def _cli(*args, env=None):
         ),
         (
             ["run", "--preset", "smoke", "--set", "data.image_size=16"],
-            "data.image_size = 16: must be in 32..1024",
+            "data.image_size = 16: must be in 32..1,024",
         ),
         (["collect", "--task", "close_box", "--image-size", "16"], "image size must be in 32..1024"),
         (["run", "--preset", "smoke", "--set", "where.feature_stride=7"], "must be 8, 16 or 32"),
-        (["run", "--preset", "smoke", "--set", "where.max_mask_overlap=-1"], "must be a fraction in 0..1"),
+        (
+            ["run", "--preset", "smoke", "--set", "where.max_mask_overlap=-1"],
+            "where.max_mask_overlap = -1.0: must be in 0.0..1.0",
+        ),
         (["run", "--preset", "smoke", "--set", "compute.threads=99999999999999999999"], "compute.threads = "),
     ],
 )

@@ -37,37 +37,22 @@ class Preset:
         return max((self.config.data.demos, *self.demo_counts))
 
 
-def _config(
-    demos,
-    steps,
-    every,
-    episodes,
-    final_episodes,
-    scratch_image_size=128,
-    scratch_width=32,
-    device="cpu",
-    what=WhatConfig(),
-    parallel_episodes=1,
-) -> RunConfig:
-    return RunConfig(
-        data=DataConfig(demos=demos),
-        train=TrainConfig(steps=steps),
-        policy=PolicyConfig(scratch_image_size=scratch_image_size, scratch_width=scratch_width),
-        what=what,
-        evaluation=EvaluationConfig(
-            every=every, episodes=episodes, final_episodes=final_episodes, parallel_episodes=parallel_episodes
-        ),
-        compute=ComputeConfig(device=device),
-    )
-
-
 # The encoder settings `benchmarks/encode.py` measured fastest on a CPU: 4 images a pass and
 # BatchNorm folded (2.0x the slot encoding; embeddings within 1.4e-5 of the reference).
 FAST_CPU_ENCODER = WhatConfig(encoder_batch=4, fold_batchnorm=True)
 
 
-# The study's runs: 100 demos, 3000 steps, 50 final rollouts.
-STUDY_CONFIG = _config(100, 3000, 3000, 50, 50, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER)
+# The CNNs trained from scratch at the CPU's scale: 64² inputs, 8 channels in the first layer.
+SMALL_CNN = PolicyConfig(scratch_image_size=64, scratch_width=8)
+
+# The study's runs: 100 demos, 3000 steps, one evaluation of 50 rollouts at the end.
+STUDY_CONFIG = RunConfig(
+    data=DataConfig(demos=100),
+    train=TrainConfig(steps=3000),
+    policy=SMALL_CNN,
+    what=FAST_CPU_ENCODER,
+    evaluation=EvaluationConfig(every=3000, episodes=50, final_episodes=50),
+)
 
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
 PAPER_ROWS = ("pocr/sam-liv", "liv")
@@ -78,7 +63,12 @@ PRESETS = {
         ("pick_up_cup",),
         ("state", "pocr/gt-effnet", "effnet", "scratch", "vima/gt", "pocr/gt-effnet/rnn", "pocr/sam-liv"),
         (0,),
-        _config(4, 120, 60, 2, 2, scratch_image_size=64, scratch_width=8),
+        RunConfig(
+            data=DataConfig(demos=4),
+            train=TrainConfig(steps=120),
+            policy=SMALL_CNN,
+            evaluation=EvaluationConfig(every=60, episodes=2, final_episodes=2),
+        ),
     ),
     # Sized for under 10 minutes on 2 CPU cores: a sanity-scale comparison, not the paper's
     # protocol. One task, the one that separates the representations (with the unseen-distractor
@@ -96,7 +86,13 @@ PRESETS = {
             *PAPER_ROWS,
         ),
         (0,),
-        _config(25, 1500, 1500, 20, 20, scratch_image_size=64, scratch_width=8, what=FAST_CPU_ENCODER),
+        RunConfig(
+            data=DataConfig(demos=25),
+            train=TrainConfig(steps=1500),
+            policy=SMALL_CNN,
+            what=FAST_CPU_ENCODER,
+            evaluation=EvaluationConfig(every=1500, episodes=20, final_episodes=20),
+        ),
         demo_counts=(10,),
         demo_methods=("state", "pocr/gt-effnet"),
         demo_tasks=("pick_up_cup",),
@@ -168,7 +164,12 @@ PRESETS = {
         ),
         (0, 1, 2),
         # On a GPU the encoders take 10 rollouts' slots in one batch, not 10 small ones.
-        _config(100, 250_000, 25_000, 100, 100, device="cuda", parallel_episodes=10),
+        RunConfig(
+            data=DataConfig(demos=100),
+            train=TrainConfig(steps=250_000),
+            evaluation=EvaluationConfig(every=25_000, episodes=100, final_episodes=100, parallel_episodes=10),
+            compute=ComputeConfig(device="cuda"),
+        ),
         demo_counts=(10, 25, 50),
         demo_methods=("pocr/sam-liv", "liv", "r3m", "imagenet", "scratch"),
         demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),

@@ -109,6 +109,17 @@ class SlotTruth:
         )
 
 
+@dataclass(frozen=True)
+class FinishedRollout:
+    """What an evaluation keeps of one ended rollout."""
+
+    success: bool
+    first_keyframe_error: float  # m, its first keyframe against the expert's
+    attribution: object | None  # why a failed slot rollout failed (an Attribution)
+    recording: str | None  # its recording, finished with the outcome it shows
+    actions: list[np.ndarray]  # its keyframe actions
+
+
 @dataclass
 class _Episode:
     """One rollout under way: its latest observation, and what it carries from step to step."""
@@ -154,7 +165,7 @@ def evaluate(
     truth = SlotTruth.of(envs[0], observer) if observer.method.kind.has_slots else None
     device = next(policy.buffers()).device  # inputs go where the policy is
     queue = list(enumerate(seeds))[::-1]
-    outcomes: dict[int, tuple] = {}  # seed index -> what the evaluation keeps of its rollout
+    outcomes: dict[int, FinishedRollout] = {}  # by the index of its seed
     running: dict[int, _Episode] = {}  # env index -> its episode
     # A policy that reads no frame is rolled out without rendering one, unless it is recorded.
     frames_before = [env.observes_frames for env in envs]
@@ -176,18 +187,20 @@ def evaluate(
             env.observes_frames = before
     result = Evaluation()
     for index in range(len(seeds)):  # in seed order, however the episodes interleaved
-        success, first_keyframe_error, attribution, recording, actions = outcomes[index]
-        result.successes.append(success)
-        result.actions.append(actions)
-        result.first_keyframe_errors.append(first_keyframe_error)
-        if attribution is not None:
-            result.attributions.append(attribution)
-        if recording is not None:
-            result.recordings.append(recording)
+        rollout = outcomes[index]
+        result.successes.append(rollout.success)
+        result.actions.append(rollout.actions)
+        result.first_keyframe_errors.append(rollout.first_keyframe_error)
+        if rollout.attribution is not None:
+            result.attributions.append(rollout.attribution)
+        if rollout.recording is not None:
+            result.recordings.append(rollout.recording)
     return result
 
 
-def _step_episodes(envs, running: dict, policy, observer, truth, device, intervention) -> dict[int, tuple]:
+def _step_episodes(
+    envs, running: dict, policy, observer, truth, device, intervention
+) -> dict[int, FinishedRollout]:
     """One step of every running episode, observed together, each acting on its own row of the
     inputs. An episode that ends leaves ``running``; returns the outcomes of those that ended, by
     their seed's index (see :func:`_finish`)."""
@@ -249,10 +262,8 @@ def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth
     return False
 
 
-def _finish(episode: _Episode, env, truth: SlotTruth | None) -> tuple:
-    """An ended rollout -> its success, its first keyframe's error (m, against the expert's), a
-    failed slot rollout's attribution, its recording (finished with the outcome it shows) and
-    its actions."""
+def _finish(episode: _Episode, env, truth: SlotTruth | None) -> FinishedRollout:
+    """An ended rollout, its failure attributed (a slot method's) and its recording finished."""
     from .attribution import attribute_failure
 
     seen = episode.seen
@@ -263,4 +274,4 @@ def _finish(episode: _Episode, env, truth: SlotTruth | None) -> tuple:
     if episode.recorder is not None:
         recording = str(episode.recorder.finish(episode.success, attribution))
     first_keyframe_error = float(np.linalg.norm(seen["actions"][0][:3] - seen["expert"][0][:3]))
-    return episode.success, first_keyframe_error, attribution, recording, seen["actions"]
+    return FinishedRollout(episode.success, first_keyframe_error, attribution, recording, seen["actions"])

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import UsageError
+from ..fields import Checked, ranged
 from ..registry import SEGMENTERS
 from .binding import Binding, SlotBinder, describe
 from .nms import suppress
@@ -15,13 +17,15 @@ from .screening import BackgroundModel, Featurizer
 
 
 @dataclass(frozen=True)
-class WhereConfig:
+class WhereConfig(Checked):
+    section = "where"
+
     segmenter: str = "gt"
-    num_slots: int = 10
+    num_slots: int = ranged(10, 1, 256)
     # Screening is for segmenters that propose background regions; ground truth has none.
     screening: bool | None = None
-    max_mask_overlap: float = 0.3
-    max_background_overlap: float = 0.5
+    max_mask_overlap: float = ranged(0.3, 0.0, 1.0)  # fractions
+    max_background_overlap: float = ranged(0.5, 0.0, 1.0)
     min_area: int = 8
     position_weight: float = 0.3
     include_robot: bool = True
@@ -29,10 +33,16 @@ class WhereConfig:
     # 28x28) keeps a 20-pixel object apart from the gripper holding it; stride 16 blurs them.
     feature_stride: int = 8
 
-    def __post_init__(self):
+    def check(self):
         SEGMENTERS.get(self.segmenter)  # an unknown name is one line naming the choices
-        if self.num_slots < 1:
-            raise UsageError(f"num_slots must be at least 1, got {self.num_slots}")
+        if self.feature_stride not in (8, 16, 32):
+            raise UsageError(
+                f"where.feature_stride = {self.feature_stride}: must be 8, 16 or 32 (the encoder's feature maps)"
+            )
+        if self.min_area < 0 or not (math.isfinite(self.position_weight) and self.position_weight >= 0):
+            raise UsageError(
+                f"where.min_area = {self.min_area}, where.position_weight = {self.position_weight!r}: must be >= 0"
+            )
 
     @property
     def screens(self) -> bool:
