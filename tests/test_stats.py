@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pocr_bench.bench.claims import claims_markdown, pooled_verdicts
+from pocr_bench.bench.claims import claims_markdown, pooled_verdicts, setting_label
 from pocr_bench.bench.claims import verdicts as claim_verdicts
 from pocr_bench.bench.stats import estimate, paired_difference, pooled_estimate
 
@@ -207,3 +207,24 @@ def test_the_small_gap_claim_has_a_verdict_on_its_size_beside_the_paper_s():
         sizes[name] = (v.verdict, v.size_verdict)
     assert sizes == {"near": ("inconclusive", "small"), "far": ("holds", "not small")}
     assert "size: **not small** (within ±10 points; the paper's gap: 3.4)" in claims_markdown(far)
+
+
+def test_a_setting_is_tested_like_for_like_both_sides_under_it_or_unchanged_by_it():
+    base = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-none", [45, 46, 44])
+    base += _rows("effnet", [10, 12, 9])
+    for row in base:
+        row["config"] = {"what": {"pca_dims": 4}}
+    slots_16 = _rows("pocr/gt-effnet", [30, 31, 29])
+    flat_16 = _rows("effnet", [20, 21, 22])
+    for row in slots_16 + flat_16:
+        row["config"] = {"what": {"pca_dims": 16}}
+    label = setting_label(slots_16, base)
+
+    def retested(variant):
+        section = claims_markdown(base, sensitivity={label: variant}).split("## Sensitivity to settings")[1]
+        return {line.split("|")[1].split(":")[-1].strip() for line in section.splitlines() if label in line}
+
+    # Slots at 16 components against flat at 4 would mix settings: (i) waits for flat at 16;
+    # boxes alone have no embedding, so (ii) is like for like already.
+    assert retested(slots_16) == {"`pocr/gt-effnet` − `pocr/gt-none`"}
+    assert "`pocr/gt-effnet` − `effnet`" in retested(slots_16 + flat_16)

@@ -460,6 +460,21 @@ def setting_label(rows: list[dict], base: list[dict]) -> str:
     return ", ".join(differs) or "the same configuration"
 
 
+def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool:
+    """Whether re-testing ``claim`` with the variant's rows would set one side under the other
+    setting against a side the setting also changes, left at this run's: not like for like. A
+    setting of the frozen embedding alone (``what.*``) leaves methods without one unchanged."""
+    from .methods import get_method
+
+    only_embedding = all(part.startswith("what.") for part in label.split(", "))
+    for side in (claim.better, claim.worse):
+        if side in variant_methods:
+            continue
+        if not (only_embedding and get_method(side).frozen_dim == 0):
+            return True
+    return False
+
+
 def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> list[str]:
     """Each claim that a variant's methods take part in, tested again with the variant's rows in
     place of this run's rows of those methods, beside this run's own verdict on the same tasks
@@ -469,8 +484,9 @@ def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> l
         "## Sensitivity to settings",
         "",
         "The claims again with some methods' rows from runs under another setting in place of this run's rows "
-        "of those methods; the other side of each claim keeps this run's rows (the same evaluation seeds, so the "
-        "difference stays paired). Each pair of lines compares the two settings on the same tasks and training "
+        "of those methods, like for like: a claim is tested again only when each of its sides is either in the "
+        "other setting's runs or unchanged by that setting (a setting of the frozen embedding leaves a method "
+        "without one as it is). Each pair of lines compares the two settings on the same tasks and training "
         "seeds: those the other setting's runs have.",
         "",
         "| claim | setting (tasks × seeds) | per-task differences and verdicts | pooled difference | pooled verdict |",
@@ -486,6 +502,8 @@ def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> l
         before = {p.claim: p for p in pooled_verdicts(base)}
         for after in pooled_verdicts(merged):
             if not {after.claim.better, after.claim.worse} & methods:
+                continue
+            if _mixes_settings(after.claim, methods, label):
                 continue
             for name, p in (
                 (f"this run's ({extent})", before.get(after.claim)),
