@@ -79,10 +79,16 @@ RESULT_FIELDS = (
 
 
 def rows_of(out) -> dict:
-    """A run folder's rows by (task, method, seed, demos): the fields two runs must share."""
+    """A run folder's rows by (task, method, seed, demos): the fields two runs must share. Every
+    key a row has is in the rows' schema (pocr_bench.bench.rows.ResultRow)."""
     import json
 
-    rows = (json.loads(p.read_text()) for p in (out / "rows").glob("*.json"))
+    from pocr_bench.bench.rows import ResultRow
+
+    rows = [json.loads(p.read_text()) for p in (out / "rows").glob("*.json")]
+    for row in rows:
+        unknown = set(row) - set(ResultRow.__annotations__)
+        assert not unknown, f"row keys outside ResultRow's schema: {sorted(unknown)}"
     return {
         (r["task"], r["method"], r["seed"], r["demos"]): {k: r.get(k) for k in RESULT_FIELDS} for r in rows
     }

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .rows import ResultRow
 from .stats import Aggregates, Estimate, aggregates, estimate, paired_difference, pooled_difference
 
 
@@ -174,7 +175,7 @@ SMALL_GAP = 0.10
 
 
 def rollouts_by_seed(
-    rows: list[dict], task: str, method: str, key: str = "final_rollouts"
+    rows: list[ResultRow], task: str, method: str, key: str = "final_rollouts"
 ) -> dict[int, list[int]]:
     return {
         r["seed"]: r[key]
@@ -249,14 +250,14 @@ def size(claim: Claim, difference: Estimate | None) -> str | None:
     return "inconclusive"
 
 
-def _sides(rows: list[dict], claim: Claim, task: str) -> tuple[dict, dict]:
+def _sides(rows: list[ResultRow], claim: Claim, task: str) -> tuple[dict, dict]:
     """Each side's outcomes per training seed on ``task``: success, or for a drop claim the drop."""
     if claim.novel:
         return _drops(rows, task, claim.better), _drops(rows, task, claim.worse)
     return rollouts_by_seed(rows, task, claim.better), rollouts_by_seed(rows, task, claim.worse)
 
 
-def verdicts(rows: list[dict]) -> list[Verdict]:
+def verdicts(rows: list[ResultRow]) -> list[Verdict]:
     """Every claim on every task where both sides have rows."""
     out = []
     for claim in CLAIMS:
@@ -321,7 +322,7 @@ class PooledVerdict:
         return tuple(v for v in self.per_task if v.verdict not in ("untestable", self.verdict))
 
 
-def pooled_verdicts(rows: list[dict], per_task: list[Verdict] | None = None) -> list[PooledVerdict]:
+def pooled_verdicts(rows: list[ResultRow], per_task: list[Verdict] | None = None) -> list[PooledVerdict]:
     """Every claim with rows on at least one task, pooled over its testable tasks."""
     per_task = verdicts(rows) if per_task is None else per_task
     out = []
@@ -347,7 +348,7 @@ def _why(v: Verdict) -> str:
     return f" (`{v.claim.better}` at {100 * v.headroom.mean:.0f} % in distribution)"
 
 
-def _pooled_section(rows: list[dict], per_task: list[Verdict]) -> list[str]:
+def _pooled_section(rows: list[ResultRow], per_task: list[Verdict]) -> list[str]:
     """The pooled verdicts, where each per-task verdict disagrees, and (vi) over its flat sides."""
     pooled = pooled_verdicts(rows, per_task)
     if not pooled:
@@ -437,7 +438,7 @@ def _vi_summary(pooled: list[PooledVerdict]) -> list[str]:
     return ["", f"(vi) over its flat sides: {summary}."]
 
 
-def setting_label(rows: list[dict], base: list[dict]) -> str:
+def setting_label(rows: list[ResultRow], base: list[dict]) -> str:
     """What sets ``rows`` apart from ``base``: the configuration leaves that differ, e.g.
     'what.pca_dims = 16 (4 in this run)'."""
 
@@ -475,7 +476,7 @@ def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool
     return False
 
 
-def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> list[str]:
+def _sensitivity_section(rows: list[ResultRow], variants: dict[str, list[dict]]) -> list[str]:
     """Each claim that a variant's methods take part in, tested again with the variant's rows in
     place of this run's rows of those methods, beside this run's own verdict on the same tasks
     and seeds (a variant run on fewer of them is compared on those alone)."""
@@ -522,9 +523,9 @@ def _sensitivity_section(rows: list[dict], variants: dict[str, list[dict]]) -> l
 
 
 def claims_markdown(
-    rows: list[dict],
+    rows: list[ResultRow],
     binding: list[dict] | None = None,
-    sensitivity: dict[str, list[dict]] | None = None,
+    sensitivity: dict[str, list[ResultRow]] | None = None,
     explained: list[dict] | None = None,
 ) -> str:
     """The claims table; ``binding``: segcheck reports (:func:`pocr_bench.bench.segcheck.run_segcheck`)

@@ -24,7 +24,7 @@ from ..io import read_json, write_json_atomic
 from ..learn.replay import SWAPS, WHERE_SWAPS
 from .methods import get_method
 from .presets import Job, Preset
-from .rows import config_hash, row_path, row_problem
+from .rows import ResultRow, config_hash, row_path, row_problem
 from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
 
 FIXES = (*SWAPS, "none", "more_than_one")
@@ -64,7 +64,7 @@ class _Replaying:
     """A finished run's policy trained again, its env and observer, and its final evaluation
     rolled out again and checked against the row: what every replay of the run starts from."""
 
-    def __init__(self, preset: Preset, job: Job, row: dict, out: Path, weights_dir=None):
+    def __init__(self, preset: Preset, job: Job, row: ResultRow, out: Path, weights_dir=None):
         from .. import make_env
         from ..learn.evaluate import evaluate, evaluation_seeds
 
@@ -181,13 +181,13 @@ def _recorded_replay(replays: list[dict], swap: str) -> dict:
     return next((r for r in mine if r["made"] and r["success"]), mine[0])
 
 
-def explain_run(preset: Preset, job: Job, row: dict, out: Path, weights_dir=None) -> dict:
+def explain_run(preset: Preset, job: Job, row: ResultRow, out: Path, weights_dir=None) -> dict:
     """One run's failures, each replayed with every swap that applies."""
     with _Replaying(preset, job, row, out, weights_dir) as replaying:
         return _explanation(job, row, replaying.swaps, replaying.failures())
 
 
-def _explanation(job: Job, row: dict, swaps: tuple[str, ...], failures: list[dict]) -> dict:
+def _explanation(job: Job, row: ResultRow, swaps: tuple[str, ...], failures: list[dict]) -> dict:
     return {
         "task": job.task,
         "method": job.method,
@@ -257,7 +257,7 @@ def explanation_path(out: Path, job: Job) -> Path:
     return out / "explain" / f"{row_path(out, job).stem}.json"
 
 
-def _previous(path: Path, row: dict) -> dict | None:
+def _previous(path: Path, row: ResultRow) -> dict | None:
     """The explanation at ``path`` (:func:`explanation_path`), if it is one of this row's hash; a
     damaged one is left out with a warning (``explain`` redoes it)."""
     if not path.is_file():
@@ -276,7 +276,7 @@ def _previous(path: Path, row: dict) -> dict | None:
     return previous if previous.get("config_hash") == row["config_hash"] else None
 
 
-def explanation_problem(explanation, row: dict) -> str | None:
+def explanation_problem(explanation, row: ResultRow) -> str | None:
     """What keeps ``explanation`` (from a run folder that may come from elsewhere) from being an
     explanation of ``row`` that the tables can read, or None."""
     from ..learn.attribution import KINDS
@@ -382,7 +382,7 @@ def markdown(table: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_explanations(out: Path, rows: list[dict]) -> list[dict]:
+def read_explanations(out: Path, rows: list[ResultRow]) -> list[dict]:
     """The explanations ``explain`` wrote into ``out`` for these finished rows (those of their
     configuration: an explanation of another hash is left out)."""
     found = []

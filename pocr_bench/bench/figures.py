@@ -10,6 +10,7 @@ import numpy as np
 
 from ..io import atomic_path
 from .claims import PooledVerdict, rollouts_by_seed
+from .rows import ResultRow
 from .stats import estimate, pooled_estimate
 
 
@@ -29,7 +30,7 @@ def _save(fig, path: Path) -> None:
     _pyplot().close(fig)
 
 
-def headline_figure(rows: list[dict], methods: list[str], tasks: list[str], path: Path) -> bool:
+def headline_figure(rows: list[ResultRow], methods: list[str], tasks: list[str], path: Path) -> bool:
     """Success (%) of each trained method on each task and pooled over them; False (nothing
     written) when no method has rows on every task."""
     from rliable import plot_utils

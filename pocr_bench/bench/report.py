@@ -30,6 +30,7 @@ from ..io import atomic_path, write_text_atomic
 from ..learn.attribution import KINDS
 from . import paper
 from .methods import all_methods, get_method
+from .rows import ResultRow
 
 ABLATIONS = {
     "what": '"what" encoder',
@@ -57,7 +58,7 @@ def _estimate_cell(rollouts) -> str:
     return estimate(per_seed).percent() if per_seed else ""
 
 
-def results_frame(rows: list[dict]) -> pd.DataFrame:
+def results_frame(rows: list[ResultRow]) -> pd.DataFrame:
     records = []
     for r in rows:
         records.append(
@@ -288,12 +289,12 @@ def _seeds_per_cell(frame: pd.DataFrame) -> str:
 
 
 def write_reports(
-    rows: list[dict],
+    rows: list[ResultRow],
     directory: str | os.PathLike,
     title: str,
     manifest: dict | None = None,
     binding: list[dict] | None = None,
-    sensitivity: dict[str, list[dict]] | None = None,
+    sensitivity: dict[str, list[ResultRow]] | None = None,
     explained: list[dict] | None = None,
 ) -> dict[str, Path]:
     """Every table of the rows into ``directory``; ``binding``: segcheck reports for the claims
@@ -500,7 +501,7 @@ def _explained_section(explained: list[dict] | None) -> list[str]:
     ]
 
 
-def _figures_section(main, rows: list[dict], directory: Path, paths: dict) -> list[str]:
+def _figures_section(main, rows: list[ResultRow], directory: Path, paths: dict) -> list[str]:
     """The headline and the pooled claims as figures, where the rows span several tasks."""
     from .claims import pooled_verdicts
     from .figures import claims_figure, headline_figure

@@ -10,6 +10,7 @@ import platform
 import subprocess
 import sys
 import time
+import typing
 from dataclasses import asdict
 from pathlib import Path
 
@@ -160,6 +161,44 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     return seeded
 
 
+class ResultRow(typing.TypedDict, total=False):
+    """One run's result, as written to ``rows/<run>.json`` and ``rows.json``: the schema every
+    reader goes by. A TypedDict rather than a class, as rows go to and from JSON, from other
+    machines too (:func:`row_problem` checks one read from elsewhere). Built in one place,
+    :func:`pocr_bench.bench.run.run_one` (its header, then its outcome)."""
+
+    # What the run is and what made it
+    task: str
+    method: str
+    seed: int  # training seed
+    demos: int  # demos trained on
+    config: dict  # the whole RunConfig, as RunConfig.to_dict() gives it
+    config_hash: str  # config_hash(config, job): what decides whether the run is done already
+    versions: dict  # package versions, torch's CPU kernels, plugins' versions
+    commit: str  # the package's git commit
+    checkpoints: dict  # official checkpoint name -> its file's digest
+    status: str  # one of ROW_STATUSES
+    reason: str  # why a run was skipped or failed
+    # Its outcome (status "done")
+    curve: list  # [step, success rate] at each evaluation
+    max_success: float  # the curve's best (the paper's protocol)
+    final_success: float  # the last evaluation's success rate (the tables')
+    final_rollouts: list  # the last evaluation's outcome per rollout (1 / 0), in evaluation-seed order
+    first_keyframe_error_m: float  # the first predicted keyframe against the expert's, mean over rollouts
+    final_loss: float  # mean training loss of the last 20 steps
+    timings: dict  # stage -> seconds (demos_s, encode_s, train_eval_s)
+    frames: int  # training frames
+    recordings: list  # rerun recordings of the final evaluation's first rollouts
+    attribution: dict  # a slot method's failed rollouts by cause
+    # The same on the task's generalisation variant (unseen distractors), where it has one
+    novel_task: str
+    novel_curve: list
+    novel_max_success: float
+    novel_final_success: float
+    novel_final_rollouts: list
+    novel_attribution: dict
+
+
 # What the tables read of a finished row (a row without them is no finished run).
 FINISHED_FIELDS = (
     "task",
@@ -219,7 +258,7 @@ def row_problem(row) -> str | None:
     return None
 
 
-def _rollouts_problem(row: dict, prefix: str, episodes) -> str | None:
+def _rollouts_problem(row: ResultRow, prefix: str, episodes) -> str | None:
     rollouts, success = row.get(f"{prefix}final_rollouts"), row.get(f"{prefix}final_success")
     if not (
         isinstance(rollouts, list) and rollouts and all(isinstance(r, int) and r in (0, 1) for r in rollouts)
@@ -266,7 +305,7 @@ def finished_row(path: Path, expected_hash: str, method: Method, weights_dir=Non
     return row
 
 
-def changed_checkpoint(row: dict, method: Method, weights_dir=None) -> str | None:
+def changed_checkpoint(row: ResultRow, method: Method, weights_dir=None) -> str | None:
     """Which checkpoint file of the row differs from the one ``weights_dir`` holds now (its name
     and both digests), or None. A file the row names that is absent now cannot be compared, and
     leaves the row as it is: it says what it was made with."""
@@ -279,7 +318,7 @@ def changed_checkpoint(row: dict, method: Method, weights_dir=None) -> str | Non
     return None
 
 
-def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], invocation: dict) -> None:
+def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRow], invocation: dict) -> None:
     """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
     checkpoints, every invocation so far (this one, by its id, in its latest state) and their
     wall times summed."""
@@ -313,7 +352,7 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[dict], i
     write_json_atomic(path, manifest)
 
 
-def segmenters_used(rows: list[dict]) -> list[tuple[str, str]]:
+def segmenters_used(rows: list[ResultRow]) -> list[tuple[str, str]]:
     """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
     return sorted(
         {

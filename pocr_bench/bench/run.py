@@ -13,7 +13,15 @@ from ..config import RunConfig
 from ..errors import UsageError
 from .methods import Method, get_method, plugins_of
 from .presets import Job, Preset
-from .rows import checkpoint_digests, config_hash, git_commit, missing_weights, row_path, task_label
+from .rows import (
+    ResultRow,
+    checkpoint_digests,
+    config_hash,
+    git_commit,
+    missing_weights,
+    row_path,
+    task_label,
+)
 
 if TYPE_CHECKING:  # torch is imported by the functions that need it, so `--help` stays light
     from ..learn.train import TrainingFrames
@@ -105,7 +113,7 @@ def check_reused_demos(jobs: list[Job], preset: Preset, out: Path) -> None:
             check_demo_file(attrs, stored, path, preset, most)
 
 
-def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> dict:
+def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episodes: int = 0) -> ResultRow:
     """Train and evaluate one (task, method, seed, demos); returns the result row (also written to
     disk). The final evaluation's first ``rerun_episodes`` rollouts per task are recorded under
     ``out/rerun/<run>/``."""
@@ -183,7 +191,7 @@ def use_threads(threads: int) -> None:
     threadpool_limits(threads)
 
 
-def _row_header(config: RunConfig, job: Job, method: Method) -> dict:
+def _row_header(config: RunConfig, job: Job, method: Method) -> ResultRow:
     """What identifies a row and what produced it."""
     import torch
 
@@ -310,13 +318,13 @@ class Evaluator:
                 env.close()
 
 
-def _result_fields(method: Method, result, evaluator: Evaluator, frames: int, timings: dict) -> dict:
+def _result_fields(method: Method, result, evaluator: Evaluator, frames: int, timings: dict) -> ResultRow:
     """A finished run's outcome: the curve, the final rollouts, losses, timings, recordings, the
     failed rollouts' attribution, and the same on the generalisation variant."""
     import numpy as np
 
     main = evaluator.final[evaluator.task]
-    fields = {
+    fields: ResultRow = {
         "status": "done",
         "curve": result.curve,
         "max_success": result.max_success,

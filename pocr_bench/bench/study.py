@@ -15,7 +15,7 @@ from ..errors import UsageError
 from ..io import read_json
 from .claims import setting_label
 from .presets import Preset
-from .rows import row_problem, seed_rows, segmenters_used
+from .rows import ResultRow, row_problem, seed_rows, segmenters_used
 
 
 def run_study(
@@ -89,7 +89,7 @@ def _sensitivity_row(path) -> dict:
     return row
 
 
-def sensitivity_rows(folders: list[str], rows: list[dict]) -> dict[str, list[dict]]:
+def sensitivity_rows(folders: list[str], rows: list[ResultRow]) -> dict[str, list[dict]]:
     """The finished rows of each ``--sensitivity`` folder, by what sets its configuration apart
     from this run's; a folder whose rows were run under several configurations is refused."""
     out = {}

@@ -21,7 +21,7 @@ from ..io import remove_stale_staging_under
 from .executors import EXECUTORS, execute
 from .methods import get_method
 from .presets import Job, Preset, jobs_of
-from .rows import config_hash, finished_row, git_commit, row_path, write_manifest
+from .rows import ResultRow, config_hash, finished_row, git_commit, row_path, write_manifest
 from .run import PendingRun, check_reused_demos, ensure_demos
 from .schedule import run_order
 
@@ -141,7 +141,7 @@ def _invocation(executor: str, workers: int, to_run: int, read_back: int) -> dic
     }
 
 
-def _in_order(rows: list[dict]) -> list[dict]:
+def _in_order(rows: list[ResultRow]) -> list[dict]:
     return sorted(rows, key=lambda r: (r["task"], r["method"], r["seed"], r.get("demos", 0)))
 
 
