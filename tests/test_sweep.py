@@ -224,6 +224,10 @@ def test_smoke_run_end_to_end(smoke_run):
         "pocr/sam-liv",
     }
     assert all(rows[m]["status"] == "done" for m in rows if m != "pocr/sam-liv")
+    from pocr_bench.bench.rows import ResultRow
+
+    for row in rows.values():  # every key a run writes is in the rows' one schema
+        assert set(row) <= set(ResultRow.__annotations__), set(row) - set(ResultRow.__annotations__)
     done = rows["pocr/gt-effnet"]
     assert done["status"] == "done" and [s for s, _ in done["curve"]] == [60, 120]
     assert 0 <= done["max_success"] <= 1 and done["max_success"] >= done["final_success"]
