@@ -89,7 +89,8 @@ def close_box_observer(folder):
     """A GT-mask slot observer of close_box (2 demos at 64²), its env, and the box's id and slot."""
     from pocr_bench.bench.methods import get_method
     from pocr_bench.demos.dataset import collect
-    from pocr_bench.learn.evaluate import Observer, SlotTruth
+    from pocr_bench.learn.evaluate import SlotTruth
+    from pocr_bench.learn.observers import SlotObserver
     from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
     from pocr_bench.sim.env import KeyframeEnv
     from pocr_bench.where.pipeline import WhereConfig
@@ -98,7 +99,7 @@ def close_box_observer(folder):
     representation = SlotRepresentation.from_demos(
         folder / "close_box.h5", SlotConfig(WhereConfig("gt"), what="none")
     )
-    observer = Observer(get_method("pocr/gt-none"), representation=representation)
+    observer = SlotObserver(get_method("pocr/gt-none"), representation)
     env = KeyframeEnv("close_box", image_size=64)
     box = next(i for i, name in env.objects.items() if name == "box")
     slot = int(np.nonzero(SlotTruth.of(env, observer).slot_objects == box)[0][0])

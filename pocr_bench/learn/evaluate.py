@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from ..seeds import EVAL_SEED_BASE, SEED_STRIDE
-from .inputs import policy_inputs
+from .observers import Observer
 from .train import decode_action
 
 
@@ -23,41 +23,6 @@ def evaluation_seeds(count: int) -> list[int]:
     if not 0 <= count <= SEED_STRIDE:
         raise ValueError(f"{count} evaluation episodes: at most {SEED_STRIDE} have seeds of their own")
     return [EVAL_SEED_BASE + i for i in range(count)]
-
-
-class Observer:
-    """Turns the observations of episodes stepped side by side into a method's policy inputs,
-    one row per episode.
-
-    Slot methods go through the task's fitted where + what pipeline, each episode's binding
-    carried from its previous step; flat methods through their frozen encoder; Scratch sees the
-    raw frame; the ``state`` ceiling reads the poses of ``state_task``'s objects (the training
-    task's, so distractors added by a variant stay unseen) from the simulator. The frames of all
-    the episodes are encoded together, in one call per encoder.
-    """
-
-    def __init__(
-        self, method, representation=None, encoder=None, proprio_kind: str = "gripper", state_task=None
-    ):
-        from .inputs import randomised_headings
-
-        self.method, self.representation, self.encoder = method, representation, encoder
-        self.proprio_kind, self.state_task = proprio_kind, state_task
-        self.headings = randomised_headings(state_task) if state_task is not None else ()
-
-    def __call__(
-        self, observations: list[dict], keyframes_done: list[int], envs: list, bindings: list, oracle=None
-    ) -> tuple[dict[str, np.ndarray], list]:
-        """Observation i is of the episode in ``envs[i]``, which has reached ``keyframes_done[i]``
-        keyframes and bound its previous frame as ``bindings[i]`` (None at its start). Returns
-        the policy inputs, row i for episode i, and each frame's where decisions (None for
-        methods without slots). ``oracle``: a replay's part of the where pipeline replaced by the
-        ground truth (:class:`pocr_bench.learn.replay.Oracle`), for every frame."""
-        rgb = np.stack([obs["rgb"] for obs in observations]) if "rgb" in observations[0] else None
-        arrays, frames = self.method.kind.observe(self, rgb, observations, envs, bindings, oracle)
-        proprio = np.stack([obs["proprio"] for obs in observations])
-        inputs = policy_inputs(self.method, arrays, rgb, proprio, np.array(keyframes_done), self.proprio_kind)
-        return inputs, frames
 
 
 @dataclass

@@ -26,14 +26,8 @@ class RepresentationKind:
 
     def encode_demos(self, method, config, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
         """Per-frame arrays of every frame of the demo file ``data`` (``demos``: the file, already
-        read), cached where encoding costs, and the observer that makes the same arrays online."""
-        raise NotImplementedError
-
-    def observe(
-        self, observer, rgb: np.ndarray, observations: list[dict], envs: list, bindings: list, oracle
-    ):
-        """The arrays of frames ``rgb`` of episodes stepped side by side, and each frame's where
-        decisions (None without slots)."""
+        read), cached where encoding costs, and the kind's observer
+        (:mod:`pocr_bench.learn.observers`) that makes the same arrays online."""
         raise NotImplementedError
 
     def policy_arrays(self, arrays: dict, rgb: np.ndarray) -> dict:
@@ -55,24 +49,13 @@ class State(RepresentationKind):
         import numpy as np
 
         from ..task.spec import load_task
-        from .evaluate import Observer
         from .inputs import randomised_headings, state_features
+        from .observers import StateObserver
 
         spec = load_task(task)
         poses = np.concatenate([d.object_poses for d in demos.demos])
-        observer = Observer(method, proprio_kind=config.policy.proprio, state_task=spec)
+        observer = StateObserver(method, spec, config.policy.proprio)
         return {"features": state_features(poses, randomised_headings(spec))}, observer
-
-    def observe(self, observer, rgb, observations, envs, bindings, oracle):
-        import numpy as np
-
-        from .inputs import state_features
-
-        names = observer.state_task.object_names
-        poses = np.stack(
-            [np.stack([np.concatenate(env.get_object_pose(name)) for name in names]) for env in envs]
-        )
-        return {"features": state_features(poses, observer.headings)}, [None] * len(observations)
 
     def policy_arrays(self, arrays, rgb):
         return {"features": arrays["features"]}
@@ -85,7 +68,7 @@ class Slots(RepresentationKind):
     has_slots = True
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        from .evaluate import Observer
+        from .observers import SlotObserver
         from .representations import SlotConfig, SlotDataset
 
         where = replace(config.where, segmenter=method.where, screening=method.screening)
@@ -93,15 +76,7 @@ class Slots(RepresentationKind):
             where, method.what, method.location, config.what.numerics(), config.compute.device
         )
         dataset = SlotDataset(data, slot_config, cache, weights_dir, demos)
-        observer = Observer(method, representation=dataset.representation, proprio_kind=config.policy.proprio)
-        return dataset.load(), observer
-
-    def observe(self, observer, rgb, observations, envs, bindings, oracle):
-        import numpy as np
-
-        seg = np.stack([obs["seg"] for obs in observations])
-        swapped = oracle.where_inputs(observer.representation, seg, envs) if oracle is not None else {}
-        return observer.representation.observe(rgb, seg, bindings, **swapped)
+        return dataset.load(), SlotObserver(method, dataset.representation, config.policy.proprio)
 
     def policy_arrays(self, arrays, rgb):
         from .inputs import slot_vectors
@@ -121,16 +96,13 @@ class Flat(RepresentationKind):
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
         from ..what import build_encoder
-        from .evaluate import Observer
+        from .observers import FlatObserver
         from .representations import FlatDataset
 
         numerics, device = config.what.numerics(), config.compute.device
         encoder = build_encoder(method.what, weights_dir, device, numerics)
         flat = FlatDataset(data, method.what, cache, weights_dir, numerics, device)
-        return flat.load(), Observer(method, encoder=encoder, proprio_kind=config.policy.proprio)
-
-    def observe(self, observer, rgb, observations, envs, bindings, oracle):
-        return {"features": observer.encoder.encode(rgb).numpy()}, [None] * len(observations)
+        return flat.load(), FlatObserver(method, encoder, config.policy.proprio)
 
     def policy_arrays(self, arrays, rgb):
         return {"features": arrays["features"]}
@@ -142,12 +114,9 @@ class Scratch(RepresentationKind):
     name = "scratch"
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        from .evaluate import Observer
+        from .observers import FrameObserver
 
-        return {}, Observer(method, proprio_kind=config.policy.proprio)
-
-    def observe(self, observer, rgb, observations, envs, bindings, oracle):
-        return {}, [None] * len(observations)
+        return {}, FrameObserver(method, config.policy.proprio)
 
     def policy_arrays(self, arrays, rgb):
         return {"rgb": rgb}
