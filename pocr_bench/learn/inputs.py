@@ -7,7 +7,12 @@ evaluation than in training.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:  # a Method names its kind, whose observers and inputs these are
+    from .method import Method
 
 
 def slot_vectors(embeddings: np.ndarray, locations: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -62,7 +67,7 @@ def randomised_headings(task) -> tuple[bool, ...]:
 
 
 def policy_inputs(
-    method,
+    method: Method,
     representation: dict[str, np.ndarray],
     rgb: np.ndarray,
     proprio: np.ndarray,

@@ -17,6 +17,9 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # numpy is imported where it is used, so that naming a kind (`--help`) stays light
     import numpy as np
 
+    from ..config import RunConfig
+    from .method import Method  # which names its kind through kind_of
+
 
 class RepresentationKind:
     name: str
@@ -24,7 +27,9 @@ class RepresentationKind:
     uses_encoder = True  # a frozen "what" (or a "what" trained with the policy) embeds its frames
     reads_frames = True  # its rollouts observe camera frames
 
-    def encode_demos(self, method, config, task: str, data: Path, demos: tuple, cache: Path, weights_dir):
+    def encode_demos(
+        self, method: Method, config: RunConfig, task: str, data: Path, demos, cache: Path, weights_dir
+    ):
         """Per-frame arrays of every frame of the demo file ``data`` (``demos``: the file, already
         read), cached where encoding costs, and the kind's observer
         (:mod:`pocr_bench.learn.observers`) that makes the same arrays online."""
@@ -132,6 +137,6 @@ _KINDS = {
 }
 
 
-def kind_of(method) -> RepresentationKind:
+def kind_of(method: Method) -> RepresentationKind:
     """A method's kind, from its ``representation`` (and its "what", for Scratch)."""
     return _KINDS.get((method.representation, method.what)) or _KINDS[(method.representation, None)]

@@ -5,16 +5,21 @@ inputs its training frames gave. Each kind's ``encode_demos`` builds its own
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .inputs import policy_inputs, randomised_headings, state_features
+
+if TYPE_CHECKING:  # a Method names its kind, whose observers and inputs these are
+    from .method import Method
 
 
 class Observer:
     """The shared part: the frames stacked, the kind's arrays, then proprioception and the
     keyframes reached, into the policy's inputs. Subclasses say what the kind makes of frames."""
 
-    def __init__(self, method, proprio_kind: str = "gripper"):
+    def __init__(self, method: Method, proprio_kind: str = "gripper"):
         self.method, self.proprio_kind = method, proprio_kind
 
     def __call__(
@@ -40,7 +45,7 @@ class StateObserver(Observer):
     """The ceiling: the poses of the training task's objects, read from the simulator (so the
     distractors a variant adds stay unseen)."""
 
-    def __init__(self, method, task, proprio_kind: str = "gripper"):
+    def __init__(self, method: Method, task, proprio_kind: str = "gripper"):
         super().__init__(method, proprio_kind)
         self.names, self.headings = task.object_names, randomised_headings(task)
 
@@ -55,7 +60,7 @@ class SlotObserver(Observer):
     """Object slots through the task's fitted where + what pipeline, each episode's binding
     carried from its previous step; the frames of all episodes encoded in one call."""
 
-    def __init__(self, method, representation, proprio_kind: str = "gripper"):
+    def __init__(self, method: Method, representation, proprio_kind: str = "gripper"):
         super().__init__(method, proprio_kind)
         self.representation = representation
 
@@ -68,7 +73,7 @@ class SlotObserver(Observer):
 class FlatObserver(Observer):
     """A frozen encoder's embedding of each whole frame."""
 
-    def __init__(self, method, encoder, proprio_kind: str = "gripper"):
+    def __init__(self, method: Method, encoder, proprio_kind: str = "gripper"):
         super().__init__(method, proprio_kind)
         self.encoder = encoder
 

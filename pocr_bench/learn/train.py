@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -28,6 +29,10 @@ from .policies import build_policy
 LOSS_WINDOW = 50
 WORKSPACE_CENTRE = np.array([0.5, 0.0, 0.2])
 WORKSPACE_HALF = np.array([0.35, 0.4, 0.3])
+
+
+if TYPE_CHECKING:  # a Method names its kind, whose observers and inputs these are
+    from .method import Method
 
 
 def encode_actions(actions: np.ndarray) -> np.ndarray:
@@ -114,7 +119,7 @@ class TrainingFrames:
 
     @classmethod
     def of(
-        cls, method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0
+        cls, method: Method, config: RunConfig, demos: list, arrays: dict, count: int, first: int = 0
     ) -> "TrainingFrames":
         """Episodes ``first`` .. ``first + count - 1`` of a demo file (``arrays``: its encoded
         frames) as ``method``'s policy sees them."""
@@ -133,7 +138,13 @@ class TrainingFrames:
         return cls(inputs, stored("actions"), episode[keep], is_keyframe)
 
     def train(
-        self, method, config: RunConfig, seed: int, evaluate=None, every: int | None = None, on_loss=None
+        self,
+        method: Method,
+        config: RunConfig,
+        seed: int,
+        evaluate=None,
+        every: int | None = None,
+        on_loss=None,
     ):
         """``method``'s policy trained on these frames (see :func:`train`)."""
         return train(
