@@ -8,7 +8,7 @@ import pytest
 
 from pocr_bench.viz.curves import LOSS_TAG, TrainingCurves, curves_dir, success_tag
 
-from .runs import curves_of
+from ..runs import curves_of
 
 
 def test_every_trained_run_writes_its_loss_and_evaluations(smoke_run):

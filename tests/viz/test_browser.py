@@ -19,9 +19,9 @@ import pytest
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 pytest.importorskip("selenium", reason="selenium is not installed (it is in the dev extra)")
 
-from . import browser  # noqa: E402
-from .planted import close_box_observer, planted_replay_recording, replay_rollout  # noqa: E402
-from .runs import cli_command  # noqa: E402
+from .. import browser  # noqa: E402
+from ..planted import close_box_observer, planted_replay_recording, replay_rollout  # noqa: E402
+from ..runs import cli_command  # noqa: E402
 
 pytestmark = pytest.mark.slow
 

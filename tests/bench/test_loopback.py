@@ -9,7 +9,7 @@ import pytest
 from pocr_bench.bench import loopback
 from pocr_bench.errors import UsageError
 
-from .runs import start_smoke_run
+from ..runs import start_smoke_run
 
 
 def _listening(pid: int) -> list:

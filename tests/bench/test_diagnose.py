@@ -77,7 +77,7 @@ def test_diagnose_refuses_a_checkpoint_that_run_refuses(smoke_run, tmp_path):
     from pocr_bench.bench.presets import PRESETS
     from pocr_bench.what.weights import WeightsError
 
-    from .checkpoints import save_official
+    from ..checkpoints import save_official
 
     out, _, _ = smoke_run
     save_official("imagenet", tmp_path / "weights")  # random weights: not the published file

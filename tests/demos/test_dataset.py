@@ -9,7 +9,7 @@ from pocr_bench.demos import dataset
 from pocr_bench.demos.dataset import collect
 from pocr_bench.io import write_json_atomic
 
-from .runs import cli_command
+from ..runs import cli_command
 
 REPORT_KEYS = {
     "task",

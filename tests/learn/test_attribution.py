@@ -13,7 +13,7 @@ from pocr_bench.learn.attribution import (
 )
 from pocr_bench.where.metrics import slot_errors
 
-from .planted import slot_masks_for
+from ..planted import slot_masks_for
 
 SHAPE = (48, 48)
 NAMES = {1: "cube", 2: "bowl", 3: "robot"}

@@ -187,7 +187,7 @@ def test_state_features_are_positions_and_the_randomised_headings():
         features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6
     )
     # The earlier pick_up_cup drew no headings; now the whole task turns, and every object with it.
-    earlier = Path(__file__).parents[1] / "reports" / "earlier" / "study" / "tasks" / "pick_up_cup.toml"
+    earlier = Path(__file__).parents[2] / "reports" / "earlier" / "study" / "tasks" / "pick_up_cup.toml"
     assert randomised_headings(load_task(str(earlier))) == (False, False)
     assert randomised_headings(load_task("pick_up_cup")) == (True, True)
     assert randomised_headings(load_task("close_box")) == (True,)

@@ -21,7 +21,7 @@ from pocr_bench.where.metrics import (
 from pocr_bench.where.nms import greedy_nms
 from pocr_bench.where.screening import elbow, fit_background
 
-from .runs import cli_command
+from ..runs import cli_command
 
 
 def test_ari_matches_sklearn_on_random_label_maps():

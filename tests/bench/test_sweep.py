@@ -15,7 +15,7 @@ import pytest
 from pocr_bench.bench.methods import get_method
 from pocr_bench.errors import UsageError
 
-from .runs import curves_of, needs_a_private_ray_cluster, rows_of, run_smoke, smoke_command
+from ..runs import curves_of, needs_a_private_ray_cluster, rows_of, run_smoke, smoke_command
 
 
 def test_one_worker_gives_the_rows_of_two(smoke_run, tmp_path):
@@ -167,7 +167,7 @@ def test_a_reused_demo_file_must_match_the_configuration(tmp_path):
     edited = tmp_path / "tasks" / "pick_up_cup.toml"
     edited.parent.mkdir()
     edited.write_text(
-        (Path(__file__).parent.parent / "tasks" / "pick_up_cup.toml")
+        (Path(__file__).parents[2] / "tasks" / "pick_up_cup.toml")
         .read_text()
         .replace("max_keyframes", "max_keyframes = 9\n#", 1)
     )
@@ -433,7 +433,7 @@ def _committed_row(**changes) -> dict:
     """The committed default run's first row, with ``changes``."""
     from pathlib import Path
 
-    rows = json.loads((Path(__file__).parent.parent / "reports" / "default" / "rows.json").read_text())
+    rows = json.loads((Path(__file__).parents[2] / "reports" / "default" / "rows.json").read_text())
     return next(row for row in rows if row["status"] == "done") | changes
 
 
@@ -567,7 +567,7 @@ def test_a_row_made_with_other_weights_is_not_read_back(tmp_path):
 
     from pocr_bench.what import weights
 
-    from .checkpoints import save_official
+    from ..checkpoints import save_official
 
     first, second = tmp_path / "A", tmp_path / "B"
     save_official("r3m", first)

@@ -14,7 +14,7 @@ import pytest
 
 from pocr_bench.bench.loopback import UNSHARE, why_unavailable
 
-from .runs import rows_of
+from ..runs import rows_of
 
 METHODS = ["state", "effnet", "pocr/gt-effnet"]
 
@@ -38,7 +38,7 @@ def test_a_two_node_cluster_gives_the_rows_of_local_workers_and_survives_a_lost_
             str(folder),
             *METHODS,
         ],
-        cwd=Path(__file__).parent.parent,
+        cwd=Path(__file__).parents[2],
         capture_output=True,
         text=True,
         timeout=2400,

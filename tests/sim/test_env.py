@@ -8,7 +8,7 @@ import pytest
 import pocr_bench
 from pocr_bench.sim.geometry import quat_from_rpy
 
-from .conftest import TASKS
+from ..conftest import TASKS
 
 
 @pytest.mark.parametrize("task", TASKS)

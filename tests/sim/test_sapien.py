@@ -15,8 +15,8 @@ from pocr_bench.errors import UsageError
 from pocr_bench.sim import vulkan
 from pocr_bench.sim.env import sample_episode
 
-from .conftest import require_sapien
-from .runs import cli_command
+from ..conftest import require_sapien
+from ..runs import cli_command
 
 
 def test_backports_source_is_derived_from_the_machines_own_entries(tmp_path):

@@ -69,7 +69,7 @@ def test_task_by_path(tmp_path):
     assert load_task(str(path)).name == "close_box"
 
 
-BASE = (Path(__file__).parent.parent / "tasks" / "close_box.toml").read_text()
+BASE = (Path(__file__).parents[2] / "tasks" / "close_box.toml").read_text()
 
 MALFORMED = [
     ("syntax", BASE.replace('name = "close_box"', 'name = "close_box'), "syntax"),
@@ -141,7 +141,7 @@ MALFORMED = [
         "objects[0].friction",
     ),
 ]
-CUP = (Path(__file__).parent.parent / "tasks" / "pick_up_cup.toml").read_text()
+CUP = (Path(__file__).parents[2] / "tasks" / "pick_up_cup.toml").read_text()
 MALFORMED += [
     (
         "negative radius",
@@ -371,7 +371,7 @@ def test_tasks_command_lists_everything_without_torch():
 def test_a_task_that_no_episode_can_use_is_one_line_naming_the_file(tmp_path, edit, needle):
     """Found only when episodes run, but still the task file's problem: one line naming it, exit 2."""
     path = tmp_path / "broken_box.toml"
-    path.write_text(edit((Path(__file__).parents[1] / "tasks" / "close_box.toml").read_text()))
+    path.write_text(edit((Path(__file__).parents[2] / "tasks" / "close_box.toml").read_text()))
     result = _cli(
         "collect",
         "--task",
@@ -406,7 +406,7 @@ def test_a_command_given_a_finished_runs_folder_refuses_what_it_cannot_do_in_one
 
     out = tmp_path / "run"
     (out / "rows").mkdir(parents=True)
-    committed = json.loads((Path(__file__).parent.parent / "reports" / "default" / "rows.json").read_text())
+    committed = json.loads((Path(__file__).parents[2] / "reports" / "default" / "rows.json").read_text())
     row = next(r for r in committed if r["method"] == "state" and r["demos"] == 25)
     (out / "rows" / "pick_up_cup__state__seed0__demos25.json").write_text(json.dumps(row))
     before = sorted(p.relative_to(out) for p in out.rglob("*"))

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from .runs import cli_command, needs_a_private_ray_cluster, smoke_command, start_smoke_run
+from ..runs import cli_command, needs_a_private_ray_cluster, smoke_command, start_smoke_run
 
 
 def _children(pid: int) -> list[int]:

@@ -2,7 +2,7 @@
 
 import subprocess
 
-from .runs import cli_command
+from ..runs import cli_command
 
 
 def test_bad_run_arguments_are_one_line():

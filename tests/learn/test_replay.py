@@ -7,8 +7,8 @@ import pytest
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
 from pocr_bench.learn.replay import replay, rerun_original
 
-from .planted import DropsTheBox, ReadsTheBoxSlot, close_box_observer, planted_replay_recording
-from .runs import cli_command
+from ..planted import DropsTheBox, ReadsTheBoxSlot, close_box_observer, planted_replay_recording
+from ..runs import cli_command
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,7 @@ def test_a_replay_recording_shows_the_original_and_each_swap_from_its_branching_
     pytest.importorskip("rerun", reason="rerun-sdk is not installed")
     from pocr_bench.viz import layout
 
-    from .test_viz import read_entities, timed
+    from ..viz.test_viz import read_entities, timed
 
     failure, path = planted_replay_recording(*close_box, tmp_path / "close_box-seed1000000.rrd")
     assert failure["fixed_by"] == ["gt_masks"]
@@ -133,7 +133,7 @@ def test_explain_replays_a_finished_run_records_its_failures_and_resumes(tmp_pat
     import json
     import subprocess
 
-    from .runs import run_smoke
+    from ..runs import run_smoke
 
     out = tmp_path / "run"
     ran = run_smoke(out, "--methods", "pocr/gt-effnet", "state")

@@ -19,8 +19,8 @@ from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import reference_assignment, slot_errors, slot_objects_of, visible_objects
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
-from .planted import replay_rollout, slot_masks_for
-from .runs import cli_command
+from ..planted import replay_rollout, slot_masks_for
+from ..runs import cli_command
 
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from rerun.chunk import RrdReader  # noqa: E402

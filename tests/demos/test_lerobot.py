@@ -10,7 +10,7 @@ import pytest
 
 from pocr_bench.demos.export import default_lerobot_environment
 
-CLIENT = Path(__file__).with_name("lerobot_client.py")
+CLIENT = Path(__file__).parents[1] / "lerobot_client.py"
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from pocr_bench.demos.keyframes import (
     one_per_visit,
 )
 
-from .conftest import TASKS
+from ..conftest import TASKS
 
 
 def test_heuristic_on_a_synthetic_trajectory():

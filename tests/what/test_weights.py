@@ -15,8 +15,8 @@ from pocr_bench.errors import UsageError
 from pocr_bench.what import build_encoder
 from pocr_bench.what import weights as W
 
-from .checkpoints import random_resnet50
-from .runs import cli_command
+from ..checkpoints import random_resnet50
+from ..runs import cli_command
 
 
 def _one_line_naming(error, path, problem):
@@ -299,7 +299,7 @@ def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
 def test_an_encoding_is_keyed_by_its_checkpoint_and_refuses_a_changed_one(tmp_path):
     from pocr_bench.learn.representations import FlatDataset, SlotConfig, SlotDataset, checkpoints_key
 
-    from .checkpoints import save_official
+    from ..checkpoints import save_official
 
     first, second = tmp_path / "A", tmp_path / "B"
     save_official("r3m", first)
