@@ -5,7 +5,7 @@ kinematic and belongs to no simulator, so a seed redraws the same placements on 
 SAPIEN: forward kinematics from the Denavit-Hartenberg table of Franka's documentation (modified
 convention), and damped least squares from the home posture within the joint limits. The grasp
 target sits 0.105 m beyond the hand's flange, turned -45° about its axis, as in pybullet_data's
-``panda.urdf`` (tests/test_reach.py checks the chain against PyBullet's own).
+``panda.urdf`` (tests/sim/test_reach.py checks the chain against PyBullet's own).
 """
 
 from __future__ import annotations
