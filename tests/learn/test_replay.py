@@ -89,7 +89,7 @@ def test_a_replay_recording_shows_the_original_and_each_swap_from_its_branching_
     pytest.importorskip("rerun", reason="rerun-sdk is not installed")
     from pocr_bench.viz import layout
 
-    from ..viz.test_viz import read_entities, timed
+    from ..viz.recordings import read_entities, timed
 
     failure, path = planted_replay_recording(*close_box, tmp_path / "close_box-seed1000000.rrd")
     assert failure["fixed_by"] == ["gt_masks"]

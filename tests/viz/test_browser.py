@@ -74,7 +74,7 @@ def last_frames_of_trees(path) -> list[np.ndarray]:
     """The camera frame each tree of a replay recording ends on (what the viewer shows at the end)."""
     from pocr_bench.viz import layout
 
-    from .test_viz import decode_png, read_entities, timed
+    from .recordings import decode_png, read_entities, timed
 
     rows = read_entities(path)
     frames = []
