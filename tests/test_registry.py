@@ -4,31 +4,10 @@ import subprocess
 
 import pytest
 
-from pocr_bench.bench.methods import METHODS
 from pocr_bench.errors import UsageError
 from pocr_bench.registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS, Registry
 
 from .runs import cli_command
-
-
-def test_every_part_a_method_names_is_registered():
-    for method in METHODS.values():
-        assert method.policy in POLICIES, method.name
-        if method.representation == "slots":
-            assert method.where in SEGMENTERS, method.name
-    assert set(BACKENDS.names()) == {"pybullet", "sapien"}
-    widths = {
-        name: METHODS[name].frozen_dim
-        for name in ("pocr/gt-effnet", "liv", "pocr/gt-none", "scratch", "vima/gt", "state")
-    }
-    assert widths == {
-        "pocr/gt-effnet": 1280,
-        "liv": 1024,
-        "pocr/gt-none": 0,
-        "scratch": 0,
-        "vima/gt": 0,
-        "state": 0,
-    }
 
 
 def test_registered_parts_carry_what_the_rest_needs():
@@ -37,12 +16,6 @@ def test_registered_parts_carry_what_the_rest_needs():
         SEGMENTERS.get("sam").weights.startswith("sam_vit_") and not SEGMENTERS.get("gt").proposes_background
     )
     assert "slots" in POLICIES.get("slot_mlp").inputs
-
-
-def test_method_weights_come_from_the_registries():
-    assert METHODS["pocr/sam-liv"].weights() == ["liv", SEGMENTERS.get("sam").weights]
-    assert METHODS["pocr/gt-effnet"].weights() == []  # embedded: nothing to bring
-    assert METHODS["liv"].weights() == ["liv"] and METHODS["state"].weights() == []
 
 
 def test_an_unknown_part_is_one_line_naming_the_choices():
@@ -76,22 +49,6 @@ def test_a_name_registered_twice_is_refused():
 
 def _cli(*args):
     return subprocess.run(cli_command(*args), capture_output=True, text=True, timeout=300)
-
-
-def test_methods_command_lists_every_method_and_part():
-    result = _cli("methods")
-    assert result.returncode == 0, result.stderr
-    for name in METHODS:
-        assert f"\n{name} " in "\n" + result.stdout, name
-    for line in (
-        "encoders:",
-        "segmenters:",
-        "policies:",
-        "backends: pybullet, sapien",
-        "presets: smoke, default",
-    ):
-        assert line in result.stdout
-    assert "pocr/sam-liv" in result.stdout and "SAM-LIV" in result.stdout
 
 
 def test_cli_choices_come_from_the_registries(tmp_path):

@@ -1,0 +1,87 @@
+"""The presets: narrowing and overrides, and the committed reports' rows as this code's presets make them."""
+
+import pytest
+
+from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
+from pocr_bench.bench.rows import config_hash
+from pocr_bench.errors import UsageError
+
+# The task files each committed report was made on (the earlier tasks' study keeps its own,
+# reports/earlier/study/tasks, and was made by an earlier preset).
+REPORT_TASKS = {"study": "tasks", "default": "tasks"}
+
+
+def test_resolve_preset_applies_overrides_and_narrows():
+    preset = resolve_preset("default", tasks=["close_box"], methods=["state"], overrides=["train.steps=10"])
+    assert preset.tasks == ("close_box",) and preset.methods == ("state",) and preset.config.train.steps == 10
+    assert preset.demo_tasks == () and [j.demos for j in jobs_of(preset)] == [
+        preset.config.data.demos
+    ]  # no demo-count jobs
+    with pytest.raises(UsageError, match="unknown preset"):
+        resolve_preset("huge")
+
+
+@pytest.mark.parametrize("name", ["study", "default"])
+def test_the_committed_reports_were_made_by_this_code_s_presets(name, monkeypatch):
+    """A committed run's manifest names every run's hash: the code must still agree, or a resumed
+    run would redo runs whose results it already has (and the committed tables would not be what
+    the preset gives). Settings and task fields added later leave the recorded rows valid."""
+    import json
+    from pathlib import Path
+
+    from pocr_bench.bench.rows import row_path
+
+    root = Path(__file__).parents[2]
+    monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS[name]))
+    manifest = json.loads((root / "reports" / name / "manifest.json").read_text())
+    preset = PRESETS[name]
+    recorded = manifest["config_hashes"]
+    for job in jobs_of(preset):
+        assert recorded[row_path(Path("."), job).stem] == config_hash(preset.config, job), job
+    assert manifest["config_digest"] == preset.config.digest()
+
+
+def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatch):
+    """--rows-from: the committed study's finished rows are put where the sweep reads them back
+    (its hashes hold on the task files it was made on, so none would run again); a row of another
+    configuration is not."""
+    import json
+    from pathlib import Path
+
+    from pocr_bench.bench.methods import get_method
+    from pocr_bench.bench.rows import finished_row, row_path, seed_rows
+
+    root = Path(__file__).parents[2]
+    monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS["study"]))
+    committed = root / "reports" / "study" / "rows.json"
+    rows = json.loads(committed.read_text())
+    done = [r for r in rows if r["status"] == "done"]
+    preset = PRESETS["study"]
+    assert seed_rows(preset, tmp_path, committed) == len(done) > 0
+    assert seed_rows(preset, tmp_path, committed) == 0  # already there
+    hashes = {
+        (j.task, j.method, j.seed, j.demos): (j, config_hash(preset.config, j)) for j in jobs_of(preset)
+    }
+    for row in done[:5]:
+        job, digest = hashes[(row["task"], row["method"], row["seed"], row["demos"])]
+        assert finished_row(row_path(tmp_path, job), digest, get_method(job.method)) == row
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps([done[0] | {"config_hash": "0" * 16}]))
+    assert seed_rows(preset, tmp_path / "fresh", other) == 0
+    other.write_text("{}")
+    with pytest.raises(UsageError, match="not a report's rows.json"):
+        seed_rows(preset, tmp_path, other)
+
+
+def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
+    """reports/tasks: the study preset's runs on the tasks as they are; a resumed sweep must read
+    every one of them back rather than run it again."""
+    import json
+    from pathlib import Path
+
+    rows = json.loads((Path(__file__).parents[2] / "reports" / "tasks" / "rows.json").read_text())
+    preset = PRESETS["study"]
+    assert rows and all(r["config"] == json.loads(json.dumps(preset.config.to_dict())) for r in rows[:1])
+    for row in rows:
+        job = Job(row["task"], row["method"], row["seed"], row["demos"])
+        assert row["config_hash"] == config_hash(preset.config, job), job
