@@ -40,6 +40,7 @@ METHODS: dict[str, Method] = {
         _slots("pocr/felzenszwalb-effnet/no-screen", "felzenszwalb", "effnet", screening=False),
         _slots("pocr/felzenszwalb-effnet/centroid", "felzenszwalb", "effnet", location="centroid"),
         _slots("pocr/felzenszwalb-effnet/no-loc", "felzenszwalb", "effnet", location="none"),
+        _slots("pocr/felzenszwalb-effnet/rnn", "felzenszwalb", "effnet", policy="rnn"),
         _slots("pocr/felzenszwalb-none", "felzenszwalb", "none"),
         _slots("pocr/gt-none", "gt", "none"),
         _slots("pocr/gt-scratch", "gt", "scratch", policy="scratch_slots"),

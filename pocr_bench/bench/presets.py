@@ -56,6 +56,7 @@ STUDY_CONFIG = RunConfig(
 
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
 PAPER_ROWS = ("pocr/sam-liv", "liv")
+PAPER_RNN_ROWS = ("pocr/sam-liv/rnn", "liv/rnn", "r3m/rnn", "imagenet/rnn")
 
 
 PRESETS = {
@@ -132,6 +133,40 @@ PRESETS = {
     "vima-ablation": Preset(
         ("phone_on_base", "stack_wine", "put_rubbish_in_bin"),
         ("vima/gt", "vima/gt-effnet", "pocr/gt-crops", "pocr/gt-effnet/attention", "pocr/gt-effnet"),
+        (0, 1, 2),
+        STUDY_CONFIG,
+    ),
+    # The paper's appendix at this machine's scale, on the study's configuration (so that in the
+    # study's folder its 100-demo cells are read back, not run again): success against the
+    # number of demos on its two tasks, and the BC-RNN table on pick_up_cup.
+    "supplement": Preset(
+        ("pick_up_cup", "put_rubbish_in_bin"),
+        (
+            "state",
+            "pocr/gt-effnet",
+            "pocr/felzenszwalb-effnet",
+            "pocr/gt-none",
+            "effnet",
+            "scratch",
+            "vima/gt",
+        ),
+        (0, 1, 2),
+        STUDY_CONFIG,
+        demo_counts=(10, 25, 50),
+        demo_methods=(
+            "state",
+            "pocr/gt-effnet",
+            "pocr/felzenszwalb-effnet",
+            "pocr/gt-none",
+            "effnet",
+            "scratch",
+            "vima/gt",
+        ),
+        demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
+    ),
+    "bc-rnn": Preset(
+        ("pick_up_cup",),
+        ("pocr/gt-effnet/rnn", "pocr/felzenszwalb-effnet/rnn", "effnet/rnn", *PAPER_RNN_ROWS),
         (0, 1, 2),
         STUDY_CONFIG,
     ),

@@ -85,3 +85,15 @@ def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
     for row in rows:
         job = Job(row["task"], row["method"], row["seed"], row["demos"])
         assert row["config_hash"] == config_hash(preset.config, job), job
+
+
+@pytest.mark.parametrize("name", ["vima-ablation", "supplement", "bc-rnn"])
+def test_a_preset_beside_the_study_reads_back_the_study_s_runs(name):
+    """Run in the study's folder, these presets share its configuration, so each run they have
+    in common with it has the same hash (it is read back, not run again)."""
+    study = {(j.task, j.method, j.seed, j.demos): j for j in jobs_of(PRESETS["study"])}
+    shared = [j for j in jobs_of(PRESETS[name]) if (j.task, j.method, j.seed, j.demos) in study]
+    assert PRESETS[name].config == PRESETS["study"].config
+    assert shared or name == "bc-rnn"
+    for job in shared:
+        assert config_hash(PRESETS[name].config, job) == config_hash(PRESETS["study"].config, job)
