@@ -12,6 +12,7 @@ rows are left out; the binding accuracy claim reads segcheck reports instead.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 from .rows import ResultRow
@@ -28,6 +29,8 @@ class Claim:
     novel: bool = False  # compare the drop under unseen distractors (in-distribution − novel) instead
     # The paper's own gap, where it calls it small: the claim then has a verdict on the size too.
     paper_gap: float | None = None
+    # Compare the gain in success from this many demos to the rows' main count instead.
+    gain_from: int | None = None
 
 
 CLAIMS = (
@@ -169,19 +172,58 @@ CLAIMS = (
     ),
 )
 
+# The appendix's demo-count figure: POCR keeps improving with more demos, the baselines plateau.
+CLAIMS += tuple(
+    Claim(
+        "demos",
+        f"POCR gains more than {label} from 10 demos to the study's 100",
+        better,
+        worse,
+        "SAM-LIV keeps improving from 10 to 100 demos; LIV grows more slowly, R3M, ImageNet and "
+        "Scratch plateau (appendix figure, pick_up_cup and put_rubbish_in_bin)",
+        gain_from=10,
+    )
+    for better, worse, label in (
+        ("pocr/felzenszwalb-effnet", "effnet", "flat"),
+        ("pocr/felzenszwalb-effnet", "scratch", "flat Scratch"),
+        ("pocr/gt-effnet", "effnet", "flat (POCR with GT masks)"),
+    )
+)
+
 # A gap is "small" when its whole 95 % interval lies within this many points of zero: three
 # times the paper's 3.4, about what its 3 seeds' standard errors (0.7 to 3.3) allow.
 SMALL_GAP = 0.10
 
 
+def main_demos(rows: list[ResultRow]) -> int | None:
+    """The demo count most finished rows were trained on (the larger on a tie): the tables' and
+    the claims' count, the demo-count ablation's other counts aside."""
+    counts = Counter(r.get("demos") for r in rows if r.get("status") == "done")
+    return max(counts, key=lambda n: (counts[n], n or 0)) if counts else None
+
+
 def rollouts_by_seed(
-    rows: list[ResultRow], task: str, method: str, key: str = "final_rollouts"
+    rows: list[ResultRow], task: str, method: str, key: str = "final_rollouts", demos: int | None = None
 ) -> dict[int, list[int]]:
+    """Seed -> the outcomes of ``method``'s finished runs on ``task`` at ``demos`` demos (by
+    default the rows' main count: a demo-count ablation's runs of the same seed are not these)."""
+    demos = main_demos(rows) if demos is None else demos
     return {
         r["seed"]: r[key]
         for r in rows
-        if r["task"] == task and r["method"] == method and r.get("status") == "done" and r.get(key)
+        if r["task"] == task
+        and r["method"] == method
+        and r.get("status") == "done"
+        and r.get("demos") == demos
+        and r.get(key)
     }
+
+
+def _gains(rows, task, method, fewer: int) -> dict[int, list[int]]:
+    """Per seed and rollout: the outcome at the main demo count − the outcome at ``fewer`` demos
+    (the same evaluation seeds)."""
+    many, few = rollouts_by_seed(rows, task, method), rollouts_by_seed(rows, task, method, demos=fewer)
+    return {s: [a - b for a, b in zip(many[s], few[s])] for s in many if s in few}
 
 
 def _drops(rows, task, method) -> dict[int, list[int]]:
@@ -251,9 +293,14 @@ def size(claim: Claim, difference: Estimate | None) -> str | None:
 
 
 def _sides(rows: list[ResultRow], claim: Claim, task: str) -> tuple[dict, dict]:
-    """Each side's outcomes per training seed on ``task``: success, or for a drop claim the drop."""
+    """Each side's outcomes per training seed on ``task``: success, for a drop claim the drop, for
+    a gain claim the gain."""
     if claim.novel:
         return _drops(rows, task, claim.better), _drops(rows, task, claim.worse)
+    if claim.gain_from is not None:
+        return _gains(rows, task, claim.better, claim.gain_from), _gains(
+            rows, task, claim.worse, claim.gain_from
+        )
     return rollouts_by_seed(rows, task, claim.better), rollouts_by_seed(rows, task, claim.worse)
 
 
@@ -336,7 +383,7 @@ def pooled_verdicts(rows: list[ResultRow], per_task: list[Verdict] | None = None
                 claim,
                 mine,
                 pooled_difference(testable) if testable else None,
-                aggregates(testable) if testable and not claim.novel else None,
+                aggregates(testable) if testable and not claim.novel and claim.gain_from is None else None,
             )
         )
     return out
@@ -547,7 +594,8 @@ def claims_markdown(
         "**inconclusive** otherwise. For (vi) each side is the drop from",
         "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR; it is",
         f"**untestable** when flat succeeds in under {100 * DROP_FLOOR:.0f} % of in-distribution rollouts, "
-        "too few to drop from.",
+        "too few to drop from. For (demos) each side is the gain from the fewer demos to the main count, "
+        "rollout by rollout.",
     ]
     per_task = verdicts(rows)
     lines += _pooled_section(rows, per_task)

@@ -1,6 +1,8 @@
 """The claims: their verdicts, pooled and per task, the verdicts the seeds change, the size of a
 small gap, and the sensitivity to settings."""
 
+import pytest
+
 from pocr_bench.bench.claims import claims_markdown, pooled_verdicts, setting_label
 from pocr_bench.bench.claims import verdicts as claim_verdicts
 
@@ -156,3 +158,17 @@ def test_a_setting_is_tested_like_for_like_both_sides_under_it_or_unchanged_by_i
     # boxes alone have no embedding, so (ii) is like for like already.
     assert retested(slots_16) == {"`pocr/gt-effnet` − `pocr/gt-none`"}
     assert "`pocr/gt-effnet` − `effnet`" in retested(slots_16 + flat_16)
+
+
+def test_the_demo_count_claims_compare_gains_and_the_other_claims_read_the_main_count():
+    rows = []
+    for method, at_10, at_100 in (("pocr/gt-effnet", 10, 45), ("effnet", 8, 12), ("pocr/gt-none", 10, 44)):
+        for demos, wins in ((10, at_10), (100, at_100)):
+            for row in _rows(method, [wins] * 3):
+                rows.append(row | {"demos": demos})
+    found = {(v.claim.key, v.claim.better, v.claim.worse): v for v in claim_verdicts(rows)}
+    gain = found[("demos", "pocr/gt-effnet", "effnet")]
+    assert gain.difference.mean == pytest.approx((45 - 10 - (12 - 8)) / 50) and gain.verdict == "holds"
+    # Every other claim reads the 100-demo rows alone (not a seed's 10-demo row in its place).
+    assert found[("i", "pocr/gt-effnet", "effnet")].better.mean == pytest.approx(45 / 50)
+    assert found[("ii", "pocr/gt-effnet", "pocr/gt-none")].difference.mean == pytest.approx(1 / 50)
