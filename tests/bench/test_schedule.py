@@ -31,9 +31,10 @@ def test_runs_start_seed_by_seed_and_longest_first():
     # trains the smallest model, comes last.
     assert first_seed[0].method == "pocr/felzenszwalb-effnet/no-screen"
     assert first_seed[-1].method == "state"
-    # Later seeds read the encodings back: their order is by training cost alone.
+    # Later seeds read the encodings back: their order is by training cost alone, a policy that
+    # trains a CNN on pixels at every step first.
     second_seed = [job.method for job in ordered if job.seed == 1 and job.task == "pick_up_cup"]
-    assert second_seed[0] == "scratch"
+    assert get_method(second_seed[0]).trains_on_pixels and second_seed[-1] == "state"
 
 
 def test_a_run_waits_while_another_run_makes_its_encoding():
