@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -124,7 +124,8 @@ def _interval(replicates: np.ndarray) -> tuple[float, float]:
     return float(low), float(high)
 
 
-def _estimate(means: np.ndarray, sides: list[np.ndarray], both: np.ndarray, held: np.ndarray) -> Estimate:
+def _estimate(means: np.ndarray, rollouts: int, both: np.ndarray, held: np.ndarray) -> Estimate:
+    """From the per-seed (or per-task) means and the two kinds of resamples."""
     mean = float(means.mean())
     se = float(means.std(ddof=1) / np.sqrt(len(means))) if len(means) > 1 else 0.0
     (low, high), (rollouts_low, rollouts_high) = _interval(both), _interval(held)
@@ -134,7 +135,7 @@ def _estimate(means: np.ndarray, sides: list[np.ndarray], both: np.ndarray, held
         low,
         high,
         len(means),
-        min(m.shape[1] for m in sides),
+        rollouts,
         tuple(float(m) for m in means),
         rollouts_low,
         rollouts_high,
@@ -145,7 +146,7 @@ def estimate(per_seed: list[list[float]], stream: int = 0) -> Estimate:
     """``per_seed``: for each training seed, its rollouts' outcomes (1 success, 0 failure; or a
     drop, -1..1)."""
     matrix = _matrix(per_seed)
-    return _estimate(matrix.mean(1), [matrix], *_replicates([matrix], stream))
+    return _estimate(matrix.mean(1), matrix.shape[1], *_replicates([matrix], stream))
 
 
 def difference(a: list[list[float]], b: list[list[float]], stream: int = 0) -> Estimate:
@@ -156,10 +157,9 @@ def difference(a: list[list[float]], b: list[list[float]], stream: int = 0) -> E
     rollouts = min(m.shape[1] for m in sides)
     paired = min(len(m) for m in sides)
     means = sides[0][:paired, :rollouts].mean(1) - sides[1][:paired, :rollouts].mean(1)
-    result = _estimate(means, sides, *_replicates(sides, stream))
+    result = _estimate(means, rollouts, *_replicates(sides, stream))
     # The point estimate is the difference of the sides' means, over all of each side's seeds.
-    gap = float(sides[0][:, :rollouts].mean() - sides[1][:, :rollouts].mean())
-    return Estimate(**{**result.__dict__, "mean": gap})
+    return replace(result, mean=float(sides[0][:, :rollouts].mean() - sides[1][:, :rollouts].mean()))
 
 
 def _seed_lists(outcomes: dict[int, list]) -> list[list]:
@@ -196,11 +196,9 @@ def _pooled(sides_by_task: dict[str, list[np.ndarray]]) -> Estimate:
         b, h = _replicates(sides, stream)
         both.append(b)
         held.append(h)
-    means = np.array(means)
-    strata = sum(len(sides[0]) for sides in sides_by_task.values())
-    result = _estimate(means, list(sides_by_task.values())[0], np.mean(both, 0), np.mean(held, 0))
     rollouts = min(m.shape[1] for sides in sides_by_task.values() for m in sides)
-    return Estimate(**{**result.__dict__, "seeds": strata, "rollouts": rollouts})
+    result = _estimate(np.array(means), rollouts, np.mean(both, 0), np.mean(held, 0))
+    return replace(result, seeds=sum(len(sides[0]) for sides in sides_by_task.values()))
 
 
 @dataclass(frozen=True)
