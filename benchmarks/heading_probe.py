@@ -139,11 +139,18 @@ def main():
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--out", type=Path, help="write the table (markdown) and its .json here")
     args = parser.parse_args()
+    from pocr_bench.bench.rows import git_commit
+
     results = [r for task in args.tasks for r in probe_task(task, args.folder)]
     table = markdown(results)
     print(table)
     if args.out:
-        write_text_atomic(args.out, table)
+        title = (
+            "# Heading probe: 5-fold R² of each object's heading at the first frame, from its GT slot\n\n"
+            f"`benchmarks/heading_probe.py` at commit `{git_commit()[:7]}`, demos and caches of "
+            f"`{args.folder.name}`, tasks: {', '.join(args.tasks)}.\n\n"
+        )
+        write_text_atomic(args.out, title + table)
         write_text_atomic(args.out.with_suffix(".json"), json.dumps(results, indent=1) + "\n")
 
 
