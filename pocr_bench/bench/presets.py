@@ -56,6 +56,16 @@ STUDY_CONFIG = RunConfig(
 
 # The paper's rows that need official checkpoints: listed so that a table shows them as skipped.
 PAPER_ROWS = ("pocr/sam-liv", "liv")
+# The appendix's demo-count figure: every count for each of these.
+SUPPLEMENT_METHODS = (
+    "state",
+    "pocr/gt-effnet",
+    "pocr/felzenszwalb-effnet",
+    "pocr/gt-none",
+    "effnet",
+    "scratch",
+    "vima/gt",
+)
 PAPER_RNN_ROWS = ("pocr/sam-liv/rnn", "liv/rnn", "r3m/rnn", "imagenet/rnn")
 
 
@@ -141,27 +151,11 @@ PRESETS = {
     # number of demos on its two tasks, and the BC-RNN table on pick_up_cup.
     "supplement": Preset(
         ("pick_up_cup", "put_rubbish_in_bin"),
-        (
-            "state",
-            "pocr/gt-effnet",
-            "pocr/felzenszwalb-effnet",
-            "pocr/gt-none",
-            "effnet",
-            "scratch",
-            "vima/gt",
-        ),
+        SUPPLEMENT_METHODS,
         (0, 1, 2),
         STUDY_CONFIG,
         demo_counts=(10, 25, 50),
-        demo_methods=(
-            "state",
-            "pocr/gt-effnet",
-            "pocr/felzenszwalb-effnet",
-            "pocr/gt-none",
-            "effnet",
-            "scratch",
-            "vima/gt",
-        ),
+        demo_methods=SUPPLEMENT_METHODS,
         demo_tasks=("pick_up_cup", "put_rubbish_in_bin"),
     ),
     "bc-rnn": Preset(
