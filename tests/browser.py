@@ -18,6 +18,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from selenium import webdriver
+from selenium.common.exceptions import TimeoutException
+from selenium.webdriver.chrome.options import Options
+from selenium.webdriver.chrome.service import Service
 
 WINDOW = (1600, 1000)
 VIEWER_START_S = 60
@@ -156,10 +160,6 @@ def serve(folder) -> tuple[subprocess.Popen, str]:
 
 
 def browser():
-    from selenium import webdriver
-    from selenium.webdriver.chrome.options import Options
-    from selenium.webdriver.chrome.service import Service
-
     options = Options()
     for argument in (
         "--headless=new",
@@ -182,8 +182,6 @@ def screenshot(driver) -> np.ndarray:
 def _look(driver, frames: list[np.ndarray], count: int):
     """A screenshot and its camera panels; None while the page's renderer is too busy to answer
     (chromedriver gives up after 10 s when SwiftShader shares a loaded CPU)."""
-    from selenium.common.exceptions import TimeoutException
-
     try:
         image = screenshot(driver)
     except TimeoutException:

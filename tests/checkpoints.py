@@ -2,6 +2,7 @@
 loaders are tested on the files a user would bring without the weights being obtainable here."""
 
 import torch
+from torchvision.models import resnet50
 
 from pocr_bench.what import weights as W
 from pocr_bench.what.liv import clip_rn50_visual
@@ -10,8 +11,6 @@ OFFICIAL = ("imagenet", "r3m", "liv")
 
 
 def random_resnet50():
-    from torchvision.models import resnet50
-
     torch.manual_seed(0)
     net = resnet50(weights=None)
     # Non-trivial BatchNorm statistics, so a loader that dropped buffers would be caught.

@@ -15,7 +15,7 @@ import torch
 
 
 def compare(source: Path, root: Path, repo_id: str) -> dict:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415 - only LeRobot's own environment has lerobot
 
     dataset = LeRobotDataset(repo_id, root=root)
     compared = 0
@@ -45,12 +45,12 @@ def compare(source: Path, root: Path, repo_id: str) -> dict:
 
 def train_act(root: Path, repo_id: str, steps: int) -> list[float]:
     """ACT from scratch (no pretrained backbone), action chunks short enough for keyframe episodes."""
-    from lerobot.configs.types import FeatureType
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot.datasets.utils import dataset_to_policy_features
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.act.modeling_act import ACTPolicy
-    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.configs.types import FeatureType  # noqa: PLC0415 - only LeRobot's own environment has lerobot
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: PLC0415 - only LeRobot's own environment has lerobot
+    from lerobot.datasets.utils import dataset_to_policy_features  # noqa: PLC0415 - only LeRobot's own environment has lerobot
+    from lerobot.policies.act.configuration_act import ACTConfig  # noqa: PLC0415 - only LeRobot's own environment has lerobot
+    from lerobot.policies.act.modeling_act import ACTPolicy  # noqa: PLC0415 - only LeRobot's own environment has lerobot
+    from lerobot.policies.factory import make_pre_post_processors  # noqa: PLC0415 - only LeRobot's own environment has lerobot
 
     torch.manual_seed(0)
     meta = LeRobotDatasetMetadata(repo_id, root=root)

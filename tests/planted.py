@@ -1,12 +1,26 @@
 """Planted slot bindings, policies and segmenter faults for the attribution, replay and recording
 tests."""
 
+import json
+
 import numpy as np
 import torch
 
+from pocr_bench.bench.explain import record_failure, replay_failures
+from pocr_bench.bench.methods import get_method
+from pocr_bench.demos.dataset import collect
 from pocr_bench.demos.expert import resolve_waypoint
+from pocr_bench.demos.reader import read_demos
+from pocr_bench.learn.attribution import reference_slot_objects, task_relevant_objects
+from pocr_bench.learn.evaluate import SlotTruth, evaluate, evaluation_seeds
+from pocr_bench.learn.observers import SlotObserver
+from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
 from pocr_bench.learn.train import encode_actions
+from pocr_bench.sim.env import KeyframeEnv
+from pocr_bench.viz.recorders import RolloutRecorder
 from pocr_bench.where.gt import GroundTruthSegmenter
+from pocr_bench.where.metrics import slot_errors
+from pocr_bench.where.pipeline import WhereConfig
 
 
 def slot_masks_for(seg: np.ndarray, order, num_slots: int) -> np.ndarray:
@@ -22,15 +36,6 @@ def replay_rollout(data, where: str, path, demo_index: int = 0, num_slots: int |
     """A rollout recording as the rollout loop writes one: a stored demo's frames replayed through
     ``where``'s slot pipeline, every step's errors classified for the task-relevant objects, the
     demo's actions as the policy's and the expert's. Returns the written path and the demo."""
-    import json
-
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.learn.attribution import reference_slot_objects, task_relevant_objects
-    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
-    from pocr_bench.viz.recorders import RolloutRecorder
-    from pocr_bench.where.metrics import slot_errors
-    from pocr_bench.where.pipeline import WhereConfig
-
     attrs, demos = read_demos(data)
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
     config = WhereConfig(where) if num_slots is None else WhereConfig(where, num_slots=num_slots)
@@ -87,14 +92,6 @@ class DropsTheBox:
 
 def close_box_observer(folder):
     """A GT-mask slot observer of close_box (2 demos at 64²), its env, and the box's id and slot."""
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.demos.dataset import collect
-    from pocr_bench.learn.evaluate import SlotTruth
-    from pocr_bench.learn.observers import SlotObserver
-    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
-    from pocr_bench.sim.env import KeyframeEnv
-    from pocr_bench.where.pipeline import WhereConfig
-
     collect("close_box", 2, seed=0, out_dir=folder, image_size=64, progress=False)
     representation = SlotRepresentation.from_demos(
         folder / "close_box.h5", SlotConfig(WhereConfig("gt"), what="none")
@@ -110,9 +107,6 @@ def planted_replay_recording(observer, env, box: int, slot: int, path):
     """The planted fault's failed rollout explained (``DropsTheBox`` as the segmenter, each
     episode starting with a fresh count) and recorded with its replays. Returns the failure and
     the recording's path; the observer's segmenter and the env are left as they were."""
-    from pocr_bench.bench.explain import record_failure, replay_failures
-    from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
-
     policy = ReadsTheBoxSlot(env, slot)
     robot = next(i for i, name in env.objects.items() if name == "robot")
     pipeline = observer.representation.pipeline

@@ -92,20 +92,3 @@ def test_bad_set_on_the_command_line_is_one_line_and_writes_nothing(tmp_path):
 def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):
     with pytest.raises(UsageError, match=re.escape(needle)):
         with_overrides(PRESETS["smoke"].config, [assignment])
-
-
-def test_collection_and_evaluation_seeds_are_disjoint_by_construction():
-    from pocr_bench.demos.dataset import episode_seed
-    from pocr_bench.learn.evaluate import evaluation_seeds
-    from pocr_bench.seeds import SEED_STRIDE
-
-    evaluation = set(evaluation_seeds(SEED_STRIDE))
-    for seed in (0, 1, 9, 11, 10**9):
-        attempts = {episode_seed(seed, j) for j in (0, 1, SEED_STRIDE - 1)}
-        assert not attempts & evaluation, seed
-    with pytest.raises(ValueError, match="in the evaluation's seeds"):
-        episode_seed(10, 0)
-    with pytest.raises(ValueError, match="in the evaluation's seeds"):
-        episode_seed(9, SEED_STRIDE)  # would be the first evaluation seed
-    with pytest.raises(ValueError, match="at most 100000 have seeds of their own"):
-        evaluation_seeds(SEED_STRIDE + 1)

@@ -1,5 +1,7 @@
 """The part registries: what they list, what they refuse, and the CLI that reads them."""
 
+import copy
+import pickle
 import subprocess
 
 import pytest
@@ -26,9 +28,6 @@ def test_an_unknown_part_is_one_line_naming_the_choices():
 
 
 def test_an_entry_survives_a_copy():
-    import copy
-    import pickle
-
     entry = ENCODERS.get("effnet")
     assert copy.copy(entry).output_dim == 1280 and pickle.loads(pickle.dumps(entry)).weights == "effnet"
 

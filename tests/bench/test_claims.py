@@ -100,8 +100,6 @@ def test_the_drop_claim_is_untestable_only_when_every_flat_side_is_on_the_floor(
 
 
 def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
-    from pocr_bench.bench.claims import setting_label
-
     study = {"what": {"pca_dims": 4}, "train": {"steps": 3000}}
     rows = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-none", [45, 46, 44])
     for row in rows:

@@ -1,17 +1,23 @@
 """`pocr-bench diagnose`: held-out losses per keyframe and rollouts beside the expert's."""
 
 import dataclasses
+import shutil
 
+import h5py
 import pytest
 
+import pocr_bench
+from pocr_bench.bench.diagnose import diagnose, failure_against_expert
+from pocr_bench.bench.presets import PRESETS
+from pocr_bench.config import with_overrides
+from pocr_bench.demos.expert import expert_rollout
 from pocr_bench.errors import UsageError
+from pocr_bench.what.weights import WeightsError
+
+from ..checkpoints import save_official
 
 
 def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, tmp_path):
-    from pocr_bench.bench.diagnose import diagnose
-    from pocr_bench.bench.presets import PRESETS
-    from pocr_bench.config import with_overrides
-
     out, _, _ = smoke_run
     config = with_overrides(PRESETS["smoke"].config, ["train.steps=40"])
     report = diagnose(
@@ -38,10 +44,6 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
     ):
         diagnose(out / "demos" / "pick_up_cup.h5", "state", smaller, held_out=1, rollouts=0, cache=tmp_path)
     # A file whose keyframes another rule found (an older collection) is refused, not trained on.
-    import shutil
-
-    import h5py
-
     older = tmp_path / "older.h5"
     shutil.copy(out / "demos" / "pick_up_cup.h5", older)
     with h5py.File(older, "r+") as f:
@@ -51,10 +53,6 @@ def test_diagnose_reports_held_out_losses_per_keyframe_and_rollouts(smoke_run, t
 
 
 def test_the_expert_s_own_reached_poses_are_no_distance_from_the_expert():
-    import pocr_bench
-    from pocr_bench.bench.diagnose import failure_against_expert
-    from pocr_bench.demos.expert import expert_rollout
-
     env = pocr_bench.make_env("close_box", image_size=32)
     try:
         reached, success = expert_rollout(env, 7)
@@ -73,12 +71,6 @@ def test_the_expert_s_own_reached_poses_are_no_distance_from_the_expert():
 
 
 def test_diagnose_refuses_a_checkpoint_that_run_refuses(smoke_run, tmp_path):
-    from pocr_bench.bench.diagnose import diagnose
-    from pocr_bench.bench.presets import PRESETS
-    from pocr_bench.what.weights import WeightsError
-
-    from ..checkpoints import save_official
-
     out, _, _ = smoke_run
     save_official("imagenet", tmp_path / "weights")  # random weights: not the published file
     with pytest.raises(

@@ -7,6 +7,8 @@ from pathlib import Path
 import pytest
 
 from pocr_bench.bench import loopback
+from pocr_bench.bench.executors import execute_on_ray
+from pocr_bench.cli import main
 from pocr_bench.errors import UsageError
 
 from ..runs import start_smoke_run
@@ -88,7 +90,6 @@ def _alive(psutil, pid: int) -> bool:
 
 def test_a_private_ray_cluster_is_refused_outside_the_namespace(monkeypatch):
     pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'pocr-bench[ray]'")
-    from pocr_bench.bench.executors import execute_on_ray
 
     monkeypatch.delenv(loopback.ENTERED, raising=False)
     with pytest.raises(UsageError, match="loopback-only namespace"):
@@ -96,8 +97,6 @@ def test_a_private_ray_cluster_is_refused_outside_the_namespace(monkeypatch):
 
 
 def test_a_machine_without_the_namespace_gets_one_line_naming_the_ways_out(monkeypatch, capsys, tmp_path):
-    from pocr_bench.cli import main
-
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(loopback.shutil, "which", lambda name: None)
     assert main(["run", "--preset", "smoke", "--methods", "state", "--executor", "ray", "--out", "x"]) == 2

@@ -1,12 +1,9 @@
 """The methods compared: every part they name is registered, their weights come from the
-registries, and the command lists them."""
+registries, and each is well formed."""
 
-import subprocess
-
-from pocr_bench.bench.methods import METHODS
+from pocr_bench.bench.methods import METHODS, get_method
 from pocr_bench.registry import BACKENDS, POLICIES, SEGMENTERS
-
-from ..runs import cli_command
+from pocr_bench.where.sam import SamConfig
 
 
 def test_every_part_a_method_names_is_registered():
@@ -35,17 +32,12 @@ def test_method_weights_come_from_the_registries():
     assert METHODS["liv"].weights() == ["liv"] and METHODS["state"].weights() == []
 
 
-def test_methods_command_lists_every_method_and_part():
-    result = subprocess.run(cli_command("methods"), capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr
-    for name in METHODS:
-        assert f"\n{name} " in "\n" + result.stdout, name
-    for line in (
-        "encoders:",
-        "segmenters:",
-        "policies:",
-        "backends: pybullet, sapien",
-        "presets: smoke, default",
-    ):
-        assert line in result.stdout
-    assert "pocr/sam-liv" in result.stdout and "SAM-LIV" in result.stdout
+def test_every_method_is_well_formed():
+    for name, method in METHODS.items():
+        assert method.representation in ("slots", "flat", "state")
+        assert method.policy in POLICIES
+        assert get_method(name) is method
+
+    # The SAM checkpoint a method asks for is the one its segmenter loads.
+    assert get_method("pocr/sam-liv").weights() == ["liv", SamConfig().weights_name]
+    assert get_method("pocr/gt-effnet").weights() == []

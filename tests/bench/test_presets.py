@@ -1,9 +1,13 @@
 """The presets: narrowing and overrides, and the committed reports' rows as this code's presets make them."""
 
+import json
+from pathlib import Path
+
 import pytest
 
+from pocr_bench.bench.methods import get_method
 from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
-from pocr_bench.bench.rows import config_hash
+from pocr_bench.bench.rows import config_hash, finished_row, row_path, seed_rows
 from pocr_bench.errors import UsageError
 
 # The task files each committed report was made on (the earlier tasks' study keeps its own,
@@ -26,11 +30,6 @@ def test_the_committed_reports_were_made_by_this_code_s_presets(name, monkeypatc
     """A committed run's manifest names every run's hash: the code must still agree, or a resumed
     run would redo runs whose results it already has (and the committed tables would not be what
     the preset gives). Settings and task fields added later leave the recorded rows valid."""
-    import json
-    from pathlib import Path
-
-    from pocr_bench.bench.rows import row_path
-
     root = Path(__file__).parents[2]
     monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS[name]))
     manifest = json.loads((root / "reports" / name / "manifest.json").read_text())
@@ -45,12 +44,6 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatc
     """--rows-from: the committed study's finished rows are put where the sweep reads them back
     (its hashes hold on the task files it was made on, so none would run again); a row of another
     configuration is not."""
-    import json
-    from pathlib import Path
-
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.bench.rows import finished_row, row_path, seed_rows
-
     root = Path(__file__).parents[2]
     monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS["study"]))
     committed = root / "reports" / "study" / "rows.json"
@@ -76,9 +69,6 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatc
 def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
     """reports/tasks: the study preset's runs on the tasks as they are; a resumed sweep must read
     every one of them back rather than run it again."""
-    import json
-    from pathlib import Path
-
     rows = json.loads((Path(__file__).parents[2] / "reports" / "tasks" / "rows.json").read_text())
     preset = PRESETS["study"]
     assert rows and all(r["config"] == json.loads(json.dumps(preset.config.to_dict())) for r in rows[:1])

@@ -2,6 +2,10 @@
 
 import json
 
+from pocr_bench.bench.explain import explanation_path, read_explanations
+from pocr_bench.bench.presets import Job
+from pocr_bench.bench.report import markdown, results_frame, table_ii, write_reports
+
 
 def _row(task, method, seed, success, demos=20, status="done"):
     row = {
@@ -29,8 +33,6 @@ def _row(task, method, seed, success, demos=20, status="done"):
 
 
 def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
-    from pocr_bench.bench.report import write_reports
-
     rows = [
         _row("pick_up_cup", m, s, v)
         for m, v in [
@@ -77,8 +79,6 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
 
 
 def test_the_headline_has_the_mean_over_the_tasks_with_the_paper_s_over_the_same_tasks():
-    from pocr_bench.bench.report import markdown, results_frame, table_ii
-
     rows = [
         _row(t, m, s, v)
         for t, v in [("pick_up_cup", 0.5), ("close_box", 0.9)]
@@ -127,8 +127,6 @@ def _explanation(row, fixed_by: list[list[str]]) -> dict:
 
 
 def test_explanations_go_into_the_results_and_a_sentence_per_segmenter_row_under_claim_iv(tmp_path):
-    from pocr_bench.bench.report import write_reports
-
     rows = [
         _row("pick_up_cup", m, s, v)
         for m, v in (("pocr/gt-effnet", 0.8), ("pocr/felzenszwalb-effnet", 0.6))
@@ -157,9 +155,6 @@ def test_explanations_go_into_the_results_and_a_sentence_per_segmenter_row_under
 
 
 def test_a_damaged_explanation_is_left_out_with_a_warning_not_a_traceback(tmp_path, capsys):
-    from pocr_bench.bench.explain import explanation_path, read_explanations
-    from pocr_bench.bench.presets import Job
-
     rows = [_row("pick_up_cup", "pocr/felzenszwalb-effnet", s, 0.6) for s in (0, 1)]
     for row, text in zip(rows, [json.dumps(_explanation(rows[0], [["gt_masks"]])), '{"failures": [']):
         path = explanation_path(tmp_path, Job(row["task"], row["method"], row["seed"], 20))
@@ -172,8 +167,6 @@ def test_a_damaged_explanation_is_left_out_with_a_warning_not_a_traceback(tmp_pa
 
 
 def test_rows_on_several_tasks_give_the_headline_and_the_claims_as_figures(tmp_path):
-    from pocr_bench.bench.report import write_reports
-
     rows = [
         _row(task, method, seed, value)
         for task in ("pick_up_cup", "close_box")

@@ -1,8 +1,17 @@
-"""Result rows: what a run's hash covers."""
+"""Result rows: what a run's hash covers, the weights a run needs, and a row from elsewhere
+checked field by field."""
 
+import pytest
+
+from pocr_bench.bench.methods import get_method
 from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
-from pocr_bench.bench.rows import config_hash
+from pocr_bench.bench.rows import config_hash, missing_weights, row_problem, task_definition
 from pocr_bench.config import flatten, with_overrides
+from pocr_bench.demos import keyframes
+from pocr_bench.task.spec import tasks_dir
+from pocr_bench.what import weights
+
+from ..runs import committed_row
 
 
 def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
@@ -41,10 +50,6 @@ def test_every_setting_changes_the_hash_and_the_job_lists_do_not():
 
 
 def test_the_task_s_definition_and_the_keyframe_rule_are_hashed(tmp_path, monkeypatch):
-    from pocr_bench.bench.rows import task_definition
-    from pocr_bench.demos import keyframes
-    from pocr_bench.task.spec import tasks_dir
-
     text = (tasks_dir() / "close_box.toml").read_text()
     here, there = tmp_path / "a" / "close_box.toml", tmp_path / "b" / "close_box.toml"
     for path in (here, there):
@@ -64,3 +69,44 @@ def test_the_task_s_definition_and_the_keyframe_rule_are_hashed(tmp_path, monkey
     assert config_hash(config, job) == base
     monkeypatch.setattr(keyframes, "KEYFRAME_RULE", "another rule")
     assert config_hash(config, job) != base
+
+
+def test_an_optional_side_file_is_not_required(tmp_path):
+    entry = weights.get("liv")
+    checkpoint = next(f for f in entry.files if f.checkpoint)
+    path = weights.file_path(entry, checkpoint, tmp_path)
+    assert (
+        missing_weights(get_method("liv"), tmp_path)
+        and "model.pt" in missing_weights(get_method("liv"), tmp_path)[0]
+    )
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"x")
+    assert (
+        missing_weights(get_method("liv"), tmp_path) == []
+    )  # config.yaml is published beside it, not needed
+
+
+@pytest.mark.parametrize(
+    "changes,problem",
+    [
+        ({}, None),
+        ({"final_success": "lots"}, "has a final_success that is not the share"),
+        ({"final_success": 0.5}, "has a final_success that is not the share"),
+        ({"final_rollouts": [1] * 100}, "holds 100 final rollouts where its configuration has 20"),
+        ({"final_rollouts": [2] * 20}, "final_rollouts that are not a list of 0s and 1s"),
+        ({"seed": "0"}, "has a seed that is not a whole number"),
+        ({"method": ["state"]}, "has a method that is not text"),
+        ({"curve": [[1500, 7]]}, "has a curve that is not a list of [step, success rate] pairs"),
+        ({"curve": "up"}, "has a curve that is not"),
+        ({"max_success": -1}, "has a max_success that is not a rate"),
+        ({"status": "hacked"}, "has status 'hacked', not one of done, skipped, failed"),
+        (
+            {"config": ["not", "a", "table"], "final_rollouts": [1]},
+            "has a final_success that is not the share",
+        ),
+        ({"novel_final_rollouts": [1, 0], "novel_final_success": 0.5}, "holds 2 novel_final rollouts"),
+    ],
+)
+def test_a_row_from_elsewhere_is_checked_field_by_field(changes, problem):
+    found = row_problem(committed_row(**changes))
+    assert found == problem if problem is None else problem in found

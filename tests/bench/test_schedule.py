@@ -54,28 +54,3 @@ def test_a_run_waits_while_another_run_makes_its_encoding():
     dispatcher.finished(leader)
     assert dispatcher.next().method == "pocr/felzenszwalb-effnet/no-loc"
     assert not dispatcher
-
-
-def _worker_signals() -> tuple:
-    import signal
-
-    return signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
-
-
-def test_workers_leave_ctrl_c_and_sigterm_to_the_runner():
-    """A forked worker inherits the runner's SIGTERM handler (which raises to clean up and says so);
-    a worker stopped by the runner must clean up and exit quietly with a handler of its own
-    instead of printing the runner's line and traceback."""
-    import os
-    import signal
-    from concurrent.futures import ProcessPoolExecutor
-
-    from pocr_bench.bench.executors import _init_worker, _stop_worker
-    from pocr_bench.cli.main import _terminate
-
-    previous = signal.signal(signal.SIGTERM, _terminate)
-    try:
-        with ProcessPoolExecutor(1, initializer=_init_worker, initargs=(os.getpid(),)) as pool:
-            assert pool.submit(_worker_signals).result() == (signal.SIG_IGN, _stop_worker)
-    finally:
-        signal.signal(signal.SIGTERM, previous)

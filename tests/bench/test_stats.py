@@ -4,6 +4,7 @@ the one resampling rollouts alone."""
 import numpy as np
 import pytest
 
+from pocr_bench.bench import stats
 from pocr_bench.bench.stats import estimate, paired_difference, pooled_estimate
 
 
@@ -54,8 +55,6 @@ def test_the_interval_holds_the_seeds_spread_and_the_rollouts_alone_do_not():
 
 
 def test_the_same_rows_give_the_same_intervals_and_leave_numpy_s_generator_alone():
-    from pocr_bench.bench import stats
-
     stats._seed_draws.cache_clear()  # else an earlier test's draws are reused and rliable never draws
     data = [[1, 0, 1, 1, 0], [0, 0, 1, 0, 1]]
     np.random.seed(7)

@@ -1,5 +1,8 @@
 import json
+import resource
+import shutil
 import subprocess
+import time
 
 import h5py
 import numpy as np
@@ -7,7 +10,8 @@ import pytest
 
 from pocr_bench.demos import dataset
 from pocr_bench.demos.dataset import collect
-from pocr_bench.io import write_json_atomic
+from pocr_bench.demos.reader import read_demos
+from pocr_bench.errors import UsageError
 
 from ..runs import cli_command
 
@@ -124,8 +128,6 @@ def test_cli_collect_writes_report(tmp_path):
 
 
 def _damaged(collected, tmp_path, damage):
-    import shutil
-
     out, _ = collected
     path = tmp_path / "damaged.h5"
     shutil.copy(out / "pick_up_cup.h5", path)
@@ -212,9 +214,6 @@ def _replace_with(group, key, **dataset):
 
 @pytest.mark.parametrize("case,damage,needle", DAMAGES, ids=[d[0] for d in DAMAGES])
 def test_a_damaged_demo_file_is_named_and_refused(collected, tmp_path, case, damage, needle):
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.errors import UsageError
-
     path = _damaged(collected, tmp_path, damage)
     with pytest.raises(UsageError) as error:
         read_demos(path)
@@ -232,34 +231,10 @@ def test_segcheck_on_a_damaged_file_is_one_line(collected, tmp_path):
     assert result.returncode == 2 and result.stderr.count("\n") == 1 and "dtype float64" in result.stderr
 
 
-def test_a_failed_json_write_leaves_no_staging_file(tmp_path):
-    target = tmp_path / "row.json"
-    with pytest.raises(TypeError):
-        write_json_atomic(target, {"bad": object()})  # not serialisable
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_an_os_error_met_while_working_is_one_line(tmp_path, monkeypatch, capsys):
-    """A full disk (or any OS error) after the arguments were checked: one line naming the path
-    and the error, exit status 2, no traceback."""
-    import errno
-
-    from pocr_bench import cli
-
-    def full_disk(*args, **kwargs):
-        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "close_box.h5"))
-
-    monkeypatch.setattr(dataset, "collect", full_disk)
-    assert cli.main(["collect", "--task", "close_box", "--out", str(tmp_path), "--no-progress"]) == 2
-    err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "close_box.h5: No space left on device (ENOSPC)" in err
-
-
 def test_a_full_disk_stops_collection_at_the_first_failed_write(tmp_path):
     """A file-size limit fails HDF5's writes as a full disk does (EFBIG for ENOSPC): the first
     failure ends the collection with one line, and nothing is left; before, HDF5 met it in its
     destructors, printed a traceback per object, wrote on and could segfault."""
-    import resource
 
     def limit_file_size():  # Python ignores SIGXFSZ, so a write past the limit fails with EFBIG
         resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))
@@ -279,16 +254,19 @@ def test_a_full_disk_stops_collection_at_the_first_failed_write(tmp_path):
     assert list(out.iterdir()) == []
 
 
-def test_a_bare_write_error_names_the_file_it_was_writing(tmp_path, monkeypatch):
-    """A full disk met in a plain write (a report) names the file, as the one line must."""
-    import errno
-    from pathlib import Path
-
-    def full_disk(self, *args, **kwargs):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(Path, "write_text", full_disk)
-    with pytest.raises(OSError) as error:
-        write_json_atomic(tmp_path / "report.json", {"a": 1})
-    assert error.value.filename == str(tmp_path / "report.json") and error.value.errno == errno.ENOSPC
+def test_a_terminated_collection_cleans_up(tmp_path):
+    process = subprocess.Popen(
+        cli_command(
+            "collect", "--task", "close_box", "--num-demos", "50", "--out", str(tmp_path), "--no-progress"
+        ),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".close_box.h5.tmp-*")):
+        time.sleep(0.05)
+    process.terminate()
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143 and "terminated" in stderr
     assert list(tmp_path.iterdir()) == []

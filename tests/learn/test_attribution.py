@@ -1,5 +1,7 @@
 """Failure attribution on planted cases: a missing object, swapped slots, a perturbed action."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -11,6 +13,7 @@ from pocr_bench.learn.attribution import (
     reference_slot_objects,
     task_relevant_objects,
 )
+from pocr_bench.learn.evaluate import SlotTruth
 from pocr_bench.where.metrics import slot_errors
 
 from ..planted import slot_masks_for
@@ -115,10 +118,6 @@ def test_reference_slots_are_named_in_the_rollout_task_s_ids():
     """The reference frame is a training demo's, numbered as the training task numbers its
     objects; a variant numbers them otherwise (with the carrot and the banana, pick_up_cup's robot
     is 5 and 3 is the carrot), so the slots' objects are carried over by name."""
-    from types import SimpleNamespace
-
-    from pocr_bench.learn.evaluate import SlotTruth
-
     seg = np.zeros((32, 32), np.int64)
     seg[4:10, 4:10], seg[4:10, 20:26], seg[20:30, 10:20] = 1, 2, 3
     pipeline = SimpleNamespace(

@@ -5,13 +5,17 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from rerun.chunk import RrdReader
 
 from pocr_bench import make_env
 from pocr_bench.bench.methods import get_method
 from pocr_bench.bench.presets import Job, resolve_preset
 from pocr_bench.bench.run import ensure_demos, keyframe_budget, training_inputs, with_keyframe_budget
 from pocr_bench.config import TrainConfig
+from pocr_bench.demos.reader import read_demos
 from pocr_bench.learn.evaluate import evaluate, evaluation_seeds
+from pocr_bench.sim.env import VISIBILITY_IMAGE_SIZE
+from pocr_bench.sim.pybullet_backend import PyBulletBackend
 from pocr_bench.viz.recorders import rollout_recorders
 
 TASK = "pick_up_cup"
@@ -91,7 +95,6 @@ def test_episodes_side_by_side_roll_out_as_one_after_another(smoke, tmp_path, me
     assert (
         [p.split("/")[-1] for p in paired.recordings] == names == [p.split("/")[-1] for p in alone.recordings]
     )
-    from rerun.chunk import RrdReader
 
     for path in paired.recordings:
         entities = {str(c.entity_path).lstrip("/") for c in RrdReader(path).stream().to_chunks()}
@@ -101,9 +104,6 @@ def test_episodes_side_by_side_roll_out_as_one_after_another(smoke, tmp_path, me
 def test_a_policy_that_reads_no_frame_rolls_out_the_same_without_rendering_one(smoke, tmp_path, monkeypatch):
     """``state`` reads the simulator: its rollouts render only the placements' visibility checks,
     unless they are recorded, and take the same actions either way."""
-    from pocr_bench.sim.env import VISIBILITY_IMAGE_SIZE
-    from pocr_bench.sim.pybullet_backend import PyBulletBackend
-
     policy, observer, task = _trained(smoke, get_method("state"))
     seeds = evaluation_seeds(2)
     sizes = []
@@ -143,8 +143,6 @@ def test_a_failing_rollout_leaves_no_recording_of_any_episode_under_way(smoke, t
 def test_side_by_side_frames_get_the_slots_each_gets_alone(smoke):
     """The frames of several episodes go through the where pipeline and the encoder together:
     the same bindings, and embeddings equal to within the encoder's rounding at another batch size."""
-    from pocr_bench.demos.reader import read_demos
-
     preset, out = smoke
     method = get_method("pocr/gt-effnet")
     _, observer, _ = _trained(smoke, method)

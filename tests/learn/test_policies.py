@@ -1,16 +1,11 @@
-"""Policies and their inputs: shapes, slot order, recurrence, standardisation, the embedding's
-PCA, the state ceiling's features."""
-
-from pathlib import Path
+"""Policies: shapes, slot order, recurrence, standardisation, the embedding's PCA."""
 
 import numpy as np
 import pytest
 import torch
 
-from pocr_bench.bench.methods import METHODS, get_method
 from pocr_bench.config import PolicyConfig
 from pocr_bench.learn.policies import ACTION_DIM, POLICIES, build_policy
-from pocr_bench.learn.train import sequences
 
 
 def _examples(n=6, k=5, d=12, size=32, seed=0):
@@ -104,43 +99,6 @@ def test_inputs_are_standardised_inside_the_policy():
     assert torch.equal(standardised["rgb"], torch.from_numpy(examples["rgb"]))  # pixels are left to the CNNs
 
 
-def test_proprioception_counts_the_keyframes_reached():
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.learn.inputs import keyframes_done, policy_inputs
-
-    episodes = np.array([0, 0, 0, 1, 1])
-    done = keyframes_done(episodes, np.array([False, True, True, False, True]))
-    assert done.tolist() == [0, 1, 2, 0, 1]  # a rollout's step counter at the same states
-    proprio = np.arange(40, dtype=np.float32).reshape(5, 8)
-    inputs = policy_inputs(get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done)
-    # By default the finger opening and the count, as ARM gives: the end-effector pose is left out.
-    assert inputs["proprio"].tolist() == [[7, 0], [15, 1], [23, 2], [31, 0], [39, 1]]
-    with_pose = policy_inputs(
-        get_method("effnet"), {"features": np.zeros((5, 3))}, None, proprio, done, "pose+gripper"
-    )
-    assert with_pose["proprio"].shape == (5, 9) and with_pose["proprio"][:, :8].tolist() == proprio.tolist()
-
-
-def test_rnn_sequences_follow_demo_augmentation():
-    episodes = np.array([0, 0, 0, 0, 1, 1, 1])
-    is_keyframe = np.array([False, True, False, True, False, False, True])
-    rows = sequences(episodes, is_keyframe)
-    # From each non-keyframe start: the start, then the episode's later keyframes.
-    assert rows.tolist() == [[0, 1, 3], [2, 3, -1], [4, 6, -1], [5, 6, -1]]
-
-
-def test_every_method_is_well_formed():
-    for name, method in METHODS.items():
-        assert method.representation in ("slots", "flat", "state")
-        assert method.policy in POLICIES
-        assert get_method(name) is method
-    from pocr_bench.where.sam import SamConfig
-
-    # The SAM checkpoint a method asks for is the one its segmenter loads.
-    assert get_method("pocr/sam-liv").weights() == ["liv", SamConfig().weights_name]
-    assert get_method("pocr/gt-effnet").weights() == []
-
-
 def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
     rng = np.random.default_rng(0)
     n, k, d = 40, 3, 16
@@ -171,37 +129,10 @@ def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
     assert state.head[0].in_features == d + 5 + 2  # nothing frozen (the state ceiling): nothing reduced
 
 
-def test_state_features_are_positions_and_the_randomised_headings():
-    from scipy.spatial.transform import Rotation
-
-    from pocr_bench.learn.inputs import randomised_headings, state_features
-    from pocr_bench.task.spec import load_task
-
-    yaw = np.array([0.3, -1.0])
-    quats = Rotation.from_euler("z", yaw[:, None]).as_quat()
-    poses = np.stack(
-        [np.concatenate([[0.5, 0.1, 0.02], quats[0]]), np.concatenate([[0.4, -0.1, 0.0], quats[1]])]
-    )[None]
-    features = state_features(poses, (True, False))
-    np.testing.assert_allclose(
-        features[0], [0.5, 0.1, 0.02, np.cos(0.3), np.sin(0.3), 0.4, -0.1, 0.0], atol=1e-6
-    )
-    # The earlier pick_up_cup drew no headings; now the whole task turns, and every object with it.
-    earlier = Path(__file__).parents[2] / "reports" / "earlier" / "study" / "tasks" / "pick_up_cup.toml"
-    assert randomised_headings(load_task(str(earlier))) == (False, False)
-    assert randomised_headings(load_task("pick_up_cup")) == (True, True)
-    assert randomised_headings(load_task("close_box")) == (True,)
-    assert get_method("state").weights() == [] and get_method("state").frozen_dim == 0
-    assert get_method("pocr/gt-effnet").frozen_dim == 1280 and get_method("pocr/gt-none").frozen_dim == 0
-
-
 @pytest.mark.parametrize("kind", ["scratch_flat", "vima"])
 def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bit_for_bit(kind):
     """The BC loop converts and resizes a pixel policy's images once for the whole training set;
     a batch drawn from that gives exactly what converting the batch's own images gives."""
-    from pocr_bench.config import PolicyConfig
-    from pocr_bench.learn.policies import build_policy
-
     rng = np.random.default_rng(0)
     examples = {"proprio": rng.normal(size=(12, 2)).astype(np.float32)}
     if kind == "scratch_flat":

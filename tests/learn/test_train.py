@@ -3,15 +3,24 @@
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from pocr_bench.config import RunConfig, TrainConfig
 from pocr_bench.errors import UsageError
-from pocr_bench.learn.train import LOSS_WINDOW, TrainingFrames, decode_action, encode_actions, train
+from pocr_bench.learn.policies import Reduce
+from pocr_bench.learn.train import (
+    LOSS_WINDOW,
+    TrainingFrames,
+    _check_converging,
+    decode_action,
+    encode_actions,
+    sequences,
+    train,
+)
 
 
 def test_action_encoding_round_trips():
     rng = np.random.default_rng(0)
-    from scipy.spatial.transform import Rotation
 
     quats = Rotation.random(20, random_state=1).as_quat()
     actions = np.hstack(
@@ -52,9 +61,6 @@ def test_training_refuses_what_would_train_a_policy_that_predicts_nan():
     """Frames too small for any mask (no valid slot), a NaN input, a diverging loss: each named in
     one line, where before a rollout failed in an SVD of a NaN rotation."""
 
-    from pocr_bench.learn.policies import Reduce
-    from pocr_bench.learn.train import _check_converging
-
     rng = np.random.default_rng(0)
     slots = rng.normal(size=(16, 3, 9)).astype(np.float32)
     slots[..., -1] = 0.0  # not one valid slot
@@ -94,3 +100,11 @@ def test_the_loss_curve_is_the_mean_of_each_window_and_changes_no_step():
     windows = [with_curve.losses[i - LOSS_WINDOW : i] for i in (LOSS_WINDOW, 2 * LOSS_WINDOW)]
     assert [step for step, _ in logged] == [LOSS_WINDOW, 2 * LOSS_WINDOW]
     np.testing.assert_allclose([value for _, value in logged], [np.mean(w) for w in windows], rtol=1e-6)
+
+
+def test_rnn_sequences_follow_demo_augmentation():
+    episodes = np.array([0, 0, 0, 0, 1, 1, 1])
+    is_keyframe = np.array([False, True, False, True, False, False, True])
+    rows = sequences(episodes, is_keyframe)
+    # From each non-keyframe start: the start, then the episode's later keyframes.
+    assert rows.tolist() == [[0, 1, 3], [2, 3, -1], [4, 6, -1], [5, 6, -1]]

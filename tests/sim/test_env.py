@@ -2,11 +2,15 @@
 
 import math
 
+import gymnasium as gym
 import numpy as np
+import pybullet as pb
 import pytest
 
 import pocr_bench
-from pocr_bench.sim.geometry import quat_from_rpy
+from pocr_bench.errors import UsageError
+from pocr_bench.sim.geometry import angle_between, compose, quat_from_rpy
+from pocr_bench.task.spec import tasks_dir
 
 from ..conftest import TASKS
 
@@ -168,8 +172,6 @@ def test_bad_poses_and_states_are_refused_naming_the_argument(env_factory):
 
 
 def test_stepping_follows_gymnasium_s_rules(env_factory):
-    import gymnasium as gym
-
     fresh = pocr_bench.make_env("close_box", backend=env_factory("close_box").backend_name, image_size=32)
     try:
         with pytest.raises(gym.error.ResetNeeded, match="call reset"):
@@ -192,8 +194,6 @@ def test_stepping_follows_gymnasium_s_rules(env_factory):
 
 
 def test_an_integer_like_image_size_is_accepted_and_a_closed_env_refuses_to_step():
-    import gymnasium as gym
-
     env = pocr_bench.make_env("close_box", image_size=np.int64(32))
     obs, _ = env.reset(seed=0)
     assert obs["rgb"].shape == (32, 32, 3)
@@ -216,8 +216,6 @@ def _place(env, name, xyz, yaw=0.0):
 
 
 def _frame_point(env, name, local):
-    from pocr_bench.sim.geometry import compose
-
     pos, quat = env.get_object_pose(name)
     return compose(pos, quat, local, (0, 0, 0, 1))[0]
 
@@ -288,16 +286,12 @@ def test_lid_half_closed_fails_shut_succeeds(env_factory, task, name, short_deg,
 
 def _friction_of(env, name):
     if env.backend_name == "pybullet":
-        import pybullet as pb
-
         return pb.getDynamicsInfo(env.backend.bodies[name], -1, physicsClientId=env.backend.client)[1]
     shapes = env.backend._body(name).get_collision_shapes()
     return shapes[0].get_physical_material().dynamic_friction
 
 
 def test_task_file_friction_reaches_the_simulator(tmp_path, backend):
-    from pocr_bench.task.spec import tasks_dir
-
     text = (
         (tasks_dir() / "pick_up_cup.toml")
         .read_text()
@@ -315,8 +309,6 @@ def test_task_file_friction_reaches_the_simulator(tmp_path, backend):
 
 
 def test_unknown_backend_is_a_usage_error():
-    from pocr_bench.errors import UsageError
-
     with pytest.raises(UsageError, match="unknown backend 'mujoco': choose one of pybullet, sapien"):
         pocr_bench.make_env("close_box", backend="mujoco")
 
@@ -325,8 +317,6 @@ def test_inverse_kinematics_reaches_the_pose_from_the_current_joints(env_factory
     """Each backend's IK, from the posture the arm is in, for targets up to 1 cm away (the
     min-jerk motions ask for about 5 mm every 4 physics steps): the returned joints put the
     grasp point within 2 mm and 0.6° of the target."""
-    from pocr_bench.sim.geometry import angle_between
-
     env = env_factory("pick_up_cup")
     env.reset(seed=0)
     start_pos, start_quat = env.backend.ee_pose()

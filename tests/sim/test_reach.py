@@ -6,6 +6,7 @@ import numpy as np
 import pybullet as pb
 import pybullet_data
 import pytest
+from scipy.spatial.transform import Rotation
 
 from pocr_bench.assets import build_asset
 from pocr_bench.learn.inputs import randomised_headings
@@ -100,8 +101,6 @@ def test_rlbench_joint_condition_is_measured_from_the_task_files_start():
 
 
 def test_the_rotation_error_is_the_turn_between_the_orientations_even_a_half_turn():
-    from scipy.spatial.transform import Rotation
-
     rng = np.random.default_rng(2)
     for vector in [*rng.normal(size=(5, 3)), np.pi * np.array([0.6, -0.8, 0.0]), [0.0, 0.0, np.pi]]:
         target = Rotation.from_rotvec(vector).as_matrix()

@@ -16,6 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
+from pocr_bench.demos.reader import read_demos
+from pocr_bench.viz import layout
+
+from .recordings import decode_png, read_entities, timed
+
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 pytest.importorskip("selenium", reason="selenium is not installed (it is in the dev extra)")
 
@@ -40,8 +45,6 @@ def _cli(*args):
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory):
     """One folder per recording kind, each with its layout file, and the frames each ends on."""
-    from pocr_bench.demos.reader import read_demos
-
     root = tmp_path_factory.mktemp("browser")
     data = root / "demos" / "pick_up_cup.h5"
     _cli(
@@ -72,10 +75,6 @@ def recordings(tmp_path_factory):
 
 def last_frames_of_trees(path) -> list[np.ndarray]:
     """The camera frame each tree of a replay recording ends on (what the viewer shows at the end)."""
-    from pocr_bench.viz import layout
-
-    from .recordings import decode_png, read_entities, timed
-
     rows = read_entities(path)
     frames = []
     for tree in layout.replay_trees(layout.layout_slots(next(Path(path).parent.glob("*.rbl")))):
@@ -94,8 +93,6 @@ def driver():
 def camera_views(kind: str, num_slots: int) -> int:
     """How many panels of a kind's layout draw the camera and are shown at once (one per tab set;
     a replay recording has a tab set per tree)."""
-    from pocr_bench.viz import layout
-
     views = layout.views(kind, num_slots)
     if kind == "replay":
         trees = layout.replay_trees(num_slots)
@@ -111,7 +108,6 @@ def camera_views(kind: str, num_slots: int) -> int:
 def test_each_recording_kind_opens_readable_in_a_real_browser(recordings, driver, kind, tmp_path):
     root, last_frames = recordings
     folder = root / kind
-    from pocr_bench.viz import layout
 
     expected = camera_views(kind, layout.layout_slots(next(folder.glob("*.rbl"))))
     image, panels, errors = browser.shoot(

@@ -3,12 +3,17 @@ dies with the command, and says what is wrong in one line; `--help` does not imp
 
 import os
 import re
+import shutil
 import socket
 import subprocess
 import sys
 import time
 
 import pytest
+
+from pocr_bench.errors import UsageError
+from pocr_bench.viz import view as viewer
+from pocr_bench.viz.view import viewer_command
 
 from ..runs import cli_command
 
@@ -61,8 +66,6 @@ def test_view_without_a_display_says_what_to_run(collected):
 def test_view_names_a_damaged_recording_and_serves_the_rest(collected, tmp_path):
     """Rerun's own reader takes every recording whole before it is served: a truncated one and
     one of junk after a real header are each named in one line."""
-    import shutil
-
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     folder = tmp_path / "rerun"
     shutil.copytree(collected / "rerun", folder)
@@ -89,8 +92,6 @@ def test_view_names_a_damaged_recording_and_serves_the_rest(collected, tmp_path)
 
 
 def test_viewer_binds_to_localhost_only(collected):
-    from pocr_bench.viz.view import viewer_command
-
     files = sorted((collected / "rerun").glob("*.rrd"))
     for web in (False, True):
         command = viewer_command(files, web)
@@ -232,9 +233,6 @@ def test_a_stopped_view_leaves_no_viewer_behind(collected, stop):
 
 
 def test_a_viewer_that_dies_at_start_is_one_line_with_its_error(collected, monkeypatch):
-    from pocr_bench.errors import UsageError
-    from pocr_bench.viz import view as viewer
-
     dying = [
         sys.executable,
         "-c",

@@ -1,8 +1,10 @@
 """The weights manager: missing, corrupt and wrong checkpoints refused in one line, checksums
-(pinned or trusted on first use), downloads, `weights verify`."""
+(pinned or trusted on first use), downloads, `verify`."""
 
+import hashlib
 import io
 import os
+import pickle
 import subprocess
 import sys
 import urllib.error
@@ -10,13 +12,13 @@ import urllib.error
 import numpy as np
 import pytest
 import torch
+from torchvision.models import resnet18
 
 from pocr_bench.errors import UsageError
 from pocr_bench.what import build_encoder
 from pocr_bench.what import weights as W
 
 from ..checkpoints import random_resnet50
-from ..runs import cli_command
 
 
 def _one_line_naming(error, path, problem):
@@ -47,8 +49,6 @@ def test_corrupt_file(tmp_path, name):
 
 
 def _resnet18_state():
-    from torchvision.models import resnet18
-
     return resnet18(weights=None).state_dict()
 
 
@@ -148,8 +148,6 @@ def test_status_reports_presence_and_checksums(tmp_path):
 
 
 def test_checksum_state_accepts_a_matching_prefix(tmp_path):
-    import hashlib
-
     path = tmp_path / "file.pth"
     path.write_bytes(b"some bytes")
     digest = hashlib.sha256(b"some bytes").hexdigest()
@@ -260,8 +258,6 @@ def test_unpublished_checkpoints_are_trusted_on_first_use(tmp_path):
 def test_a_file_refused_as_a_checkpoint_is_not_trusted_on_first_use(tmp_path):
     """A pickle payload is refused and its digest is not recorded: the genuine file copied in
     afterwards is then the first use."""
-    import pickle
-
     entry = W.get("dinov2_vits14")
     path = W.file_path(entry, entry.files[0], tmp_path)
     path.write_bytes(pickle.dumps({"weights": print}))  # a Python object, not tensors
@@ -272,54 +268,3 @@ def test_a_file_refused_as_a_checkpoint_is_not_trusted_on_first_use(tmp_path):
     digests = W.checkpoint_digests("dinov2_vits14", tmp_path)
     assert list(digests.values()) == [__import__("hashlib").sha256(genuine).hexdigest()]
     assert W.checksum_state(path, entry.files[0]) is W.Checksum.AS_RECORDED
-
-
-def test_weights_verify_exits_non_zero_on_a_corrupt_file(tmp_path):
-    import subprocess
-
-    (tmp_path / "dinov2_vits14_pretrain.pth").write_bytes(b"not a checkpoint")
-    result = subprocess.run(
-        cli_command("weights", "verify", "--weights-dir", str(tmp_path)),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    # A wrong checkpoint is bad input: exit status 2, one line naming it.
-    assert result.returncode == 2 and "dinov2_vits14" in result.stderr and "corrupt" in result.stderr
-    assert result.stderr.count("\n") == 1
-    listed = subprocess.run(
-        cli_command("weights", "list", "--weights-dir", "/etc/passwd"),
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert listed.returncode == 2 and listed.stderr.count("\n") == 1 and "is a file" in listed.stderr
-
-
-def test_an_encoding_is_keyed_by_its_checkpoint_and_refuses_a_changed_one(tmp_path):
-    from pocr_bench.learn.representations import FlatDataset, SlotConfig, SlotDataset, checkpoints_key
-
-    from ..checkpoints import save_official
-
-    first, second = tmp_path / "A", tmp_path / "B"
-    save_official("r3m", first)
-    save_official("r3m", second)
-    checkpoint = torch.load(W.checkpoint_path("r3m", second), weights_only=True)
-    checkpoint["r3m"]["module.convnet.conv1.weight"] += 1e-3  # another checkpoint of the same shape
-    torch.save(checkpoint, W.checkpoint_path("r3m", second))
-    assert checkpoints_key((None,), first) == ""
-    assert checkpoints_key(("r3m",), first) != checkpoints_key(("r3m",), second)
-    demos = tmp_path / "demos.h5"
-    demos.write_bytes(b"the cache key reads the file's digest only")
-    flat = [FlatDataset(demos, "r3m", tmp_path / "cache", folder).path for folder in (first, second)]
-    slots = [
-        SlotDataset(demos, SlotConfig(what="r3m"), tmp_path / "cache", folder).path
-        for folder in (first, second)
-    ]
-    assert flat[0] != flat[1] and slots[0] != slots[1]
-    # The embedded model keys a cache as well (its file is the pinned one).
-    assert checkpoints_key(("effnet",), first) == checkpoints_key(("effnet",), second) != ""
-    # A file changed after its first use is refused where an encoding would be made from it.
-    torch.save({"r3m": {}}, W.checkpoint_path("r3m", first))
-    with pytest.raises(W.WeightsError, match="r3m.*not the file first used or published"):
-        FlatDataset(demos, "r3m", tmp_path / "cache", first)

@@ -6,6 +6,7 @@ import inspect
 import numpy as np
 import pytest
 import torch
+from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
 
 from pocr_bench.errors import UsageError
 from pocr_bench.what import weights as W
@@ -13,8 +14,6 @@ from pocr_bench.where.sam import SamConfig, SamSegmenter
 
 
 def test_config_exposes_every_generator_parameter():
-    from segment_anything import SamAutomaticMaskGenerator
-
     signature = inspect.signature(SamAutomaticMaskGenerator.__init__).parameters
     generator = {k: p.default for k, p in signature.items() if k not in ("self", "model")}
     kwargs = SamConfig().generator_kwargs()
@@ -49,8 +48,6 @@ def test_wrong_architecture(tmp_path):
 
 @pytest.mark.slow
 def test_propose_end_to_end_with_random_weights(tmp_path):
-    from segment_anything import sam_model_registry
-
     torch.manual_seed(0)
     torch.save(sam_model_registry["vit_b"]().state_dict(), tmp_path / "sam_vit_b_01ec64.pth")
     config = SamConfig(

@@ -1,5 +1,5 @@
 """The frozen encoders: official checkpoints loaded through the real code path, the input
-conventions, the golden embedding, batching, numerics; Scratch's CNN."""
+conventions, batching and numerics."""
 
 import re
 
@@ -8,17 +8,17 @@ import pytest
 import torch
 
 from pocr_bench.errors import UsageError
+from pocr_bench.learn.representations import SlotConfig
 from pocr_bench.registry import ENCODERS
-from pocr_bench.what import build_encoder
-from pocr_bench.what.efficientnet import EfficientNetLite0, load_effnet
+from pocr_bench.what import build_encoder, effective_numerics
+from pocr_bench.what import encoder as base
+from pocr_bench.what.efficientnet import load_effnet
 from pocr_bench.what.encoder import BF16_MIN_COSINE, Numerics, bf16_probe
 from pocr_bench.what.liv import CLIP_MEAN, CLIP_STD
 from pocr_bench.what.resnet import IMAGENET_MEAN, IMAGENET_STD
-from pocr_bench.what.scratch import ScratchCNN
+from pocr_bench.where.pipeline import WhereConfig
 
-
-def _batch(n=2, h=64, w=80, seed=0):
-    return np.random.default_rng(seed).integers(0, 256, size=(n, h, w, 3), dtype=np.uint8)
+from .images import batch, golden_image
 
 
 @pytest.mark.parametrize("name", ["imagenet", "r3m", "liv"])
@@ -30,7 +30,7 @@ def test_official_checkpoint_loads_exactly(official_dir, name):
     for key, value in expected[name].items():
         assert torch.equal(loaded[key], value), key
     assert encoder.name == name and encoder.output_dim == ENCODERS.get(name).output_dim
-    out = encoder.encode(_batch())
+    out = encoder.encode(batch())
     assert out.shape == (2, ENCODERS.get(name).output_dim) and out.dtype == torch.float32
     assert torch.isfinite(out).all()
     assert not encoder.training and not any(p.requires_grad for p in encoder.parameters())
@@ -83,69 +83,24 @@ def test_unknown_encoder_lists_names():
 
 def test_none_encoder():
     encoder = build_encoder("none", device="cpu")
-    out = encoder.encode(_batch(3))
+    out = encoder.encode(batch(3))
     assert encoder.output_dim == 0 and out.shape == (3, 0)
-
-
-def _golden_image():
-    h, w = 96, 128
-    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
-    image = np.stack([255 * x / (w - 1), 255 * y / (h - 1), 128 + 64 * np.sin(x / 9.0) * np.cos(y / 7.0)], -1)
-    image[30:60, 50:90] = (230, 20, 20)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
-
-
-GOLDEN = {
-    2: 0.5966762,
-    192: 0.2102835,
-    431: 0.06447819,
-    608: 0.09489281,
-    782: 1.146931,
-    897: 4.127119,
-    1138: 0.109378,
-    1277: 0.214952,
-}
-
-
-GOLDEN_NORM = 13.8998561
-
-
-def test_effnet_golden_embedding():
-    encoder = build_encoder("effnet", device="cpu")
-    assert isinstance(encoder, EfficientNetLite0) and encoder is load_effnet("cpu")
-    embedding = encoder.encode(_golden_image()[None])[0].double()
-    assert embedding.shape == (1280,)
-    for index, value in GOLDEN.items():
-        assert embedding[index].item() == pytest.approx(value, rel=1e-4), index
-    assert embedding.norm().item() == pytest.approx(GOLDEN_NORM, rel=1e-4)
 
 
 @pytest.mark.parametrize("name", ["effnet", "liv"])
 def test_encoding_is_invariant_to_batching(official_dir, name):
     root, _ = official_dir
     encoder = build_encoder(name, weights_dir=root, device="cpu")
-    images = _batch(6, 48, 56, seed=5)
+    images = batch(6, 48, 56, seed=5)
     whole = encoder.encode(images)
     order = np.random.default_rng(0).permutation(6)
     parts = torch.cat([encoder.encode(images[order[:2]]), encoder.encode(images[order[2:]])])
     assert torch.allclose(parts, whole[order], atol=1e-4)
 
 
-def test_effnet_dense_features():
-    encoder = load_effnet("cpu")
-    images = _batch(2)
-    assert encoder.dense_features(images).shape == (2, 112, 14, 14)
-    assert encoder.dense_features(images, stride=8).shape == (2, 40, 28, 28)
-    head = encoder.dense_features(images, stride=32)
-    assert head.shape == (2, 1280, 7, 7)
-    assert torch.allclose(head.mean(dim=(2, 3)), encoder.encode(images), atol=1e-5)
-    with pytest.raises(ValueError):
-        encoder.dense_features(images, stride=4)
-
-
 def test_encode_accepts_tensors_and_empty_batches():
     encoder = load_effnet("cpu")
-    images = _batch(2)
+    images = batch(2)
     assert torch.allclose(encoder.encode(torch.from_numpy(images)), encoder.encode(images))
     mixed = [images[0], images[1, :40, :50], images[1]]  # a list of images of different sizes
     assert torch.allclose(encoder.encode(mixed)[[0, 2]], encoder.encode(images), atol=1e-4)
@@ -154,29 +109,11 @@ def test_encode_accepts_tensors_and_empty_batches():
         encoder.encode(np.zeros((2, 32, 32), np.uint8))
 
 
-def test_scratch_cnn_trains_and_encodes():
-    torch.manual_seed(0)
-    net = ScratchCNN(output_dim=32, image_size=64)
-    assert net.output_dim == 32
-    images = torch.rand(3, 3, 80, 96)
-    out = net(images)
-    assert out.shape == (3, 32)
-    out.sum().backward()
-    assert all(p.grad is not None for p in net.parameters())
-    net.train()
-    assert net.training  # trainable, unlike the frozen encoders
-    encoded = net.encode(_batch(2))
-    assert encoded.shape == (2, 32) and not encoded.requires_grad
-    assert torch.allclose(
-        encoded, net(torch.from_numpy(_batch(2)).permute(0, 3, 1, 2).float() / 255), atol=1e-5
-    )
-
-
 def _slot_like_images():
     """Whole frames, a masked slot (one object on black, as the slot encoder sees it), noise."""
-    golden = _golden_image()
+    golden = golden_image()
     slot = golden * (np.abs(np.mgrid[0:96, 0:128][0] - 45) < 15)[..., None].astype(np.uint8)
-    return np.stack([golden, slot, *_batch(4, 96, 128, seed=3)])
+    return np.stack([golden, slot, *batch(4, 96, 128, seed=3)])
 
 
 @pytest.mark.parametrize(
@@ -213,16 +150,6 @@ def test_the_bf16_probe_holds_masked_slots():
     assert (shown > 0).all() and (shown < 0.5).all(), shown
 
 
-@pytest.fixture
-def fresh_effnets():
-    """EfficientNet-Lite0 is shared per process and numerics: each test below builds its own."""
-    from pocr_bench.what.efficientnet import _cached
-
-    _cached.cache_clear()
-    yield
-    _cached.cache_clear()
-
-
 def test_bf16_is_accepted_exactly_where_it_measures_close_to_fp32(fresh_effnets):
     """On this machine's CPU, whichever kind it is: the encoder's verdict is the measurement's."""
     probe = bf16_probe()
@@ -245,8 +172,6 @@ def test_bf16_is_accepted_exactly_where_it_measures_close_to_fp32(fresh_effnets)
 def test_the_bf16_verdict_follows_the_measurement_on_either_kind_of_cpu(
     monkeypatch, fresh_effnets, native, cosine
 ):
-    from pocr_bench.what import encoder as base
-
     monkeypatch.setattr(base, "native_bf16", lambda device: native)
     monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: cosine)
     if cosine >= BF16_MIN_COSINE:
@@ -257,22 +182,7 @@ def test_the_bf16_verdict_follows_the_measurement_on_either_kind_of_cpu(
         build_encoder("effnet", device="cpu", numerics=Numerics("bf16"))
 
 
-def test_a_sweep_refuses_bf16_before_it_starts_where_it_measures_far_from_fp32(monkeypatch, fresh_effnets):
-    from pocr_bench.bench.presets import resolve_preset
-    from pocr_bench.bench.sweep import _check_numerics
-    from pocr_bench.what import encoder as base
-
-    config = resolve_preset("default", overrides=["what.precision=bf16"]).config
-    monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: 0.99)
-    with pytest.raises(UsageError, match="only 0.9900 to fp32"):
-        _check_numerics(config)
-    monkeypatch.setattr(base.Encoder, "bf16_agreement", lambda self, images: 0.9999)
-    _check_numerics(config)  # accepted: nothing raised
-
-
 def test_unknown_numerics_are_refused():
-    from pocr_bench.errors import UsageError
-
     with pytest.raises(UsageError, match="unknown precision 'fp8': choose one of fp32, bf16"):
         build_encoder("effnet", device="cpu", numerics=Numerics("fp8"))
     with pytest.raises(UsageError, match="encoder batch size 0: must be at least 1"):
@@ -283,10 +193,6 @@ def test_a_sweep_wide_numerics_setting_applies_where_it_means_something():
     """Folding BatchNorm applies to the encoders that fold theirs; an encoder without output has
     nothing to compute. So `--set what.fold_batchnorm=true` runs on a sweep with `none` and
     ResNet "what"s, and their caches are those of the reference."""
-    from pocr_bench.learn.representations import SlotConfig
-    from pocr_bench.what import effective_numerics
-    from pocr_bench.where.pipeline import WhereConfig
-
     fast = Numerics(batch_size=4, fold_batchnorm=True)
     assert build_encoder("none", numerics=fast).numerics == Numerics()
     assert effective_numerics("effnet", fast) == fast

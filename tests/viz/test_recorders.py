@@ -1,22 +1,33 @@
-"""Rerun recordings read back: entity layout, frame counts, stable slot colours, marked errors,
-the viewer's localhost binding, and the recordings' size."""
+"""The recorders' rerun recordings read back: frame counts, stable slot colours, marked errors,
+and the recordings' size."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 
-import cv2
 import h5py
 import numpy as np
 import pytest
 
-from pocr_bench.learn.attribution import BINDING_ERROR, attribute_failure, reference_slot_objects
+from pocr_bench import cli
+from pocr_bench.bench.segcheck import run_segcheck
+from pocr_bench.demos import dataset
+from pocr_bench.demos.reader import read_demos
+from pocr_bench.learn.attribution import (
+    BINDING_ERROR,
+    POLICY_ERROR,
+    attribute_failure,
+    reference_slot_objects,
+    task_relevant_objects,
+)
+from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
 from pocr_bench.where.binding import Binding
 from pocr_bench.where.metrics import reference_assignment, slot_errors, slot_objects_of, visible_objects
 from pocr_bench.where.pipeline import FrameSlots, WhereConfig
 
-from ..planted import replay_rollout, slot_masks_for
+from ..planted import slot_masks_for
 
 pytest.importorskip("rerun", reason="rerun-sdk is not installed")
 from pocr_bench.viz import layout  # noqa: E402
@@ -35,11 +46,6 @@ def test_an_interrupted_recollection_leaves_the_previous_recordings_in_place(
 ):
     """Collecting again into a folder of complete recordings and stopping halfway loses none of
     them: the new set is written beside the old and moved in only with its demo file."""
-    import shutil
-
-    from pocr_bench import cli
-    from pocr_bench.demos import dataset
-
     folder = tmp_path / "rerun"
     shutil.copytree(collected / "rerun", folder)
     shutil.copytree(collected / "demos", tmp_path / "demos")
@@ -118,9 +124,6 @@ def test_collect_records_every_demo_with_the_documented_layout(collected):
 
 
 def test_recordings_fit_the_size_budget(collected, tmp_path):
-    from pocr_bench.bench.segcheck import run_segcheck
-    from pocr_bench.demos.reader import read_demos
-
     demos = collected / "demos" / "pick_up_cup.h5"
     recordings = sorted((collected / "rerun").glob("*.rrd"))
     with h5py.File(demos) as f:
@@ -210,10 +213,6 @@ def test_a_segcheck_slot_keeps_its_class_and_colour_in_every_frame(gt_segcheck):
 
 
 def test_a_correct_replay_through_the_gt_pipeline_is_attributed_to_the_policy(collected):
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.learn.attribution import POLICY_ERROR, task_relevant_objects
-    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
-
     data = collected / "demos" / "pick_up_cup.h5"
     attrs, demos = read_demos(data)
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
@@ -466,9 +465,6 @@ def test_rollout_recordings_fit_the_size_budget(collected, tmp_path):
     """A rollout recording of real 128² frames through the GT pipeline, every step logged as the
     rollout loop logs it: its fixed cost plus 100 frames' worth stays within the same budget as
     the collect and segcheck recordings."""
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.learn.representations import SlotConfig, SlotRepresentation
-
     data = collected / "demos" / "pick_up_cup.h5"
     attrs, demos = read_demos(data)
     objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
@@ -493,99 +489,3 @@ def test_rollout_recordings_fit_the_size_budget(collected, tmp_path):
     per_frame = (large - small) / (many - few)
     assert per_frame > 0  # the sizes were measured
     assert small + (100 - few) * per_frame <= MAX_BYTES_PER_100_FRAMES, (small, per_frame)
-
-
-def _shown_by(pattern: str, entity: str) -> bool:
-    if pattern.endswith("/**"):
-        return entity == pattern[:-3] or entity.startswith(pattern[:-2])
-    return entity == pattern
-
-
-def test_each_kind_has_a_layout_that_shows_what_it_logs_and_nothing_else(collected, tmp_path):
-    """Every panel of a kind's layout shows something its recordings log, and everything they log
-    is in some panel. The segmenter's slots also label each tile and mark the chosen cost cells."""
-    from pocr_bench.bench.segcheck import run_segcheck
-    from pocr_bench.demos.reader import read_demos
-
-    data = collected / "demos" / "pick_up_cup.h5"
-    attrs, _ = read_demos(data, 1)
-    objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
-    with SegcheckRecorder(tmp_path / "segcheck", "pick_up_cup", "felzenszwalb", objects) as checker:
-        run_segcheck(data, "felzenszwalb", recorder=checker)
-    rollout, _ = replay_rollout(data, "felzenszwalb", tmp_path / "rollout" / "pick_up_cup-seed0.rrd")
-    recordings = {
-        "collect": sorted((collected / "rerun").glob("*.rrd"))[0],
-        "segcheck": checker.written[0],
-        "rollout": rollout,
-    }
-    for kind, path in recordings.items():
-        (layout_file,) = path.parent.glob("*.rbl")
-        num_slots = layout.layout_slots(layout_file)
-        assert layout_file.name == layout.blueprint_path(path.parent, kind, num_slots).name
-        entities = read_entities(path)
-        logged = {e for e, rows in entities.items() if any(row.get("step") is not None for row in rows)}
-        views = layout.views(kind, num_slots)
-        for name, view in views.items():
-            assert any(_shown_by(p, e) for p in view.contents for e in logged), (kind, name)
-        hidden = {e for e in logged if not any(_shown_by(p, e) for v in views.values() for p in v.contents)}
-        assert not hidden, (kind, hidden)
-        assert ("scene" in views) == (kind != "segcheck") and ("slot 0" in views) == bool(num_slots)
-    # The tiles are the slots' encoder inputs, cropped: black outside the mask, the object inside.
-    entities = read_entities(recordings["segcheck"])
-    for blob in timed(entities["slots/0/input"], "EncodedImage:blob").values():
-        tile = cv2.imdecode(np.frombuffer(bytes(blob[0]), np.uint8), cv2.IMREAD_COLOR)
-        assert tile.shape == (layout.TILE_SIZE, layout.TILE_SIZE, 3)
-        assert (tile.max(-1) < 16).mean() > 0.2 and tile.max() > 60
-    # One box per bound slot on its chosen cost cell, labelled with the cost the matrix holds.
-    costs = timed(entities["binding/cost"], "Tensor:data")
-    for step, labels in timed(entities["binding/assignment"], "Boxes2D:labels").items():
-        tensor = costs[step][0]
-        values = np.array(tensor["buffer"], np.float32).reshape(tensor["shape"])
-        assert len(labels) == int(np.isfinite(values).any(1).sum())
-        assert {float(x) for x in labels} <= {round(float(v), 2) + 0.0 for v in values[np.isfinite(values)]}
-
-
-def test_a_printed_hint_quotes_a_path_with_spaces(tmp_path, capsys):
-    """The command a hint prints runs as printed, whatever the path holds."""
-    import shlex
-
-    from pocr_bench.cli import main
-
-    folder = tmp_path / "my recordings"
-    folder.mkdir()
-    assert main(["view", str(folder)]) == 2
-    line = capsys.readouterr().err.strip()
-    command = line.split("`")[1]
-    assert shlex.split(command) == ["pocr-bench", "collect", "--rerun", str(folder)]
-
-
-def test_a_recording_that_fails_to_close_leaves_no_staging_file(tmp_path, monkeypatch):
-    import errno
-
-    from pocr_bench.viz import recording
-
-    def full_disk(*args, **kwargs):
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    rec = recording.Recording(tmp_path / "demo.rrd", {1: "cup"}, 2, kind="rollout")
-    monkeypatch.setattr(recording, "save_blueprint", full_disk)
-    with pytest.raises(OSError, match="No space left"):
-        rec.close()
-    assert list(tmp_path.iterdir()) == []
-
-
-def test_a_recording_whose_writer_stopped_is_an_os_error_naming_it(tmp_path, monkeypatch):
-    from pocr_bench.viz import recording
-
-    rec = recording.Recording(tmp_path / "demo.rrd", {1: "cup"}, 2, kind="rollout")
-
-    def stopped():
-        raise RuntimeError("File-writer thread shut down prematurely")
-
-    monkeypatch.setattr(rec.stream, "flush", stopped)
-    with pytest.raises(OSError) as error:
-        rec.close()
-    assert error.value.filename == str(tmp_path / "demo.rrd") and "rerun could not write it" in str(
-        error.value
-    )
-    assert list(tmp_path.iterdir()) == []

@@ -1,20 +1,24 @@
-"""The LeRobot export, read by LeRobot itself (in its own environment, as users run it)."""
+"""The LeRobot export, read by LeRobot itself (in its own environment, as users run it), and the
+environment it is read in: where its Python is found, who may use it."""
 
 import json
 import os
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 import pytest
 
-from pocr_bench.demos.export import default_lerobot_environment
+from pocr_bench.demos.dataset import collect
+from pocr_bench.demos.export import default_lerobot_environment, lerobot_python, make_lerobot_environment
+from pocr_bench.errors import UsageError
 
 CLIENT = Path(__file__).parents[1] / "lerobot_client.py"
 
 
 @pytest.fixture(scope="module")
-def lerobot_python():
+def lerobot_env():
     python = default_lerobot_environment() / "bin" / "python"
     if not python.is_file():
         why = f"no LeRobot environment at {python.parent.parent}: make it with `pocr-bench lerobot-env`"
@@ -25,13 +29,11 @@ def lerobot_python():
 
 
 @pytest.mark.slow
-def test_an_export_loads_in_lerobot_frame_for_frame_and_act_trains_on_it(lerobot_python, tmp_path):
-    from pocr_bench.demos.dataset import collect
-
+def test_an_export_loads_in_lerobot_frame_for_frame_and_act_trains_on_it(lerobot_env, tmp_path):
     collect("close_box", 3, seed=1, out_dir=tmp_path, image_size=32, progress=False)
     demos, out = tmp_path / "close_box.h5", tmp_path / "lerobot"
     # As another checkout on this machine leaves the shared environment: seeing its packages.
-    for link in lerobot_python.parent.parent.glob("lib/python*/site-packages/pocr_bench_project.pth"):
+    for link in lerobot_env.parent.parent.glob("lib/python*/site-packages/pocr_bench_project.pth"):
         link.write_text(str(tmp_path / "another-checkout" / "site-packages") + "\n")
     export = subprocess.run(
         [sys.executable, "-m", "pocr_bench.cli", "export", str(demos), str(out)],
@@ -47,7 +49,7 @@ def test_an_export_loads_in_lerobot_frame_for_frame_and_act_trains_on_it(lerobot
     assert json.loads((out / "meta" / "pocr_bench.json").read_text())["fps"].startswith("nominal")
 
     client = subprocess.run(
-        [str(lerobot_python), str(CLIENT), str(demos), str(out), "pocr-bench/close_box", "3"],
+        [str(lerobot_env), str(CLIENT), str(demos), str(out), "pocr-bench/close_box", "3"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -85,11 +87,6 @@ def test_an_export_refuses_a_used_folder_and_a_damaged_file(tmp_path):
 def test_an_environment_made_by_another_checkout_sees_this_one_s_packages(tmp_path):
     """Its .pth file named the other checkout's site-packages (gone, or of other versions): the
     export's writer then found no h5py. Asking for the environment again relinks it."""
-    import sysconfig
-
-    from pocr_bench.demos.export import make_lerobot_environment
-    from pocr_bench.errors import UsageError
-
     folder = tmp_path / "lerobot-env"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
     [site] = folder.glob("lib/python*/site-packages")
@@ -102,3 +99,11 @@ def test_an_environment_made_by_another_checkout_sees_this_one_s_packages(tmp_pa
         [str(folder / "bin" / "python"), "-c", "import h5py"], capture_output=True, text=True
     )
     assert seen.returncode == 0, seen.stderr
+
+
+def test_a_relative_lerobot_python_is_the_file_given_not_one_on_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "python3").write_text("#!/bin/sh\n")
+    assert lerobot_python("./python3") == tmp_path / "python3"
+    with pytest.raises(UsageError, match=f"no Python at {tmp_path / 'elsewhere'}"):
+        lerobot_python("elsewhere")

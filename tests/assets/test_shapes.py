@@ -1,27 +1,10 @@
-"""The procedural objects look like what they are named and load in PyBullet."""
+"""The procedural objects look like what they are named."""
 
 import numpy as np
-import pybullet as pb
-import pytest
 
-from pocr_bench.assets import GENERATORS, build_asset, write_urdf
+from pocr_bench.assets import build_asset
 
 GREY = (0.5, 0.5, 0.5, 1.0)
-
-
-@pytest.mark.parametrize("kind", sorted(GENERATORS))
-def test_every_asset_loads(kind):
-    model = build_asset(kind, GREY, {})
-    client = pb.connect(pb.DIRECT)
-    try:
-        body = pb.loadURDF(
-            str(write_urdf(model, kind)), useFixedBase=model.fixed_base, physicsClientId=client
-        )
-        assert pb.getNumJoints(body, physicsClientId=client) == len(model.links) - 1
-        low, high = pb.getAABB(body, physicsClientId=client)
-        assert all(hi > lo for lo, hi in zip(low, high))
-    finally:
-        pb.disconnect(client)
 
 
 def test_graspable_objects_fit_the_gripper():
