@@ -16,18 +16,18 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.ensemble import RandomForestRegressor
+from sklearn.model_selection import cross_val_score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pocr_bench.demos.reader import read_demos  # noqa: E402
+from pocr_bench.learn.inputs import randomised_headings  # noqa: E402
+from pocr_bench.task.spec import load_task  # noqa: E402
+
 
 def main():
-    from scipy.spatial.transform import Rotation
-    from sklearn.ensemble import RandomForestRegressor
-    from sklearn.model_selection import cross_val_score
-
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.learn.inputs import randomised_headings
-    from pocr_bench.task.spec import load_task
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data", type=Path, help="a demo file written by `pocr-bench collect`")

@@ -19,21 +19,23 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import torch
+
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from train import bare_rate  # noqa: E402
+
+from pocr_bench.cpu import cpu_kernels  # noqa: E402
+from pocr_bench.what import build_encoder  # noqa: E402
+
 KINDS = ("flat_mlp", "scratch_flat", "vima")
 
 
 def side(steps: int) -> dict:
     """This process's figures (run with the environment the comparison gave it)."""
-    sys.path.insert(0, str(HERE.parent))
-    sys.path.insert(0, str(HERE))
-    import numpy as np
-    import torch
-    from train import bare_rate
-
-    from pocr_bench.cpu import cpu_kernels
-    from pocr_bench.what import build_encoder
-
     torch.set_num_threads(1)
     figures = {kind: bare_rate(kind, steps if kind == "flat_mlp" else steps // 10, "cpu") for kind in KINDS}
     encoder = build_encoder("effnet", device="cpu")

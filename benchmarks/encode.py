@@ -34,6 +34,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pocr_bench.demos.dataset import collect  # noqa: E402
+from pocr_bench.demos.reader import read_demos  # noqa: E402
 from pocr_bench.errors import UsageError  # noqa: E402
 from pocr_bench.learn.representations import SlotConfig, SlotRepresentation, encode_episode  # noqa: E402
 from pocr_bench.what import build_encoder  # noqa: E402
@@ -79,12 +81,9 @@ def main():
     parser.add_argument("--where", default="gt")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    from pocr_bench.demos.reader import read_demos
 
     data = args.data
     if data is None:
-        from pocr_bench.demos.dataset import collect
-
         data = Path(
             collect("pick_up_cup", 10, 0, tempfile.mkdtemp(prefix="pocr-bench-"), progress=False).path
         )

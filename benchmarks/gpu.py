@@ -36,11 +36,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from segment_anything import sam_model_registry
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import train as train_benchmark  # noqa: E402
+
 from pocr_bench.demos.reader import read_demos  # noqa: E402
-from pocr_bench.learn.representations import SlotConfig, SlotRepresentation  # noqa: E402
+from pocr_bench.learn.representations import SlotConfig, SlotRepresentation, encode_slots  # noqa: E402
+from pocr_bench.what import build_encoder  # noqa: E402
 from pocr_bench.what import weights as W  # noqa: E402
 from pocr_bench.where.pipeline import WhereConfig  # noqa: E402
 from pocr_bench.where.sam import SamConfig, SamSegmenter  # noqa: E402
@@ -51,7 +55,6 @@ def sam_weights(weights_dir: Path | None) -> tuple[Path, bool]:
     name = SamConfig().weights_name
     if weights_dir is not None and W.checkpoint_path(name, weights_dir).is_file():
         return weights_dir, True
-    from segment_anything import sam_model_registry
 
     folder = Path(tempfile.mkdtemp(prefix="pocr-bench-sam-"))
     torch.manual_seed(0)
@@ -126,16 +129,12 @@ def main():
         print(f"2. the POCR step, {label}: {median:.3f} s a frame (IQR {spread:.3f}; goal <= 0.4 s)")
 
     encoder_table(device, frames, args.episodes)
-    import train as train_benchmark
 
     train_benchmark.training_table(200, device.type)
 
 
 def encoder_table(device, frames, episodes: int) -> None:
     """3.: EfficientNet-Lite0 on one frame's GT slots per pass against ``episodes`` frames' at once."""
-    from pocr_bench.learn.representations import encode_slots
-    from pocr_bench.what import build_encoder
-
     encoder = build_encoder("effnet", None, device.type)
     rgb = np.stack([f[0] for f in frames])
     ids = [np.unique(seg)[1:] for _, seg in frames]  # every object but the background (id 0)

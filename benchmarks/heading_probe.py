@@ -28,8 +28,20 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.ensemble import RandomForestRegressor
+from sklearn.model_selection import cross_val_score
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pocr_bench.bench.methods import get_method  # noqa: E402
+from pocr_bench.bench.paper import TASKS  # noqa: E402
+from pocr_bench.bench.presets import PRESETS  # noqa: E402
+from pocr_bench.bench.rows import git_commit  # noqa: E402
+from pocr_bench.demos.reader import read_demos  # noqa: E402
+from pocr_bench.io import write_text_atomic  # noqa: E402
+from pocr_bench.learn.inputs import randomised_headings  # noqa: E402
+from pocr_bench.task.spec import load_task  # noqa: E402
 
 FEATURES = ("box", "whole", "pca-4", "pca-16", "pca-4 per slot")
 
@@ -48,15 +60,6 @@ def _slot_of(masks: np.ndarray, object_mask: np.ndarray) -> int | None:
 
 
 def probe_task(task: str, folder: Path) -> list[dict]:
-    from scipy.spatial.transform import Rotation
-    from sklearn.ensemble import RandomForestRegressor
-    from sklearn.model_selection import cross_val_score
-
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.bench.presets import PRESETS
-    from pocr_bench.demos.reader import read_demos
-    from pocr_bench.learn.inputs import randomised_headings
-    from pocr_bench.task.spec import load_task
 
     spec = load_task(task)
     headings = randomised_headings(spec)
@@ -131,15 +134,11 @@ def markdown(results: list[dict]) -> str:
 
 
 def main():
-    from pocr_bench.bench.paper import TASKS
-    from pocr_bench.io import write_text_atomic
-
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a study run's folder, with demos/ and cache/")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--out", type=Path, help="write the table (markdown) and its .json here")
     args = parser.parse_args()
-    from pocr_bench.bench.rows import git_commit
 
     results = [r for task in args.tasks for r in probe_task(task, args.folder)]
     table = markdown(results)

@@ -20,22 +20,25 @@ import sys
 import tempfile
 from pathlib import Path
 
+import torch
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pocr_bench.bench.presets import Job, resolve_preset  # noqa: E402
+from pocr_bench.bench.run import ensure_demos, run_one  # noqa: E402
+from pocr_bench.demos.reader import read_demo_attributes  # noqa: E402
+from pocr_bench.errors import UsageError  # noqa: E402
+from pocr_bench.sim import env  # noqa: E402
+from pocr_bench.task.spec import load_task  # noqa: E402
 
 
 def at_speed(factor: float) -> None:
     """The keyframe controller's ramps ``factor`` times as fast as the shipped ones."""
-    from pocr_bench.sim import env
-
     env.LINEAR_SPEED, env.ANGULAR_SPEED = SHIPPED["linear"] * factor, SHIPPED["angular"] * factor
     env.MIN_MOVE_S = SHIPPED["shortest"] / factor
 
 
 def measure(task: str, seeds: list[int], factor: float) -> dict:
-    from pocr_bench.bench.presets import Job, resolve_preset
-    from pocr_bench.bench.run import ensure_demos, run_one
-    from pocr_bench.demos.reader import read_demo_attributes
-
     at_speed(factor)
     preset = resolve_preset("default", tasks=[task], methods=["state"], seeds=seeds)
     with tempfile.TemporaryDirectory(prefix="pocr-bench-speed-") as root:
@@ -58,14 +61,11 @@ def main():
     args = parser.parse_args()
     if any(factor <= 0 for factor in args.speeds):
         parser.error(f"--speeds {args.speeds}: each factor must be positive")
-    from pocr_bench.errors import UsageError
-    from pocr_bench.task.spec import load_task
 
     try:
         load_task(args.task)
     except UsageError as error:
         parser.error(str(error))
-    import torch
 
     torch.set_num_threads(1)
     print(f"state on {args.task}, the default preset's settings, seeds {args.seeds}, one thread:")
@@ -82,7 +82,5 @@ def main():
 
 
 if __name__ == "__main__":
-    from pocr_bench.sim import env as _env
-
-    SHIPPED = {"linear": _env.LINEAR_SPEED, "angular": _env.ANGULAR_SPEED, "shortest": _env.MIN_MOVE_S}
+    SHIPPED = {"linear": env.LINEAR_SPEED, "angular": env.ANGULAR_SPEED, "shortest": env.MIN_MOVE_S}
     main()

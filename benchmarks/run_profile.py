@@ -48,6 +48,21 @@ HERE = Path(__file__).resolve().parent.parent
 CODE = Path(sys.argv[sys.argv.index("--code") + 1]).resolve() if "--code" in sys.argv else HERE
 sys.path.insert(0, str(CODE))
 
+from pocr_bench.bench.methods import get_method  # noqa: E402
+from pocr_bench.bench.presets import Job, resolve_preset  # noqa: E402
+from pocr_bench.bench.run import ensure_demos, run_one  # noqa: E402
+from pocr_bench.errors import UsageError  # noqa: E402
+from pocr_bench.learn import evaluate, policies, train  # noqa: E402
+from pocr_bench.sim.pybullet_backend import PyBulletBackend  # noqa: E402
+from pocr_bench.task.spec import load_task  # noqa: E402
+from pocr_bench.what.dino import DinoV2Small  # noqa: E402
+from pocr_bench.what.efficientnet import EfficientNetLite0  # noqa: E402
+from pocr_bench.what.encoder import Encoder  # noqa: E402
+from pocr_bench.where.gt import GroundTruthSegmenter  # noqa: E402
+from pocr_bench.where.pipeline import WherePipeline  # noqa: E402
+from pocr_bench.where.sam import SamSegmenter  # noqa: E402
+from pocr_bench.where.weightfree import FelzenszwalbSegmenter  # noqa: E402
+
 PARTS = ["physics", "rendering", "where", "what", "policy forward", "gradient steps", "rollout rest"]
 
 
@@ -85,16 +100,6 @@ def _with_subclasses(cls) -> list[type]:
 
 
 def instrument() -> ExclusiveClocks:
-    from pocr_bench.learn import evaluate, policies, train
-    from pocr_bench.sim.pybullet_backend import PyBulletBackend
-    from pocr_bench.what.dino import DinoV2Small
-    from pocr_bench.what.efficientnet import EfficientNetLite0
-    from pocr_bench.what.encoder import Encoder
-    from pocr_bench.where.gt import GroundTruthSegmenter
-    from pocr_bench.where.pipeline import WherePipeline
-    from pocr_bench.where.sam import SamSegmenter
-    from pocr_bench.where.weightfree import FelzenszwalbSegmenter
-
     clocks = ExclusiveClocks()
     clocks.wrap(PyBulletBackend, "step_physics", "physics")
     clocks.wrap(PyBulletBackend, "render", "rendering")
@@ -116,9 +121,6 @@ def profile(preset_name: str, task: str, methods: list[str], demos: Path | None 
     """Each method's run, its parts (s) and what its row says. ``demos``: a run folder whose
     ``demos`` holds the task's demo file, copied into each run's own folder (default: collected
     here first)."""
-    from pocr_bench.bench.presets import Job, resolve_preset
-    from pocr_bench.bench.run import ensure_demos, run_one
-
     preset = resolve_preset(preset_name, tasks=[task], methods=methods, seeds=[0])
     clocks = instrument()
     runs = {}
@@ -153,9 +155,6 @@ def same_row(row: dict) -> dict:
 def compare(before: Path, preset_name: str, task: str, methods: list[str], repeats: int = 1) -> None:
     """Each method run by ``before``'s code and by this checkout's, ``repeats`` times each, one
     process a run, from one demo file; prints both sides' parts (of the faster run) and the ratios."""
-    from pocr_bench.bench.presets import resolve_preset
-    from pocr_bench.bench.run import ensure_demos
-
     preset = resolve_preset(preset_name, tasks=[task], methods=methods, seeds=[0])
     with tempfile.TemporaryDirectory(prefix="pocr-bench-compare-") as root:
         demos = Path(root)
@@ -215,10 +214,6 @@ def main():
     parser.add_argument("--demos", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--json", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.bench.presets import resolve_preset
-    from pocr_bench.errors import UsageError
-    from pocr_bench.task.spec import load_task
 
     if args.repeats < 1:
         parser.error(f"--repeats {args.repeats}: must be at least 1")

@@ -18,14 +18,20 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
+from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pocr_bench.bench.methods import get_method  # noqa: E402
+from pocr_bench.bench.presets import PRESETS, Job  # noqa: E402
+from pocr_bench.bench.run import training_inputs  # noqa: E402
+from pocr_bench.learn import policies  # noqa: E402
+from pocr_bench.learn import train as training  # noqa: E402
 
 
 def torch_default(cnn) -> None:
     """The CNN as it was: PyTorch's default initialisation of each convolution, and ReLU."""
-    from torch import nn
-
     layers = []
     for layer in cnn.features:
         if isinstance(layer, nn.Conv2d):
@@ -37,13 +43,6 @@ def torch_default(cnn) -> None:
 
 
 def main():
-    import torch
-
-    from pocr_bench.bench.methods import get_method
-    from pocr_bench.bench.presets import PRESETS, Job
-    from pocr_bench.bench.run import training_inputs
-    from pocr_bench.learn import policies
-    from pocr_bench.learn import train as training
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a run folder with the task's demos (demos/TASK.h5)")

@@ -38,6 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from pocr_bench.bench import sweep  # noqa: E402
 from pocr_bench.bench.presets import resolve_preset  # noqa: E402
+from pocr_bench.demos.dataset import collect  # noqa: E402
 
 METHODS = ["scratch", "pocr/gt-effnet", "effnet", "state"]
 STAGE_METHODS = [
@@ -69,8 +70,6 @@ def stage_costs(tree: Path, demos_file: Path, demos: int, out: Path) -> dict[str
 
 
 def print_stage_costs(before: Path | None, demos: int, repeats: int) -> None:
-    from pocr_bench.demos.dataset import collect
-
     root = Path(tempfile.mkdtemp(prefix="pocr-bench-stages-"))
     try:
         collect("pick_up_cup", demos, seed=0, out_dir=root / "demos", progress=False)

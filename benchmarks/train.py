@@ -31,6 +31,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from torch.utils.flop_counter import FlopCounterMode
+
 from pocr_bench.config import ComputeConfig, PolicyConfig, RunConfig, TrainConfig, WhatConfig  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
 from pocr_bench.learn.train import TrainingFrames, encode_actions, parameter_groups, sequences, train  # noqa: E402
@@ -153,8 +155,6 @@ def training_table(steps: int, device: str) -> None:
 
 def step_flops(kind: str) -> float:
     """Floating-point operations of one gradient step of ``kind`` at batch 128 (forward + backward)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
     inputs, actions, episodes, is_keyframe, frozen = _problem(kind)
     model = build_policy(
         kind, inputs, PolicyConfig(scratch_image_size=64, scratch_width=WIDTH), frozen, PCA_DIMS

@@ -25,9 +25,12 @@ from threadpoolctl import threadpool_limits
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from pocr_bench.learn.representations import encode_episode  # noqa: E402
+from pocr_bench.what.efficientnet import load_effnet  # noqa: E402
 from pocr_bench.where.binding import SlotBinder, describe, roi_pool  # noqa: E402
+from pocr_bench.where.gt import GroundTruthSegmenter  # noqa: E402
 from pocr_bench.where.nms import suppress  # noqa: E402
-from pocr_bench.where.pipeline import compile_kernels  # noqa: E402
+from pocr_bench.where.pipeline import WhereConfig, WherePipeline, compile_kernels  # noqa: E402
 from pocr_bench.where.screening import BackgroundModel  # noqa: E402
 
 
@@ -72,11 +75,6 @@ def time_where(count: int, repeats: int, rng) -> dict[str, float]:
 
 
 def time_encoding(frames: int, slots: int) -> tuple[float, float]:
-    from pocr_bench.learn.representations import encode_episode
-    from pocr_bench.what.efficientnet import load_effnet
-    from pocr_bench.where.gt import GroundTruthSegmenter
-    from pocr_bench.where.pipeline import WhereConfig, WherePipeline
-
     rng = np.random.default_rng(0)
     encoder = load_effnet()
     rgb = rng.integers(0, 255, (frames, 128, 128, 3), dtype=np.uint8)

@@ -18,14 +18,14 @@ if "gymnasium" in sys.modules:
 
 def make_env(task, backend: str = "pybullet", image_size: int = 128, **kwargs):
     """Build the keyframe environment for a task name, a task-file path or a loaded spec."""
-    from .sim.env import KeyframeEnv
+    from .sim.env import KeyframeEnv  # noqa: PLC0415 (start-up: `import pocr_bench` stays light)
 
     return KeyframeEnv(task, backend=backend, image_size=image_size, **kwargs)
 
 
 def expert_actions(env):
     """The scripted expert's keyframe actions for the environment's current episode."""
-    from .demos.expert import expert_actions as _expert_actions
+    from .demos.expert import expert_actions as _expert_actions  # noqa: PLC0415 (start-up: as in make_env)
 
     return _expert_actions(env)
 

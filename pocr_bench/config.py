@@ -124,7 +124,7 @@ class WhatConfig(Checked):
     fold_batchnorm: bool = field(default=False, metadata=ADDED_LATER)
 
     def numerics(self):
-        from .what.encoder import Numerics
+        from .what.encoder import Numerics  # noqa: PLC0415 (start-up: configs are built without torch)
 
         return Numerics(self.precision, self.channels_last, self.encoder_batch, self.fold_batchnorm)
 

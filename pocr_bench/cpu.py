@@ -37,7 +37,7 @@ def pinned_environment() -> dict[str, str]:
 
 def cpu_kernels() -> str:
     """What this process computes with, for a row's provenance, e.g. "torch AVX2, oneDNN AVX2"."""
-    import torch
+    import torch  # noqa: PLC0415 (start-up: the package pins the kernels without loading torch)
 
     onednn = os.environ.get("ONEDNN_MAX_CPU_ISA", "native")
     mkl = os.environ.get("MKL_ENABLE_INSTRUCTIONS", "native")

@@ -10,6 +10,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
+import stat
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -42,8 +45,6 @@ def unwritable_reason(path: str | os.PathLike, kind: str = "folder", subfolders:
     the right kind; no part of it is a symlink to nowhere; each name leaves room for its staging
     name; and the nearest existing folder it would be made in, and each of the ``subfolders`` of
     it that exist (a run's ``rows``, ``cache``, ...), takes a file."""
-    import tempfile
-
     path = Path(path).absolute()
     if kind == "folder" and path.exists() and not path.is_dir():
         return f"{path} is a file, not a folder"
@@ -104,8 +105,6 @@ def read_json(path: str | os.PathLike, limit: int = JSON_LIMIT):
     """A JSON file that may come from elsewhere: a regular file (not a FIFO or a device) of at
     most ``limit`` bytes, nested no deeper than the parser goes. OSError where it cannot be read,
     ValueError naming the problem where it is not such a file."""
-    import stat
-
     path = Path(path)
     if not stat.S_ISREG(os.stat(path).st_mode):
         raise ValueError("not a regular file")
@@ -143,8 +142,6 @@ def remove_stale_staging_under(root: Path) -> list[Path]:
 
 
 def _remove_if_stale(staging: Path) -> bool:
-    import shutil
-
     pid = staging.name.rsplit(".tmp-", 1)[-1].split(".")[0]
     if not pid.isdigit() or alive(int(pid)) or not (staging.exists() or staging.is_symlink()):
         return False
@@ -168,7 +165,7 @@ def alive(pid: int) -> bool:
 
 def package_versions() -> dict[str, str]:
     """Versions of the installed packages that a stored result depends on."""
-    from importlib.metadata import PackageNotFoundError, version
+    from importlib.metadata import PackageNotFoundError, version  # noqa: PLC0415 (start-up: 70 ms, for provenance only)
 
     versions = {}
     for package in VERSIONED_PACKAGES:
@@ -186,8 +183,8 @@ def file_digest(path: str | os.PathLike, algorithm: str = "sha256") -> str:
     """Hex digest of a file's content, remembered while its size and mtime stay the same (a
     checkpoint or demo file is hashed once per process, however often it is asked for)."""
     path = Path(path)
-    stat = path.stat()
-    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns, algorithm)
+    info = path.stat()
+    key = (str(path.resolve()), info.st_size, info.st_mtime_ns, algorithm)
     if key not in _DIGESTS:
         hasher = hashlib.new(algorithm)
         with open(path, "rb") as handle:

@@ -15,6 +15,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
+import trimesh
 
 from .model import AssetModel, Collision, Link
 
@@ -83,8 +84,6 @@ def _inertia(link: Link) -> str:
 
 
 def _collision_bounds_meshes(collisions: list[Collision]):
-    import trimesh
-
     meshes = []
     for c in collisions:
         if c.kind == "mesh":

@@ -15,6 +15,9 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
+from ..where import reads_ground_truth
+from .explain import cell_table, sentence
+from .methods import get_method
 from .rows import ResultRow
 from .stats import Aggregates, Estimate, aggregates, estimate, paired_difference, pooled_difference
 
@@ -512,8 +515,6 @@ def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool
     """Whether re-testing ``claim`` with the variant's rows would set one side under the other
     setting against a side the setting also changes, left at this run's: not like for like. A
     setting of the frozen embedding alone (``what.*``) leaves methods without one unchanged."""
-    from .methods import get_method
-
     only_embedding = all(part.startswith("what.") for part in label.split(", "))
     for side in (claim.better, claim.worse):
         if side in variant_methods:
@@ -625,8 +626,6 @@ def claims_markdown(
 
 def _binding_section(binding: list[dict]) -> list[str]:
     """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %."""
-    from ..where import reads_ground_truth
-
     lines = [
         "",
         "## (vii) Binding accuracy near the paper's 94.4 %",
@@ -663,9 +662,6 @@ def _binding_section(binding: list[dict]) -> list[str]:
 
 def _explained_section(explained: list[dict]) -> list[str]:
     """Claim (iv), caused rather than correlated: what would have fixed each segmenter row's failures."""
-    from .explain import cell_table, sentence
-    from .methods import get_method
-
     segmenter_rows = [run for run in explained if not get_method(run["method"]).reads_ground_truth]
     if not segmenter_rows:
         return []

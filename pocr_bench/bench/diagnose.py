@@ -14,10 +14,20 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from .. import make_env
 from ..config import RunConfig
+from ..demos.expert import expert_rollout
+from ..demos.keyframes import check_keyframe_rule, check_task_digest
+from ..demos.reader import read_demos
 from ..errors import UsageError
-from ..learn.train import validation_loss
+from ..learn.evaluate import evaluate, evaluation_seeds
+from ..learn.train import TrainingFrames, validation_loss
+from ..sim.geometry import angle_between
+from ..task.spec import generalisation_variant
+from .methods import get_method
+from .run import keyframe_budget, with_keyframe_budget
 
 
 def per_keyframe_errors(policy, frames, device: str = "cpu") -> list[dict]:
@@ -49,10 +59,6 @@ def diagnose(
 ) -> dict:
     """Train ``method_name`` on up to ``config.data.demos`` demos of ``data`` (never the last
     ``held_out``), and measure it; returns the report as a dict."""
-    import torch
-
-    from .methods import get_method
-
     method = get_method(method_name)
     if method.recurrent:
         raise UsageError(
@@ -95,10 +101,6 @@ class _HeldOut:
     ``held_out`` (validation)."""
 
     def __init__(self, data, method, config: RunConfig, held_out: int, cache, weights_dir):
-        from ..demos.keyframes import check_keyframe_rule, check_task_digest
-        from ..demos.reader import read_demos
-        from ..learn.train import TrainingFrames
-
         read = read_demos(data)
         attrs, demos = read
         check_keyframe_rule(attrs, data)
@@ -136,11 +138,6 @@ class _HeldOut:
 
 def _rollouts(split: _HeldOut, policy, config: RunConfig, rollouts: int) -> dict:
     """Rollouts on the task and its generalisation variant, each failure beside the expert's."""
-    from .. import make_env
-    from ..learn.evaluate import evaluate, evaluation_seeds
-    from ..task.spec import generalisation_variant
-    from .run import keyframe_budget, with_keyframe_budget
-
     variant = generalisation_variant(split.task)
     report = {}
     for name in [split.task] + ([variant] if variant else []):
@@ -174,9 +171,6 @@ def failure_against_expert(env, seed: int, actions: list[np.ndarray]) -> dict:
     degrees, gripper), and whether the expert succeeded. A policy close to the expert that still
     fails points at the task's tolerance rather than at the learner (this found the two task
     mends in the README's "Learning stack")."""
-    from ..demos.expert import expert_rollout
-    from ..sim.geometry import angle_between
-
     reached, expert_success = expert_rollout(env, seed)
     steps = [
         {

@@ -7,12 +7,15 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from multiprocessing import connection
 
 from ..children import die_with_parent
+from ..cpu import pinned_environment
 from ..errors import RunsLost, Terminated, UsageError
+from .loopback import inside
 from .methods import get_method
 from .run import PendingRun
 from .schedule import Dispatcher, encoding_key
@@ -174,18 +177,14 @@ def execute_on_processes(pending: list[PendingRun], workers: int):
 
 def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: float):
     try:
-        import ray
+        import ray  # noqa: PLC0415 (optional: only --executor ray needs Ray)
     except ImportError:
         raise UsageError("--executor ray needs Ray: pip install 'pocr-bench[ray]'") from None
-    import signal
-    import threading
 
     # Ray puts its own SIGTERM handler in place (a stack dump, then SIGABRT); the runner's own
     # goes back, so SIGTERM stops a Ray sweep with the one line and exit status 143 of local workers.
     handler = signal.getsignal(signal.SIGTERM)
     if address:
-        from ..cpu import pinned_environment
-
         # A cluster started elsewhere has its own environment: the kernels' pin goes with the runs.
         ray.init(
             address=address,
@@ -194,8 +193,6 @@ def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: flo
             runtime_env={"env_vars": pinned_environment()},
         )
     else:
-        from .loopback import inside
-
         if not inside():  # Ray's servers would listen on every interface (bench/loopback.py)
             raise UsageError(
                 "a private Ray cluster starts only inside the runner's loopback-only namespace: "
@@ -213,7 +210,7 @@ def execute_on_ray(pending, workers: int, address: str | None, gpus_per_job: flo
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, handler)
     try:
-        import torch
+        import torch  # noqa: PLC0415 (start-up: `--executor` imports this module)
 
         gpus = gpus_per_job if (address or torch.cuda.is_available()) else 0
         remote = ray.remote(num_cpus=1, num_gpus=gpus)(_worker)

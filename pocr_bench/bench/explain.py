@@ -18,12 +18,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from .. import make_env
 from ..errors import UsageError
-from ..io import read_json, write_json_atomic
-from ..learn.replay import SWAPS, WHERE_SWAPS
+from ..io import read_json, write_json_atomic, write_text_atomic
+from ..learn.attribution import KINDS
+from ..learn.replay import SWAPS, WHERE_SWAPS, parting_step, replay, rerun_original
 from .methods import get_method
-from .presets import Job, Preset
+from .presets import Job, Preset, jobs_of
 from .rows import ResultRow, config_hash, row_path, row_problem
 from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
 
@@ -33,8 +36,6 @@ FIXES = (*SWAPS, "none", "more_than_one")
 def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
     """The run folder's finished rows of ``preset``'s jobs; a row whose hash this code does not
     give is refused (it was made by other code or settings, and its policy cannot be retrained)."""
-    from .presets import jobs_of
-
     found = []
     for job in jobs_of(preset):
         path = row_path(out, job)
@@ -65,8 +66,8 @@ class _Replaying:
     rolled out again and checked against the row: what every replay of the run starts from."""
 
     def __init__(self, preset: Preset, job: Job, row: ResultRow, out: Path, weights_dir=None):
-        from .. import make_env
-        from ..learn.evaluate import evaluate, evaluation_seeds
+        # start-up: torch loads only to replay (the tables read explanations)
+        from ..learn.evaluate import evaluate, evaluation_seeds  # noqa: PLC0415
 
         method = get_method(job.method)
         config = preset.config
@@ -120,8 +121,6 @@ def swaps_of(observer) -> tuple[str, ...]:
 def replay_failures(env, policy, observer, seeds: list[int], original) -> list[dict]:
     """Every failed rollout of ``original`` (the evaluation of ``seeds``) replayed with each swap
     that applies, from the step of its first error and (the where swaps) from step 0."""
-    from ..learn.replay import replay
-
     swaps = swaps_of(observer)
     labels = iter(original.attributions)
     failures = []
@@ -152,9 +151,9 @@ def record_failure(env, policy, observer, failure: dict, path: Path) -> Path:
     (:class:`~pocr_bench.viz.recorders.ReplayRecorder`): the replay that fixed it where one did,
     else the one from the earliest step. Replays are deterministic, so each recorded outcome must
     be the explained one."""
-    from ..learn.evaluate import SlotTruth
-    from ..learn.replay import parting_step, replay, rerun_original
-    from ..viz.recorders import ReplayRecorder
+    # start-up: torch and rerun load only to replay (the tables read explanations)
+    from ..learn.evaluate import SlotTruth  # noqa: PLC0415
+    from ..viz.recorders import ReplayRecorder  # noqa: PLC0415
 
     swaps = swaps_of(observer)
     truth = SlotTruth.of(env, observer) if "gt_masks" in swaps else None
@@ -218,8 +217,6 @@ def explain(
     ``rerun_episodes``, its first failures' replays recorded too (:func:`recording_paths`).
     ``report_only``: replay nothing, return the explanations written so far (of an ``explain``
     still under way, or stopped early)."""
-    from tqdm import tqdm
-
     rows = finished_rows(preset, out)
     if report_only:
         return _explained_only(out, rows)
@@ -279,8 +276,6 @@ def _previous(path: Path, row: ResultRow) -> dict | None:
 def explanation_problem(explanation, row: ResultRow) -> str | None:
     """What keeps ``explanation`` (from a run folder that may come from elsewhere) from being an
     explanation of ``row`` that the tables can read, or None."""
-    from ..learn.attribution import KINDS
-
     if not isinstance(explanation, dict):
         return "is not a JSON object"
     for key in ("task", "method"):
@@ -413,8 +408,6 @@ def sentence(entry: dict, seeds: int) -> str:
 
 
 def write_explain_reports(explained: list[dict], folder: Path) -> dict[str, Path]:
-    from ..io import write_text_atomic
-
     table = cell_table(explained)
     paths = {"json": folder / "explain.json", "markdown": folder / "explain.md"}
     write_json_atomic(paths["json"], {"cells": table, "runs": explained})

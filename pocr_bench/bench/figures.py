@@ -15,10 +15,11 @@ from .stats import estimate, pooled_estimate
 
 
 def _pyplot():
-    import matplotlib
+    # start-up: matplotlib loads, and takes the Agg backend, only to draw
+    import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415
 
     return plt
 
@@ -33,7 +34,7 @@ def _save(fig, path: Path) -> None:
 def headline_figure(rows: list[ResultRow], methods: list[str], tasks: list[str], path: Path) -> bool:
     """Success (%) of each trained method on each task and pooled over them; False (nothing
     written) when no method has rows on every task."""
-    from rliable import plot_utils
+    from rliable import plot_utils  # noqa: PLC0415 (start-up: it loads matplotlib)
 
     points, intervals, shown = {}, {}, []
     for method in methods:

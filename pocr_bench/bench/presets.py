@@ -13,9 +13,11 @@ from ..config import (
     RunConfig,
     TrainConfig,
     WhatConfig,
+    with_overrides,
 )
 from ..errors import UsageError
 from . import paper
+from .methods import get_method
 
 
 @dataclass(frozen=True)
@@ -233,9 +235,6 @@ def jobs_of(preset: Preset) -> list[Job]:
 def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overrides=()) -> Preset:
     """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
     ``overrides`` (``KEY=VALUE``) applied to its configuration."""
-    from ..config import with_overrides
-    from .methods import get_method
-
     if preset_name not in PRESETS:
         raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
     for method in methods or ():  # every command that narrows a preset: one unknown name is exit 2

@@ -29,8 +29,13 @@ import pandas as pd
 from ..io import atomic_path, write_text_atomic
 from ..learn.attribution import KINDS
 from . import paper
+from .claims import claims_markdown, pooled_verdicts, verdicts
+from .explain import cell_table
+from .explain import markdown as explain_markdown
+from .figures import claims_figure, headline_figure
 from .methods import all_methods, get_method
 from .rows import ResultRow
+from .stats import estimate, pooled_estimate
 
 ABLATIONS = {
     "what": '"what" encoder',
@@ -52,8 +57,6 @@ def _mean_se(values) -> str:
 
 def _estimate_cell(rollouts) -> str:
     """Per-seed rollout lists (a column of a group) -> 'mean ± s.e. [low, high]' in %."""
-    from .stats import estimate
-
     per_seed = [list(r) for r in rollouts if isinstance(r, list) and r]
     return estimate(per_seed).percent() if per_seed else ""
 
@@ -176,8 +179,6 @@ def table_ii(frame: pd.DataFrame) -> pd.DataFrame:
 def _means(methods: list[str], tasks: list[str], rollouts: dict) -> list[str]:
     """Each method's mean over the tasks it has rows on (saying so when that is not all of
     them), with the paper's mean over the same tasks."""
-    from .stats import pooled_estimate
-
     means = []
     for m in methods:
         mine = {t: rollouts[(m, t)] for t in tasks if rollouts.get((m, t))}
@@ -255,10 +256,11 @@ def demo_curve(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
-    import matplotlib
+    # start-up: matplotlib loads, and takes the Agg backend, only to draw
+    import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # noqa: PLC0415
 
     tasks = list(dict.fromkeys(curve.task))
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
@@ -483,9 +485,6 @@ def _demo_count_section(frame, directory: Path, paths: dict) -> list[str]:
 
 def _explained_section(explained: list[dict] | None) -> list[str]:
     """What would have fixed the explained runs' failures, per task and method."""
-    from .explain import cell_table
-    from .explain import markdown as explain_markdown
-
     if not explained:
         return []
     return [
@@ -503,9 +502,6 @@ def _explained_section(explained: list[dict] | None) -> list[str]:
 
 def _figures_section(main, rows: list[ResultRow], directory: Path, paths: dict) -> list[str]:
     """The headline and the pooled claims as figures, where the rows span several tasks."""
-    from .claims import pooled_verdicts
-    from .figures import claims_figure, headline_figure
-
     tasks = [t for t in paper.TASKS if t in set(main.task)] or sorted(set(main.task))
     if len(tasks) < 2:
         return []
@@ -528,8 +524,6 @@ def _main_demos(main) -> int | None:
 
 def _claims_section(rows, binding, sensitivity, explained, directory: Path, paths: dict) -> list[str]:
     """claims.md, where any claim can be tested, and the line linking it."""
-    from .claims import claims_markdown, verdicts
-
     if not (verdicts(rows) or binding):
         return []
     paths["claims"] = directory / "claims.md"

@@ -15,9 +15,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..config import RunConfig, hashed_dict
+from ..demos import keyframes
 from ..errors import UsageError
-from ..io import read_json
+from ..io import package_versions, read_json, write_json_atomic
 from ..registry import POLICIES
+from ..task.spec import generalisation_variant, load_task, resolve_task_path, task_dict, tasks_dir
+from ..what import weights
 from .methods import Method, get_method, plugins_of
 from .presets import Job, Preset, jobs_of
 
@@ -26,8 +29,6 @@ def config_hash(config: RunConfig, job: Job) -> str:
     """What a run's result depends on: the whole configuration tree, the job, the method, the
     task as its files define it (with its generalisation variant) and the keyframe rule. The
     lists of jobs are left out, so adding a method or a seed redoes no finished run."""
-    from ..demos.keyframes import KEYFRAME_RULE
-
     method = get_method(job.method)
     plugins = plugins_of(method)
     revision = POLICIES.get(method.policy).info.get("revision", 1)
@@ -37,7 +38,7 @@ def config_hash(config: RunConfig, job: Job) -> str:
             "job": asdict(job),
             "method": asdict(method),
             "task": task_definition(job.task),
-            "keyframe_rule": KEYFRAME_RULE,
+            "keyframe_rule": keyframes.KEYFRAME_RULE,
             **({"plugins": plugins} if plugins else {}),  # named only when there are, so built-in hashes stay
             # A policy whose code changed its results since its first version (registered with
             # ``revision``) redoes its runs, and only those.
@@ -51,8 +52,6 @@ def config_hash(config: RunConfig, job: Job) -> str:
 def task_definition(task: str) -> str:
     """The task and its generalisation variant as parsed (inherited fields included), so an edit
     of a task file changes the hash of every run of the task, and a reformatting changes none."""
-    from ..task.spec import resolve_task_path, tasks_dir
-
     files = sorted({*tasks_dir().glob("*.toml"), resolve_task_path(task)})
     key = (task, tuple((str(f), hashlib.sha256(f.read_bytes()).hexdigest()) for f in files))
     if key not in _TASK_DEFINITIONS:  # parsing a task builds its assets: once per process
@@ -64,8 +63,6 @@ _TASK_DEFINITIONS: dict[tuple, str] = {}
 
 
 def _parsed_task_definition(task: str) -> str:
-    from ..task.spec import generalisation_variant, task_dict
-
     variant = generalisation_variant(task_label(task))
     specs = [task_dict(name) for name in [task] + ([variant] if variant else [])]
     return json.dumps(specs, sort_keys=True, default=str)
@@ -89,8 +86,6 @@ def git_commit() -> str:
 
 def task_label(task: str) -> str:
     """The task's name, for file names inside the run folder (``task`` may be a path to a file)."""
-    from ..task.spec import load_task
-
     return task if os.sep not in task and not task.endswith(".toml") else load_task(task).name
 
 
@@ -104,8 +99,6 @@ def row_path(out: Path, job: Job) -> Path:
 
 def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, str]]:
     """sha256 of every checkpoint file the method uses (the embedded EfficientNet included)."""
-    from ..what import weights
-
     names = [
         *method.weights(),
         *([method.encoder.weights] if method.encoder is not None and method.encoder.weights else []),
@@ -115,8 +108,6 @@ def checkpoint_digests(method: Method, weights_dir=None) -> dict[str, dict[str, 
 
 
 def missing_weights(method: Method, weights_dir=None) -> list[str]:
-    from ..what import weights
-
     missing = []
     for name in method.weights():
         entry = weights.get(name)
@@ -134,8 +125,6 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     """Put the finished rows of a report's ``rows.json`` that this sweep would compute (the same
     job and configuration hash) into ``out/rows``, where the sweep reads them back instead of
     running them; a row already there is kept. Returns how many were put there."""
-    from ..io import write_json_atomic
-
     try:
         rows = read_json(rows_json)
         if not isinstance(rows, list):
@@ -322,8 +311,6 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRo
     """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
     checkpoints, every invocation so far (this one, by its id, in its latest state) and their
     wall times summed."""
-    from ..io import package_versions, write_json_atomic
-
     stages: dict[str, float] = {}
     for row in rows:
         for stage, seconds in (row.get("timings") or {}).items():

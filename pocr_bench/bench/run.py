@@ -9,8 +9,18 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from .. import make_env
 from ..config import RunConfig
+from ..cpu import cpu_kernels
+from ..demos.keyframes import check_keyframe_rule, check_task_digest
 from ..errors import UsageError
+from ..io import package_versions, write_json_atomic
+from ..task.spec import generalisation_variant, load_task
+from ..viz.curves import TrainingCurves, curves_dir
 from .methods import Method, get_method, plugins_of
 from .presets import Job, Preset
 from .rows import (
@@ -23,7 +33,7 @@ from .rows import (
     task_label,
 )
 
-if TYPE_CHECKING:  # torch is imported by the functions that need it, so `--help` stays light
+if TYPE_CHECKING:  # torch loads in the functions that need it: `--executor` imports this module
     from ..learn.train import TrainingFrames
 
 
@@ -43,7 +53,7 @@ class PendingRun:
 
 
 def ensure_demos(task: str, preset: Preset, out: Path) -> Path:
-    from ..demos.dataset import collect
+    from ..demos.dataset import collect  # noqa: PLC0415 (start-up: `--executor` imports this module)
 
     path = out / "demos" / f"{task_label(task)}.h5"
     if not path.is_file():
@@ -69,8 +79,6 @@ def with_keyframe_budget(task: str, steps: int):
     """The task with its episode limit raised to ``steps`` keyframes where that is more: a rollout
     cut off before the demos' own number of keyframes could not succeed (with the ARM heuristic
     alone, put_rubbish_in_bin's demos reached 8–10 keyframes and the task file allows 7)."""
-    from ..task.spec import load_task
-
     spec = load_task(task)
     return replace(spec, max_keyframes=max(spec.max_keyframes, steps))
 
@@ -79,8 +87,6 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
     """A reused demo file must be the one this configuration collects: same task (as its file
     defines it now), collection seed, image size and keyframe rule, and at least as many demos as
     the run trains on."""
-    from ..demos.keyframes import check_keyframe_rule, check_task_digest
-
     data = preset.config.data
     wanted = {"task": task_label(job.task), "seed": data.collection_seed, "image_size": data.image_size}
     # Read as plain values, so that a refusal says "seed = 5", not "seed = np.int64(5)".
@@ -103,7 +109,7 @@ def check_demo_file(attrs: dict, stored: int, path: Path, preset: Preset, job: J
 def check_reused_demos(jobs: list[Job], preset: Preset, out: Path) -> None:
     """The demo files already in the run folder, against the pending run of each task that needs
     the most demos: a file no run could use is refused before the manifest or a row is written."""
-    from ..demos.reader import read_demo_attributes
+    from ..demos.reader import read_demo_attributes  # noqa: PLC0415 (start-up: `--executor` imports this module)
 
     for task in sorted({job.task for job in jobs}):
         path = out / "demos" / f"{task_label(task)}.h5"
@@ -117,8 +123,6 @@ def run_one(preset: Preset, job: Job, out: Path, weights_dir=None, rerun_episode
     """Train and evaluate one (task, method, seed, demos); returns the result row (also written to
     disk). The final evaluation's first ``rerun_episodes`` rollouts per task are recorded under
     ``out/rerun/<run>/``."""
-    from ..io import write_json_atomic
-
     config, method = preset.config, get_method(job.method)
     row = _row_header(config, job, method)
     missing = missing_weights(method, weights_dir)
@@ -156,8 +160,6 @@ def _train_and_evaluate(
     preset: Preset, job: Job, method: Method, out: Path, weights_dir, rerun_episodes: int
 ) -> dict:
     """A run's training, its evaluations and its curves: the outcome fields of its row."""
-    from ..viz.curves import TrainingCurves, curves_dir
-
     config = preset.config
     use_threads(config.compute.threads)
     inputs = training_inputs(preset, job, method, out, weights_dir)
@@ -182,9 +184,7 @@ def use_threads(threads: int) -> None:
     (in-process, on a worker, on Ray, resumed, replayed by ``explain``), since it changes the
     order of floating-point sums and so the results. NumPy's BLAS, scikit-learn's OpenMP and
     OpenCV get it too, so that parallel workers do not each start one thread per core."""
-    import cv2
-    import torch
-    from threadpoolctl import threadpool_limits
+    import torch  # noqa: PLC0415 (start-up: `--executor` imports this module)
 
     torch.set_num_threads(threads)
     cv2.setNumThreads(threads)
@@ -193,10 +193,7 @@ def use_threads(threads: int) -> None:
 
 def _row_header(config: RunConfig, job: Job, method: Method) -> ResultRow:
     """What identifies a row and what produced it."""
-    import torch
-
-    from ..cpu import cpu_kernels
-    from ..io import package_versions
+    import torch  # noqa: PLC0415 (start-up: `--executor` imports this module)
 
     return {
         "task": job.task,
@@ -230,8 +227,9 @@ class RunInputs:
 def training_inputs(preset: Preset, job: Job, method: Method, out: Path, weights_dir) -> RunInputs:
     """The run's demos (collected if missing, checked against the run), their representation
     (cached) and the training frames; with the online observer and the stages' timings."""
-    from ..demos.reader import read_demos
-    from ..learn.train import TrainingFrames
+    # start-up: `--executor` imports this module
+    from ..demos.reader import read_demos  # noqa: PLC0415
+    from ..learn.train import TrainingFrames  # noqa: PLC0415
 
     config, timings = preset.config, {}
     start = time.perf_counter()
@@ -266,9 +264,6 @@ class Evaluator:
     ):
         """``curves``: a :class:`~pocr_bench.viz.curves.TrainingCurves` that gets each
         evaluation's success rates."""
-        from .. import make_env
-        from ..task.spec import generalisation_variant
-
         self.config, self.task, self.observer = config, job.task, observer
         self.record_dir, self.record_episodes = record_dir, record_episodes
         self.variant = generalisation_variant(task_label(job.task))
@@ -288,7 +283,8 @@ class Evaluator:
         self.evaluated, self.novel_curve, self.final, self.curves = 0, [], {}, curves
 
     def __call__(self, policy) -> float:
-        from ..learn.evaluate import evaluate, evaluation_seeds
+        # start-up: `--executor` imports this module
+        from ..learn.evaluate import evaluate, evaluation_seeds  # noqa: PLC0415
 
         self.evaluated += 1
         last = self.evaluated == self.evaluations
@@ -296,7 +292,8 @@ class Evaluator:
         seeds = evaluation_seeds(evaluation.final_episodes if last else evaluation.episodes)
         recorders = None
         if last and self.record_dir is not None:
-            from ..viz.recorders import rollout_recorders
+            # start-up: `--executor` imports this module
+            from ..viz.recorders import rollout_recorders  # noqa: PLC0415
 
             recorders = rollout_recorders(self.record_dir, self.record_episodes)
         success = 0.0
@@ -321,8 +318,6 @@ class Evaluator:
 def _result_fields(method: Method, result, evaluator: Evaluator, frames: int, timings: dict) -> ResultRow:
     """A finished run's outcome: the curve, the final rollouts, losses, timings, recordings, the
     failed rollouts' attribution, and the same on the generalisation variant."""
-    import numpy as np
-
     main = evaluator.final[evaluator.task]
     fields: ResultRow = {
         "status": "done",

@@ -13,8 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..assets import cache_dir
 from ..demos.reader import read_demos
-from ..io import file_digest, read_json
+from ..io import file_digest, read_json, write_json_atomic
+from ..where.features import dense_featurizer
 from ..where.metrics import (
     fg_ari,
     labels_from_masks,
@@ -49,7 +51,8 @@ def run_segcheck(
     check = _Check(data, read, where, weights_dir)
     proposals = None
     if proposals_from is not None and max_demos is None:
-        from ..learn.representations import shared_proposals
+        # start-up: torch loads only when a check runs
+        from ..learn.representations import shared_proposals  # noqa: PLC0415
 
         proposals = shared_proposals(data, where, check.segmenter, proposals_from, weights_dir, read)
     start = time.perf_counter()
@@ -79,9 +82,6 @@ class _Check:
     """A segmenter's where pipeline for a demo file, and its scores so far."""
 
     def __init__(self, data, read, where: str, weights_dir):
-        from ..assets import cache_dir
-        from ..where.features import dense_featurizer
-
         attrs, demos = read
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
@@ -132,7 +132,7 @@ def run_folder_checks(
     ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
     of the masks its slot methods were trained and evaluated on. With the runs' thread count
     (``compute.threads``), so the dense features and the cached masks are the runs' own."""
-    import torch
+    import torch  # noqa: PLC0415 (start-up: torch loads only when a check runs)
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
@@ -143,8 +143,6 @@ def run_folder_checks(
 
 
 def _folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir) -> list[dict]:
-    from ..io import write_json_atomic
-
     reports = []
     for task, where in pairs:
         path = Path(out) / "segcheck" / f"{task}-{where}.json"

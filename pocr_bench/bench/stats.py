@@ -67,7 +67,7 @@ def _seed_draws(counts: tuple[int, ...], stream: int) -> tuple[np.ndarray, ...]:
     """For each side with ``counts[i]`` seeds, (RESAMPLES, counts[i]) seed indices drawn with
     replacement by rliable's stratified bootstrap (sides independently); ``stream`` tells apart
     the tasks of a pooled estimate, which are resampled independently."""
-    from rliable import library
+    from rliable import library  # noqa: PLC0415 (start-up: rliable takes 3 s, with arch and matplotlib)
 
     indices = [np.arange(n)[:, None] for n in counts]
     if len(indices) == 1:
@@ -222,7 +222,7 @@ class Aggregates:
 def aggregates(per_task: dict[str, tuple[dict, dict]]) -> Aggregates | None:
     """IQM of each side and the probability of improvement over the tasks given, on the seeds
     every task has on both sides; None where fewer than two such seeds remain (no interval)."""
-    from rliable import metrics
+    from rliable import metrics  # noqa: PLC0415 (start-up: as in _seed_draws)
 
     if not per_task:
         return None
@@ -247,7 +247,7 @@ IQM_RESAMPLES = 1000  # each calls SciPy's trim_mean, some 0.2 ms a call
 def _iqm(scores: bytes, shape: tuple[int, int]) -> tuple[float, float, float]:
     """rliable's interquartile mean of a (seeds, tasks) score matrix with its 95 % interval over
     the seeds; cached, as a method's side recurs in several claims."""
-    from rliable import library, metrics
+    from rliable import library, metrics  # noqa: PLC0415 (start-up: as in _seed_draws)
 
     matrix = np.frombuffer(scores).reshape(shape)
     with _numpy_global_seed(3000):

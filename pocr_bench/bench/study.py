@@ -14,8 +14,12 @@ from pathlib import Path
 from ..errors import UsageError
 from ..io import read_json
 from .claims import setting_label
+from .explain import read_explanations
 from .presets import Preset
+from .report import write_reports
 from .rows import ResultRow, row_problem, seed_rows, segmenters_used
+from .segcheck import run_folder_checks
+from .sweep import run_sweep
 
 
 def run_study(
@@ -35,11 +39,6 @@ def run_study(
     report_dir: Path | None = None,
 ) -> tuple[list[dict], dict]:
     """The sweep of ``preset`` in ``out`` and its tables: (every row, the tables' paths)."""
-    from .explain import read_explanations
-    from .report import write_reports
-    from .segcheck import run_folder_checks
-    from .sweep import run_sweep
-
     # Rows but no manifest: they were copied in, or the folder was damaged (no rows: said below).
     if report_only and not (out / "manifest.json").is_file() and any((out / "rows").glob("*.json")):
         raise UsageError(

@@ -8,6 +8,8 @@ unfinished run, so nothing is lost or counted twice.
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import os
 import sys
 import time
@@ -18,6 +20,8 @@ from tqdm import tqdm
 
 from ..errors import UsageError
 from ..io import remove_stale_staging_under
+from ..task.spec import load_task
+from ..what import build_encoder
 from .executors import EXECUTORS, execute
 from .methods import get_method
 from .presets import Job, Preset, jobs_of
@@ -147,12 +151,10 @@ def _in_order(rows: list[ResultRow]) -> list[dict]:
 
 def _check_sweep(preset: Preset, executor: str) -> None:
     """What a sweep can be refused for before it touches its folder."""
-    from ..task.spec import load_task
-
     if executor not in EXECUTORS:
         raise UsageError(f"unknown executor {executor!r}: choose one of {', '.join(EXECUTORS)}")
     if preset.config.compute.device == "cuda" and executor == "local":
-        import torch
+        import torch  # noqa: PLC0415 (start-up: bad values are refused without torch)
 
         if not torch.cuda.is_available():
             raise UsageError(
@@ -170,8 +172,7 @@ def _check_sweep(preset: Preset, executor: str) -> None:
 def _check_numerics(config) -> None:
     """A precision that cannot run as documented, refused before any work: bf16 is measured on the
     embedded encoder here, as every encoder built with it is measured again."""
-    from ..what import build_encoder
-    from ..what.encoder import check_precision
+    from ..what.encoder import check_precision  # noqa: PLC0415 (start-up: as above)
 
     check_precision(config.what.precision)
     if config.what.precision == "bf16":
@@ -184,9 +185,6 @@ def hold_run_folder(out: Path):
     works in the folder; the kernel releases it when the holder dies, however it dies. A POSIX
     record lock, which forked workers do not inherit: a killed runner's workers, dying a moment
     after it, never hold the folder against the run that resumes it."""
-    import errno
-    import fcntl
-
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "a+") as lock:
         try:

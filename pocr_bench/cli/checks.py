@@ -98,12 +98,13 @@ def _add_diagnose(commands) -> None:
 
 
 def _cmd_segcheck(args) -> int:
-    from ..bench.segcheck import format_table, run_segcheck
-    from ..io import write_json_atomic
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..bench.segcheck import format_table, run_segcheck  # noqa: PLC0415
+    from ..io import write_json_atomic  # noqa: PLC0415
 
     if args.rerun:
-        from ..demos.reader import read_demos
-        from ..viz.recorders import SegcheckRecorder
+        from ..demos.reader import read_demos  # noqa: PLC0415
+        from ..viz.recorders import SegcheckRecorder  # noqa: PLC0415
 
         attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
@@ -126,10 +127,11 @@ def _cmd_segcheck(args) -> int:
 
 
 def _cmd_parity(args) -> int:
-    from tqdm import tqdm
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from tqdm import tqdm  # noqa: PLC0415
 
-    from ..bench.parity import format_table, task_parity, write_reports
-    from ..task.spec import load_task, task_names
+    from ..bench.parity import format_table, task_parity, write_reports  # noqa: PLC0415
+    from ..task.spec import load_task, task_names  # noqa: PLC0415
 
     tasks = task_names() if args.task == "all" else [args.task]
     for task in tasks:
@@ -146,10 +148,11 @@ def _cmd_parity(args) -> int:
 
 
 def _cmd_diagnose(args) -> int:
-    from ..bench.diagnose import diagnose
-    from ..bench.presets import PRESETS
-    from ..config import with_overrides
-    from ..io import write_json_atomic
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..bench.diagnose import diagnose  # noqa: PLC0415
+    from ..bench.presets import PRESETS  # noqa: PLC0415
+    from ..config import with_overrides  # noqa: PLC0415
+    from ..io import write_json_atomic  # noqa: PLC0415
 
     config = with_overrides(PRESETS[args.preset].config, args.overrides)
     report = diagnose(

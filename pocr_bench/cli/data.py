@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 from .values import (
     image_size_arg,
@@ -120,7 +121,8 @@ def _add_lerobot_env(commands) -> None:
 
 
 def _cmd_tasks(args) -> int:
-    from ..task.spec import load_task, task_names
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..task.spec import load_task, task_names  # noqa: PLC0415
 
     specs = [load_task(name) for name in task_names()]
     if args.json:
@@ -152,14 +154,15 @@ def _cmd_tasks(args) -> int:
 
 
 def _cmd_collect(args) -> int:
-    from ..demos.dataset import collect, report_dict
-    from ..io import write_json_atomic
-    from ..task.spec import load_task
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..demos.dataset import collect, report_dict  # noqa: PLC0415
+    from ..io import write_json_atomic  # noqa: PLC0415
+    from ..task.spec import load_task  # noqa: PLC0415
 
     load_task(args.task)  # validate the task file before any simulator starts
     recorder = None
     if args.rerun:
-        from ..viz.recorders import DemoRecorder
+        from ..viz.recorders import DemoRecorder  # noqa: PLC0415
 
         recorder = DemoRecorder(args.rerun)
     try:
@@ -192,15 +195,15 @@ def _cmd_collect(args) -> int:
 
 
 def _cmd_view(args) -> int:
-    from ..viz.view import view
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..viz.view import view  # noqa: PLC0415
 
     return view(args.path, args.web, args.web_port, args.port)
 
 
 def _cmd_export(args) -> int:
-    from pathlib import Path
-
-    from ..demos.export import export_lerobot
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..demos.export import export_lerobot  # noqa: PLC0415
 
     summary = export_lerobot(Path(args.data), Path(args.out), args.lerobot_python)
     print(
@@ -212,9 +215,8 @@ def _cmd_export(args) -> int:
 
 
 def _cmd_lerobot_env(args) -> int:
-    from pathlib import Path
-
-    from ..demos.export import default_lerobot_environment, make_lerobot_environment
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..demos.export import default_lerobot_environment, make_lerobot_environment  # noqa: PLC0415
 
     folder = make_lerobot_environment(Path(args.folder) if args.folder else default_lerobot_environment())
     print(f"LeRobot environment in {folder}; `pocr-bench export` uses it by default")

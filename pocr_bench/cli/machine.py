@@ -43,8 +43,9 @@ def _add_weights(commands) -> None:
 
 
 def _cmd_setup(args) -> int:
-    from ..sim import vulkan
-    from ..where.pipeline import compile_kernels
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..sim import vulkan  # noqa: PLC0415
+    from ..where.pipeline import compile_kernels  # noqa: PLC0415
 
     if vulkan.vendor_driver_present():
         print("a GPU vendor's Vulkan driver is installed: SAPIEN renders with it")
@@ -60,10 +61,11 @@ def _cmd_setup(args) -> int:
 
 
 def _cmd_methods(args) -> int:
-    from ..bench.methods import all_methods
-    from ..bench.presets import PRESETS
-    from ..bench.rows import missing_weights
-    from ..registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..bench.methods import all_methods  # noqa: PLC0415
+    from ..bench.presets import PRESETS  # noqa: PLC0415
+    from ..bench.rows import missing_weights  # noqa: PLC0415
+    from ..registry import BACKENDS, ENCODERS, POLICIES, SEGMENTERS  # noqa: PLC0415
 
     print(
         f"{'method':36s} {'repr.':6s} {'where':13s} {'what':9s} {'location':9s} "
@@ -99,7 +101,8 @@ def _cmd_methods(args) -> int:
 
 def _weights_users() -> dict[str, list[str]]:
     """Which registered encoders and segmenters load each weights entry."""
-    from ..registry import ENCODERS, SEGMENTERS
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..registry import ENCODERS, SEGMENTERS  # noqa: PLC0415
 
     users: dict[str, list[str]] = {}
     for kind, registry in (("encoder", ENCODERS), ("segmenter", SEGMENTERS)):
@@ -110,7 +113,8 @@ def _weights_users() -> dict[str, list[str]]:
 
 
 def _cmd_weights(args) -> int:
-    from ..what import weights
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..what import weights  # noqa: PLC0415
 
     root = weights.weights_dir(args.weights_dir)
     if args.action == "download":

@@ -10,8 +10,10 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import sys
 
+from ..bench import loopback
 from ..errors import RunsLost, Terminated, UsageError
 from . import checks, data, machine, study
 from .values import Parser
@@ -34,8 +36,9 @@ WRITES_THE_CACHE = ("setup", "parity", "collect", "segcheck", "run", "diagnose",
 def _check_the_cache() -> None:
     """The shared cache (meshes, Vulkan, screening models) is written by every command that builds
     a scene; a place that cannot take it fails now, not inside the first scene."""
-    from ..assets import cache_dir
-    from ..io import unwritable_reason
+    # start-up: only the commands that write the cache load these (the assets: trimesh)
+    from ..assets import cache_dir  # noqa: PLC0415
+    from ..io import unwritable_reason  # noqa: PLC0415
 
     reason = unwritable_reason(cache_dir())
     if reason:
@@ -60,9 +63,6 @@ def _os_error_fix(number: int | None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    import signal
-
-    from ..bench import loopback
 
     if os.environ.get(loopback.ENTERED) == "1" and os.getpid() == 1:
         loopback.bring_up_loopback()  # the first process of the runner's namespace: see bench/loopback.py

@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import os
+import time
+from pathlib import Path
 
+from ..bench import loopback
 from ..errors import UsageError
 from .values import (
     RUN_SUBFOLDERS,
@@ -136,14 +139,8 @@ def _report_args(run) -> None:
 
 
 def _cmd_run(args) -> int:
-    import time
-    from pathlib import Path
+    from ..bench.presets import resolve_preset  # noqa: PLC0415 (start-up: loads when the command runs)
 
-    from ..bench import loopback
-    from ..bench.presets import resolve_preset
-    from ..bench.study import run_study
-
-    start = time.perf_counter()
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     if args.address and args.executor != "ray":
         raise UsageError(
@@ -151,6 +148,10 @@ def _cmd_run(args) -> int:
         )
     if args.executor == "ray" and not (args.address or args.report_only or loopback.inside()):
         return loopback.run_inside(args.argv)  # a private cluster gets a network of its own
+    # start-up: bad values above are refused before the sweep's modules (pandas, h5py) load
+    from ..bench.study import run_study  # noqa: PLC0415
+
+    start = time.perf_counter()
     out = Path(args.out or f"runs/{args.preset}")
     rows, paths = run_study(
         preset,
@@ -173,10 +174,9 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_explain(args) -> int:
-    from pathlib import Path
-
-    from ..bench.explain import explain, write_explain_reports
-    from ..bench.presets import resolve_preset
+    # start-up: `--help` imports this module; a command's modules load when it runs
+    from ..bench.explain import explain, write_explain_reports  # noqa: PLC0415
+    from ..bench.presets import resolve_preset  # noqa: PLC0415
 
     preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
     out = Path(args.out)

@@ -4,9 +4,12 @@ checked as it is parsed, so bad input is one line and exit status 2 before any w
 from __future__ import annotations
 
 import argparse
+import importlib
 import shlex
+from pathlib import Path
 
 from ..errors import UsageError
+from ..seeds import MAX_SEED
 
 
 class Parser(argparse.ArgumentParser):
@@ -33,8 +36,6 @@ nonnegative_int = int_at_least(0, "non-negative")
 
 
 def seed_number(text: str) -> int:
-    from ..seeds import MAX_SEED
-
     value = nonnegative_int(text)
     if value > MAX_SEED:
         raise argparse.ArgumentTypeError(f"a seed is in 0..{MAX_SEED}, got {text}")
@@ -42,7 +43,7 @@ def seed_number(text: str) -> int:
 
 
 def image_side(text: str) -> int:
-    from ..config import IMAGE_SIZES
+    from ..config import IMAGE_SIZES  # noqa: PLC0415 (start-up: the configurations, with numba, load only to check it)
 
     value = positive_int(text)
     if not IMAGE_SIZES[0] <= value <= IMAGE_SIZES[1]:
@@ -76,7 +77,7 @@ def one_of(kind: str, names):
 
 def registered(registry_name: str, kind: str):
     def names():
-        from .. import registry
+        from .. import registry  # noqa: PLC0415 (start-up: `--help` imports no registry)
 
         return getattr(registry, registry_name).names()
 
@@ -87,8 +88,6 @@ def bench_names(module: str, attribute: str):
     """Names a bench module defines, read when a command needs them (so `--help` stays light)."""
 
     def names():
-        import importlib
-
         return getattr(importlib.import_module(f"pocr_bench.bench.{module}"), attribute)
 
     return names
@@ -98,8 +97,6 @@ def run_folder_of(flag: str):
     """A finished run's folder: one that holds result rows."""
 
     def parse(text: str) -> str:
-        from pathlib import Path
-
         if not (Path(text) / "rows").is_dir() or not any((Path(text) / "rows").glob("*.json")):
             raise argparse.ArgumentTypeError(
                 f"{flag} {text}: no result rows in {text}/rows: pass the --out folder of a finished run"
@@ -117,7 +114,7 @@ def output_path(flag: str, contents: str, kind: str = "folder", subfolders: tupl
     after the work that fills it (:func:`pocr_bench.io.unwritable_reason`)."""
 
     def parse(text: str) -> str:
-        from ..io import unwritable_reason
+        from ..io import unwritable_reason  # noqa: PLC0415 (start-up: only a given path loads it)
 
         reason = unwritable_reason(text, kind, subfolders)
         if reason:

@@ -17,12 +17,16 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import h5py
 import numpy as np
+from tqdm import tqdm
 
 from ..errors import UsageError
 from ..io import atomic_path, package_versions, remove_stale_staging
 from ..seeds import EVAL_COLLECTION_SEED, SEED_STRIDE, check_collection_seed
+from ..sim.env import KeyframeEnv
 from ..task.spec import task_digest
+from .expert import expert_actions
 from .keyframes import KEYFRAME_RULE, discover_keyframes, next_keyframe_targets
 
 AUGMENT_EVERY = 10  # dense frames between extra stored frames (demo augmentation)
@@ -67,8 +71,6 @@ def episode_seed(seed: int, attempt: int) -> int:
 
 def run_expert_episode(env, seed: int) -> Episode:
     """Reset with the seed, execute the expert's keyframes while recording the dense trajectory."""
-    from .expert import expert_actions
-
     first_observation, _ = env.reset(seed=seed)
     env.start_recording()
     info: dict = {"success": False, "failure": None}
@@ -169,8 +171,6 @@ def _staged_hdf5(path: Path):
     ``path``: the file has no raw-data caches and is flushed after every demo, because HDF5 meets
     a failure met in a cache only in destructors, which print it and carry on writing (and can
     crash the interpreter later)."""
-    import h5py
-
     access = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     access.set_fclose_degree(h5py.h5f.CLOSE_STRONG)  # closing the file closes what is open in it
     nelements, slots, _, preemption = access.get_cache()
@@ -213,10 +213,6 @@ def collect(
 ) -> CollectReport:
     """Collect ``num_demos`` successful expert demos; ``recorder(env, demo_name, arrays)``, when
     given, sees every stored demo's arrays (see :func:`episode_arrays`)."""
-    from tqdm import tqdm
-
-    from ..sim.env import KeyframeEnv
-
     if num_demos < 1:
         raise UsageError(f"--num-demos must be at least 1, got {num_demos}")
     check_collection_seed(seed)

@@ -18,7 +18,9 @@ from pathlib import Path
 
 from ..children import run_child
 from ..errors import UsageError
-from ..io import alive, remove_stale_staging, staging_path
+from ..io import alive, remove_stale_staging, staging_path, write_text_atomic
+from ..task.spec import load_task
+from .reader import read_demos
 
 WRITER = Path(__file__).with_name("lerobot_writer.py")
 # Tested here: LeRobot without its pins, and what it imports to load, write and train ACT.
@@ -117,8 +119,6 @@ def _left_half_made(folder: Path) -> bool:
 
 def _see_project_packages(folder: Path) -> None:
     """The environment's ``.pth`` file naming this project's site-packages (torch, h5py, numpy)."""
-    from ..io import write_text_atomic
-
     site = run_child(
         [str(folder / "bin" / "python"), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
         check=True,
@@ -136,9 +136,6 @@ def _has_lerobot(folder: Path) -> bool:
 
 def export_lerobot(demos: Path, out: Path, python: str | None = None) -> dict:
     """The demo file ``demos`` as a LeRobotDataset in ``out`` (which must be empty or absent)."""
-    from ..task.spec import load_task
-    from .reader import read_demos
-
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"{out} is not an empty folder: export into a new one")
     attrs, read = read_demos(demos)  # every array checked: a damaged file is refused before LeRobot runs

@@ -26,6 +26,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import UsageError
+from ..sim.geometry import angle_between
+from ..task.spec import task_digest
+
 VISIT_DISTANCE_M = 0.01
 VISIT_ANGLE_DEG = 2.0
 KEYFRAME_RULE = f"arm-heuristic/one-per-visit-{VISIT_DISTANCE_M}m-{VISIT_ANGLE_DEG}deg"
@@ -79,7 +83,6 @@ def arm_keyframes(
 def one_per_visit(keyframes: list[int], gripper: np.ndarray, ee_poses: np.ndarray) -> list[int]:
     """``keyframes`` with each visit of a pose reduced to the last frame of each gripper state it
     holds there (see the module's docstring); frame 0 opens the first visit, unkept."""
-    from ..sim.geometry import angle_between
 
     def same_pose(a: int, b: int) -> bool:
         return bool(
@@ -111,8 +114,6 @@ def one_per_visit(keyframes: list[int], gripper: np.ndarray, ee_poses: np.ndarra
 
 def check_keyframe_rule(attrs: dict, path) -> None:
     """A demo file's keyframes must be found by this code's rule: one line naming both, else."""
-    from ..errors import UsageError
-
     if attrs.get("keyframe_rule") != KEYFRAME_RULE:
         raise UsageError(
             f"{path} holds keyframes found by the rule {attrs.get('keyframe_rule')!r}, but this code "
@@ -122,9 +123,6 @@ def check_keyframe_rule(attrs: dict, path) -> None:
 
 def check_task_digest(attrs: dict, path, task) -> None:
     """A demo file must have been collected from the task as its file defines it now."""
-    from ..errors import UsageError
-    from ..task.spec import task_digest
-
     found, now = attrs.get("task_digest"), task_digest(task)
     if found != now:
         raise UsageError(

@@ -49,7 +49,7 @@ def features(image_size: int, objects: dict[str, str]) -> dict:
 
 
 def write(source: Path, out: Path, repo_id: str, task_text: str) -> None:
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: PLC0415 (optional: LeRobot's own env)
 
     with h5py.File(source, "r") as f:
         data = f["data"]

@@ -9,9 +9,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import h5py
 import numpy as np
 
 from ..errors import UsageError
+from ..task.spec import PLAIN_NAME
 
 
 @dataclass
@@ -71,8 +73,6 @@ def read_demo_attributes(path: str | Path) -> tuple[dict, int]:
 @contextmanager
 def _demo_groups(path: Path):
     """The open file's checked attributes, its ``data`` group and the demo groups' names in order."""
-    import h5py
-
     if not path.is_file():
         raise UsageError(
             f"demo file {path} does not exist: collect one with `pocr-bench collect --task T --out DIR`"
@@ -105,8 +105,6 @@ def _bad(path: Path, field: str, problem: str):
 def _check_stored_here(path: Path, group, key: str) -> None:
     """``group[key]`` (a path of one or more parts) is stored in this file: no part of it is a link
     to another object or file, and a dataset's bytes are neither in external files nor virtual."""
-    import h5py
-
     here = group
     for part in key.split("/"):
         if not isinstance(here.get(part, getlink=True), h5py.HardLink):
@@ -136,8 +134,6 @@ def _declared_bytes(path: Path, dataset) -> int:
 
 
 def _check_attrs(path: Path, attrs: dict) -> None:
-    from ..task.spec import PLAIN_NAME
-
     for key in ("task", "objects", "image_size"):
         if key not in attrs:
             _bad(path, f"data.attrs['{key}']", "missing")
@@ -158,8 +154,6 @@ def _check_attrs(path: Path, attrs: dict) -> None:
 
 
 def _read_demo(path: Path, group, name: str) -> Demo:
-    import h5py
-
     for key in DEMO_FIELDS:
         if key not in group:
             _bad(path, f"data/{name}/{key}", "missing")

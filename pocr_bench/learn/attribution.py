@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..task.spec import load_task
 from ..where.metrics import BINDING_ERROR, SEGMENTATION_MISS, SlotError
 
 POLICY_ERROR = "policy_error"
@@ -39,8 +40,6 @@ class Attribution:
 
 def task_relevant_objects(task) -> list[str]:
     """Objects a task's success or expert depends on, in the task file's order."""
-    from ..task.spec import load_task
-
     spec = load_task(task)
     named = set()
     for condition in spec.success:

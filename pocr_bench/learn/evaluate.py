@@ -13,7 +13,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from ..demos.expert import expert_actions
 from ..seeds import EVAL_SEED_BASE, SEED_STRIDE
+from ..where.metrics import slot_errors
+from .attribution import (
+    KINDS,
+    attribute_failure,
+    reference_slot_objects,
+    same_objects_in,
+    task_relevant_objects,
+)
 from .observers import Observer
 from .train import decode_action
 
@@ -42,8 +51,6 @@ class Evaluation:
         return sum(self.successes) / len(self.successes) if self.successes else 0.0
 
     def attribution_counts(self) -> dict[str, int]:
-        from .attribution import KINDS
-
         return {kind: sum(a.kind == kind for a in self.attributions) for kind in KINDS}
 
 
@@ -58,8 +65,6 @@ class SlotTruth:
 
     @classmethod
     def of(cls, env, observer: Observer) -> "SlotTruth":
-        from .attribution import reference_slot_objects, same_objects_in, task_relevant_objects
-
         representation = observer.representation
         pipeline = representation.pipeline
         relevant = set(task_relevant_objects(env.task))
@@ -191,8 +196,6 @@ def _step_episodes(
 
 
 def _start(env, index: int, seed: int, recorders, truth: SlotTruth | None) -> _Episode:
-    from ..demos.expert import expert_actions
-
     obs, _ = env.reset(seed=seed)
     # The expert's action exists for the first state only: after that the states differ.
     seen = {"errors": [], "actions": [], "expert": [expert_actions(env)[0]]}
@@ -203,8 +206,6 @@ def _start(env, index: int, seed: int, recorders, truth: SlotTruth | None) -> _E
 def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth | None) -> bool:
     """Take the episode's next action (with ``truth``, a slot method's: its slot errors classified
     once); True when the episode has ended."""
-    from ..where.metrics import slot_errors
-
     if frame is not None:  # a slot method's: the next frame is bound from this one
         episode.binding = frame.binding
     errors = None
@@ -229,8 +230,6 @@ def _advance(env, episode: _Episode, action: np.ndarray, frame, truth: SlotTruth
 
 def _finish(episode: _Episode, env, truth: SlotTruth | None) -> FinishedRollout:
     """An ended rollout, its failure attributed (a slot method's) and its recording finished."""
-    from .attribution import attribute_failure
-
     seen = episode.seen
     attribution = None
     if truth is not None and not episode.success:

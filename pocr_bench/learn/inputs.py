@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 if TYPE_CHECKING:  # a Method names its kind, whose observers and inputs these are
     from .method import Method
@@ -46,8 +47,6 @@ def state_features(object_poses: np.ndarray, headings: tuple[bool, ...]) -> np.n
     Why not the whole rotation: the headings the task never varies stay within a wobble of a
     constant, which standardisation magnifies (measured in reports/learning-stack.md).
     """
-    from scipy.spatial.transform import Rotation
-
     poses = np.asarray(object_poses, dtype=np.float64)
     parts = []
     for i, heading in enumerate(headings):

@@ -14,9 +14,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # numpy is imported where it is used, so that naming a kind (`--help`) stays light
-    import numpy as np
+import numpy as np
 
+from ..what import build_encoder
+from .inputs import randomised_headings, slot_vectors, state_features
+from .observers import FlatObserver, FrameObserver, SlotObserver, StateObserver
+
+if TYPE_CHECKING:
     from ..config import RunConfig
     from .method import Method  # which names its kind through kind_of
 
@@ -51,11 +55,8 @@ class State(RepresentationKind):
     reads_frames = False
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        import numpy as np
-
-        from ..task.spec import load_task
-        from .inputs import randomised_headings, state_features
-        from .observers import StateObserver
+        # start-up: the presets name methods' kinds; task files, demos and torch load only to encode
+        from ..task.spec import load_task  # noqa: PLC0415
 
         spec = load_task(task)
         poses = np.concatenate([d.object_poses for d in demos.demos])
@@ -73,8 +74,7 @@ class Slots(RepresentationKind):
     has_slots = True
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        from .observers import SlotObserver
-        from .representations import SlotConfig, SlotDataset
+        from .representations import SlotConfig, SlotDataset  # noqa: PLC0415 (start-up: as in State)
 
         where = replace(config.where, segmenter=method.where, screening=method.screening)
         slot_config = SlotConfig(
@@ -84,8 +84,6 @@ class Slots(RepresentationKind):
         return dataset.load(), SlotObserver(method, dataset.representation, config.policy.proprio)
 
     def policy_arrays(self, arrays, rgb):
-        from .inputs import slot_vectors
-
         found = {"slots": slot_vectors(arrays["embeddings"], arrays["locations"], arrays["valid"])}
         if "masks" in arrays:  # a "what" trained with the policy sees each slot's pixels
             found["rgb"], found["masks"] = rgb, arrays["masks"]
@@ -100,9 +98,7 @@ class Flat(RepresentationKind):
     name = "flat"
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        from ..what import build_encoder
-        from .observers import FlatObserver
-        from .representations import FlatDataset
+        from .representations import FlatDataset  # noqa: PLC0415 (start-up: as in State)
 
         numerics, device = config.what.numerics(), config.compute.device
         encoder = build_encoder(method.what, weights_dir, device, numerics)
@@ -119,8 +115,6 @@ class Scratch(RepresentationKind):
     name = "scratch"
 
     def encode_demos(self, method, config, task, data, demos, cache, weights_dir):
-        from .observers import FrameObserver
-
         return {}, FrameObserver(method, config.policy.proprio)
 
     def policy_arrays(self, arrays, rgb):

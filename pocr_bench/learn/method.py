@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..registry import ENCODERS, POLICIES, SEGMENTERS
+from ..what import weights as W
 from ..where import reads_ground_truth
 from .kinds import kind_of
 
@@ -39,8 +40,6 @@ class Method:
     def weights(self) -> list[str]:
         """Official checkpoints this method needs, from the registries of its encoder and its
         segmenter (an embedded file, like EfficientNet-Lite0's, is none a user must bring)."""
-        from ..what import weights as W
-
         needed = []
         if self.encoder is not None and self.encoder.weights:
             needed.append(self.encoder.weights)

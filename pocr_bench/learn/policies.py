@@ -51,6 +51,7 @@ from ..config import PolicyConfig
 from ..errors import UsageError
 from ..registry import POLICIES
 from ..what.encoder import resize
+from ..what.scratch import ScratchCNN
 
 ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
@@ -226,8 +227,6 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
 @POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True, revision=2)
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
-        from ..what.scratch import ScratchCNN
-
         super().__init__(examples, config)
         self.encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
         self.head = mlp(embedding + self.proprio_dim, config.hidden)
@@ -270,8 +269,6 @@ class ScratchSlots(TrainedWhatSlots):
     """The Scratch "what" (GROOT-like): each slot's masked frame through a :class:`ScratchCNN`."""
 
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
-        from ..what.scratch import ScratchCNN
-
         encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
         super().__init__(examples, config, encoder, embedding)
 

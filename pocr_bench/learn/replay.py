@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..demos.expert import resolve_waypoint
+from ..where.gt import GroundTruthSegmenter
+
 SWAPS = ("gt_masks", "gt_binding", "expert_keyframe")
 WHERE_SWAPS = ("gt_masks", "gt_binding")
 
@@ -39,8 +42,6 @@ class Oracle:
     def where_inputs(self, representation, seg: np.ndarray, envs: list) -> dict:
         """What :meth:`SlotRepresentation.observe` takes to make the swap."""
         if self.swap == "gt_masks":
-            from ..where.gt import GroundTruthSegmenter
-
             robot = next(i for i, name in envs[0].objects.items() if name == "robot")
             truth = GroundTruthSegmenter(robot, representation.pipeline.config.include_robot)
             return {"proposals": [truth.propose(None, frame) for frame in seg]}
@@ -91,7 +92,6 @@ class Intervention:
     def action_at(self, step: int, env, action: np.ndarray) -> np.ndarray:
         if self.swap != "expert_keyframe" or step != self.start:
             return action
-        from ..demos.expert import resolve_waypoint
 
         if step >= len(env.task.expert):
             return action  # the expert plans no keyframe this late: the swap is not made
@@ -111,7 +111,8 @@ class Replay:
 def replay(env, policy, observer, seed: int, swap: str, start: int, recorder=None) -> Replay:
     """The rollout of ``seed`` again, with ``swap`` from step ``start`` (recorded by ``recorder``,
     a :class:`~pocr_bench.viz.recorders.RolloutRecorder`, when given)."""
-    from .evaluate import SlotTruth, evaluate
+    # start-up: the viewer and the reports read SWAPS without torch
+    from .evaluate import SlotTruth, evaluate  # noqa: PLC0415
 
     slot_objects = SlotTruth.of(env, observer).slot_objects if swap in WHERE_SWAPS else None
     intervention = Intervention(swap, start, slot_objects)
@@ -121,7 +122,7 @@ def replay(env, policy, observer, seed: int, swap: str, start: int, recorder=Non
 
 def rerun_original(env, policy, observer, seed: int, recorder=None) -> tuple[bool, list]:
     """The rollout of ``seed`` as the evaluation ran it: what every replay branches from."""
-    from .evaluate import evaluate
+    from .evaluate import evaluate  # noqa: PLC0415 (start-up: as in replay)
 
     result = evaluate([env], policy, observer, [seed], _only(recorder))
     return result.successes[0], result.actions[0]

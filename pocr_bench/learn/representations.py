@@ -10,33 +10,37 @@ a checksum when read back (a damaged file is rebuilt).
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import hashlib
 import json
 import os
 import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
+import torch
 
-from ..io import atomic_path
+from .. import what as encoders
+from ..assets import cache_dir
+from ..demos.reader import read_demos
+from ..io import atomic_path, file_digest
 from ..registry import ENCODERS, SEGMENTERS, plugin_label
+from ..what import weights as W
+from ..what.encoder import Numerics
+from ..where import features as descriptors
 from ..where import reads_ground_truth
 from ..where.binding import location_features
-from ..where.pipeline import WhereConfig
-
-if TYPE_CHECKING:
-    from ..what.encoder import Numerics
+from ..where.pipeline import WhereConfig, WherePipeline, make_segmenter
+from ..where.screening import background_model_for
 
 CACHE_VERSION = 3
 CACHED_LOCATIONS = ("bbox", "centroid")  # a cached encoding serves every location variant
 
 
 def _reference_numerics() -> "Numerics":
-    """The encoder numerics every earlier cache was made with (torch is imported only here)."""
-    from ..what.encoder import Numerics
-
+    """The encoder numerics every earlier cache was made with."""
     return Numerics()
 
 
@@ -62,10 +66,8 @@ def _not_reference(what: str, numerics: "Numerics", device: str) -> dict[str, st
     """How an encoding's sums differ from the reference every earlier cache was made with: the
     numerics that apply to ``what``'s encoder and a device other than the CPU. Empty for the
     reference, so the keys of those caches stay as they were."""
-    from ..what import effective_numerics
-
     differs = {}
-    if what not in SLOT_VIEWS and (tag := effective_numerics(what, numerics).tag()):
+    if what not in SLOT_VIEWS and (tag := encoders.effective_numerics(what, numerics).tag()):
         differs["numerics"] = tag  # a view has no frozen encoder whose sums could differ
     if device != "cpu":
         differs["device"] = device
@@ -139,8 +141,6 @@ def encode_slots(encoder, rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray)
 def object_crops(rgb: np.ndarray, masks: np.ndarray, valid: np.ndarray, size: int = CROP_SIZE) -> np.ndarray:
     """VIMA-style object crops: the square around each valid slot's bounding box, resized to
     ``size``; (T, k, size, size, 3) uint8, empty slots black."""
-    import cv2
-
     crops = np.zeros(valid.shape + (size, size, 3), dtype=np.uint8)
     height, width = rgb.shape[1:3]
     for t, i in zip(*np.nonzero(valid)):
@@ -185,8 +185,6 @@ def load_cache(path: Path) -> dict[str, np.ndarray] | None:
 
 
 def _threads() -> int:
-    import torch
-
     return torch.get_num_threads()
 
 
@@ -205,9 +203,6 @@ class _CachedEncoding:
     ):
         """``models``: the weights entries the encoding is computed with (None for a part that
         loads none); their files' digests key the cache (see :func:`checkpoints_key`)."""
-        from ..assets import cache_dir
-        from ..io import file_digest
-
         self.data_path, self.weights_dir = Path(data_path), weights_dir
         self.digest = file_digest(self.data_path)
         root = Path(cache_root) if cache_root else cache_dir() / self.kind
@@ -224,7 +219,6 @@ class _CachedEncoding:
         arrays = load_cache(self.path)
         if arrays is not None:
             return arrays
-        import fcntl
 
         # Parallel runs of one dataset wait for whichever started encoding it, then read its file.
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -246,8 +240,6 @@ def checkpoints_key(models: tuple[str | None, ...], weights_dir=None) -> str:
     an encoding made with one checkpoint never serves a run under another ``--weights-dir``. A
     file that is not the one published or first used is refused here, in one line, so every
     command that encodes (run, explain, diagnose) refuses it as the run's row does."""
-    from ..what import weights as W
-
     names = sorted({name for name in models if name})
     if not names:
         return ""
@@ -280,11 +272,8 @@ class FlatDataset(_CachedEncoding):
         )
 
     def _compute(self) -> dict[str, np.ndarray]:
-        from ..demos.reader import read_demos
-        from ..what import build_encoder
-
         _, demos = read_demos(self.data_path)
-        encoder = build_encoder(self.what, self.weights_dir, self.device, self.numerics)
+        encoder = encoders.build_encoder(self.what, self.weights_dir, self.device, self.numerics)
         return {
             "features": np.concatenate([encoder.encode(d.rgb).numpy() for d in demos]),
             "episode": np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)]),
@@ -310,8 +299,6 @@ class ProposalCache(_CachedEncoding):
         super().__init__(data_path, key, cache_root, weights_dir)
 
     def _compute(self) -> dict[str, np.ndarray]:
-        from ..demos.reader import read_demos
-
         _, demos = self._demos or read_demos(self.data_path)
         counts, packed = [], []
         for demo in demos:
@@ -365,8 +352,6 @@ def proposal_key(segmenter_name: str, segmenter, weights_dir=None) -> str | None
     weights = SEGMENTERS.get(segmenter_name).weights
     checkpoints = {}
     if weights:
-        from ..what import weights as W
-
         checkpoints = W.checkpoint_digests(weights, weights_dir)
     text = json.dumps(
         {
@@ -400,23 +385,19 @@ class SlotDataset(_CachedEncoding):
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file.
         ``share_proposals``: take the segmenter's masks from the shared :class:`ProposalCache`
         (False segments every frame again: what the shared masks must reproduce, tested)."""
-        from ..where.features import descriptor_name, descriptor_weights
-
         self.config, self._demos, self._representation = config, demos, None
         self.share_proposals = share_proposals
         # The descriptor depends on which checkpoints are present, so it is part of the key.
-        descriptor = descriptor_name(config.where.feature_stride, weights_dir)
+        descriptor = descriptors.descriptor_name(config.where.feature_stride, weights_dir)
         key = hashlib.sha256(f"{config.key()}-{descriptor}".encode()).hexdigest()[:16]
         models = (
             None if config.what in SLOT_VIEWS else ENCODERS.get(config.what).weights,
             SEGMENTERS.get(config.where.segmenter).weights,
-            descriptor_weights(descriptor),
+            descriptors.descriptor_weights(descriptor),
         )
         super().__init__(data_path, key, cache_root, weights_dir, models)
 
     def _read(self) -> tuple:
-        from ..demos.reader import read_demos
-
         if self._demos is None:
             self._demos = read_demos(self.data_path)
         return self._demos
@@ -498,19 +479,11 @@ class SlotRepresentation:
     ) -> "SlotRepresentation":
         """``demos``: ``read_demos(data_path)`` when the caller has already read the file;
         ``segmenter``: one already built for ``config.where`` (default: built here)."""
-        from ..assets import cache_dir
-        from ..demos.reader import read_demos
-        from ..io import file_digest
-        from ..what import build_encoder
-        from ..where.features import dense_featurizer, descriptor_weights
-        from ..where.pipeline import WherePipeline, make_segmenter
-        from ..where.screening import background_model_for
-
         attrs, demos = demos or read_demos(data_path)
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
         where = config.where
-        descriptor, featurize = dense_featurizer(where.feature_stride, weights_dir, config.device)
+        descriptor, featurize = descriptors.dense_featurizer(where.feature_stride, weights_dir, config.device)
         background = None
         if where.screens:
             background = background_model_for(
@@ -520,7 +493,7 @@ class SlotRepresentation:
                 cache_dir(),
                 # The screening model is fitted on the descriptor's features: its checkpoint keys it.
                 f"{descriptor}-{digest or file_digest(data_path)}"
-                f"-w{checkpoints_key((descriptor_weights(descriptor),), weights_dir)}",
+                f"-w{checkpoints_key((descriptors.descriptor_weights(descriptor),), weights_dir)}",
             )[0]
         pipeline = WherePipeline(
             where,
@@ -531,7 +504,9 @@ class SlotRepresentation:
             demos[0].seg[0],
         )
         view = SLOT_VIEWS.get(config.what)
-        encoder = None if view else build_encoder(config.what, weights_dir, config.device, config.numerics)
+        encoder = (
+            None if view else encoders.build_encoder(config.what, weights_dir, config.device, config.numerics)
+        )
         return cls(pipeline, encoder, config.location, view, objects)
 
     def episode(

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from ..config import RunConfig
 from ..errors import UsageError
+from .inputs import keyframes_done, policy_inputs
 from .policies import build_policy
 
 # Steps per point of a run's loss curve (pocr_bench/viz/curves.py): the mean loss over each window.
@@ -123,8 +124,6 @@ class TrainingFrames:
     ) -> "TrainingFrames":
         """Episodes ``first`` .. ``first + count - 1`` of a demo file (``arrays``: its encoded
         frames) as ``method``'s policy sees them."""
-        from .inputs import keyframes_done, policy_inputs
-
         episode = np.concatenate([np.full(len(d.rgb), i) for i, d in enumerate(demos)])
         keep = (episode >= first) & (episode < first + count)
 

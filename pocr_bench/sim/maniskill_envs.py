@@ -42,6 +42,7 @@ from .vulkan import import_sapien
 
 sapien = import_sapien()  # before ManiSkill: it sets the Vulkan driver and asset folder
 
+import torch  # noqa: E402
 from mani_skill.envs.sapien_env import BaseEnv  # noqa: E402
 from mani_skill.sensors.camera import CameraConfig  # noqa: E402
 from mani_skill.utils.registration import register_env  # noqa: E402
@@ -205,8 +206,6 @@ class PocrTaskEnv(TaskQueries, BaseEnv):
         return lut[np.clip(np.asarray(segmentation).astype(np.int64), 0, len(lut) - 1)]
 
     def evaluate(self):
-        import torch
-
         conditions = self.evaluate_success()
         result = {"success": torch.tensor([all(conditions.values())], device=self.device)}
         for description, value in conditions.items():

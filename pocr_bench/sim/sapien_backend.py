@@ -49,7 +49,7 @@ SOLVER_ITERATIONS = 40
 
 
 def panda_urdf() -> Path:
-    import mani_skill
+    import mani_skill  # noqa: PLC0415 (after import_sapien(): ManiSkill loads SAPIEN)
 
     return Path(mani_skill.__file__).parent / "assets" / "robots" / "panda" / "panda_v2.urdf"
 

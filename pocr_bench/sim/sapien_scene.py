@@ -14,6 +14,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
 
 from ..assets import AssetModel, write_urdf
 from ..assets.model import Link
@@ -46,8 +48,6 @@ def unit_sector_file() -> Path:
     (centred), the first centred on +x; placed rotated and scaled per use."""
     path = cache_dir() / "sapien" / f"unit_cylinder_sector_{CYLINDER_SECTORS}_{ARC_POINTS}.obj"
     if not path.exists():
-        import trimesh
-
         half = math.pi / CYLINDER_SECTORS
         angles = np.linspace(-half, half, ARC_POINTS)
         ring = [(0.0, 0.0)] + [(math.cos(a), math.sin(a)) for a in angles]
@@ -177,7 +177,6 @@ def _axis_frame(axis) -> np.ndarray:
     y = np.cross(helper, x)
     y /= np.linalg.norm(y)
     z = np.cross(x, y)
-    from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(np.column_stack([x, y, z])).as_quat()
 
@@ -222,8 +221,6 @@ def principal_point(size: int) -> tuple[float, float]:
 
 def look_at(eye, target, up) -> np.ndarray:
     """Camera orientation (xyzw) for SAPIEN's convention: x forward, y left, z up."""
-    from scipy.spatial.transform import Rotation
-
     forward = np.asarray(target, float) - np.asarray(eye, float)
     forward /= np.linalg.norm(forward)
     left = np.cross(np.asarray(up, float), forward)

@@ -50,7 +50,7 @@ def import_sapien():
     with warnings.catch_warnings():
         # SAPIEN notes it uses its bundled Vulkan loader when the system has none: expected here.
         warnings.simplefilter("ignore")
-        import sapien
+        import sapien  # noqa: PLC0415 (after activate(): SAPIEN reads the Vulkan set-up as it loads)
     return sapien
 
 

@@ -9,6 +9,8 @@ no torch, so ``pocr-bench tasks`` stays fast.
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
 import math
 import os
 import re
@@ -23,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UsageError
+from ..registry import plugins
 
 Range = tuple[float, float]
 
@@ -206,8 +209,6 @@ def _plugin_task_candidates() -> dict[str, Path]:
     """The installed plugins' task files by name (``registry.plugins``), before they are loaded;
     one named like a task of ``tasks/`` (or of a plugin before it) is named in a warning and left
     out. A task file's ``extends`` is resolved among these."""
-    from ..registry import plugins
-
     taken = {p.stem for p in tasks_dir().glob("*.toml")}
     found: dict[str, Path] = {}
     for plugin in plugins():
@@ -281,9 +282,6 @@ def task_dict(task: str | os.PathLike | TaskSpec) -> dict:
 def task_digest(task: str | os.PathLike | TaskSpec) -> str:
     """A digest of :func:`task_dict`: a demo file names it, so demos collected before an edit of
     the task file are never reused after it."""
-    import hashlib
-    import json
-
     return hashlib.sha256(json.dumps(task_dict(task), sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -496,7 +494,7 @@ def _objects(path: Path, raw: list) -> tuple[ObjectSpec, ...]:
 
 def _asset_params(r: "_Reader") -> tuple[str, dict]:
     """An object's asset and its parameters, each checked against what the asset takes."""
-    from ..assets import GENERATORS, parameters_of
+    from ..assets import GENERATORS, parameters_of  # noqa: PLC0415 (start-up: task names and paths need no trimesh)
 
     asset = r.get("asset", str)
     if asset not in GENERATORS:
@@ -523,7 +521,7 @@ def _asset_params(r: "_Reader") -> tuple[str, dict]:
 
 
 def _model_of(spec: ObjectSpec):
-    from ..assets import build_asset
+    from ..assets import build_asset  # noqa: PLC0415 (start-up: task names and paths need no trimesh)
 
     return build_asset(spec.asset, spec.color, spec.params)
 

@@ -30,7 +30,7 @@ class TrainingCurves:
     removed first)."""
 
     def __init__(self, folder: Path, label: str):
-        from torch.utils.tensorboard import SummaryWriter  # imports TensorBoard: only a run needs it
+        from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 (start-up: TensorBoard only for a run)
 
         folder = Path(folder)
         if folder.is_symlink() or folder.is_file():

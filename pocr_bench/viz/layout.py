@@ -7,6 +7,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+import rerun.blueprint as rrb
+
+from ..learn.replay import SWAPS
+
 APPLICATION_ID = "pocr-bench"  # the prefix of every kind's application id
 KINDS = ("collect", "segcheck", "rollout", "replay")
 
@@ -101,8 +105,6 @@ SEGMENTATION_TABS = ("predicted", "proposals", "screened out", "suppressed", "ba
 def replay_trees(num_slots: int) -> tuple[str, ...]:
     """The entity trees of a replay recording: the original rollout, then one per swap (a method
     without slots has the expert's keyframe only)."""
-    from ..learn.replay import SWAPS
-
     return (ORIGINAL, *(SWAPS if num_slots else ("expert_keyframe",)))
 
 
@@ -161,8 +163,6 @@ def _replay_views(num_slots: int) -> dict[str, View]:
 
 
 def _rerun_view(view: View):
-    import rerun.blueprint as rrb
-
     make = {
         "2d": rrb.Spatial2DView,
         "3d": rrb.Spatial3DView,
@@ -180,8 +180,6 @@ def default_blueprint(kind: str, num_slots: int):
     """The camera with slot overlays beside the binding cost, the ground truth and predicted
     segmentations in their own panels, one tile per slot; the scene, metrics and events at the
     side."""
-    import rerun.blueprint as rrb
-
     panels = {name: _rerun_view(view) for name, view in views(kind, num_slots).items()}
     if kind == "replay":
         return _replay_blueprint(panels, num_slots)
@@ -221,8 +219,6 @@ def default_blueprint(kind: str, num_slots: int):
 
 def _replay_blueprint(panels: dict, num_slots: int):
     """The trees side by side, each its camera above its tabbed panels, over the replays' log."""
-    import rerun.blueprint as rrb
-
     camera = "camera: slots" if num_slots else "camera"
     trees = [
         rrb.Vertical(

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from ..io import remove_stale_staging, staging_path
 from ..learn.attribution import Attribution
 from . import layout
 from .recording import Recording
@@ -27,8 +28,6 @@ class DemoRecorder:
     file itself is: an interrupted collection leaves the previous complete set where it was."""
 
     def __init__(self, out_dir: str | os.PathLike):
-        from ..io import remove_stale_staging, staging_path
-
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_staging(self.out_dir, STAGING_NAME)  # left by a collection that was killed

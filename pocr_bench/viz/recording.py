@@ -5,9 +5,11 @@ from __future__ import annotations
 import copy
 import errno
 import os
+import shutil
 import uuid
 from pathlib import Path
 
+import cv2
 import numpy as np
 import rerun as rr
 
@@ -44,8 +46,6 @@ def _label_map(masks: np.ndarray, indices) -> np.ndarray:
 def overlay_png(labels: np.ndarray, opacity: int = MASK_OPACITY):
     """A label map as a PNG overlay, class ``c`` in :func:`layout.palette` colour ``c - 1`` and
     class 0 transparent. A PNG of a mask is about a fifth of the same mask stored raw."""
-    import cv2
-
     classes = np.unique(labels)
     classes = classes[classes > 0]
     table = np.zeros((int(labels.max(initial=0)) + 1, 4), dtype=np.uint8)
@@ -75,8 +75,6 @@ FULL_BELOW = 1 << 20  # free bytes under which a disk counts as full for a recor
 
 def _write_errno(folder: Path) -> int:
     """ENOSPC when ``folder``'s disk is (all but) full, EIO otherwise: what a failed write met."""
-    import shutil
-
     try:
         return errno.ENOSPC if shutil.disk_usage(folder).free < FULL_BELOW else errno.EIO
     except OSError:
@@ -97,8 +95,6 @@ def slot_tile(rgb: np.ndarray, mask: np.ndarray, size: int = layout.TILE_SIZE):
     """What the encoder saw of one slot (the frame with everything outside the mask black),
     cropped to the square around the mask with a margin and magnified to ``size`` pixels without
     smoothing; and the mask's outline in the tile's pixels."""
-    import cv2
-
     ys, xs = np.nonzero(mask)
     side = int(max(ys.max() - ys.min(), xs.max() - xs.min()) * 1.25) + 4
     height, width = mask.shape
@@ -117,8 +113,6 @@ def slot_tile(rgb: np.ndarray, mask: np.ndarray, size: int = layout.TILE_SIZE):
 def cost_image(cost: np.ndarray, num_slots: int) -> np.ndarray:
     """The (slot x candidate) cost matrix as an RGB image, one pixel a cell, low cost bright; a
     first column in each slot's colour names the rows; cells never matched are dark grey."""
-    import cv2
-
     finite = np.isfinite(cost)
     image = np.full((num_slots, cost.shape[1] + 1, 3), 40, dtype=np.uint8)
     image[:, 0] = [layout.palette(i) for i in range(num_slots)]

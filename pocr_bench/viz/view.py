@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shlex
 import signal
@@ -11,6 +12,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from pathlib import Path
 
 from ..errors import UsageError
@@ -51,9 +53,7 @@ def check_header(path: Path) -> Path:
 def damage(path: Path) -> str | None:
     """Why rerun's own reader cannot take the recording at ``path`` whole, or None: it is
     decoded to its last chunk, and a complete one ends with the footer rerun writes last."""
-    import warnings
-
-    from rerun.chunk import RrdReader
+    from rerun.chunk import RrdReader  # noqa: PLC0415 (start-up: a bad path is refused before rerun loads)
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -124,7 +124,7 @@ def viewer_command(
 def rerun_binary() -> list[str]:
     """The viewer binary itself, which `python -m rerun` would run as its child: started directly,
     it is the one process to stop, and it dies with this one (see :func:`_die_with_parent`)."""
-    import rerun_cli
+    import rerun_cli  # noqa: PLC0415 (start-up: rerun loads only to serve)
 
     override = os.environ.get("RERUN_CLI_PATH")  # rerun's own switch for another binary
     binary = Path(override) if override else Path(rerun_cli.__file__).parent / "rerun"
@@ -134,8 +134,6 @@ def rerun_binary() -> list[str]:
 def _die_with_parent() -> None:
     """In the served viewer, before it runs: the kernel sends it SIGTERM when `view` dies, even by
     SIGKILL, so no viewer keeps serving for a `view` that is gone (Linux; elsewhere a no-op)."""
-    import ctypes
-
     try:
         ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):

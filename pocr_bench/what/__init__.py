@@ -21,7 +21,7 @@ def build_encoder(name: str, weights_dir=None, device=None, numerics=None):
     mismatched file raises ``WeightsError``. "effnet" is embedded and shared per process.
     """
     entry = ENCODERS.get(name)
-    from .encoder import Numerics, default_device
+    from .encoder import Numerics, default_device  # noqa: PLC0415 (start-up: importing the package stays torch-free)
 
     return entry.target.build(weights_dir, default_device(device), numerics or Numerics())
 

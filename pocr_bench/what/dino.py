@@ -19,7 +19,8 @@ TRAINING_ONLY_KEYS = ("mask_token",)
 
 
 def vit_small_dinov2():
-    import timm
+    # start-up: looking up any encoder imports every what module; timm is needed by DINOv2 only
+    import timm  # noqa: PLC0415
 
     return timm.create_model(
         "vit_small_patch14_dinov2", pretrained=False, num_classes=0, img_size=518, dynamic_img_size=True

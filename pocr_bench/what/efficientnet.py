@@ -20,6 +20,8 @@ from __future__ import annotations
 import functools
 
 import torch
+from efficientnet_lite_pytorch import EfficientNet
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from . import weights as W
 from .encoder import Encoder, Numerics, default_device, normalize, register_encoder, resize
@@ -37,7 +39,6 @@ class EfficientNetLite0(Encoder):
 
     def __init__(self, state_dict=None, path="<state dict>"):
         super().__init__()
-        from efficientnet_lite_pytorch import EfficientNet
 
         self.net = EfficientNet.from_name("efficientnet-lite0")
         if state_dict is not None:
@@ -64,8 +65,6 @@ class EfficientNetLite0(Encoder):
         return self.net.extract_features(x).mean(dim=(2, 3))
 
     def fold_batchnorm(self) -> None:
-        from torch.nn.utils.fusion import fuse_conv_bn_eval
-
         net = self.net
         pairs = [(net, "_conv_stem", "_bn0"), (net, "_conv_head", "_bn1")]
         for block in net._blocks:

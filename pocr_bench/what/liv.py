@@ -23,7 +23,8 @@ VISUAL_PREFIXES = ("module.model.visual.", "model.visual.")
 
 def clip_rn50_visual() -> nn.Module:
     """An untrained CLIP RN50 visual tower with OpenAI's parameter names."""
-    from open_clip.modified_resnet import ModifiedResNet
+    # start-up: looking up any encoder imports every what module; open_clip is needed by LIV only
+    from open_clip.modified_resnet import ModifiedResNet  # noqa: PLC0415
 
     # CLIP RN50: layers (3, 4, 6, 3), width 64, 32 attention heads (width * 32 // 64), 1024-d output.
     return ModifiedResNet(layers=[3, 4, 6, 3], output_dim=1024, heads=32, image_size=224, width=64)

@@ -20,7 +20,8 @@ from .encoder import (
 
 
 def _resnet50():
-    from torchvision.models import resnet50
+    # start-up: looking up any encoder imports every what module; torchvision.models takes seconds
+    from torchvision.models import resnet50  # noqa: PLC0415
 
     return resnet50(weights=None)
 

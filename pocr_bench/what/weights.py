@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..errors import UsageError
-from ..io import file_digest, read_json
+from ..io import file_digest, read_json, write_json_atomic
 
 DOWNLOAD_COMMAND = "pocr-bench weights download {name}"
 
@@ -248,7 +248,6 @@ def record_digest(path: Path) -> str:
         entries = entries if isinstance(entries, dict) else {}
     except (OSError, ValueError):
         entries = {}
-    from ..io import write_json_atomic
 
     digest = file_digest(path, "sha256")
     write_json_atomic(book, entries | {path.name: digest})
@@ -370,7 +369,7 @@ def _summarise(states: list[tuple[Checksum, WeightFile]]) -> str:
 
 
 def _read(path: Path):
-    import torch
+    import torch  # noqa: PLC0415 (start-up: listing the weights stays torch-free)
 
     return torch.load(path, map_location="cpu", weights_only=True)
 
@@ -435,7 +434,7 @@ def strict_load(module, state_dict, name: str, path: Path | str) -> None:
     """
     if not isinstance(state_dict, dict) or not state_dict:
         raise wrong_architecture(name, path, "expected a state dict of tensors")
-    import torch
+    import torch  # noqa: PLC0415 (start-up: listing the weights stays torch-free)
 
     non_tensors = [k for k, v in state_dict.items() if not isinstance(v, torch.Tensor)]
     if non_tensors:

@@ -10,10 +10,10 @@ from typing import Callable
 
 import numpy as np
 
+from ..what import weights
+
 
 def descriptor_name(feature_stride: int = 8, weights_dir=None) -> str:
-    from ..what import weights
-
     if all(p.is_file() for p in weights.paths("dinov2_vits14", weights_dir)):
         return "dinov2_vits14"
     return f"effnet_stride{feature_stride}"
@@ -30,17 +30,18 @@ def dense_featurizer(
     """(name, featurize) where featurize maps (N, H, W, 3) uint8 to (N, C, h, w) float32, running
     on ``device`` (default: CUDA when present). The name keys what is fitted on the features
     (screening), so it names a device other than the CPU: a GPU's sums differ."""
-    from ..what.encoder import default_device
+    # start-up: every where module is imported to list the segmenters; torch loads only to compute
+    from ..what.encoder import default_device  # noqa: PLC0415
 
     device = default_device(device)
     descriptor = descriptor_name(feature_stride, weights_dir)
     name = descriptor if device.type == "cpu" else f"{descriptor}-{device}"
     if descriptor == "dinov2_vits14":
-        from ..what.dino import load_dino
+        from ..what.dino import load_dino  # noqa: PLC0415 (start-up: as above)
 
         model = load_dino(weights_dir, device)
         return name, lambda images: model.dense_features(images).numpy()
-    from ..what.efficientnet import load_effnet
+    from ..what.efficientnet import load_effnet  # noqa: PLC0415 (start-up: as above)
 
     model = load_effnet(device)
     return name, lambda images: model.dense_features(images, stride=feature_stride).cpu().numpy()

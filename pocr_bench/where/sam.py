@@ -71,8 +71,9 @@ class SamSegmenter:
         return cls(SamConfig(), weights_dir=weights_dir)
 
     def __init__(self, config: SamConfig | None = None, weights_dir=None):
-        import torch
-        from segment_anything import SamAutomaticMaskGenerator, sam_model_registry
+        # start-up: every where module is imported to list the segmenters; SAM loads when built
+        import torch  # noqa: PLC0415
+        from segment_anything import SamAutomaticMaskGenerator, sam_model_registry  # noqa: PLC0415
 
         self.config = config or SamConfig()
         name = self.config.weights_name
@@ -88,7 +89,7 @@ class SamSegmenter:
 
     def generate(self, rgb: np.ndarray) -> list[dict]:
         """The generator's records (segmentation, area, bbox, predicted_iou, ...), largest area first."""
-        import torch
+        import torch  # noqa: PLC0415 (start-up: as in __init__)
 
         rgb = _check_rgb(rgb)
         with torch.no_grad():
@@ -111,10 +112,10 @@ class SamSegmenter:
         if self.config.output_mode == "binary_mask":
             return np.asarray(segmentation, dtype=bool)
         if self.config.output_mode == "uncompressed_rle":
-            from segment_anything.utils.amg import rle_to_mask
+            from segment_anything.utils.amg import rle_to_mask  # noqa: PLC0415 (start-up: as in __init__)
 
             return rle_to_mask(segmentation).astype(bool)
-        from pycocotools import mask as mask_utils
+        from pycocotools import mask as mask_utils  # noqa: PLC0415 (optional: for coco_rle output only)
 
         return mask_utils.decode(segmentation).astype(bool)
 

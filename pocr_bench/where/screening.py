@@ -99,7 +99,7 @@ def fit_background(
     vote: float = 0.5,
     max_descriptors: int = 40_000,
 ) -> BackgroundModel:
-    from sklearn.cluster import KMeans
+    from sklearn.cluster import KMeans  # noqa: PLC0415 (start-up: scikit-learn takes 2 s; only a fit needs it)
 
     start = time.perf_counter()
     descriptors = _descriptors(featurize(np.asarray(images)))

@@ -10,6 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from ..registry import SEGMENTERS
 
@@ -43,7 +45,8 @@ class FelzenszwalbSegmenter:
         return cls()
 
     def propose(self, rgb: np.ndarray, seg: np.ndarray | None = None) -> np.ndarray:
-        from skimage.segmentation import felzenszwalb
+        # start-up: a configuration's check imports every where module; scikit-image only here
+        from skimage.segmentation import felzenszwalb  # noqa: PLC0415
 
         c = self.config
         labels = felzenszwalb(rgb, scale=c.scale, sigma=c.sigma, min_size=c.min_size)
@@ -65,9 +68,6 @@ def merge_similar_regions(rgb: np.ndarray, labels: np.ndarray, threshold: float)
     graph first meets one of its regions (scanning the pixels in C order, each one's neighbourhood
     in C order, the edge-replicated border included), which decides the order of masks of equal
     area. ``labels``: at least two regions, numbered from 0."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     height, width = labels.shape
     padded = np.pad(labels, 1, mode="edge")
     around = np.stack([padded[dy : dy + height, dx : dx + width] for dy, dx in _NEIGHBOURHOOD], -1)
