@@ -28,6 +28,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy.spatial.transform import Rotation
 from sklearn.ensemble import RandomForestRegressor
 from sklearn.model_selection import cross_val_score
@@ -139,6 +140,9 @@ def main():
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--out", type=Path, help="write the table (markdown) and its .json here")
     args = parser.parse_args()
+    # The encodings are cached per thread count, and a study's workers run one thread each: with
+    # more, every slot would be encoded again instead of read from the study's cache.
+    torch.set_num_threads(1)
 
     results = [r for task in args.tasks for r in probe_task(task, args.folder)]
     table = markdown(results)
