@@ -146,8 +146,11 @@ def test_a_worker_killed_for_memory_takes_only_its_own_run(smoke_run, tmp_path):
         ]
         if workers:
             time.sleep(1.0)  # into its run
-            killed = int(workers[0])
-            os.kill(killed, signal.SIGKILL)  # as the kernel's out-of-memory killer does
+            try:
+                os.kill(int(workers[0]), signal.SIGKILL)  # as the kernel's out-of-memory killer does
+                killed = int(workers[0])
+            except ProcessLookupError:  # it finished its runs in that second: take the next worker
+                pass
         time.sleep(0.05)
     _, stderr = process.communicate(timeout=600)
     assert killed is not None and process.returncode == 1, stderr

@@ -163,7 +163,8 @@ def test_a_finished_run_is_not_redone(smoke_run):
     } == before
 
 
-@pytest.mark.parametrize("rows_before_kill", [0, 1, 2])
+# A kill after two rows is the costliest case and adds least to the first two: it runs with the slow tests.
+@pytest.mark.parametrize("rows_before_kill", [0, 1, pytest.param(2, marks=pytest.mark.slow)])
 def test_killed_run_resumes_to_the_same_rows(smoke_run, tmp_path, rows_before_kill):
     out, _, _ = smoke_run
     victim = tmp_path / "killed"
@@ -367,6 +368,7 @@ def test_a_stopped_sweep_keeps_the_wall_time_of_the_runs_it_finished(tmp_path, m
     assert manifest["sweep_s_summed_over_invocations"] == stopped["sweep_s"]
 
 
+@pytest.mark.slow  # a second sweep of its own (about 110 s of the suite)
 def test_a_row_made_with_other_weights_is_not_read_back(tmp_path):
     first, second = tmp_path / "A", tmp_path / "B"
     save_official("r3m", first)
