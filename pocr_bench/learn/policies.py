@@ -56,6 +56,7 @@ from ..what.scratch import ScratchCNN
 ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
 MIN_STD = 0.01
+PIXEL_CHUNK = 512  # slot images masked at full size at a time
 
 
 def mlp(inputs: int, hidden=(256, 256), outputs: int = ACTION_DIM) -> nn.Sequential:
@@ -272,11 +273,25 @@ class ScratchSlots(TrainedWhatSlots):
         encoder = ScratchCNN(embedding, config.scratch_image_size, config.scratch_width)
         super().__init__(examples, config, encoder, embedding)
 
-    def slot_images(self, x):
-        valid = x["masks"].flatten(2).bool().any(-1)
+    def pixels(self, inputs):
+        """Each valid slot's masked frame, float and resized to the CNN's input, in place of the
+        frame and masks: (B, k, s, s, 3), zero for empty slots. Made once for the training set
+        because masking and resizing in every batch took two thirds of a training step. Kept
+        channels-last, the layout the resize gives, as a convolution's sums depend on the layout."""
+        rgb, masks = inputs["rgb"], inputs["masks"]
+        valid = masks.flatten(2).bool().any(-1)
+        size = self.encoder.image_size
+        images = torch.zeros(*valid.shape, size, size, 3, device=rgb.device)
         batch, slot = torch.nonzero(valid, as_tuple=True)
-        masked = x["rgb"][batch] * x["masks"][batch, slot][..., None].to(torch.uint8)
-        return valid, images_to_float(masked)
+        for start in range(0, len(batch), PIXEL_CHUNK):  # the full-size float frames of a chunk only
+            b, k = batch[start : start + PIXEL_CHUNK], slot[start : start + PIXEL_CHUNK]
+            masked = rgb[b] * masks[b, k][..., None].to(torch.uint8)
+            images[b, k] = resize(images_to_float(masked), size).permute(0, 2, 3, 1)
+        rest = {key: value for key, value in inputs.items() if key not in ("rgb", "masks")}
+        return rest | {"slot_images": images, "valid": valid}
+
+    def slot_images(self, x):
+        return x["valid"], x["slot_images"][x["valid"]].permute(0, 3, 1, 2)
 
 
 def crops_to_float(inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

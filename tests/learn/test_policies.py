@@ -129,15 +129,19 @@ def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
     assert state.head[0].in_features == d + 5 + 2  # nothing frozen (the state ceiling): nothing reduced
 
 
-@pytest.mark.parametrize("kind", ["scratch_flat", "vima"])
+@pytest.mark.parametrize("kind", ["scratch_flat", "scratch_slots", "vima"])
 def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bit_for_bit(kind):
     """The BC loop converts and resizes a pixel policy's images once for the whole training set;
     a batch drawn from that gives exactly what converting the batch's own images gives."""
     rng = np.random.default_rng(0)
     examples = {"proprio": rng.normal(size=(12, 2)).astype(np.float32)}
-    if kind == "scratch_flat":
+    if kind in ("scratch_flat", "scratch_slots"):
         examples["rgb"] = rng.integers(0, 256, (12, 128, 128, 3), dtype=np.uint8)
-    else:
+    if kind == "scratch_slots":
+        examples["masks"] = rng.random((12, 3, 128, 128)) > 0.7
+        examples["masks"][::2, 1] = False  # a slot empty in some frames
+        examples["slots"] = rng.normal(size=(12, 3, 5)).astype(np.float32)
+    if kind == "vima":
         examples["crops"] = rng.integers(0, 256, (12, 3, 32, 32, 3), dtype=np.uint8)
         examples["crops"][:, 2] = 0  # an empty slot
         examples["slots"] = rng.normal(size=(12, 3, 5)).astype(np.float32)
@@ -150,3 +154,26 @@ def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bi
         once = policy.predict_pixels({k: v[rows] for k, v in prepared.items()})
         per_batch = policy({k: v[rows] for k, v in tensors.items()})
     assert torch.equal(once, per_batch)
+
+
+def test_a_scratch_slot_s_embedding_is_its_masked_frame_through_the_cnn():
+    """Made once for the training set, the slot images give each valid slot the embedding of its
+    own masked frame, bit for bit (the layout a convolution sees is kept); empty slots have none."""
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 256, (5, 128, 128, 3), dtype=np.uint8)
+    masks = rng.random((5, 4, 128, 128)) > 0.6
+    masks[:, 3] = False
+    examples = {
+        "proprio": rng.normal(size=(5, 2)).astype(np.float32),
+        "slots": rng.normal(size=(5, 4, 5)).astype(np.float32),
+        "rgb": rgb,
+        "masks": masks,
+    }
+    torch.manual_seed(0)
+    policy = build_policy("scratch_slots", examples, PolicyConfig(scratch_image_size=64, scratch_width=8))
+    valid, images = policy.slot_images(policy.pixels({k: torch.from_numpy(v) for k, v in examples.items()}))
+    assert valid.tolist() == [[True, True, True, False]] * 5
+    masked = np.stack([rgb[f] * masks[f, k][..., None].astype(np.uint8) for f in range(5) for k in range(3)])
+    with torch.no_grad():
+        direct = policy.encoder(torch.from_numpy(masked).permute(0, 3, 1, 2).float() / 255.0)
+        assert torch.equal(policy.encoder(images), direct)
