@@ -91,3 +91,23 @@ def claims_figure(pooled: list[PooledVerdict], path: Path) -> bool:
     ax.grid(axis="x", alpha=0.3)
     _save(fig, path)
     return True
+
+
+def demo_count_figure(curve, path: Path) -> None:
+    """Success against the number of demos, a panel per task: the mean over seeds with a band of
+    one standard error (the paper's appendix figure). ``curve``: :func:`report.demo_curve`'s frame."""
+    plt = _pyplot()
+    tasks = list(dict.fromkeys(curve.task))
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for method, part in curve[curve.task == task].groupby("method", sort=False):
+            part = part.sort_values("demos")
+            ax.plot(part.demos, 100 * part["mean"], marker="o", label=method)
+            ax.fill_between(
+                part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2
+            )
+        ax.set(title=task, xlabel="demonstrations", ylabel="success (%)", ylim=(-2, 102))
+        ax.grid(alpha=0.3)
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    _save(fig, path)

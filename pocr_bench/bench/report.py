@@ -26,13 +26,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..io import atomic_path, write_text_atomic
+from ..io import write_text_atomic
 from ..learn.attribution import KINDS
 from . import paper
 from .claims import claims_markdown, pooled_verdicts, verdicts
 from .explain import cell_table
 from .explain import markdown as explain_markdown
-from .figures import claims_figure, headline_figure
+from .figures import claims_figure, demo_count_figure, headline_figure
 from .methods import all_methods, get_method
 from .rows import ResultRow
 from .stats import estimate, pooled_estimate
@@ -245,39 +245,15 @@ def ablation_groups(methods: list[str]) -> dict[str, list[list[str]]]:
 
 
 def demo_curve(frame: pd.DataFrame) -> pd.DataFrame:
-    """Mean and s.e. of max success per (task, method, demos), for methods run at several demo counts."""
+    """Mean and s.e. over seeds of the final success per (task, method, demos), for methods run at
+    several demo counts (the final evaluation, as the claims use)."""
     done = frame[frame.status == "done"].dropna(subset=["demos"])
     counts = done.groupby(["task", "method"]).demos.nunique()
     several = counts[counts > 1].index
     done = done.set_index(["task", "method"]).loc[several].reset_index() if len(several) else done.iloc[:0]
-    agg = done.groupby(["task", "method", "demos"]).max_success.agg(["mean", "std", "count"]).reset_index()
+    agg = done.groupby(["task", "method", "demos"]).final_success.agg(["mean", "std", "count"]).reset_index()
     agg["se"] = (agg["std"].fillna(0) / np.sqrt(agg["count"])).where(agg["count"] > 1, 0.0)
     return agg
-
-
-def plot_demo_curve(curve: pd.DataFrame, path: Path) -> None:
-    # start-up: matplotlib loads, and takes the Agg backend, only to draw
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    tasks = list(dict.fromkeys(curve.task))
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
-    for ax, task in zip(axes[0], tasks):
-        for method, part in curve[curve.task == task].groupby("method", sort=False):
-            part = part.sort_values("demos")
-            ax.plot(part.demos, 100 * part["mean"], marker="o", label=method)
-            ax.fill_between(
-                part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2
-            )
-        ax.set(title=task, xlabel="demonstrations", ylabel="success (%)", ylim=(-2, 102))
-        ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path, suffix=".png") as staging:
-        fig.savefig(staging, dpi=120)
-    plt.close(fig)
 
 
 def _seeds_per_cell(frame: pd.DataFrame) -> str:
@@ -464,14 +440,14 @@ def _demo_count_section(frame, directory: Path, paths: dict) -> list[str]:
     done_rows = frame[frame.status == "done"].dropna(subset=["demos"])
     paths["demos_plot"] = directory / "success_vs_demos.png"
     directory.mkdir(parents=True, exist_ok=True)
-    plot_demo_curve(curve, paths["demos_plot"])
-    cells = done_rows.groupby(["task", "method", "demos"]).max_success.apply(_mean_se).reset_index()
+    demo_count_figure(curve, paths["demos_plot"])
+    cells = done_rows.groupby(["task", "method", "demos"]).final_success.apply(_mean_se).reset_index()
     cells = (
         cells.set_index(["task", "method"])
         .loc[curve.set_index(["task", "method"]).index.unique()]
         .reset_index()
     )
-    shown = cells.pivot(index=["task", "method"], columns="demos", values="max_success")
+    shown = cells.pivot(index=["task", "method"], columns="demos", values="final_success")
     shown.columns = [f"{int(c)} demos" for c in shown.columns]
     return [
         "",

@@ -73,6 +73,9 @@ def test_reports_show_ablations_the_papers_numbers_and_the_demo_curve(tmp_path):
     what = text.split('## Ablation: "what" encoder')[1].split("##")[0]
     assert "pocr/gt-none" in what and "pocr/gt-effnet" in what and "scratch" not in what
     assert paths["demos_plot"].stat().st_size > 1000 and "## Success vs number of demos" in text
+    demos = text.split("## Success vs number of demos")[1].split("##")[0]
+    (curve,) = [line for line in demos.splitlines() if line.startswith("| pick_up_cup | pocr/gt-effnet")]
+    assert curve.split("|")[3:6] == [" 2.5 ± 0.0 ", " 5.0 ± 0.0  ", " 25.0 ± 0.0 "]  # the final evaluation's
     assert json.loads(paths["manifest"].read_text())["sweep_s"] == 12.0
     assert text.count("tested with paired differences: [claims.md](claims.md)") == 1
     assert "\\begin{tabular}" in paths["latex"].read_text()
