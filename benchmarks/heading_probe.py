@@ -134,27 +134,55 @@ def markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _finished(out: Path | None, folder: Path) -> dict[str, list[dict]]:
+    """Task -> results already in ``out``'s .json from the same run folder: a probe killed part
+    way resumes at the next task."""
+    if out is None or not out.with_suffix(".json").exists():
+        return {}
+    try:
+        earlier = json.loads(out.with_suffix(".json").read_text())
+        done = {}
+        for result in earlier:
+            if result["folder"] == folder.name:
+                done.setdefault(result["task"], []).append(result)
+    except (ValueError, KeyError, TypeError) as error:
+        sys.exit(f"{out.with_suffix('.json')} is not a probe's results ({error!r}): delete it to start again")
+    return done
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("folder", type=Path, help="a study run's folder, with demos/ and cache/")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--out", type=Path, help="write the table (markdown) and its .json here")
+    parser.add_argument(
+        "--out", type=Path, help="write the table (markdown) and its .json here, task by task"
+    )
     args = parser.parse_args()
     # The encodings are cached per thread count, and a study's workers run one thread each: with
     # more, every slot would be encoded again instead of read from the study's cache.
     torch.set_num_threads(1)
 
-    results = [r for task in args.tasks for r in probe_task(task, args.folder)]
-    table = markdown(results)
-    print(table)
-    if args.out:
-        title = (
-            "# Heading probe: 5-fold R² of each object's heading at the first frame, from its GT slot\n\n"
-            f"`benchmarks/heading_probe.py` at commit `{git_commit()[:7]}`, demos and caches of "
-            f"`{args.folder.name}`, tasks: {', '.join(args.tasks)}.\n\n"
-        )
-        write_text_atomic(args.out, title + table)
-        write_text_atomic(args.out.with_suffix(".json"), json.dumps(results, indent=1) + "\n")
+    by_task = _finished(args.out, args.folder)
+    for task in args.tasks:
+        if task in by_task:
+            print(f"{task}: read back from {args.out.with_suffix('.json')}", flush=True)
+            continue
+        by_task[task] = [r | {"folder": args.folder.name} for r in probe_task(task, args.folder)]
+        if args.out:
+            _write(args.out, args.folder, [r for t in args.tasks if t in by_task for r in by_task[t]])
+    results = [r for task in args.tasks for r in by_task[task]]
+    print(markdown(results))
+
+
+def _write(out: Path, folder: Path, results: list[dict]) -> None:
+    tasks = list(dict.fromkeys(r["task"] for r in results))
+    title = (
+        "# Heading probe: 5-fold R² of each object's heading at the first frame, from its GT slot\n\n"
+        f"`benchmarks/heading_probe.py` at commit `{git_commit()[:7]}`, demos and caches of "
+        f"`{folder.name}`, tasks with a randomised heading: {', '.join(tasks)}.\n\n"
+    )
+    write_text_atomic(out, title + markdown(results))
+    write_text_atomic(out.with_suffix(".json"), json.dumps(results, indent=1) + "\n")
 
 
 if __name__ == "__main__":
