@@ -193,6 +193,35 @@ CLAIMS += tuple(
     )
 )
 
+# Not the paper's: which part of VIMA-GT makes its lead over POCR here (the `vima-ablation`
+# preset). Each names the part as its higher side; it "holds" when that part adds success.
+VIMA_PARTS = tuple(
+    Claim("VIMA part", text, better, worse, "not in the paper: the ablation of its lead over POCR here")
+    for better, worse, text in (
+        ("vima/gt", "pocr/gt-effnet", "VIMA-GT's whole lead over POCR (GT masks)"),
+        (
+            "vima/gt",
+            "vima/gt-effnet",
+            "VIMA's trained crop CNN over the frozen embedding, in VIMA's transformer",
+        ),
+        (
+            "pocr/gt-crops",
+            "pocr/gt-effnet",
+            "VIMA's trained crop CNN over the frozen embedding, in POCR's slot MLP",
+        ),
+        (
+            "vima/gt-effnet",
+            "pocr/gt-effnet",
+            "VIMA's tokens and transformer over POCR's MLP, on the same frozen slots",
+        ),
+        (
+            "pocr/gt-effnet/attention",
+            "pocr/gt-effnet",
+            "Self-attention over the slots (the paper's eq. 1) over the MLP",
+        ),
+    )
+)
+
 # A gap is "small" when its whole 95 % interval lies within this many points of zero: three
 # times the paper's 3.4, about what its 3 seeds' standard errors (0.7 to 3.3) allow.
 SMALL_GAP = 0.10
@@ -307,10 +336,10 @@ def _sides(rows: list[ResultRow], claim: Claim, task: str) -> tuple[dict, dict]:
     return rollouts_by_seed(rows, task, claim.better), rollouts_by_seed(rows, task, claim.worse)
 
 
-def verdicts(rows: list[ResultRow]) -> list[Verdict]:
+def verdicts(rows: list[ResultRow], claims: tuple[Claim, ...] = CLAIMS) -> list[Verdict]:
     """Every claim on every task where both sides have rows."""
     out = []
-    for claim in CLAIMS:
+    for claim in claims:
         for task in sorted({r["task"] for r in rows}):
             better, worse = _sides(rows, claim, task)
             if not better or not worse:
@@ -372,11 +401,13 @@ class PooledVerdict:
         return tuple(v for v in self.per_task if v.verdict not in ("untestable", self.verdict))
 
 
-def pooled_verdicts(rows: list[ResultRow], per_task: list[Verdict] | None = None) -> list[PooledVerdict]:
+def pooled_verdicts(
+    rows: list[ResultRow], per_task: list[Verdict] | None = None, claims: tuple[Claim, ...] = CLAIMS
+) -> list[PooledVerdict]:
     """Every claim with rows on at least one task, pooled over its testable tasks."""
-    per_task = verdicts(rows) if per_task is None else per_task
+    per_task = verdicts(rows, claims) if per_task is None else per_task
     out = []
-    for claim in CLAIMS:
+    for claim in claims:
         mine = tuple(v for v in per_task if v.claim == claim)
         if not mine:
             continue
@@ -615,6 +646,7 @@ def claims_markdown(
             f"{v.worse.percent()} | {v.difference.percent()} | **{v.verdict}**{_why(v)}{_size_note(v)} | "
             f"{v.claim.paper} |"
         )
+    lines += _vima_parts_section(rows)
     if explained:
         lines += _explained_section(explained)
     if sensitivity:
@@ -622,6 +654,30 @@ def claims_markdown(
     if binding:
         lines += _binding_section(binding)
     return "\n".join(lines) + "\n"
+
+
+def _vima_parts_section(rows: list[ResultRow]) -> list[str]:
+    """Each part of VIMA-GT against the row without it, pooled over the tasks both have and per task."""
+    pooled = pooled_verdicts(rows, claims=VIMA_PARTS)
+    if not any(p.claim.better != "vima/gt" or p.claim.worse != "pocr/gt-effnet" for p in pooled):
+        return []  # the ablation's own rows are not in
+    lines = [
+        "",
+        "## Why VIMA-GT leads: part by part",
+        "",
+        "Not the paper's claims: each row sets a part of VIMA-GT (its higher side) against the row "
+        "without it, with the same statistics as above; a part **holds** when it adds success.",
+        "",
+        "| part | with it | without it | tasks | mean difference | verdict | per task |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for p in pooled:
+        per_task = ", ".join(f"`{v.task}` {v.difference.percent()} ({v.verdict})" for v in p.per_task)
+        lines.append(
+            f"| {p.claim.text} | `{p.claim.better}` | `{p.claim.worse}` | {len(p.pooled_tasks)} | "
+            f"{p.difference.percent() if p.difference else '—'} | **{p.verdict}** | {per_task} |"
+        )
+    return lines
 
 
 def _binding_section(binding: list[dict]) -> list[str]:

@@ -170,3 +170,31 @@ def test_the_demo_count_claims_compare_gains_and_the_other_claims_read_the_main_
     # Every other claim reads the 100-demo rows alone (not a seed's 10-demo row in its place).
     assert found[("i", "pocr/gt-effnet", "effnet")].better.mean == pytest.approx(45 / 50)
     assert found[("ii", "pocr/gt-effnet", "pocr/gt-none")].difference.mean == pytest.approx(1 / 50)
+
+
+def test_the_vima_ablation_says_which_part_makes_vima_s_lead():
+    """The trained crop CNN carries the lead whichever policy it sits in; the transformer and
+    attention on frozen slots add nothing: the section says so, part by part."""
+    rows = []
+    for task in ("t1", "t2"):
+        for method, wins in (
+            ("vima/gt", [45, 46, 44]),
+            ("pocr/gt-crops", [44, 45, 45]),
+            ("vima/gt-effnet", [20, 21, 19]),
+            ("pocr/gt-effnet/attention", [21, 19, 20]),
+            ("pocr/gt-effnet", [20, 20, 21]),
+        ):
+            rows += _rows(method, wins, task=task)
+    section = claims_markdown(rows).split("## Why VIMA-GT leads: part by part")[1]
+    verdict = {line.split("|")[1].strip(): line.split("|")[6].strip() for line in section.splitlines()[6:]}
+    assert verdict["VIMA-GT's whole lead over POCR (GT masks)"] == "**holds**"
+    assert verdict["VIMA's trained crop CNN over the frozen embedding, in POCR's slot MLP"] == "**holds**"
+    assert verdict["VIMA's trained crop CNN over the frozen embedding, in VIMA's transformer"] == "**holds**"
+    assert (
+        verdict["VIMA's tokens and transformer over POCR's MLP, on the same frozen slots"]
+        == "**inconclusive**"
+    )
+    assert len(verdict) == 5
+    # The study's rows alone (no ablation rows): the section is left out, the VIMA claim stays.
+    study = [r for r in rows if r["method"] in ("vima/gt", "pocr/gt-effnet")]
+    assert "part by part" not in claims_markdown(study) and "POCR beats VIMA" in claims_markdown(study)
