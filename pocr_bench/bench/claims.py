@@ -15,10 +15,11 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from ..where import reads_ground_truth
+from ..where import reads_ground_truth, screens
 from .explain import cell_table, sentence
 from .methods import get_method
 from .rows import ResultRow
+from .segcheck import most_missed
 from .stats import Aggregates, Estimate, aggregates, estimate, paired_difference, pooled_difference
 
 
@@ -681,7 +682,8 @@ def _vima_parts_section(rows: list[ResultRow]) -> list[str]:
 
 
 def _binding_section(binding: list[dict]) -> list[str]:
-    """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %."""
+    """Claim (vii): the segmenter checks' binding accuracy beside the paper's 94.4 %, and for (v)
+    the objects each check's masks miss, screened and not."""
     lines = [
         "",
         "## (vii) Binding accuracy near the paper's 94.4 %",
@@ -689,17 +691,22 @@ def _binding_section(binding: list[dict]) -> list[str]:
         "`pocr-bench segcheck` on the run's own demo files (the paper's procedure: "
         "objects matched to slots by IoU on each",
         "demo's first frame, then checked in every frame). The paper: "
-        "94.4 % overall with SAM, 76.5–99.4 % per task.",
+        "94.4 % overall with SAM, 76.5–99.4 % per task. The last column: the objects in no slot in the "
+        "most of the frames that show them.",
         "",
-        "| task | where | frames | binding accuracy | FG-ARI |",
-        "|---|---|---|---|---|",
+        "| task | where | screening | frames | binding accuracy | FG-ARI | missed most |",
+        "|---|---|---|---|---|---|---|",
     ]
     for b in binding:
         lines.append(
-            f"| `{b['task']}` | {b['where']} | {b['frames']} | "
-            f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} |"
+            f"| `{b['task']}` | {b['where']} | {'on' if b['screening'] else 'off'} | {b['frames']} | "
+            f"{100 * b['binding_accuracy']:.1f} % | {b['fg_ari_mean']:.3f} | {most_missed(b)} |"
         )
-    weightfree = [b for b in binding if not reads_ground_truth(b["where"])]
+    # The overall figure is the pipeline's as the paper runs it: screened where the segmenter's
+    # methods screen by default.
+    weightfree = [
+        b for b in binding if not reads_ground_truth(b["where"]) and b["screening"] == screens(b["where"])
+    ]
     if weightfree:
         frames = sum(b["frames"] for b in weightfree)
         overall = sum(b["binding_accuracy"] * b["frames"] for b in weightfree) / frames

@@ -339,16 +339,18 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRo
     write_json_atomic(path, manifest)
 
 
-def segmenters_used(rows: list[ResultRow]) -> list[tuple[str, str]]:
-    """(task, segmenter) of every finished slot run whose masks are not the simulator's."""
+def segmenters_used(rows: list[ResultRow]) -> list[tuple[str, str, bool | None]]:
+    """(task, segmenter, screening: None for the segmenter's default) of every finished slot run
+    whose masks are not the simulator's."""
     return sorted(
         {
-            (task_label(r["task"]), get_method(r["method"]).where)
+            (task_label(r["task"]), get_method(r["method"]).where, get_method(r["method"]).screening)
             for r in rows
             if r.get("status") == "done"
             and get_method(r["method"]).kind.has_slots
             and not get_method(r["method"]).reads_ground_truth
-        }
+        },
+        key=lambda check: (*check[:2], check[2] is not None, bool(check[2])),  # the default first
     )
 
 

@@ -2,7 +2,9 @@
 
 Per frame: FG-ARI of the bound slots' label map against the simulator's segmentation. Per demo:
 slot-binding accuracy by the paper's procedure (the demo's first frame matches ground-truth
-objects to slots by IoU; every frame then checks each object is still in its slot).
+objects to slots by IoU; every frame then checks each object is still in its slot). Per object:
+how often it was visible, in no slot (missed) or in another's slot, which says what foreground
+screening costs when it is on and off.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from ..demos.reader import read_demos
 from ..io import file_digest, read_json, write_json_atomic
 from ..where.features import dense_featurizer
 from ..where.metrics import (
+    SEGMENTATION_MISS,
     fg_ari,
     labels_from_masks,
     reference_assignment,
@@ -36,6 +39,7 @@ def run_segcheck(
     weights_dir=None,
     recorder=None,
     proposals_from: Path | None = None,
+    screening: bool | None = None,
 ) -> dict:
     """Score ``where`` on the demos; ``recorder(demo, index, rgb, seg, frame_slots, fg_ari,
     errors, visible, slot_objects)`` sees every frame, with the frame's
@@ -43,12 +47,13 @@ def run_segcheck(
     each slot's object as the demo's first frame assigned them. ``proposals_from``: a run's
     cache folder, whose segmenter masks of the file (:class:`~pocr_bench.learn.representations.
     ProposalCache`) are read rather than made again (then no segmentation time is reported).
+    ``screening``: screen background masks out or not (default: as the segmenter's methods do).
 
     Binding accuracy is the paper's: the demo's first frame assigns objects to slots by IoU, and
     an object is correctly bound in a frame when the slot overlapping it most is its own; an
     object no slot overlaps at all is a miss."""
     read = read_demos(data, max_demos)
-    check = _Check(data, read, where, weights_dir)
+    check = _Check(data, read, where, weights_dir, screening)
     proposals = None
     if proposals_from is not None and max_demos is None:
         # start-up: torch loads only when a check runs
@@ -68,6 +73,7 @@ def run_segcheck(
         "fg_ari_min": float(np.min(check.aris)),
         "binding_accuracy": check.correct / check.counted if check.counted else 1.0,
         "bindings_counted": check.counted,
+        "objects": check.objects,
         "num_slots": check.pipeline.num_slots,
         "descriptor": check.descriptor,
         "screening": check.config.screens,
@@ -81,11 +87,11 @@ def run_segcheck(
 class _Check:
     """A segmenter's where pipeline for a demo file, and its scores so far."""
 
-    def __init__(self, data, read, where: str, weights_dir):
+    def __init__(self, data, read, where: str, weights_dir, screening: bool | None = None):
         attrs, demos = read
-        objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
+        self.names = objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         robot_id = next(k for k, v in objects.items() if v == "robot")
-        self.config = config = WhereConfig(segmenter=where)
+        self.config = config = WhereConfig(segmenter=where, screening=screening)
         self.descriptor, featurize = dense_featurizer(config.feature_stride, weights_dir)
         self.background, self.background_path = (None, None)
         if config.screens:
@@ -100,6 +106,7 @@ class _Check:
         )
         self.counted_ids = [i for i, name in objects.items() if name != "robot" or config.include_robot]
         self.aris, self.seconds, self.correct, self.counted = [], {}, 0, 0
+        self.objects = {objects[i]: {"visible": 0, "missed": 0, "misbound": 0} for i in self.counted_ids}
 
     def demo(self, demo, proposals, recorder) -> None:
         """Score every frame of one demo (``proposals``: its frames' cached masks, or None)."""
@@ -114,9 +121,16 @@ class _Check:
             errors = slot_errors(
                 seg, frame.binding.masks, expected, counted_ids, min_iou=0.0, min_pixels=config.min_area
             )
-            visible = len(visible_objects(seg, counted_ids, config.min_area))
+            shown = visible_objects(seg, counted_ids, config.min_area)
+            visible = len(shown)
             self.counted += visible
             self.correct += visible - len(errors)
+            for obj in shown:
+                self.objects[self.names[obj]]["visible"] += 1
+            for error in errors:
+                self.objects[self.names[error.object_id]][
+                    "missed" if error.kind == SEGMENTATION_MISS else "misbound"
+                ] += 1
             ari = fg_ari(seg, labels_from_masks(frame.binding.masks))
             self.aris.append(ari)
             for key, value in frame.seconds.items():
@@ -126,45 +140,68 @@ class _Check:
 
 
 def run_folder_checks(
-    out: Path, pairs: list[tuple[str, str]], weights_dir=None, threads: int = 1
+    out: Path, checks: list[tuple[str, str, bool | None]], weights_dir=None, threads: int = 1
 ) -> list[dict]:
-    """Segcheck of each (task, segmenter) on a run folder's own demo files, kept in
-    ``out/segcheck/`` (computed once; a damaged report is redone): the binding accuracy and FG-ARI
-    of the masks its slot methods were trained and evaluated on. With the runs' thread count
+    """Segcheck of each (task, segmenter, screening) on a run folder's own demo files, kept in
+    ``out/segcheck/`` (computed once; a damaged or older report is redone): the binding accuracy,
+    FG-ARI and objects missed of the masks its slot methods were trained and evaluated on
+    (``screening`` None: the segmenter's default). With the runs' thread count
     (``compute.threads``), so the dense features and the cached masks are the runs' own."""
     import torch  # noqa: PLC0415 (start-up: torch loads only when a check runs)
 
     previous = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        return _folder_checks(out, pairs, weights_dir)
+        return _folder_checks(out, checks, weights_dir)
     finally:
         torch.set_num_threads(previous)
 
 
-def _folder_checks(out: Path, pairs: list[tuple[str, str]], weights_dir) -> list[dict]:
+def _folder_checks(out: Path, checks: list[tuple[str, str, bool | None]], weights_dir) -> list[dict]:
     reports = []
-    for task, where in pairs:
-        path = Path(out) / "segcheck" / f"{task}-{where}.json"
-        try:
-            report = read_json(path)
-        except (OSError, ValueError):
+    for task, where, screening in checks:
+        variant = "" if screening is None else ("-screened" if screening else "-unscreened")
+        path = Path(out) / "segcheck" / f"{task}-{where}{variant}.json"
+        report = _kept_report(path)
+        if report is None:
             report = run_segcheck(
                 Path(out) / "demos" / f"{task}.h5",
                 where,
                 weights_dir=weights_dir,
                 proposals_from=Path(out) / "cache",
+                screening=screening,
             )
             write_json_atomic(path, report)
         reports.append(report)
     return reports
 
 
+def _kept_report(path: Path) -> dict | None:
+    """A folder check made before, or None: missing, damaged, or from before the per-object counts."""
+    try:
+        report = read_json(path)
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) and isinstance(report.get("objects"), dict) else None
+
+
 def format_table(reports: list[dict]) -> str:
-    lines = [f"{'task':32s} {'where':13s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}"]
+    lines = [
+        f"{'task':32s} {'where':13s} {'screening':9s} {'frames':>6s} {'FG-ARI':>7s} {'binding acc.':>12s}  "
+        "missed most"
+    ]
     for r in reports:
         lines.append(
-            f"{r['task']:32s} {r['where']:13s} {r['frames']:6d} "
-            f"{r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%"
+            f"{r['task']:32s} {r['where']:13s} {'on' if r['screening'] else 'off':9s} {r['frames']:6d} "
+            f"{r['fg_ari_mean']:7.3f} {100 * r['binding_accuracy']:11.1f}%  {most_missed(r)}"
         )
     return "\n".join(lines)
+
+
+def most_missed(report: dict, count: int = 2) -> str:
+    """The objects a report's masks miss most often, e.g. 'rubbish 31 %, bin 12 %' ('none')."""
+    rates = {
+        name: o["missed"] / o["visible"] for name, o in report.get("objects", {}).items() if o["visible"]
+    }
+    worst = [name for name in sorted(rates, key=rates.get, reverse=True) if rates[name] > 0][:count]
+    return ", ".join(f"{name} {100 * rates[name]:.0f} %" for name in worst) or "none"

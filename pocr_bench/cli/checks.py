@@ -41,6 +41,11 @@ def _add_segcheck(commands) -> None:
         help="the segmenter, e.g. gt, felzenszwalb, sam (`pocr-bench methods` lists them)",
     )
     segcheck.add_argument("--max-demos", type=positive_int, help="use only the first N demos")
+    segcheck.add_argument(
+        "--screening",
+        choices=("on", "off"),
+        help="screen background masks out, or not (default: as the segmenter's methods do)",
+    )
     weights_dir_arg(segcheck)
     report_json_arg(segcheck)
     rerun_arg(
@@ -102,6 +107,7 @@ def _cmd_segcheck(args) -> int:
     from ..bench.segcheck import format_table, run_segcheck  # noqa: PLC0415
     from ..io import write_json_atomic  # noqa: PLC0415
 
+    screening = None if args.screening is None else args.screening == "on"
     if args.rerun:
         from ..demos.reader import read_demos  # noqa: PLC0415
         from ..viz.recorders import SegcheckRecorder  # noqa: PLC0415
@@ -109,9 +115,11 @@ def _cmd_segcheck(args) -> int:
         attrs, _ = read_demos(args.data, 1)  # names the files and labels the objects before the check starts
         objects = {int(k): v for k, v in json.loads(attrs["objects"]).items()}
         with SegcheckRecorder(args.rerun, attrs["task"], args.where, objects) as recorder:
-            report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir, recorder)
+            report = run_segcheck(
+                args.data, args.where, args.max_demos, args.weights_dir, recorder, screening=screening
+            )
     else:
-        report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir)
+        report = run_segcheck(args.data, args.where, args.max_demos, args.weights_dir, screening=screening)
     print(format_table([report]))
     timing = ", ".join(f"{k} {v:.1f} ms" for k, v in report["ms_per_frame"].items())
     print(f"per frame: {timing}")

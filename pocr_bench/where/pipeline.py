@@ -11,6 +11,7 @@ import numpy as np
 from ..errors import UsageError
 from ..fields import Checked, ranged
 from ..registry import SEGMENTERS
+from . import screens
 from .binding import Binding, SlotBinder, describe
 from .nms import suppress
 from .screening import BackgroundModel, Featurizer
@@ -46,9 +47,7 @@ class WhereConfig(Checked):
 
     @property
     def screens(self) -> bool:
-        return (
-            SEGMENTERS.get(self.segmenter).proposes_background if self.screening is None else self.screening
-        )
+        return screens(self.segmenter) if self.screening is None else self.screening
 
 
 def make_segmenter(config: WhereConfig, robot_id: int | None = None, weights_dir=None):

@@ -68,13 +68,31 @@ def test_claim_verdicts_follow_the_interval():
             {
                 "task": "pick_up_cup",
                 "where": "felzenszwalb",
+                "screening": True,
                 "frames": 60,
                 "binding_accuracy": 0.95,
                 "fg_ari_mean": 0.89,
-            }
+                "objects": {"target_cup": {"visible": 60, "missed": 3, "misbound": 0}},
+            },
+            # Unscreened, not the pipeline as the paper runs it: shown, but not in the overall figure.
+            {
+                "task": "pick_up_cup",
+                "where": "felzenszwalb",
+                "screening": False,
+                "frames": 60,
+                "binding_accuracy": 0.50,
+                "fg_ari_mean": 0.61,
+                "objects": {
+                    "target_cup": {"visible": 60, "missed": 30, "misbound": 0},
+                    "distractor_cup": {"visible": 50, "missed": 0, "misbound": 10},
+                },
+            },
         ],
     )
     assert "**holds**" in text and "95.0 %" in text and "near (within 5 points)" in text
+    assert "| felzenszwalb | on | 60 | 95.0 % | 0.890 | target_cup 5 % |" in text
+    assert "| felzenszwalb | off | 60 | 50.0 % | 0.610 | target_cup 50 % |" in text
+    assert "**95.0 %** over 60 frames" in text
 
 
 def test_pooled_verdicts_name_the_tasks_that_disagree():

@@ -5,7 +5,7 @@ import pytest
 
 from pocr_bench.bench.methods import get_method
 from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
-from pocr_bench.bench.rows import config_hash, missing_weights, row_problem, task_definition
+from pocr_bench.bench.rows import config_hash, missing_weights, row_problem, segmenters_used, task_definition
 from pocr_bench.config import flatten, with_overrides
 from pocr_bench.demos import keyframes
 from pocr_bench.task.spec import tasks_dir
@@ -110,3 +110,20 @@ def test_an_optional_side_file_is_not_required(tmp_path):
 def test_a_row_from_elsewhere_is_checked_field_by_field(changes, problem):
     found = row_problem(committed_row(**changes))
     assert found == problem if problem is None else problem in found
+
+
+def test_the_segmenter_checks_a_sweep_needs_are_its_slot_rows_masks_screened_as_they_were():
+    rows = [
+        {"task": "pick_up_cup", "method": method, "status": "done"}
+        for method in (
+            "pocr/felzenszwalb-effnet",
+            "pocr/felzenszwalb-none",
+            "pocr/felzenszwalb-effnet/no-screen",
+            "pocr/gt-effnet",
+            "effnet",
+        )
+    ] + [{"task": "close_box", "method": "pocr/felzenszwalb-effnet", "status": "failed"}]
+    assert segmenters_used(rows) == [
+        ("pick_up_cup", "felzenszwalb", None),
+        ("pick_up_cup", "felzenszwalb", False),
+    ]
