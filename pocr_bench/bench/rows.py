@@ -307,17 +307,44 @@ def changed_checkpoint(row: ResultRow, method: Method, weights_dir=None) -> str 
     return None
 
 
+def preset_key(preset: Preset) -> str:
+    """What names a sweep among those sharing a run folder: a digest of its jobs (tasks,
+    methods, seeds, demo counts) and its configuration's digest (which settings added later
+    leave as it was)."""
+    jobs = {
+        "jobs": [asdict(job) for job in jobs_of(preset)],
+        "config": preset.config.digest(),
+        "gpus_per_job": preset.gpus_per_job,
+    }
+    return hashlib.sha256(json.dumps(jobs, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRow], invocation: dict) -> None:
-    """The sweep's manifest: its configuration, every job's hash, the finished rows' stages and
-    checkpoints, every invocation so far (this one, by its id, in its latest state) and their
-    wall times summed."""
+    """The sweep's manifest (:func:`manifest_of`), with this invocation, by its id, in its
+    latest state."""
+    write_json_atomic(path, manifest_of(path, preset, hashes, rows, invocation))
+
+
+def manifest_of(
+    path: Path, preset: Preset, hashes: dict, rows: list[ResultRow], invocation: dict | None = None
+) -> dict:
+    """A sweep's manifest: its configuration, every job's hash, the finished rows' stages and
+    checkpoints, every invocation in the folder so far (``path``'s, and ``invocation``) and the
+    wall time summed over this sweep's own. Presets that share a folder (and so its runs) each
+    keep their wall time: an invocation counts for the sweep whose ``preset_key`` it has (one
+    recorded before the keys, for every sweep)."""
     stages: dict[str, float] = {}
     for row in rows:
         for stage, seconds in (row.get("timings") or {}).items():
             stages[stage] = round(stages.get(stage, 0.0) + seconds, 1)
-    history = [i for i in _manifest_history(path) if i.get("id") != invocation["id"]] + [invocation]
-    manifest = {
+    history = _manifest_history(path)
+    if invocation is not None:
+        history = [i for i in history if i.get("id") != invocation["id"]] + [invocation]
+    key = preset_key(preset)
+    own = [i for i in history if i.get("preset_key", key) == key]
+    return {
         "preset": asdict(preset),
+        "preset_key": key,
         "config": preset.config.to_dict(),
         "config_digest": preset.config.digest(),
         "config_hashes": {row_path(path.parent, job).stem: digest for job, digest in hashes.items()},
@@ -325,7 +352,7 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRo
         "runs": len(rows),
         "stage_s_summed_over_runs": stages,
         # The sweep's wall time: its invocations' (one that was stopped counts up to its last run).
-        "sweep_s_summed_over_invocations": round(sum(i.get("sweep_s") or 0.0 for i in history), 1),
+        "sweep_s_summed_over_invocations": round(sum(i.get("sweep_s") or 0.0 for i in own), 1),
         "checkpoints": {
             name: files for row in rows for name, files in (row.get("checkpoints") or {}).items()
         },
@@ -336,7 +363,6 @@ def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRo
         },
         "invocations": history,
     }
-    write_json_atomic(path, manifest)
 
 
 def segmenters_used(rows: list[ResultRow]) -> list[tuple[str, str, bool | None]]:

@@ -17,9 +17,9 @@ from .claims import setting_label
 from .explain import read_explanations
 from .presets import Preset
 from .report import write_reports
-from .rows import ResultRow, row_problem, seed_rows, segmenters_used
+from .rows import ResultRow, manifest_of, row_problem, seed_rows, segmenters_used
 from .segcheck import run_folder_checks
-from .sweep import run_sweep
+from .sweep import job_hashes, run_sweep
 
 
 def run_study(
@@ -58,7 +58,8 @@ def run_study(
         rerun_episodes=rerun_episodes,
         report_only=report_only,
     )
-    manifest = read_json(out / "manifest.json")
+    # This sweep's own view of the folder's manifest: the folder may be shared with other presets.
+    manifest = manifest_of(out / "manifest.json", preset, job_hashes(preset), rows)
     binding = run_folder_checks(out, segmenters_used(rows), weights_dir, preset.config.compute.threads)
     explained = read_explanations(out, rows)
     paths = write_reports(

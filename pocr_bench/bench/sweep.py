@@ -25,7 +25,7 @@ from ..what import build_encoder
 from .executors import EXECUTORS, execute
 from .methods import get_method
 from .presets import Job, Preset, jobs_of
-from .rows import ResultRow, config_hash, finished_row, git_commit, row_path, write_manifest
+from .rows import ResultRow, config_hash, finished_row, git_commit, preset_key, row_path, write_manifest
 from .run import PendingRun, check_reused_demos, ensure_demos
 from .schedule import run_order
 
@@ -47,8 +47,7 @@ def run_sweep(
     holds a run folder: a second one is refused, naming the first (a report-only one is not)."""
     _check_sweep(preset, executor)
     out = Path(out)
-    # Hashing reads every task's definition: once per sweep, for the rows and the manifest.
-    hashes = {job: config_hash(preset.config, job) for job in jobs_of(preset)}
+    hashes = job_hashes(preset)
     if report_only:
         return _finished_rows_only(out, hashes, weights_dir)
     with hold_run_folder(out):
@@ -59,7 +58,7 @@ def run_sweep(
         pending = [PendingRun(preset, job, out, weights_dir, rerun_episodes) for job in to_do]
         check_reused_demos(to_do, preset, out)  # before anything is written
         workers = _workers_for(len(pending), workers)
-        invocation = _invocation(executor, workers, len(pending), len(rows))
+        invocation = _invocation(executor, workers, len(pending), len(rows), preset_key(preset))
         if pending:  # on record from its start: a sweep stopped halfway stays listed
             write_manifest(out / "manifest.json", preset, hashes, rows, invocation)
         # The invocation's wall time counts from here, demo collection included.
@@ -127,11 +126,18 @@ def _workers_for(runs: int, workers: int) -> int:
     return workers
 
 
-def _invocation(executor: str, workers: int, to_run: int, read_back: int) -> dict:
+def job_hashes(preset: Preset) -> dict[Job, str]:
+    """Every job of the preset and its run's hash. It reads every task's definition: once per
+    sweep, for the rows and the manifest."""
+    return {job: config_hash(preset.config, job) for job in jobs_of(preset)}
+
+
+def _invocation(executor: str, workers: int, to_run: int, read_back: int, key: str) -> dict:
     """This invocation's entry in the manifest, as it starts."""
     started = time.time()
     return {
         "id": f"{started:.6f}-{os.getpid()}",
+        "preset_key": key,  # which of the sweeps sharing the folder it ran
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started)),
         "finished": None,  # stays None for an invocation that was stopped
         "demos_s": None,  # the wall time of its demo collection

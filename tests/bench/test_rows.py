@@ -1,11 +1,22 @@
 """Result rows: what a run's hash covers, the weights a run needs, and a row from elsewhere
 checked field by field."""
 
+import json
+
 import pytest
 
 from pocr_bench.bench.methods import get_method
 from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
-from pocr_bench.bench.rows import config_hash, missing_weights, row_problem, segmenters_used, task_definition
+from pocr_bench.bench.rows import (
+    config_hash,
+    manifest_of,
+    missing_weights,
+    preset_key,
+    row_problem,
+    segmenters_used,
+    task_definition,
+    write_manifest,
+)
 from pocr_bench.config import flatten, with_overrides
 from pocr_bench.demos import keyframes
 from pocr_bench.task.spec import tasks_dir
@@ -127,3 +138,21 @@ def test_the_segmenter_checks_a_sweep_needs_are_its_slot_rows_masks_screened_as_
         ("pick_up_cup", "felzenszwalb", None),
         ("pick_up_cup", "felzenszwalb", False),
     ]
+
+
+def test_presets_sharing_a_folder_each_keep_their_own_wall_time(tmp_path):
+    """The VIMA ablation runs in the study's folder: the manifest keeps every invocation, and
+    each preset's view sums its own (an invocation from before the keys counts for both)."""
+    study, ablation = PRESETS["study"], PRESETS["vima-ablation"]
+    path = tmp_path / "manifest.json"
+    legacy = {"id": "0", "sweep_s": 3.0}
+    path.write_text(json.dumps({"invocations": [legacy]}))
+    for number, (preset, seconds) in enumerate([(study, 10.0), (ablation, 5.0), (study, 20.0)], 1):
+        invocation = {"id": str(number), "preset_key": preset_key(preset), "sweep_s": seconds}
+        write_manifest(path, preset, {}, [], invocation)
+    assert preset_key(study) != preset_key(ablation)
+    assert manifest_of(path, study, {}, [])["sweep_s_summed_over_invocations"] == 33.0
+    assert manifest_of(path, ablation, {}, [])["sweep_s_summed_over_invocations"] == 8.0
+    assert [i["id"] for i in manifest_of(path, ablation, {}, [])["invocations"]] == ["0", "1", "2", "3"]
+    narrowed = resolve_preset("study", seeds=[0])
+    assert preset_key(narrowed) != preset_key(study)  # another sweep: a subset of the jobs
