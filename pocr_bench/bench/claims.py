@@ -194,12 +194,12 @@ CLAIMS += tuple(
     )
 )
 
-# Not the paper's: which part of VIMA-GT makes its lead over POCR here (the `vima-ablation`
+# Not the paper's: which part of VIMA-GT makes its difference from POCR here (the `vima-ablation`
 # preset). Each names the part as its higher side; it "holds" when that part adds success.
 VIMA_PARTS = tuple(
-    Claim("VIMA part", text, better, worse, "not in the paper: the ablation of its lead over POCR here")
+    Claim("VIMA part", text, better, worse, "not in the paper: the ablation of VIMA-GT against POCR here")
     for better, worse, text in (
-        ("vima/gt", "pocr/gt-effnet", "VIMA-GT's whole lead over POCR (GT masks)"),
+        ("vima/gt", "pocr/gt-effnet", "VIMA-GT over POCR, all its parts at once (GT masks)"),
         (
             "vima/gt",
             "vima/gt-effnet",
@@ -664,7 +664,7 @@ def _vima_parts_section(rows: list[ResultRow]) -> list[str]:
         return []  # the ablation's own rows are not in
     lines = [
         "",
-        "## Why VIMA-GT leads: part by part",
+        "## VIMA-GT against POCR, part by part",
         "",
         "Not the paper's claims: each row sets a part of VIMA-GT (its higher side) against the row "
         "without it, with the same statistics as above; a part **holds** when it adds success.",

@@ -203,9 +203,9 @@ def test_the_vima_ablation_says_which_part_makes_vima_s_lead():
             ("pocr/gt-effnet", [20, 20, 21]),
         ):
             rows += _rows(method, wins, task=task)
-    section = claims_markdown(rows).split("## Why VIMA-GT leads: part by part")[1]
+    section = claims_markdown(rows).split("## VIMA-GT against POCR, part by part")[1]
     verdict = {line.split("|")[1].strip(): line.split("|")[6].strip() for line in section.splitlines()[6:]}
-    assert verdict["VIMA-GT's whole lead over POCR (GT masks)"] == "**holds**"
+    assert verdict["VIMA-GT over POCR, all its parts at once (GT masks)"] == "**holds**"
     assert verdict["VIMA's trained crop CNN over the frozen embedding, in POCR's slot MLP"] == "**holds**"
     assert verdict["VIMA's trained crop CNN over the frozen embedding, in VIMA's transformer"] == "**holds**"
     assert (
