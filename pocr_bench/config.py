@@ -71,8 +71,16 @@ class TrainConfig(Checked):
     # Decoupled weight decay (AdamW), for every method; not in the paper: without it the MLP fits
     # inputs the task does not depend on (measured in reports/learning-stack.md).
     weight_decay: float = 1.0
+    # Clip the gradient's global norm to this before each step (0: never). Off by default: the
+    # attention policies' losses spike now and then at the constant learning rate, and one
+    # VIMA seed ended its training in a spike (reports/study.md, the VIMA ablation).
+    max_grad_norm: float = field(default=0.0, metadata=ADDED_LATER)
 
     def check(self):
+        if not (math.isfinite(self.max_grad_norm) and self.max_grad_norm >= 0):
+            raise UsageError(
+                f"train.max_grad_norm = {self.max_grad_norm!r}: must be a number >= 0 (0: no clipping)"
+            )
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise UsageError(f"train.learning_rate = {self.learning_rate!r}: must be a positive number")
         if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0):

@@ -87,6 +87,7 @@ def test_bad_set_on_the_command_line_is_one_line_and_writes_nothing(tmp_path):
         ("evaluation.final_episodes=1000000", "evaluation.final_episodes = 1000000: must be in 1..100,000"),
         ("where.num_slots=100000", "where.num_slots = 100000: must be in 1..256"),
         ("what.pca_dims=-1", "what.pca_dims = -1: must be in 0..65,536"),
+        ("train.max_grad_norm=-1", "train.max_grad_norm = -1.0: must be a number >= 0 (0: no clipping)"),
     ],
 )
 def test_values_no_run_can_use_are_refused_naming_the_key(assignment, needle):

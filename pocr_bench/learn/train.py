@@ -204,6 +204,8 @@ def train(
             loss = error.mean()
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
+        if settings.max_grad_norm:
+            torch.nn.utils.clip_grad_norm_(policy.parameters(), settings.max_grad_norm)
         optimiser.step()
         losses[step - 1] = loss.detach()
         if on_loss is not None and step % LOSS_WINDOW == 0:

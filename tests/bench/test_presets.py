@@ -71,7 +71,10 @@ def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
     every one of them back rather than run it again."""
     rows = json.loads((Path(__file__).parents[2] / "reports" / "tasks" / "rows.json").read_text())
     preset = PRESETS["study"]
-    assert rows and all(r["config"] == json.loads(json.dumps(preset.config.to_dict())) for r in rows[:1])
+    # Made with the study's configuration: every setting they recorded is the preset's (settings
+    # added since, at their defaults, are not in them; the hashes below hold them to it).
+    current = json.loads(json.dumps(preset.config.to_dict()))
+    assert rows and all(recorded.items() <= current[s].items() for s, recorded in rows[0]["config"].items())
     for row in rows:
         job = Job(row["task"], row["method"], row["seed"], row["demos"])
         assert row["config_hash"] == config_hash(preset.config, job), job

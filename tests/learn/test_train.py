@@ -5,7 +5,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from pocr_bench.config import RunConfig, TrainConfig
+from pocr_bench.config import RunConfig, TrainConfig, hashed_dict
 from pocr_bench.errors import UsageError
 from pocr_bench.learn.policies import Reduce
 from pocr_bench.learn.train import (
@@ -55,6 +55,37 @@ def test_training_is_deterministic_and_learns():
     assert curves[0] == curves[1]
     assert curves[0][0] == [(30, 0.1), (60, 0.2)]
     assert np.mean(curves[0][1][-10:]) < np.mean(curves[0][1][:10])
+
+
+def test_gradient_clipping_is_off_by_default_and_bounds_each_step_when_set(monkeypatch):
+    """Off, a run hashes as before the setting existed (its recorded rows hold); on, no step's
+    gradient norm exceeds the bound."""
+    rng = np.random.default_rng(1)
+    slots = rng.normal(size=(32, 3, 5)).astype(np.float32)
+    frames = TrainingFrames(
+        {"slots": slots, "proprio": rng.normal(size=(32, 2)).astype(np.float32)},
+        np.hstack([slots[:, 0, :3], np.tile([1.0, 0, 0, 0], (32, 1)), slots[:, 1, :1] > 0]),
+    )
+    plain = RunConfig(train=TrainConfig(steps=20, batch_size=8))
+    assert "max_grad_norm" not in hashed_dict(plain)["train"]
+    norms = []
+    real_step = torch.optim.AdamW.step
+
+    def recording_step(optimiser, *args, **kwargs):
+        grads = [p.grad for group in optimiser.param_groups for p in group["params"] if p.grad is not None]
+        norms.append(
+            float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in grads])))
+        )
+        return real_step(optimiser, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", recording_step)
+    _, unclipped = train("slot_attention", frames, plain, seed=0)
+    bound = max(norms) / 4
+    norms.clear()
+    clipped_config = RunConfig(train=TrainConfig(steps=20, batch_size=8, max_grad_norm=bound))
+    _, clipped = train("slot_attention", frames, clipped_config, seed=0)
+    assert "max_grad_norm" in hashed_dict(clipped_config)["train"]
+    assert max(norms) <= bound * (1 + 1e-5) and clipped.losses != unclipped.losses
 
 
 def test_training_refuses_what_would_train_a_policy_that_predicts_nan():
