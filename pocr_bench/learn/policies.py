@@ -295,16 +295,13 @@ class ScratchSlots(TrainedWhatSlots):
 
 
 def crops_to_float(inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """uint8 crops (B, k, h, w, 3) -> float (B, k, 3, h, w) in 0..1."""
+    """uint8 crops (B, k, h, w, 3) -> float (B, k, 3, h, w) in 0..1, and ``valid`` (B, k): the
+    slots with an object (empty slots' crops are black)."""
     crops = inputs["crops"]
     return inputs | {
-        "crops": images_to_float(crops).reshape(*crops.shape[:2], *crops.shape[-1:], *crops.shape[-3:-1])
+        "crops": images_to_float(crops).reshape(*crops.shape[:2], *crops.shape[-1:], *crops.shape[-3:-1]),
+        "valid": (crops.flatten(2) != 0).any(-1),
     }
-
-
-def valid_crops(crops: torch.Tensor) -> torch.Tensor:
-    """(B, k, 3, h, w) float crops -> (B, k): the slots with an object (empty slots' crops are black)."""
-    return (crops.flatten(2) != 0).any(-1)
 
 
 @POLICIES.register("crop_slots", inputs=("crops", "slots", "proprio"), pixels=True)
@@ -318,8 +315,7 @@ class CropSlots(TrainedWhatSlots):
         return crops_to_float(inputs)
 
     def slot_images(self, x):
-        valid = valid_crops(x["crops"])
-        return valid, x["crops"][valid]
+        return x["valid"], x["crops"][x["valid"]]
 
 
 class CropCNN(nn.Module):
@@ -359,8 +355,7 @@ class VimaTokens(Policy):
 
     def object_tokens(self, x) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, k, width) tokens of the slots and (B, k) which slots hold an object."""
-        crops, tokens = x["crops"], self.box(x["slots"])  # crops: black where no object
-        valid = valid_crops(crops)
+        crops, tokens, valid = x["crops"], self.box(x["slots"]), x["valid"]
         crop_tokens = tokens.new_zeros(tokens.shape)
         if valid.any():
             crop_tokens[valid] = self.crop(crops[valid])

@@ -129,7 +129,7 @@ def test_frozen_embeddings_are_reduced_by_a_fixed_pca_fitted_on_valid_slots():
     assert state.head[0].in_features == d + 5 + 2  # nothing frozen (the state ceiling): nothing reduced
 
 
-@pytest.mark.parametrize("kind", ["scratch_flat", "scratch_slots", "vima"])
+@pytest.mark.parametrize("kind", ["scratch_flat", "scratch_slots", "crop_slots", "vima"])
 def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bit_for_bit(kind):
     """The BC loop converts and resizes a pixel policy's images once for the whole training set;
     a batch drawn from that gives exactly what converting the batch's own images gives."""
@@ -141,7 +141,7 @@ def test_pixels_prepared_once_for_a_training_set_give_each_batch_s_prediction_bi
         examples["masks"] = rng.random((12, 3, 128, 128)) > 0.7
         examples["masks"][::2, 1] = False  # a slot empty in some frames
         examples["slots"] = rng.normal(size=(12, 3, 5)).astype(np.float32)
-    if kind == "vima":
+    if kind in ("crop_slots", "vima"):
         examples["crops"] = rng.integers(0, 256, (12, 3, 32, 32, 3), dtype=np.uint8)
         examples["crops"][:, 2] = 0  # an empty slot
         examples["slots"] = rng.normal(size=(12, 3, 5)).astype(np.float32)
