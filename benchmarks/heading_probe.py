@@ -146,7 +146,11 @@ def _finished(out: Path | None, folder: Path) -> dict[str, list[dict]]:
             if result["folder"] == folder.name:
                 done.setdefault(result["task"], []).append(result)
     except (ValueError, KeyError, TypeError) as error:
-        sys.exit(f"{out.with_suffix('.json')} is not a probe's results ({error!r}): delete it to start again")
+        print(
+            f"heading_probe: {out.with_suffix('.json')} is not a probe's results ({error!r}): delete it to start again",
+            file=sys.stderr,
+        )
+        sys.exit(2)
     return done
 
 

@@ -195,11 +195,11 @@ CLAIMS += tuple(
 )
 
 # Not the paper's: which part of VIMA-GT makes its difference from POCR here (the `vima-ablation`
-# preset). Each names the part as its higher side; it "holds" when that part adds success.
+# preset); the whole difference is the (VIMA) claim. Each names the part as its higher side; it
+# "holds" when that part adds success.
 VIMA_PARTS = tuple(
     Claim("VIMA part", text, better, worse, "not in the paper: the ablation of VIMA-GT against POCR here")
     for better, worse, text in (
-        ("vima/gt", "pocr/gt-effnet", "VIMA-GT over POCR, all its parts at once (GT masks)"),
         (
             "vima/gt",
             "vima/gt-effnet",
@@ -660,14 +660,15 @@ def claims_markdown(
 def _vima_parts_section(rows: list[ResultRow]) -> list[str]:
     """Each part of VIMA-GT against the row without it, pooled over the tasks both have and per task."""
     pooled = pooled_verdicts(rows, claims=VIMA_PARTS)
-    if not any(p.claim.better != "vima/gt" or p.claim.worse != "pocr/gt-effnet" for p in pooled):
+    if not pooled:
         return []  # the ablation's own rows are not in
     lines = [
         "",
         "## VIMA-GT against POCR, part by part",
         "",
         "Not the paper's claims: each row sets a part of VIMA-GT (its higher side) against the row "
-        "without it, with the same statistics as above; a part **holds** when it adds success.",
+        "without it, with the same statistics as above; a part **holds** when it adds success. The "
+        "whole difference is claim (VIMA), POCR against VIMA-GT.",
         "",
         "| part | with it | without it | tasks | mean difference | verdict | per task |",
         "|---|---|---|---|---|---|---|",

@@ -205,14 +205,18 @@ def test_the_vima_ablation_says_which_part_makes_vima_s_lead():
             rows += _rows(method, wins, task=task)
     section = claims_markdown(rows).split("## VIMA-GT against POCR, part by part")[1]
     verdict = {line.split("|")[1].strip(): line.split("|")[6].strip() for line in section.splitlines()[6:]}
-    assert verdict["VIMA-GT over POCR, all its parts at once (GT masks)"] == "**holds**"
     assert verdict["VIMA's trained crop CNN over the frozen embedding, in POCR's slot MLP"] == "**holds**"
     assert verdict["VIMA's trained crop CNN over the frozen embedding, in VIMA's transformer"] == "**holds**"
     assert (
         verdict["VIMA's tokens and transformer over POCR's MLP, on the same frozen slots"]
         == "**inconclusive**"
     )
-    assert len(verdict) == 5
+    assert len(verdict) == 4
+    # The whole difference is the (VIMA) claim's, not repeated among the parts.
+    (whole,) = [
+        p for p in pooled_verdicts(rows) if (p.claim.better, p.claim.worse) == ("pocr/gt-effnet", "vima/gt")
+    ]
+    assert whole.verdict == "does not hold"
     # The study's rows alone (no ablation rows): the section is left out, the VIMA claim stays.
     study = [r for r in rows if r["method"] in ("vima/gt", "pocr/gt-effnet")]
     assert "part by part" not in claims_markdown(study) and "POCR beats VIMA" in claims_markdown(study)
