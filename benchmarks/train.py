@@ -35,7 +35,15 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from pocr_bench.config import ComputeConfig, PolicyConfig, RunConfig, TrainConfig, WhatConfig  # noqa: E402
 from pocr_bench.learn.policies import POLICIES, build_policy  # noqa: E402
-from pocr_bench.learn.train import TrainingFrames, encode_actions, parameter_groups, sequences, train  # noqa: E402
+from pocr_bench.learn.train import (  # noqa: E402
+    TrainingFrames,
+    drawn_frames,
+    encode_actions,
+    keyframe_loss,
+    parameter_groups,
+    sequences,
+    train,
+)
 
 WIDTH = 8  # the study's CNN width
 SLOTS = 3  # GT slots on pick_up_cup
@@ -113,13 +121,10 @@ def bare_rate(kind: str, steps: int, device: str) -> float:
 
     def step():
         rows = index[torch.randint(len(index), (128,), device=device)]
-        frames = rows.clamp(min=0) if model.recurrent else rows[:, 0]
-        error = (model({k: v[frames] for k, v in tensors.items()}) - y[frames]).pow(2).mean(-1)
-        if model.recurrent:  # padded steps of shorter histories do not count
-            present = (rows >= 0).float()
-            loss = (error * present).sum() / present.sum()
-        else:
-            loss = error.mean()
+        frames = drawn_frames(rows, model.recurrent)
+        loss = keyframe_loss(
+            model({k: v[frames] for k, v in tensors.items()}), y[frames], rows, model.recurrent
+        )
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         optimiser.step()

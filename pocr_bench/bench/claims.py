@@ -517,7 +517,11 @@ def _changed_section(pooled: list[PooledVerdict]) -> list[str]:
         "## Verdicts the seeds' resampling changes",
         "",
         "Each verdict that differs from the one the interval with the seeds held fixed (the rollouts "
-        "resampled alone) would give:",
+        "resampled alone) would give. That interval is the one used before the seeds were resampled: it "
+        "drew each seed's rollouts on their own, as if every seed had seen other scenes. The new one draws "
+        "the scenes once for every seed and both sides, as they were evaluated, so where the sides fail on "
+        "the same scenes it can be the narrower: a verdict can change to **holds** as well as to "
+        "**inconclusive**.",
         "",
     ]
     if not changed:

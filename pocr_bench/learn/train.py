@@ -158,6 +158,22 @@ class TrainingFrames:
         )
 
 
+def drawn_frames(rows: torch.Tensor, recurrent: bool) -> torch.Tensor:
+    """The frames of a batch of index rows: a recurrent policy's whole histories (padding, -1,
+    read as frame 0 and masked out of the loss), or each row's one frame."""
+    return rows.clamp(min=0) if recurrent else rows[:, 0]
+
+
+def keyframe_loss(prediction: torch.Tensor, target: torch.Tensor, rows: torch.Tensor, recurrent: bool):
+    """Mean squared error to the next keyframe; for a recurrent policy, over the steps each drawn
+    history has, so the padding of shorter histories does not count."""
+    error = (prediction - target).pow(2).mean(-1)
+    if not recurrent:
+        return error.mean()
+    present = (rows >= 0).float()
+    return (error * present).sum() / present.sum()
+
+
 def train(
     policy_kind: str,
     frames: TrainingFrames,
@@ -194,14 +210,9 @@ def train(
     policy.train()
     for step in range(1, settings.steps + 1):
         rows = index[torch.randint(len(index), (batch_size,), device=device, generator=generator)]
-        drawn = rows.clamp(min=0) if policy.recurrent else rows[:, 0]
+        drawn = drawn_frames(rows, policy.recurrent)
         batch = {key: values[drawn] for key, values in tensors.items()}
-        error = (policy.predict_pixels(batch) - y[drawn]).pow(2).mean(-1)
-        if policy.recurrent:
-            present = (rows >= 0).float()
-            loss = (error * present).sum() / present.sum()
-        else:
-            loss = error.mean()
+        loss = keyframe_loss(policy.predict_pixels(batch), y[drawn], rows, policy.recurrent)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()
         if settings.max_grad_norm:
