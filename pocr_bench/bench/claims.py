@@ -658,7 +658,8 @@ def claims_markdown(
         "above 0 and",
         "every training seed's difference is positive, **does not hold** when it lies below 0 and every "
         "seed's is negative,",
-        "**inconclusive** otherwise. For (vi) each side is the drop from",
+        "**inconclusive** otherwise (a bound printed 0.0 beside **holds** lies above 0 by less than 0.05 "
+        "points: the percentile falls between resamples). For (vi) each side is the drop from",
         "in-distribution to unseen distractors, so the claim holds when flat drops more than POCR; it is",
         f"**untestable** when flat succeeds in under {100 * DROP_FLOOR:.0f} % of in-distribution rollouts, "
         "too few to drop from. For (demos) each side is the gain from the fewer demos to the main count, "

@@ -3,7 +3,9 @@ runs share, and the jobs a preset expands to."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import hashlib
+import json
+from dataclasses import asdict, dataclass, replace
 
 from ..config import (
     ComputeConfig,
@@ -33,6 +35,9 @@ class Preset:
     demo_methods: tuple[str, ...] = ()
     demo_tasks: tuple[str, ...] = ()
     gpus_per_job: float = 0.0  # requested from Ray per run
+    # The key of the named preset this one narrows (`resolve_preset`), so that an invocation on
+    # some of a sweep's jobs counts for that sweep's wall time; empty: the preset's own.
+    sweep_key: str = ""
 
     @property
     def collected_demos(self) -> int:
@@ -242,6 +247,20 @@ def jobs_of(preset: Preset) -> list[Job]:
     return jobs
 
 
+def preset_key(preset: Preset) -> str:
+    """What names a sweep among those sharing a run folder: a digest of its jobs (tasks,
+    methods, seeds, demo counts) and its configuration's digest (which settings added later
+    leave as it was). A preset narrowed from a named one has that one's key."""
+    if preset.sweep_key:
+        return preset.sweep_key
+    jobs = {
+        "jobs": [asdict(job) for job in jobs_of(preset)],
+        "config": preset.config.digest(),
+        "gpus_per_job": preset.gpus_per_job,
+    }
+    return hashlib.sha256(json.dumps(jobs, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overrides=()) -> Preset:
     """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
     ``overrides`` (``KEY=VALUE``) applied to its configuration."""
@@ -263,4 +282,9 @@ def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overr
             demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks),
             demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods),
         )
+    # Some of the named sweep's jobs, under its configuration: an invocation of the same sweep.
+    whole = replace(PRESETS[preset_name], config=preset.config)
+    jobs, whole_jobs = jobs_of(preset), jobs_of(whole)
+    if jobs != whole_jobs and set(jobs) <= set(whole_jobs):
+        preset = replace(preset, sweep_key=preset_key(whole))
     return preset

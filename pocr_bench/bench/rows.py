@@ -22,7 +22,7 @@ from ..registry import POLICIES
 from ..task.spec import generalisation_variant, load_task, resolve_task_path, task_dict, tasks_dir
 from ..what import weights
 from .methods import Method, get_method, plugins_of
-from .presets import Job, Preset, jobs_of
+from .presets import Job, Preset, jobs_of, preset_key
 
 
 def config_hash(config: RunConfig, job: Job) -> str:
@@ -305,18 +305,6 @@ def changed_checkpoint(row: ResultRow, method: Method, weights_dir=None) -> str 
             if before is not None and before != digest:
                 return f"{name} checkpoint {relpath} (sha256 {before[:12]}…, now {digest[:12]}…)"
     return None
-
-
-def preset_key(preset: Preset) -> str:
-    """What names a sweep among those sharing a run folder: a digest of its jobs (tasks,
-    methods, seeds, demo counts) and its configuration's digest (which settings added later
-    leave as it was)."""
-    jobs = {
-        "jobs": [asdict(job) for job in jobs_of(preset)],
-        "config": preset.config.digest(),
-        "gpus_per_job": preset.gpus_per_job,
-    }
-    return hashlib.sha256(json.dumps(jobs, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def write_manifest(path: Path, preset: Preset, hashes: dict, rows: list[ResultRow], invocation: dict) -> None:

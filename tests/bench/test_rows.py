@@ -154,5 +154,12 @@ def test_presets_sharing_a_folder_each_keep_their_own_wall_time(tmp_path):
     assert manifest_of(path, study, {}, [])["sweep_s_summed_over_invocations"] == 33.0
     assert manifest_of(path, ablation, {}, [])["sweep_s_summed_over_invocations"] == 8.0
     assert [i["id"] for i in manifest_of(path, ablation, {}, [])["invocations"]] == ["0", "1", "2", "3"]
-    narrowed = resolve_preset("study", seeds=[0])
-    assert preset_key(narrowed) != preset_key(study)  # another sweep: a subset of the jobs
+    # An invocation on some of the study's jobs (`--methods`, `--seeds`) is the study's; one
+    # with jobs the study lacks, or under another setting, is another sweep.
+    narrowed = resolve_preset("study", methods=["state", "effnet"], seeds=[2])
+    assert preset_key(narrowed) == preset_key(study)
+    write_manifest(path, narrowed, {}, [], {"id": "4", "preset_key": preset_key(narrowed), "sweep_s": 7.0})
+    assert manifest_of(path, study, {}, [])["sweep_s_summed_over_invocations"] == 40.0
+    assert preset_key(resolve_preset("study", seeds=[0, 3])) != preset_key(study)
+    assert preset_key(resolve_preset("study", seeds=[0], overrides=["train.steps=10"])) != preset_key(study)
+    assert resolve_preset("study") == study
