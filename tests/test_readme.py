@@ -1,5 +1,5 @@
-"""The README's findings quote the committed reports: every interval and every figure in its
-"What the study found" section is in one of the reports that section links to."""
+"""The README's findings quote the committed reports: every interval in its "What the study
+found" section is in a report that the section links to, and every image it shows is committed."""
 
 import re
 from pathlib import Path
