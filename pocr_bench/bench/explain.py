@@ -17,7 +17,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
+from scipy.stats import binomtest
 from tqdm import tqdm
 
 from .. import make_env
@@ -31,6 +31,7 @@ from .rows import ResultRow, config_hash, row_path, row_problem
 from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
 
 FIXES = (*SWAPS, "none", "more_than_one")
+ALL_TASKS = "all tasks"
 
 
 def finished_rows(preset: Preset, out: Path) -> list[tuple[Job, dict]]:
@@ -320,19 +321,29 @@ def cell_table(explained: list[dict]) -> list[dict]:
     cells: dict[tuple, list] = {}
     for run in explained:
         cells.setdefault((run["task"], run["method"]), []).extend(run["failures"])
-    table = []
-    for (task, method), failures in sorted(cells.items()):
-        n = len(failures)
-        entry = {"task": task, "method": method, "failures": n}
-        for fix in FIXES:
-            count = sum(_fixed(f, fix) for f in failures)
-            entry[fix] = {"count": count, "share": count / n if n else None, "ci95": _wilson(count, n)}
-        for label, swap in (("segmentation_miss", "gt_masks"), ("binding_error", "gt_binding")):
-            labelled = [f for f in failures if f["label"] == label]
-            agreeing = sum(swap in f["fixed_by"] for f in labelled)
-            entry[f"{label}_fixed_by_{swap}"] = {"count": agreeing, "of": len(labelled)}
-        table.append(entry)
-    return table
+    return [_cell(task, method, failures) for (task, method), failures in sorted(cells.items())]
+
+
+def method_totals(explained: list[dict]) -> list[dict]:
+    """As :func:`cell_table`, one row per method over the failures of all its tasks (task
+    ``all tasks``): each failed rollout counts once, so a task with more failures weighs more."""
+    failures: dict[str, list] = {}
+    for run in explained:
+        failures.setdefault(run["method"], []).extend(run["failures"])
+    return [_cell(ALL_TASKS, method, found) for method, found in sorted(failures.items())]
+
+
+def _cell(task: str, method: str, failures: list[dict]) -> dict:
+    n = len(failures)
+    entry = {"task": task, "method": method, "failures": n}
+    for fix in FIXES:
+        count = sum(_fixed(f, fix) for f in failures)
+        entry[fix] = {"count": count, "share": count / n if n else None, "ci95": _wilson(count, n)}
+    for label, swap in (("segmentation_miss", "gt_masks"), ("binding_error", "gt_binding")):
+        labelled = [f for f in failures if f["label"] == label]
+        agreeing = sum(swap in f["fixed_by"] for f in labelled)
+        entry[f"{label}_fixed_by_{swap}"] = {"count": agreeing, "of": len(labelled)}
+    return entry
 
 
 def _fixed(failure: dict, fix: str) -> bool:
@@ -343,14 +354,11 @@ def _fixed(failure: dict, fix: str) -> bool:
     return fix in failure["fixed_by"]
 
 
-def _wilson(count: int, n: int, z: float = 1.96) -> list[float] | None:
+def _wilson(count: int, n: int) -> list[float] | None:
     if n == 0:
         return None
-    share = count / n
-    centre = (share + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(share * (1 - share) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    # Clamped: at a share of 0 or 1 the bounds' rounding would give -0.0 or 1.0000000001.
-    return [round(max(0.0, float(centre - half)), 4), round(min(1.0, float(centre + half)), 4)]
+    interval = binomtest(count, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return [round(float(interval.low), 4), round(float(interval.high), 4)]
 
 
 def markdown(table: list[dict]) -> str:
@@ -408,15 +416,16 @@ def sentence(entry: dict, seeds: int) -> str:
 
 
 def write_explain_reports(explained: list[dict], folder: Path) -> dict[str, Path]:
-    table = cell_table(explained)
+    table, totals = cell_table(explained), method_totals(explained)
     paths = {"json": folder / "explain.json", "markdown": folder / "explain.md"}
-    write_json_atomic(paths["json"], {"cells": table, "runs": explained})
+    write_json_atomic(paths["json"], {"cells": table, "methods": totals, "runs": explained})
     write_text_atomic(
         paths["markdown"],
         "# What would have fixed the failed rollouts\n\n"
         "Each failed rollout of the final evaluations replayed with one part swapped for its oracle "
         "(from the step of its first error, and from step 0 for the masks and the binding); a share "
-        "is of the cell's failures over its seeds, with a 95 % Wilson interval.\n\n" + markdown(table),
+        "is of the cell's failures over its seeds, with a 95 % Wilson interval; a method's `all tasks` "
+        "row is over the failures of all its tasks.\n\n" + markdown(table + totals),
     )
     print(f"explanations of {len(explained)} run(s) -> {paths['markdown']}", file=sys.stderr)
     return paths

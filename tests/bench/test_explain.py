@@ -9,6 +9,7 @@ import pytest
 from scipy.stats import binomtest
 
 from pocr_bench.bench.explain import (
+    ALL_TASKS,
     FIXES,
     _previous,
     cell_table,
@@ -17,6 +18,7 @@ from pocr_bench.bench.explain import (
     explanation_problem,
     finished_rows,
     markdown,
+    method_totals,
     read_explanations,
     recording_paths,
     sentence,
@@ -151,6 +153,23 @@ def test_the_cell_table_counts_each_fix_over_a_cell_s_seeds_with_wilson_interval
     assert cell["binding_error_fixed_by_gt_binding"] == {"count": 1, "of": 1}
 
 
+def test_a_method_s_totals_count_each_failure_of_all_its_tasks_once():
+    runs = [*EXPLAINED, _explained("close_box", "pocr/gt-effnet", [_failure(4, ["expert_keyframe"])])]
+    totals = {entry["method"]: entry for entry in method_totals(runs)}
+    assert set(totals) == {"pocr/gt-effnet", "state"}
+    gt = totals["pocr/gt-effnet"]
+    assert (gt["task"], gt["failures"]) == (ALL_TASKS, 4)
+    counts = {"gt_masks": 2, "gt_binding": 1, "expert_keyframe": 1, "none": 1, "more_than_one": 1}
+    assert {fix: gt[fix]["count"] for fix in FIXES} == counts
+    wilson = binomtest(2, 4).proportion_ci(method="wilson")
+    assert gt["gt_masks"]["ci95"] == pytest.approx([wilson.low, wilson.high], abs=1e-4)
+    # the per-task cells hold the same failures, split by task
+    cells = [c for c in cell_table(runs) if c["method"] == "pocr/gt-effnet"]
+    assert sum(c["failures"] for c in cells) == gt["failures"]
+    assert sum(c["gt_masks"]["count"] for c in cells) == gt["gt_masks"]["count"]
+    assert totals["state"]["failures"] == 0 and totals["state"]["none"]["ci95"] is None
+
+
 def test_the_table_and_sentences_say_what_would_have_fixed_the_failures(tmp_path):
     table = cell_table(EXPLAINED)
     lines = markdown(table).splitlines()
@@ -164,8 +183,10 @@ def test_the_table_and_sentences_say_what_would_have_fixed_the_failures(tmp_path
         "`pick_up_cup`, `pocr/gt-effnet` (3 failed rollouts, 2 seed(s)): GT masks would have fixed 67 % [21, 94]"
     )
     paths = write_explain_reports(EXPLAINED, tmp_path)
-    assert json.loads(paths["json"].read_text()) == {"cells": table, "runs": EXPLAINED}
-    assert paths["markdown"].read_text().endswith(markdown(table))
+    totals = method_totals(EXPLAINED)
+    assert json.loads(paths["json"].read_text()) == {"cells": table, "methods": totals, "runs": EXPLAINED}
+    assert paths["markdown"].read_text().endswith(markdown(table + totals))
+    assert "| all tasks | pocr/gt-effnet | 3 |" in paths["markdown"].read_text()
 
 
 def test_only_methods_with_slots_have_masks_and_a_binding_to_swap():
