@@ -12,7 +12,7 @@ from pocr_bench.errors import UsageError
 
 # The task files each committed report was made on (the earlier tasks' study keeps its own,
 # reports/earlier/study/tasks, and was made by an earlier preset).
-REPORT_TASKS = {"study": "tasks", "default": "tasks"}
+REPORT_TASKS = {"study": "tasks", "default": "tasks", "supplement/bc-rnn": "tasks"}
 
 
 def test_resolve_preset_applies_overrides_and_narrows():
@@ -25,15 +25,17 @@ def test_resolve_preset_applies_overrides_and_narrows():
         resolve_preset("huge")
 
 
-@pytest.mark.parametrize("name", ["study", "default"])
-def test_the_committed_reports_were_made_by_this_code_s_presets(name, monkeypatch):
+@pytest.mark.parametrize(
+    "name,preset_name", [("study", "study"), ("default", "default"), ("supplement/bc-rnn", "bc-rnn")]
+)
+def test_the_committed_reports_were_made_by_this_code_s_presets(name, preset_name, monkeypatch):
     """A committed run's manifest names every run's hash: the code must still agree, or a resumed
     run would redo runs whose results it already has (and the committed tables would not be what
     the preset gives). Settings and task fields added later leave the recorded rows valid."""
     root = Path(__file__).parents[2]
     monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS[name]))
     manifest = json.loads((root / "reports" / name / "manifest.json").read_text())
-    preset = PRESETS[name]
+    preset = PRESETS[preset_name]
     recorded = manifest["config_hashes"]
     for job in jobs_of(preset):
         assert recorded[row_path(Path("."), job).stem] == config_hash(preset.config, job), job
