@@ -415,17 +415,31 @@ def sentence(entry: dict, seeds: int) -> str:
     )
 
 
+# What a share in the tables is, and what its interval leaves out.
+SHARES = (
+    "a share is of the cell's failures over its seeds, with a 95 % Wilson interval, which counts each "
+    "failure as a draw of its own and does not resample the training seeds (each run's failures are "
+    "in explain.json); a method's `all tasks` row is over the failures of all its tasks."
+)
+
+
+def tables_markdown(explained: list[dict]) -> str:
+    """The per-task cells, then each method's row over all its tasks."""
+    return markdown(cell_table(explained) + method_totals(explained))
+
+
 def write_explain_reports(explained: list[dict], folder: Path) -> dict[str, Path]:
-    table, totals = cell_table(explained), method_totals(explained)
     paths = {"json": folder / "explain.json", "markdown": folder / "explain.md"}
-    write_json_atomic(paths["json"], {"cells": table, "methods": totals, "runs": explained})
+    write_json_atomic(
+        paths["json"],
+        {"cells": cell_table(explained), "methods": method_totals(explained), "runs": explained},
+    )
     write_text_atomic(
         paths["markdown"],
         "# What would have fixed the failed rollouts\n\n"
         "Each failed rollout of the final evaluations replayed with one part swapped for its oracle "
-        "(from the step of its first error, and from step 0 for the masks and the binding); a share "
-        "is of the cell's failures over its seeds, with a 95 % Wilson interval; a method's `all tasks` "
-        "row is over the failures of all its tasks.\n\n" + markdown(table + totals),
+        f"(from the step of its first error, and from step 0 for the masks and the binding); {SHARES}\n\n"
+        + tables_markdown(explained),
     )
     print(f"explanations of {len(explained)} run(s) -> {paths['markdown']}", file=sys.stderr)
     return paths

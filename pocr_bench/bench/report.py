@@ -30,8 +30,7 @@ from ..io import write_text_atomic
 from ..learn.attribution import KINDS
 from . import paper
 from .claims import claims_markdown, pooled_verdicts, verdicts
-from .explain import cell_table, method_totals
-from .explain import markdown as explain_markdown
+from .explain import SHARES, tables_markdown
 from .figures import claims_figure, demo_count_figure, headline_figure
 from .methods import all_methods, get_method
 from .rows import ResultRow
@@ -526,11 +525,9 @@ def _explained_section(explained: list[dict] | None) -> list[str]:
         "",
         f"The final evaluation's failed rollouts of {len(explained)} run(s), each replayed with one part "
         "swapped for its oracle (GT masks or GT binding from step 0 or from the first error; the "
-        "expert's keyframe at the first error); a share is of the cell's failures over its explained "
-        "seeds, with a 95 % Wilson interval; a method's `all tasks` row is over the failures of all "
-        "its tasks.",
+        f"expert's keyframe at the first error); {SHARES}",
         "",
-        explain_markdown(cell_table(explained) + method_totals(explained)).rstrip(),
+        tables_markdown(explained).rstrip(),
     ]
 
 

@@ -186,6 +186,7 @@ def test_the_table_and_sentences_say_what_would_have_fixed_the_failures(tmp_path
     totals = method_totals(EXPLAINED)
     assert json.loads(paths["json"].read_text()) == {"cells": table, "methods": totals, "runs": EXPLAINED}
     assert paths["markdown"].read_text().endswith(markdown(table + totals))
+    assert "does not resample the training seeds" in paths["markdown"].read_text()
     assert "| all tasks | pocr/gt-effnet | 3 |" in paths["markdown"].read_text()
 
 
