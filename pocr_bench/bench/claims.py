@@ -769,8 +769,8 @@ def _explained_section(explained: list[dict]) -> list[str]:
         "## (iv) What would have fixed the segmenter rows' failures",
         "",
         "`pocr-bench explain` replayed each failed rollout of these runs with one part swapped for its",
-        "oracle (`explain.md` beside this file has every cell; the intervals are Wilson's over the",
-        "failures, the training seeds not resampled):",
+        "oracle (`explain.md` beside this file has every cell; each interval spans a Wilson interval",
+        "over the failures and a bootstrap that resamples the training seeds, then their failures):",
         "",
     ]
     for entry in cell_table(segmenter_rows):

@@ -29,6 +29,7 @@ from .methods import get_method
 from .presets import Job, Preset, jobs_of
 from .rows import ResultRow, config_hash, row_path, row_problem
 from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
+from .stats import pooled_share_interval
 
 FIXES = (*SWAPS, "none", "more_than_one")
 ALL_TASKS = "all tasks"
@@ -316,34 +317,62 @@ def _explained_only(out: Path, rows: list[tuple[Job, dict]]) -> list[dict]:
 
 def cell_table(explained: list[dict]) -> list[dict]:
     """Per task x method, over its failures (all seeds): the share fixed by each swap, by none, by
-    more than one (95 % Wilson intervals), and how often each first-error label is fixed by the
-    swap that names its part."""
+    more than one (95 % intervals: :func:`_share`), and how often each first-error label is fixed
+    by the swap that names its part."""
     cells: dict[tuple, list] = {}
     for run in explained:
-        cells.setdefault((run["task"], run["method"]), []).extend(run["failures"])
-    return [_cell(task, method, failures) for (task, method), failures in sorted(cells.items())]
+        cells.setdefault((run["task"], run["method"]), []).append(run)
+    return [_cell(task, method, runs) for (task, method), runs in sorted(cells.items())]
 
 
 def method_totals(explained: list[dict]) -> list[dict]:
     """As :func:`cell_table`, one row per method over the failures of all its tasks (task
     ``all tasks``): each failed rollout counts once, so a task with more failures weighs more."""
-    failures: dict[str, list] = {}
+    runs_of: dict[str, list] = {}
     for run in explained:
-        failures.setdefault(run["method"], []).extend(run["failures"])
-    return [_cell(ALL_TASKS, method, found) for method, found in sorted(failures.items())]
+        runs_of.setdefault(run["method"], []).append(run)
+    return [_cell(ALL_TASKS, method, runs) for method, runs in sorted(runs_of.items())]
 
 
-def _cell(task: str, method: str, failures: list[dict]) -> dict:
-    n = len(failures)
-    entry = {"task": task, "method": method, "failures": n}
+def _cell(task: str, method: str, runs: list[dict]) -> dict:
+    failures = [failure for run in runs for failure in run["failures"]]
+    entry = {"task": task, "method": method, "failures": len(failures)}
     for fix in FIXES:
-        count = sum(_fixed(f, fix) for f in failures)
-        entry[fix] = {"count": count, "share": count / n if n else None, "ci95": _wilson(count, n)}
+        entry[fix] = _share(runs, fix)
     for label, swap in (("segmentation_miss", "gt_masks"), ("binding_error", "gt_binding")):
         labelled = [f for f in failures if f["label"] == label]
         agreeing = sum(swap in f["fixed_by"] for f in labelled)
         entry[f"{label}_fixed_by_{swap}"] = {"count": agreeing, "of": len(labelled)}
     return entry
+
+
+def _share(runs: list[dict], fix: str) -> dict:
+    """The share of the runs' failures that ``fix`` fixes, with two 95 % intervals and their hull
+    (``ci95``): Wilson's, each failure a draw of its own, and a bootstrap that resamples each
+    task's training seeds, then each drawn seed's failures. The bootstrap adds the seeds' spread;
+    Wilson's keeps its width where the bootstrap has none (a share of 0 or 1 resamples to itself)."""
+    by_task: dict[str, list[list[bool]]] = {}
+    for run in runs:
+        by_task.setdefault(run["task"], []).append([_fixed(f, fix) for f in run["failures"]])
+    fixed = [hit for seeds in by_task.values() for seed in seeds for hit in seed]
+    if not fixed:
+        return {"count": 0, "share": None, "ci95": None, "ci95_wilson": None, "ci95_seeds": None}
+    count, n = sum(fixed), len(fixed)
+    interval = binomtest(count, n).proportion_ci(confidence_level=0.95, method="wilson")
+    wilson = (float(interval.low), float(interval.high))
+    seeds = pooled_share_interval(by_task)
+    hull = (min(wilson[0], seeds[0]), max(wilson[1], seeds[1]))
+    return {
+        "count": count,
+        "share": count / n,
+        "ci95": _rounded(hull),
+        "ci95_wilson": _rounded(wilson),
+        "ci95_seeds": _rounded(seeds),
+    }
+
+
+def _rounded(interval: tuple[float, float]) -> list[float]:
+    return [round(float(bound), 4) for bound in interval]
 
 
 def _fixed(failure: dict, fix: str) -> bool:
@@ -352,13 +381,6 @@ def _fixed(failure: dict, fix: str) -> bool:
     if fix == "more_than_one":
         return len(failure["fixed_by"]) > 1
     return fix in failure["fixed_by"]
-
-
-def _wilson(count: int, n: int) -> list[float] | None:
-    if n == 0:
-        return None
-    interval = binomtest(count, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return [round(float(interval.low), 4), round(float(interval.high), 4)]
 
 
 def markdown(table: list[dict]) -> str:
@@ -415,11 +437,13 @@ def sentence(entry: dict, seeds: int) -> str:
     )
 
 
-# What a share in the tables is, and what its interval leaves out.
+# What a share in the tables is, and what its interval holds.
 SHARES = (
-    "a share is of the cell's failures over its seeds, with a 95 % Wilson interval, which counts each "
-    "failure as a draw of its own and does not resample the training seeds (each run's failures are "
-    "in explain.json); a method's `all tasks` row is over the failures of all its tasks."
+    "a share is of the cell's failures over its seeds; its 95 % interval spans two: a Wilson interval, "
+    "which counts each failure as a draw of its own, and a two-level bootstrap that resamples the "
+    "training seeds within each task (rliable's stratified bootstrap) and then each drawn seed's "
+    "failures, so the seeds' spread is in it (each run's failures are in explain.json, both intervals "
+    "too); a method's `all tasks` row is over the failures of all its tasks."
 )
 
 

@@ -201,6 +201,29 @@ def _pooled(sides_by_task: dict[str, list[np.ndarray]]) -> Estimate:
     return replace(result, seeds=sum(len(sides[0]) for sides in sides_by_task.values()))
 
 
+def pooled_share_interval(strata: dict[str, list[list[bool]]]) -> tuple[float, float] | None:
+    """95 % interval of a share pooled over clustered trials: hits over trials, where ``strata``
+    maps each task to its training seeds' trials (each seed's list of hits, True or False). A
+    two-level percentile bootstrap: each task's seeds resampled on their own by rliable's
+    stratified bootstrap, then the trials of every drawn seed (a copy of a seed drawn twice
+    resampled twice). Resamples that draw no trial at all are left out; None without trials."""
+    rng = np.random.default_rng(4000)
+    hits, trials = np.zeros(RESAMPLES), np.zeros(RESAMPLES)
+    for stream, seeds in enumerate(strata.values()):
+        if not seeds:
+            continue
+        sizes = np.array([len(s) for s in seeds])
+        rates = np.array([np.mean(s) if len(s) else 0.0 for s in seeds])
+        (draw,) = _seed_draws((len(seeds),), stream)
+        # Drawing n trials with replacement from n hits-or-misses counts a binomial number of hits.
+        hits += rng.binomial(sizes[draw], rates[draw]).sum(1)
+        trials += sizes[draw].sum(1)
+    drawn = trials > 0
+    if not drawn.any():
+        return None
+    return _interval(hits[drawn] / trials[drawn])
+
+
 @dataclass(frozen=True)
 class Aggregates:
     """rliable's aggregate metrics of two sides' score matrices (seeds × tasks, success rates):

@@ -134,7 +134,7 @@ EXPLAINED = [
 ]
 
 
-def test_the_cell_table_counts_each_fix_over_a_cell_s_seeds_with_wilson_intervals():
+def test_the_cell_table_counts_each_fix_over_a_cell_s_seeds_with_intervals_spanning_wilson_s():
     empty, cell = cell_table(EXPLAINED)
     assert (empty["task"], empty["failures"], cell["task"], cell["failures"]) == (
         "close_box",
@@ -142,15 +142,50 @@ def test_the_cell_table_counts_each_fix_over_a_cell_s_seeds_with_wilson_interval
         "pick_up_cup",
         3,
     )
-    assert empty["none"] == {"count": 0, "share": None, "ci95": None}
+    assert empty["none"] == {"count": 0, "share": None, "ci95": None, "ci95_wilson": None, "ci95_seeds": None}
     counts = {"gt_masks": 2, "gt_binding": 1, "expert_keyframe": 0, "none": 1, "more_than_one": 1}
     assert {fix: cell[fix]["count"] for fix in FIXES} == counts
     for fix, count in counts.items():
         wilson = binomtest(count, 3).proportion_ci(method="wilson")
-        assert cell[fix]["share"] == count / 3
-        assert cell[fix]["ci95"] == pytest.approx([wilson.low, wilson.high], abs=1e-4), fix
+        share = cell[fix]
+        assert share["share"] == count / 3
+        assert share["ci95_wilson"] == pytest.approx([wilson.low, wilson.high], abs=1e-4), fix
+        (low, high), (seeds_low, seeds_high) = share["ci95"], share["ci95_seeds"]
+        hull = [min(wilson.low, seeds_low), max(wilson.high, seeds_high)]
+        assert [low, high] == pytest.approx(hull, abs=1e-4), fix
     assert cell["segmentation_miss_fixed_by_gt_masks"] == {"count": 1, "of": 1}
     assert cell["binding_error_fixed_by_gt_binding"] == {"count": 1, "of": 1}
+
+
+def _runs_fixing(task, hits_per_seed):
+    """One run per seed, its failures fixed by GT masks where ``hits_per_seed`` says so."""
+    return [
+        _explained(
+            task,
+            "pocr/gt-effnet",
+            [_failure(i, ["gt_masks"] if hit else []) for i, hit in enumerate(hits)],
+            s,
+        )
+        for s, hits in enumerate(hits_per_seed)
+    ]
+
+
+def test_a_share_s_interval_widens_with_the_seeds_spread_not_with_their_agreement():
+    # Two seeds that disagree: one fixes all its ten failures, the other none.
+    apart = cell_table(_runs_fixing("pick_up_cup", [[True] * 10, [False] * 10]))[0]["gt_masks"]
+    # Three that agree, five of ten each: the seeds add nothing to the failures' own spread.
+    alike = cell_table(_runs_fixing("pick_up_cup", [[True] * 5 + [False] * 5] * 3))[0]["gt_masks"]
+    assert apart["share"] == alike["share"] == 0.5
+    wilson_low, wilson_high = apart["ci95_wilson"]
+    assert wilson_low > 0.25 and wilson_high < 0.75
+    # Resampled, both seeds come out alike in a quarter of draws each way: 0 and 1 are in reach.
+    assert apart["ci95_seeds"] == [0.0, 1.0] and apart["ci95"] == [0.0, 1.0]
+    assert alike["ci95_seeds"] == pytest.approx(alike["ci95_wilson"], abs=0.05)
+    assert alike == cell_table(_runs_fixing("pick_up_cup", [[True] * 5 + [False] * 5] * 3))[0]["gt_masks"]
+    # A share of 0 resamples to 0 alone: Wilson's interval keeps the width the failures allow.
+    never = cell_table(_runs_fixing("pick_up_cup", [[False] * 10] * 3))[0]["gt_masks"]
+    assert never["ci95_seeds"] == [0.0, 0.0] and never["ci95"] == never["ci95_wilson"]
+    assert never["ci95"][1] > 0.08
 
 
 def test_a_method_s_totals_count_each_failure_of_all_its_tasks_once():
@@ -162,7 +197,7 @@ def test_a_method_s_totals_count_each_failure_of_all_its_tasks_once():
     counts = {"gt_masks": 2, "gt_binding": 1, "expert_keyframe": 1, "none": 1, "more_than_one": 1}
     assert {fix: gt[fix]["count"] for fix in FIXES} == counts
     wilson = binomtest(2, 4).proportion_ci(method="wilson")
-    assert gt["gt_masks"]["ci95"] == pytest.approx([wilson.low, wilson.high], abs=1e-4)
+    assert gt["gt_masks"]["ci95_wilson"] == pytest.approx([wilson.low, wilson.high], abs=1e-4)
     # the per-task cells hold the same failures, split by task
     cells = [c for c in cell_table(runs) if c["method"] == "pocr/gt-effnet"]
     assert sum(c["failures"] for c in cells) == gt["failures"]
@@ -175,18 +210,18 @@ def test_the_table_and_sentences_say_what_would_have_fixed_the_failures(tmp_path
     lines = markdown(table).splitlines()
     assert lines[2].startswith("| close_box | state | 0 | - | - | - | - | - |")
     assert lines[3].startswith(
-        "| pick_up_cup | pocr/gt-effnet | 3 | 67 % [21, 94] | 33 % [6, 79] | 0 % [0, 56] |"
+        "| pick_up_cup | pocr/gt-effnet | 3 | 67 % [21, 100] | 33 % [0, 100] | 0 % [0, 56] |"
     )
     assert lines[3].endswith("| 1 of 1 | 1 of 1 |")
     assert sentence(table[0], 1) == "`close_box`, `state`: no failure to explain (1 seed(s))."
     assert sentence(table[1], 2).startswith(
-        "`pick_up_cup`, `pocr/gt-effnet` (3 failed rollouts, 2 seed(s)): GT masks would have fixed 67 % [21, 94]"
+        "`pick_up_cup`, `pocr/gt-effnet` (3 failed rollouts, 2 seed(s)): GT masks would have fixed 67 % [21, 100]"
     )
     paths = write_explain_reports(EXPLAINED, tmp_path)
     totals = method_totals(EXPLAINED)
     assert json.loads(paths["json"].read_text()) == {"cells": table, "methods": totals, "runs": EXPLAINED}
     assert paths["markdown"].read_text().endswith(markdown(table + totals))
-    assert "does not resample the training seeds" in paths["markdown"].read_text()
+    assert "resamples the training seeds within each task" in paths["markdown"].read_text()
     assert "| all tasks | pocr/gt-effnet | 3 |" in paths["markdown"].read_text()
 
 

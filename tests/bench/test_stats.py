@@ -76,3 +76,17 @@ def test_the_pooled_estimate_weighs_tasks_equally_and_on_one_task_is_the_task_s(
     # More tasks of the same noise narrow the interval.
     many = pooled_estimate({t: [rng.integers(0, 2, 50) for _ in range(3)] for t in "abcdefg"})
     assert many.high - many.low < pooled.high - pooled.low
+
+
+def test_a_pooled_share_pools_the_trials_of_every_task_and_seed_drawn():
+    assert stats.pooled_share_interval({}) is None
+    assert stats.pooled_share_interval({"close_box": [[], []]}) is None
+    # A task whose seeds all fix every trial and one whose seeds fix none, each resampled on its
+    # own: every resample pools 60 hits of 120 trials, never another task's seeds.
+    low, high = stats.pooled_share_interval({"a": [[True] * 20] * 3, "b": [[False] * 20] * 3})
+    assert low == high == 0.5
+    # Seeds with no trials weigh nothing; the same strata give the same interval.
+    strata = {"a": [[True, False, True], []], "b": [[False, False, True, True]]}
+    assert stats.pooled_share_interval(strata) == stats.pooled_share_interval(strata)
+    low, high = stats.pooled_share_interval(strata)
+    assert 0.0 <= low < 4 / 7 < high <= 1.0
