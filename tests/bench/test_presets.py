@@ -12,7 +12,12 @@ from pocr_bench.errors import UsageError
 
 # The task files each committed report was made on (the earlier tasks' study keeps its own,
 # reports/earlier/study/tasks, and was made by an earlier preset).
-REPORT_TASKS = {"study": "tasks", "default": "tasks", "supplement/bc-rnn": "tasks"}
+REPORT_TASKS = {
+    "study": "tasks",
+    "default": "tasks",
+    "supplement/bc-rnn": "tasks",
+    "supplement/demos": "tasks",
+}
 
 
 def test_resolve_preset_applies_overrides_and_narrows():
@@ -26,7 +31,13 @@ def test_resolve_preset_applies_overrides_and_narrows():
 
 
 @pytest.mark.parametrize(
-    "name,preset_name", [("study", "study"), ("default", "default"), ("supplement/bc-rnn", "bc-rnn")]
+    "name,preset_name",
+    [
+        ("study", "study"),
+        ("default", "default"),
+        ("supplement/bc-rnn", "bc-rnn"),
+        ("supplement/demos", "supplement"),
+    ],
 )
 def test_the_committed_reports_were_made_by_this_code_s_presets(name, preset_name, monkeypatch):
     """A committed run's manifest names every run's hash: the code must still agree, or a resumed
