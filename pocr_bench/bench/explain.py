@@ -383,6 +383,14 @@ def _fixed(failure: dict, fix: str) -> bool:
     return fix in failure["fixed_by"]
 
 
+def _percent(share: dict) -> str:
+    """A share of :func:`_share` as '14 % [10, 18]', or '-' where there was no failure to share."""
+    if share["share"] is None:
+        return "-"
+    low, high = share["ci95"]
+    return f"{100 * share['share']:.0f} % [{100 * low:.0f}, {100 * high:.0f}]"
+
+
 def markdown(table: list[dict]) -> str:
     lines = [
         "| task | method | failures | fixed by GT masks | by GT binding | by the expert's keyframe | by none "
@@ -390,18 +398,11 @@ def markdown(table: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for e in table:
-
-        def cell(fix):
-            value = e[fix]
-            if value["share"] is None:
-                return "-"
-            low, high = value["ci95"]
-            return f"{100 * value['share']:.0f} % [{100 * low:.0f}, {100 * high:.0f}]"
-
+        cell = {fix: _percent(e[fix]) for fix in FIXES}
         miss, bound = e["segmentation_miss_fixed_by_gt_masks"], e["binding_error_fixed_by_gt_binding"]
         lines.append(
-            f"| {e['task']} | {e['method']} | {e['failures']} | {cell('gt_masks')} | {cell('gt_binding')} "
-            f"| {cell('expert_keyframe')} | {cell('none')} | {cell('more_than_one')} "
+            f"| {e['task']} | {e['method']} | {e['failures']} | {cell['gt_masks']} | {cell['gt_binding']} "
+            f"| {cell['expert_keyframe']} | {cell['none']} | {cell['more_than_one']} "
             f"| {miss['count']} of {miss['of']} | {bound['count']} of {bound['of']} |"
         )
     return "\n".join(lines) + "\n"
@@ -420,20 +421,15 @@ def read_explanations(out: Path, rows: list[ResultRow]) -> list[dict]:
 
 def sentence(entry: dict, seeds: int) -> str:
     """One cell of :func:`cell_table` in words: what would have fixed its failures."""
-
-    def share(fix: str) -> str:
-        value = entry[fix]
-        low, high = value["ci95"]
-        return f"{100 * value['share']:.0f} % [{100 * low:.0f}, {100 * high:.0f}]"
-
     if not entry["failures"]:
         return f"`{entry['task']}`, `{entry['method']}`: no failure to explain ({seeds} seed(s))."
+    share = {fix: _percent(entry[fix]) for fix in FIXES}
     return (
         f"`{entry['task']}`, `{entry['method']}` ({entry['failures']} failed rollout"
         f"{'s' if entry['failures'] != 1 else ''}, {seeds} seed(s)): "
-        f"GT masks would have fixed {share('gt_masks')} of them, GT binding {share('gt_binding')}, "
-        f"the expert's keyframe at the first error {share('expert_keyframe')}; none of the three "
-        f"{share('none')}."
+        f"GT masks would have fixed {share['gt_masks']} of them, GT binding {share['gt_binding']}, "
+        f"the expert's keyframe at the first error {share['expert_keyframe']}; none of the three "
+        f"{share['none']}."
     )
 
 
