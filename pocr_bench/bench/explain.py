@@ -275,6 +275,47 @@ def _previous(path: Path, row: ResultRow) -> dict | None:
     return previous if previous.get("config_hash") == row["config_hash"] else None
 
 
+def seed_explanations(out: Path, rows_json: Path) -> int:
+    """Put the explanations of the report whose rows ``--rows-from`` took (its ``explain.json``,
+    beside them) where the tables read them, for each row now in ``out`` of the same hash, so
+    that a sweep continued in a new folder keeps its explained failures. One already there is
+    kept. Returns how many were put there."""
+    path = rows_json.parent / "explain.json"
+    if not path.is_file():
+        return 0
+    try:
+        explained = read_json(path).get("runs")
+        if not isinstance(explained, list):
+            raise ValueError("it has no list of runs")
+    except (OSError, ValueError, AttributeError) as e:
+        raise UsageError(
+            f"--rows-from: {path} is not a report's explain.json ({e}); move it aside or pass a "
+            "rows.json without one beside it"
+        ) from None
+    demos = {(r["task"], r["method"], r["seed"], r["config_hash"]): r["demos"] for r in read_json(rows_json)}
+    seeded = 0
+    for entry in explained:
+        if not isinstance(entry, dict):
+            raise UsageError(f"--rows-from: {path} lists a run that is not a JSON object")
+        key = (entry.get("task"), entry.get("method"), entry.get("seed"), entry.get("config_hash"))
+        if key not in demos:
+            continue
+        job = Job(*key[:3], demos[key])
+        target = explanation_path(out, job)
+        row_file = row_path(out, job)
+        if target.exists() or not row_file.is_file():
+            continue
+        row = read_json(row_file)
+        if row.get("config_hash") != entry["config_hash"]:
+            continue
+        problem = explanation_problem(entry, row)
+        if problem:
+            raise UsageError(f"--rows-from: {path}: the explanation of {job} {problem}")
+        write_json_atomic(target, entry)
+        seeded += 1
+    return seeded
+
+
 def explanation_problem(explanation, row: ResultRow) -> str | None:
     """What keeps ``explanation`` (from a run folder that may come from elsewhere) from being an
     explanation of ``row`` that the tables can read, or None."""

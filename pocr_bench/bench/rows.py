@@ -124,7 +124,8 @@ def missing_weights(method: Method, weights_dir=None) -> list[str]:
 def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     """Put the finished rows of a report's ``rows.json`` that this sweep would compute (the same
     job and configuration hash) into ``out/rows``, where the sweep reads them back instead of
-    running them; a row already there is kept. Returns how many were put there."""
+    running them; a row already there is kept. The report's record of this sweep's invocations
+    comes with them (:func:`_seed_history`). Returns how many rows were put there."""
     try:
         rows = read_json(rows_json)
         if not isinstance(rows, list):
@@ -147,7 +148,39 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
         if not path.exists():
             write_json_atomic(path, row)
             seeded += 1
+    _seed_history(preset, out, rows_json.parent / "manifest.json")
     return seeded
+
+
+def _seed_history(preset: Preset, out: Path, report_manifest: Path) -> None:
+    """Carry the invocations that the report's manifest (beside its rows) recorded for this
+    preset into the folder's manifest, so that a sweep continued in a new folder, on another
+    machine say, keeps the wall time of the runs it took over. Another preset's invocations stay
+    in their own report: their runs are not this sweep's."""
+    if not report_manifest.is_file():
+        return
+    try:
+        recorded = read_json(report_manifest).get("invocations")
+        if not isinstance(recorded, list) or not all(
+            isinstance(i, dict) and isinstance(i.get("id"), str) for i in recorded
+        ):
+            raise ValueError("its invocations are not a list of records with an id")
+    except (OSError, ValueError, AttributeError) as e:
+        raise UsageError(
+            f"--rows-from: {report_manifest} is not a report's manifest ({e}); move it aside or pass a "
+            "rows.json without one beside it"
+        ) from None
+    key = preset_key(preset)
+    own = [i for i in recorded if i.get("preset_key") == key]
+    path = out / "manifest.json"
+    history = _manifest_history(path)
+    known = {i.get("id") for i in history}
+    carried = [i for i in own if i["id"] not in known]
+    if carried:
+        manifest = read_json(path) if path.is_file() else {}
+        # In the order they ran: the manifest lists a folder's invocations by their start.
+        manifest["invocations"] = sorted(history + carried, key=lambda i: str(i.get("started") or ""))
+        write_json_atomic(path, manifest)
 
 
 class ResultRow(typing.TypedDict, total=False):

@@ -14,7 +14,7 @@ from pathlib import Path
 from ..errors import UsageError
 from ..io import read_json
 from .claims import setting_label
-from .explain import read_explanations
+from .explain import read_explanations, seed_explanations
 from .presets import Preset
 from .report import write_reports
 from .rows import ResultRow, manifest_of, row_problem, seed_rows, segmenters_used
@@ -47,6 +47,9 @@ def run_study(
     if rows_from:
         seeded = seed_rows(preset, out, Path(rows_from))
         print(f"{seeded} finished row(s) of this sweep taken from {rows_from}", file=sys.stderr)
+        explanations = seed_explanations(out, Path(rows_from))
+        if explanations:
+            print(f"{explanations} explanation(s) of them taken from beside it", file=sys.stderr)
     rows = run_sweep(
         preset,
         out,

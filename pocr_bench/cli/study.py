@@ -125,7 +125,9 @@ def _report_args(run) -> None:
         "--rows-from",
         metavar="ROWS_JSON",
         help="start from the finished rows of a committed report (its rows.json, e.g. reports/study/rows.json): "
-        "those this configuration would compute are put into --out and read back, not run again",
+        "those this configuration would compute are put into --out and read back, not run again; the "
+        "report's record of this sweep's wall time and its explained failures (manifest.json, "
+        "explain.json beside it) come with them",
     )
     run.add_argument(
         "--sensitivity",

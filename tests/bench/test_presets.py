@@ -5,9 +5,10 @@ from pathlib import Path
 
 import pytest
 
+from pocr_bench.bench.explain import read_explanations, seed_explanations
 from pocr_bench.bench.methods import get_method
-from pocr_bench.bench.presets import PRESETS, Job, jobs_of, resolve_preset
-from pocr_bench.bench.rows import config_hash, finished_row, row_path, seed_rows
+from pocr_bench.bench.presets import PRESETS, Job, jobs_of, preset_key, resolve_preset
+from pocr_bench.bench.rows import config_hash, finished_row, manifest_of, row_path, seed_rows
 from pocr_bench.errors import UsageError
 
 # The task files each committed report was made on (the earlier tasks' study keeps its own,
@@ -77,6 +78,48 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatc
     other.write_text("{}")
     with pytest.raises(UsageError, match="not a report's rows.json"):
         seed_rows(preset, tmp_path, other)
+
+
+def test_a_run_folder_started_from_a_report_keeps_its_wall_time_and_explanations(tmp_path, monkeypatch):
+    """A sweep continued in a new folder (another machine) takes over, with the rows, the
+    report's record of its own invocations and the explanations of those rows; a sweep of
+    another preset seeded from the same rows takes none of the study's invocations, and only the
+    explanations of the runs the two share."""
+    root = Path(__file__).parents[2]
+    monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS["study"]))
+    report = root / "reports" / "study"
+    manifest = json.loads((report / "manifest.json").read_text())
+    preset = PRESETS["study"]
+    study = tmp_path / "study"
+    seed_rows(preset, study, report / "rows.json")
+    own = [i for i in manifest["invocations"] if i["preset_key"] == preset_key(preset)]
+    carried = json.loads((study / "manifest.json").read_text())["invocations"]
+    assert [i["id"] for i in carried] == [i["id"] for i in own] and 0 < len(own) < len(
+        manifest["invocations"]
+    )
+    folder_rows = [json.loads(p.read_text()) for p in sorted((study / "rows").glob("*.json"))]
+    explanations = json.loads((report / "explain.json").read_text())["runs"]
+    assert seed_explanations(study, report / "rows.json") == len(explanations) > 0
+    assert seed_explanations(study, report / "rows.json") == 0  # already there
+    assert len(read_explanations(study, folder_rows)) == len(explanations)
+    # Summed as the sweep sums them: the wall time of the report, none counted twice.
+    seed_rows(preset, study, report / "rows.json")
+    assert (
+        manifest_of(study / "manifest.json", preset, {}, [])["sweep_s_summed_over_invocations"]
+        == (manifest["sweep_s_summed_over_invocations"])
+    )
+    supplement = tmp_path / "supplement"
+    seed_rows(PRESETS["supplement"], supplement, report / "rows.json")
+    assert not (supplement / "manifest.json").exists()
+    shared = {(r["task"], r["method"], r["seed"]) for r in explanations} & {
+        (j.task, j.method, j.seed) for j in jobs_of(PRESETS["supplement"]) if j.demos == 100
+    }
+    assert seed_explanations(supplement, report / "rows.json") == len(shared) == 12
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "rows.json").write_text((report / "rows.json").read_text())
+    (tmp_path / "bad" / "manifest.json").write_text(json.dumps({"invocations": [{"sweep_s": 1}]}))
+    with pytest.raises(UsageError, match="not a report's manifest"):
+        seed_rows(preset, tmp_path / "fresh", tmp_path / "bad" / "rows.json")
 
 
 def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
