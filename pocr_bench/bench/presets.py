@@ -261,9 +261,12 @@ def preset_key(preset: Preset) -> str:
     return hashlib.sha256(json.dumps(jobs, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overrides=()) -> Preset:
-    """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` and with ``--set``
-    ``overrides`` (``KEY=VALUE``) applied to its configuration."""
+def resolve_preset(
+    preset_name: str, tasks=None, methods=None, seeds=None, overrides=(), demo_counts=None
+) -> Preset:
+    """The named preset, narrowed to ``tasks`` / ``methods`` / ``seeds`` (and the demo-count
+    ablation to ``demo_counts``) and with ``--set`` ``overrides`` (``KEY=VALUE``) applied to its
+    configuration."""
     if preset_name not in PRESETS:
         raise UsageError(f"unknown preset {preset_name!r}: choose one of {', '.join(PRESETS)}")
     for method in methods or ():  # every command that narrows a preset: one unknown name is exit 2
@@ -282,6 +285,16 @@ def resolve_preset(preset_name: str, tasks=None, methods=None, seeds=None, overr
             demo_tasks=tuple(t for t in preset.demo_tasks if t in preset.tasks),
             demo_methods=tuple(m for m in preset.demo_methods if m in preset.methods),
         )
+    if demo_counts is not None:
+        unknown = sorted(set(demo_counts) - set(preset.demo_counts) - {preset.config.data.demos})
+        if unknown:
+            known = ", ".join(map(str, preset.demo_counts)) or "none"
+            raise UsageError(
+                f"--demo-counts {unknown[0]}: not a demo count of the {preset_name} preset; its ablation's "
+                f"are {known}, beside the main {preset.config.data.demos}"
+            )
+        # The main count's jobs stay: they are the other end of every demo-count comparison.
+        preset = replace(preset, demo_counts=tuple(n for n in preset.demo_counts if n in demo_counts))
     # Some of the named sweep's jobs, under its configuration: an invocation of the same sweep.
     whole = replace(PRESETS[preset_name], config=preset.config)
     jobs, whole_jobs = jobs_of(preset), jobs_of(whole)

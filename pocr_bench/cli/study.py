@@ -53,6 +53,14 @@ def _add_run(commands) -> None:
         "override the preset's methods (`pocr-bench methods` lists them)",
         "override the preset's training seeds",
     )
+    run.add_argument(
+        "--demo-counts",
+        nargs="+",
+        type=positive_int,
+        metavar="N",
+        help="run the preset's demo-count ablation at these counts only (e.g. 10: the ends of its "
+        "gain from 10 demos first); the main count's runs stay in",
+    )
     _execution_args(run)
     run.add_argument(
         "--out",
@@ -143,7 +151,9 @@ def _report_args(run) -> None:
 def _cmd_run(args) -> int:
     from ..bench.presets import resolve_preset  # noqa: PLC0415 (start-up: loads when the command runs)
 
-    preset = resolve_preset(args.preset, args.tasks, args.methods, args.seeds, args.overrides)
+    preset = resolve_preset(
+        args.preset, args.tasks, args.methods, args.seeds, args.overrides, args.demo_counts
+    )
     if args.address and args.executor != "ray":
         raise UsageError(
             f"--address {args.address} names a Ray cluster, but the runs go to local workers: add --executor ray"

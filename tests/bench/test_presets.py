@@ -31,6 +31,18 @@ def test_resolve_preset_applies_overrides_and_narrows():
         resolve_preset("huge")
 
 
+def test_the_demo_count_ablation_narrows_to_some_counts_as_an_invocation_of_its_sweep():
+    whole = PRESETS["supplement"]
+    ends = resolve_preset("supplement", demo_counts=[10])
+    assert {j.demos for j in jobs_of(ends)} == {10, whole.config.data.demos}
+    # Every main-count run stays (the other end of each gain), and only the 10-demo ablation runs.
+    assert set(jobs_of(ends)) == {j for j in jobs_of(whole) if j.demos in (10, whole.config.data.demos)}
+    assert preset_key(ends) == preset_key(whole)  # its wall time counts for the supplement
+    assert jobs_of(resolve_preset("supplement", demo_counts=[10, 25, 50])) == jobs_of(whole)
+    with pytest.raises(UsageError, match="--demo-counts 30: not a demo count of the supplement preset"):
+        resolve_preset("supplement", demo_counts=[10, 30])
+
+
 @pytest.mark.parametrize(
     "name,preset_name",
     [

@@ -51,6 +51,11 @@ from ..runs import run_cli
             "where.max_mask_overlap = -1.0: must be in 0.0..1.0",
         ),
         (["run", "--preset", "smoke", "--set", "compute.threads=99999999999999999999"], "compute.threads = "),
+        (
+            ["run", "--preset", "supplement", "--demo-counts", "30", "--out", "/tmp/pocr-bench-never-made"],
+            "--demo-counts 30: not a demo count of the supplement preset; its ablation's are 10, 25, 50",
+        ),
+        (["run", "--preset", "supplement", "--demo-counts", "0"], "--demo-counts"),
     ],
 )
 def test_bad_cli_input_is_one_line_and_exit_2(args, needle):
