@@ -27,7 +27,7 @@ from ..learn.attribution import KINDS
 from ..learn.replay import SWAPS, WHERE_SWAPS, parting_step, replay, rerun_original
 from .methods import get_method
 from .presets import Job, Preset, jobs_of
-from .rows import ResultRow, config_hash, row_path, row_problem
+from .rows import ResultRow, config_hash, records_beside_report, row_path, row_problem
 from .run import keyframe_budget, training_inputs, use_threads, with_keyframe_budget
 from .stats import pooled_share_interval
 
@@ -281,22 +281,12 @@ def seed_explanations(out: Path, rows_json: Path) -> int:
     that a sweep continued in a new folder keeps its explained failures. One already there is
     kept. Returns how many were put there."""
     path = rows_json.parent / "explain.json"
-    if not path.is_file():
+    explained = records_beside_report(path, "runs", "explain.json")
+    if explained is None:
         return 0
-    try:
-        explained = read_json(path).get("runs")
-        if not isinstance(explained, list):
-            raise ValueError("it has no list of runs")
-    except (OSError, ValueError, AttributeError) as e:
-        raise UsageError(
-            f"--rows-from: {path} is not a report's explain.json ({e}); move it aside or pass a "
-            "rows.json without one beside it"
-        ) from None
     demos = {(r["task"], r["method"], r["seed"], r["config_hash"]): r["demos"] for r in read_json(rows_json)}
     seeded = 0
     for entry in explained:
-        if not isinstance(entry, dict):
-            raise UsageError(f"--rows-from: {path} lists a run that is not a JSON object")
         key = (entry.get("task"), entry.get("method"), entry.get("seed"), entry.get("config_hash"))
         if key not in demos:
             continue

@@ -152,26 +152,33 @@ def seed_rows(preset: Preset, out: Path, rows_json: Path) -> int:
     return seeded
 
 
+def records_beside_report(path: Path, field: str, name: str) -> list[dict] | None:
+    """The records under ``field`` of a file that a report keeps beside its rows (``name``: which
+    file it is), or None where there is none; one that is not a report's is refused, naming it."""
+    if not path.is_file():
+        return None
+    try:
+        records = read_json(path).get(field)
+        if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
+            raise ValueError(f"its {field} are not a list of records")
+    except (OSError, ValueError, AttributeError) as e:
+        raise UsageError(
+            f"--rows-from: {path} is not a report's {name} ({e}); move it aside or pass a rows.json "
+            "without one beside it"
+        ) from None
+    return records
+
+
 def _seed_history(preset: Preset, out: Path, report_manifest: Path) -> None:
     """Carry the invocations that the report's manifest (beside its rows) recorded for this
     preset into the folder's manifest, so that a sweep continued in a new folder, on another
     machine say, keeps the wall time of the runs it took over. Another preset's invocations stay
     in their own report: their runs are not this sweep's."""
-    if not report_manifest.is_file():
+    recorded = records_beside_report(report_manifest, "invocations", "manifest")
+    if recorded is None:
         return
-    try:
-        recorded = read_json(report_manifest).get("invocations")
-        if not isinstance(recorded, list) or not all(
-            isinstance(i, dict) and isinstance(i.get("id"), str) for i in recorded
-        ):
-            raise ValueError("its invocations are not a list of records with an id")
-    except (OSError, ValueError, AttributeError) as e:
-        raise UsageError(
-            f"--rows-from: {report_manifest} is not a report's manifest ({e}); move it aside or pass a "
-            "rows.json without one beside it"
-        ) from None
     key = preset_key(preset)
-    own = [i for i in recorded if i.get("preset_key") == key]
+    own = [i for i in recorded if i.get("preset_key") == key and isinstance(i.get("id"), str)]
     path = out / "manifest.json"
     history = _manifest_history(path)
     known = {i.get("id") for i in history}

@@ -129,9 +129,12 @@ def test_a_run_folder_started_from_a_report_keeps_its_wall_time_and_explanations
     assert seed_explanations(supplement, report / "rows.json") == len(shared) == 12
     (tmp_path / "bad").mkdir()
     (tmp_path / "bad" / "rows.json").write_text((report / "rows.json").read_text())
-    (tmp_path / "bad" / "manifest.json").write_text(json.dumps({"invocations": [{"sweep_s": 1}]}))
+    (tmp_path / "bad" / "manifest.json").write_text(json.dumps({"invocations": [1]}))
     with pytest.raises(UsageError, match="not a report's manifest"):
         seed_rows(preset, tmp_path / "fresh", tmp_path / "bad" / "rows.json")
+    (tmp_path / "bad" / "explain.json").write_text(json.dumps({"runs": {"not": "a list"}}))
+    with pytest.raises(UsageError, match="bad/explain.json is not a report's explain.json"):
+        seed_explanations(study, tmp_path / "bad" / "rows.json")
 
 
 def test_the_rows_on_the_faithful_tasks_hold_under_this_code():
