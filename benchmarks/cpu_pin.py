@@ -28,7 +28,7 @@ sys.path.insert(0, str(HERE))
 
 from train import bare_rate  # noqa: E402
 
-from pocr_bench.cpu import cpu_kernels  # noqa: E402
+from pocr_bench.cpu import CHOICE, PINS, cpu_kernels  # noqa: E402
 from pocr_bench.what import build_encoder  # noqa: E402
 
 KINDS = ("flat_mlp", "scratch_flat", "vima")
@@ -57,7 +57,7 @@ def main():
     if args.side:
         print(json.dumps(side(args.steps)))
         return
-    from_env = {"POCR_CPU_ISA", "ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "MKL_ENABLE_INSTRUCTIONS"}
+    from_env = {CHOICE, *PINS}
     clean = {k: v for k, v in os.environ.items() if k not in from_env}
     sides = {"pinned": clean, "native": clean | {"POCR_CPU_ISA": "native"}}
     best: dict[str, dict] = {}

@@ -59,7 +59,7 @@ def test_rollouts_side_by_side_give_the_rows_of_one_after_another(smoke_run, tmp
     assert len(row["final_rollouts"]) == len(row["novel_final_rollouts"]) == 2
 
 
-PINNED_KERNELS = "torch AVX2, oneDNN AVX2, MKL AVX2"
+PINNED_KERNELS = "torch AVX2, oneDNN AVX2, MKL AVX2, numpy X86_V3, OpenBLAS Haswell"
 
 
 def test_every_row_names_the_cpu_kernels_its_worker_computed_with(smoke_run):
