@@ -4,7 +4,7 @@ torch (ATen), oneDNN, MKL, numpy's own loops and OpenBLAS each choose their kern
 they find, and an AVX-512 machine's sums round differently from an AVX2 machine's: the committed
 `default` run's `vima/gt` row came out otherwise on one (success 0.8 against 0.7) and the same
 with the first three pinned to AVX2. numpy and OpenBLAS matter as much: unpinned on an AVX-512
-machine, the expert's inverse kinematics rounds otherwise and the demos themselves differ (by
+machine, the expert's arithmetic rounds otherwise and the demos themselves differ (by
 1e-11 m, and by 1e-4 where a contact amplifies it), so `state` on `close_box` trains to another
 loss (1.1996e-4 against the committed 1.2460e-4); with them pinned too it gives the committed row
 rollout for rollout. So every pocr-bench process pins all five to AVX2, the set the committed rows
