@@ -21,12 +21,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402  (first: numpy and torch pick their CPU kernels as they load)
 
-import pocr_bench  # noqa: E402
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
 from pocr_bench.errors import UsageError  # noqa: E402
 from pocr_bench.io import atomic_path  # noqa: E402
 from pocr_bench.task.spec import task_names  # noqa: E402

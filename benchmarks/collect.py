@@ -24,10 +24,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import h5py
-import pybullet as pb
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import h5py  # noqa: E402
+import pybullet as pb  # noqa: E402
 
 from pocr_bench.demos.dataset import collect, episode_arrays, run_expert_episode  # noqa: E402
 from pocr_bench.registry import BACKENDS  # noqa: E402

@@ -19,13 +19,15 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
 
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 from train import bare_rate  # noqa: E402
 
 from pocr_bench.cpu import CHOICE, PINS, cpu_kernels  # noqa: E402
@@ -70,6 +72,8 @@ def main():
             kept = best.setdefault(name, found)
             for key, value in found["figures"].items():
                 kept["figures"][key] = max(kept["figures"][key], value)
+    if "+" in best["pinned"]["kernels"]:  # a library loaded before the pin kept its own choice
+        sys.exit(f"the pinned side ran unpinned kernels ({best['pinned']['kernels']}): nothing to compare")
     print(f"pinned: {best['pinned']['kernels']}\nnative: {best['native']['kernels']}")
     print(f"  {'':15s} {'pinned':>9s} {'native':>9s} {'pinned/native':>13s}")
     for key in best["pinned"]["figures"]:

@@ -29,10 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 from pocr_bench.demos.dataset import collect  # noqa: E402
 from pocr_bench.demos.reader import read_demos  # noqa: E402

@@ -25,9 +25,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import torch  # noqa: E402
 
 from pocr_bench import make_env  # noqa: E402
 from pocr_bench.bench.methods import get_method  # noqa: E402

@@ -16,10 +16,12 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
 
 from scipy.stats import binomtest  # noqa: E402
 
-import pocr_bench  # noqa: E402
 from pocr_bench.demos.expert import expert_rollout  # noqa: E402
 from pocr_bench.task.spec import task_names  # noqa: E402
 

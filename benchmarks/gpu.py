@@ -34,13 +34,15 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-from segment_anything import sam_model_registry
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
 
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 import train as train_benchmark  # noqa: E402
+from segment_anything import sam_model_registry  # noqa: E402
 
 from pocr_bench.demos.reader import read_demos  # noqa: E402
 from pocr_bench.learn.representations import SlotConfig, SlotRepresentation, encode_slots  # noqa: E402

@@ -20,9 +20,12 @@ import sys
 import tempfile
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import torch  # noqa: E402
 
 from pocr_bench.bench.presets import Job, resolve_preset  # noqa: E402
 from pocr_bench.bench.run import ensure_demos, run_one  # noqa: E402

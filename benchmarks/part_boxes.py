@@ -25,12 +25,15 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-from scipy.spatial.transform import Rotation
-from sklearn.ensemble import RandomForestRegressor
-from sklearn.model_selection import cross_val_score
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+from sklearn.ensemble import RandomForestRegressor  # noqa: E402
+from sklearn.model_selection import cross_val_score  # noqa: E402
 
 from pocr_bench.bench.rows import git_commit  # noqa: E402
 from pocr_bench.bench.segcheck import where_pipeline_for  # noqa: E402

@@ -17,11 +17,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-from torch import nn
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch import nn  # noqa: E402
 
 from pocr_bench.bench.methods import get_method  # noqa: E402
 from pocr_bench.bench.presets import PRESETS, Job  # noqa: E402

@@ -26,11 +26,13 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
 
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode
 
 from pocr_bench.config import ComputeConfig, PolicyConfig, RunConfig, TrainConfig, WhatConfig  # noqa: E402

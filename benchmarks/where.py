@@ -19,11 +19,14 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-from threadpoolctl import threadpool_limits
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+import pocr_bench  # noqa: E402, F401  (first: numpy and torch pick their CPU kernels as they load)
+
+# isort: split
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
 
 from pocr_bench.learn.representations import encode_episode  # noqa: E402
 from pocr_bench.what.efficientnet import load_effnet  # noqa: E402

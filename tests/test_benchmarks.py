@@ -1,0 +1,31 @@
+"""The benchmarks measure with the CPU kernels the rows are computed with."""
+
+import ast
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+LOCAL = {path.stem for path in BENCHMARKS.glob("*.py")}
+
+
+def _top_level_imports(path: Path) -> list[str]:
+    names = []
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.Import):
+            names += [alias.name.split(".")[0] for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module != "__future__":
+            names.append(node.module.split(".")[0])
+    return names
+
+
+@pytest.mark.parametrize("path", sorted(BENCHMARKS.glob("*.py")), ids=lambda path: path.name)
+def test_a_benchmark_imports_pocr_bench_before_the_libraries_whose_kernels_it_pins(path):
+    """numpy picks its loops when it loads: one imported before pocr-bench keeps its own choice
+    (AVX-512's on such a machine), and the benchmark would time other kernels than a run's."""
+    first_party = [name for name in _top_level_imports(path) if name not in sys.stdlib_module_names]
+    assert first_party, f"{path.name} imports no library"
+    assert first_party[0] in ("pocr_bench", *LOCAL), (
+        f"{path.name} imports {first_party[0]} before pocr_bench (import pocr_bench first)"
+    )
