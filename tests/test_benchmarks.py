@@ -1,6 +1,9 @@
 """The benchmarks measure with the CPU kernels the rows are computed with."""
 
 import ast
+import json
+import re
+import subprocess
 import sys
 from pathlib import Path
 
@@ -29,3 +32,23 @@ def test_a_benchmark_imports_pocr_bench_before_the_libraries_whose_kernels_it_pi
     assert first_party[0] in ("pocr_bench", *LOCAL), (
         f"{path.name} imports {first_party[0]} before pocr_bench (import pocr_bench first)"
     )
+
+
+def _study_cost(*args):
+    command = [sys.executable, str(BENCHMARKS / "study_cost.py"), *args]
+    return subprocess.run(command, capture_output=True, text=True, timeout=120)
+
+
+def test_study_cost_sums_the_committed_rows_stages_and_refuses_what_is_not_rows(tmp_path):
+    rows = json.loads((BENCHMARKS.parent / "reports/study/rows.json").read_text())
+    total = sum(sum(row["timings"].values()) for row in rows if row.get("timings"))
+    found = _study_cost(str(BENCHMARKS.parent / "reports/study/rows.json"), "--workers", "2")
+    assert found.returncode == 0, found.stderr
+    assert f"all stages: {total:.0f} core-s" in found.stdout
+    fastest = int(re.search(r"as fast as its fastest seed: (\d+) core-s", found.stdout).group(1))
+    assert 0 < fastest < total
+
+    (tmp_path / "rows.json").write_text('{"not": "rows"}')
+    refused = _study_cost(str(tmp_path / "rows.json"))
+    assert refused.returncode == 2
+    assert "is not a report's rows.json" in refused.stderr.strip().splitlines()[-1]
