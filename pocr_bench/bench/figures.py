@@ -98,16 +98,18 @@ def demo_count_figure(curve, path: Path) -> None:
     one standard error (the paper's appendix figure). ``curve``: :func:`report.demo_curve`'s frame."""
     plt = _pyplot()
     tasks = list(dict.fromkeys(curve.task))
+    colours = {method: f"C{i % 10}" for i, method in enumerate(dict.fromkeys(curve.method))}
     fig, axes = plt.subplots(1, len(tasks), figsize=(4.5 * len(tasks), 3.4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
         for method, part in curve[curve.task == task].groupby("method", sort=False):
             part = part.sort_values("demos")
-            ax.plot(part.demos, 100 * part["mean"], marker="o", label=method)
-            ax.fill_between(
-                part.demos, 100 * (part["mean"] - part.se), 100 * (part["mean"] + part.se), alpha=0.2
-            )
+            mean, se = 100 * part["mean"], 100 * part.se
+            ax.plot(part.demos, mean, marker="o", label=method, color=colours[method])
+            ax.fill_between(part.demos, mean - se, mean + se, alpha=0.2, color=colours[method])
         ax.set(title=task, xlabel="demonstrations", ylabel="success (%)", ylim=(-2, 102))
+        ax.set_xticks(sorted(set(curve.demos)))
         ax.grid(alpha=0.3)
-    axes[0][-1].legend(fontsize=8)
+    # beside the panels, not over them: at few demos every line sits low, at many most sit high
+    axes[0][-1].legend(fontsize=8, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     _save(fig, path)
