@@ -470,7 +470,8 @@ def _pooled_section(rows: list[ResultRow], per_task: list[Verdict]) -> list[str]
         "## Pooled over tasks",
         "",
         "The mean over tasks of the difference (each task weighs the same; a drop claim pools the tasks where it "
-        "is testable), with its 95 % interval, each task's training seeds and rollouts resampled. **holds** when "
+        "is testable), ± the standard error over the tasks' differences, with its 95 % interval, each task's "
+        "training seeds and rollouts resampled. **holds** when "
         "the interval lies above 0, **does not hold** when below, **inconclusive** otherwise. Beside it, "
         "rliable's interquartile mean of each side and the probability that the higher side beats the lower "
         "on a task (over the seeds both sides have on every pooled task, with rliable's interval over the "

@@ -36,7 +36,7 @@ CONFIDENCE = 0.95
 @dataclass(frozen=True)
 class Estimate:
     mean: float
-    se: float  # standard error over seeds (0 with one seed)
+    se: float  # standard error over seed_means: the seeds' (a pooled estimate's: the tasks'); 0 with one
     low: float  # 95 % interval, seeds and rollouts resampled
     high: float
     seeds: int
@@ -46,8 +46,10 @@ class Estimate:
     rollouts_high: float = float("nan")
 
     def percent(self) -> str:
-        """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'."""
-        spread = f" ± {100 * self.se:.1f}" if self.seeds > 1 else ""
+        """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'. The
+        standard error is over the means it was computed from: a pooled estimate's over its tasks,
+        so one pooled over a single task has none (not '± 0.0')."""
+        spread = f" ± {100 * self.se:.1f}" if len(self.seed_means or range(self.seeds)) > 1 else ""
         return f"{100 * self.mean:.1f}{spread} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
 
 

@@ -90,3 +90,13 @@ def test_a_pooled_share_pools_the_trials_of_every_task_and_seed_drawn():
     assert stats.pooled_share_interval(strata) == stats.pooled_share_interval(strata)
     low, high = stats.pooled_share_interval(strata)
     assert 0.0 <= low < 4 / 7 < high <= 1.0
+
+
+def test_a_pooled_estimate_has_a_standard_error_over_its_tasks_and_none_over_one():
+    seeds = [[1] * 8 + [0] * 2, [1] * 6 + [0] * 4, [1] * 7 + [0] * 3]
+    one = pooled_estimate({"a": seeds})
+    assert one.seeds == 3 and one.se == 0.0
+    assert "±" not in one.percent()  # not '± 0.0': one task has no spread over tasks
+    two = pooled_estimate({"a": seeds, "b": [[1] * 10] * 3})
+    assert two.se == pytest.approx(np.std([0.7, 1.0], ddof=1) / np.sqrt(2))
+    assert two.percent().startswith("85.0 ± 15.0 [")
