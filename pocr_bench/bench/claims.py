@@ -610,10 +610,17 @@ def _sensitivity_section(rows: list[ResultRow], variants: dict[str, list[dict]])
     ]
     for label, variant in variants.items():
         covered = {(r["task"], r["seed"]) for r in variant}
-        base = [r for r in rows if (r["task"], r["seed"]) in covered]
-        swapped = {(r["task"], r["method"]) for r in variant}
-        merged = [r for r in base if (r["task"], r["method"]) not in swapped] + variant
         methods = {r["method"] for r in variant}
+        # A method the variant changes is taken from the variant alone: where its run there is
+        # missing (a partial sweep), it is left out of both lines, not kept at this run's setting.
+        runs = {(r["task"], r["method"], r["seed"]) for r in variant}
+        base = [
+            r
+            for r in rows
+            if (r["task"], r["seed"]) in covered
+            and (r["method"] not in methods or (r["task"], r["method"], r["seed"]) in runs)
+        ]
+        merged = [r for r in base if r["method"] not in methods] + variant
         extent = f"{len({t for t, _ in covered})} × {len({s for _, s in covered})}"
         before = {p.claim: p for p in pooled_verdicts(base)}
         for after in pooled_verdicts(merged):

@@ -144,6 +144,33 @@ def test_a_claim_is_tested_again_under_another_setting_beside_the_study_s():
     assert "effnet` − `effnet" not in section and "(iii)" not in section
 
 
+def test_a_partial_sweep_under_another_setting_never_borrows_this_run_s_rows_of_a_method_it_changes():
+    """The variant has `pocr/gt-effnet` on t1 only, but another of its methods on t2 too: on t2 the
+    GT claim has no variant row for its changed side, so neither line tests it there (this run's
+    row of that side, under this run's setting, must not stand in for it)."""
+    rows = []
+    for task in ("t1", "t2"):
+        rows += _rows("pocr/gt-effnet", [45, 44, 46], task=task) + _rows(
+            "pocr/gt-none", [20, 21, 19], task=task
+        )
+        rows += _rows("pocr/felzenszwalb-effnet", [40, 40, 40], task=task)
+    variant = _rows("pocr/gt-effnet", [10, 11, 9], task="t1")
+    variant += _rows("pocr/felzenszwalb-effnet", [5, 5, 5], task="t1") + _rows(
+        "pocr/felzenszwalb-effnet", [5, 5, 5], task="t2"
+    )
+    section = claims_markdown(rows, sensitivity={"what.pca_dims = 0 (4 in this run)": variant}).split(
+        "## Sensitivity to settings"
+    )[1]
+    lines = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/gt-none`" in line]
+    assert len(lines) == 2
+    for line in lines:
+        assert "`t1`" in line and "`t2`" not in line
+    assert "**does not hold**" in lines[1]  # t1 under the variant: 10 against 20 of 50
+    # (iv) sets two changed sides against each other: tested again where the variant has both, t1.
+    gap = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/felzenszwalb-effnet`" in line]
+    assert gap and all("`t1`" in line and "`t2`" not in line for line in gap)
+
+
 def test_the_small_gap_claim_has_a_verdict_on_its_size_beside_the_paper_s():
     near = _rows("pocr/gt-effnet", [46, 45, 46]) + _rows("pocr/felzenszwalb-effnet", [44, 45, 44])
     far = _rows("pocr/gt-effnet", [48, 49, 48]) + _rows("pocr/felzenszwalb-effnet", [20, 22, 21])
