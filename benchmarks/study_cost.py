@@ -1,10 +1,10 @@
-"""What a committed sweep's runs cost, from the stage timings in its rows, and a bound on a quiet rerun.
+"""What a committed sweep's runs cost, from the stage timings in its rows, and an estimate of a quiet rerun.
 
     python benchmarks/study_cost.py [reports/study/rows.json] [--workers 2]
 
 The manifest records each invocation's wall time, pauses and neighbours included. This reads the
 runs' own stage timings instead: per method, the core-seconds of demos, encoding and training with
-evaluation, and the sweep's time on ``--workers`` with no idle time. The bound assumes every cell's
+evaluation, and the sweep's time on ``--workers`` with no idle time. The estimate assumes every cell's
 seeds trained and evaluated as fast as its fastest one (the encodings as timed, since only a
 cell's first run encodes): what today's code would need if nothing slowed any of its runs.
 """

@@ -46,10 +46,9 @@ class Estimate:
     rollouts_high: float = float("nan")
 
     def percent(self) -> str:
-        """'63.3 ± 2.4 [55.3, 71.3]' in %; one seed has no standard error: '64.0 [50.0, 76.0]'. The
-        standard error is over the means it was computed from: a pooled estimate's over its tasks,
-        so one pooled over a single task has none (not '± 0.0')."""
-        spread = f" ± {100 * self.se:.1f}" if len(self.seed_means or range(self.seeds)) > 1 else ""
+        """'63.3 ± 2.4 [55.3, 71.3]' in %; with no standard error, '64.0 [50.0, 76.0]': one seed, or
+        a pooled estimate over one task (its standard error is over the tasks)."""
+        spread = f" ± {100 * self.se:.1f}" if len(self.seed_means) > 1 else ""
         return f"{100 * self.mean:.1f}{spread} [{100 * self.low:.1f}, {100 * self.high:.1f}]"
 
 
