@@ -621,7 +621,11 @@ def _sensitivity_section(rows: list[ResultRow], variants: dict[str, list[dict]])
             and (r["method"] not in methods or (r["task"], r["method"], r["seed"]) in runs)
         ]
         merged = [r for r in base if r["method"] not in methods] + variant
-        extent = f"{len({t for t, _ in covered})} × {len({s for _, s in covered})}"
+        tasks, seeds = len({t for t, _ in covered}), len({s for _, s in covered})
+        # A partial sweep covers some tasks on fewer seeds: say how many of the cells it has.
+        extent = (
+            f"{tasks} × {seeds}" if len(covered) == tasks * seeds else f"{len(covered)} of {tasks} × {seeds}"
+        )
         before = {p.claim: p for p in pooled_verdicts(base)}
         for after in pooled_verdicts(merged):
             if not {after.claim.better, after.claim.worse} & methods:

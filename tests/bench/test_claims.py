@@ -156,7 +156,7 @@ def test_a_partial_sweep_under_another_setting_never_borrows_this_run_s_rows_of_
         rows += _rows("pocr/felzenszwalb-effnet", [40, 40, 40], task=task)
     variant = _rows("pocr/gt-effnet", [10, 11, 9], task="t1")
     variant += _rows("pocr/felzenszwalb-effnet", [5, 5, 5], task="t1") + _rows(
-        "pocr/felzenszwalb-effnet", [5, 5, 5], task="t2"
+        "pocr/felzenszwalb-effnet", [5, 5], task="t2"
     )
     section = claims_markdown(rows, sensitivity={"what.pca_dims = 0 (4 in this run)": variant}).split(
         "## Sensitivity to settings"
@@ -165,6 +165,7 @@ def test_a_partial_sweep_under_another_setting_never_borrows_this_run_s_rows_of_
     assert len(lines) == 2
     for line in lines:
         assert "`t1`" in line and "`t2`" not in line
+        assert "(5 of 2 × 3)" in line  # t2 on two seeds: five of the six cells
     assert "**does not hold**" in lines[1]  # t1 under the variant: 10 against 20 of 50
     # (iv) sets two changed sides against each other: tested again where the variant has both, t1.
     gap = [line for line in section.splitlines() if "`pocr/gt-effnet` − `pocr/felzenszwalb-effnet`" in line]
