@@ -170,19 +170,26 @@ def records_beside_report(path: Path, field: str, name: str) -> list[dict] | Non
 
 
 def _seed_history(preset: Preset, out: Path, report_manifest: Path) -> None:
-    """Carry the invocations that the report's manifest (beside its rows) recorded for this
-    preset into the folder's manifest, so that a sweep continued in a new folder, on another
-    machine say, keeps the wall time of the runs it took over. Another preset's invocations stay
-    in their own report: their runs are not this sweep's."""
+    """Carry the invocations that the report's manifest (beside its rows) recorded into the
+    folder's manifest, so that a sweep continued in a new folder, on another machine say, keeps
+    the wall time of the runs it took over. The sweep's own report gives back its folder's whole
+    history, the other presets that ran there included (each keeps its own sum: manifest_of);
+    another preset's report gives only this preset's invocations, as its other runs are not this
+    sweep's and did not run in its folder."""
     recorded = records_beside_report(report_manifest, "invocations", "manifest")
     if recorded is None:
         return
     key = preset_key(preset)
-    own = [i for i in recorded if i.get("preset_key") == key and isinstance(i.get("id"), str)]
+    folder_of_this_sweep = read_json(report_manifest).get("preset_key") == key
+    carried_over = [
+        i
+        for i in recorded
+        if isinstance(i.get("id"), str) and (folder_of_this_sweep or i.get("preset_key") == key)
+    ]
     path = out / "manifest.json"
     history = _manifest_history(path)
     known = {i.get("id") for i in history}
-    carried = [i for i in own if i["id"] not in known]
+    carried = [i for i in carried_over if i["id"] not in known]
     if carried:
         manifest = read_json(path) if path.is_file() else {}
         # In the order they ran: the manifest lists a folder's invocations by their start.

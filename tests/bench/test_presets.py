@@ -93,10 +93,11 @@ def test_a_run_folder_starts_from_a_committed_report_s_rows(tmp_path, monkeypatc
 
 
 def test_a_run_folder_started_from_a_report_keeps_its_wall_time_and_explanations(tmp_path, monkeypatch):
-    """A sweep continued in a new folder (another machine) takes over, with the rows, the
-    report's record of its own invocations and the explanations of those rows; a sweep of
-    another preset seeded from the same rows takes none of the study's invocations, and only the
-    explanations of the runs the two share."""
+    """A sweep continued in a new folder (another machine) takes over, with the rows, its
+    report's record of the folder's invocations (the other presets' that ran there too, each
+    summed apart) and the explanations of those rows; a sweep of another preset seeded from the
+    same rows takes none of the study's invocations, and only the explanations of the runs the
+    two share."""
     root = Path(__file__).parents[2]
     monkeypatch.setenv("POCR_TASKS_DIR", str(root / REPORT_TASKS["study"]))
     report = root / "reports" / "study"
@@ -106,9 +107,8 @@ def test_a_run_folder_started_from_a_report_keeps_its_wall_time_and_explanations
     seed_rows(preset, study, report / "rows.json")
     own = [i for i in manifest["invocations"] if i["preset_key"] == preset_key(preset)]
     carried = json.loads((study / "manifest.json").read_text())["invocations"]
-    assert [i["id"] for i in carried] == [i["id"] for i in own] and 0 < len(own) < len(
-        manifest["invocations"]
-    )
+    assert [i["id"] for i in carried] == [i["id"] for i in manifest["invocations"]]
+    assert 0 < len(own) < len(carried)  # the VIMA ablation's and a sensitivity's ran there too
     folder_rows = [json.loads(p.read_text()) for p in sorted((study / "rows").glob("*.json"))]
     explanations = json.loads((report / "explain.json").read_text())["runs"]
     assert seed_explanations(study, report / "rows.json") == len(explanations) > 0
