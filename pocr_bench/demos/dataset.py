@@ -176,8 +176,12 @@ def _staged_hdf5(path: Path):
     nelements, slots, _, preemption = access.get_cache()
     access.set_cache(nelements, slots, 0, preemption)  # no chunk cache
     access.set_sieve_buf_size(0)  # nor a buffer for small unchunked datasets
+    # No creation times in the groups' headers: the same collection gives the same bytes, and a
+    # file's digest keys the encodings cached from it.
+    creation = h5py.h5p.create(h5py.h5p.FILE_CREATE)
+    creation.set_obj_track_times(False)
     with atomic_path(path) as staging:
-        f = h5py.File(h5py.h5f.create(os.fsencode(staging), h5py.h5f.ACC_TRUNC, fapl=access))
+        f = h5py.File(h5py.h5f.create(os.fsencode(staging), h5py.h5f.ACC_TRUNC, fcpl=creation, fapl=access))
         try:
             yield f
         except OSError as failure:

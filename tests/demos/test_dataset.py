@@ -62,9 +62,12 @@ def test_layout_and_attributes(collected):
     assert report.demos == 2 and report.successes == 2 and report.attempts >= 2
 
 
-def test_same_arguments_same_arrays(collected, tmp_path):
+def test_same_arguments_same_arrays_and_bytes(collected, tmp_path):
     out, _ = collected
+    time.sleep(1.1)  # HDF5 times its objects to the second: a later second, so times would show
     collect("pick_up_cup", num_demos=2, seed=7, out_dir=tmp_path, image_size=48, progress=False)
+    # The same bytes, as the file's digest keys the encodings cached from it.
+    assert (out / "pick_up_cup.h5").read_bytes() == (tmp_path / "pick_up_cup.h5").read_bytes()
     with h5py.File(out / "pick_up_cup.h5") as a, h5py.File(tmp_path / "pick_up_cup.h5") as b:
 
         def items(f):
