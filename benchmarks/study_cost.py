@@ -1,12 +1,16 @@
 """What a committed sweep's runs cost, from the stage timings in its rows, and an estimate of a quiet rerun.
 
-    python benchmarks/study_cost.py [reports/study/rows.json] [--workers 2]
+    python benchmarks/study_cost.py [reports/study/rows.json] [--workers 2] [--instead FILE ...]
 
 The manifest records each invocation's wall time, pauses and neighbours included. This reads the
 runs' own stage timings instead: per method, the core-seconds of demos, encoding and training with
 evaluation, and the sweep's time on ``--workers`` with no idle time. The estimate assumes every cell's
 seeds trained and evaluated as fast as its fastest one (the encodings as timed, since only a
 cell's first run encodes): what today's code would need if nothing slowed any of its runs.
+
+``--instead FILE``: the runs of another sweep (a rows.json, or a sensitivity's JSON from a report's
+``sensitivity/``) in place of the same jobs' runs, e.g. what the study would cost with its
+slot-level Scratch rows made at another input size, or with runs remade on a quiet machine.
 """
 
 from __future__ import annotations
@@ -30,25 +34,40 @@ def hours(seconds: float) -> str:
     return f"{hour} h {minute} min"
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("rows", nargs="?", default="reports/study/rows.json", type=Path)
-    parser.add_argument("--workers", type=int, default=2)
-    args = parser.parse_args()
-    if args.workers < 1:
-        parser.error(f"--workers {args.workers}: at least 1")
+def job_of(row: dict) -> tuple:
+    return row["task"], row["method"], row["seed"], row["demos"]
+
+
+def read_rows(parser: argparse.ArgumentParser, path: Path) -> list[dict]:
+    """A rows.json's rows, or a sensitivity JSON's (``{"setting": ..., "rows": [...]}``)."""
     try:
-        rows = read_json(args.rows)
+        rows = read_json(path)
+        if isinstance(rows, dict) and isinstance(rows.get("setting"), str):
+            rows = rows.get("rows")
         if not isinstance(rows, list):
             raise ValueError("not a list of rows")
         problem = next(filter(None, map(row_problem, rows)), None)
         if problem:
             raise ValueError(f"a row {problem}")
     except (OSError, ValueError) as error:
-        parser.error(
-            f"{args.rows} is not a report's rows.json ({error}): pass one, e.g. reports/study/rows.json"
-        )
-    rows = [row for row in rows if row.get("timings")]
+        parser.error(f"{path} is not a report's rows.json ({error}): pass one, e.g. reports/study/rows.json")
+    return rows
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("rows", nargs="?", default="reports/study/rows.json", type=Path)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--instead", nargs="+", default=[], type=Path, metavar="FILE")
+    args = parser.parse_args()
+    if args.workers < 1:
+        parser.error(f"--workers {args.workers}: at least 1")
+    rows = [row for row in read_rows(parser, args.rows) if row.get("timings")]
+    for path in args.instead:
+        replacing = {job_of(row): row for row in read_rows(parser, path) if row.get("timings")}
+        kept = [row for row in rows if job_of(row) not in replacing]
+        print(f"{len(rows) - len(kept)} of the runs in place of their jobs' from {path}")
+        rows = kept + list(replacing.values())
     stages: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     train_eval: dict[tuple[str, str, int], list[float]] = defaultdict(list)
     for row in rows:

@@ -48,6 +48,19 @@ def test_study_cost_sums_the_committed_rows_stages_and_refuses_what_is_not_rows(
     fastest = int(re.search(r"as fast as its fastest seed: (\d+) core-s", found.stdout).group(1))
     assert 0 < fastest < total
 
+    # Another sweep's runs in place of the same jobs': its timings count, the replaced ones not.
+    variant = json.loads((BENCHMARKS.parent / "reports/study/sensitivity/1.json").read_text())
+    jobs = {(r["task"], r["method"], r["seed"], r["demos"]) for r in variant["rows"]}
+    instead = total + sum(
+        sum(r["timings"].values()) * (1 if r in variant["rows"] else -1)
+        for r in rows + variant["rows"]
+        if r.get("timings") and (r["task"], r["method"], r["seed"], r["demos"]) in jobs
+    )
+    found = _study_cost("--instead", str(BENCHMARKS.parent / "reports/study/sensitivity/1.json"))
+    assert found.returncode == 0, found.stderr
+    assert f"{len(jobs)} of the runs in place" in found.stdout
+    assert f"all stages: {instead:.0f} core-s" in found.stdout
+
     (tmp_path / "rows.json").write_text('{"not": "rows"}')
     refused = _study_cost(str(tmp_path / "rows.json"))
     assert refused.returncode == 2
