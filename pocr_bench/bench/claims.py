@@ -13,10 +13,13 @@ rows are left out; the binding accuracy claim reads segcheck reports instead.
 from __future__ import annotations
 
 import json
+import re
 from collections import Counter
 from dataclasses import dataclass
 
 from ..config import RunConfig
+from ..learn.policies import CNN_SETTINGS
+from ..registry import POLICIES
 from ..where import reads_ground_truth, screens
 from .explain import cell_table, sentence
 from .methods import get_method
@@ -580,14 +583,22 @@ def setting_label(rows: list[ResultRow], base: list[dict]) -> str:
 
 def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool:
     """Whether re-testing ``claim`` with the variant's rows would set one side under the other
-    setting against a side the setting also changes, left at this run's: not like for like. A
-    setting of the frozen embedding alone (``what.*``) leaves methods without one unchanged."""
-    only_embedding = all(part.startswith("what.") for part in label.split(", "))
-    for side in (claim.better, claim.worse):
-        if side in variant_methods:
-            continue
-        if not (only_embedding and get_method(side).frozen_dim == 0):
-            return True
+    setting against a side the setting also changes, left at this run's: not like for like."""
+    settings = re.findall(r"(?:^|, )([a-z0-9_]+\.[a-z0-9_]+) = ", label)
+    return any(
+        side not in variant_methods and not all(_leaves_as_it_is(setting, side) for setting in settings)
+        for side in (claim.better, claim.worse)
+    )
+
+
+def _leaves_as_it_is(setting: str, method_name: str) -> bool:
+    """Whether a setting leaves a method's runs as they are: the frozen embedding's (``what.*``)
+    a method without one, a from-scratch CNN's (``CNN_SETTINGS``) a policy that does not read it."""
+    method = get_method(method_name)
+    if setting.startswith("what."):
+        return method.frozen_dim == 0
+    if setting in CNN_SETTINGS:
+        return setting not in POLICIES.get(method.policy).info.get("reads", ())
     return False
 
 

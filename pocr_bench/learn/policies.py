@@ -57,6 +57,9 @@ ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
 MIN_STD = 0.01
 PIXEL_CHUNK = 512  # slot images masked at full size at a time
+# The settings only a CNN trained from scratch reads: a policy names those it reads (``reads``),
+# so a comparison across one of them knows which methods it leaves as they are.
+CNN_SETTINGS = ("policy.scratch_image_size", "policy.scratch_width")
 
 
 def mlp(inputs: int, hidden=(256, 256), outputs: int = ACTION_DIM) -> nn.Sequential:
@@ -225,7 +228,7 @@ def images_to_float(images: torch.Tensor) -> torch.Tensor:
     return images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float() / 255.0
 
 
-@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True, revision=2)
+@POLICIES.register("scratch_flat", inputs=("rgb", "proprio"), pixels=True, revision=2, reads=CNN_SETTINGS)
 class ScratchFlat(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0, embedding: int = 256):
         super().__init__(examples, config)
@@ -265,7 +268,13 @@ class TrainedWhatSlots(Policy):
         return self.head(torch.cat([slots.flatten(1), x["proprio"]], dim=1))
 
 
-@POLICIES.register("scratch_slots", inputs=("rgb", "masks", "slots", "proprio"), pixels=True, revision=2)
+@POLICIES.register(
+    "scratch_slots",
+    inputs=("rgb", "masks", "slots", "proprio"),
+    pixels=True,
+    revision=2,
+    reads=CNN_SETTINGS,
+)
 class ScratchSlots(TrainedWhatSlots):
     """The Scratch "what" (GROOT-like): each slot's masked frame through a :class:`ScratchCNN`."""
 
@@ -304,7 +313,9 @@ def crops_to_float(inputs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     }
 
 
-@POLICIES.register("crop_slots", inputs=("crops", "slots", "proprio"), pixels=True)
+@POLICIES.register(
+    "crop_slots", inputs=("crops", "slots", "proprio"), pixels=True, reads=("policy.scratch_width",)
+)
 class CropSlots(TrainedWhatSlots):
     """VIMA's "what" in the slot MLP: each slot's object crop through VIMA's :class:`CropCNN`."""
 
@@ -334,7 +345,7 @@ class CropCNN(nn.Module):
         return self.head(self.features(images).mean(dim=(2, 3)))
 
 
-@POLICIES.register("vima", inputs=("crops", "slots", "proprio"), pixels=True)
+@POLICIES.register("vima", inputs=("crops", "slots", "proprio"), pixels=True, reads=("policy.scratch_width",))
 class VimaTokens(Policy):
     """Object tokens from crops and boxes, a transformer encoder over them, mean-pooled over valid tokens."""
 

@@ -266,3 +266,28 @@ def test_a_setting_added_later_is_named_against_its_default_where_the_study_s_ro
     assert setting_label(clipped, study) == "train.max_grad_norm = 1.0 (0.0 in this run)"
     at_default = [{"config": {"train": {"steps": 3000, "max_grad_norm": 0.0}}}]
     assert setting_label(at_default, study) == "the same configuration"
+
+
+def test_a_cnn_setting_leaves_the_methods_without_that_cnn_as_they_are():
+    """A from-scratch CNN's input size changes the methods whose policy has such a CNN and no
+    other: slot Scratch at another size is tested against the frozen "what" at this run's (which
+    has none), but not against flat Scratch left at this run's size (whose CNN reads it)."""
+    base = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-scratch", [40, 41, 39])
+    base += _rows("scratch", [10, 12, 9]) + _rows("vima/gt", [45, 45, 45])
+    base += _rows("pocr/felzenszwalb-effnet", [30, 30, 30])
+    for row in base:
+        row["config"] = {"policy": {"scratch_image_size": 64}}
+    slots_32 = _rows("pocr/gt-scratch", [30, 31, 29])
+    flat_32 = _rows("scratch", [5, 6, 4])
+    for row in slots_32 + flat_32:
+        row["config"] = {"policy": {"scratch_image_size": 32}}
+    label = setting_label(slots_32, base)
+    assert label == "policy.scratch_image_size = 32 (64 in this run)"
+
+    def retested(variant):
+        section = claims_markdown(base, sensitivity={label: variant}).split("## Sensitivity to settings")[1]
+        return {line.split("|")[1].split(":")[-1].strip() for line in section.splitlines() if label in line}
+
+    assert retested(slots_32) == {"`pocr/gt-effnet` − `pocr/gt-scratch`"}
+    assert retested(flat_32) == {"`pocr/felzenszwalb-effnet` − `scratch`"}
+    assert "`pocr/gt-effnet` − `vima/gt`" not in retested(slots_32 + flat_32)  # no side in the variant

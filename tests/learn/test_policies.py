@@ -1,4 +1,7 @@
-"""Policies: shapes, slot order, recurrence, standardisation, the embedding's PCA."""
+"""Policies: shapes, slot order, recurrence, standardisation, the embedding's PCA, the CNN settings
+they read."""
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -57,6 +60,31 @@ def test_policy_shapes(kind):
         assert policy(batch).shape == (6, ACTION_DIM)
     actions, _ = policy.act({k: v[:1] for k, v in _batch(examples, kind).items()})
     assert actions.shape == (1, ACTION_DIM)
+
+
+@pytest.mark.parametrize("kind", POLICIES.names())
+def test_a_policy_names_the_cnn_settings_it_reads(kind):
+    """A comparison across a from-scratch CNN's setting takes a policy that does not name it as
+    unchanged (the claims' sensitivity): such a policy predicts the same with it changed, and one
+    that names it does not."""
+    examples = _examples()
+    base = PolicyConfig(scratch_image_size=32, scratch_width=8)
+    changed = {
+        "policy.scratch_image_size": replace(base, scratch_image_size=48),
+        "policy.scratch_width": replace(base, scratch_width=4),
+    }
+    reads = POLICIES.get(kind).info.get("reads", ())
+    for setting, config in changed.items():
+        outputs = []
+        for each in (base, config):
+            torch.manual_seed(0)
+            policy = build_policy(kind, _only(examples, kind), each)
+            batch = _batch(examples, kind)
+            if policy.recurrent:
+                batch = {k: v[None] for k, v in batch.items()}
+            with torch.no_grad():
+                outputs.append(policy(batch))
+        assert torch.equal(*outputs) != (setting in reads), setting
 
 
 @pytest.mark.parametrize("kind", ["slot_attention", "vima"])
