@@ -161,3 +161,22 @@ def test_a_preset_beside_the_study_reads_back_the_study_s_runs(name):
     assert shared
     for job in shared:
         assert config_hash(PRESETS[name].config, job) == config_hash(PRESETS["study"].config, job)
+
+
+def test_the_study_s_runs_of_a_task_made_again_from_nothing_are_its_committed_rows():
+    """reports/study/from-nothing-close_box: the study's close_box runs made again in an empty
+    folder, at one commit, from a fresh demo collection. Each is the committed row's outcome bit
+    for bit, though those were made at several commits, on two machines."""
+    root = Path(__file__).parents[2] / "reports" / "study"
+    outcome = ("config_hash", "final_rollouts", "curve", "final_loss", "first_keyframe_error_m")
+    committed = {
+        (r["task"], r["method"], r["seed"], r["demos"]): r
+        for r in json.loads((root / "rows.json").read_text())
+    }
+    again = json.loads((root / "from-nothing-close_box" / "rows.json").read_text())
+    done = [r for r in again if r["status"] == "done"]
+    assert len(done) == 39 and {r["task"] for r in again} == {"close_box"}
+    for row in done:
+        before = committed[(row["task"], row["method"], row["seed"], row["demos"])]
+        assert row["commit"] != before["commit"]  # made anew
+        assert {k: row[k] for k in outcome} == {k: before[k] for k in outcome}, (row["method"], row["seed"])
