@@ -183,25 +183,32 @@ def test_the_small_gap_claim_has_a_verdict_on_its_size_beside_the_paper_s():
     assert "size: **not small** (within ±10 points; the paper's gap: 3.4)" in claims_markdown(far)
 
 
-def test_a_setting_is_tested_like_for_like_both_sides_under_it_or_unchanged_by_it():
-    base = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-none", [45, 46, 44])
-    base += _rows("effnet", [10, 12, 9])
-    for row in base:
-        row["config"] = {"what": {"pca_dims": 4}}
-    slots_16 = _rows("pocr/gt-effnet", [30, 31, 29])
-    flat_16 = _rows("effnet", [20, 21, 22])
-    for row in slots_16 + flat_16:
-        row["config"] = {"what": {"pca_dims": 16}}
-    label = setting_label(slots_16, base)
+def _under(config: dict, rows: list[dict]) -> list[dict]:
+    """The rows, recorded under ``config``."""
+    return [row | {"config": config} for row in rows]
 
-    def retested(variant):
-        section = claims_markdown(base, sensitivity={label: variant}).split("## Sensitivity to settings")[1]
-        return {line.split("|")[1].split(":")[-1].strip() for line in section.splitlines() if label in line}
+
+def _retested(base, label, variant) -> set[str]:
+    """The claims tested again under ``label``'s setting with ``variant``'s rows: `better` − `worse`."""
+    section = claims_markdown(base, sensitivity={label: variant}).split("## Sensitivity to settings")[1]
+    return {line.split("|")[1].split(":")[-1].strip() for line in section.splitlines() if label in line}
+
+
+def test_a_setting_is_tested_like_for_like_both_sides_under_it_or_unchanged_by_it():
+    base = _under(
+        {"what": {"pca_dims": 4}},
+        _rows("pocr/gt-effnet", [45, 44, 46])
+        + _rows("pocr/gt-none", [45, 46, 44])
+        + _rows("effnet", [10, 12, 9]),
+    )
+    slots_16 = _under({"what": {"pca_dims": 16}}, _rows("pocr/gt-effnet", [30, 31, 29]))
+    flat_16 = _under({"what": {"pca_dims": 16}}, _rows("effnet", [20, 21, 22]))
+    label = setting_label(slots_16, base)
 
     # Slots at 16 components against flat at 4 would mix settings: (i) waits for flat at 16;
     # boxes alone have no embedding, so (ii) is like for like already.
-    assert retested(slots_16) == {"`pocr/gt-effnet` − `pocr/gt-none`"}
-    assert "`pocr/gt-effnet` − `effnet`" in retested(slots_16 + flat_16)
+    assert _retested(base, label, slots_16) == {"`pocr/gt-effnet` − `pocr/gt-none`"}
+    assert "`pocr/gt-effnet` − `effnet`" in _retested(base, label, slots_16 + flat_16)
 
 
 def test_the_demo_count_claims_compare_gains_and_the_other_claims_read_the_main_count():
@@ -272,22 +279,23 @@ def test_a_cnn_setting_leaves_the_methods_without_that_cnn_as_they_are():
     """A from-scratch CNN's input size changes the methods whose policy has such a CNN and no
     other: slot Scratch at another size is tested against the frozen "what" at this run's (which
     has none), but not against flat Scratch left at this run's size (whose CNN reads it)."""
-    base = _rows("pocr/gt-effnet", [45, 44, 46]) + _rows("pocr/gt-scratch", [40, 41, 39])
-    base += _rows("scratch", [10, 12, 9]) + _rows("vima/gt", [45, 45, 45])
-    base += _rows("pocr/felzenszwalb-effnet", [30, 30, 30])
-    for row in base:
-        row["config"] = {"policy": {"scratch_image_size": 64}}
-    slots_32 = _rows("pocr/gt-scratch", [30, 31, 29])
-    flat_32 = _rows("scratch", [5, 6, 4])
-    for row in slots_32 + flat_32:
-        row["config"] = {"policy": {"scratch_image_size": 32}}
+    base = _under(
+        {"policy": {"scratch_image_size": 64}},
+        _rows("pocr/gt-effnet", [45, 44, 46])
+        + _rows("pocr/gt-scratch", [40, 41, 39])
+        + _rows("scratch", [10, 12, 9]),
+    )
+    base += _under(
+        {"policy": {"scratch_image_size": 64}},
+        _rows("vima/gt", [45, 45, 45]) + _rows("pocr/felzenszwalb-effnet", [30, 30, 30]),
+    )
+    slots_32 = _under({"policy": {"scratch_image_size": 32}}, _rows("pocr/gt-scratch", [30, 31, 29]))
+    flat_32 = _under({"policy": {"scratch_image_size": 32}}, _rows("scratch", [5, 6, 4]))
     label = setting_label(slots_32, base)
     assert label == "policy.scratch_image_size = 32 (64 in this run)"
 
-    def retested(variant):
-        section = claims_markdown(base, sensitivity={label: variant}).split("## Sensitivity to settings")[1]
-        return {line.split("|")[1].split(":")[-1].strip() for line in section.splitlines() if label in line}
-
-    assert retested(slots_32) == {"`pocr/gt-effnet` − `pocr/gt-scratch`"}
-    assert retested(flat_32) == {"`pocr/felzenszwalb-effnet` − `scratch`"}
-    assert "`pocr/gt-effnet` − `vima/gt`" not in retested(slots_32 + flat_32)  # no side in the variant
+    assert _retested(base, label, slots_32) == {"`pocr/gt-effnet` − `pocr/gt-scratch`"}
+    assert _retested(base, label, flat_32) == {"`pocr/felzenszwalb-effnet` − `scratch`"}
+    assert "`pocr/gt-effnet` − `vima/gt`" not in _retested(
+        base, label, slots_32 + flat_32
+    )  # no side in the variant
