@@ -598,7 +598,10 @@ def _leaves_as_it_is(setting: str, method_name: str) -> bool:
     if setting.startswith("what."):
         return method.frozen_dim == 0
     if setting in CNN_SETTINGS:
-        return setting not in POLICIES.get(method.policy).info.get("reads", ())
+        info = POLICIES.get(method.policy).info
+        if "plugin" in info and "reads" not in info:  # a plugin's policy that says nothing may read it
+            return False
+        return setting not in info.get("reads", ())
     return False
 
 

@@ -1,10 +1,14 @@
 """The claims: their verdicts, pooled and per task, the verdicts the seeds change, the size of a
 small gap, and the sensitivity to settings."""
 
+from dataclasses import replace
+
 import pytest
 
+from pocr_bench.bench import claims
 from pocr_bench.bench.claims import claims_markdown, pooled_verdicts, setting_label
 from pocr_bench.bench.claims import verdicts as claim_verdicts
+from pocr_bench.registry import POLICIES
 
 
 def test_a_verdict_the_seeds_change_is_listed():
@@ -299,3 +303,15 @@ def test_a_cnn_setting_leaves_the_methods_without_that_cnn_as_they_are():
     assert "`pocr/gt-effnet` − `vima/gt`" not in _retested(
         base, label, slots_32 + flat_32
     )  # no side in the variant
+
+
+def test_a_plugin_s_policy_that_names_no_cnn_setting_is_taken_to_read_them(monkeypatch):
+    """Nothing says what a plugin's policy builds, so a CNN setting is not taken to leave it as it
+    is unless it names the settings it reads (as the built-in ones do)."""
+    slot_mlp = POLICIES.get("slot_mlp")
+    assert claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")  # built-in
+    plugin = replace(slot_mlp, info=slot_mlp.info | {"plugin": "toy 1.0"})
+    monkeypatch.setattr(claims.POLICIES, "get", lambda name: plugin)
+    assert not claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")
+    plugin = replace(slot_mlp, info=slot_mlp.info | {"plugin": "toy 1.0", "reads": ()})
+    assert claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")
