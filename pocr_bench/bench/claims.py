@@ -13,7 +13,6 @@ rows are left out; the binding accuracy claim reads segcheck reports instead.
 from __future__ import annotations
 
 import json
-import re
 from collections import Counter
 from dataclasses import dataclass
 
@@ -556,9 +555,8 @@ def _vi_summary(pooled: list[PooledVerdict]) -> list[str]:
     return ["", f"(vi) over its flat sides: {summary}."]
 
 
-def setting_label(rows: list[ResultRow], base: list[dict]) -> str:
-    """What sets ``rows`` apart from ``base``: the configuration leaves that differ, e.g.
-    'what.pca_dims = 16 (4 in this run)'."""
+def differing_settings(rows: list[ResultRow], base: list[dict]) -> dict[str, tuple]:
+    """The configuration leaves in which ``rows`` differ from ``base``: key -> (theirs, base's)."""
 
     def leaves(tree, prefix=""):
         out = {}
@@ -569,22 +567,27 @@ def setting_label(rows: list[ResultRow], base: list[dict]) -> str:
                 out[f"{prefix}{key}"] = value
         return out
 
-    mine, theirs = leaves(rows[0]["config"]), leaves(base[0]["config"])
+    mine, theirs = leaves(rows[0].get("config", {})), leaves(base[0].get("config", {}))
     # A key one side lacks is a setting added after its rows were recorded (or left out at its
     # default, as such a setting is): it ran at the default.
     defaults = leaves(json.loads(json.dumps(RunConfig().to_dict())))
-    differs = []
-    for key in sorted(set(mine) | set(theirs)):
-        ours, other = mine.get(key, defaults.get(key)), theirs.get(key, defaults.get(key))
-        if ours != other:
-            differs.append(f"{key} = {ours} ({other} in this run)")
-    return ", ".join(differs) or "the same configuration"
+    sides = {
+        key: (mine.get(key, defaults.get(key)), theirs.get(key, defaults.get(key))) for key in mine | theirs
+    }
+    return {key: sides[key] for key in sorted(sides) if sides[key][0] != sides[key][1]}
 
 
-def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool:
+def setting_label(rows: list[ResultRow], base: list[dict]) -> str:
+    """What sets ``rows`` apart from ``base``, e.g. 'what.pca_dims = 16 (4 in this run)'."""
+    differs = differing_settings(rows, base)
+    return ", ".join(f"{key} = {ours} ({other} in this run)" for key, (ours, other) in differs.items()) or (
+        "the same configuration"
+    )
+
+
+def _mixes_settings(claim: Claim, variant_methods: set[str], settings: dict) -> bool:
     """Whether re-testing ``claim`` with the variant's rows would set one side under the other
     setting against a side the setting also changes, left at this run's: not like for like."""
-    settings = re.findall(r"(?:^|, )([a-z0-9_]+\.[a-z0-9_]+) = ", label)
     return any(
         side not in variant_methods and not all(_leaves_as_it_is(setting, side) for setting in settings)
         for side in (claim.better, claim.worse)
@@ -593,15 +596,13 @@ def _mixes_settings(claim: Claim, variant_methods: set[str], label: str) -> bool
 
 def _leaves_as_it_is(setting: str, method_name: str) -> bool:
     """Whether a setting leaves a method's runs as they are: the frozen embedding's (``what.*``)
-    a method without one, a from-scratch CNN's (``CNN_SETTINGS``) a policy that does not read it."""
+    a method without one, a from-scratch CNN's (``CNN_SETTINGS``) a policy that does not name it
+    among those it reads (one that names none, a plugin's say, may read any)."""
     method = get_method(method_name)
     if setting.startswith("what."):
         return method.frozen_dim == 0
     if setting in CNN_SETTINGS:
-        info = POLICIES.get(method.policy).info
-        if "plugin" in info and "reads" not in info:  # a plugin's policy that says nothing may read it
-            return False
-        return setting not in info.get("reads", ())
+        return setting not in POLICIES.get(method.policy).info.get("reads", CNN_SETTINGS)
     return False
 
 
@@ -635,6 +636,7 @@ def _sensitivity_section(rows: list[ResultRow], variants: dict[str, list[dict]])
             and (r["method"] not in methods or (r["task"], r["method"], r["seed"]) in runs)
         ]
         merged = [r for r in base if r["method"] not in methods] + variant
+        settings = differing_settings(variant, rows)
         tasks, seeds = len({t for t, _ in covered}), len({s for _, s in covered})
         # A partial sweep covers some tasks on fewer seeds: say how many of the cells it has.
         extent = (
@@ -644,7 +646,7 @@ def _sensitivity_section(rows: list[ResultRow], variants: dict[str, list[dict]])
         for after in pooled_verdicts(merged):
             if not {after.claim.better, after.claim.worse} & methods:
                 continue
-            if _mixes_settings(after.claim, methods, label):
+            if _mixes_settings(after.claim, methods, settings):
                 continue
             for name, p in (
                 (f"this run's ({extent})", before.get(after.claim)),

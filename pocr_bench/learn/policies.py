@@ -57,8 +57,9 @@ ACTION_DIM = 10
 STANDARDISED = ("proprio", "slots", "features")
 MIN_STD = 0.01
 PIXEL_CHUNK = 512  # slot images masked at full size at a time
-# The settings only a CNN trained from scratch reads: a policy names those it reads (``reads``),
-# so a comparison across one of them knows which methods it leaves as they are.
+# The settings only a CNN trained from scratch reads: each policy names those it reads (``reads``,
+# () for none), so a comparison across one of them knows which methods it leaves as they are; a
+# policy that names nothing (a plugin's) is taken to read them all.
 CNN_SETTINGS = ("policy.scratch_image_size", "policy.scratch_width")
 
 
@@ -187,7 +188,7 @@ class Policy(nn.Module):
         return self(inputs), None
 
 
-@POLICIES.register("slot_mlp", inputs=("slots", "proprio"))
+@POLICIES.register("slot_mlp", inputs=("slots", "proprio"), reads=())
 class SlotMLP(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -197,7 +198,7 @@ class SlotMLP(Policy):
         return self.head(torch.cat([x["slots"].flatten(1), x["proprio"]], dim=1))
 
 
-@POLICIES.register("slot_attention", inputs=("slots", "proprio"))
+@POLICIES.register("slot_attention", inputs=("slots", "proprio"), reads=())
 class SlotAttention(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -213,7 +214,7 @@ class SlotAttention(Policy):
         return self.head(torch.cat([mixed.sum(1), x["proprio"]], dim=1))
 
 
-@POLICIES.register("flat_mlp", inputs=("features", "proprio"))
+@POLICIES.register("flat_mlp", inputs=("features", "proprio"), reads=())
 class FlatMLP(Policy):
     def __init__(self, examples, config, frozen_dim=0, pca_dims=0):
         super().__init__(examples, config, frozen_dim, pca_dims)
@@ -381,7 +382,7 @@ class VimaTokens(Policy):
         return self.head(pooled)
 
 
-@POLICIES.register("vima_frozen", inputs=("slots", "proprio"))
+@POLICIES.register("vima_frozen", inputs=("slots", "proprio"), reads=())
 class VimaFrozenTokens(VimaTokens):
     """VIMA's tokens and transformer with a frozen "what": each token is the MLP of the slot's
     frozen embedding (reduced as every frozen embedding is), location and valid flag, in place
@@ -398,7 +399,7 @@ class VimaFrozenTokens(VimaTokens):
         return self.box(x["slots"]), x["valid"]
 
 
-@POLICIES.register("rnn", inputs=("slots|features", "proprio"))
+@POLICIES.register("rnn", inputs=("slots|features", "proprio"), reads=())
 class RecurrentPolicy(Policy):
     """BC-RNN: inputs (B, T, ...) -> (B, T, ACTION_DIM); ``act`` passes the LSTM state from step to step."""
 

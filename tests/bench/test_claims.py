@@ -162,6 +162,7 @@ def test_a_partial_sweep_under_another_setting_never_borrows_this_run_s_rows_of_
     variant += _rows("pocr/felzenszwalb-effnet", [5, 5, 5], task="t1") + _rows(
         "pocr/felzenszwalb-effnet", [5, 5], task="t2"
     )
+    rows, variant = _under({"what": {"pca_dims": 4}}, rows), _under({"what": {"pca_dims": 0}}, variant)
     section = claims_markdown(rows, sensitivity={"what.pca_dims = 0 (4 in this run)": variant}).split(
         "## Sensitivity to settings"
     )[1]
@@ -310,8 +311,9 @@ def test_a_plugin_s_policy_that_names_no_cnn_setting_is_taken_to_read_them(monke
     is unless it names the settings it reads (as the built-in ones do)."""
     slot_mlp = POLICIES.get("slot_mlp")
     assert claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")  # built-in
-    plugin = replace(slot_mlp, info=slot_mlp.info | {"plugin": "toy 1.0"})
+    says_nothing = {k: v for k, v in slot_mlp.info.items() if k != "reads"}
+    plugin = replace(slot_mlp, info=says_nothing | {"plugin": "toy 1.0"})
     monkeypatch.setattr(claims.POLICIES, "get", lambda name: plugin)
     assert not claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")
-    plugin = replace(slot_mlp, info=slot_mlp.info | {"plugin": "toy 1.0", "reads": ()})
+    plugin = replace(slot_mlp, info=says_nothing | {"plugin": "toy 1.0", "reads": ()})
     assert claims._leaves_as_it_is("policy.scratch_image_size", "pocr/gt-effnet")

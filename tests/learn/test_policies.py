@@ -73,7 +73,7 @@ def test_a_policy_names_the_cnn_settings_it_reads(kind):
         "policy.scratch_image_size": replace(base, scratch_image_size=48),
         "policy.scratch_width": replace(base, scratch_width=4),
     }
-    reads = POLICIES.get(kind).info.get("reads", ())
+    reads = POLICIES.get(kind).info["reads"]  # every built-in policy names them, () for none
     for setting, config in changed.items():
         outputs = []
         for each in (base, config):
